@@ -1,0 +1,39 @@
+# airvla_synth: `make synth SCENE=gate_left` and `make test` do all set-up themselves.
+SHELL := /bin/bash
+SCENE ?= gate_left
+VENV ?= .venv
+ARGS ?=
+# A Python >= 3.12: $(PYTHON) if given, else python3.13/python3.12 on PATH, else pyenv's 3.12.
+PYTHON ?= $(shell for p in python3.13 python3.12; do command -v $$p >/dev/null 2>&1 && $$p -c 'import sys; assert sys.version_info >= (3, 12)' 2>/dev/null && { echo $$p; exit; }; done; \
+	for v in $$(pyenv versions --bare 2>/dev/null | grep -E '^3\.1[2-9]' | sort -V -r); do echo "$$(pyenv root)/versions/$$v/bin/python3"; exit; done; echo python3)
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+
+.PHONY: install synth test test-all bench lint clean
+
+install: $(STAMP)
+
+$(STAMP): pyproject.toml
+	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 12) else "airvla_synth needs Python >= 3.12 (lerobot 0.6); pass PYTHON=/path/to/python3.12")'
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -e '.[dev]'
+	@touch $(STAMP)
+
+synth: $(STAMP)
+	$(VENV)/bin/airvla-synth run --config $(SCENE) $(ARGS)
+
+test: $(STAMP)
+	$(PY) -m pytest -q $(ARGS)
+
+test-all: $(STAMP)
+	$(PY) -m pytest -q -m '' $(ARGS)
+
+bench: $(STAMP)
+	@for b in bench/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check airvla_synth tests bench
+
+clean:
+	rm -rf outputs .pytest_cache

@@ -1,0 +1,86 @@
+"""The ``airvla-synth`` command line: one subcommand per stage, and ``run`` for all.
+
+Every subcommand takes ``--config`` (a path or a name under configs/) and ``key=value``
+overrides, prints one summary line, and exits 0 on success, 2 on bad input (the message
+names the file and field), 1 on an internal failure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import os
+import sys
+import time
+import traceback
+
+# name -> (module under airvla_synth.commands, one-line help). Each module defines
+# ``main(config, args) -> str`` (the summary line) and optionally ``add_arguments(parser)``.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "capture": ("capture", "render a simulated walk-through capture (images + mocap.csv) of the scene"),
+    "colmap": ("colmap", "COLMAP pose recovery of the capture and metric Sim3 alignment to mocap"),
+    "train": ("train", "train (or import) the scene's Gaussian splat"),
+    "trajectories": ("trajectories", "randomized episode plans flown by the MPC; accepted/rejected rollouts"),
+    "render": ("render", "render the cameras along flown trajectories (filmstrip.png without them)"),
+    "gripper-library": ("gripper_library", "segment the gripper in downward frames and build its library"),
+    "export": ("export", "write the rendered episodes as a LeRobot dataset"),
+    "run": ("run", "all stages end to end (batch over processes or Ray, resumable)"),
+}
+
+
+def _limit_thread_spin() -> None:
+    # torch's and numba's OpenMP pools spin against each other unless told to sleep.
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    os.environ.setdefault("KMP_BLOCKTIME", "0")
+
+
+def build_parser(argv: list[str]) -> argparse.ArgumentParser:
+    """The parser; only the chosen command's module is imported (for its extra flags)."""
+    chosen = next((a for a in argv if a in COMMANDS), None)
+    parser = argparse.ArgumentParser(
+        prog="airvla-synth",
+        description="Synthetic LeRobot episodes for aerial manipulators from Gaussian splats.",
+        epilog="Config: configs/default.yaml <- --config <- key=value (dotted keys, e.g. mpc.horizon=40).",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name, (module, help_text) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        p.add_argument("--config", default=None, help="config file or name under configs/ (default: configs/default.yaml only)")
+        p.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides")
+        p.set_defaults(_module=module)
+        if name == chosen:
+            mod = importlib.import_module(f"airvla_synth.commands.{module}")
+            if hasattr(mod, "add_arguments"):
+                mod.add_arguments(p)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    _limit_thread_spin()
+    from airvla_synth.config import load_config
+    from airvla_synth.errors import InputError
+
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(argv)
+    args = parser.parse_args(argv)
+    start = time.perf_counter()
+    try:
+        config = load_config(args.config, args.overrides)
+        mod = importlib.import_module(f"airvla_synth.commands.{args._module}")
+        summary = mod.main(config, args)
+    except InputError as exc:
+        print(f"airvla-synth {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"airvla-synth {args.command}: interrupted", file=sys.stderr)
+        return 130
+    except Exception:  # noqa: BLE001 - the CLI's last line of defence: report and exit 1
+        traceback.print_exc()
+        print(f"airvla-synth {args.command}: internal error (see traceback above)", file=sys.stderr)
+        return 1
+    print(f"{args.command}: {summary} ({time.perf_counter() - start:.1f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""Gripper segmentation, appearance library, compositing; the drone drawn into the external view."""

@@ -1,0 +1,1 @@
+"""Quadrotor model, minimum-snap references, tracking MPC and the closed-loop simulator."""

@@ -1,0 +1,1 @@
+"""LeRobot dataset export."""

@@ -1,0 +1,1 @@
+"""End-to-end runs: stage orchestration, batch over processes / Ray, resume, run report."""

@@ -1,0 +1,1 @@
+"""Randomized episode plans (the paper's domain randomization) and rollout acceptance."""

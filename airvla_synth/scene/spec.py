@@ -1,0 +1,190 @@
+"""Scene specification: ``scenes/<name>/scene.yaml`` -> `SceneSpec`.
+
+All positions are world-frame metres (z up, the mocap frame); angles in degrees in the
+file. A scene fixes the room, the furniture, the gate, the course (start, gate, after-gate
+point, object to hover over), the task prompts, the camera rig and the splat source.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from airvla_synth.config import SCENES_DIR, bounded, build_dataclass, read_yaml
+from airvla_synth.errors import InputError
+
+
+@dataclass(frozen=True)
+class Room:
+    """Axis-aligned room interior: floor at min z, ceiling at max z."""
+
+    min: list[float] = bounded(length=3)
+    max: list[float] = bounded(length=3)
+
+    def validate(self, where) -> None:
+        if not all(a < b for a, b in zip(self.min, self.max)):
+            raise InputError("min must be below max on every axis", *where("min"))
+
+
+@dataclass(frozen=True)
+class Box:
+    """An axis-aligned box (table, bin): ``center`` of the box, full ``size`` (x, y, z)."""
+
+    center: list[float] = bounded(length=3)
+    size: list[float] = bounded(length=3, gt=0)
+    color: list[float] = bounded(length=3, ge=0, le=1)
+
+    @property
+    def min(self) -> np.ndarray:
+        return np.asarray(self.center) - 0.5 * np.asarray(self.size)
+
+    @property
+    def max(self) -> np.ndarray:
+        return np.asarray(self.center) + 0.5 * np.asarray(self.size)
+
+
+@dataclass(frozen=True)
+class Gate:
+    """A rectangular gate frame standing vertically.
+
+    ``center`` is the centre of the opening; the gate plane's normal is world x rotated
+    by ``yaw_deg`` about z, and the course crosses it along +normal. ``opening`` is the
+    clear inner (width, height); ``frame_width`` the bar width in the gate plane and
+    ``frame_depth`` its thickness along the normal. The frame stands on two posts down
+    to the floor.
+    """
+
+    center: list[float] = bounded(length=3)
+    yaw_deg: float
+    opening: list[float] = bounded(length=2, gt=0)
+    frame_width: float = bounded(gt=0)
+    frame_depth: float = bounded(gt=0)
+    color: list[float] = bounded(length=3, ge=0, le=1)
+
+    @property
+    def normal(self) -> np.ndarray:
+        """Unit normal of the gate plane, the direction of travel through it."""
+        a = np.deg2rad(self.yaw_deg)
+        return np.array([np.cos(a), np.sin(a), 0.0])
+
+    @property
+    def lateral(self) -> np.ndarray:
+        """Unit in-plane horizontal axis, pointing to the left when flying along the normal."""
+        a = np.deg2rad(self.yaw_deg)
+        return np.array([-np.sin(a), np.cos(a), 0.0])
+
+
+@dataclass(frozen=True)
+class SceneObject:
+    """The object to hover over (a stuffed penguin), standing with its base at ``base``."""
+
+    name: str
+    base: list[float] = bounded(length=3)
+    height: float = bounded(gt=0)
+    radius: float = bounded(gt=0)
+
+    @property
+    def top(self) -> np.ndarray:
+        return np.asarray(self.base) + np.array([0.0, 0.0, self.height])
+
+
+@dataclass(frozen=True)
+class Course:
+    """Nominal course: start -> gate centre -> after-gate point -> hover over the object."""
+
+    start_position: list[float] = bounded(length=3)
+    start_yaw_deg: float
+    after_gate: list[float] = bounded(length=3)
+
+
+@dataclass(frozen=True)
+class BodyCamera:
+    """A camera fixed on the body. Its OpenCV axes in body FLU coordinates: ``optical_axis``
+    (camera +z) and ``image_down`` (camera +y, orthogonalised against the axis)."""
+
+    position: list[float] = bounded(length=3)
+    optical_axis: list[float] = bounded(length=3)
+    image_down: list[float] = bounded(length=3)
+    hfov_deg: float = bounded(gt=1, lt=179)
+
+
+@dataclass(frozen=True)
+class SceneCamera:
+    """A camera fixed in the world at ``position`` looking at ``look_at``; image up ~ world z."""
+
+    position: list[float] = bounded(length=3)
+    look_at: list[float] = bounded(length=3)
+    hfov_deg: float = bounded(gt=1, lt=179)
+
+
+@dataclass(frozen=True)
+class CameraRigSpec:
+    forward: BodyCamera
+    downward: BodyCamera
+    external: SceneCamera
+
+
+@dataclass(frozen=True)
+class SplatSource:
+    """Where the room's splat comes from.
+
+    ``procedural``: generated from this spec (``gaussians`` is the budget).
+    ``ply``: ``path`` to an existing 3DGS PLY (relative to the scene folder).
+    ``capture``: ``path`` to a capture folder (``images/`` + ``mocap.csv``), run through
+    COLMAP and splat training; when absent the capture is rendered from the procedural splat.
+    """
+
+    kind: Literal["procedural", "ply", "capture"]
+    path: str | None
+    gaussians: int = bounded(ge=1000)
+    texture_seed: int = bounded(ge=0)
+
+
+@dataclass(frozen=True)
+class SceneSpec:
+    name: str
+    room: Room
+    table: Box
+    gate: Gate
+    object: SceneObject
+    bin: Box
+    course: Course
+    tasks: list[str]
+    cameras: CameraRigSpec
+    splat: SplatSource
+    directory: str = ""
+    """Folder the spec was read from (filled in by `load_scene`)."""
+
+    def validate(self, where) -> None:
+        if not self.tasks:
+            raise InputError("at least one task prompt is needed", *where("tasks"))
+        lo, hi = np.asarray(self.room.min), np.asarray(self.room.max)
+        for name, point in (("course.start_position", self.course.start_position),
+                            ("course.after_gate", self.course.after_gate),
+                            ("gate.center", self.gate.center)):
+            if np.any(np.asarray(point) <= lo) or np.any(np.asarray(point) >= hi):
+                raise InputError(f"{point} is outside the room", *where(name))
+
+    @property
+    def path(self) -> Path:
+        return Path(self.directory)
+
+    def resolve(self, relative: str) -> Path:
+        """A path from the spec, relative to the scene folder."""
+        p = Path(relative)
+        return p if p.is_absolute() else self.path / p
+
+
+def load_scene(name_or_path: str | Path) -> SceneSpec:
+    """Read ``scenes/<name>/scene.yaml`` (or a scene.yaml / scene folder path)."""
+    p = Path(name_or_path)
+    if p.is_dir():
+        p = p / "scene.yaml"
+    elif not p.suffix:
+        p = SCENES_DIR / str(name_or_path) / "scene.yaml"
+    data = read_yaml(p)
+    data.setdefault("directory", str(p.parent))
+    return build_dataclass(SceneSpec, data, p)
