@@ -1,0 +1,68 @@
+"""Shared fixtures. The ci_tiny pipeline runs once per test session, stage by stage, into
+one work folder; a test asks for the stage it needs and gets the folder (stages skip work
+whose inputs are unchanged, so asking twice costs nothing)."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_DATA = REPO.parent / "shared" / "data"
+
+
+def run_cli(*argv: str) -> int:
+    """Run ``airvla-synth argv...`` in-process; return its exit status."""
+    from airvla_synth.cli import main
+
+    return main(list(argv))
+
+
+def _stage(work: Path, stage: str) -> Path:
+    rc = run_cli(stage, "--config", "ci_tiny", f"work_dir={work}")
+    assert rc == 0, f"airvla-synth {stage} failed with exit status {rc}"
+    return work
+
+
+@pytest.fixture(scope="session")
+def shared_data() -> Path:
+    if not SHARED_DATA.is_dir():
+        pytest.skip(f"shared test data not found at {SHARED_DATA}")
+    return SHARED_DATA
+
+
+@pytest.fixture(scope="session")
+def ci_tiny_work(tmp_path_factory) -> Path:
+    """The session's ci_tiny work folder (empty until a stage fixture runs)."""
+    return tmp_path_factory.mktemp("ci_tiny_work")
+
+
+@pytest.fixture(scope="session")
+def ci_tiny_capture(ci_tiny_work) -> Path:
+    return _stage(ci_tiny_work, "capture")
+
+
+@pytest.fixture(scope="session")
+def ci_tiny_colmap(ci_tiny_capture) -> Path:
+    return _stage(ci_tiny_capture, "colmap")
+
+
+@pytest.fixture(scope="session")
+def ci_tiny_splat(ci_tiny_colmap) -> Path:
+    return _stage(ci_tiny_colmap, "train")
+
+
+@pytest.fixture(scope="session")
+def ci_tiny_trajectories(ci_tiny_work) -> Path:
+    return _stage(ci_tiny_work, "trajectories")
+
+
+@pytest.fixture(scope="session")
+def ci_tiny_run(ci_tiny_splat, ci_tiny_trajectories) -> Path:
+    """The whole ci_tiny pipeline (``airvla-synth run``), dataset included."""
+    return _stage(ci_tiny_splat, "run")
