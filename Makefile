@@ -5,7 +5,7 @@ VENV ?= .venv
 ARGS ?=
 # A Python >= 3.12: $(PYTHON) if given, else python3.13/python3.12 on PATH, else pyenv's 3.12.
 PYTHON ?= $(shell for p in python3.13 python3.12; do command -v $$p >/dev/null 2>&1 && $$p -c 'import sys; assert sys.version_info >= (3, 12)' 2>/dev/null && { echo $$p; exit; }; done; \
-	for v in $$(pyenv versions --bare 2>/dev/null | grep -E '^3\.1[2-9]' | sort -V -r); do echo "$$(pyenv root)/versions/$$v/bin/python3"; exit; done; echo python3)
+	for v in $$(pyenv versions --bare 2>/dev/null | grep -E '^3\.1[2-9]' | sort -V); do echo "$$(pyenv root)/versions/$$v/bin/python3"; exit; done; echo python3)
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 

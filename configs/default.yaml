@@ -18,54 +18,169 @@ render:                   # airvla_synth.scene.config.RenderConfig
   background: [0.0, 0.0, 0.0]
 
 walkthrough:              # airvla_synth.scene.config.WalkthroughConfig (airvla-synth capture)
-  frames: 80
-  resolution: 320
-  position_noise_m: 0.002
+  frames: 80                # images in one loop around the room
+  resolution: 320           # image width, px
+  aspect: 0.75              # height / width
+  position_noise_m: 0.002   # mocap noise, std per axis
   rotation_noise_deg: 0.1
+  inset: 0.7                # loop semi-axes / room half extents
+  height_range: [0.35, 0.6] # loop heights / room height
+  look_offset: 0.6          # sway of the look-at target around the room centre, m
+  clearance_m: 0.35         # path distance from furniture and gate, m
 
 colmap:                   # airvla_synth.scene.config.ColmapConfig
-  matcher: sequential
-  max_image_size: 1024
+  matcher: sequential       # sequential | exhaustive
+  overlap: 10               # sequential: neighbours per image
+  loop: true                # sequential: pair the end of the capture with its start too
+  max_image_size: 1024      # SIFT on images downscaled to this longest side, px
+  max_num_features: 8192
+  camera_model: auto        # auto: PINHOLE with camera.json (renders), else OPENCV
+  threads: 0                # 0 = all cores
+  # failure detection (InputError, exit 2)
+  min_images: 8
+  min_features: 80          # median SIFT features per image
+  duplicate_px: 0.5         # median feature displacement of a near-duplicate pair, px
+  max_duplicate_ratio: 0.5
+  max_rotation_only_ratio: 0.6
+  min_baseline_ratio: 0.03  # camera-centre spread / median scene depth
   min_registered_ratio: 0.9
+  focal_ratio_range: [0.5, 2.0]
+  max_reprojection_px: 2.0
+  sim3_inlier_m: 0.05
+  min_sim3_inlier_ratio: 0.8
+  max_sim3_rmse_m: 0.03
 
-train:                    # airvla_synth.scene.config.TrainConfig
-  backend: auto
-  iterations: 3000
-  holdout_every: 8
+train:                    # airvla_synth.scene.config.TrainConfig (3DGS defaults, 7k-iteration schedule)
+  backend: auto             # auto (gsplat on CUDA, else torch) | torch | gsplat
+  iterations: 7000
+  holdout_every: 8          # views 0, 8, 16, ... are held out for PSNR / SSIM
+  resolution_scale: 1.0     # capture image size x this = training size
+  threads: 0                # torch CPU threads, 0 = all cores
+  sh_degree: 3              # final SH degree
+  sh_increase_every: 1000   # SH degree ramp-up: +1 every this many iterations
+  lambda_dssim: 0.2         # loss = (1 - l) L1 + l D-SSIM
+  background: random        # random (per iteration) | fixed
+  background_color: [0.0, 0.0, 0.0]
+  init_opacity: 0.1         # initial Gaussians from points3D.ply
+  init_neighbours: 3        # initial scale = mean distance to this many nearest points
+  lr:                       # TrainLearningRates
+    means: 1.6e-4           # x scene extent, decaying exponentially to means_final
+    means_final: 1.6e-6
+    scales: 5.0e-3
+    quats: 1.0e-3
+    opacities: 5.0e-2
+    sh_dc: 2.5e-3
+    sh_rest: 1.25e-4        # sh_dc / 20
+  densify:                  # TrainDensify
+    start: 500
+    stop: 3500
+    every: 100
+    grad_threshold: 2.0e-4  # mean |d loss / d mean2d| in NDC units
+    size_threshold: 0.01    # x scene extent: clone at or below, split above
+    prune_opacity: 0.005
+    prune_size: 0.1         # x scene extent (after the first opacity reset)
+    reset_every: 3000       # 0 = never
+    reset_value: 0.01
+    max_gaussians: 1000000
 
 vehicle:                  # airvla_synth.dynamics.config.VehicleConfig
-  mass: 0.65
-  k_th: 16.0
-  thrust_min: 0.0
-  thrust_max: 1.0
-  rate_max: [6.0, 6.0, 3.0]
-  radius: 0.17
+  # A ModalAI Starling-2-Max-class quadrotor carrying the gripper. ModalAI lists the Starling 2 Max
+  # at ~0.5 kg take-off weight (VOXL 2, 4-in-1 ESC, 2S/4S Li-ion pack) with a payload allowance of
+  # several hundred grams; the gripper + servo + mount adds ~0.15 kg -> 0.65 kg all-up. k_th is the
+  # summed static thrust of its four motor/prop sets at full throttle: ~16 N, i.e. a thrust-to-weight
+  # ratio of 2.5 with the gripper (hover at f_th = m g / k_th = 0.40), typical of this class. These
+  # are engineering estimates from the public product page, not a measured thrust stand curve.
+  mass: 0.65              # kg, all-up with gripper
+  k_th: 16.0              # N at f_th = 1
+  thrust_min: 0.05        # normalised; ESCs keep props spinning (idle) in flight
+  thrust_max: 0.9         # normalised; 10 % head-room left for the attitude controller
+  rate_max: [6.0, 6.0, 3.0]   # rad/s roll, pitch, yaw (PX4 acro defaults are 220/220/200 deg/s)
+  radius: 0.17            # m, prop-tip radius of the collision sphere
 
 reference:                # airvla_synth.dynamics.config.ReferenceConfig
-  v_max: 1.0
-  a_max: 2.0
+  v_max: 1.0              # m/s, indoor cruise speed for time allocation
+  a_max: 2.0              # m/s^2
+  min_segment_s: 0.5      # s, shortest segment
+  hover_s: 3.0            # s, hover at the goal appended so episodes end hovering
+  limit_margin: 0.9       # a sample is infeasible beyond this fraction of a thrust / rate limit
+  retime_factor: 1.25     # stretch factor of an infeasible segment
+  max_retimes: 8
 
 mpc:                      # airvla_synth.dynamics.config.MPCConfig
-  horizon: 20
-  dt: 0.05
+  horizon: 20             # steps
+  dt: 0.05                # s per step (1 s look-ahead)
+  integrator_substeps: 1  # RK4 steps per MPC step
+  weights:
+    position: [200.0, 200.0, 300.0]
+    velocity: [10.0, 10.0, 10.0]
+    attitude: [20.0, 20.0, 40.0]
+    thrust: 20.0
+    rates: [1.0, 1.0, 1.0]
+    terminal: 2.0
+  qp_solver: hpipm
+  hpipm_mode: speed
+  qp_iter_max: 30
+  sqp_iterations: 1       # real-time iteration
+  initial_iterations: 5   # SQP iterations on a cold start
+  resync_window_s: [0.2, 0.6]   # s back / ahead of the reference clock searched for the nearest sample
 
 simulation:               # airvla_synth.dynamics.config.SimulationConfig
-  substeps: 4
+  substeps: 4             # RK4 integration steps per control step
+  actuation_noise: [0.0, 0.0, 0.0, 0.0]   # std of f_th and omega_B (rad/s) noise; 0 = off
+  wind_force: [0.0, 0.0, 0.0]             # N, constant world force; 0 = off
+  wind_gust_std: 0.0      # N, Gaussian gust per control step; 0 = off
+  delay_steps: 0          # command delay, control steps; 0 = off
+  divergence_m: 1.5       # m from the reference -> "diverged"
+  divergence_tilt_deg: 80.0
 
-randomize:                # airvla_synth.randomize.config.RandomizeConfig
-  recovery_prob: 0.5
-  goal_height: [1.0, 1.5]
-  after_gate_radius: 0.125
+randomize:                # airvla_synth.randomize.config.RandomizeConfig (airvla-synth trajectories)
+  recovery_prob: 0.5        # P(recovery waypoint near a gate side s ~ U{top, bottom, left, right})
+  goal_height: [1.0, 1.5]   # h ~ U(lo, hi): hover at the object's TOP + (0, 0, h), m
+  after_gate_radius: 0.125  # after-gate point + delta, delta uniform in the ball of this radius, m
+  x0_position: [0.3, 0.3, 0.2]  # x0 half-widths around course.start_position, m
+  x0_velocity: [0.3, 0.3, 0.2]  # x0 half-widths around rest, m/s (world)
+  x0_yaw_deg: 10.0          # x0 yaw half-width around course.start_yaw_deg, deg
+  recovery_approach: 0.6    # recovery waypoint this far before the gate plane (along -normal), m
+  recovery_edge_offset: 0.0 # p_bar_s: this far outwards from the opening's edge s (towards the frame), m
+  recovery_buffer: 0.15     # b: p_wp = p_bar_s + b n_s, n_s pointing away from the frame, m
+  hover_position_tol: 0.15  # accept: within this of the goal over the final window, m
+  hover_speed_tol: 0.15     # accept: slower than this over the final window, m/s
+  hover_window_s: 1.0       # accept: final window that must hover near the goal, s
+  collision_substeps: 4     # collision checks per control interval
+  max_attempts_factor: 4.0  # give up after ceil(episodes * factor) attempts
+  write_rejected: true      # also write rejected/attempt_NNNNNN.json with the draws and reason
 
 compositing:              # airvla_synth.compositing.config.CompositingConfig
-  backend: grabcut
-  box: [0.3, 0.55, 0.7, 1.0]
-  sam_checkpoint: null
+  backend: grabcut          # grabcut | sam (needs the sam extra and sam_checkpoint)
+  box: [0.3, 0.55, 0.7, 1.0]  # gripper box prompt x0, y0, x1, y1 as fractions of the downward image
+  sam_checkpoint: null      # local segment-anything checkpoint file (never downloaded)
+  sam_model_type: vit_b     # vit_h | vit_l | vit_b, must match the checkpoint
+  grabcut_iterations: 5     # GrabCut EM iterations per frame
+  morph_kernel: 3           # open/close structuring element side, px (0: none)
+  min_component_frac: 0.1   # drop mask components smaller than this fraction of the largest
+  temporal_prior: true      # init GrabCut from the gripper-is-static-in-the-image prior of each aperture group
+  prior_sure: 0.75          # prior > this: sure gripper, < 1 - this: sure background, between: GrabCut decides
+  consistency_iou: 0.8      # masks with IoU below this vs their aperture group's consensus are outliers
+  feather_px: 1.5           # soft inner edge of the composited gripper, px (0: hard edge)
+  lookup: nearest           # nearest | blend (the two neighbouring apertures)
+  apertures: [0.0, 0.25, 0.5, 0.75, 1.0]  # library entries (0 closed, 1 open) for generated frames
+  frames: 30                # generated downward frames for the library, spread over the apertures
+  frames_dir: null          # real downward frames + apertures.csv (file,aperture); null: generate
 
 export:                   # airvla_synth.export.config.ExportConfig
-  layout: airvla
+  layout: airvla          # airvla | openpi (image = forward, wrist_image = downward, 3pov_1 = external)
   repo_id: airvla_synth/synthetic
+  robot_type: airvla_quadrotor_gripper
+  keys: {}                # renames after the layout: {observation.state: state, action: actions}
+  vcodec: libsvtav1       # PyAV encoder (bundled SVT-AV1 runs on CPU)
+  crf: 30                 # video quality (lower = better, bigger)
+  gop: 2                  # keyframe interval, frames (small = fast random access for training)
+  streaming_encoding: true  # encode while frames are added (~2.5x faster than PNGs then encode)
+  min_frames: 50          # shorter episodes are rejected: pi0 reads 50-step action chunks
+  decode_backend: pyav    # reading back: pyav needs no system ffmpeg
 
 batch:                    # airvla_synth.pipeline.config.BatchConfig
-  workers: 1
-  ray_address: null
+  workers: 1              # local worker processes (1 = in the driver process); --workers N
+  ray_address: null       # Ray cluster address, "local" = ray.init(); --ray ADDRESS
+  in_flight_per_worker: 2 # attempts queued ahead per worker
+  worker_threads: 0       # render/encode threads per worker, 0 = cores / workers

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 from airvla_synth.config_fields import bounded
+from airvla_synth.errors import InputError
 
 
 @dataclass(frozen=True)
@@ -19,25 +21,82 @@ class VehicleConfig:
     rate_max: list[float] = bounded(length=3, gt=0)
     radius: float = bounded(gt=0)
 
+    def validate(self, where) -> None:
+        if self.thrust_min >= self.thrust_max:
+            raise InputError("thrust_min must be below thrust_max", *where("thrust_min"))
+        if self.mass * 9.81 >= self.k_th * self.thrust_max:
+            raise InputError(f"k_th * thrust_max ({self.k_th * self.thrust_max} N) cannot lift mass "
+                             f"{self.mass} kg", *where("k_th"))
+
 
 @dataclass(frozen=True)
 class ReferenceConfig:
-    """Reference generation: speed (m/s) and acceleration (m/s^2) limits for time allocation."""
+    """Reference generation.
+
+    Time allocation per segment from a trapezoidal speed profile with ``v_max`` (m/s) and
+    ``a_max`` (m/s^2), at least ``min_segment_s`` (s); segments whose samples exceed
+    ``limit_margin`` x the vehicle's thrust or rate limits are stretched by ``retime_factor``
+    up to ``max_retimes`` times. ``hover_s``: hover appended at the goal (s).
+    """
 
     v_max: float = bounded(gt=0)
     a_max: float = bounded(gt=0)
+    min_segment_s: float = bounded(gt=0)
+    hover_s: float = bounded(ge=0)
+    limit_margin: float = bounded(gt=0, le=1)
+    retime_factor: float = bounded(gt=1)
+    max_retimes: int = bounded(ge=0)
+
+
+@dataclass(frozen=True)
+class MPCWeights:
+    """Diagonal weights of the tracking cost (per stage; terminal = ``terminal`` x the state weights).
+
+    position (1/m^2), velocity (s^2/m^2), attitude on vec(q_ref^-1 q) (dimensionless, ~ 4/rad^2 of
+    the angle), thrust on f_th - f_th_ref, rates on omega - omega_ref (s^2/rad^2).
+    """
+
+    position: list[float] = bounded(length=3, ge=0)
+    velocity: list[float] = bounded(length=3, ge=0)
+    attitude: list[float] = bounded(length=3, ge=0)
+    thrust: float = bounded(gt=0)
+    rates: list[float] = bounded(length=3, gt=0)
+    terminal: float = bounded(ge=0)
 
 
 @dataclass(frozen=True)
 class MPCConfig:
-    """Tracking MPC: horizon steps, step (s)."""
+    """Tracking MPC: ``horizon`` steps of ``dt`` s (multiple shooting, RK4 with
+    ``integrator_substeps``), Gauss-Newton SQP-RTI (``sqp_iterations`` per control step, more
+    (``initial_iterations``) on a cold start), QP solver ``qp_solver`` (HPIPM through
+    casadi.conic) in ``hpipm_mode`` with at most ``qp_iter_max`` interior-point iterations.
+    The reference window is resynchronised to the nearest reference sample within
+    ``resync_window_s`` = [back, ahead] s of the running reference clock."""
 
     horizon: int = bounded(ge=2)
     dt: float = bounded(gt=0)
+    integrator_substeps: int = bounded(ge=1)
+    weights: MPCWeights
+    qp_solver: Literal["hpipm"]
+    hpipm_mode: Literal["speed_abs", "speed", "balance", "robust"]
+    qp_iter_max: int = bounded(ge=1)
+    sqp_iterations: int = bounded(ge=1)
+    initial_iterations: int = bounded(ge=1)
+    resync_window_s: list[float] = bounded(length=2, ge=0)
 
 
 @dataclass(frozen=True)
 class SimulationConfig:
-    """Closed-loop simulation: integration substeps per control step."""
+    """Closed-loop simulation: integration substeps per control step; disturbances (all off at 0):
+    Gaussian actuation noise std per input (f_th, omega_B rad/s), a constant wind force (N, world)
+    plus a Gaussian gust std (N, per control step), a command delay (control steps). A rollout ends
+    as "diverged" when the position is farther than ``divergence_m`` from the reference or the
+    tilt exceeds ``divergence_tilt_deg``."""
 
     substeps: int = bounded(ge=1)
+    actuation_noise: list[float] = bounded(length=4, ge=0)
+    wind_force: list[float] = bounded(length=3)
+    wind_gust_std: float = bounded(ge=0)
+    delay_steps: int = bounded(ge=0)
+    divergence_m: float = bounded(gt=0)
+    divergence_tilt_deg: float = bounded(gt=0, le=180)

@@ -9,7 +9,16 @@ from airvla_synth.config_fields import bounded
 
 @dataclass(frozen=True)
 class BatchConfig:
-    """Local worker processes (1 = in-process) and an optional Ray address."""
+    """How episode attempts are spread over workers.
+
+    ``workers``: local worker processes (1 = in the driver process). ``ray_address``: a Ray
+    cluster address ("local" starts one with ``ray.init()``); when set, Ray replaces the
+    local pool. ``in_flight_per_worker``: attempts queued ahead per worker (the attempt cap
+    is ``randomize.max_attempts_factor``). ``worker_threads``: render and encoder threads per
+    worker (0 = cores / workers).
+    """
 
     workers: int = bounded(ge=1)
     ray_address: str | None
+    in_flight_per_worker: int = bounded(ge=1)
+    worker_threads: int = bounded(ge=0)

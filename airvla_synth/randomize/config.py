@@ -5,10 +5,50 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from airvla_synth.config_fields import bounded
+from airvla_synth.errors import InputError
 
 
 @dataclass(frozen=True)
 class RandomizeConfig:
+    """Per-episode draws (the paper's domain randomization) and the acceptance of flown rollouts.
+
+    Positions in world metres, velocities in m/s, angles in degrees. Every half-width ``d``
+    below means a draw from U(nominal - d, nominal + d).
+    """
+
     recovery_prob: float = bounded(ge=0, le=1)
+    """Probability that an episode gets a recovery waypoint near one side of the gate."""
     goal_height: list[float] = bounded(length=2, ge=0)
+    """Range [lo, hi] of h: the goal hover point is the object's top + (0, 0, h)."""
     after_gate_radius: float = bounded(ge=0)
+    """Radius of the ball (uniform in its volume) around the nominal after-gate point, m."""
+    x0_position: list[float] = bounded(length=3, ge=0)
+    """Half-widths of the initial position box around course.start_position (x, y, z), m."""
+    x0_velocity: list[float] = bounded(length=3, ge=0)
+    """Half-widths of the initial velocity box around rest (x, y, z, world), m/s."""
+    x0_yaw_deg: float = bounded(ge=0, le=180)
+    """Half-width of the initial yaw range around course.start_yaw_deg, deg."""
+    recovery_approach: float = bounded(gt=0)
+    """Distance of the recovery waypoint before the gate plane (along -normal), m."""
+    recovery_edge_offset: float
+    """p_bar_s: offset of the edge point outwards (towards the frame) from the edge of the opening, m."""
+    recovery_buffer: float = bounded(ge=0)
+    """b: clearance buffer along n_s (pointing away from the frame, into the opening), m."""
+    hover_position_tol: float = bounded(gt=0)
+    """Acceptance: distance from the goal over the final hover window, m."""
+    hover_speed_tol: float = bounded(gt=0)
+    """Acceptance: speed over the final hover window, m/s."""
+    hover_window_s: float = bounded(ge=0)
+    """Acceptance: length of the final window that must hover near the goal, s."""
+    collision_substeps: int = bounded(ge=1, le=64)
+    """Collision checks at this many points per control interval (linear between samples)."""
+    max_attempts_factor: float = bounded(ge=1)
+    """A run gives up after ceil(episodes * factor) attempts (acceptance rate collapsed)."""
+    write_rejected: bool
+    """Also write ``rejected/attempt_NNNNNN.json`` (draws and reason) for rejected attempts."""
+
+    def validate(self, where) -> None:
+        lo, hi = self.goal_height
+        if lo > hi:
+            raise InputError(f"goal_height must be [lo, hi] with lo <= hi, got {self.goal_height}",
+                             *where("goal_height"))

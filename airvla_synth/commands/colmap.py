@@ -1,0 +1,19 @@
+"""``airvla-synth colmap``: COLMAP pose recovery of the capture and metric Sim3 alignment to mocap
+(`airvla_synth.scene.colmap.make_colmap`); writes ``<work>/colmap/``."""
+
+from __future__ import annotations
+
+
+def main(config, args) -> str:
+    from airvla_synth.scene.colmap import make_colmap
+
+    folder, doc, ran = make_colmap(config)
+    line = (f"{doc['registered']}/{doc['images']} images registered, {doc['points3D']} points, "
+            f"reprojection {doc['mean_reprojection_error_px']:.2f} px")
+    if doc["sim3"]:
+        s = doc["sim3"]
+        line += (f", Sim3 to mocap: scale {s['scale']:.4g}, residual RMSE {1000 * s['residual_inlier_rmse_m']:.1f} mm, "
+                 f"{s['inliers']} inliers")
+    else:
+        line += ", NOT metric (no mocap: COLMAP frame and scale)"
+    return line + f" -> {folder}" + ("" if ran else " (unchanged, skipped)")

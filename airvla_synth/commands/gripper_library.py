@@ -1,0 +1,19 @@
+"""``airvla-synth gripper-library``: segment the gripper in downward frames and build its library.
+
+Frames: ``compositing.frames_dir`` (real frames + apertures.csv) or generated over the scene's
+splat. Writes ``<work>/gripper_library/`` (library.npz, previews, report.json); skipped when
+unchanged. See `airvla_synth.compositing.stage`.
+"""
+
+from __future__ import annotations
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--force", action="store_true", help="rebuild even if the library is up to date")
+
+
+def main(config, args) -> str:
+    from airvla_synth.compositing.stage import build_gripper_library, summary_line
+
+    out, report = build_gripper_library(config, force=bool(getattr(args, "force", False)), progress=True)
+    return summary_line(out, report)

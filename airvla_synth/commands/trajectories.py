@@ -1,0 +1,20 @@
+"""``airvla-synth trajectories``: randomized episode plans flown by the MPC; accepted episodes written.
+
+Writes ``<work>/trajectories/`` (episode_NNNNNN.npz/json, rejected/attempt_NNNNNN.json,
+summary.json, trajectories.png, draws.png, stage.json); skipped when its inputs are unchanged.
+"""
+
+from __future__ import annotations
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("--workers", type=int, default=1, help="processes flying attempts (same result for any count)")
+    parser.add_argument("--force", action="store_true", help="rerun even when the inputs are unchanged")
+
+
+def main(config, args) -> str:
+    from airvla_synth.randomize.synthesize import one_line, synthesize_trajectories
+
+    summary = synthesize_trajectories(config, workers=max(1, getattr(args, "workers", 1)),
+                                      force=getattr(args, "force", False))
+    return f"{one_line(summary)} -> {config.work_path / 'trajectories'}"

@@ -1,0 +1,149 @@
+"""Downward frames with the gripper in view, with ground-truth gripper masks.
+
+Real users bring downward frames from their flights with the gripper aperture logged. For
+procedural (or any splat) scenes these frames are made here: the downward camera
+(``T_WC = T_WB @ T_BC['downward']``) renders the scene splat plus the gripper Gaussians of the
+drone asset posed at ``T_WB``, over varied backgrounds (floor, table, bin, object; heights and
+yaws drawn from a seeded generator) at known apertures in [0, 1]. The ground-truth mask is
+where the gripper-only render is opaque (alpha > 0.5) and nearer than the scene. The body
+cameras never see the drone body, only the gripper layer.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from airvla_synth import geometry as geo
+from airvla_synth.scene.cameras import CameraRig
+from airvla_synth.scene.gaussians import Gaussians
+from airvla_synth.scene.spec import SceneSpec
+
+TARGETS = ("floor", "table", "bin", "object")
+"""What lies under the drone in generated frames, cycled frame by frame."""
+
+
+@dataclass
+class DownwardFrames:
+    """Generated downward frames: ``images`` [N, H, W, 3] float32 RGB in [0, 1], ground-truth
+    gripper ``masks`` [N, H, W] bool, ``apertures`` [N] in [0, 1], body poses ``T_WB`` [N, 4, 4],
+    and the background ``targets`` [N] (floor / table / bin / object)."""
+
+    images: np.ndarray
+    masks: np.ndarray
+    apertures: np.ndarray
+    T_WB: np.ndarray
+    targets: list[str]
+
+    def __len__(self) -> int:
+        return len(self.images)
+
+
+def sample_downward_poses(spec: SceneSpec, n: int, rng: np.random.Generator,
+                          targets: Sequence[str] = TARGETS) -> tuple[np.ndarray, list[str]]:
+    """``n`` body poses T_WB [n, 4, 4] hovering over the scene's floor, table, bin and object in turn.
+
+    Heights above the surface below are 0.4-1.2 m (floor 0.6-1.6 m), clamped 0.25 m under the
+    ceiling; yaw is uniform, roll and pitch within +-5 deg. Returns the poses and each one's target.
+    """
+    lo, hi = np.asarray(spec.room.min, float), np.asarray(spec.room.max, float)
+    table_lo, table_hi = spec.table.min, spec.table.max
+    bin_lo, bin_hi = spec.bin.min, spec.bin.max
+    poses, labels = [], []
+    for k in range(n):
+        target = targets[k % len(targets)]
+        if target == "floor":
+            for _ in range(100):
+                xy = rng.uniform(lo[:2] + 0.5, hi[:2] - 0.5)
+                clear = all(np.any(xy < blo[:2] - 0.3) or np.any(xy > bhi[:2] + 0.3)
+                            for blo, bhi in ((table_lo, table_hi), (bin_lo, bin_hi)))
+                if clear:
+                    break
+            z = lo[2] + rng.uniform(0.6, 1.6)
+        elif target == "table":
+            xy = rng.uniform(table_lo[:2] + 0.1, table_hi[:2] - 0.1)
+            z = table_hi[2] + rng.uniform(0.4, 1.2)
+        elif target == "bin":
+            xy = np.asarray(spec.bin.center[:2]) + rng.uniform(-0.05, 0.05, 2)
+            z = bin_hi[2] + rng.uniform(0.4, 1.2)
+        elif target == "object":
+            xy = np.asarray(spec.object.base[:2]) + rng.uniform(-0.03, 0.03, 2)
+            z = spec.object.top[2] + rng.uniform(0.4, 1.2)
+        else:
+            raise ValueError(f"unknown target {target!r} (known: {', '.join(TARGETS)})")
+        z = min(z, hi[2] - 0.25)
+        roll, pitch = np.deg2rad(rng.uniform(-5.0, 5.0, 2))
+        yaw = rng.uniform(-np.pi, np.pi)
+        q = geo.quat_from_euler_zyx(roll, pitch, yaw)
+        poses.append(geo.pose_to_transform(np.array([xy[0], xy[1], z]), q))
+        labels.append(target)
+    return np.stack(poses), labels
+
+
+def gripper_layer(aperture: float, rig: CameraRig, resolution: int, backend: str = "auto"):
+    """Render of the gripper alone (body frame) from the downward camera at ``aperture``.
+
+    Camera and gripper are both fixed to the body, so this render is the same at every pose.
+    """
+    from airvla_synth.scene.drone_asset import drone_splat
+    from airvla_synth.scene.render import render
+
+    gripper = drone_splat(float(aperture), parts=("gripper",))
+    return render(gripper, rig.camera("downward", np.eye(4), resolution), backend=backend)
+
+
+def gripper_mask_from_layers(gripper_alpha: np.ndarray, gripper_depth: np.ndarray, scene_alpha: np.ndarray,
+                             scene_depth: np.ndarray) -> np.ndarray:
+    """Ground-truth gripper mask [H, W]: the gripper layer is opaque (alpha > 0.5) and nearer than
+    the scene where the scene is opaque."""
+    near = (gripper_depth < scene_depth) | (scene_alpha <= 0.5)
+    return (gripper_alpha > 0.5) & near
+
+
+def render_downward_frames(scene: Gaussians, rig: CameraRig, T_WB: np.ndarray, apertures: np.ndarray,
+                           resolution: int, backend: str = "auto", targets: Sequence[str] | None = None,
+                           background=None, progress: bool = False) -> DownwardFrames:
+    """Downward frames of ``scene`` + the gripper at ``apertures`` [N] for body poses ``T_WB`` [N, 4, 4]
+    at ``resolution`` px square (``background`` rgb behind the splat), with ground-truth masks."""
+    from airvla_synth.scene.drone_asset import drone_splat
+    from airvla_synth.scene.render import render
+
+    T_WB = np.asarray(T_WB, float).reshape(-1, 4, 4)
+    apertures = np.asarray(apertures, float).reshape(-1)
+    if len(apertures) != len(T_WB):
+        raise ValueError(f"{len(apertures)} apertures for {len(T_WB)} poses")
+    layers, grippers = {}, {}
+    images, masks = [], []
+    frames = range(len(T_WB))
+    if progress:
+        from tqdm import tqdm
+
+        frames = tqdm(frames, desc="downward frames", unit="frame")
+    for k in frames:
+        a = float(apertures[k])
+        if a not in layers:
+            grippers[a] = drone_splat(a, parts=("gripper",))
+            layers[a] = gripper_layer(a, rig, resolution, backend)
+        cam = rig.camera("downward", T_WB[k], resolution)
+        frame = render(Gaussians.concatenate([scene, grippers[a].transformed(T_WB[k])]), cam, backend=backend,
+                       background=background)
+        back = render(scene, cam, backend=backend, background=background)
+        g = layers[a]
+        masks.append(gripper_mask_from_layers(np.asarray(g.alpha), np.asarray(g.depth), np.asarray(back.alpha),
+                                              np.asarray(back.depth)))
+        images.append(np.clip(np.asarray(frame.rgb, np.float32), 0.0, 1.0))
+    labels = list(targets) if targets is not None else [""] * len(T_WB)
+    return DownwardFrames(np.stack(images), np.stack(masks), apertures, T_WB, labels)
+
+
+def generate_downward_frames(spec: SceneSpec, scene: Gaussians, n: int, apertures: Sequence[float],
+                             resolution: int, rng: np.random.Generator, backend: str = "auto",
+                             background=None, progress: bool = False) -> DownwardFrames:
+    """``n`` downward frames over the scene's varied backgrounds; frame k has aperture
+    ``apertures[k % len(apertures)]`` and target ``TARGETS[k % 4]``."""
+    rig = CameraRig.from_spec(spec.cameras)
+    T_WB, labels = sample_downward_poses(spec, n, rng)
+    a = np.asarray([apertures[k % len(apertures)] for k in range(n)], float)
+    return render_downward_frames(scene, rig, T_WB, a, resolution, backend, labels, background, progress)

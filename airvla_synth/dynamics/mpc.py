@@ -1,0 +1,412 @@
+"""Tracking MPC: multiple shooting, Gauss-Newton SQP real-time iteration, HPIPM.
+
+The optimal control problem over N steps of dt (decision vector
+z = (x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N), the order HPIPM's CasADi interface
+expects):
+
+    min  sum_k |W_s r_k(x_k, u_k)|^2 + |W_N r_N(x_N)|^2
+    s.t. F(x_k, u_k) - x_{k+1} = 0,  x_0 = measured state,  u_min <= u_k <= u_max
+
+with r_k = (p - p_ref, v - v_ref, 2 vec(q_ref^-1 q), u - u_ref) (a sign-safe attitude error:
+q and -q are the same attitude) and F the RK4 model of `airvla_synth.dynamics.quadrotor`.
+Each control step linearises the residuals and the gaps at the warm-started guess (one
+compiled casadi.Function returns the Gauss-Newton Hessian J^T J, gradient J^T r, the gap
+Jacobian and the gaps), solves the QP in the step dz numerically with
+``casadi.conic(..., "hpipm")`` and takes the full step. Mass, k_th and the weights are runtime
+inputs: one `TrackingMPC` serves every rollout of a horizon / dt.
+
+`IpoptTrackingMPC` solves the same OCP to convergence with IPOPT (the benchmark baseline).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+
+from airvla_synth.dynamics.config import MPCConfig, MPCWeights, VehicleConfig
+from airvla_synth.dynamics.quadrotor import NP, NU, NX, Quadrotor, rk4_expr
+
+NR = 13
+"""Stage residual size: position 3, velocity 3, attitude 3, input 4."""
+NR_TERMINAL = 9
+_INF = 1e8
+HPIPM_STATUS = {1: "maximum QP iterations reached", 2: "minimum step length reached", 3: "NaN in the QP solution",
+                4: "inconsistent equality constraints"}
+
+
+def _attitude_error(q, q_ref):
+    """2 vec(q_ref^-1 (x) q) for CasADi symbols: ~ the rotation vector from q_ref to q (rad)."""
+    import casadi as ca
+
+    rw, rx, ry, rz = q_ref[0], q_ref[1], q_ref[2], q_ref[3]
+    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
+    return 2 * ca.vertcat(rw * qx - rx * qw - ry * qz + rz * qy,
+                          rw * qy + rx * qz - ry * qw - rz * qx,
+                          rw * qz - rx * qy + ry * qx - rz * qw)
+
+
+def _stage_residual(x, u, x_ref, u_ref):
+    import casadi as ca
+
+    return ca.vertcat(x[0:3] - x_ref[0:3], x[3:6] - x_ref[3:6], _attitude_error(x[6:10], x_ref[6:10]), u - u_ref)
+
+
+def _terminal_residual(x, x_ref):
+    import casadi as ca
+
+    return ca.vertcat(x[0:3] - x_ref[0:3], x[3:6] - x_ref[3:6], _attitude_error(x[6:10], x_ref[6:10]))
+
+
+def weight_vectors(weights: MPCWeights) -> tuple[np.ndarray, np.ndarray]:
+    """Square roots of the stage [13] and terminal [9] diagonal weights (the residual scaling)."""
+    stage = np.concatenate([weights.position, weights.velocity, weights.attitude, [weights.thrust], weights.rates])
+    terminal = weights.terminal * stage[:NR_TERMINAL]
+    return np.sqrt(stage), np.sqrt(terminal)
+
+
+@functools.lru_cache(maxsize=None)
+def _ocp_symbols(horizon: int, dt: float, substeps: int):
+    """Symbolic OCP pieces: z, parameters, scaled residual vector r(z), gaps c(z)."""
+    import casadi as ca
+
+    nz = horizon * (NX + NU) + NX
+    z = ca.SX.sym("z", nz)
+    xref = ca.SX.sym("xref", NX, horizon + 1)
+    uref = ca.SX.sym("uref", NU, horizon)
+    p = ca.SX.sym("p", NP)
+    ws = ca.SX.sym("ws", NR)
+    wt = ca.SX.sym("wt", NR_TERMINAL)
+    xs = [z[k * (NX + NU):k * (NX + NU) + NX] for k in range(horizon + 1)]
+    us = [z[k * (NX + NU) + NX:(k + 1) * (NX + NU)] for k in range(horizon)]
+    res, gaps = [], []
+    for k in range(horizon):
+        res.append(ws * _stage_residual(xs[k], us[k], xref[:, k], uref[:, k]))
+        gaps.append(rk4_expr(xs[k], us[k], p, dt, substeps) - xs[k + 1])
+    res.append(wt * _terminal_residual(xs[horizon], xref[:, horizon]))
+    return z, xref, uref, p, ws, wt, ca.vertcat(*res), ca.vertcat(*gaps)
+
+
+@functools.lru_cache(maxsize=None)
+def _gauss_newton_function(horizon: int, dt: float, substeps: int):
+    """``(z, xref, uref, p, ws, wt) -> (H = J^T J, g = J^T r, A = dc/dz, c)`` as one casadi.Function."""
+    import casadi as ca
+
+    z, xref, uref, p, ws, wt, r, c = _ocp_symbols(horizon, dt, substeps)
+    J = ca.jacobian(r, z)
+    H = ca.mtimes(J.T, J)
+    g = ca.mtimes(J.T, r)
+    A = ca.jacobian(c, z)
+    return ca.Function("mpc_gn", [z, xref, uref, p, ws, wt], [H, g, A, c],
+                       ["z", "xref", "uref", "p", "ws", "wt"], ["H", "g", "A", "c"])
+
+
+def data_layout(horizon: int) -> dict[str, slice]:
+    """Where each numeric input sits in the one data vector passed to `_prepare_function`."""
+    sizes = [("x", NX), ("xref", NX * (horizon + 1)), ("uref", NU * horizon), ("p", NP), ("ws", NR),
+             ("wt", NR_TERMINAL), ("umin", NU), ("umax", NU), ("shift", 1), ("cold", 1)]
+    out, at = {}, 0
+    for name, n in sizes:
+        out[name] = slice(at, at + n)
+        at += n
+    out["size"] = slice(0, at)
+    return out
+
+
+@functools.lru_cache(maxsize=None)
+def _prepare_function(horizon: int, dt: float, substeps: int):
+    """``(z_prev, data) -> (H, g, A, lba, uba, lbx, ubx, z_lin)``: the QP of one SQP iteration.
+
+    z_lin is the linearisation point: the reference window on a cold start (cold = 1), else z_prev
+    shifted by ``shift`` in [0, 1] of a step. All numbers travel as one vector (see `data_layout`):
+    converting numpy arrays to casadi costs more than the arithmetic, so there is one conversion per call.
+    """
+    import casadi as ca
+
+    lay = data_layout(horizon)
+    nxu = NX + NU
+    nz = horizon * nxu + NX
+    z_prev = ca.SX.sym("z_prev", nz)
+    data = ca.SX.sym("data", lay["size"].stop)
+    x_meas = data[lay["x"]]
+    xref = ca.reshape(data[lay["xref"]], NX, horizon + 1)
+    uref = ca.reshape(data[lay["uref"]], NU, horizon)
+    a = data[lay["shift"]]
+    cold = data[lay["cold"]]
+    xs = [z_prev[k * nxu:k * nxu + NX] for k in range(horizon + 1)]
+    us = [z_prev[k * nxu + NX:(k + 1) * nxu] for k in range(horizon)]
+    parts = []
+    for k in range(horizon):
+        xw = (1 - a) * xs[k] + a * xs[min(k + 1, horizon)]
+        uw = (1 - a) * us[k] + a * us[min(k + 1, horizon - 1)]
+        x_cold = x_meas if k == 0 else xref[:, k]
+        parts += [cold * x_cold + (1 - cold) * xw, cold * uref[:, k] + (1 - cold) * uw]
+    parts.append(cold * xref[:, horizon] + (1 - cold) * xs[horizon])
+    z_lin = ca.vertcat(*parts)
+    H, g, A, c = _gauss_newton_function(horizon, dt, substeps)(
+        z_lin, xref, uref, data[lay["p"]], data[lay["ws"]], data[lay["wt"]])
+    umin, umax = data[lay["umin"]], data[lay["umax"]]
+    lo_parts, hi_parts = [], []
+    for k in range(horizon):
+        lo_parts += [-_INF * ca.DM.ones(NX) if k else x_meas, umin]
+        hi_parts += [_INF * ca.DM.ones(NX) if k else x_meas, umax]
+    lo_parts.append(-_INF * ca.DM.ones(NX))
+    hi_parts.append(_INF * ca.DM.ones(NX))
+    lbz = ca.vertcat(*lo_parts)
+    ubz = ca.vertcat(*hi_parts)
+    return ca.Function("mpc_prepare", [z_prev, data],
+                       [H, g, A, -c, -c, lbz - z_lin, ubz - z_lin, z_lin],
+                       ["z_prev", "data"], ["h", "g", "a", "lba", "uba", "lbx", "ubx", "z_lin"])
+
+
+@functools.lru_cache(maxsize=None)
+def _hpipm_solver(horizon: int, dt: float, substeps: int, mode: str, iter_max: int):
+    import casadi as ca
+
+    gn = _gauss_newton_function(horizon, dt, substeps)
+    opts = {
+        "N": horizon,
+        "nx": [NX] * (horizon + 1),
+        "nu": [NU] * horizon + [0],
+        "ng": [0] * (horizon + 1),
+        "error_on_fail": False,
+        "print_problem": False,
+        "print_time": False,
+        "hpipm": {"mode": mode, "iter_max": iter_max, "warm_start": 0},
+    }
+    return ca.conic("mpc_qp", "hpipm", {"h": gn.sparsity_out("H"), "a": gn.sparsity_out("A")}, opts)
+
+
+def _shift(z: np.ndarray, horizon: int, fraction: float) -> np.ndarray:
+    """Warm start: the previous solution advanced by ``fraction`` of a step (linear interpolation)."""
+    if fraction <= 0:
+        return z.copy()
+    nxu = NX + NU
+    xs = np.vstack([z[k * nxu:k * nxu + NX] for k in range(horizon + 1)])
+    us = np.vstack([z[k * nxu + NX:(k + 1) * nxu] for k in range(horizon)])
+    whole = int(np.floor(fraction))
+    a = fraction - whole
+    idx = np.arange(horizon + 1) + whole
+    i0 = np.minimum(idx, horizon)
+    i1 = np.minimum(idx + 1, horizon)
+    xs_new = (1 - a) * xs[i0] + a * xs[i1]
+    ju0 = np.minimum(idx[:horizon], horizon - 1)
+    ju1 = np.minimum(idx[:horizon] + 1, horizon - 1)
+    us_new = (1 - a) * us[ju0] + a * us[ju1]
+    out = np.empty_like(z)
+    for k in range(horizon):
+        out[k * nxu:k * nxu + NX] = xs_new[k]
+        out[k * nxu + NX:(k + 1) * nxu] = us_new[k]
+    out[horizon * nxu:] = xs_new[horizon]
+    return out
+
+
+class TrackingMPC:
+    """Gauss-Newton SQP-RTI tracking MPC over ``horizon`` steps of ``dt`` s, QP solved by HPIPM.
+
+    ``solve(x, reference)``: x [10] the measured state; ``reference`` either a tuple
+    (x_ref [N + 1, 10], u_ref [N, 4]) of the window at t, t + dt, ..., or one array [N + 1, 14]
+    of (x_ref, u_ref) rows (the last row's u is ignored). Returns u [4] within the vehicle bounds.
+    `track(x, reference, t)` takes a whole `Reference` and the current time, resynchronises the
+    window to the nearest reference sample and calls `solve`.
+    """
+
+    def __init__(self, vehicle: VehicleConfig, horizon: int, dt: float, weights: MPCWeights,
+                 options: MPCConfig | None = None):
+        import casadi as ca
+
+        self.vehicle = vehicle
+        self.horizon = int(horizon)
+        self.dt = float(dt)
+        self.weights = weights
+        self.substeps = options.integrator_substeps if options else 1
+        self.mode = options.hpipm_mode if options else "speed"
+        self.qp_iter_max = options.qp_iter_max if options else 30
+        self.sqp_iterations = options.sqp_iterations if options else 1
+        self.initial_iterations = options.initial_iterations if options else 5
+        self.resync_window_s = tuple(options.resync_window_s) if options else (0.2, 0.6)
+        self._prepare = _prepare_function(self.horizon, self.dt, self.substeps)
+        self._qp = _hpipm_solver(self.horizon, self.dt, self.substeps, self.mode, self.qp_iter_max)
+        self.quadrotor = Quadrotor(vehicle)
+        self._ws, self._wt = weight_vectors(weights)
+        nz = self.horizon * (NX + NU) + NX
+        lo, hi = np.full(nz, -_INF), np.full(nz, _INF)
+        for k in range(self.horizon):
+            lo[k * (NX + NU) + NX:(k + 1) * (NX + NU)] = self.quadrotor.u_min
+            hi[k * (NX + NU) + NX:(k + 1) * (NX + NU)] = self.quadrotor.u_max
+        self._lbz, self._ubz = lo, hi
+        self._z_zero = ca.DM.zeros(nz)
+        self.reset()
+
+    @classmethod
+    def from_config(cls, config) -> TrackingMPC:
+        """The MPC of ``config.mpc`` for ``config.vehicle``."""
+        m = config.mpc
+        return cls(config.vehicle, m.horizon, m.dt, m.weights, m)
+
+    # ----------------------------------------------------------------------------- state
+    def reset(self) -> None:
+        """Forget the warm start and the reference clock (call before a new rollout)."""
+        self._z: np.ndarray | None = None
+        self._tau: float | None = None
+        self._t_last: float | None = None
+        self.last_status = "not solved"
+        self.last_qp_iterations = 0
+
+    def set_params(self, mass: float | None = None, k_th: float | None = None) -> None:
+        """Runtime model parameters of the prediction (kg, N); nothing is rebuilt."""
+        self.quadrotor = self.quadrotor.with_params(mass=mass, k_th=k_th)
+
+    def set_weights(self, weights: MPCWeights) -> None:
+        self.weights = weights
+        self._ws, self._wt = weight_vectors(weights)
+
+    @property
+    def solution(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The current predicted states [N + 1, 10] and inputs [N, 4], or None before a solve."""
+        if self._z is None:
+            return None
+        z = np.asarray(self._z, float).ravel()
+        nxu = NX + NU
+        xs = np.vstack([z[k * nxu:k * nxu + NX] for k in range(self.horizon + 1)])
+        us = np.vstack([z[k * nxu + NX:(k + 1) * nxu] for k in range(self.horizon)])
+        return xs, us
+
+    # ----------------------------------------------------------------------------- solving
+    def _window(self, reference) -> tuple[np.ndarray, np.ndarray]:
+        if isinstance(reference, tuple):
+            x_ref, u_ref = (np.asarray(r, float) for r in reference)
+        else:
+            arr = np.asarray(reference, float)
+            x_ref, u_ref = arr[:, :NX], arr[:-1, NX:]
+        n = self.horizon
+        if x_ref.shape != (n + 1, NX) or u_ref.shape != (n, NU):
+            raise ValueError(f"reference window must be x [{n + 1}, {NX}] and u [{n}, {NU}]; "
+                             f"got {x_ref.shape} and {u_ref.shape}")
+        return x_ref, u_ref
+
+    def solve(self, x: np.ndarray, reference, elapsed: float | None = None) -> np.ndarray:
+        """One SQP-RTI step from measured state x [10]; u [4] (f_th, omega_B) to apply now.
+
+        ``elapsed``: seconds since the previous solve, to shift the warm start (None = one dt).
+        ``last_status`` is "ok" or the QP solver's failure status (the input is then the warm start's).
+        """
+        import casadi as ca
+
+        x = np.asarray(x, float)
+        x_ref, u_ref = self._window(reference)
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(x_ref)) and np.all(np.isfinite(u_ref))):
+            self.last_status = "non-finite state or reference"
+            return self.quadrotor.hover_input()
+        flip = np.sum(x_ref[:, 6:10] * x[6:10], axis=1) < 0  # same attitudes, sign nearest the state
+        if np.any(flip):
+            x_ref = x_ref.copy()
+            x_ref[flip, 6:10] *= -1.0
+        cold = self._z is None
+        shift = 0.0 if cold else min(max((self.dt if elapsed is None else elapsed) / self.dt, 0.0), 1.0)
+        data = np.concatenate([x, x_ref.ravel(), u_ref.ravel(), self.quadrotor.params, self._ws, self._wt,
+                               self.quadrotor.u_min, self.quadrotor.u_max, [shift, 1.0 if cold else 0.0]])
+        data_dm = ca.DM(data)
+        z = self._z if not cold else self._z_zero
+        status = "ok"
+        for it in range(self.initial_iterations if cold else self.sqp_iterations):
+            if it == 1:  # later iterations relinearise at the updated point, no shift
+                data[-2:] = 0.0
+                data_dm = ca.DM(data)
+            qp_in = self._prepare.call({"z_prev": z, "data": data_dm})
+            z_lin = qp_in.pop("z_lin")
+            try:
+                sol = self._qp.call(qp_in)
+            except RuntimeError as exc:  # casadi's checks of an ill-posed QP
+                status = f"QP error: {str(exc).strip().splitlines()[-1]}"
+                z = z_lin
+                break
+            stats = self._qp.stats()
+            self.last_qp_iterations = int(stats.get("iter_count", 0) or 0)
+            if not stats.get("success", False):
+                code = stats.get("return_status", -1)
+                status = f"HPIPM status {code}: {HPIPM_STATUS.get(code, 'failure')}"
+                z = z_lin
+                break
+            z = z_lin + sol["x"]
+        u = np.asarray(z[NX:NX + NU]).ravel()
+        if not np.all(np.isfinite(u)):
+            status = "non-finite QP step"
+        self.last_status = status
+        if status == "ok" or self._z is None:
+            self._z = z
+        if not np.all(np.isfinite(u)):
+            return self.quadrotor.hover_input()
+        return np.clip(u, self.quadrotor.u_min, self.quadrotor.u_max)
+
+    def resync(self, x: np.ndarray, reference, t: float) -> float:
+        """The reference time nearest (in position) to x within the resync window around the clock."""
+        if self._tau is None:
+            guess = t
+        else:
+            guess = self._tau + (t - self._t_last)
+        back, ahead = self.resync_window_s
+        dt_ref = reference.dt
+        last = len(reference.t) - 1
+        i_lo = int(np.clip(np.ceil((guess - back) / dt_ref - 1e-9), 0, last))
+        i_hi = int(np.clip(np.floor((guess + ahead) / dt_ref + 1e-9), i_lo, last))
+        d = np.linalg.norm(reference.x[i_lo:i_hi + 1, :3] - x[:3], axis=1)
+        tau = float(reference.t[i_lo + int(np.argmin(d))])
+        self._tau, self._t_last = tau, t
+        return tau
+
+    def track(self, x: np.ndarray, reference, t: float) -> tuple[np.ndarray, float]:
+        """u [4] tracking ``reference`` (a `Reference`) at clock time t (s); also the resynced time (s)."""
+        elapsed = None if self._t_last is None else t - self._t_last
+        tau = self.resync(x, reference, t)
+        window = reference.window(tau, self.horizon, self.dt)
+        return self.solve(x, window, elapsed=elapsed), tau
+
+
+class IpoptTrackingMPC(TrackingMPC):
+    """The same OCP solved to convergence by IPOPT each step (exact Hessian, warm started): the baseline."""
+
+    def __init__(self, vehicle: VehicleConfig, horizon: int, dt: float, weights: MPCWeights,
+                 options: MPCConfig | None = None):
+        super().__init__(vehicle, horizon, dt, weights, options)
+        self._nlp = _ipopt_solver(self.horizon, self.dt, self.substeps)
+
+    def reset(self) -> None:
+        super().reset()
+        self._lam_g = None
+
+    def solve(self, x: np.ndarray, reference, elapsed: float | None = None) -> np.ndarray:
+        x = np.asarray(x, float)
+        x_ref, u_ref = self._window(reference)
+        x_ref = x_ref.copy()
+        flip = np.sum(x_ref[:, 6:10] * x[6:10], axis=1) < 0
+        x_ref[flip, 6:10] *= -1.0
+        if self._z is None:
+            z = np.concatenate([np.concatenate([x_ref[k], u_ref[k]]) for k in range(self.horizon)] + [x_ref[-1]])
+            lam_g = np.zeros(self.horizon * NX)
+        else:
+            z = _shift(self._z, self.horizon, (self.dt if elapsed is None else elapsed) / self.dt)
+            lam_g = self._lam_g
+        z[:NX] = x
+        lbx, ubx = self._lbz.copy(), self._ubz.copy()
+        lbx[:NX] = ubx[:NX] = x
+        p = np.concatenate([x_ref.T.ravel(order="F"), u_ref.T.ravel(order="F"), self.quadrotor.params,
+                            self._ws, self._wt])
+        sol = self._nlp(x0=z, p=p, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0, lam_g0=lam_g)
+        stats = self._nlp.stats()
+        self.last_status = "ok" if stats.get("success", False) else str(stats.get("return_status"))
+        self._z = np.asarray(sol["x"]).ravel()
+        self._lam_g = np.asarray(sol["lam_g"]).ravel()
+        return np.clip(self._z[NX:NX + NU], self.quadrotor.u_min, self.quadrotor.u_max)
+
+
+@functools.lru_cache(maxsize=None)
+def _ipopt_solver(horizon: int, dt: float, substeps: int):
+    import casadi as ca
+
+    z, xref, uref, p, ws, wt, r, c = _ocp_symbols(horizon, dt, substeps)
+    params = ca.vertcat(ca.vec(xref), ca.vec(uref), p, ws, wt)
+    nlp = {"x": z, "p": params, "f": 0.5 * ca.sumsqr(r), "g": c}
+    opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+            "ipopt.warm_start_init_point": "yes", "ipopt.tol": 1e-6, "error_on_fail": False}
+    return ca.nlpsol("mpc_ipopt", "ipopt", nlp, opts)

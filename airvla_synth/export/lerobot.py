@@ -1,0 +1,232 @@
+"""Writing and reading LeRobot datasets (lerobot 0.6.x, codebase v3.0).
+
+An episode is written with ``LeRobotDataset.create`` / ``add_frame`` / ``save_episode`` /
+``finalize`` (without ``finalize`` the parquet files are invalid). A *shard* is a complete,
+finalized dataset of one or more episodes, built in a hidden sibling folder and renamed
+into place only when complete, so a killed writer never leaves a shard that looks whole.
+Per-episode synthesis metadata (attempt index, seed, draws, metrics) is a table
+``meta/synthesis.parquet`` beside LeRobot's own files, one row per episode.
+
+Video: PyAV's bundled encoders (SVT-AV1 by default) on CPU, decoded back with PyAV (no
+system ffmpeg). LeRobot writes mp4 files 0600; shards are made group-readable.
+Nothing is ever fetched from the Hugging Face hub (``HF_HUB_OFFLINE=1``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import stat
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from airvla_synth.artifacts import to_jsonable
+from airvla_synth.export import schema
+from airvla_synth.export.config import ExportConfig
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1: errors only on stderr
+
+SYNTHESIS_TABLE = Path("meta") / "synthesis.parquet"
+"""Per-episode synthesis metadata, relative to a dataset root."""
+
+JSON_COLUMNS = ("draws", "metrics", "vehicle", "timings")
+"""Synthesis-table columns holding JSON text (nested values)."""
+
+
+@dataclass
+class EpisodeData:
+    """One episode ready to write: frames at ``fps``.
+
+    ``images``: camera name (``schema.CAMERAS``) -> uint8 [F, H, W, 3] RGB;
+    ``state`` / ``action``: float32 [F, 7] (see `airvla_synth.export.schema`);
+    ``task``: the language prompt; ``synthesis``: metadata row (attempt_index, seed, draws,
+    metrics, vehicle, ...; nested values are stored as JSON text).
+    """
+
+    images: dict[str, np.ndarray]
+    state: np.ndarray
+    action: np.ndarray
+    task: str
+    synthesis: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def num_frames(self) -> int:
+        return len(self.state)
+
+
+def _lerobot():
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    return LeRobotDataset
+
+
+def encoder_config(export: ExportConfig):
+    """LeRobot's RGB encoder settings from the export section."""
+    from lerobot.configs.video import RGBEncoderConfig
+
+    return RGBEncoderConfig(vcodec=export.vcodec, crf=export.crf, g=export.gop)
+
+
+def create_dataset(root: str | Path, export: ExportConfig, resolution: int, fps: int,
+                   encoder_threads: int | None = None, max_episode_frames: int = 1000):
+    """A new, empty LeRobot dataset in write mode at ``root`` (which must not exist).
+
+    ``max_episode_frames`` sizes the streaming encoder's frame queue: LeRobot *drops* a frame
+    whose queue stays full for 0.1 s, so the queue holds a whole episode and never fills.
+    """
+    return _lerobot().create(
+        repo_id=export.repo_id, fps=fps, features=schema.features(export, resolution), root=Path(root),
+        robot_type=export.robot_type, use_videos=True, video_backend=export.decode_backend,
+        rgb_encoder=encoder_config(export), streaming_encoding=export.streaming_encoding,
+        encoder_threads=encoder_threads, encoder_queue_maxsize=max_episode_frames + 1,
+    )
+
+
+def add_episode(dataset, episode: EpisodeData, keys: schema.DatasetKeys) -> None:
+    """Append ``episode`` frame by frame and save it (encodes its videos)."""
+    n = episode.num_frames
+    for cam in schema.CAMERAS:
+        frames = episode.images[cam]
+        if frames.dtype != np.uint8 or frames.ndim != 4 or len(frames) != n:
+            raise ValueError(f"camera {cam!r}: expected uint8 [{n}, H, W, 3], got {frames.dtype} {frames.shape}")
+    for k in range(n):
+        frame = {keys.images[cam]: episode.images[cam][k] for cam in schema.CAMERAS}
+        frame[keys.state] = np.asarray(episode.state[k], dtype=np.float32)
+        frame[keys.action] = np.asarray(episode.action[k], dtype=np.float32)
+        frame["task"] = episode.task
+        dataset.add_frame(frame)
+    dataset.save_episode()
+
+
+def video_frame_counts(root: str | Path) -> dict[str, int]:
+    """Decoded frame count of every mp4 under dataset ``root`` (path relative to root -> frames)."""
+    import av
+
+    root = Path(root)
+    counts = {}
+    for path in sorted(root.rglob("*.mp4")):
+        with av.open(str(path)) as container:
+            counts[str(path.relative_to(root))] = sum(1 for _ in container.decode(video=0))
+    return counts
+
+
+def check_video_frames(root: str | Path, frames: int) -> None:
+    """Raise unless every camera's videos under ``root`` hold exactly ``frames`` frames in all."""
+    per_camera: dict[str, int] = {}
+    for rel, n in video_frame_counts(root).items():
+        cam = Path(rel).parts[1]
+        per_camera[cam] = per_camera.get(cam, 0) + n
+    bad = {cam: n for cam, n in per_camera.items() if n != frames}
+    if bad or not per_camera:
+        raise RuntimeError(f"{root}: videos hold {bad or per_camera} frames, expected {frames} per camera")
+
+
+def make_group_readable(root: str | Path) -> None:
+    """Give the group read access to every file (and traversal of every folder) under ``root``."""
+    root = Path(root)
+    for p in [root, *root.rglob("*")]:
+        mode = p.stat().st_mode
+        extra = stat.S_IRGRP | (stat.S_IXGRP if p.is_dir() else 0)
+        if mode & extra != extra:
+            os.chmod(p, mode | extra)
+
+
+def synthesis_rows(episodes: list[EpisodeData], first_index: int = 0) -> list[dict]:
+    """Table rows (episode_index, task, num_frames, then each episode's synthesis entries)."""
+    rows = []
+    for i, ep in enumerate(episodes):
+        row: dict[str, Any] = {"episode_index": first_index + i, "task": ep.task, "num_frames": ep.num_frames}
+        for key, value in ep.synthesis.items():
+            value = to_jsonable(value)
+            row[key] = json.dumps(value, sort_keys=True) if key in JSON_COLUMNS or isinstance(value, (dict, list)) \
+                else value
+        rows.append(row)
+    return rows
+
+
+def write_synthesis_table(root: str | Path, rows: list[dict]) -> Path:
+    """Write ``meta/synthesis.parquet`` under dataset ``root`` (rows sorted by episode_index)."""
+    import pandas as pd
+
+    path = Path(root) / SYNTHESIS_TABLE
+    path.parent.mkdir(parents=True, exist_ok=True)
+    frame = pd.DataFrame(rows)
+    if len(frame):
+        frame = frame.sort_values("episode_index").reset_index(drop=True)
+    tmp = path.with_name(f".{path.name}.partial-{os.getpid()}")
+    frame.to_parquet(tmp, index=False)
+    os.replace(tmp, path)
+    return path
+
+
+def read_synthesis_table(root: str | Path):
+    """The synthesis table of a dataset as a pandas DataFrame (empty when the dataset has none)."""
+    import pandas as pd
+
+    path = Path(root) / SYNTHESIS_TABLE
+    if not path.is_file():
+        return pd.DataFrame({"episode_index": pd.Series([], dtype="int64")})
+    return pd.read_parquet(path)
+
+
+def write_shard(root: str | Path, episodes: list[EpisodeData], export: ExportConfig, resolution: int, fps: int,
+                encoder_threads: int | None = None) -> Path:
+    """Write ``episodes`` as one finalized dataset at ``root``, atomically.
+
+    The dataset is built in a hidden sibling folder and renamed to ``root`` only after
+    ``finalize``, the synthesis table and the permission fix; an existing ``root`` is replaced.
+    """
+    root = Path(root)
+    root.parent.mkdir(parents=True, exist_ok=True)
+    tmp = root.with_name(f".{root.name}.partial-{os.getpid()}")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    keys = schema.DatasetKeys.from_config(export)
+    try:
+        dataset = create_dataset(tmp, export, resolution, fps, encoder_threads,
+                                 max_episode_frames=max(ep.num_frames for ep in episodes))
+        try:
+            for ep in episodes:
+                add_episode(dataset, ep, keys)
+        finally:
+            dataset.finalize()
+        check_video_frames(tmp, sum(ep.num_frames for ep in episodes))
+        write_synthesis_table(tmp, synthesis_rows(episodes))
+        make_group_readable(tmp)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if root.exists():
+        shutil.rmtree(root)
+    os.replace(tmp, root)
+    return root
+
+
+def open_dataset(root: str | Path, repo_id: str | None = None, decode_backend: str = "pyav", **kwargs):
+    """Open a local dataset read-only, offline, decoding video with ``decode_backend``."""
+    root = Path(root)
+    if repo_id is None:
+        repo_id = dataset_repo_id(root)
+    return _lerobot()(repo_id, root=root, video_backend=decode_backend, **kwargs)
+
+
+def dataset_repo_id(root: str | Path) -> str:
+    """A repo id for a local dataset (LeRobot's info.json does not store one)."""
+    return f"local/{Path(root).resolve().name}"
+
+
+def is_complete_dataset(root: str | Path) -> bool:
+    """True when ``root`` holds a finalized dataset (info, episodes and data parquet present)."""
+    root = Path(root)
+    info = root / "meta" / "info.json"
+    try:
+        total = json.loads(info.read_text()).get("total_episodes", 0)
+    except (OSError, ValueError):
+        return False
+    episodes = any((root / "meta" / "episodes").rglob("*.parquet"))
+    return total > 0 and episodes and any((root / "data").rglob("*.parquet"))

@@ -1,0 +1,147 @@
+"""One episode from a flown trajectory: the states at the frame instants, the three camera
+views rendered there, and the dataset frames (state, action, images).
+
+The trajectory is the control-rate log of the closed loop (``t`` [T] s, ``x`` [T, 10] =
+p, v, q_WB (w, x, y, z) in the world frame; gripper aperture and command [T]). Frames are
+taken at ``t_k = t_0 + k / fps`` (k = 0 .. while t_k <= t_end): positions and apertures are
+interpolated linearly, attitudes by normalized linear interpolation of neighbouring
+quaternions (exact where a frame instant is a control instant, the usual case since
+``control_hz`` is a multiple of ``fps``), the gripper command held from the last control
+instant (zero-order hold, as the controls are).
+
+Views: the body cameras (forward, downward) are placed by ``T_WB @ T_BC`` of the rig; the
+external scene camera sees the scene with the drone drawn in at ``T_WB``; the downward view
+gets the gripper composited for the frame's aperture.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from airvla_synth import geometry as geo
+from airvla_synth.export import schema
+from airvla_synth.export.lerobot import EpisodeData
+
+
+@dataclass(frozen=True)
+class FrameStates:
+    """The flown state at each frame instant. World frame, metres, seconds from the episode start."""
+
+    t: np.ndarray
+    """[F] frame instants, s (0, 1/fps, ...)."""
+    p: np.ndarray
+    """[F, 3] positions."""
+    q: np.ndarray
+    """[F, 4] attitudes q_WB (w, x, y, z)."""
+    aperture: np.ndarray
+    """[F] gripper aperture in [0, 1] (1 = open)."""
+    command: np.ndarray
+    """[F] gripper command in [-1, 1] (+1 = close)."""
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+    @property
+    def yaw(self) -> np.ndarray:
+        return geo.yaw_from_quat(self.q)
+
+    @property
+    def T_WB(self) -> np.ndarray:
+        """[F, 4, 4] body -> world."""
+        return geo.pose_to_transform(self.p, self.q)
+
+
+def frame_times(t: np.ndarray, fps: int) -> np.ndarray:
+    """Frame instants k / fps (relative to ``t[0]``) covered by the log ``t``."""
+    t = np.asarray(t, dtype=float)
+    duration = t[-1] - t[0]
+    n = int(np.floor(duration * fps + 1e-6)) + 1
+    return np.arange(n) / fps
+
+
+def sample_frames(t: np.ndarray, x: np.ndarray, aperture: np.ndarray, command: np.ndarray, fps: int) -> FrameStates:
+    """The states of a control-rate log (``t`` [T], ``x`` [T, 10]) at the frame instants."""
+    t = np.asarray(t, dtype=float)
+    x = np.asarray(x, dtype=float)
+    rel = t - t[0]
+    tf = frame_times(t, fps)
+    # segment index i with rel[i] <= tf < rel[i+1], and the fraction along it
+    i = np.clip(np.searchsorted(rel, tf + 1e-9, side="right") - 1, 0, len(t) - 1)
+    j = np.minimum(i + 1, len(t) - 1)
+    span = np.where(j > i, rel[j] - rel[i], 1.0)
+    s = np.clip((tf - rel[i]) / span, 0.0, 1.0)
+    s[np.abs(tf - rel[i]) < 1e-9] = 0.0
+    p = (1 - s)[:, None] * x[i, :3] + s[:, None] * x[j, :3]
+    qa, qb = x[i, 6:10], x[j, 6:10]
+    sign = np.where(np.sum(qa * qb, axis=1) < 0, -1.0, 1.0)[:, None]
+    q = geo.quat_normalize((1 - s)[:, None] * qa + s[:, None] * sign * qb)
+    ap = np.asarray(aperture, dtype=float)
+    ap = (1 - s) * ap[i] + s * ap[j]
+    cmd = np.asarray(command, dtype=float)[i]
+    return FrameStates(t=tf, p=p, q=q, aperture=ap, command=cmd)
+
+
+def dataset_episode(frames: FrameStates, images: dict[str, np.ndarray], task: str,
+                    synthesis: dict | None = None) -> EpisodeData:
+    """The dataset episode: state at each frame, action = next state - state (schema.py)."""
+    state = schema.state_from_flown(frames.p, frames.yaw, frames.aperture)
+    action = schema.actions_from_states(state, frames.command)
+    return EpisodeData(images=images, state=state, action=action, task=task, synthesis=dict(synthesis or {}))
+
+
+@dataclass
+class Views:
+    """Rendered views of an episode: camera -> uint8 [F, H, W, 3], and seconds per step."""
+
+    images: dict[str, np.ndarray]
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def _to_uint8(rgb: np.ndarray) -> np.ndarray:
+    return np.clip(np.rint(np.asarray(rgb, dtype=np.float32) * 255.0), 0, 255).astype(np.uint8)
+
+
+def render_views(config, spec, gaussians, frames: FrameStates, library, resolution: int | None = None) -> Views:
+    """Render external (drone drawn in), forward and downward (gripper composited) at every frame.
+
+    ``config``: the run `Config` (render backend, compositing); ``spec``: the `SceneSpec`
+    (camera rig); ``gaussians``: the scene splat; ``library``: the gripper `GripperLibrary`.
+    """
+    from airvla_synth.compositing.composite import composite_episode
+    from airvla_synth.compositing.external import render_external_episode
+    from airvla_synth.scene.cameras import CameraRig
+    from airvla_synth.scene.render import render_batch
+
+    res = resolution or config.resolution
+    rig = CameraRig.from_spec(spec.cameras)
+    T_WB = frames.T_WB
+    timings: dict[str, float] = {}
+    images: dict[str, np.ndarray] = {}
+
+    start = time.perf_counter()
+    for cam in ("forward", "downward"):
+        cams = rig.cameras_along(cam, T_WB, res)
+        renders = render_batch(gaussians, cams, backend=config.render.backend,
+                               background=tuple(config.render.background))
+        images[cam] = np.stack([r.rgb for r in renders]).astype(np.float32)
+    external = rig.camera("external", None, res)
+    renders = render_external_episode(gaussians, T_WB, frames.aperture, external, backend=config.render.backend)
+    images["external"] = np.stack([r.rgb for r in renders]).astype(np.float32)
+    timings["render"] = time.perf_counter() - start
+
+    start = time.perf_counter()
+    images["downward"] = composite_episode(images["downward"], frames.aperture, library,
+                                           config.compositing.feather_px, mode=config.compositing.lookup)
+    timings["composite"] = time.perf_counter() - start
+    out = {cam: (img if img.dtype == np.uint8 else _to_uint8(img)) for cam, img in images.items()}
+    return Views(images=out, timings=timings)
+
+
+def load_trajectory(npz_path: str | Path) -> dict[str, np.ndarray]:
+    """Arrays of a trajectory file ``episode_NNNNNN.npz`` (t, x, u, reference, gripper_*)."""
+    with np.load(npz_path, allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}

@@ -1,0 +1,141 @@
+"""Pictures of a trajectories run: flown paths over the scene (top and side views) and draw histograms.
+
+`plot_trajectories` draws the room, table, bin, gate frame and object of a scene spec with
+flown paths over them: accepted nominal episodes in blue, accepted recovery episodes in
+orange, rejected attempts faint grey (like the paper's figure of synthetic trajectories).
+`plot_draws` shows histograms of the per-episode draws. Both write PNGs (matplotlib Agg).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from airvla_synth.artifacts import atomic_write_bytes
+from airvla_synth.randomize.acceptance import scene_obstacles
+from airvla_synth.randomize.plans import SIDES
+from airvla_synth.scene.spec import SceneSpec
+
+COLORS = {"nominal": "tab:blue", "recovery": "tab:orange", "rejected": "0.6"}
+
+
+@dataclass(frozen=True)
+class Track:
+    """One path to draw: world positions [T, 3] (m), 'nominal' | 'recovery', accepted or not."""
+
+    positions: np.ndarray
+    kind: str
+    accepted: bool
+
+
+def _save(fig, path: Path) -> Path:
+    import io
+
+    import matplotlib.pyplot as plt
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=110)
+    plt.close(fig)
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+def _box_outline(center: np.ndarray, axes: np.ndarray, half: np.ndarray, view: tuple[int, int]) -> np.ndarray:
+    """Convex outline [K, 2] of a box's corners projected on world axes ``view``."""
+    from scipy.spatial import ConvexHull
+
+    signs = np.array([[a, b, c] for a in (-1, 1) for b in (-1, 1) for c in (-1, 1)], dtype=float)
+    corners = center + (signs * half) @ axes.T
+    pts = corners[:, list(view)]
+    hull = ConvexHull(pts, qhull_options="QJ")
+    return pts[hull.vertices]
+
+
+def draw_scene(ax, spec: SceneSpec, view: tuple[int, int]) -> None:
+    """Room outline and every obstacle of ``spec`` projected on world axes ``view`` ((0, 1) top, (0, 2) side)."""
+    from matplotlib.patches import Circle, Polygon, Rectangle
+
+    lo, hi = np.asarray(spec.room.min), np.asarray(spec.room.max)
+    a, b = view
+    ax.add_patch(Rectangle((lo[a], lo[b]), hi[a] - lo[a], hi[b] - lo[b], fill=False, lw=1.5, ec="k"))
+    colors = {"table": spec.table.color, "bin": spec.bin.color, "gate": spec.gate.color}
+    for ob in scene_obstacles(spec):
+        color = colors.get(ob.name, (0.1, 0.1, 0.1))
+        if ob.shape == "cylinder" and view == (0, 1):
+            ax.add_patch(Circle((ob.center[0], ob.center[1]), ob.half[0], color=color, alpha=0.8))
+            continue
+        outline = _box_outline(ob.center, ob.axes, ob.half, view)
+        ax.add_patch(Polygon(outline, closed=True, color=color, alpha=0.55 if ob.name != "gate" else 0.9))
+    ax.set_xlim(lo[a] - 0.1, hi[a] + 0.1)
+    ax.set_ylim(lo[b] - 0.1, hi[b] + 0.1)
+    ax.set_aspect("equal")
+    ax.set_xlabel("xyz"[a] + " (m)")
+    ax.set_ylabel("xyz"[b] + " (m)")
+
+
+def plot_trajectories(spec: SceneSpec, tracks: list[Track], path: str | Path, title: str = "") -> Path:
+    """Top (x-y) and side (x-z) views of the scene with ``tracks`` drawn over it -> PNG at ``path``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.lines import Line2D
+
+    lo, hi = np.asarray(spec.room.min), np.asarray(spec.room.max)
+    ratio_top = (hi[1] - lo[1]) / (hi[0] - lo[0])
+    ratio_side = (hi[2] - lo[2]) / (hi[0] - lo[0])
+    fig, axes = plt.subplots(2, 1, figsize=(8, 8 * (ratio_top + ratio_side) + 1.2),
+                             gridspec_kw={"height_ratios": [ratio_top, ratio_side]})
+    for ax, view, name in ((axes[0], (0, 1), "top view"), (axes[1], (0, 2), "side view")):
+        draw_scene(ax, spec, view)
+        ordered = sorted(tracks, key=lambda tr: tr.accepted)  # rejected first, underneath
+        for tr in ordered:
+            p = np.asarray(tr.positions)
+            if tr.accepted:
+                ax.plot(p[:, view[0]], p[:, view[1]], color=COLORS.get(tr.kind, "k"), lw=1.0, alpha=0.85)
+                ax.plot(p[0, view[0]], p[0, view[1]], "o", color=COLORS.get(tr.kind, "k"), ms=3)
+            else:
+                ax.plot(p[:, view[0]], p[:, view[1]], color=COLORS["rejected"], lw=0.7, alpha=0.35)
+        ax.set_title(name)
+    n_acc = {k: sum(tr.accepted and tr.kind == k for tr in tracks) for k in ("nominal", "recovery")}
+    handles = [Line2D([], [], color=COLORS["nominal"], label=f"accepted nominal ({n_acc['nominal']})"),
+               Line2D([], [], color=COLORS["recovery"], label=f"accepted recovery ({n_acc['recovery']})"),
+               Line2D([], [], color=COLORS["rejected"], label=f"rejected ({sum(not tr.accepted for tr in tracks)})")]
+    axes[0].legend(handles=handles, loc="upper left", fontsize=8, framealpha=0.8)
+    fig.suptitle(title or f"{spec.name}: flown trajectories")
+    fig.tight_layout()
+    return _save(fig, Path(path))
+
+
+def plot_draws(draws: list[dict], path: str | Path, title: str = "") -> Path:
+    """Histograms of the draws (the ``draws`` dicts of `EpisodePlan.draws`): h, |delta|, side, x0 deltas."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, 4, figsize=(13, 8))
+    ax = axes.ravel()
+    bins = max(5, min(30, int(np.sqrt(max(len(draws), 1))) + 2))
+    ax[0].hist([d["goal_height"] for d in draws], bins=bins, color="tab:green")
+    ax[0].set_title("goal height h (m)")
+    ax[1].hist([d["after_gate_delta_norm"] for d in draws], bins=bins, color="tab:purple")
+    ax[1].set_title("|delta| after gate (m)")
+    counts = [sum(d.get("side") == s for d in draws) for s in SIDES]
+    ax[2].bar(list(SIDES) + ["none"], counts + [sum(d.get("side") is None for d in draws)], color="tab:orange")
+    ax[2].set_title("recovery side")
+    ax[3].hist([d["x0_yaw_delta_deg"] for d in draws], bins=bins, color="tab:red")
+    ax[3].set_title("x0 yaw delta (deg)")
+    for i, axis in enumerate("xyz"):
+        ax[4 + i].hist([d["x0_position_delta"][i] for d in draws], bins=bins, color="tab:blue")
+        ax[4 + i].set_title(f"x0 position delta {axis} (m)")
+        ax[8 + i].hist([d["x0_velocity_delta"][i] for d in draws], bins=bins, color="tab:cyan")
+        ax[8 + i].set_title(f"x0 velocity delta {axis} (m/s)")
+    ax[7].hist([d["after_gate_delta"][2] for d in draws], bins=bins, color="tab:purple")
+    ax[7].set_title("delta z after gate (m)")
+    ax[11].hist([float(np.hypot(*d["after_gate_delta"][:2])) for d in draws], bins=bins, color="tab:purple")
+    ax[11].set_title("|delta xy| after gate (m)")
+    fig.suptitle(title or f"draws of {len(draws)} attempts")
+    fig.tight_layout()
+    return _save(fig, Path(path))

@@ -1,0 +1,411 @@
+"""Capture folders: reading and validating them, and simulating one from a scene's splat.
+
+A capture folder holds::
+
+    images/NNNN.png|jpg     the walk-through frames; their sorted file-name order is the capture order
+    mocap.csv               optional; header ``t,x,y,z,qw,qx,qy,qz``: time (s), BODY position (m) and
+                            attitude q_WB (w, x, y, z) in the world = mocap frame
+    images.csv              optional; header ``image,t``: the time stamp of each image (s)
+    camera.json             optional; known pinhole intrinsics ``fx, fy, cx, cy, width, height`` (px)
+    ground_truth.json       simulated captures only: the noise-free body and camera poses (for tests)
+
+Association of mocap rows to images (decided here, once):
+
+- without ``images.csv``, ``mocap.csv`` has exactly one row per image, row k belonging to the
+  k-th image in sorted file-name order;
+- with ``images.csv``, ``mocap.csv`` may be a mocap stream at any rate: each image's body pose is
+  interpolated at its time stamp (linear in position, slerp in attitude); an image stamped
+  outside the mocap time span is an error.
+
+Anything malformed raises `InputError` naming the file, the line and the column.
+
+`walkthrough_body_poses` plans the simulated loop (body poses T_WB, world frame, metres) and
+`write_simulated_capture` renders it with the rig's forward camera (T_WC = T_WB @ T_BC).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import shutil
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from airvla_synth import geometry as geo
+from airvla_synth.errors import InputError
+from airvla_synth.scene.cameras import Camera
+from airvla_synth.scene.config import WalkthroughConfig
+from airvla_synth.scene.spec import SceneSpec
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+MOCAP_COLUMNS = ("t", "x", "y", "z", "qw", "qx", "qy", "qz")
+IMAGE_TIMES_COLUMNS = ("image", "t")
+
+
+@dataclass(frozen=True)
+class Capture:
+    """A validated capture folder.
+
+    ``names``: image file names (sorted, relative to ``image_dir``); ``T_WB``: [N, 4, 4] mocap
+    body poses (world frame, metres), one per image, or None without ``mocap.csv``; ``times``: [N]
+    seconds or None; ``intrinsics``: the known pinhole camera of ``camera.json`` or None.
+    """
+
+    folder: Path
+    names: tuple[str, ...]
+    T_WB: np.ndarray | None
+    times: np.ndarray | None
+    intrinsics: dict | None
+
+    @property
+    def image_dir(self) -> Path:
+        return self.folder / "images"
+
+    @property
+    def has_mocap(self) -> bool:
+        return self.T_WB is not None
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+
+# ----------------------------------------------------------------------------- reading
+def list_images(image_dir: Path) -> list[str]:
+    """Sorted image file names (png / jpg) in ``image_dir``."""
+    return sorted(p.name for p in image_dir.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+
+
+def _read_csv(path: Path, columns: tuple[str, ...]) -> list[tuple[int, list[str]]]:
+    """Rows (1-based line number, cells) of a CSV whose header must be ``columns``."""
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"cannot read: {exc}", path) from exc
+    rows = [(i + 1, row) for i, row in enumerate(csv.reader(text.splitlines())) if any(c.strip() for c in row)]
+    if not rows:
+        raise InputError(f"empty file; expected the header {','.join(columns)}", path)
+    line, header = rows[0]
+    header = [h.strip().lower() for h in header]
+    if tuple(header) != columns:
+        raise InputError(f"header must be {','.join(columns)}, got {','.join(header)}", path, f"line {line}")
+    out = []
+    for line, row in rows[1:]:
+        if len(row) != len(columns):
+            raise InputError(f"expected {len(columns)} columns, got {len(row)}", path, f"line {line}")
+        out.append((line, [c.strip() for c in row]))
+    if not out:
+        raise InputError("no data rows after the header", path)
+    return out
+
+
+def _number(cell: str, path: Path, line: int, column: str) -> float:
+    try:
+        value = float(cell)
+    except ValueError:
+        raise InputError(f"not a number: {cell!r}", path, f"line {line}, column {column}") from None
+    if not math.isfinite(value):
+        raise InputError(f"not a finite number: {cell!r}", path, f"line {line}, column {column}")
+    return value
+
+
+def read_mocap_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``mocap.csv`` -> (t [M] s, p_WB [M, 3] m, q_WB [M, 4] unit (w, x, y, z)).
+
+    Times must increase strictly; quaternions must be non-degenerate (they are normalised).
+    """
+    path = Path(path)
+    rows = _read_csv(path, MOCAP_COLUMNS)
+    data = np.array([[_number(c, path, line, col) for c, col in zip(cells, MOCAP_COLUMNS, strict=True)]
+                     for line, cells in rows])
+    lines = [line for line, _ in rows]
+    for k in range(1, len(data)):
+        if data[k, 0] <= data[k - 1, 0]:
+            raise InputError(f"time {data[k, 0]} does not increase (previous row {data[k - 1, 0]})",
+                             path, f"line {lines[k]}, column t")
+    q = data[:, 4:8]
+    norms = np.linalg.norm(q, axis=1)
+    bad = np.flatnonzero(np.abs(norms - 1.0) > 0.1)
+    if len(bad):
+        k = int(bad[0])
+        raise InputError(f"quaternion (qw, qx, qy, qz) has norm {norms[k]:.3f}; expected a unit quaternion",
+                         path, f"line {lines[k]}, column qw")
+    return data[:, 0], data[:, 1:4], q / norms[:, None]
+
+
+def read_image_times(path: str | Path, names: list[str]) -> np.ndarray:
+    """``images.csv`` (image,t) -> time stamp [N] of each of ``names`` (every image listed once)."""
+    path = Path(path)
+    times: dict[str, float] = {}
+    for line, (image, t) in _read_csv(path, IMAGE_TIMES_COLUMNS):
+        if image in times:
+            raise InputError(f"image {image!r} listed twice", path, f"line {line}, column image")
+        if image not in names:
+            raise InputError(f"no such image in images/: {image!r}", path, f"line {line}, column image")
+        times[image] = _number(t, path, line, "t")
+    missing = [n for n in names if n not in times]
+    if missing:
+        raise InputError(f"{len(missing)} images have no time stamp (first: {missing[0]})", path)
+    return np.array([times[n] for n in names])
+
+
+def interpolate_poses(t: np.ndarray, p: np.ndarray, q: np.ndarray, t_query: np.ndarray) -> np.ndarray:
+    """Body poses T_WB [K, 4, 4] at ``t_query`` from a pose stream: linear position, slerp attitude."""
+    from scipy.spatial.transform import Rotation, Slerp
+
+    pos = np.stack([np.interp(t_query, t, p[:, i]) for i in range(3)], axis=1)
+    rot = Slerp(t, Rotation.from_quat(q[:, [1, 2, 3, 0]]))(t_query)
+    q_query = rot.as_quat()[:, [3, 0, 1, 2]]
+    return geo.pose_to_transform(pos, q_query)
+
+
+def read_camera_json(path: Path) -> dict:
+    """``camera.json`` -> dict(fx, fy, cx, cy, width, height) with positive numbers."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise InputError(f"cannot read JSON: {exc}", path) from exc
+    out = {}
+    for key in ("fx", "fy", "cx", "cy", "width", "height"):
+        value = data.get(key) if isinstance(data, dict) else None
+        if not isinstance(value, (int, float)) or isinstance(value, bool) or not value > 0:
+            raise InputError(f"expected a positive number, got {value!r}", path, key)
+        out[key] = int(value) if key in ("width", "height") else float(value)
+    return out
+
+
+def load_capture(folder: str | Path) -> Capture:
+    """Read and validate a capture folder (see the module docstring for the layout)."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputError("capture folder not found", folder)
+    image_dir = folder / "images"
+    if not image_dir.is_dir():
+        raise InputError("capture has no images/ folder", folder)
+    names = list_images(image_dir)
+    if not names:
+        raise InputError(f"no images (*{', *'.join(IMAGE_SUFFIXES)}) in the capture", image_dir)
+    mocap_path = folder / "mocap.csv"
+    times_path = folder / "images.csv"
+    T_WB = times = None
+    if mocap_path.is_file():
+        t, p, q = read_mocap_csv(mocap_path)
+        if times_path.is_file():
+            times = read_image_times(times_path, names)
+            outside = np.flatnonzero((times < t[0]) | (times > t[-1]))
+            if len(outside):
+                k = int(outside[0])
+                raise InputError(f"image {names[k]} at t={times[k]} is outside the mocap time span "
+                                 f"[{t[0]}, {t[-1]}] of {mocap_path}", times_path, "t")
+            T_WB = interpolate_poses(t, p, q, times)
+        else:
+            if len(t) != len(names):
+                raise InputError(f"has {len(t)} rows but the capture has {len(names)} images; without "
+                                 f"images.csv (image,t) mocap.csv needs one row per image in sorted file-name order",
+                                 mocap_path)
+            times = t
+            T_WB = geo.pose_to_transform(p, q)
+    camera_path = folder / "camera.json"
+    intrinsics = read_camera_json(camera_path) if camera_path.is_file() else None
+    return Capture(folder, tuple(names), T_WB, times, intrinsics)
+
+
+def copy_capture(capture: Capture, out_dir: Path) -> None:
+    """Copy a capture's files (images/, mocap.csv, images.csv, camera.json, ground_truth.json) into ``out_dir``."""
+    (out_dir / "images").mkdir(parents=True, exist_ok=True)
+    for name in capture.names:
+        shutil.copy2(capture.image_dir / name, out_dir / "images" / name)
+    for extra in ("mocap.csv", "images.csv", "camera.json", "ground_truth.json"):
+        if (capture.folder / extra).is_file():
+            shutil.copy2(capture.folder / extra, out_dir / extra)
+
+
+# ----------------------------------------------------------------------------- simulated walk-through
+def _distance_to_box(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Euclidean distance of points [N, 3] to an axis-aligned box (0 inside)."""
+    d = np.maximum(np.maximum(lo - points, points - hi), 0.0)
+    return np.linalg.norm(d, axis=1)
+
+
+def obstacle_boxes(spec: SceneSpec) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(min, max) corners of the solid things a walk-through must avoid: table, bin, object, gate frame."""
+    boxes = [(spec.table.min, spec.table.max), (spec.bin.min, spec.bin.max)]
+    base = np.asarray(spec.object.base, dtype=float)
+    r = spec.object.radius
+    boxes.append((base - [r, r, 0.0], base + [r, r, spec.object.height]))
+    g = spec.gate
+    c = np.asarray(g.center, dtype=float)
+    half_w = 0.5 * g.opening[0] + g.frame_width
+    half_d = 0.5 * g.frame_depth
+    # the gate frame and posts as one box over its footprint, floor to top bar (conservative)
+    corners = np.array([c + s * half_w * g.lateral + e * half_d * g.normal for s in (-1, 1) for e in (-1, 1)])
+    top = c[2] + 0.5 * g.opening[1] + g.frame_width
+    boxes.append((np.r_[corners[:, :2].min(0), 0.0], np.r_[corners[:, :2].max(0), top]))
+    return [(np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)) for lo, hi in boxes]
+
+
+def walkthrough_body_poses(spec: SceneSpec, cfg: WalkthroughConfig) -> np.ndarray:
+    """Noise-free body poses T_WB [frames, 4, 4] (world frame, m) of one loop around the room.
+
+    The body flies an ellipse about the room centre (semi-axes ``inset`` x the room's half
+    extents, shrunk until it keeps ``clearance_m`` from the furniture and the gate), its height
+    swinging twice per loop within ``height_range`` of the room height, and yaws to face a
+    look-at target that sways by ``look_offset`` around the room centre: inward views of the
+    furniture and gate with real parallax (translation along the loop), body level (roll = pitch = 0).
+    """
+    lo, hi = np.asarray(spec.room.min, dtype=float), np.asarray(spec.room.max, dtype=float)
+    centre = 0.5 * (lo + hi)
+    half = 0.5 * (hi - lo)
+    n = cfg.frames
+    s = np.arange(n) / n * 2.0 * np.pi
+    h_lo, h_hi = (lo[2] + f * (hi[2] - lo[2]) for f in cfg.height_range)
+    z = 0.5 * (h_lo + h_hi) + 0.5 * (h_hi - h_lo) * np.sin(2.0 * s + 0.3)
+    boxes = obstacle_boxes(spec)
+    inset = cfg.inset
+    for _ in range(60):
+        p = np.stack([centre[0] + inset * half[0] * np.cos(s), centre[1] + inset * half[1] * np.sin(s), z], axis=1)
+        clear = min(_distance_to_box(p, blo, bhi).min() for blo, bhi in boxes)
+        wall = np.min(np.minimum(p - lo, hi - p))
+        if clear >= cfg.clearance_m and wall >= cfg.clearance_m:
+            break
+        inset *= 0.95
+    else:
+        raise InputError(f"no walk-through loop keeps {cfg.clearance_m} m from the furniture and walls",
+                         spec.path / "scene.yaml", "room")
+    target = np.stack([centre[0] + cfg.look_offset * np.cos(3.0 * s + 1.0),
+                       centre[1] + cfg.look_offset * np.sin(2.0 * s),
+                       np.full(n, lo[2] + 0.35 * (hi[2] - lo[2]))], axis=1)
+    d = target - p
+    yaw = np.arctan2(d[:, 1], d[:, 0])
+    return geo.pose_to_transform(p, geo.quat_from_yaw(yaw))
+
+
+def mocap_noise(T_WB: np.ndarray, position_noise_m: float, rotation_noise_deg: float,
+                rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Noisy mocap readings (p [N, 3] m, q_WB [N, 4]) of body poses: Gaussian position noise and a
+    Gaussian small rotation (std per axis) applied in the body frame."""
+    n = len(T_WB)
+    p = T_WB[:, :3, 3] + rng.normal(0.0, position_noise_m, (n, 3))
+    rotvec = rng.normal(0.0, np.deg2rad(rotation_noise_deg), (n, 3))
+    angle = np.linalg.norm(rotvec, axis=1)
+    axis = np.where(angle[:, None] > 0, rotvec / np.maximum(angle, 1e-300)[:, None], [1.0, 0.0, 0.0])
+    dq = geo.quat_from_axis_angle(axis, angle)
+    q = geo.quat_multiply(geo.rotmat_to_quat(T_WB[:, :3, :3]), dq)
+    return p, geo.quat_normalize(q)
+
+
+def write_mocap_csv(path: Path, t: np.ndarray, p: np.ndarray, q: np.ndarray) -> None:
+    """Write ``mocap.csv`` (header t,x,y,z,qw,qx,qy,qz)."""
+    lines = [",".join(MOCAP_COLUMNS)]
+    lines += [",".join(f"{v:.9g}" for v in (ti, *pi, *qi)) for ti, pi, qi in zip(t, p, q, strict=True)]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def write_simulated_capture(out_dir: Path, T_WB: np.ndarray, T_BC: np.ndarray, camera: Camera,
+                            render_rgb: Callable[[list[Camera]], list[np.ndarray]], cfg: WalkthroughConfig,
+                            rng: np.random.Generator, frame_dt: float = 0.1, chunk: int = 8,
+                            progress: bool = True) -> None:
+    """Render a walk-through into ``out_dir`` (images/NNNN.png, mocap.csv, camera.json, ground_truth.json).
+
+    ``camera`` gives the intrinsics (its pose is replaced per frame by T_WC = T_WB @ T_BC);
+    ``render_rgb(cameras) -> [(H, W, 3) float in [0, 1], ...]`` renders ``chunk`` cameras per call.
+    Frames are ``frame_dt`` s apart; mocap.csv holds the body poses with `mocap_noise`.
+    """
+    import cv2
+    from tqdm import tqdm
+
+    image_dir = out_dir / "images"
+    image_dir.mkdir(parents=True, exist_ok=True)
+    T_WC = T_WB @ T_BC
+    names = [f"{k:04d}.png" for k in range(len(T_WB))]
+    with tqdm(total=len(T_WB), desc="capture: render", unit="img", disable=not progress) as bar:
+        for start in range(0, len(T_WB), chunk):
+            cams = [camera.with_pose(T) for T in T_WC[start:start + chunk]]
+            for name, rgb in zip(names[start:start + chunk], render_rgb(cams), strict=True):
+                img = np.clip(np.rint(np.asarray(rgb, dtype=np.float32) * 255.0), 0, 255).astype(np.uint8)
+                if not cv2.imwrite(str(image_dir / name), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
+                    raise OSError(f"cannot write {image_dir / name}")
+                bar.update()
+    t = np.arange(len(T_WB)) * frame_dt
+    p, q = mocap_noise(T_WB, cfg.position_noise_m, cfg.rotation_noise_deg, rng)
+    write_mocap_csv(out_dir / "mocap.csv", t, p, q)
+    intr = {"fx": camera.fx, "fy": camera.fy, "cx": camera.cx, "cy": camera.cy,
+            "width": camera.width, "height": camera.height, "model": "PINHOLE"}
+    (out_dir / "camera.json").write_text(json.dumps(intr, indent=2) + "\n")
+    truth = {"names": names, "t": t.tolist(), "T_WB": T_WB.tolist(), "T_BC": np.asarray(T_BC).tolist(),
+             "T_WC": T_WC.tolist(), "camera": intr,
+             "noise": {"position_noise_m": cfg.position_noise_m, "rotation_noise_deg": cfg.rotation_noise_deg}}
+    (out_dir / "ground_truth.json").write_text(json.dumps(truth) + "\n")
+
+
+# ----------------------------------------------------------------------------- the stage
+def capture_source(config) -> Path | None:
+    """The capture folder a run reads instead of simulating one: ``config.capture``, else the scene's
+    ``splat.path`` when its splat kind is "capture"; None -> simulate from the scene's splat."""
+    if config.capture:
+        return Path(config.capture)
+    from airvla_synth.scene.spec import load_scene
+
+    spec = load_scene(config.scene)
+    if spec.splat.kind == "capture" and spec.splat.path:
+        return spec.resolve(spec.splat.path)
+    return None
+
+
+def _scene_splat_for_capture(config, spec: SceneSpec):
+    """The splat a simulated walk-through is rendered from: ``config.splat`` or the scene's PLY when
+    given, else the procedural room (also for a "capture" scene without a capture folder)."""
+    if config.splat or spec.splat.kind == "ply":
+        from airvla_synth.scene.source import load_scene_splat
+
+        return load_scene_splat(config)
+    from airvla_synth.scene.procedural import build_room_splat
+
+    return build_room_splat(spec)
+
+
+def make_capture(config, progress: bool = True) -> tuple[Path, bool]:
+    """The capture stage: ``<work>/capture`` (validated copy of a given capture, or a simulated
+    walk-through). Skipped when its inputs are unchanged. Returns (folder, ran)."""
+    from airvla_synth.artifacts import file_digest, inputs_digest, is_fresh, staged_directory, write_stamp
+    from airvla_synth.scene.cameras import CameraRig
+    from airvla_synth.scene.spec import load_scene
+
+    out = config.work_path / "capture"
+    source = capture_source(config)
+    if source is not None:
+        capture = load_capture(source)
+        digest = inputs_digest("capture-copy", str(source.resolve()), file_digest(source))
+        if is_fresh(out, digest):
+            return out, False
+        with staged_directory(out) as tmp:
+            copy_capture(capture, tmp)
+            write_stamp(tmp, digest, source=str(source), images=len(capture), simulated=False)
+        return out, True
+    spec = load_scene(config.scene)
+    splat_digest = file_digest(config.splat) if config.splat else None
+    digest = inputs_digest("capture-sim", config.walkthrough, spec, config.seed, config.fps, config.render.background,
+                           splat_digest)
+    if is_fresh(out, digest):
+        return out, False
+    from airvla_synth.scene.render import render_batch
+
+    rig = CameraRig.from_spec(spec.cameras)
+    width = config.walkthrough.resolution
+    height = max(16, int(round(width * config.walkthrough.aspect)))
+    T_WB = walkthrough_body_poses(spec, config.walkthrough)
+    camera = rig.camera("forward", T_WB[0], width, height)
+    gaussians = _scene_splat_for_capture(config, spec)
+
+    def render_rgb(cameras):
+        return [r.rgb for r in render_batch(gaussians, cameras, config.render.backend, config.render.background)]
+
+    rng = np.random.default_rng([config.seed, 0xCA])
+    with staged_directory(out) as tmp:
+        write_simulated_capture(tmp, T_WB, rig.T_BC["forward"], camera, render_rgb, config.walkthrough, rng,
+                                frame_dt=1.0 / config.fps, progress=progress)
+        write_stamp(tmp, digest, images=len(T_WB), simulated=True, resolution=[width, height])
+    return out, True

@@ -1,0 +1,603 @@
+"""COLMAP pose recovery of a capture (pycolmap 4.x, CPU) and metric Sim3 alignment into the mocap frame.
+
+Steps (`reconstruct`): SIFT extraction into a database with ONE shared camera, sequential or
+exhaustive matching with two-view geometric verification, incremental mapping (principal point
+refined), the model with the most registered images kept. `align_to_mocap` estimates the Sim3
+taking COLMAP camera centres to the mocap camera centres (body poses composed with the forward
+camera's T_BC) by LO-RANSAC (pycolmap) plus a least-squares (Umeyama) refit on the inliers, and
+applies it to the model. `run_colmap` does it all into a staged output folder::
+
+    sparse/0/          the COLMAP model (binary), in the mocap frame when aligned
+    transforms.json    nerfstudio: OpenGL camera->world, intrinsics + distortion, identity
+                       ``applied_transform``; ``file_path`` relative to this file's folder
+    points3D.ply       x y z nx ny nz red green blue (float32 / uchar), as 3DGS loaders read it
+    alignment.json     Sim3 (scale, rotation, translation), residuals, registration, reprojection
+
+Degenerate captures fail loudly with `InputError` (exit 2) naming the cause and the capture
+folder: too few images, no texture, near-duplicates, pure rotation (two-view geometry types and
+camera-centre spread vs scene depth), an empty or partial reconstruction, an implausible focal
+length, a large reprojection error, poses that disagree with mocap. pycolmap returns empty
+results instead of raising on such input, so every check is explicit.
+
+Frames: COLMAP poses are world->camera (OpenCV); converted once here with `geometry`.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+import warnings
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from airvla_synth import geometry as geo
+from airvla_synth.errors import InputError
+from airvla_synth.scene.cameras import Camera
+from airvla_synth.scene.capture import Capture
+from airvla_synth.scene.config import ColmapConfig
+
+DEFAULT_FOCAL_FACTOR = 1.2
+"""COLMAP's prior focal length without calibration: this factor x the longest image side."""
+
+ROTATION_ONLY_TYPES = ("PANORAMIC", "PLANAR_OR_PANORAMIC")
+
+
+class ColmapFailure(InputError):
+    """The capture cannot give trustworthy poses; the message names the cause and the capture folder."""
+
+    def __init__(self, cause: str, message: str, folder: Path):
+        self.cause = cause
+        super().__init__(f"COLMAP failed ({cause}): {message}", folder)
+
+
+# ----------------------------------------------------------------------------- Sim3
+@dataclass(frozen=True)
+class Sim3:
+    """x_new = scale * R @ x_old + t (maps COLMAP world coordinates into the mocap world)."""
+
+    scale: float
+    rotation: np.ndarray
+    translation: np.ndarray
+
+    @staticmethod
+    def identity() -> Sim3:
+        return Sim3(1.0, np.eye(3), np.zeros(3))
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        """Transform points [N, 3]."""
+        return self.scale * np.asarray(points, dtype=float) @ self.rotation.T + self.translation
+
+    def transform_pose(self, T_WC: np.ndarray) -> np.ndarray:
+        """A camera->world pose [..., 4, 4] moved into the new world (rotation composed, centre mapped)."""
+        T_WC = np.asarray(T_WC, dtype=float)
+        out = T_WC.copy()
+        out[..., :3, :3] = self.rotation @ T_WC[..., :3, :3]
+        out[..., :3, 3] = self.scale * T_WC[..., :3, 3] @ self.rotation.T + self.translation
+        return out
+
+    def matrix(self) -> np.ndarray:
+        """4x4 [sR | t]."""
+        M = np.eye(4)
+        M[:3, :3] = self.scale * self.rotation
+        M[:3, 3] = self.translation
+        return M
+
+
+def umeyama(src: np.ndarray, tgt: np.ndarray) -> Sim3:
+    """Least-squares similarity tgt ~ s R src + t (Umeyama 1991) for corresponding points [N, 3], N >= 3."""
+    src = np.asarray(src, dtype=float)
+    tgt = np.asarray(tgt, dtype=float)
+    mu_s, mu_t = src.mean(0), tgt.mean(0)
+    a, b = src - mu_s, tgt - mu_t
+    cov = b.T @ a / len(src)
+    U, S, Vt = np.linalg.svd(cov)
+    D = np.eye(3)
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
+        D[2, 2] = -1.0
+    R = U @ D @ Vt
+    var_s = (a * a).sum() / len(src)
+    s = float(np.trace(np.diag(S) @ D) / var_s) if var_s > 0 else 1.0
+    return Sim3(s, R, mu_t - s * R @ mu_s)
+
+
+def robust_sim3(src: np.ndarray, tgt: np.ndarray, inlier_threshold: float, seed: int = 0,
+                refits: int = 3) -> tuple[Sim3, np.ndarray]:
+    """Sim3 tgt ~ s R src + t robust to outliers: pycolmap LO-RANSAC, then Umeyama refits on the
+    points within ``inlier_threshold`` (tgt units). Returns (sim3, inlier mask [N])."""
+    import pycolmap
+
+    src = np.asarray(src, dtype=float)
+    tgt = np.asarray(tgt, dtype=float)
+    opts = pycolmap.RANSACOptions()
+    opts.max_error = float(inlier_threshold)
+    opts.random_seed = int(seed)
+    est = pycolmap.estimate_sim3d_robust(src, tgt, opts)
+    # pycolmap 4.2 returns {"tgt_from_src": Sim3d, "num_inliers", "inlier_mask"} or None
+    est = est.get("tgt_from_src") if isinstance(est, dict) else est
+    if est is None:
+        sim = umeyama(src, tgt)
+    else:
+        sim = Sim3(float(np.asarray(est.scale).reshape(-1)[0]), np.asarray(est.rotation.matrix()),
+                   np.asarray(est.translation, dtype=float).reshape(3))
+    inliers = np.linalg.norm(sim.apply(src) - tgt, axis=1) <= inlier_threshold
+    for _ in range(refits):
+        if inliers.sum() < 3:
+            break
+        sim = umeyama(src[inliers], tgt[inliers])
+        new = np.linalg.norm(sim.apply(src) - tgt, axis=1) <= inlier_threshold
+        if np.array_equal(new, inliers):
+            break
+        inliers = new
+    return sim, inliers
+
+
+# ----------------------------------------------------------------------------- model helpers
+def camera_from_colmap(cam) -> tuple[Camera, str, dict]:
+    """pycolmap camera -> (pinhole `Camera` with identity pose, model name, distortion dict)."""
+    model = cam.model.name
+    p = [float(v) for v in cam.params]
+    dist: dict[str, float] = {}
+    if model == "SIMPLE_PINHOLE":
+        fx = fy = p[0]
+        cx, cy = p[1:3]
+    elif model == "PINHOLE":
+        fx, fy, cx, cy = p[:4]
+    elif model == "SIMPLE_RADIAL":
+        fx = fy = p[0]
+        cx, cy = p[1:3]
+        dist = {"k1": p[3]}
+    elif model == "OPENCV":
+        fx, fy, cx, cy = p[:4]
+        dist = dict(zip(("k1", "k2", "p1", "p2"), p[4:8], strict=True))
+    else:
+        raise ValueError(f"unsupported COLMAP camera model {model}")
+    return Camera(np.eye(4), fx, fy, cx, cy, int(cam.width), int(cam.height)), model, dist
+
+
+def image_poses(rec) -> dict[str, np.ndarray]:
+    """Registered image name -> OpenCV camera->world T_WC [4, 4] of a pycolmap Reconstruction."""
+    out = {}
+    for image in rec.images.values():
+        if not image.has_pose:
+            continue
+        cfw = image.cam_from_world()
+        out[image.name] = geo.invert_transform(geo.make_transform(np.asarray(cfw.rotation.matrix()),
+                                                                  np.asarray(cfw.translation, dtype=float)))
+    return out
+
+
+def point_cloud(rec) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(xyz [P, 3], rgb uint8 [P, 3], normals [P, 3], reprojection error [P]) of the model's 3D points.
+
+    A point's normal is the unit vector towards the mean centre of the cameras that observe it.
+    """
+    centres = {iid: geo.invert_transform(geo.make_transform(np.asarray(im.cam_from_world().rotation.matrix()),
+                                                            np.asarray(im.cam_from_world().translation)))[:3, 3]
+               for iid, im in rec.images.items() if im.has_pose}
+    xyz, rgb, normals, err = [], [], [], []
+    for pt in rec.points3D.values():
+        ids = {el.image_id for el in pt.track.elements}
+        c = np.mean([centres[i] for i in ids if i in centres], axis=0)
+        n = c - pt.xyz
+        xyz.append(pt.xyz)
+        rgb.append(pt.color)
+        normals.append(n / max(np.linalg.norm(n), 1e-12))
+        err.append(pt.error)
+    if not xyz:
+        return np.zeros((0, 3)), np.zeros((0, 3), np.uint8), np.zeros((0, 3)), np.zeros(0)
+    return np.array(xyz), np.array(rgb, dtype=np.uint8), np.array(normals), np.array(err)
+
+
+def write_points_ply(path: Path, xyz: np.ndarray, normals: np.ndarray, rgb: np.ndarray) -> None:
+    """Binary little-endian PLY with x y z nx ny nz (float32) and red green blue (uchar)."""
+    dtype = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("nx", "<f4"), ("ny", "<f4"), ("nz", "<f4"),
+                      ("red", "u1"), ("green", "u1"), ("blue", "u1")])
+    arr = np.empty(len(xyz), dtype=dtype)
+    for i, k in enumerate(("x", "y", "z")):
+        arr[k] = xyz[:, i]
+        arr["n" + k] = normals[:, i]
+    for i, k in enumerate(("red", "green", "blue")):
+        arr[k] = rgb[:, i]
+    header = ("ply\nformat binary_little_endian 1.0\n"
+              f"element vertex {len(arr)}\n"
+              "property float x\nproperty float y\nproperty float z\n"
+              "property float nx\nproperty float ny\nproperty float nz\n"
+              "property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n")
+    path.write_bytes(header.encode() + arr.tobytes())
+
+
+def read_points_ply(path: Path) -> dict[str, np.ndarray]:
+    """Read back a PLY written by `write_points_ply` (x..blue columns)."""
+    data = Path(path).read_bytes()
+    end = data.index(b"end_header\n") + len(b"end_header\n")
+    header = data[:end].decode()
+    n = int(next(line.split()[2] for line in header.splitlines() if line.startswith("element vertex")))
+    dtype = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("nx", "<f4"), ("ny", "<f4"), ("nz", "<f4"),
+                      ("red", "u1"), ("green", "u1"), ("blue", "u1")])
+    arr = np.frombuffer(data[end:end + n * dtype.itemsize], dtype=dtype)
+    return {k: np.array(arr[k]) for k in dtype.names}
+
+
+def transforms_json(rec, images_rel: str, mocap_frame: bool) -> dict:
+    """nerfstudio transforms.json of a model: one shared camera, OpenGL camera->world per frame.
+
+    ``images_rel``: the images folder relative to the folder the file is written in.
+    ``applied_transform`` is the identity: the poses are the model's (mocap frame when aligned).
+    """
+    (cam_obj,) = rec.cameras.values()
+    cam, model, dist = camera_from_colmap(cam_obj)
+    poses = image_poses(rec)
+    name_to_id = {im.name: iid for iid, im in rec.images.items()}
+    frames = []
+    for name in sorted(poses):
+        frame = cam.with_pose(poses[name]).to_nerfstudio_frame(f"{images_rel}/{name}")
+        frame["colmap_im_id"] = int(name_to_id[name])
+        frames.append(frame)
+    out = {"camera_model": "OPENCV" if model in ("OPENCV", "SIMPLE_RADIAL") else "PINHOLE",
+           "fl_x": cam.fx, "fl_y": cam.fy, "cx": cam.cx, "cy": cam.cy, "w": cam.width, "h": cam.height,
+           "k1": dist.get("k1", 0.0), "k2": dist.get("k2", 0.0), "p1": dist.get("p1", 0.0), "p2": dist.get("p2", 0.0),
+           "applied_transform": np.eye(4)[:3].tolist(),
+           "world_frame": "mocap (metres, z up)" if mocap_frame else "colmap (arbitrary frame and scale)",
+           "ply_file_path": "points3D.ply",
+           "frames": frames}
+    return out
+
+
+# ----------------------------------------------------------------------------- SfM
+@dataclass
+class SfmReport:
+    """What the SfM steps saw; times in seconds."""
+
+    num_images: int
+    features: list[int]
+    pairs_matched: int
+    pairs_verified: int
+    pair_types: dict[str, int]
+    duplicate_pairs: int
+    sequential_pairs: int
+    num_models: int = 0
+    registered: int = 0
+    seconds: dict[str, float] = field(default_factory=dict)
+
+
+def _threads(cfg: ColmapConfig) -> int:
+    return cfg.threads if cfg.threads > 0 else -1
+
+
+def image_pairs(names: list[str], cfg: ColmapConfig) -> list[tuple[str, str]]:
+    """Pairs to match: every image with its next ``overlap`` images (wrapping round when ``loop``)."""
+    n = len(names)
+    pairs = set()
+    for i in range(n):
+        for k in range(1, cfg.overlap + 1):
+            j = i + k
+            if j >= n:
+                if not cfg.loop or n <= cfg.overlap + 1:
+                    continue
+                j -= n
+            if i != j:
+                pairs.add((min(i, j), max(i, j)))
+    return [(names[i], names[j]) for i, j in sorted(pairs)]
+
+
+def _camera_setup(capture: Capture, cfg: ColmapConfig) -> tuple[str, str]:
+    """(COLMAP camera model, params string or "" for COLMAP's own prior) of the one shared camera."""
+    model = cfg.camera_model
+    if model == "auto":
+        model = "PINHOLE" if capture.intrinsics else "OPENCV"
+    if not capture.intrinsics:
+        return model, ""
+    k = capture.intrinsics
+    f = 0.5 * (k["fx"] + k["fy"])
+    params = {"SIMPLE_PINHOLE": [f, k["cx"], k["cy"]], "PINHOLE": [k["fx"], k["fy"], k["cx"], k["cy"]],
+              "SIMPLE_RADIAL": [f, k["cx"], k["cy"], 0.0],
+              "OPENCV": [k["fx"], k["fy"], k["cx"], k["cy"], 0.0, 0.0, 0.0, 0.0]}[model]
+    return model, ",".join(f"{v:.10g}" for v in params)
+
+
+def _read_pairs(db, names_by_id: dict[int, str]) -> list[tuple[str, str, str, np.ndarray, np.ndarray]]:
+    """(name1, name2, config type, inlier matches [K, 2] or raw matches when none, keypoints) per matched pair."""
+    import pycolmap
+
+    out = []
+    pair_ids, geoms = db.read_two_view_geometries()
+    for pid, g in zip(pair_ids, geoms, strict=True):
+        i1, i2 = pycolmap.pair_id_to_image_pair(pid)
+        config = pycolmap.TwoViewGeometryConfiguration(g.config).name
+        m = np.asarray(g.inlier_matches)
+        out.append((names_by_id[i1], names_by_id[i2], config, m, (i1, i2)))
+    return out
+
+
+def _median_displacement(db, ids: tuple[int, int], matches: np.ndarray) -> float:
+    if len(matches) == 0:
+        matches = np.asarray(db.read_matches(*ids))
+    if len(matches) == 0:
+        return float("inf")
+    k1 = np.asarray(db.read_keypoints(ids[0]))[:, :2]
+    k2 = np.asarray(db.read_keypoints(ids[1]))[:, :2]
+    return float(np.median(np.linalg.norm(k1[matches[:, 0]] - k2[matches[:, 1]], axis=1)))
+
+
+def reconstruct(capture: Capture, work: Path, cfg: ColmapConfig, seed: int = 0,
+                progress: bool = True) -> tuple[object, SfmReport]:
+    """Extract, match and map ``capture`` in scratch folder ``work``; return (the model with the most
+    registered images, report). Raises `ColmapFailure` on degenerate input (see the module docstring)."""
+    import pycolmap
+    from tqdm import tqdm
+
+    folder = capture.folder
+    names = list(capture.names)
+    n = len(names)
+    if n < cfg.min_images:
+        raise ColmapFailure("too few images", f"{n} images; at least colmap.min_images={cfg.min_images} are needed "
+                            "for a reconstruction and a checked Sim3", folder)
+    pycolmap.set_random_seed(int(seed))
+    work.mkdir(parents=True, exist_ok=True)
+    db_path = work / "database.db"
+    if db_path.exists():
+        db_path.unlink()
+    seconds: dict[str, float] = {}
+    bar = tqdm(total=4, desc="colmap", unit="step", disable=not progress)
+
+    # -- extraction: one shared camera
+    t0 = time.perf_counter()
+    model, params = _camera_setup(capture, cfg)
+    reader = pycolmap.ImageReaderOptions()
+    reader.camera_model = model
+    reader.camera_params = params
+    ext = pycolmap.FeatureExtractionOptions()
+    ext.max_image_size = cfg.max_image_size
+    ext.num_threads = _threads(cfg)
+    ext.sift.max_num_features = cfg.max_num_features
+    bar.set_postfix_str("extract")
+    pycolmap.extract_features(db_path, capture.image_dir, image_names=names, camera_mode=pycolmap.CameraMode.SINGLE,
+                              reader_options=reader, extraction_options=ext, device=pycolmap.Device.cpu)
+    seconds["extract"] = time.perf_counter() - t0
+    bar.update()
+    with pycolmap.Database.open(db_path) as db:
+        images = db.read_all_images()
+        names_by_id = {im.image_id: im.name for im in images}
+        features = [db.num_keypoints_for_image(im.image_id) for im in sorted(images, key=lambda im: im.name)]
+    if len(images) != n:
+        raise ColmapFailure("unreadable images", f"COLMAP read {len(images)} of {n} images", folder)
+    if np.median(features) < cfg.min_features:
+        raise ColmapFailure("no texture", f"median {np.median(features):.0f} SIFT features per image (min "
+                            f"{min(features)}), below colmap.min_features={cfg.min_features}: the images are "
+                            "(nearly) textureless", folder)
+
+    # -- matching + two-view geometric verification
+    t0 = time.perf_counter()
+    bar.set_postfix_str("match")
+    mopts = pycolmap.FeatureMatchingOptions()
+    mopts.num_threads = _threads(cfg)
+    verify = pycolmap.TwoViewGeometryOptions()
+    verify.compute_relative_pose = True
+    verify.ransac.random_seed = int(seed)
+    if cfg.matcher == "exhaustive":
+        pycolmap.match_exhaustive(db_path, matching_options=mopts, verification_options=verify,
+                                  device=pycolmap.Device.cpu)
+        pairs = [(names[i], names[j]) for i in range(n) for j in range(i + 1, n)]
+    else:
+        pairs = image_pairs(names, cfg)
+        pair_file = work / "pairs.txt"
+        pair_file.write_text("".join(f"{a} {b}\n" for a, b in pairs))
+        popts = pycolmap.ImportedPairingOptions()
+        popts.match_list_path = pair_file
+        pycolmap.match_image_pairs(db_path, matching_options=mopts, pairing_options=popts,
+                                   verification_options=verify, device=pycolmap.Device.cpu)
+    seconds["match"] = time.perf_counter() - t0
+    bar.update()
+    order = {name: i for i, name in enumerate(names)}
+    with pycolmap.Database.open(db_path) as db:
+        matched = _read_pairs(db, names_by_id)
+        verified = [m for m in matched if len(m[3]) > 0 and m[2] not in ("UNDEFINED", "DEGENERATE", "WATERMARK")]
+        types = Counter(m[2] for m in verified)
+        # near-duplicates: neighbours in capture order whose features did not move
+        seq = [m for m in matched if abs(order[m[0]] - order[m[1]]) == 1]
+        dup = sum(_median_displacement(db, m[4], m[3]) < cfg.duplicate_px for m in seq)
+    report = SfmReport(n, features, len(pairs), len(verified), dict(types), dup, max(len(seq), 1), seconds=seconds)
+    if n > 1 and dup / (n - 1) > cfg.max_duplicate_ratio:
+        raise ColmapFailure("near-duplicate images", f"{dup} of {n - 1} consecutive image pairs show (nearly) the "
+                            f"same view (median feature motion < {cfg.duplicate_px} px): no baseline to "
+                            "triangulate from", folder)
+    if not verified:
+        raise ColmapFailure("no verified image pairs", f"none of {len(pairs)} image pairs passed two-view "
+                            "geometric verification (too little overlap or texture)", folder)
+    rot_only = sum(types.get(t, 0) for t in ROTATION_ONLY_TYPES)
+    if rot_only / len(verified) > cfg.max_rotation_only_ratio:
+        raise ColmapFailure("pure rotation", f"{rot_only} of {len(verified)} verified pairs are explained by a "
+                            f"homography without baseline ({dict(types)}): the camera rotated in place; a capture "
+                            "needs translation (parallax)", folder)
+
+    # -- incremental mapping
+    t0 = time.perf_counter()
+    bar.set_postfix_str("map")
+    sparse = work / "sparse"
+    sparse.mkdir(exist_ok=True)
+    opts = pycolmap.IncrementalPipelineOptions()
+    opts.num_threads = _threads(cfg)
+    opts.random_seed = int(seed)
+    opts.ba_refine_principal_point = True
+    opts.ba_refine_focal_length = True
+    opts.ba_refine_extra_params = model not in ("PINHOLE", "SIMPLE_PINHOLE")
+    opts.multiple_models = True
+    opts.extract_colors = True
+    recs = pycolmap.incremental_mapping(db_path, capture.image_dir, sparse, opts)
+    seconds["map"] = time.perf_counter() - t0
+    bar.update()
+    bar.close()
+    report.num_models = len(recs)
+    if not recs:
+        hint = f"; verified pair types {dict(types)}" if types else ""
+        raise ColmapFailure("empty reconstruction", f"incremental mapping registered no images (no initial pair "
+                            f"with enough triangulation angle{hint})", folder)
+    best = max(recs.values(), key=lambda r: (r.num_reg_images(), r.num_points3D()))
+    report.registered = best.num_reg_images()
+    return best, report
+
+
+def check_model(rec, capture: Capture, cfg: ColmapConfig) -> dict:
+    """Registration ratio, focal length, reprojection error and baseline checks of a model; returns
+    its statistics or raises `ColmapFailure`."""
+    folder = capture.folder
+    n = len(capture)
+    reg = rec.num_reg_images()
+    ratio = reg / n
+    if ratio < cfg.min_registered_ratio:
+        raise ColmapFailure("too few registered images", f"{reg} of {n} images registered ({ratio:.0%}), below "
+                            f"colmap.min_registered_ratio={cfg.min_registered_ratio:.0%}", folder)
+    if rec.num_cameras() != 1:
+        raise RuntimeError(f"expected one shared camera, the model has {rec.num_cameras()}")
+    (cam_obj,) = rec.cameras.values()
+    cam, _model, _dist = camera_from_colmap(cam_obj)
+    if capture.intrinsics:
+        prior = 0.5 * (capture.intrinsics["fx"] + capture.intrinsics["fy"])
+    else:
+        prior = DEFAULT_FOCAL_FACTOR * max(cam.width, cam.height)
+    f = 0.5 * (cam.fx + cam.fy)
+    lo, hi = cfg.focal_ratio_range
+    if not (lo <= f / prior <= hi) or not (0.8 < cam.fx / cam.fy < 1.25):
+        raise ColmapFailure("implausible focal length", f"estimated fx={cam.fx:.1f}, fy={cam.fy:.1f} px vs the "
+                            f"prior {prior:.1f} px (ratio {f / prior:.2f}, allowed {lo}..{hi}): the geometry is "
+                            "degenerate (e.g. pure rotation)", folder)
+    reproj = float(rec.compute_mean_reprojection_error())
+    if not reproj <= cfg.max_reprojection_px:
+        raise ColmapFailure("large reprojection error", f"mean reprojection error {reproj:.2f} px > "
+                            f"colmap.max_reprojection_px={cfg.max_reprojection_px}", folder)
+    poses = image_poses(rec)
+    centres = np.array([T[:3, 3] for T in poses.values()])
+    spread = float(np.sqrt(np.mean(np.sum((centres - centres.mean(0)) ** 2, axis=1))))
+    depths = []
+    for im in rec.images.values():
+        if not im.has_pose:
+            continue
+        cfw = im.cam_from_world()
+        R, t = np.asarray(cfw.rotation.matrix()), np.asarray(cfw.translation)
+        xyz = np.array([rec.points3D[p.point3D_id].xyz for p in im.points2D if p.has_point3D()])
+        if len(xyz):
+            depths.append(np.median(xyz @ R[2] + t[2]))
+    depth = float(np.median(depths)) if depths else float("nan")
+    if not spread / depth >= cfg.min_baseline_ratio:
+        raise ColmapFailure("pure rotation", f"the camera centres spread {spread:.3g} (RMS) against a median scene "
+                            f"depth of {depth:.3g} (ratio {spread / depth:.3g} < colmap.min_baseline_ratio="
+                            f"{cfg.min_baseline_ratio}): no parallax, the model cannot be trusted", folder)
+    return {"registered": reg, "images": n, "registered_ratio": ratio, "points3D": rec.num_points3D(),
+            "mean_reprojection_error_px": reproj, "focal_px": [cam.fx, cam.fy], "focal_prior_px": prior,
+            "principal_point_px": [cam.cx, cam.cy], "camera_spread": spread, "median_depth": depth,
+            "baseline_ratio": spread / depth, "mean_track_length": float(rec.compute_mean_track_length())}
+
+
+def mocap_camera_poses(capture: Capture, T_BC: np.ndarray) -> dict[str, np.ndarray]:
+    """Image name -> mocap camera pose T_WC = T_WB @ T_BC (world = mocap frame, metres)."""
+    assert capture.T_WB is not None
+    return {name: T @ T_BC for name, T in zip(capture.names, capture.T_WB, strict=True)}
+
+
+def align_to_mocap(rec, capture: Capture, T_BC: np.ndarray, cfg: ColmapConfig, seed: int = 0) -> dict:
+    """Estimate the Sim3 from COLMAP camera centres to the mocap camera centres, apply it to ``rec`` in
+    place, and return the alignment statistics; raises `ColmapFailure` when the residual is too large."""
+    import pycolmap
+
+    folder = capture.folder
+    poses = image_poses(rec)
+    mocap = mocap_camera_poses(capture, T_BC)
+    names = sorted(poses)
+    src = np.array([poses[k][:3, 3] for k in names])
+    tgt = np.array([mocap[k][:3, 3] for k in names])
+    sim, inliers = robust_sim3(src, tgt, cfg.sim3_inlier_m, seed)
+    res = np.linalg.norm(sim.apply(src) - tgt, axis=1)
+    n_in = int(inliers.sum())
+    rmse_in = float(np.sqrt(np.mean(res[inliers] ** 2))) if n_in else float("inf")
+    rot_err = np.array([np.rad2deg(geo.quat_angle_between(geo.rotmat_to_quat(sim.transform_pose(poses[k])[:3, :3]),
+                                                          geo.rotmat_to_quat(mocap[k][:3, :3]))) for k in names])
+    stats = {"scale": sim.scale, "rotation": sim.rotation, "translation": sim.translation,
+             "matrix": sim.matrix(), "inliers": n_in, "inlier_ratio": n_in / len(names),
+             "inlier_threshold_m": cfg.sim3_inlier_m,
+             "residual_rmse_m": float(np.sqrt(np.mean(res ** 2))), "residual_inlier_rmse_m": rmse_in,
+             "residual_median_m": float(np.median(res)), "residual_max_m": float(res.max()),
+             "rotation_error_mean_deg": float(rot_err.mean()), "rotation_error_median_deg": float(np.median(rot_err)),
+             "rotation_error_max_deg": float(rot_err.max()),
+             "per_image": {k: {"residual_m": float(r), "rotation_error_deg": float(a), "inlier": bool(i)}
+                           for k, r, a, i in zip(names, res, rot_err, inliers, strict=True)}}
+    if n_in / len(names) < cfg.min_sim3_inlier_ratio or n_in < 3:
+        raise ColmapFailure("poses disagree with mocap", f"only {n_in} of {len(names)} camera centres lie within "
+                            f"{cfg.sim3_inlier_m} m of mocap after the best Sim3 (median residual "
+                            f"{stats['residual_median_m']:.3g} m): a wrong model or a wrong mocap.csv", folder)
+    if rmse_in > cfg.max_sim3_rmse_m:
+        raise ColmapFailure("poses disagree with mocap", f"Sim3 residual RMSE {rmse_in:.4f} m > "
+                            f"colmap.max_sim3_rmse_m={cfg.max_sim3_rmse_m}", folder)
+    rec.transform(pycolmap.Sim3d(sim.scale, pycolmap.Rotation3d(sim.rotation), sim.translation))
+    return stats
+
+
+def run_colmap(capture: Capture, out_dir: Path, cfg: ColmapConfig, T_BC: np.ndarray, seed: int = 0,
+               progress: bool = True) -> dict:
+    """The whole stage into ``out_dir`` (a staging folder): model, transforms.json, points3D.ply,
+    alignment.json. Returns the alignment.json content. Without mocap the COLMAP frame and scale
+    are kept, with a warning."""
+    from airvla_synth.artifacts import atomic_write_json
+
+    scratch = out_dir / "_work"
+    rec, report = reconstruct(capture, scratch, cfg, seed, progress)
+    stats = check_model(rec, capture, cfg)
+    t0 = time.perf_counter()
+    if capture.has_mocap:
+        alignment = align_to_mocap(rec, capture, T_BC, cfg, seed)
+        frame = "mocap"
+    else:
+        warnings.warn(f"{capture.folder} has no mocap.csv: poses stay in COLMAP's own frame and scale "
+                      "(not metric)", stacklevel=2)
+        alignment = None
+        frame = "colmap"
+    report.seconds["align"] = time.perf_counter() - t0
+    model_dir = out_dir / "sparse" / "0"
+    model_dir.mkdir(parents=True)
+    rec.write(model_dir)
+    xyz, rgb, normals, _err = point_cloud(rec)
+    write_points_ply(out_dir / "points3D.ply", xyz, normals, rgb)
+    # the staging folder is a sibling of the final one, so the relative path holds for both
+    images_rel = os.path.relpath(capture.image_dir.resolve(), out_dir.resolve())
+    atomic_write_json(out_dir / "transforms.json", transforms_json(rec, Path(images_rel).as_posix(), frame == "mocap"))
+    doc = {"frame": frame, "metric": frame == "mocap", "capture": str(capture.folder),
+           **stats, "models": report.num_models, "features_median": float(np.median(report.features)),
+           "features_min": int(min(report.features)), "pairs_matched": report.pairs_matched,
+           "pairs_verified": report.pairs_verified, "pair_types": report.pair_types,
+           "duplicate_pairs": report.duplicate_pairs, "seconds": report.seconds,
+           "seconds_per_image": {k: v / len(capture) for k, v in report.seconds.items()},
+           "sim3": alignment}
+    atomic_write_json(out_dir / "alignment.json", doc)
+    import shutil
+
+    shutil.rmtree(scratch, ignore_errors=True)
+    return doc
+
+
+# ----------------------------------------------------------------------------- the stage
+def make_colmap(config, progress: bool = True) -> tuple[Path, dict, bool]:
+    """The colmap stage: runs the capture stage if needed, then `run_colmap` into ``<work>/colmap``
+    (staged: the folder only appears when every check passed). Skipped when its inputs are unchanged.
+    Returns (folder, alignment.json content, ran)."""
+    import json
+
+    from airvla_synth.artifacts import STAMP_NAME, inputs_digest, is_fresh, staged_directory, write_stamp
+    from airvla_synth.scene.cameras import CameraRig
+    from airvla_synth.scene.capture import load_capture, make_capture
+    from airvla_synth.scene.spec import load_scene
+
+    capture_dir, _ = make_capture(config, progress)
+    capture_stamp = json.loads((capture_dir / STAMP_NAME).read_text())["inputs"]
+    spec = load_scene(config.scene)
+    T_BC = CameraRig.from_spec(spec.cameras).T_BC["forward"]
+    out = config.work_path / "colmap"
+    digest = inputs_digest("colmap", config.colmap, config.seed, T_BC, capture_stamp)
+    if is_fresh(out, digest):
+        return out, json.loads((out / "alignment.json").read_text()), False
+    capture = load_capture(capture_dir)
+    with staged_directory(out) as tmp:
+        doc = run_colmap(capture, tmp, config.colmap, T_BC, config.seed, progress)
+        write_stamp(tmp, digest, registered=doc["registered"], frame=doc["frame"])
+    return out, doc, True

@@ -1,0 +1,140 @@
+"""Render a Gaussian splat from a pinhole camera: `render`, `render_batch`, backend choice.
+
+Forward model (standard 3DGS EWA splatting; every backend implements exactly this, constants in
+`airvla_synth.scene.render_model`):
+
+- world -> camera with ``T_CW`` (OpenCV); Gaussians with camera z < ``NEAR_PLANE`` = 0.01 m are
+  culled;
+- 2D covariance Sigma' = J W Sigma W^T J^T + 0.3 I (``LOWPASS_EPS2D``, px^2), Sigma = R S S^T R^T,
+  J the perspective Jacobian at the mean with x/z, y/z clamped to the image edges plus
+  0.3 tan(half-FOV) (1.3x the FOV for a centred principal point, as 3DGS/gsplat);
+- mean at (fx x/z + cx, fy y/z + cy); pixel (i, j) is evaluated at its centre (j + 0.5, i + 0.5);
+- alpha = min(0.99, opacity exp(-d^T Sigma'^-1 d / 2)); alpha < 1/255 is skipped; the screen
+  extent of a Gaussian is the exact box of its 1/255 ellipse, so nothing with alpha >= 1/255 is
+  ever cut off;
+- front to back by camera z of the mean; a pixel stops before the Gaussian that would bring
+  transmittance T below 1e-4;
+- colour = max(SH(view direction) + 0.5, 0), view direction = mean - camera centre (world),
+  SH degree 0-3 (`airvla_synth.scene.sh`);
+- rgb = sum w_i c_i + T_final * background, alpha = 1 - T_final = sum w_i,
+  depth = sum w_i z_i / alpha (camera z, metres), 0 where alpha < 1e-6.
+
+Backends: "cpu" (numba kernel, `render_cpu`), "torch" (differentiable, CPU or CUDA,
+`render_torch`), "gsplat" (CUDA, `render_gsplat`); "auto" is gsplat when CUDA and gsplat are
+available, else cpu.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from airvla_synth.scene.cameras import Camera
+from airvla_synth.scene.gaussians import Gaussians
+
+BACKENDS = ("auto", "cpu", "torch", "gsplat")
+
+
+@dataclass
+class Render:
+    """One rendered view: ``rgb`` (H, W, 3) float32 in [0, 1] (background composited),
+    ``depth`` (H, W) float32 expected camera-z depth in metres (0 where nothing was hit),
+    ``alpha`` (H, W) float32 accumulated opacity in [0, 1]."""
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    alpha: np.ndarray
+
+    def to_uint8(self) -> np.ndarray:
+        """The colour image as uint8 (H, W, 3)."""
+        return (np.clip(self.rgb, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+
+
+@lru_cache(maxsize=1)
+def gsplat_available() -> bool:
+    """True when gsplat is installed and torch sees a CUDA device."""
+    if importlib.util.find_spec("gsplat") is None:
+        return False
+    import torch
+
+    return bool(torch.cuda.is_available())
+
+
+def resolve_backend(backend: str) -> str:
+    """The concrete backend for ``backend`` ("auto" -> "gsplat" if available else "cpu")."""
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown render backend {backend!r}; expected one of {BACKENDS}")
+    if backend == "auto":
+        return "gsplat" if gsplat_available() else "cpu"
+    if backend == "gsplat" and not gsplat_available():
+        raise RuntimeError("render backend 'gsplat' needs a CUDA device and the gsplat package "
+                           "(pip install 'airvla_synth[gsplat]'); use backend 'cpu' or 'torch' here")
+    return backend
+
+
+def set_threads(threads: int) -> int:
+    """CPU threads for the cpu backend (0 = all cores); returns the number in use."""
+    from airvla_synth.scene import render_cpu
+
+    return render_cpu.set_threads(threads)
+
+
+def _background(background) -> np.ndarray:
+    bg = np.zeros(3) if background is None else np.asarray(background, dtype=np.float64).reshape(-1)
+    if bg.size == 1:
+        bg = np.repeat(bg, 3)
+    if bg.shape != (3,):
+        raise ValueError(f"background must be 3 values (rgb in [0, 1]), got shape {bg.shape}")
+    return bg
+
+
+def _finish(rgb, depth, alpha) -> Render:
+    return Render(np.clip(np.asarray(rgb, dtype=np.float32), 0.0, 1.0), np.asarray(depth, dtype=np.float32),
+                  np.clip(np.asarray(alpha, dtype=np.float32), 0.0, 1.0))
+
+
+def render(gaussians: Gaussians, camera: Camera, backend: str = "auto", background=None,
+           sh_degree: int | None = None) -> Render:
+    """Render ``gaussians`` (world frame) from ``camera``; ``background`` rgb (default black);
+    ``sh_degree`` caps the SH degree used (None = all the splat has)."""
+    return render_batch(gaussians, [camera], backend, background, sh_degree)[0]
+
+
+def render_batch(gaussians: Gaussians, cameras: list[Camera], backend: str = "auto", background=None,
+                 sh_degree: int | None = None, device: str | None = None) -> list[Render]:
+    """Render many cameras of one splat; per-splat work (covariances, uploads) is done once.
+
+    ``device`` is the torch device of the "torch" backend (default: CUDA if available, else CPU)."""
+    backend = resolve_backend(backend)
+    bg = _background(background)
+    cameras = list(cameras)
+    if not cameras:
+        return []
+    if backend == "cpu":
+        from airvla_synth.scene import render_cpu
+
+        prep = render_cpu.prepare(gaussians)
+        return [_finish(*render_cpu.render_prepared(prep, c.T_CW, c.fx, c.fy, c.cx, c.cy, c.width, c.height, bg,
+                                                     sh_degree)) for c in cameras]
+    if backend == "torch":
+        import torch
+
+        from airvla_synth.scene import render_torch
+
+        dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+        t = [torch.as_tensor(a, device=dev) for a in (gaussians.means, gaussians.quats, gaussians.scales,
+                                                       gaussians.opacities, gaussians.sh)]
+        out = []
+        with torch.no_grad():
+            for c in cameras:
+                viewmat = torch.as_tensor(c.T_CW, dtype=torch.float32, device=dev)
+                K = torch.as_tensor(c.K, dtype=torch.float32, device=dev)
+                rgb, depth, alpha = render_torch.rasterize(*t, viewmat, K, c.width, c.height, bg, sh_degree)
+                out.append(_finish(rgb.cpu().numpy(), depth.cpu().numpy(), alpha.cpu().numpy()))
+        return out
+    from airvla_synth.scene import render_gsplat
+
+    return [_finish(*r) for r in render_gsplat.render_batch(gaussians, cameras, bg, sh_degree)]

@@ -1,0 +1,88 @@
+"""Compositing speed: milliseconds per frame of the gripper composite and of segmentation.
+
+Rows: `composite_episode` (vectorised over the episode) against a per-frame loop of
+`GripperLibrary.lookup` + `composite` (the baseline, measured in the same run), at 64 and 256 px,
+hard and feathered edges; GrabCut segmentation (`segment_gripper`, clean-up included) per frame
+against raw `grabcut_mask` alone. Frames are synthetic (a gripper-shaped patch over a textured
+floor) so the bench needs no scene or renderer.
+
+    .venv/bin/python bench/compositing.py [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from airvla_synth.compositing.composite import composite, composite_episode
+from airvla_synth.compositing.library import GripperLibrary
+from airvla_synth.compositing.segment import grabcut_mask, segment_gripper
+from airvla_synth.config import load_config
+
+
+def synthetic_frames(n: int, res: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Frames [n, res, res, 3] uint8 with two dark fingers in the lower middle, masks, apertures."""
+    yy, xx = np.mgrid[0:res, 0:res] / res
+    apertures = np.linspace(0.0, 1.0, n)
+    images = np.empty((n, res, res, 3), np.uint8)
+    masks = np.zeros((n, res, res), bool)
+    for k, a in enumerate(apertures):
+        base = rng.uniform(0.3, 0.9, 3)
+        tex = 0.08 * np.sin(2 * np.pi * (xx * rng.uniform(2, 6) + yy * rng.uniform(2, 6)))[..., None]
+        img = np.clip(base + tex + rng.normal(0, 0.02, (res, res, 3)), 0, 1)
+        gap = 0.03 + 0.07 * a
+        fingers = (yy > 0.72) & (np.abs(np.abs(xx - 0.5) - gap - 0.04) < 0.04)
+        bridge = (yy > 0.88) & (np.abs(xx - 0.5) < gap + 0.08)
+        masks[k] = fingers | bridge
+        img[masks[k]] = (0.12, 0.12, 0.14)
+        images[k] = np.rint(img * 255)
+    return images, masks, apertures
+
+
+def _ms(fn, reps: int) -> float:
+    fn()
+    start = time.perf_counter()
+    for _ in range(reps):
+        fn()
+    return 1000.0 * (time.perf_counter() - start) / reps
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer frames and repetitions")
+    args = parser.parse_args()
+    cfg = load_config(None).compositing
+    rng = np.random.default_rng(0)
+    T, reps = (10, 2) if args.quick else (50, 5)
+    rows = []
+    for res in (64, 256):
+        imgs, masks, aps = synthetic_frames(8, res, rng)
+        lib = GripperLibrary(aps, imgs, masks.astype(np.float32))
+        renders = rng.integers(0, 256, (T, res, res, 3), dtype=np.uint8)
+        ap = rng.uniform(0, 1, T)
+
+        def loop():
+            return np.stack([composite(r, *lib.lookup(a)) for r, a in zip(renders, ap, strict=True)])
+
+        base = _ms(loop, reps) / T
+        for feather in (0.0, cfg.feather_px):
+            ms = _ms(lambda f=feather: composite_episode(renders, ap, lib, feather=f), reps) / T
+            rows.append((f"composite_episode {res}px feather={feather:g}", ms, base / ms))
+        rows.append((f"per-frame loop (baseline) {res}px", base, 1.0))
+        n_seg = 3 if args.quick else 10
+        raw = _ms(lambda: [grabcut_mask(i, cfg.box, cfg.grabcut_iterations) for i in imgs[:n_seg]], 1) / n_seg
+        full = _ms(lambda: [segment_gripper(i, cfg.box, "grabcut", iterations=cfg.grabcut_iterations,
+                                            kernel=cfg.morph_kernel, min_component_frac=cfg.min_component_frac)
+                            for i in imgs[:n_seg]], 1) / n_seg
+        rows.append((f"grabcut raw (baseline) {res}px", raw, 1.0))
+        rows.append((f"segment_gripper {res}px (+clean-up)", full, raw / full))
+    width = max(len(r[0]) for r in rows)
+    print(f"{'case':<{width}}  {'ms/frame':>9}  {'speed vs baseline':>17}")
+    for name, ms, ratio in rows:
+        print(f"{name:<{width}}  {ms:9.3f}  {ratio:17.2f}")
+
+
+if __name__ == "__main__":
+    main()

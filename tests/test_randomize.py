@@ -1,0 +1,243 @@
+"""Randomized trajectory synthesis (issue 4): draw distributions, gate geometry, acceptance, the stage."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from airvla_synth.config import load_config
+from airvla_synth.randomize.acceptance import (
+    Obstacle,
+    check_hover,
+    check_inputs,
+    check_path,
+    clearances,
+    densify,
+    gate_crossings,
+    gate_obstacles,
+    scene_obstacles,
+)
+from airvla_synth.randomize.plans import SIDES, draw_plan, episode_rng, gate_frame, recovery_waypoint
+from airvla_synth.scene.spec import load_scene
+
+N_PLANS = 3000
+
+
+@pytest.fixture(scope="module")
+def ci_config():
+    return load_config("ci_tiny")
+
+
+@pytest.fixture(scope="module")
+def ci_spec(ci_config):
+    return load_scene(ci_config.scene)
+
+
+@pytest.fixture(scope="module")
+def plans(ci_config, ci_spec):
+    return [draw_plan(ci_spec, ci_config.randomize, 7, k) for k in range(N_PLANS)]
+
+
+# ----------------------------------------------------------------------------- distributions
+def test_goal_height_uniform(plans, ci_config, ci_spec):
+    lo, hi = ci_config.randomize.goal_height
+    h = np.array([p.goal_height for p in plans])
+    assert h.min() >= lo and h.max() <= hi
+    assert stats.kstest(h, stats.uniform(lo, hi - lo).cdf).pvalue > 1e-3
+    # the goal is the object's top + (0, 0, h)
+    goals = np.array([p.goal for p in plans])
+    np.testing.assert_allclose(goals - ci_spec.object.top, np.c_[np.zeros((N_PLANS, 2)), h], atol=1e-12)
+
+
+def test_after_gate_delta_uniform_in_ball(plans, ci_config, ci_spec):
+    R = ci_config.randomize.after_gate_radius
+    d = np.array([p.after_gate_delta for p in plans])
+    r = np.linalg.norm(d, axis=1)
+    assert r.max() <= R + 1e-12
+    # uniform in the volume: P(|delta| <= r) = (r / R)^3, so (r / R)^3 ~ U(0, 1)
+    assert stats.kstest((r / R) ** 3, "uniform").pvalue > 1e-3
+    # the same test has the power to reject a radius uniform in [0, R] (uniform along the radius)
+    linear = R * episode_rng(1, 0).uniform(size=N_PLANS)
+    assert stats.kstest((linear / R) ** 3, "uniform").pvalue < 1e-6
+    # isotropic: each coordinate of the unit direction ~ U(-1, 1) (Archimedes), mean ~ 0
+    u = d / r[:, None]
+    for axis in range(3):
+        assert stats.kstest(u[:, axis], stats.uniform(-1, 2).cdf).pvalue > 1e-3
+    np.testing.assert_allclose(np.array([p.after_gate for p in plans]) - ci_spec.course.after_gate, d, atol=1e-12)
+
+
+def test_sides_equally_frequent(plans, ci_config):
+    rec = [p for p in plans if p.recovery]
+    # recovery coin ~ Bernoulli(recovery_prob)
+    assert stats.binomtest(len(rec), N_PLANS, ci_config.randomize.recovery_prob).pvalue > 1e-3
+    counts = [sum(p.side == s for p in rec) for s in SIDES]
+    assert stats.chisquare(counts).pvalue > 1e-3
+    assert all(p.side is None and p.recovery_point is None for p in plans if not p.recovery)
+    assert all(len(p.waypoints) == 5 and p.waypoint_names[1] == f"recovery_{p.side}" for p in rec)
+
+
+def test_x0_inside_its_box(plans, ci_config, ci_spec):
+    cfg = ci_config.randomize
+    x0 = np.array([p.x0 for p in plans])
+    dp = x0[:, :3] - ci_spec.course.start_position
+    dv = x0[:, 3:6]
+    yaw = np.rad2deg(np.arctan2(2 * x0[:, 6] * x0[:, 9], 1 - 2 * x0[:, 9] ** 2)) - ci_spec.course.start_yaw_deg
+    for values, half in ((dp, np.asarray(cfg.x0_position)), (dv, np.asarray(cfg.x0_velocity)),
+                         (yaw[:, None], np.array([cfg.x0_yaw_deg]))):
+        assert np.all(np.abs(values) <= half + 1e-9)
+        # and it fills the box: uniform per component
+        for i in range(values.shape[1]):
+            assert stats.kstest(values[:, i], stats.uniform(-half[i], 2 * half[i]).cdf).pvalue > 1e-3
+    np.testing.assert_allclose(np.linalg.norm(x0[:, 6:], axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(x0[:, 7:9], 0.0)  # pure yaw attitude
+    np.testing.assert_allclose(x0[:, :3], np.array([p.waypoints[0] for p in plans]))
+
+
+def test_plans_deterministic(ci_config, ci_spec):
+    a = draw_plan(ci_spec, ci_config.randomize, 3, 11)
+    b = draw_plan(ci_spec, ci_config.randomize, 3, 11)
+    for f in dataclasses.fields(a):
+        va, vb = getattr(a, f.name), getattr(b, f.name)
+        if isinstance(va, np.ndarray):
+            np.testing.assert_array_equal(va, vb)
+        else:
+            assert va == vb
+    c = draw_plan(ci_spec, ci_config.randomize, 4, 11)
+    assert not np.array_equal(a.x0, c.x0)
+    assert json.loads(json.dumps(a.draws())) == a.draws()
+
+
+def test_yaw_faces_gate_then_goal(plans, ci_spec):
+    for p in plans[:200]:
+        if p.recovery:
+            d = np.asarray(ci_spec.gate.center) - p.waypoints[1]
+            assert abs(np.angle(np.exp(1j * (p.yaws[1] - np.arctan2(d[1], d[0]))))) < 1e-9
+        gate_yaw = np.deg2rad(ci_spec.gate.yaw_deg)
+        assert abs(np.angle(np.exp(1j * (p.yaws[-3] - gate_yaw)))) < 1e-9
+        d = p.goal - p.after_gate
+        assert abs(np.angle(np.exp(1j * (p.yaws[-2] - np.arctan2(d[1], d[0]))))) < 1e-9
+        assert np.all(np.abs(np.diff(p.yaws)) <= np.pi)
+
+
+# ----------------------------------------------------------------------------- gate geometry
+@pytest.mark.parametrize("scene", ["gate_left", "gate_right"])
+def test_recovery_waypoints_on_approach_side(scene):
+    config = load_config(scene)
+    spec = load_scene(scene)
+    cfg = config.randomize
+    for yaw in (spec.gate.yaw_deg, 30.0):  # the scene's gate and the same gate turned by 30 deg
+        gate = dataclasses.replace(spec.gate, yaw_deg=yaw)
+        g = gate_frame(gate)
+        start_s = (np.asarray(spec.course.start_position) - g.center) @ g.normal
+        bars = {"top": g.center + (g.half_height + 0.5 * gate.frame_width) * g.up,
+                "bottom": g.center - (g.half_height + 0.5 * gate.frame_width) * g.up,
+                "left": g.center + (g.half_width + 0.5 * gate.frame_width) * g.lateral,
+                "right": g.center - (g.half_width + 0.5 * gate.frame_width) * g.lateral}
+        for side in SIDES:
+            p_wp, p_bar, n_s = recovery_waypoint(gate, side, cfg)
+            s_wp, lat, up = g.to_gate(p_wp)
+            # before the gate plane, between the start and the gate
+            assert s_wp == pytest.approx(-cfg.recovery_approach)
+            assert start_s < s_wp < 0
+            # n_s: unit, in the gate plane, pointing away from the frame bar of that side
+            assert np.linalg.norm(n_s) == pytest.approx(1.0) and abs(n_s @ g.normal) < 1e-12
+            assert (bars[side] - g.center) @ n_s < 0
+            np.testing.assert_allclose(p_wp, p_bar + cfg.recovery_buffer * n_s, atol=1e-12)
+            # near that side: offset from the centre axis = half extent + edge offset - b, towards the side
+            half = g.half_height if side in ("top", "bottom") else g.half_width
+            offset = {"top": up, "bottom": -up, "left": lat, "right": -lat}[side]
+            other = {"top": lat, "bottom": lat, "left": up, "right": up}[side]
+            assert offset == pytest.approx(half + cfg.recovery_edge_offset - cfg.recovery_buffer)
+            assert other == pytest.approx(0.0, abs=1e-12)
+    # the two scenes mirror each other in y: so do their recovery waypoints
+    if scene == "gate_right":
+        left = load_scene("gate_left")
+        for side, mirrored in (("top", "top"), ("bottom", "bottom"), ("left", "right"), ("right", "left")):
+            a, _, _ = recovery_waypoint(left.gate, side, cfg)
+            b, _, _ = recovery_waypoint(spec.gate, mirrored, cfg)
+            np.testing.assert_allclose(a * [1, -1, 1], b, atol=1e-12)
+
+
+def test_obstacle_distances_analytic(ci_spec):
+    box = Obstacle("b", "box", np.zeros(3), np.eye(3), np.array([1.0, 2.0, 3.0]))
+    np.testing.assert_allclose(box.distance(np.array([[2.0, 0, 0], [0, 0, 0], [2.0, 3.0, 3.0], [0.5, 0, 0]])),
+                               [1.0, -1.0, np.sqrt(2.0), -0.5])
+    a = np.deg2rad(30.0)
+    rot = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    turned = Obstacle("b", "box", np.array([1.0, 1.0, 0.0]), rot, np.array([1.0, 2.0, 3.0]))
+    assert turned.distance((np.array([1.0, 1.0, 0.0]) + 3.0 * rot[:, 0])[None])[0] == pytest.approx(2.0)
+    cyl = Obstacle("c", "cylinder", np.array([0, 0, 1.0]), np.eye(3), np.array([0.5, 0.5, 1.0]))
+    np.testing.assert_allclose(cyl.distance(np.array([[0.3, 0.4, 1.0], [1.0, 0.0, 1.0], [0.0, 0.0, 2.5],
+                                                      [0.8, 0.0, 2.4]])), [-0.0, 0.5, 0.5, 0.5])
+    # room shell
+    c = clearances(ci_spec, np.array([[0.0, 0.0, 0.3], [1.5, 0.0, 2.0]]))
+    np.testing.assert_allclose(c["floor"], [0.3, 2.0])
+    np.testing.assert_allclose(c["ceiling"], [2.3, 0.6])
+    np.testing.assert_allclose(c["wall"], [1.4, 0.3])
+
+
+def test_gate_frame_geometry(ci_spec):
+    gate = ci_spec.gate
+    boxes = gate_obstacles(gate, 0.0)
+    assert len(boxes) == 6  # 4 bars + 2 posts
+    g = gate_frame(gate)
+    # every point strictly inside the opening (in the gate plane) is outside all bars; the frame ring is inside one
+    inside = g.center + 0.39 * g.lateral + 0.39 * g.up
+    assert min(b.distance(inside[None])[0] for b in boxes) == pytest.approx(0.01)
+    ring = g.center + (g.half_width + 0.5 * gate.frame_width) * g.lateral
+    assert min(b.distance(ring[None])[0] for b in boxes) < 0
+    post_foot = g.center + (g.half_width + 0.5 * gate.frame_width) * g.lateral
+    post_foot[2] = 0.05
+    assert min(b.distance(post_foot[None])[0] for b in boxes) < 0
+    assert [ob.name for ob in scene_obstacles(ci_spec)].count("gate") == 6
+
+
+def _straight(spec, lateral, vertical, n=201):
+    """A straight path along the gate normal, 1 m either side, at in-plane offset (lateral, vertical)."""
+    g = gate_frame(spec.gate)
+    s = np.linspace(-1.0, 1.0, n)
+    return g.center + s[:, None] * g.normal + lateral * g.lateral + vertical * g.up
+
+
+def test_gate_passage_clearance(ci_config, ci_spec):
+    r = ci_config.vehicle.radius
+    half = 0.5 * ci_spec.gate.opening[0]
+    cfg, veh = ci_config.randomize, ci_config.vehicle
+    ok = check_path(ci_spec, _straight(ci_spec, half - r - 1e-3, 0.0), veh, cfg)
+    assert ok.accepted, ok.reason
+    assert ok.metrics["gate_clearance"] == pytest.approx(r + 1e-3)
+    # 2 mm closer: the sphere touches the side bar
+    bad = check_path(ci_spec, _straight(ci_spec, half - r + 1e-3, 0.0), veh, cfg)
+    assert bad.reason == "collision:gate"
+    # through the bar itself, and over the top of the gate entirely
+    assert check_path(ci_spec, _straight(ci_spec, 0.0, half + 0.03), veh, cfg).reason == "collision:gate"
+    g = gate_frame(ci_spec.gate)
+    crossings = gate_crossings(ci_spec.gate, _straight(ci_spec, 0.1, -0.2, n=200))
+    assert len(crossings) == 1 and crossings[0].forward
+    assert crossings[0].lateral == pytest.approx(0.1) and crossings[0].vertical == pytest.approx(-0.2)
+    assert crossings[0].clearance == pytest.approx(half - 0.2)
+    np.testing.assert_allclose(crossings[0].point, g.center + 0.1 * g.lateral - 0.2 * g.up, atol=1e-12)
+    # never reaching the gate plane is a miss
+    short = _straight(ci_spec, 0.0, 0.0)[:90]
+    assert check_path(ci_spec, short, veh, cfg).reason == "gate_miss"
+    assert len(densify(short, 4)) == 4 * 89 + 1
+
+
+def test_inputs_and_hover_checks(ci_config):
+    veh, cfg = ci_config.vehicle, ci_config.randomize
+    u = np.tile([0.5 * (veh.thrust_min + veh.thrust_max), 0.0, 0.0, 0.0], (10, 1))
+    assert check_inputs(u, veh).accepted
+    u[3, 2] = veh.rate_max[1] * 1.01
+    assert check_inputs(u, veh).reason == "input_limits"
+    t = np.arange(0, 5.0, 0.02)
+    goal = np.array([0.0, 0.0, 1.5])
+    x = np.zeros((len(t), 10))
+    x[:, :3] = goal
+    x[:, 6] = 1.0
+    assert check_hover(t, x, goal, cfg).accepted
+    x[-1, 0] += 1.1 * cfg.hover_position_tol
+    assert check_hover(t, x, goal, cfg).reason == "no_hover"
