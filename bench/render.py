@@ -97,12 +97,34 @@ def cameras(size: int, count: int, lo: np.ndarray, hi: np.ndarray) -> list[Camer
     return out
 
 
-def fps(fn, frames: int) -> float:
-    fn()  # warm-up (compile / allocate)
+def fps(fn, cams: list[Camera], frames: int) -> float:
+    """Frames/s of ``fn(camera)`` over ``frames`` calls cycling through ``cams`` (after one warm-up)."""
+    fn(cams[0])  # warm-up (compile / allocate)
     t0 = time.perf_counter()
-    for _ in range(frames):
-        fn()
+    for k in range(frames):
+        fn(cams[k % len(cams)])
     return frames / (time.perf_counter() - t0)
+
+
+def cpu_renderer(prep, size: int):
+    """One-camera cpu-backend frame from prepared splat data (what `render_batch` does per camera)."""
+    from airvla_synth.scene import render_cpu
+
+    bg = np.zeros(3)
+    return lambda c: render_cpu.render_prepared(prep, c.T_CW, c.fx, c.fy, c.cx, c.cy, size, size, bg)
+
+
+def torch_renderer(tensors, size: int):
+    """One-camera torch-backend frame (no autograd) from tensors uploaded once."""
+    import torch
+
+    from airvla_synth.scene import render_torch
+
+    def frame(c: Camera):
+        with torch.no_grad():
+            return render_torch.rasterize(*tensors, torch.as_tensor(c.T_CW, dtype=torch.float32),
+                                          torch.as_tensor(c.K, dtype=torch.float32), size, size)
+    return frame
 
 
 def main() -> None:
@@ -115,7 +137,7 @@ def main() -> None:
     import numba
     import torch
 
-    from airvla_synth.scene import render_cpu, render_torch
+    from airvla_synth.scene import render_cpu
     from airvla_synth.scene.render import gsplat_available, render_batch
 
     sizes = (64, 256) if args.quick else (64, 128, 256)
@@ -135,36 +157,25 @@ def main() -> None:
         tg = [torch.as_tensor(a) for a in (g.means, g.quats, g.scales, g.opacities, g.sh)]
         for size in sizes:
             cams = cameras(size, frames, lo, hi)
-            it = iter(range(10**9))
             row = f"{n:>8} {size:>5} "
             best_cpu = 0.0
             for t in threads:
                 render_cpu.set_threads(t)
-
-                def cpu_frame():
-                    c = cams[next(it) % len(cams)]
-                    render_cpu.render_prepared(prep, c.T_CW, c.fx, c.fy, c.cx, c.cy, size, size, np.zeros(3))
-
-                f = fps(cpu_frame, frames)
+                f = fps(cpu_renderer(prep, size), cams, frames)
                 best_cpu = max(best_cpu, f)
                 row += f"{f:>12.1f} "
             render_cpu.set_threads(0)
             if args.no_torch:
                 row += f"{'-':>10} {'-':>10}"
             else:
-                def torch_frame():
-                    c = cams[next(it) % len(cams)]
-                    with torch.no_grad():
-                        render_torch.rasterize(*tg, torch.as_tensor(c.T_CW, dtype=torch.float32),
-                                               torch.as_tensor(c.K, dtype=torch.float32), size, size)
-
-                tf = fps(torch_frame, max(1, frames // 2))
+                tf = fps(torch_renderer(tg, size), cams, max(1, frames // 2))
                 row += f"{tf:>10.2f} {best_cpu / tf:>9.1f}x"
             if has_gsplat:
-                gf = fps(lambda: render_batch(g, cams[:1], backend="gsplat"), frames)
+                gf = len(cams) * fps(lambda c, cs=cams, g=g: render_batch(g, cs, backend="gsplat"), cams, frames)
                 row += f" {gf:>11.1f}"
             print(row, flush=True)
-    print(f"scene: {source} (N = Gaussians built); cameras: 90 deg HFOV inside the room; cpu/torch uses the best cpu column")
+    print(f"scene: {source} (N = Gaussians built); cameras: 90 deg HFOV inside the room; "
+          "cpu/torch uses the best cpu column; gsplat: batched render_batch over all cameras")
 
 
 if __name__ == "__main__":

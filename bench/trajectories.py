@@ -41,8 +41,12 @@ def main() -> None:
     reference_attempts = None
     for workers in args.workers:
         start = time.perf_counter()
-        results = list(iterate_attempts(config, spec, attempts, workers))
+        results, first = [], None
+        for r in iterate_attempts(config, spec, attempts, workers):
+            results.append(r)
+            first = first or time.perf_counter()
         seconds = time.perf_counter() - start
+        steady = (time.perf_counter() - first) / max(attempts - 1, 1) * attempts
         accepted = sum(r.accepted for r in results)
         order = [(r.plan.attempt_index, r.accepted, r.reason) for r in results]
         if reference_attempts is None:
@@ -50,13 +54,14 @@ def main() -> None:
             reasons.update(r.reason or "accepted" for r in results)
             per_attempt = [r.seconds for r in results]
         assert order == reference_attempts, "results depend on the worker count"
-        rows.append((workers, seconds, accepted, 60.0 * accepted / seconds))
-    base = rows[0][3]
+        rows.append((workers, seconds, steady, accepted, 60.0 * accepted / seconds))
+    base = rows[0][4]
     print(f"trajectory synthesis: scene {scene}, {attempts} attempts per row, control_hz {config.control_hz}, "
           f"MPC horizon {config.mpc.horizon}, cpu count {os.cpu_count()}")
-    print(f"{'processes':>9} {'wall s':>8} {'accepted':>8} {'accepted/min':>12} {'ratio':>6}")
-    for workers, seconds, accepted, per_min in rows:
-        print(f"{workers:>9d} {seconds:>8.1f} {accepted:>8d} {per_min:>12.1f} {per_min / base:>6.2f}")
+    print(f"{'processes':>9} {'wall s':>8} {'steady s':>8} {'accepted':>8} {'accepted/min':>12} {'ratio':>6}")
+    for workers, seconds, steady, accepted, per_min in rows:
+        print(f"{workers:>9d} {seconds:>8.1f} {steady:>8.1f} {accepted:>8d} {per_min:>12.1f} {per_min / base:>6.2f}")
+    print("wall s: all attempts incl. worker start-up; steady s: the same count at the rate after the first result")
     print(f"one attempt (1 process): median {sorted(per_attempt)[len(per_attempt) // 2]:.2f} s, "
           f"max {max(per_attempt):.2f} s")
     print(f"{'outcome':>28} {'count':>6} {'rate':>6}")

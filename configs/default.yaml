@@ -26,6 +26,7 @@ walkthrough:              # airvla_synth.scene.config.WalkthroughConfig (airvla-
   inset: 0.7                # loop semi-axes / room half extents
   height_range: [0.35, 0.6] # loop heights / room height
   look_offset: 0.6          # sway of the look-at target around the room centre, m
+  look_ahead_deg: 45.0      # heading turned from the target towards the direction of travel
   clearance_m: 0.35         # path distance from furniture and gate, m
 
 colmap:                   # airvla_synth.scene.config.ColmapConfig
@@ -34,8 +35,14 @@ colmap:                   # airvla_synth.scene.config.ColmapConfig
   loop: true                # sequential: pair the end of the capture with its start too
   max_image_size: 1024      # SIFT on images downscaled to this longest side, px
   max_num_features: 8192
+  peak_threshold: 0.0066667 # SIFT contrast threshold
+  init_min_num_inliers: 100 # mapper: initial pair verified matches
+  init_min_tri_angle_deg: 16.0
+  abs_pose_min_num_inliers: 30  # mapper: 2D-3D inliers to register an image
   camera_model: auto        # auto: PINHOLE with camera.json (renders), else OPENCV
   threads: 0                # 0 = all cores
+  mocap_priors: true        # mocap camera centres as position priors in bundle adjustment
+  prior_position_std_m: 0.005
   # failure detection (InputError, exit 2)
   min_images: 8
   min_features: 80          # median SIFT features per image
@@ -118,7 +125,7 @@ mpc:                      # airvla_synth.dynamics.config.MPCConfig
     rates: [1.0, 1.0, 1.0]
     terminal: 2.0
   qp_solver: hpipm
-  hpipm_mode: speed
+  hpipm_mode: speed_abs    # fastest HPIPM mode; closed-loop results equal "robust" to 1e-7
   qp_iter_max: 30
   sqp_iterations: 1       # real-time iteration
   initial_iterations: 5   # SQP iterations on a cold start
@@ -152,11 +159,11 @@ randomize:                # airvla_synth.randomize.config.RandomizeConfig (airvl
 
 compositing:              # airvla_synth.compositing.config.CompositingConfig
   backend: grabcut          # grabcut | sam (needs the sam extra and sam_checkpoint)
-  box: [0.3, 0.55, 0.7, 1.0]  # gripper box prompt x0, y0, x1, y1 as fractions of the downward image
+  box: [0.1, 0.6, 0.9, 1.0]  # gripper box prompt x0, y0, x1, y1 as fractions of the downward image
   sam_checkpoint: null      # local segment-anything checkpoint file (never downloaded)
   sam_model_type: vit_b     # vit_h | vit_l | vit_b, must match the checkpoint
   grabcut_iterations: 5     # GrabCut EM iterations per frame
-  morph_kernel: 3           # open/close structuring element side, px (0: none)
+  morph_kernel: 3           # opening element side, px, odd (0: none); enclosed holes are filled
   min_component_frac: 0.1   # drop mask components smaller than this fraction of the largest
   temporal_prior: true      # init GrabCut from the gripper-is-static-in-the-image prior of each aperture group
   prior_sure: 0.75          # prior > this: sure gripper, < 1 - this: sure background, between: GrabCut decides

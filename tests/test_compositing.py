@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import csv
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from airvla_synth import geometry as geo
 from airvla_synth.compositing.composite import composite, composite_episode, feather_mask, to_uint8
 from airvla_synth.compositing.library import GripperLibrary, build_library, load_library, save_library
 from airvla_synth.compositing.segment import (
@@ -18,11 +18,45 @@ from airvla_synth.compositing.segment import (
     mask_iou,
     segment_frames,
     segment_gripper,
+    temporal_prior,
 )
 from airvla_synth.config import load_config
 from airvla_synth.errors import InputError
 
 RES = 64
+
+
+def run_cli(*argv: str) -> int:
+    """``airvla-synth argv...`` in-process; its exit status."""
+    from airvla_synth.cli import main
+
+    return main(list(argv))
+
+
+FRAME_RES = 96  # generated downward frames: the thin striped fingers need ~96 px for IoU >= 0.9
+N_FRAMES = 20
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    """ci_tiny's config, spec, camera rig and procedural room splat."""
+    from airvla_synth.scene.cameras import CameraRig
+    from airvla_synth.scene.procedural import build_room_splat
+    from airvla_synth.scene.spec import load_scene
+
+    config = load_config("ci_tiny")
+    spec = load_scene("ci_tiny")
+    return config, spec, CameraRig.from_spec(spec.cameras), build_room_splat(spec)
+
+
+@pytest.fixture(scope="module")
+def frames(tiny):
+    """20 generated downward frames at 96 px over floor / table / bin / object, 5 apertures."""
+    from airvla_synth.compositing.frames import generate_downward_frames
+
+    config, spec, _, scene = tiny
+    return generate_downward_frames(spec, scene, N_FRAMES, config.compositing.apertures, FRAME_RES,
+                                    np.random.default_rng(0), backend="cpu")
 
 
 def _library(res: int = 32) -> GripperLibrary:
@@ -136,7 +170,7 @@ def test_box_pixels_and_clean_mask():
     m[10:20, 10:20] = True
     m[2, 2] = True  # speck: removed by opening
     m[25:27, 25:27] = True  # small component < 10 % of the largest: dropped
-    m[14, 14] = False  # hole: closed
+    m[14, 14] = False  # enclosed hole: filled
     out = clean_mask(m, kernel=3, min_component_frac=0.1)
     ref = np.zeros_like(m)
     ref[10:20, 10:20] = True
@@ -189,3 +223,153 @@ def test_grabcut_needs_background_outside_the_box():
 def test_config_rejects_an_empty_box():
     with pytest.raises(InputError, match="compositing.box"):
         load_config("ci_tiny", ["compositing.box=[0.5, 0.5, 0.4, 1.0]"])
+
+
+def test_config_rejects_an_even_morphology_kernel():
+    with pytest.raises(InputError, match="compositing.morph_kernel"):
+        load_config("ci_tiny", ["compositing.morph_kernel=2"])
+
+
+# ----------------------------------------------------------------------------- generated frames
+def test_generated_frames_cover_backgrounds_apertures_and_true_masks(frames, tiny):
+    from airvla_synth.compositing.frames import gripper_layer
+
+    _, _, rig, _ = tiny
+    assert len(frames) == N_FRAMES and not frames.occluded.any()
+    assert set(frames.targets) == {"floor", "table", "bin", "object"}
+    assert sorted(set(frames.apertures.tolist())) == [0.0, 0.25, 0.5, 0.75, 1.0]
+    # every (background, aperture) pair occurs once: 4 x 5 = 20 distinct combinations
+    assert len(set(zip(frames.targets, frames.apertures.tolist(), strict=True))) == N_FRAMES
+    heights = frames.T_WB[:, 2, 3]
+    assert heights.min() > 0.5 and np.ptp(heights) > 0.3
+    # the gripper is rigid in the image: the truth depends on the aperture only, and opens with it
+    area = {a: frames.masks[frames.apertures == a].sum(axis=(1, 2)) for a in np.unique(frames.apertures)}
+    assert all(np.ptp(v) == 0 for v in area.values())
+    # wider aperture -> fingers further apart: the mask's column span grows
+    span = [np.ptp(np.flatnonzero(frames.masks[frames.apertures == a][0].any(axis=0))) for a in sorted(area)]
+    assert all(b > a for a, b in zip(span, span[1:], strict=False))
+    # in the truth the frame shows the gripper layer (it is in front of everything)
+    k = 0
+    layer = gripper_layer(frames.apertures[k], rig, FRAME_RES, "cpu")
+    m = frames.masks[k] & (layer.alpha > 0.98)
+    np.testing.assert_allclose(frames.images[k][m], layer.rgb[m], atol=0.03)
+
+
+def test_grabcut_masks_reach_iou_09_on_generated_frames(frames, tiny):
+    config, _, _, _ = tiny
+    from airvla_synth.compositing.library import bin_apertures
+
+    seg = segment_frames(frames.images, config.compositing, bin_apertures(frames.apertures, config.compositing.apertures))
+    ious = np.array([mask_iou(m, t) for m, t in zip(seg.masks, frames.masks, strict=True)])
+    assert len(ious) >= 20
+    assert ious.min() >= 0.9, ious.round(3)
+    assert all(p is not None for p in seg.priors.values())
+
+
+def test_grabcut_is_weak_from_the_box_alone(frames, tiny):
+    """Measured weakness: the striped light-grey fingers over a textured floor. One frame and the
+    box alone (no temporal prior), GrabCut's colour models mix gripper and floor: measured mean IoU
+    0.34 at 96 px (0 to 0.88 per frame), 0.32 at 128 px. The same holds when the background barely moves (hovering): the prior
+    then has no evidence (`temporal_prior` returns None) and GrabCut falls back to the box."""
+    config, _, _, _ = tiny
+    cc = config.compositing
+    box_only = [segment_gripper(img, cc.box, iterations=cc.grabcut_iterations, kernel=cc.morph_kernel,
+                                min_component_frac=cc.min_component_frac) for img in frames.images]
+    ious = np.array([mask_iou(m, t) for m, t in zip(box_only, frames.masks, strict=True)])
+    assert ious.mean() < 0.7, ious.round(3)
+    # hovering: four frames of the same view give no prior
+    same = np.repeat(frames.images[:1], 4, axis=0)
+    assert temporal_prior(same, cc.box) is None
+
+
+def test_temporal_prior_estimates_gripper_coverage(frames, tiny):
+    config, _, rig, _ = tiny
+    from airvla_synth.compositing.frames import gripper_layer
+
+    a = 0.5
+    sel = frames.images[frames.apertures == a]
+    prior = temporal_prior(sel, config.compositing.box)
+    alpha = gripper_layer(a, rig, FRAME_RES, "cpu").alpha
+    # opaque gripper -> prior near 1, far background -> near 0
+    assert np.median(prior[alpha > 0.98]) > 0.8
+    assert np.median(prior[:FRAME_RES // 2]) < 0.2
+
+
+def test_consistency_catches_a_frame_from_another_aperture(frames, tiny):
+    config, _, _, _ = tiny
+    truth = frames.masks.copy()
+    groups = frames.apertures.copy()
+    i0, i1 = np.flatnonzero(groups == 0.0)[0], np.flatnonzero(groups == 1.0)[0]
+    truth[i0] = frames.masks[i1]  # a mislabelled frame: open gripper in the closed group
+    res = check_consistency(truth, groups, config.compositing.consistency_iou)
+    assert res.outlier.tolist() == [k == i0 for k in range(len(truth))]
+    np.testing.assert_array_equal(res.masks[i0], frames.masks[i0])
+
+
+def test_library_from_generated_frames_composites_the_right_gripper(frames, tiny, tmp_path):
+    """End to end on rendered frames: the library's patch inside its mask is the rendered gripper."""
+    config, _, rig, _ = tiny
+    from airvla_synth.compositing.frames import gripper_layer
+
+    cc = config.compositing
+    lib = build_library(frames.images, frames.masks, frames.apertures, cc.apertures)
+    assert lib.apertures.tolist() == cc.apertures
+    for a in (0.0, 1.0):
+        layer = gripper_layer(a, rig, FRAME_RES, "cpu")
+        p, m = lib.lookup(a)
+        inside = (m == 1) & (layer.alpha > 0.98)
+        assert inside.sum() > 50
+        assert np.abs(p[inside] / 255.0 - layer.rgb[inside]).max() < 0.05
+    # a closed-gripper episode gets the closed mask, an open one the open mask
+    renders = np.zeros((2, FRAME_RES, FRAME_RES, 3), np.float32)
+    out = composite_episode(renders, np.array([0.0, 1.0]), lib, feather=0.0)
+    for t, a in enumerate((0.0, 1.0)):
+        drawn = out[t].max(axis=-1) > 0
+        assert mask_iou(drawn, frames.masks[frames.apertures == a][0]) > 0.97
+
+
+# ----------------------------------------------------------------------------- external view
+def test_external_view_draws_the_drone_where_it_is(tiny):
+    from airvla_synth.compositing.external import render_external_episode, scene_with_drone
+    from airvla_synth.scene.render import render
+
+    _, _, rig, scene = tiny
+    cam = rig.camera("external", None, 128)
+    p0, p1 = np.array([-0.6, -0.4, 1.4]), np.array([-0.6, 0.5, 1.4])  # in front of the gate, clear view
+    T_WB = np.stack([geo.pose_to_transform(p, geo.quat_from_yaw(0.3)) for p in (p0, p1)])
+    out = render_external_episode(scene, T_WB, np.array([1.0, 0.0]), cam, backend="cpu")
+    empty = render(scene, cam, backend="cpu")
+    assert len(out) == 2
+    centres = []
+    for r, p in zip(out, (p0, p1), strict=True):
+        uv, z = cam.project(p[None])
+        u, v = (int(c) for c in uv[0])
+        # at the drone's projected centre: opaque, and the depth is the drone's, not the room's behind it
+        assert r.alpha[v, u] > 0.9
+        assert abs(r.depth[v, u] - z[0]) < 0.08, (r.depth[v, u], z[0])
+        assert empty.depth[v, u] > z[0] + 0.5
+        changed = np.abs(r.rgb - empty.rgb).max(axis=-1) > 0.1
+        ys, xs = np.nonzero(changed)
+        centres.append(np.array([xs.mean() + 0.5, ys.mean() + 0.5]))
+        assert np.linalg.norm(centres[-1] - uv[0]) < 3.0  # the changed pixels sit around the projection
+    # moving the drone 0.9 m to the left moves it in the image by the projected offset
+    shift = cam.project(p1[None])[0][0] - cam.project(p0[None])[0][0]
+    assert np.linalg.norm(shift) > 10
+    np.testing.assert_allclose(centres[1] - centres[0], shift, atol=3.0)
+    # the helper for one frame is the same splat
+    g = scene_with_drone(scene, T_WB[0], 1.0)
+    np.testing.assert_allclose(render(g, cam, backend="cpu").rgb, out[0].rgb, atol=1e-6)
+
+
+def test_body_cameras_never_see_the_drone_body(tiny):
+    """The downward frames include only the gripper layer; the body and rotors would cover the view."""
+    from airvla_synth.compositing.frames import gripper_layer
+    from airvla_synth.scene.drone_asset import drone_splat
+    from airvla_synth.scene.render import render
+
+    _, _, rig, _ = tiny
+    cam = rig.camera("downward", np.eye(4), RES)
+    full = render(drone_splat(0.5), cam, backend="cpu")
+    only = gripper_layer(0.5, rig, RES, "cpu")
+    assert (full.alpha > 0.5).sum() > (only.alpha > 0.5).sum()
+    assert (only.alpha > 0.5).mean() < 0.3

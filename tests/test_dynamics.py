@@ -12,7 +12,6 @@ from airvla_synth.dynamics.quadrotor import Quadrotor, rk4_function
 from airvla_synth.dynamics.reference import piecewise_polynomial, plan_reference
 from airvla_synth.geometry import (
     GRAVITY,
-    quat_angle_between,
     quat_conjugate,
     quat_from_axis_angle,
     quat_from_euler_zyx,
@@ -46,7 +45,7 @@ def test_hover_thrust_holds_position_for_10s(quad):
         x = quad.step(x, u, 0.02, 4)
     assert np.linalg.norm(x[:3] - x0[:3]) < 1e-3
     assert np.linalg.norm(x[:3] - x0[:3]) < 1e-9  # in fact exact up to rounding
-    assert quat_angle_between(x[6:10], x0[6:10]) < 1e-9
+    np.testing.assert_allclose(x[3:], x0[3:], atol=1e-12)
 
 
 def test_free_fall_matches_parabola(quad):
@@ -71,19 +70,18 @@ def test_constant_body_rates_match_closed_form_quaternion(quad):
         x = quad.step(x, u, 0.02, 4)
         # q(t) = q0 (x) exp(omega t / 2): rotation about the body axis omega / |omega| by |omega| t
         expected = quat_multiply(q0, quat_from_axis_angle(omega, angle * 0.02 * k))
-        assert quat_angle_between(x[6:10], expected) < 1e-8
-        np.testing.assert_allclose(x[6:10], expected, atol=1e-8)
+        np.testing.assert_allclose(x[6:10], expected, atol=1e-9)
 
 
-def _numpy_rhs(x, u, mass, k_th, f_ext=np.zeros(3)):
+def _numpy_rhs(x, u, mass, k_th, f_ext=(0.0, 0.0, 0.0)):
     """An independent numpy model from geometry's rotation and quaternion product."""
     q = x[6:10]
-    acc = (k_th / mass) * u[0] * quat_to_rotmat(q)[:, 2] + f_ext / mass + np.array([0.0, 0.0, -GRAVITY])
+    acc = (k_th / mass) * u[0] * quat_to_rotmat(q)[:, 2] + np.asarray(f_ext) / mass + np.array([0.0, 0.0, -GRAVITY])
     qdot = 0.5 * quat_multiply(q, np.concatenate([[0.0], u[1:]]))
     return np.concatenate([x[3:6], acc, qdot])
 
 
-def _numpy_rk4(x, u, dt, substeps, mass, k_th, f_ext=np.zeros(3)):
+def _numpy_rk4(x, u, dt, substeps, mass, k_th, f_ext=(0.0, 0.0, 0.0)):
     h = dt / substeps
     for _ in range(substeps):
         k1 = _numpy_rhs(x, u, mass, k_th, f_ext)
@@ -249,7 +247,7 @@ def test_reference_from_a_perturbed_state(config):
     ref = plan_reference(wps, np.zeros(len(wps)), config, x0=x0)
     assert ref.feasible, ref.reason
     np.testing.assert_allclose(ref.x[0, :6], x0[:6], atol=1e-12)
-    assert quat_angle_between(ref.x[0, 6:10], x0[6:10]) < 1e-9  # tilt and yaw of x0
+    assert abs(abs(np.dot(ref.x[0, 6:10], x0[6:10])) - 1.0) < 1e-12  # tilt and yaw of x0
     np.testing.assert_allclose(ref.position(0.0, 3), 0.0, atol=1e-12)  # jerk at rest
 
 
@@ -258,7 +256,7 @@ def test_reference_ends_hovering_at_the_goal(config, quad):
     ref = plan_reference(wps, np.zeros(len(wps)), config)
     hover = ref.t > ref.waypoint_times[-1]
     assert ref.t[-1] - ref.waypoint_times[-1] == pytest.approx(config.reference.hover_s, abs=1.0 / config.control_hz)
-    np.testing.assert_allclose(ref.x[hover, :3], wps[-1], atol=1e-12)
+    np.testing.assert_allclose(ref.x[hover, :3], np.broadcast_to(wps[-1], (hover.sum(), 3)), atol=1e-12)
     np.testing.assert_allclose(ref.x[hover, 3:6], 0.0, atol=1e-12)
     np.testing.assert_allclose(ref.u[hover, 0], quad.hover_thrust, rtol=1e-12)
     np.testing.assert_allclose(ref.u[hover, 1:], 0.0, atol=1e-12)

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from airvla_synth.cli import main as run_cli_main
 from airvla_synth.config import load_config
 from airvla_synth.randomize.acceptance import (
     Obstacle,
@@ -25,6 +26,10 @@ from airvla_synth.randomize.plans import SIDES, draw_plan, episode_rng, gate_fra
 from airvla_synth.scene.spec import load_scene
 
 N_PLANS = 3000
+
+
+def run_cli(*argv: str) -> int:
+    return run_cli_main(list(argv))
 
 
 @pytest.fixture(scope="module")
@@ -182,7 +187,7 @@ def test_obstacle_distances_analytic(ci_spec):
 
 def test_gate_frame_geometry(ci_spec):
     gate = ci_spec.gate
-    boxes = gate_obstacles(gate, 0.0)
+    boxes = gate_obstacles(ci_spec)
     assert len(boxes) == 6  # 4 bars + 2 posts
     g = gate_frame(gate)
     # every point strictly inside the opening (in the gate plane) is outside all bars; the frame ring is inside one
@@ -241,3 +246,150 @@ def test_inputs_and_hover_checks(ci_config):
     assert check_hover(t, x, goal, cfg).accepted
     x[-1, 0] += 1.1 * cfg.hover_position_tol
     assert check_hover(t, x, goal, cfg).reason == "no_hover"
+
+
+# ----------------------------------------------------------------------------- flights
+def test_plan_forced_into_frame_is_a_collision(ci_config, ci_spec):
+    from airvla_synth.randomize.synthesize import evaluate_plan
+
+    plan = draw_plan(ci_spec, ci_config.randomize, 0, 0)
+    g = gate_frame(ci_spec.gate)
+    waypoints = plan.waypoints.copy()
+    gate_row = plan.waypoint_names.index("gate")
+    # the gate waypoint moved onto the middle of the top bar of the frame
+    waypoints[gate_row] = g.center + (g.half_height + 0.5 * ci_spec.gate.frame_width) * g.up
+    forced = dataclasses.replace(plan, waypoints=waypoints)
+    pre = evaluate_plan(ci_config, ci_spec, forced)
+    assert (pre.accepted, pre.reason, pre.stage, pre.rollout) == (False, "collision:gate", "reference", None)
+    flown = evaluate_plan(ci_config, ci_spec, forced, preflight=False)
+    assert flown.rollout is not None and flown.stage == "rollout"
+    assert (flown.accepted, flown.reason) == (False, "collision:gate")
+    # the flown collision point really is within a vehicle radius of the frame
+    point = np.asarray(flown.acceptance.metrics["collision_point"])
+    assert min(b.distance(point[None])[0] for b in gate_obstacles(ci_spec)) < ci_config.vehicle.radius
+
+
+def test_acceptance_collapse_is_a_clear_error(tmp_path):
+    from airvla_synth.errors import InputError
+    from airvla_synth.randomize.synthesize import synthesize_trajectories
+
+    # every goal above the ceiling: each attempt is rejected before any flight
+    config = load_config("ci_tiny", [f"work_dir={tmp_path}", "randomize.goal_height=[5.0, 6.0]", "episodes=2"])
+    with pytest.raises(InputError, match="goal_out_of_room") as err:
+        synthesize_trajectories(config, progress=False)
+    assert "randomize.max_attempts_factor" in str(err.value) and "8 attempts" in str(err.value)
+    assert not (tmp_path / "trajectories").exists()  # nothing half-written left behind
+    assert not list(tmp_path.glob(".trajectories*"))
+    assert run_cli("trajectories", "--config", "ci_tiny", f"work_dir={tmp_path}", "randomize.goal_height=[5, 6]") == 2
+
+
+def _episodes(work):
+    files = sorted((work / "trajectories").glob("episode_*.npz"))
+    return [(np.load(f), json.loads(f.with_suffix(".json").read_text())) for f in files]
+
+
+def test_ci_tiny_stage_outputs(ci_tiny_trajectories, ci_config, ci_spec):
+    out = ci_tiny_trajectories / "trajectories"
+    episodes = _episodes(ci_tiny_trajectories)
+    assert len(episodes) == ci_config.episodes
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["accepted"] == ci_config.episodes
+    assert summary["attempts"] == summary["accepted"] + sum(summary["rejected"].values())
+    assert len(list((out / "rejected").glob("attempt_*.json"))) == sum(summary["rejected"].values())
+    for name in ("trajectories.png", "draws.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    attempts = []
+    for i, (npz, meta) in enumerate(episodes):
+        assert (meta["episode_index"], meta["status"], meta["reason"], meta["seed"]) == (i, "accepted", "",
+                                                                                           ci_config.seed)
+        attempts.append(meta["attempt_index"])
+        T = len(npz["t"])
+        assert npz["x"].shape == (T, 10) and npz["u"].shape == (T - 1, 4) and npz["reference"].shape == (T, 10)
+        np.testing.assert_array_equal(npz["gripper_aperture"], np.ones(T))
+        np.testing.assert_array_equal(npz["gripper_command"], -np.ones(T))
+        assert meta["task"] in ci_spec.tasks
+        assert meta["draws"]["goal_height"] >= ci_config.randomize.goal_height[0]
+        np.testing.assert_allclose(npz["x"][0], meta["draws"]["x0"])
+        np.testing.assert_allclose(npz["t"], np.arange(T) / ci_config.control_hz)
+        assert meta["vehicle"]["mass"] == ci_config.vehicle.mass
+        # it ends hovering at the goal it drew
+        assert np.linalg.norm(npz["x"][-1, :3] - meta["draws"]["goal"]) < ci_config.randomize.hover_position_tol
+    assert attempts == sorted(attempts) == summary["episode_attempts"]
+    # unchanged inputs: the stage is skipped (the files are not rewritten)
+    stamp = (out / "stage.json").stat().st_mtime_ns
+    assert run_cli("trajectories", "--config", "ci_tiny", f"work_dir={ci_tiny_trajectories}") == 0
+    assert (out / "stage.json").stat().st_mtime_ns == stamp
+
+
+def test_accepted_trajectories_cross_the_opening(ci_tiny_trajectories, ci_config, ci_spec):
+    """Independent check on the written files: interpolate where x crosses the gate plane (ci_tiny's gate
+    faces +x) and demand the sphere's clearance from the inner edges of the opening."""
+    assert ci_spec.gate.yaw_deg == 0.0
+    c = np.asarray(ci_spec.gate.center)
+    w, h = 0.5 * np.asarray(ci_spec.gate.opening)
+    r = ci_config.vehicle.radius
+    for npz, meta in _episodes(ci_tiny_trajectories):
+        p = npz["x"][:, :3]
+        s = p[:, 0] - c[0]
+        k = np.flatnonzero((s[:-1] < 0) & (s[1:] >= 0))
+        assert len(k) == 1 and np.all(s[k[0] + 1:] >= 0) and np.all(s[:k[0] + 1] < 0)
+        f = s[k[0]] / (s[k[0]] - s[k[0] + 1])
+        y, z = (p[k[0]] + f * (p[k[0] + 1] - p[k[0]]))[1:] - c[1:]
+        clearance = min(w - abs(y), h - abs(z))
+        assert clearance >= r
+        assert clearance == pytest.approx(meta["acceptance"]["gate_clearance"], abs=1e-9)
+        # the whole densified path keeps the sphere off every solid of the scene
+        dense = densify(p, 8)
+        assert all(d.min() >= r for d in clearances(ci_spec, dense).values())
+
+
+def test_logged_inputs_reproduce_logged_states(ci_tiny_trajectories, ci_config):
+    """x[k+1] = Quadrotor.step(x[k], u[k]) with the logged vehicle parameters; and an independent
+    high-accuracy ODE integration of the paper's model agrees on a sample of steps."""
+    from scipy.integrate import solve_ivp
+
+    from airvla_synth.dynamics.quadrotor import Quadrotor
+    from airvla_synth.geometry import GRAVITY, quat_multiply, quat_to_rotmat
+
+    for npz, meta in _episodes(ci_tiny_trajectories):
+        x, u = npz["x"], npz["u"]
+        dt = 1.0 / meta["control_hz"]
+        veh = meta["vehicle"]
+        quad = Quadrotor(ci_config.vehicle).with_params(mass=veh["mass"], k_th=veh["k_th"])
+        pred = np.array([quad.step(x[k], u[k], dt, meta["simulation"]["substeps"]) for k in range(len(u))])
+        np.testing.assert_allclose(pred, x[1:], atol=1e-9, rtol=0)
+
+        def rhs(_t, s, uk, k_over_m=veh["k_th"] / veh["mass"]):
+            a = -GRAVITY * np.array([0, 0, 1.0]) + k_over_m * uk[0] * quat_to_rotmat(s[6:])[:, 2]
+            return np.concatenate([s[3:6], a, 0.5 * quat_multiply(s[6:], np.r_[0.0, uk[1:]])])
+
+        for k in np.linspace(0, len(u) - 1, 15).astype(int):
+            sol = solve_ivp(rhs, (0, dt), x[k], args=(u[k],), rtol=1e-11, atol=1e-12, method="DOP853")
+            end = sol.y[:, -1]
+            end[6:] /= np.linalg.norm(end[6:])
+            np.testing.assert_allclose(end, x[k + 1], atol=1e-7)
+
+
+def test_episode_regenerated_alone(ci_tiny_trajectories, ci_config, ci_spec):
+    """Episode k regenerated from its attempt index alone equals episode k of the full run, array for array."""
+    from airvla_synth.randomize.synthesize import synthesize_episode
+
+    npz, meta = _episodes(ci_tiny_trajectories)[-1]
+    again = synthesize_episode(ci_config, ci_spec, meta["attempt_index"])
+    assert again.accepted
+    np.testing.assert_array_equal(again.rollout.x, npz["x"])
+    np.testing.assert_array_equal(again.rollout.u, npz["u"])
+    assert again.plan.draws() == meta["draws"]
+
+
+def test_two_processes_fly_the_same_attempts(ci_tiny_trajectories, ci_config, ci_spec):
+    """Attempts flown in a 2-process pool equal those of the sequential ci_tiny run."""
+    from airvla_synth.randomize.synthesize import iterate_attempts
+
+    episodes = _episodes(ci_tiny_trajectories)[:2]
+    results = list(iterate_attempts(ci_config, ci_spec, episodes[-1][1]["attempt_index"] + 1, workers=2))
+    assert [r.plan.attempt_index for r in results] == list(range(len(results)))
+    flown = [r for r in results if r.accepted]
+    for r, (npz, meta) in zip(flown, episodes, strict=True):
+        assert r.plan.attempt_index == meta["attempt_index"]
+        np.testing.assert_array_equal(r.rollout.x, npz["x"])

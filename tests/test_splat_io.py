@@ -264,3 +264,75 @@ def test_bad_splat_override_leaves_no_output(tmp_path):
     with pytest.raises(InputError, match="ASCII"):
         scene_splat_path(config)
     assert not (tmp_path / "work" / "splat" / "splat.ply").exists()
+
+
+# ----------------------------------------------------------------------------- compressed, made here
+def _encode_compressed(g: Gaussians) -> bytes:
+    """An independent SuperSplat-compressed PLY writer (the layout of PlayCanvas' splat-transform)."""
+    n = len(g)
+    n_chunks = -(-n // 256)
+    log_s = np.log(g.scales.astype(np.float64))
+    rgb = g.sh[:, 0].astype(np.float64) * SH_C0 + 0.5
+    chunk_names = [f"{m}_{c}" for m in ("min", "max") for c in "xyz"] + \
+        [f"{m}_scale_{c}" for m in ("min", "max") for c in "xyz"] + [f"{m}_{c}" for m in ("min", "max") for c in "rgb"]
+    chunks = np.zeros(n_chunks, np.dtype([(c, "<f4") for c in chunk_names]))
+    packed = np.zeros(n, np.dtype([(c, "<u4") for c in ("packed_position", "packed_rotation", "packed_scale",
+                                                          "packed_color")]))
+
+    def q(t, bits):
+        return np.round(np.clip(t, 0, 1) * ((1 << bits) - 1)).astype(np.uint32)
+
+    for k in range(n_chunks):
+        s = slice(256 * k, min(n, 256 * (k + 1)))
+        groups = {"": g.means[s].astype(np.float64), "scale_": log_s[s], "rgb": rgb[s]}
+        t = {}
+        for prefix, v in groups.items():
+            lo, hi = v.min(0), v.max(0)
+            axes = "rgb" if prefix == "rgb" else "xyz"
+            for i, c in enumerate(axes):
+                key = c if prefix == "rgb" else f"{prefix}{c}"
+                chunks[f"min_{key}"][k], chunks[f"max_{key}"][k] = lo[i], hi[i]
+            lo32 = np.array([chunks[f"min_{c if prefix == 'rgb' else prefix + c}"][k] for c in axes], np.float64)
+            hi32 = np.array([chunks[f"max_{c if prefix == 'rgb' else prefix + c}"][k] for c in axes], np.float64)
+            t[prefix] = (v - lo32) / np.where(hi32 > lo32, hi32 - lo32, 1.0)
+        for name, prefix in (("packed_position", ""), ("packed_scale", "scale_")):
+            tt = t[prefix]
+            packed[name][s] = (q(tt[:, 0], 11) << 21) | (q(tt[:, 1], 10) << 11) | q(tt[:, 2], 11)
+        alpha = g.opacities[s].astype(np.float64)
+        c = t["rgb"]
+        packed["packed_color"][s] = (q(c[:, 0], 8) << 24) | (q(c[:, 1], 8) << 16) | (q(c[:, 2], 8) << 8) | q(alpha, 8)
+    quats = g.quats.astype(np.float64)
+    largest = np.argmax(np.abs(quats), axis=1)
+    quats = quats * np.sign(quats[np.arange(n), largest])[:, None]
+    words = largest.astype(np.uint32) << 30
+    for slot, i in enumerate(range(3)):
+        others = np.array([[j for j in range(4) if j != m][i] for m in largest])
+        words |= q(quats[np.arange(n), others] / np.sqrt(2) + 0.5, 10) << (20 - 10 * slot)
+    packed["packed_rotation"] = words
+    rest = g.sh[:, 1:, :].transpose(0, 2, 1).reshape(n, -1).astype(np.float64)
+    sh = np.clip(np.floor((rest / 8.0 + 0.5) * 256), 0, 255).astype(np.uint8)
+    lines = ["ply", "format binary_little_endian 1.0", f"element chunk {n_chunks}"]
+    lines += [f"property float {c}" for c in chunk_names]
+    lines += [f"element vertex {n}"] + [f"property uint {c}" for c in packed.dtype.names]
+    lines += [f"element sh {n}"] + [f"property uchar f_rest_{i}" for i in range(rest.shape[1])] + ["end_header"]
+    return ("\n".join(lines) + "\n").encode() + chunks.tobytes() + packed.tobytes() + sh.tobytes()
+
+
+def test_compressed_decoder_against_an_independent_encoder(tmp_path):
+    g = random_gaussians(600, 1, seed=5)  # three chunks, the last one partial
+    g.sh[:, 1:] = np.clip(g.sh[:, 1:], -3.9, 3.9)
+    g.sh[:, 0] = np.clip(g.sh[:, 0], -1.7, 1.7)  # colours inside [0, 1]
+    path = tmp_path / "made.compressed.ply"
+    path.write_bytes(_encode_compressed(g))
+    back = load_ply(path)
+    assert len(back) == 600 and back.sh_degree == 1
+    extent = g.means.max(0) - g.means.min(0)
+    assert np.all(np.abs(back.means - g.means) <= extent / 1023 + 1e-6)
+    angle = geo.quat_angle_between(back.quats, g.quats)
+    assert angle.max() < 0.01  # 10-bit smallest three
+    log_range = np.log(g.scales.max(0) / g.scales.min(0))
+    assert np.all(np.abs(np.log(back.scales / g.scales)) <= log_range / 1023 + 1e-6)
+    assert np.all(np.abs(back.opacities - g.opacities) <= 0.5 / 255 + 1e-6)
+    rgb_range = np.ptp(g.sh[:, 0] * SH_C0, axis=0)
+    assert np.all(np.abs(back.sh[:, 0] - g.sh[:, 0]) * SH_C0 <= rgb_range / 255 + 1e-5)
+    assert np.all(np.abs(back.sh[:, 1:] - g.sh[:, 1:]) <= 8.0 / 256 + 1e-6)

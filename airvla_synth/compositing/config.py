@@ -26,7 +26,7 @@ class CompositingConfig:
     sam_model_type: Literal["vit_h", "vit_l", "vit_b"]
     grabcut_iterations: int = bounded(ge=1, le=50)
     morph_kernel: int = bounded(ge=0, le=31)
-    """Side of the square open/close structuring element, px (0: no morphology)."""
+    """Side of the square opening element, px, odd (0 or 1: none); enclosed holes are always filled."""
     min_component_frac: float = bounded(ge=0, le=1)
     """Connected mask components smaller than this fraction of the largest are dropped."""
     temporal_prior: bool
@@ -50,6 +50,9 @@ class CompositingConfig:
         x0, y0, x1, y1 = self.box
         if not (x0 < x1 and y0 < y1):
             raise InputError(f"box {self.box} must have x0 < x1 and y0 < y1", *where("box"))
+        if self.morph_kernel > 1 and self.morph_kernel % 2 == 0:
+            raise InputError(f"morph_kernel must be odd (a centred element), got {self.morph_kernel}",
+                             *where("morph_kernel"))
         if not self.apertures:
             raise InputError("at least one aperture is needed", *where("apertures"))
         if self.frames < len(self.apertures):

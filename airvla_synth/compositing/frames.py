@@ -29,13 +29,15 @@ TARGETS = ("floor", "table", "bin", "object")
 class DownwardFrames:
     """Generated downward frames: ``images`` [N, H, W, 3] float32 RGB in [0, 1], ground-truth
     gripper ``masks`` [N, H, W] bool, ``apertures`` [N] in [0, 1], body poses ``T_WB`` [N, 4, 4],
-    and the background ``targets`` [N] (floor / table / bin / object)."""
+    the background ``targets`` [N] (floor / table / bin / object) and ``occluded`` [N]: some scene
+    Gaussian lies in front of the gripper (e.g. a gate post next to the camera)."""
 
     images: np.ndarray
     masks: np.ndarray
     apertures: np.ndarray
     T_WB: np.ndarray
     targets: list[str]
+    occluded: np.ndarray
 
     def __len__(self) -> int:
         return len(self.images)
@@ -46,7 +48,8 @@ def sample_downward_poses(spec: SceneSpec, n: int, rng: np.random.Generator,
     """``n`` body poses T_WB [n, 4, 4] hovering over the scene's floor, table, bin and object in turn.
 
     Heights above the surface below are 0.4-1.2 m (floor 0.6-1.6 m), clamped 0.25 m under the
-    ceiling; yaw is uniform, roll and pitch within +-5 deg. Returns the poses and each one's target.
+    ceiling; floor points keep 0.3 m from the table and bin and 0.4 m from the gate; yaw is uniform,
+    roll and pitch within +-5 deg. Returns the poses and each one's target.
     """
     lo, hi = np.asarray(spec.room.min, float), np.asarray(spec.room.max, float)
     table_lo, table_hi = spec.table.min, spec.table.max
@@ -59,7 +62,7 @@ def sample_downward_poses(spec: SceneSpec, n: int, rng: np.random.Generator,
                 xy = rng.uniform(lo[:2] + 0.5, hi[:2] - 0.5)
                 clear = all(np.any(xy < blo[:2] - 0.3) or np.any(xy > bhi[:2] + 0.3)
                             for blo, bhi in ((table_lo, table_hi), (bin_lo, bin_hi)))
-                if clear:
+                if clear and not near_gate(spec, xy, 0.4):
                     break
             z = lo[2] + rng.uniform(0.6, 1.6)
         elif target == "table":
@@ -82,6 +85,15 @@ def sample_downward_poses(spec: SceneSpec, n: int, rng: np.random.Generator,
     return np.stack(poses), labels
 
 
+def near_gate(spec: SceneSpec, xy: np.ndarray, margin: float) -> bool:
+    """True when world point ``xy`` is within ``margin`` m of the gate's footprint (frame and posts)."""
+    g = spec.gate
+    d = np.asarray(xy, float) - np.asarray(g.center[:2], float)
+    along = abs(float(d @ g.normal[:2]))
+    across = abs(float(d @ g.lateral[:2]))
+    return along < 0.5 * g.frame_depth + margin and across < 0.5 * g.opening[0] + g.frame_width + margin
+
+
 def gripper_layer(aperture: float, rig: CameraRig, resolution: int, backend: str = "auto"):
     """Render of the gripper alone (body frame) from the downward camera at ``aperture``.
 
@@ -94,12 +106,22 @@ def gripper_layer(aperture: float, rig: CameraRig, resolution: int, backend: str
     return render(gripper, rig.camera("downward", np.eye(4), resolution), backend=backend)
 
 
-def gripper_mask_from_layers(gripper_alpha: np.ndarray, gripper_depth: np.ndarray, scene_alpha: np.ndarray,
-                             scene_depth: np.ndarray) -> np.ndarray:
-    """Ground-truth gripper mask [H, W]: the gripper layer is opaque (alpha > 0.5) and nearer than
-    the scene where the scene is opaque."""
-    near = (gripper_depth < scene_depth) | (scene_alpha <= 0.5)
-    return (gripper_alpha > 0.5) & near
+OCCLUSION_TOL = 0.05
+"""Max colour difference between the joint render and the gripper-in-front composite, per pixel."""
+
+
+def gripper_mask_from_layers(gripper, scene, joint) -> np.ndarray:
+    """Ground-truth gripper mask [H, W] from the gripper-only, scene-only and joint `Render`s of one view.
+
+    The gripper layer is opaque (alpha > 0.5), nearer than the scene (expected depths), and the joint
+    render equals the gripper-in-front composite rgb_g + (1 - alpha_g) rgb_scene there (within
+    `OCCLUSION_TOL`); where a scene Gaussian is sorted in front of the gripper, that fails.
+    """
+    ga, gd = np.asarray(gripper.alpha), np.asarray(gripper.depth)
+    near = (gd < np.asarray(scene.depth)) | (np.asarray(scene.alpha) <= 0.5)
+    ideal = np.asarray(gripper.rgb) + (1.0 - ga[..., None]) * np.asarray(scene.rgb)
+    clean = np.abs(np.asarray(joint.rgb) - np.clip(ideal, 0.0, 1.0)).max(axis=-1) <= OCCLUSION_TOL
+    return (ga > 0.5) & near & clean
 
 
 def render_downward_frames(scene: Gaussians, rig: CameraRig, T_WB: np.ndarray, apertures: np.ndarray,
@@ -115,7 +137,7 @@ def render_downward_frames(scene: Gaussians, rig: CameraRig, T_WB: np.ndarray, a
     if len(apertures) != len(T_WB):
         raise ValueError(f"{len(apertures)} apertures for {len(T_WB)} poses")
     layers, grippers = {}, {}
-    images, masks = [], []
+    images, masks, occluded = [], [], []
     frames = range(len(T_WB))
     if progress:
         from tqdm import tqdm
@@ -131,19 +153,31 @@ def render_downward_frames(scene: Gaussians, rig: CameraRig, T_WB: np.ndarray, a
                        background=background)
         back = render(scene, cam, backend=backend, background=background)
         g = layers[a]
-        masks.append(gripper_mask_from_layers(np.asarray(g.alpha), np.asarray(g.depth), np.asarray(back.alpha),
-                                              np.asarray(back.depth)))
+        mask = gripper_mask_from_layers(g, back, frame)
+        occluded.append(bool(np.any((np.asarray(g.alpha) > 0.5) & ~mask)))
+        masks.append(mask)
         images.append(np.clip(np.asarray(frame.rgb, np.float32), 0.0, 1.0))
     labels = list(targets) if targets is not None else [""] * len(T_WB)
-    return DownwardFrames(np.stack(images), np.stack(masks), apertures, T_WB, labels)
+    return DownwardFrames(np.stack(images), np.stack(masks), apertures, T_WB, labels, np.array(occluded, bool))
 
 
 def generate_downward_frames(spec: SceneSpec, scene: Gaussians, n: int, apertures: Sequence[float],
                              resolution: int, rng: np.random.Generator, backend: str = "auto",
-                             background=None, progress: bool = False) -> DownwardFrames:
+                             background=None, progress: bool = False, max_redraws: int = 5) -> DownwardFrames:
     """``n`` downward frames over the scene's varied backgrounds; frame k has aperture
-    ``apertures[k % len(apertures)]`` and target ``TARGETS[k % 4]``."""
+    ``apertures[k % len(apertures)]`` and target ``TARGETS[k % 4]``. A frame whose gripper is
+    occluded by the scene is redrawn (new pose, same target and aperture) up to ``max_redraws`` times."""
     rig = CameraRig.from_spec(spec.cameras)
     T_WB, labels = sample_downward_poses(spec, n, rng)
     a = np.asarray([apertures[k % len(apertures)] for k in range(n)], float)
-    return render_downward_frames(scene, rig, T_WB, a, resolution, backend, labels, background, progress)
+    frames = render_downward_frames(scene, rig, T_WB, a, resolution, backend, labels, background, progress)
+    for _ in range(max_redraws):
+        bad = np.flatnonzero(frames.occluded)
+        if len(bad) == 0:
+            break
+        for k in bad:
+            T_new, _ = sample_downward_poses(spec, 1, rng, targets=(labels[k],))
+            again = render_downward_frames(scene, rig, T_new, a[k:k + 1], resolution, backend, background=background)
+            frames.images[k], frames.masks[k], frames.T_WB[k] = again.images[0], again.masks[0], again.T_WB[0]
+            frames.occluded[k] = again.occluded[0]
+    return frames

@@ -4,7 +4,9 @@ The gripper is rigidly mounted under the body, so in every downward frame it lie
 same image box (``compositing.box``, fractions x0, y0, x1, y1 of the image). Backends:
 
 - ``grabcut`` (default): OpenCV GrabCut initialised from the box (outside: background; inside:
-  probable foreground), then a morphological open/close and removal of small components.
+  probable foreground) or, over several frames at one aperture, from the box plus a temporal prior
+  (`temporal_prior`: the gripper is static in the image while the world moves), then a
+  morphological open/close and removal of small components.
 - ``sam``: segment-anything's ``SamPredictor`` with the box prompt; needs the ``sam`` extra and a
   local checkpoint (``compositing.sam_checkpoint``); nothing is ever downloaded.
 
@@ -48,14 +50,25 @@ def mask_iou(a: np.ndarray, b: np.ndarray) -> float:
     return 1.0 if union == 0 else np.count_nonzero(a & b) / union
 
 
+def fill_holes(mask: np.ndarray) -> np.ndarray:
+    """``mask`` with its enclosed holes filled: background regions (4-connected) that do not touch
+    the image border. The gap between open fingers reaches the border and stays open."""
+    m = np.asarray(mask, bool)
+    n, labels = cv2.connectedComponents((~m).astype(np.uint8), connectivity=4)
+    border = np.unique(np.concatenate([labels[0], labels[-1], labels[:, 0], labels[:, -1]]))
+    holes = ~m & ~np.isin(labels, border)
+    return m | holes
+
+
 def clean_mask(mask: np.ndarray, kernel: int, min_component_frac: float) -> np.ndarray:
-    """Morphological open then close with a ``kernel`` x ``kernel`` square, then keep the
-    connected components (8-connected) of at least ``min_component_frac`` of the largest one."""
+    """Morphological opening with a ``kernel`` x ``kernel`` square (removes specks and hairlines),
+    enclosed holes filled (`fill_holes`; a closing would also bridge the gap between nearly closed
+    fingers), then only the connected components (8-connected) of at least ``min_component_frac``
+    of the largest one are kept."""
     m = np.asarray(mask, bool).astype(np.uint8)
     if kernel > 1:
-        k = np.ones((kernel, kernel), np.uint8)
-        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, k)
-        m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, k)
+        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, np.ones((kernel, kernel), np.uint8))
+    m = fill_holes(m.astype(bool)).astype(np.uint8)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
     if n <= 1:
         return m.astype(bool)
@@ -64,11 +77,41 @@ def clean_mask(mask: np.ndarray, kernel: int, min_component_frac: float) -> np.n
     return np.isin(labels, keep)
 
 
-def grabcut_mask(image: np.ndarray, box: Sequence[float], iterations: int, seed: int = 0) -> np.ndarray:
+def temporal_prior(images: np.ndarray, box: Sequence[float], min_frames: int = 3) -> np.ndarray | None:
+    """Per-pixel gripper prior [H, W] in [0, 1] from frames [N, H, W, 3] at one aperture, or None.
+
+    The gripper is rigid in the downward image while the world moves under it, so at a pixel with
+    gripper coverage alpha the colour is I_k = alpha g + (1 - alpha) B_k: its spread over the frames
+    is (1 - alpha) times the background's. With s the rms colour deviation from the per-pixel median
+    and s_bg the median of s outside the box (pure background), the prior is clip(1 - s / s_bg, 0, 1).
+    None when there are fewer than ``min_frames`` frames or the background barely changes (s_bg < 0.02).
+    """
+    if len(images) < min_frames:
+        return None
+    imgs = np.asarray(images)
+    imgs = imgs.astype(np.float32) / 255.0 if imgs.dtype == np.uint8 else imgs.astype(np.float32)
+    med = np.median(imgs, axis=0)
+    spread = np.sqrt(((imgs - med) ** 2).mean(axis=0).sum(axis=-1))
+    h, w = spread.shape
+    x0, y0, x1, y1 = box_pixels(box, w, h)
+    outside = np.ones((h, w), bool)
+    outside[y0:y1, x0:x1] = False
+    s_bg = float(np.median(spread[outside]))
+    if s_bg < 0.02:
+        return None
+    return np.clip(1.0 - spread / s_bg, 0.0, 1.0)
+
+
+def grabcut_mask(image: np.ndarray, box: Sequence[float], iterations: int, prior: np.ndarray | None = None,
+                 sure: float = 0.75, seed: int = 0) -> np.ndarray:
     """Raw GrabCut foreground (definite + probable) of an RGB image, initialised from ``box``.
 
-    GrabCut needs background samples, so the box must leave part of the image outside it.
-    OpenCV's GMM initialisation draws from its global RNG; it is seeded for repeatability.
+    Without a ``prior``: GC_INIT_WITH_RECT (outside the box: background, inside: probable gripper).
+    With a prior [H, W] in [0, 1] (`temporal_prior`): GC_INIT_WITH_MASK, outside the box and prior
+    < 1 - ``sure`` background, prior > ``sure`` gripper, between probable gripper / probable background
+    by prior >= 0.5; GrabCut then decides the uncertain band by colour. GrabCut needs background
+    samples, so the box must leave part of the image outside it. OpenCV's GMM initialisation draws
+    from its global RNG; it is seeded for repeatability.
     """
     img = to_uint8(image)
     h, w = img.shape[:2]
@@ -76,11 +119,23 @@ def grabcut_mask(image: np.ndarray, box: Sequence[float], iterations: int, seed:
     if (x1 - x0) * (y1 - y0) >= h * w:
         raise InputError(f"the gripper box {list(box)} covers the whole image; GrabCut needs background outside it",
                          field="compositing.box")
-    gc = np.zeros((h, w), np.uint8)
     bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+    bgr = np.ascontiguousarray(img[..., ::-1])
     cv2.setRNGSeed(seed)
-    cv2.grabCut(np.ascontiguousarray(img[..., ::-1]), gc, (x0, y0, x1 - x0, y1 - y0), bgd, fgd, iterations,
-                cv2.GC_INIT_WITH_RECT)
+    gc = np.zeros((h, w), np.uint8)
+    if prior is not None:
+        p = np.asarray(prior, np.float32)
+        gc[:] = cv2.GC_BGD
+        inside = gc[y0:y1, x0:x1]
+        pb = p[y0:y1, x0:x1]
+        inside[:] = np.where(pb >= 0.5, cv2.GC_PR_FGD, cv2.GC_PR_BGD)
+        inside[pb > sure] = cv2.GC_FGD
+        inside[pb < 1.0 - sure] = cv2.GC_BGD
+        if np.any((gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)):
+            cv2.grabCut(bgr, gc, None, bgd, fgd, iterations, cv2.GC_INIT_WITH_MASK)
+            return (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
+        gc[:] = 0  # an empty prior carries no gripper: fall back to the box alone
+    cv2.grabCut(bgr, gc, (x0, y0, x1 - x0, y1 - y0), bgd, fgd, iterations, cv2.GC_INIT_WITH_RECT)
     return (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
 
 
@@ -127,17 +182,18 @@ def sam_mask(image: np.ndarray, box: Sequence[float], checkpoint: str | None, mo
 
 
 def segment_gripper(image: np.ndarray, box: Sequence[float], backend: str = "grabcut", *, iterations: int,
-                    kernel: int, min_component_frac: float, sam_checkpoint: str | None = None,
-                    sam_model_type: str = "vit_b") -> np.ndarray:
+                    kernel: int, min_component_frac: float, prior: np.ndarray | None = None, prior_sure: float = 0.75,
+                    sam_checkpoint: str | None = None, sam_model_type: str = "vit_b") -> np.ndarray:
     """Boolean gripper mask [H, W] of one RGB frame (uint8, or float in [0, 1]) from the box prompt.
 
-    ``box``: fractions (x0, y0, x1, y1); the mask is cleaned (`clean_mask`) and limited to the box.
+    ``box``: fractions (x0, y0, x1, y1); ``prior``: an optional `temporal_prior` for GrabCut (the SAM
+    backend uses the box only). The mask is cleaned (`clean_mask`) and limited to the box.
     """
     image = np.asarray(image)
     if image.ndim != 3 or image.shape[2] != 3:
         raise ValueError(f"expected an RGB image [H, W, 3], got shape {image.shape}")
     if backend == "grabcut":
-        raw = grabcut_mask(image, box, iterations)
+        raw = grabcut_mask(image, box, iterations, prior, prior_sure)
     elif backend == "sam":
         raw = sam_mask(image, box, sam_checkpoint, sam_model_type)
     else:
@@ -167,14 +223,30 @@ class Consistency:
     consensus: dict
 
 
-def check_consistency(masks: np.ndarray, groups: Sequence | None, threshold: float) -> Consistency:
+def prune_components(mask: np.ndarray, reference: np.ndarray, min_overlap: float = 0.5) -> np.ndarray:
+    """``mask`` without its 8-connected components that lie mostly (more than 1 - ``min_overlap`` of
+    their pixels) outside ``reference``: a blob that the other frames of the group do not share."""
+    m = np.asarray(mask, bool)
+    n, labels = cv2.connectedComponents(m.astype(np.uint8), connectivity=8)
+    if n <= 2:
+        return m
+    ref = np.asarray(reference, bool)
+    inside = np.bincount(labels[ref], minlength=n) / np.maximum(np.bincount(labels.ravel(), minlength=n), 1)
+    keep = np.flatnonzero(inside >= min_overlap)
+    return np.isin(labels, keep[keep > 0])
+
+
+def check_consistency(masks: np.ndarray, groups: Sequence | None, threshold: float,
+                      prune: bool = True) -> Consistency:
     """Flag and repair masks that disagree with the consensus of the frames in their group.
 
     ``groups``: a label per frame (the aperture: a rigid gripper at one aperture covers the same
     pixels in every frame); None puts all frames in one group. The consensus is the pixel majority of
-    the group; it is recomputed from the inliers once, then every frame is re-scored against it.
-    A group of one frame is its own consensus. An empty mask is always an outlier (the gripper is
-    always in view).
+    the group; it is recomputed from the inliers once. With ``prune`` (groups of 3 or more frames),
+    each mask first loses the components the consensus does not share (`prune_components`). Then every
+    frame is scored (IoU) against the consensus; below ``threshold`` it is an outlier and replaced by
+    the consensus. A group of one frame is its own consensus. An empty mask is always an outlier (the
+    gripper is always in view).
     """
     masks = np.asarray(masks, bool)
     n = len(masks)
@@ -190,7 +262,10 @@ def check_consistency(masks: np.ndarray, groups: Sequence | None, threshold: flo
         inl = idx[scores >= threshold]
         if 0 < len(inl) < len(idx):
             ref = masks[inl].mean(axis=0) >= 0.5
-            scores = _scores(masks, idx, ref)
+        if prune and len(idx) >= 3:
+            for i in idx:
+                repaired[i] = prune_components(masks[i], ref)
+        scores = _scores(repaired, idx, ref)
         key = g.item() if hasattr(g, "item") else g
         consensus[key] = ref
         iou[idx] = scores
@@ -203,27 +278,41 @@ def check_consistency(masks: np.ndarray, groups: Sequence | None, threshold: flo
 @dataclass
 class Segmentation:
     """Masks of a set of frames: ``raw`` [N, H, W] per-frame masks, ``masks`` after the consistency
-    repair, and the `Consistency` check."""
+    repair, the `Consistency` check and the temporal ``priors`` used {group label -> [H, W] or None}."""
 
     raw: np.ndarray
     masks: np.ndarray
     consistency: Consistency
+    priors: dict
 
 
 def segment_frames(images: np.ndarray, config: CompositingConfig, groups: Sequence | None = None,
                    progress: bool = False) -> Segmentation:
     """Segment the gripper in frames [N, H, W, 3] with ``config``'s backend, box and clean-up, then
-    check temporal consistency within ``groups`` (a label per frame, e.g. the aperture)."""
-    frames = list(images)
+    check temporal consistency within ``groups`` (a label per frame, e.g. the aperture bin).
+
+    With ``config.temporal_prior`` (GrabCut only), each group of at least 3 frames gets a
+    `temporal_prior` that initialises GrabCut; smaller groups use the box alone.
+    """
+    images = np.asarray(images)
+    labels = np.zeros(len(images), int) if groups is None else np.asarray(groups)
+    priors: dict = {}
+    for g in np.unique(labels):
+        key = g.item() if hasattr(g, "item") else g
+        use = config.temporal_prior and config.backend == "grabcut"
+        priors[key] = temporal_prior(images[labels == g], config.box) if use else None
+    frames = range(len(images))
     if progress:
         from tqdm import tqdm
 
         frames = tqdm(frames, desc="segment gripper", unit="frame")
     raw = np.stack([
-        segment_gripper(img, config.box, config.backend, iterations=config.grabcut_iterations,
+        segment_gripper(images[k], config.box, config.backend, iterations=config.grabcut_iterations,
                         kernel=config.morph_kernel, min_component_frac=config.min_component_frac,
-                        sam_checkpoint=config.sam_checkpoint, sam_model_type=config.sam_model_type)
-        for img in frames
+                        prior=priors[labels[k].item() if hasattr(labels[k], "item") else labels[k]],
+                        prior_sure=config.prior_sure, sam_checkpoint=config.sam_checkpoint,
+                        sam_model_type=config.sam_model_type)
+        for k in frames
     ])
-    cons = check_consistency(raw, groups, config.consistency_iou)
-    return Segmentation(raw, cons.masks, cons)
+    cons = check_consistency(raw, labels, config.consistency_iou)
+    return Segmentation(raw, cons.masks, cons, priors)

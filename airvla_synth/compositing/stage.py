@@ -1,13 +1,15 @@
 """The gripper-library stage: frames -> masks -> library, written to ``<work>/gripper_library/``.
 
 Frames come from ``compositing.frames_dir`` when set (real downward frames: a folder with
-``apertures.csv``, columns ``file,aperture``, file names relative to the folder), otherwise they
-are generated over the scene's splat (`frames.generate_downward_frames`), which also gives the
-ground truth masks. Frames are used at ``resolution`` x ``resolution`` px (real frames are
-resized). The folder holds ``library.npz``, a PNG preview per aperture, ``segmentation.png``,
-``report.json`` (per-frame IoU against ground truth when known, consistency outliers) and the
-``stage.json`` stamp; it is built aside and renamed into place, and skipped when its inputs are
-unchanged.
+``apertures.csv``, columns ``file,aperture``, file names relative to the folder), otherwise they are
+generated (`frames.generate_downward_frames`) over the scene's procedural room
+(`airvla_synth.scene.source.load_procedural_splat`: cheap for every scene kind, and the room whose
+floor/table/bin/object positions the spec describes exactly), which also gives the ground-truth
+masks. Only the gripper's pixels enter the library, so the backgrounds need only vary. Frames are
+used at ``resolution`` x ``resolution`` px (real frames are resized). The folder holds
+``library.npz``, a PNG preview per aperture, ``segmentation.png``, ``report.json`` (per-frame IoU
+against ground truth when known, consistency outliers) and the ``stage.json`` stamp; it is built
+aside and renamed into place, and skipped when its inputs are unchanged.
 """
 
 from __future__ import annotations
@@ -85,6 +87,13 @@ def _splat_digest(gaussians) -> str:
     return h.hexdigest()
 
 
+def _code_digest() -> str:
+    """Digest of the code that makes the library: a changed algorithm rebuilds it."""
+    from airvla_synth.compositing import frames, library, segment
+
+    return inputs_digest([file_digest(Path(m.__file__)) for m in (frames, library, segment)])
+
+
 def _gripper_digest(apertures) -> str:
     from airvla_synth.scene.drone_asset import drone_splat
 
@@ -103,14 +112,14 @@ def build_gripper_library(config, force: bool = False, progress: bool = True) ->
         folder = Path(cc.frames_dir)
         if not folder.is_dir():
             raise InputError("frames folder not found", folder, "compositing.frames_dir")
-        digest = inputs_digest("gripper_library", cc, res, file_digest(folder))
+        digest = inputs_digest("gripper_library", cc, res, file_digest(folder), _code_digest())
         scene = None
     else:
-        from airvla_synth.scene.source import load_scene_splat
+        from airvla_synth.scene.source import load_procedural_splat
 
-        scene = load_scene_splat(config)
+        scene = load_procedural_splat(config)
         digest = inputs_digest("gripper_library", cc, res, config.seed, spec, config.render.background,
-                               _splat_digest(scene), _gripper_digest(cc.apertures))
+                               _splat_digest(scene), _gripper_digest(cc.apertures), _code_digest())
     if not force and is_fresh(out, digest):
         return out, {"skipped": True, **_read_report(out)}
 

@@ -65,7 +65,7 @@ def weight_vectors(weights: MPCWeights) -> tuple[np.ndarray, np.ndarray]:
     return np.sqrt(stage), np.sqrt(terminal)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _ocp_symbols(horizon: int, dt: float, substeps: int):
     """Symbolic OCP pieces: z, parameters, scaled residual vector r(z), gaps c(z)."""
     import casadi as ca
@@ -87,7 +87,7 @@ def _ocp_symbols(horizon: int, dt: float, substeps: int):
     return z, xref, uref, p, ws, wt, ca.vertcat(*res), ca.vertcat(*gaps)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _gauss_newton_function(horizon: int, dt: float, substeps: int):
     """``(z, xref, uref, p, ws, wt) -> (H = J^T J, g = J^T r, A = dc/dz, c)`` as one casadi.Function."""
     import casadi as ca
@@ -113,7 +113,7 @@ def data_layout(horizon: int) -> dict[str, slice]:
     return out
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _prepare_function(horizon: int, dt: float, substeps: int):
     """``(z_prev, data) -> (H, g, A, lba, uba, lbx, ubx, z_lin)``: the QP of one SQP iteration.
 
@@ -159,7 +159,7 @@ def _prepare_function(horizon: int, dt: float, substeps: int):
                        ["z_prev", "data"], ["h", "g", "a", "lba", "uba", "lbx", "ubx", "z_lin"])
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _hpipm_solver(horizon: int, dt: float, substeps: int, mode: str, iter_max: int):
     import casadi as ca
 
@@ -213,8 +213,6 @@ class TrackingMPC:
 
     def __init__(self, vehicle: VehicleConfig, horizon: int, dt: float, weights: MPCWeights,
                  options: MPCConfig | None = None):
-        import casadi as ca
-
         self.vehicle = vehicle
         self.horizon = int(horizon)
         self.dt = float(dt)
@@ -235,8 +233,43 @@ class TrackingMPC:
             lo[k * (NX + NU) + NX:(k + 1) * (NX + NU)] = self.quadrotor.u_min
             hi[k * (NX + NU) + NX:(k + 1) * (NX + NU)] = self.quadrotor.u_max
         self._lbz, self._ubz = lo, hi
-        self._z_zero = ca.DM.zeros(nz)
+        self._bind_buffers(nz)
         self.reset()
+
+    def _bind_buffers(self, nz: int) -> None:
+        """Zero-copy evaluation: numpy arrays bound to casadi FunctionBuffers (prepare -> HPIPM).
+
+        Converting numpy arrays to casadi matrices costs more than the QP on this problem size, so the
+        QP data live in numpy arrays that both functions read and write in place.
+        """
+        self._layout = data_layout(self.horizon)
+        self._data = np.zeros(self._layout["size"].stop)
+        self._z_prev = np.zeros(nz)
+        self._pbuf, self._prep_eval = self._prepare.buffer()
+        self._pbuf.set_arg(0, memoryview(self._z_prev))
+        self._pbuf.set_arg(1, memoryview(self._data))
+        self._qp_data = {}
+        for i, name in enumerate(self._prepare.name_out()):
+            self._qp_data[name] = np.zeros(self._prepare.nnz_out(i))
+            self._pbuf.set_res(i, memoryview(self._qp_data[name]))
+        self._qp_in = [self._qp_data[name] if name in self._qp_data else np.zeros(self._qp.nnz_in(i))
+                       for i, name in enumerate(self._qp.name_in())]
+        self._qp_out = {name: np.zeros(self._qp.nnz_out(i)) for i, name in enumerate(self._qp.name_out())}
+
+    def _solve_qp(self):
+        """Run HPIPM on the bound QP data; returns its FunctionBuffer (for stats).
+
+        A fresh buffer per solve: re-evaluating one HPIPM FunctionBuffer leaves its outputs unwritten
+        (casadi 3.7), while a new buffer over the same arrays costs ~0.05 ms.
+        """
+        buf, evaluate = self._qp.buffer()
+        for i, arr in enumerate(self._qp_in):
+            buf.set_arg(i, memoryview(arr))
+        for i, arr in enumerate(self._qp_out.values()):  # HPIPM writes every output: bind them all
+            buf.set_res(i, memoryview(arr))
+        self._qp_out["x"][:] = np.nan
+        evaluate()
+        return buf
 
     @classmethod
     def from_config(cls, config) -> TrackingMPC:
@@ -291,8 +324,6 @@ class TrackingMPC:
         ``elapsed``: seconds since the previous solve, to shift the warm start (None = one dt).
         ``last_status`` is "ok" or the QP solver's failure status (the input is then the warm start's).
         """
-        import casadi as ca
-
         x = np.asarray(x, float)
         x_ref, u_ref = self._window(reference)
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(x_ref)) and np.all(np.isfinite(u_ref))):
@@ -303,34 +334,37 @@ class TrackingMPC:
             x_ref = x_ref.copy()
             x_ref[flip, 6:10] *= -1.0
         cold = self._z is None
-        shift = 0.0 if cold else min(max((self.dt if elapsed is None else elapsed) / self.dt, 0.0), 1.0)
-        data = np.concatenate([x, x_ref.ravel(), u_ref.ravel(), self.quadrotor.params, self._ws, self._wt,
-                               self.quadrotor.u_min, self.quadrotor.u_max, [shift, 1.0 if cold else 0.0]])
-        data_dm = ca.DM(data)
-        z = self._z if not cold else self._z_zero
+        lay, data = self._layout, self._data
+        data[lay["x"]] = x
+        data[lay["xref"]] = x_ref.ravel()
+        data[lay["uref"]] = u_ref.ravel()
+        data[lay["p"]] = self.quadrotor.params
+        data[lay["ws"]] = self._ws
+        data[lay["wt"]] = self._wt
+        data[lay["umin"]] = self.quadrotor.u_min
+        data[lay["umax"]] = self.quadrotor.u_max
+        data[lay["shift"]] = 0.0 if cold else min(max((self.dt if elapsed is None else elapsed) / self.dt, 0.0), 1.0)
+        data[lay["cold"]] = 1.0 if cold else 0.0
+        self._z_prev[:] = 0.0 if cold else self._z
         status = "ok"
+        z = None
         for it in range(self.initial_iterations if cold else self.sqp_iterations):
-            if it == 1:  # later iterations relinearise at the updated point, no shift
-                data[-2:] = 0.0
-                data_dm = ca.DM(data)
-            qp_in = self._prepare.call({"z_prev": z, "data": data_dm})
-            z_lin = qp_in.pop("z_lin")
-            try:
-                sol = self._qp.call(qp_in)
-            except RuntimeError as exc:  # casadi's checks of an ill-posed QP
-                status = f"QP error: {str(exc).strip().splitlines()[-1]}"
-                z = z_lin
-                break
-            stats = self._qp.stats()
+            if it > 0:  # later iterations relinearise at the updated point, no shift
+                data[lay["shift"]] = 0.0
+                data[lay["cold"]] = 0.0
+                self._z_prev[:] = z
+            self._prep_eval()
+            z_lin = self._qp_data["z_lin"]
+            stats = self._solve_qp().stats()
             self.last_qp_iterations = int(stats.get("iter_count", 0) or 0)
             if not stats.get("success", False):
                 code = stats.get("return_status", -1)
                 status = f"HPIPM status {code}: {HPIPM_STATUS.get(code, 'failure')}"
-                z = z_lin
+                z = z_lin.copy()
                 break
-            z = z_lin + sol["x"]
-        u = np.asarray(z[NX:NX + NU]).ravel()
-        if not np.all(np.isfinite(u)):
+            z = z_lin + self._qp_out["x"]
+        u = z[NX:NX + NU]
+        if status == "ok" and not np.all(np.isfinite(z)):
             status = "non-finite QP step"
         self.last_status = status
         if status == "ok" or self._z is None:
@@ -400,7 +434,7 @@ class IpoptTrackingMPC(TrackingMPC):
         return np.clip(self._z[NX:NX + NU], self.quadrotor.u_min, self.quadrotor.u_max)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _ipopt_solver(horizon: int, dt: float, substeps: int):
     import casadi as ca
 

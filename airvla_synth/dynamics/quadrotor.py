@@ -16,6 +16,7 @@ compiled `casadi.Function` serves the numpy rollout (`Quadrotor.step`) and the M
 from __future__ import annotations
 
 import functools
+import threading
 from dataclasses import dataclass, replace
 from functools import cached_property
 
@@ -54,7 +55,7 @@ def dynamics_expr(x, u, params):
     return ca.vertcat(v, acc, qdot)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def continuous_function():
     """``f(x [10], u [4], params [5]) -> x' [10]`` as a casadi.Function."""
     import casadi as ca
@@ -77,7 +78,7 @@ def rk4_expr(x, u, params, dt, substeps: int):
     return x
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def rk4_function(substeps: int):
     """``F(x [10], u [4], params [5], dt) -> x_next [10]``: RK4 with ``substeps`` steps (no renorm)."""
     import casadi as ca
@@ -88,6 +89,37 @@ def rk4_function(substeps: int):
     dt = ca.SX.sym("dt")
     return ca.Function(f"quad_rk4_{substeps}", [x, u, p, dt], [rk4_expr(x, u, p, dt, substeps)],
                        ["x", "u", "p", "dt"], ["x_next"])
+
+
+@functools.cache
+def _rk4_packed_function(substeps: int):
+    """`rk4_function` taking one vector (x, u, params, dt) [20]: one numpy -> casadi conversion per call."""
+    import casadi as ca
+
+    v = ca.SX.sym("v", NX + NU + NP + 1)
+    out = rk4_function(substeps)(v[:NX], v[NX:NX + NU], v[NX + NU:NX + NU + NP], v[-1])
+    return ca.Function(f"quad_rk4_packed_{substeps}", [v], [out])
+
+
+_LOCAL = threading.local()
+
+
+def _stepper(substeps: int):
+    """(input array [20], output array [10], evaluate) bound to a FunctionBuffer of the packed RK4, per thread.
+
+    A FunctionBuffer reads and writes numpy arrays in place: ~10x cheaper than converting arguments.
+    """
+    cache = getattr(_LOCAL, "steppers", None)
+    if cache is None:
+        cache = _LOCAL.steppers = {}
+    entry = cache.get(substeps)
+    if entry is None:
+        buf, evaluate = _rk4_packed_function(substeps).buffer()
+        arg, res = np.zeros(NX + NU + NP + 1), np.zeros(NX)
+        buf.set_arg(0, memoryview(arg))
+        buf.set_res(0, memoryview(res))
+        entry = cache[substeps] = (arg, res, evaluate, buf)
+    return entry
 
 
 @dataclass(frozen=True)
@@ -117,7 +149,7 @@ class Quadrotor:
                        k_th=self.k_th if k_th is None else float(k_th),
                        f_ext=self.f_ext if f_ext is None else tuple(np.asarray(f_ext, float)))
 
-    @property
+    @cached_property
     def params(self) -> np.ndarray:
         """The runtime parameter vector (mass, k_th, f_ext x, y, z) of the casadi functions."""
         return np.array([self.mass, self.k_th, *self.f_ext])
@@ -149,7 +181,13 @@ class Quadrotor:
 
     def step(self, x: np.ndarray, u: np.ndarray, dt: float, substeps: int = 1) -> np.ndarray:
         """x after ``dt`` s with u held: RK4 in ``substeps`` steps, quaternion renormalised."""
-        out = np.asarray(rk4_function(int(substeps))(x, u, self.params, float(dt))).ravel()
+        arg, res, evaluate, _ = _stepper(int(substeps))
+        arg[:NX] = x
+        arg[NX:NX + NU] = u
+        arg[NX + NU:NX + NU + NP] = self.params
+        arg[-1] = dt
+        evaluate()
+        out = res.copy()
         out[6:10] /= np.linalg.norm(out[6:10])
         return out
 

@@ -141,7 +141,8 @@ class Reference:
 
     x [T, 10] = (p, v, q_WB) world; u [T, 4] = (f_th, omega_B) the flat inputs; t [T] s from 0.
     The course ends at ``waypoint_times[-1]``; after it the reference hovers at the goal.
-    ``feasible`` is False (with ``reason``) when thrust, rate or speed limits stay violated.
+    ``feasible`` is False (with ``reason``) when thrust or rate limits stay violated; the speed limit is
+    soft (segments are stretched while that slows them down; a remaining excess is noted in ``reason``).
     """
 
     t: np.ndarray
@@ -215,29 +216,35 @@ def _sample(times: np.ndarray, points: np.ndarray, yaws: np.ndarray, start: np.n
     return t, x, u, pos_poly, yaw_poly
 
 
-def _violations(t: np.ndarray, x: np.ndarray, u: np.ndarray, times: np.ndarray, config) -> tuple[set[int], str]:
-    """Segments whose samples break the limits (with the margin), and a description of the worst one."""
+def _violations(t: np.ndarray, x: np.ndarray, u: np.ndarray, times: np.ndarray, config):
+    """Limit checks on the course samples (with the margin).
+
+    Returns (segments breaking thrust / rate limits, segments over the speed limit, peak speed per
+    segment [S], description of the first hard violation, description of the first speed violation).
+    """
     veh, ref = config.vehicle, config.reference
     m = ref.limit_margin
     span = veh.thrust_max - veh.thrust_min
     lo, hi = veh.thrust_min + (1 - m) * span, veh.thrust_max - (1 - m) * span
     rate = m * np.asarray(veh.rate_max)
     speed = np.linalg.norm(x[:, 3:6], axis=1)
+    course = t <= times[-1]
+    seg = np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(times) - 2)
     bad_thrust = (u[:, 0] < lo) | (u[:, 0] > hi)
     bad_rate = np.any(np.abs(u[:, 1:]) > rate, axis=1)
-    bad_speed = speed > ref.v_max / m
-    bad = (bad_thrust | bad_rate | bad_speed) & (t <= times[-1])
-    if not np.any(bad):
-        return set(), ""
-    seg = np.clip(np.searchsorted(times, t[bad], side="right") - 1, 0, len(times) - 2)
-    k = int(np.flatnonzero(bad)[0])
-    if bad_thrust[k]:
-        what = f"thrust {u[k, 0]:.3f} outside [{lo:.3f}, {hi:.3f}]"
-    elif bad_rate[k]:
-        what = f"body rate {np.abs(u[k, 1:]).max():.2f} rad/s beyond {m:.0%} of rate_max"
-    else:
-        what = f"speed {speed[k]:.2f} m/s beyond v_max / margin {ref.v_max / m:.2f}"
-    return set(int(s) for s in seg), f"{what} at t = {t[k]:.2f} s"
+    bad_hard = (bad_thrust | bad_rate) & course
+    bad_speed = (speed > ref.v_max / m) & course
+    peaks = np.array([speed[course & (seg == s)].max(initial=0.0) for s in range(len(times) - 1)])
+    hard_text = speed_text = ""
+    if np.any(bad_hard):
+        k = int(np.flatnonzero(bad_hard)[0])
+        what = (f"thrust {u[k, 0]:.3f} outside [{lo:.3f}, {hi:.3f}]" if bad_thrust[k] else
+                f"body rate {np.abs(u[k, 1:]).max():.2f} rad/s beyond {m:.0%} of rate_max")
+        hard_text = f"{what} at t = {t[k]:.2f} s"
+    if np.any(bad_speed):
+        k = int(np.flatnonzero(bad_speed)[0])
+        speed_text = f"speed {speed[k]:.2f} m/s above v_max / limit_margin = {ref.v_max / m:.2f} at t = {t[k]:.2f} s"
+    return (set(int(s) for s in seg[bad_hard]), set(int(s) for s in seg[bad_speed]), peaks, hard_text, speed_text)
 
 
 def plan_reference(waypoints: np.ndarray, yaws: np.ndarray, config, x0: np.ndarray | None = None,
@@ -270,16 +277,22 @@ def plan_reference(waypoints: np.ndarray, yaws: np.ndarray, config, x0: np.ndarr
         if times.shape != (len(points),) or np.any(np.diff(times) <= 0):
             raise ValueError("times must be [M] strictly increasing")
         durations = np.diff(times)
-    reason = ""
+    last_peaks = np.full(len(durations), np.inf)
     for attempt in range(ref_cfg.max_retimes + 1):
         knots = np.concatenate([[0.0], np.cumsum(durations)])
         t, x, u, pos_poly, yaw_poly = _sample(knots, points, yaw_unwrapped, start, ref_cfg.hover_s,
                                               config.control_hz, veh.mass, veh.k_th)
-        bad, reason = _violations(t, x, u, knots, config)
-        if not bad:
-            return Reference(t, x, u, knots, True, "", pos_poly, yaw_poly, attempt)
+        hard, fast, peaks, hard_text, speed_text = _violations(t, x, u, knots, config)
+        # speed is a soft limit: stretch a fast segment only while stretching still slows it down
+        # (a fast start state, for one, cannot be slowed by time)
+        fast = {s for s in fast if peaks[s] < 0.99 * last_peaks[s]}
+        if not hard and not fast:
+            return Reference(t, x, u, knots, True, speed_text, pos_poly, yaw_poly, attempt)
         if attempt < ref_cfg.max_retimes:
-            for s in bad:
+            last_peaks = np.where([s in fast for s in range(len(durations))], peaks, 0.0)
+            for s in hard | fast:
                 durations[s] *= ref_cfg.retime_factor
-    return Reference(t, x, u, knots, False, f"infeasible after {ref_cfg.max_retimes} re-timings: {reason}",
+    if not hard:
+        return Reference(t, x, u, knots, True, speed_text, pos_poly, yaw_poly, ref_cfg.max_retimes)
+    return Reference(t, x, u, knots, False, f"infeasible after {ref_cfg.max_retimes} re-timings: {hard_text}",
                      pos_poly, yaw_poly, ref_cfg.max_retimes)

@@ -117,7 +117,7 @@ def fly(x0: np.ndarray, reference: Reference, config, quadrotor: Quadrotor | Non
     solve_s = []
     cos_tilt = np.cos(np.radians(sim.divergence_tilt_deg))
     for k in range(steps - 1):
-        t = k * dt
+        t = k / config.control_hz
         tic = time.perf_counter()
         cmd, tau = mpc.track(x[k], reference, t)
         solve_s.append(time.perf_counter() - tic)
@@ -148,7 +148,7 @@ def fly(x0: np.ndarray, reference: Reference, config, quadrotor: Quadrotor | Non
     elif status == "diverged":
         ref_t[last] = min(ref_t[last - 1] + dt, reference.t[-1])
     n = last + 1
-    t_arr = np.arange(n) * dt
+    t_arr = np.arange(n) / config.control_hz
     idx = np.clip(np.round(ref_t[:n] / reference.dt).astype(int), 0, len(reference.t) - 1)
     clock_idx = np.clip(np.arange(n), 0, len(reference.t) - 1)
     metrics = tracking_metrics(x[:n], reference.x[idx], reference.x[clock_idx], u[:last], quad)

@@ -63,27 +63,16 @@ def axis_box(name: str, lo: np.ndarray, hi: np.ndarray) -> Obstacle:
     return Obstacle(name, "box", 0.5 * (lo + hi), np.eye(3), 0.5 * (hi - lo))
 
 
-def gate_obstacles(gate: Gate, floor_z: float) -> list[Obstacle]:
-    """The gate frame: top, bottom, left and right bars of width ``frame_width`` (in the gate plane)
-    and depth ``frame_depth`` (along the normal) around the opening, and two posts under the side
-    bars down to ``floor_z``. All named ``gate``."""
-    g = gate_frame(gate)
-    axes = np.stack([g.normal, g.lateral, g.up], axis=1)
-    fw, fd = gate.frame_width, gate.frame_depth
-    w, h = g.half_width, g.half_height
-    boxes = [
-        (g.center + (h + 0.5 * fw) * g.up, (0.5 * fd, w + fw, 0.5 * fw)),
-        (g.center - (h + 0.5 * fw) * g.up, (0.5 * fd, w + fw, 0.5 * fw)),
-        (g.center + (w + 0.5 * fw) * g.lateral, (0.5 * fd, 0.5 * fw, h + fw)),
-        (g.center - (w + 0.5 * fw) * g.lateral, (0.5 * fd, 0.5 * fw, h + fw)),
-    ]
-    post_top = g.center[2] - h - fw
-    if post_top > floor_z:
-        for sign in (1.0, -1.0):
-            c = g.center + sign * (w + 0.5 * fw) * g.lateral
-            c = np.array([c[0], c[1], 0.5 * (post_top + floor_z)])
-            boxes.append((c, (0.5 * fd, 0.5 * fw, 0.5 * (post_top - floor_z))))
-    return [Obstacle("gate", "box", np.asarray(c), axes, np.asarray(hx, dtype=float)) for c, hx in boxes]
+def gate_obstacles(spec: SceneSpec) -> list[Obstacle]:
+    """The gate frame, all named ``gate``: top, bottom, left and right bars of width ``frame_width``
+    (in the gate plane) and depth ``frame_depth`` (along the normal) around the opening, and two
+    posts under the side bars down to the floor — the same boxes the procedural splat is built from
+    (`airvla_synth.scene.procedural.gate_boxes`)."""
+    from airvla_synth.scene.procedural import gate_boxes, gate_rotation
+
+    axes = gate_rotation(spec)
+    return [Obstacle("gate", "box", np.asarray(c, dtype=float), axes, 0.5 * np.asarray(size, dtype=float))
+            for c, size in gate_boxes(spec)]
 
 
 def scene_obstacles(spec: SceneSpec) -> list[Obstacle]:
@@ -93,7 +82,7 @@ def scene_obstacles(spec: SceneSpec) -> list[Obstacle]:
     return [
         axis_box("table", spec.table.min, spec.table.max),
         axis_box("bin", spec.bin.min, spec.bin.max),
-        *gate_obstacles(spec.gate, spec.room.min[2]),
+        *gate_obstacles(spec),
         Obstacle(obj.name, "cylinder", base + np.array([0.0, 0.0, 0.5 * obj.height]), np.eye(3),
                  np.array([obj.radius, obj.radius, 0.5 * obj.height])),
     ]
@@ -248,9 +237,15 @@ def check_rollout(spec: SceneSpec, t: np.ndarray, x: np.ndarray, u: np.ndarray, 
     """Full verdict on a flown rollout (t [T], x [T, 10], u [T-1, 4], simulator ``status``).
 
     Checks in order: simulator status, collisions, gate passage, input limits, final hover;
-    the first failure names the reason. Metrics of every check that ran are kept.
+    the first failure names the reason. A rollout the simulator ended early (solver failure,
+    divergence) is rejected for a collision when it touched something before it ended, else for
+    its status. Metrics of every check that ran are kept.
     """
     if status != "ok":
+        dense = densify(x[:, :3], cfg.collision_substeps)
+        hit = first_collision(spec, dense, vehicle.radius)
+        if hit is not None:
+            return _reject(f"collision:{hit[0]}", collision_point=dense[hit[1]].tolist(), simulator_status=status)
         return _reject(status if status in ("solver_failure", "diverged") else f"simulator:{status}")
     metrics: dict = {}
     for verdict in (lambda: check_path(spec, x[:, :3], vehicle, cfg), lambda: check_inputs(u, vehicle),

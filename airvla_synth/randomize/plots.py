@@ -139,3 +139,24 @@ def plot_draws(draws: list[dict], path: str | Path, title: str = "") -> Path:
     fig.suptitle(title or f"draws of {len(draws)} attempts")
     fig.tight_layout()
     return _save(fig, Path(path))
+
+
+def load_tracks(trajectories_dir: str | Path) -> list[Track]:
+    """Accepted episodes of a trajectories folder (``episode_*.npz`` + json) as tracks to draw."""
+    import json
+
+    tracks = []
+    for npz in sorted(Path(trajectories_dir).glob("episode_*.npz")):
+        meta = json.loads(npz.with_suffix(".json").read_text())
+        with np.load(npz) as data:
+            tracks.append(Track(data["x"][:, :3].copy(), meta.get("kind", "nominal"), meta.get("status") == "accepted"))
+    return tracks
+
+
+def load_draws(trajectories_dir: str | Path) -> list[dict]:
+    """The draws of every attempt recorded in a trajectories folder (episodes and ``rejected/``), attempt order."""
+    import json
+
+    d = Path(trajectories_dir)
+    metas = [json.loads(p.read_text()) for p in [*d.glob("episode_*.json"), *d.glob("rejected/attempt_*.json")]]
+    return [m["draws"] for m in sorted(metas, key=lambda m: m["attempt_index"])]

@@ -76,14 +76,6 @@ class EpisodeResult:
         return None
 
 
-def tracking_rmse(rollout) -> float:
-    """Position RMSE (m) of a rollout against its reference states at the same instants."""
-    x = np.asarray(rollout.x)
-    ref = np.asarray(rollout.reference_x)
-    n = min(len(x), len(ref))
-    return float(np.sqrt(np.mean(np.sum((x[:n, :3] - ref[:n, :3]) ** 2, axis=1))))
-
-
 def synthesize_episode(config, spec: SceneSpec, attempt_index: int, preflight: bool = True,
                        mpc=None) -> EpisodeResult:
     """Plan, fly and judge attempt ``attempt_index`` of the run (no file writes).
@@ -92,12 +84,24 @@ def synthesize_episode(config, spec: SceneSpec, attempt_index: int, preflight: b
     flying it (the flown rollout is judged by the same checks either way). ``mpc``: a
     `TrackingMPC` to reuse (default: the simulator's own cache).
     """
+    start = time.perf_counter()
+    rng = episode_rng(config.seed, attempt_index)
+    plan = draw_plan(spec, config.randomize, config.seed, attempt_index, rng=rng)
+    result = evaluate_plan(config, spec, plan, rng, preflight=preflight, mpc=mpc)
+    result.seconds = time.perf_counter() - start
+    return result
+
+
+def evaluate_plan(config, spec: SceneSpec, plan: EpisodePlan, rng: np.random.Generator | None = None,
+                  preflight: bool = True, mpc=None) -> EpisodeResult:
+    """Judge a given plan: goal check -> reference -> (pre-flight path check) -> flight -> acceptance.
+
+    ``rng`` continues the attempt's generator for the simulator's disturbances (when they are on).
+    """
     from airvla_synth.dynamics.reference import plan_reference
     from airvla_synth.dynamics.simulate import fly
 
     start = time.perf_counter()
-    rng = episode_rng(config.seed, attempt_index)
-    plan = draw_plan(spec, config.randomize, config.seed, attempt_index, rng=rng)
 
     def done(verdict: Acceptance, stage: str, reference=None, rollout=None) -> EpisodeResult:
         return EpisodeResult(plan, reference, rollout, verdict, stage, time.perf_counter() - start)
@@ -119,7 +123,7 @@ def synthesize_episode(config, spec: SceneSpec, attempt_index: int, preflight: b
     if rollout.status != "ok":
         verdict.metrics["simulator_reason"] = rollout.reason
     else:
-        verdict.metrics["tracking_rmse"] = tracking_rmse(rollout)
+        verdict.metrics["tracking_rmse"] = float(rollout.metrics["position_rmse"])
     verdict.metrics["duration_s"] = float(rollout.t[-1] - rollout.t[0]) if len(rollout.t) else 0.0
     verdict.metrics["reference_retimes"] = int(getattr(reference, "retimes", 0))
     return done(verdict, "rollout", reference, rollout)
@@ -147,7 +151,9 @@ def episode_meta(config, spec: SceneSpec, result: EpisodeResult, episode_index: 
         "reason": result.reason,
         "rejected_at": None if result.accepted else result.stage,
         "acceptance": result.acceptance.metrics,
+        "waypoint_times": None if result.reference is None else np.asarray(result.reference.waypoint_times).tolist(),
         "control_hz": config.control_hz,
+        "simulation": dataclasses.asdict(config.simulation),
         "seconds": result.seconds,
     }
 
@@ -190,9 +196,11 @@ def _attempt_worker(args: tuple) -> EpisodeResult:
     return synthesize_episode(config, spec, index)
 
 
-def _init_worker() -> None:
-    os.environ["OPENBLAS_NUM_THREADS"] = "1"
-    os.environ["OMP_NUM_THREADS"] = "1"
+def _init_worker(config) -> None:
+    """Worker start-up: the MPC built before the first attempt arrives."""
+    from airvla_synth.dynamics.simulate import mpc_for
+
+    mpc_for(config)
 
 
 def iterate_attempts(config, spec: SceneSpec, max_attempts: int, workers: int = 1):
@@ -205,8 +213,12 @@ def iterate_attempts(config, spec: SceneSpec, max_attempts: int, workers: int = 
         for k in range(max_attempts):
             yield synthesize_episode(config, spec, k)
         return
+    # one BLAS / OpenMP thread per worker (inherited by the spawned processes before they import numpy)
+    for name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS"):
+        os.environ.setdefault(name, "1")
     ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker) as pool:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker,
+                             initargs=(config,)) as pool:
         pending: collections.deque[Future] = collections.deque()
         nxt = 0
         try:
@@ -296,13 +308,13 @@ def synthesize_trajectories(config, workers: int = 1, force: bool = False, progr
                 if result.accepted:
                     write_episode(tmp, len(accepted), result, config, spec)
                     accepted.append(result)
-                    bar.update(1)
                 elif config.randomize.write_rejected:
                     write_rejected(tmp, result, config, spec)
                 p = result.positions()
                 if p is not None:
                     tracks.append(Track(p, result.plan.kind, result.accepted))
-                bar.set_postfix(attempts=len(results), rejected=len(results) - len(accepted))
+                bar.set_postfix(attempts=len(results), rejected=len(results) - len(accepted), refresh=False)
+                bar.update(int(result.accepted))
                 if len(accepted) >= config.episodes:
                     break
         finally:

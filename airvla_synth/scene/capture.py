@@ -253,8 +253,9 @@ def walkthrough_body_poses(spec: SceneSpec, cfg: WalkthroughConfig) -> np.ndarra
     The body flies an ellipse about the room centre (semi-axes ``inset`` x the room's half
     extents, shrunk until it keeps ``clearance_m`` from the furniture and the gate), its height
     swinging twice per loop within ``height_range`` of the room height, and yaws to face a
-    look-at target that sways by ``look_offset`` around the room centre: inward views of the
-    furniture and gate with real parallax (translation along the loop), body level (roll = pitch = 0).
+    look-at target that sways by ``look_offset`` around the room centre, turned ``look_ahead_deg``
+    towards the direction of travel: inward views of the furniture and gate with real parallax
+    (translation along the loop), body level (roll = pitch = 0).
     """
     lo, hi = np.asarray(spec.room.min, dtype=float), np.asarray(spec.room.max, dtype=float)
     centre = 0.5 * (lo + hi)
@@ -279,7 +280,8 @@ def walkthrough_body_poses(spec: SceneSpec, cfg: WalkthroughConfig) -> np.ndarra
                        centre[1] + cfg.look_offset * np.sin(2.0 * s),
                        np.full(n, lo[2] + 0.35 * (hi[2] - lo[2]))], axis=1)
     d = target - p
-    yaw = np.arctan2(d[:, 1], d[:, 0])
+    # the loop runs counter-clockwise (seen from above): travel is to the left of "inward"
+    yaw = np.arctan2(d[:, 1], d[:, 0]) - np.deg2rad(cfg.look_ahead_deg)
     return geo.pose_to_transform(p, geo.quat_from_yaw(yaw))
 
 

@@ -322,10 +322,26 @@ def _median_displacement(db, ids: tuple[int, int], matches: np.ndarray) -> float
     return float(np.median(np.linalg.norm(k1[matches[:, 0]] - k2[matches[:, 1]], axis=1)))
 
 
-def reconstruct(capture: Capture, work: Path, cfg: ColmapConfig, seed: int = 0,
-                progress: bool = True) -> tuple[object, SfmReport]:
+def _write_position_priors(db_path: Path, centres: dict[str, np.ndarray], std_m: float) -> None:
+    """Store a position prior (world = mocap frame, m; isotropic ``std_m``) for each image in the database."""
+    import pycolmap
+
+    cov = np.eye(3) * std_m ** 2
+    with pycolmap.Database.open(db_path) as db:
+        for im in db.read_all_images():
+            prior = pycolmap.PosePrior()
+            prior.corr_data_id = im.data_id
+            prior.position = np.asarray(centres[im.name], dtype=float)
+            prior.position_covariance = cov
+            prior.coordinate_system = pycolmap.PosePriorCoordinateSystem.CARTESIAN
+            db.write_pose_prior(prior)
+
+
+def reconstruct(capture: Capture, work: Path, cfg: ColmapConfig, seed: int = 0, progress: bool = True,
+                prior_centres: dict[str, np.ndarray] | None = None) -> tuple[object, SfmReport]:
     """Extract, match and map ``capture`` in scratch folder ``work``; return (the model with the most
-    registered images, report). Raises `ColmapFailure` on degenerate input (see the module docstring)."""
+    registered images, report). ``prior_centres``: image name -> camera centre (mocap frame, m) used as
+    position priors of the mapper. Raises `ColmapFailure` on degenerate input (see the module docstring)."""
     import pycolmap
     from tqdm import tqdm
 
@@ -336,6 +352,7 @@ def reconstruct(capture: Capture, work: Path, cfg: ColmapConfig, seed: int = 0,
         raise ColmapFailure("too few images", f"{n} images; at least colmap.min_images={cfg.min_images} are needed "
                             "for a reconstruction and a checked Sim3", folder)
     pycolmap.set_random_seed(int(seed))
+    pycolmap.logging.minloglevel = max(int(pycolmap.logging.minloglevel), 1)  # warnings and errors only
     work.mkdir(parents=True, exist_ok=True)
     db_path = work / "database.db"
     if db_path.exists():
@@ -353,6 +370,7 @@ def reconstruct(capture: Capture, work: Path, cfg: ColmapConfig, seed: int = 0,
     ext.max_image_size = cfg.max_image_size
     ext.num_threads = _threads(cfg)
     ext.sift.max_num_features = cfg.max_num_features
+    ext.sift.peak_threshold = cfg.peak_threshold
     bar.set_postfix_str("extract")
     pycolmap.extract_features(db_path, capture.image_dir, image_names=names, camera_mode=pycolmap.CameraMode.SINGLE,
                               reader_options=reader, extraction_options=ext, device=pycolmap.Device.cpu)
@@ -426,6 +444,13 @@ def reconstruct(capture: Capture, work: Path, cfg: ColmapConfig, seed: int = 0,
     opts.ba_refine_extra_params = model not in ("PINHOLE", "SIMPLE_PINHOLE")
     opts.multiple_models = True
     opts.extract_colors = True
+    if prior_centres is not None:
+        _write_position_priors(db_path, prior_centres, cfg.prior_position_std_m)
+        opts.use_prior_position = True
+        opts.use_robust_loss_on_prior_position = True
+    opts.mapper.init_min_num_inliers = cfg.init_min_num_inliers
+    opts.mapper.init_min_tri_angle = cfg.init_min_tri_angle_deg
+    opts.mapper.abs_pose_min_num_inliers = cfg.abs_pose_min_num_inliers
     recs = pycolmap.incremental_mapping(db_path, capture.image_dir, sparse, opts)
     seconds["map"] = time.perf_counter() - t0
     bar.update()
@@ -542,7 +567,10 @@ def run_colmap(capture: Capture, out_dir: Path, cfg: ColmapConfig, T_BC: np.ndar
     from airvla_synth.artifacts import atomic_write_json
 
     scratch = out_dir / "_work"
-    rec, report = reconstruct(capture, scratch, cfg, seed, progress)
+    priors = None
+    if capture.has_mocap and cfg.mocap_priors:
+        priors = {k: T[:3, 3] for k, T in mocap_camera_poses(capture, T_BC).items()}
+    rec, report = reconstruct(capture, scratch, cfg, seed, progress, priors)
     stats = check_model(rec, capture, cfg)
     t0 = time.perf_counter()
     if capture.has_mocap:

@@ -37,6 +37,9 @@ class WalkthroughConfig:
     """Loop heights (min, max) as fractions of the room height; the height varies twice per loop."""
     look_offset: float = bounded(ge=0)
     """Amplitude (m) of the look-at target's sway around the room centre (varies the view direction)."""
+    look_ahead_deg: float = bounded(ge=0, lt=90)
+    """The heading turns this far from "at the target" towards the direction of travel, so that what
+    stands in the middle of the room (the gate) is never passed at arm's length dead ahead."""
     clearance_m: float = bounded(ge=0)
     """Minimum distance of the path from the furniture boxes and the gate, m (the loop shrinks until met)."""
 
@@ -55,10 +58,23 @@ class ColmapConfig:
     """SIFT runs on images downscaled to this longest side, px."""
     max_num_features: int = bounded(ge=100)
     """SIFT features per image at most."""
+    peak_threshold: float = bounded(gt=0)
+    """SIFT detector contrast threshold (COLMAP's 0.0067; lower finds more features on soft, small images)."""
+    init_min_num_inliers: int = bounded(ge=8)
+    """Mapper: verified matches an initial image pair needs."""
+    init_min_tri_angle_deg: float = bounded(gt=0)
+    """Mapper: triangulation angle an initial image pair needs, deg."""
+    abs_pose_min_num_inliers: int = bounded(ge=6)
+    """Mapper: 2D-3D inliers an image needs to be registered."""
     camera_model: Literal["auto", "SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "OPENCV"]
     """One shared camera; auto: PINHOLE when the capture has camera.json (undistorted renders), else OPENCV."""
     threads: int = bounded(ge=0)
     """CPU threads for extraction, matching and mapping; 0 = all cores."""
+    mocap_priors: bool
+    """With mocap: give the mapper the mocap camera centres as position priors (pose-prior bundle
+    adjustment, robust loss), so the model is built in the metric mocap frame; the Sim3 check follows."""
+    prior_position_std_m: float = bounded(gt=0)
+    """Std of a mocap position prior, m (the mocap's accuracy)."""
     min_images: int = bounded(ge=3)
     """Fewer images than this -> InputError (too few images)."""
     min_features: int = bounded(ge=0)

@@ -52,7 +52,7 @@ FINGER_WIDTH_M = 0.016
 FINGER_THICKNESS_M = 0.006
 """Finger size along body y (the closing direction)."""
 OPEN_GAP_M = 0.04
-CLOSED_GAP_M = 0.006
+CLOSED_GAP_M = 0.01
 """Inner gap between the fingers at aperture 1 (open) and 0 (closed), m."""
 
 DARK = np.array([0.09, 0.09, 0.1])
@@ -129,11 +129,11 @@ def _gripper(aperture: float) -> Gaussians:
     ]
     stripes = banded_texture(rng, FINGER_GREY, (0.0, 0.0, 1.0), band=GRIP_BLACK, widths=(0.002, 0.005),
                              gaps=(0.005, 0.012), noise_cell=0.004)
-    for side, c in zip((1.0, -1.0), finger_centers(aperture)):
+    for side, c in zip((1.0, -1.0), finger_centers(aperture), strict=True):
         size = (FINGER_WIDTH_M, FINGER_THICKNESS_M, FINGER_LENGTH_M)
         parts.append(box_gaussians(c, np.eye(3), size, 0.002, stripes, rng))
         # rubber pad at the tip, on the inner face
-        pad_c = c + np.array([0.0, -side * 0.5 * FINGER_THICKNESS_M - 0.0015, -0.5 * FINGER_LENGTH_M + 0.012])
+        pad_c = c + np.array([0.0, -side * (0.5 * FINGER_THICKNESS_M + 0.0015), -0.5 * FINGER_LENGTH_M + 0.012])
         parts.append(box_gaussians(pad_c, np.eye(3), (FINGER_WIDTH_M, 0.003, 0.02), 0.002, solid_texture(GRIP_BLACK),
                                    rng, faces=("+x", "-x", "+y", "-y", "-z")))
     return Gaussians.concatenate(parts)

@@ -205,7 +205,7 @@ def fbm_field(rng: np.random.Generator, extent: Sequence[float],
     fields = [noise_field(rng, extent, c) for c in cells]
     weights = 0.5 ** np.arange(len(cells))
     weights /= weights.sum()
-    return lambda uv: sum(w * f(uv) for w, f in zip(weights, fields))
+    return lambda uv: sum(w * f(uv) for w, f in zip(weights, fields, strict=True))
 
 
 def _random_color(rng: np.random.Generator, saturated: bool = True) -> np.ndarray:
@@ -286,8 +286,7 @@ def floor_texture(rng: np.random.Generator, extent: Sequence[float]) -> ColorFn:
     tones = rng.uniform(0.55, 1.25, (int(extent[0] / tile) + 3, int(extent[1] / tile) + 3))
     tints = rng.uniform(-0.06, 0.06, tones.shape + (3,))
     fbm = fbm_field(rng, extent)
-    stains = [(rng.random(2) * extent, rng.uniform(0.04, 0.18), _random_color(rng, saturated=rng.random() < 0.6))
-              for _ in range(int(1.2 * extent[0] * extent[1]))]
+    stains = _marks(rng, extent, 1.2, (0.04, 0.18), saturated=0.6)
     marks = _posters(rng, extent, max(2, int(0.25 * extent[0] * extent[1])), 0.25, 0.7)
 
     def color(uv: np.ndarray, _points: np.ndarray) -> np.ndarray:
@@ -298,21 +297,36 @@ def floor_texture(rng: np.random.Generator, extent: Sequence[float]) -> ColorFn:
         f = np.mod(uv, tile)
         grout = np.min(np.minimum(f, tile - f), axis=1) < 0.02
         rgb[grout] = 0.15
-        for c, r, col in stains:
-            rgb[np.linalg.norm(uv - c, axis=1) < r] = col
+        rgb = _apply_marks(rgb, uv, stains)
         return _apply_posters(rgb, uv, marks, frame=False)
 
     return color
 
 
+def _marks(rng: np.random.Generator, extent: Sequence[float], per_m2: float, radius: tuple[float, float],
+           saturated: float = 0.5) -> list[tuple]:
+    """Random round marks (centre, radius, colour) over uv in [0, extent]: stains, stickers, spots."""
+    count = max(1, int(per_m2 * extent[0] * extent[1]))
+    return [(rng.random(2) * extent, rng.uniform(*radius), _random_color(rng, saturated=rng.random() < saturated))
+            for _ in range(count)]
+
+
+def _apply_marks(rgb: np.ndarray, uv: np.ndarray, marks: list[tuple]) -> np.ndarray:
+    for c, r, col in marks:
+        rgb[np.sum((uv - c) ** 2, axis=1) < r * r] = col
+    return rgb
+
+
 def wall_texture(rng: np.random.Generator, extent: Sequence[float], base: np.ndarray) -> ColorFn:
-    """Painted plaster (noise) with posters, text-like marks and a dark skirting board."""
+    """Painted plaster (noise) with posters, spots, text-like marks and a dark skirting board."""
     fbm = fbm_field(rng, extent, (1.0, 0.35, 0.12))
-    posters = _posters(rng, extent, max(3, int(0.5 * extent[0] * extent[1])), 0.3, 1.1,
+    posters = _posters(rng, extent, max(3, int(0.8 * extent[0] * extent[1])), 0.25, 0.9,
                        v_range=(0.3, extent[1] - 0.2))
+    spots = _marks(rng, extent, 3.0, (0.03, 0.1))
 
     def color(uv: np.ndarray, _points: np.ndarray) -> np.ndarray:
-        rgb = base * (0.65 + 0.7 * fbm(uv))[:, None]
+        rgb = base * (0.55 + 0.9 * fbm(uv))[:, None]
+        rgb = _apply_marks(rgb, uv, spots)
         rgb[uv[:, 1] < 0.1] = 0.12
         return _apply_posters(rgb, uv, posters)
 
@@ -324,11 +338,13 @@ def ceiling_texture(rng: np.random.Generator, extent: Sequence[float]) -> ColorF
     fbm = fbm_field(rng, extent, (1.2, 0.4, 0.15))
     panel = rng.uniform(0.55, 0.7)
     lamps = _posters(rng, extent, max(2, int(0.15 * extent[0] * extent[1])), 0.25, 0.6)
+    spots = _marks(rng, extent, 1.0, (0.04, 0.12), saturated=0.3)
 
     def color(uv: np.ndarray, _points: np.ndarray) -> np.ndarray:
         rgb = np.array([0.8, 0.8, 0.76]) * (0.7 + 0.5 * fbm(uv))[:, None]
         f = np.mod(uv, panel)
         rgb[np.min(np.minimum(f, panel - f), axis=1) < 0.025] = 0.3
+        rgb = _apply_marks(rgb, uv, spots)
         return _apply_posters(rgb, uv, lamps)
 
     return color
@@ -402,7 +418,7 @@ def distance_to_polyline(points: np.ndarray, polyline: np.ndarray) -> np.ndarray
     """Euclidean distance [M] from points [M, 3] to a polyline [K, 3]."""
     points = np.atleast_2d(points)
     best = np.full(len(points), np.inf)
-    for a, b in zip(polyline[:-1], polyline[1:]):
+    for a, b in zip(polyline[:-1], polyline[1:], strict=True):
         ab = b - a
         t = np.clip((points - a) @ ab / max(ab @ ab, 1e-12), 0.0, 1.0)
         best = np.minimum(best, np.linalg.norm(points - (a + t[:, None] * ab), axis=1))
@@ -524,8 +540,9 @@ def _penguin(spec: SceneSpec, spacing: float, rng: np.random.Generator) -> Gauss
                             (0.55 * head_r, 0.25 * head_r, 0.18 * head_r), 0.6 * spacing, solid_texture(orange)),
     ]
     for s in (1.0, -1.0):
-        parts.append(ellipsoid_gaussians(base + f * 0.55 * r + side * s * 0.4 * r + up * 0.015, R,
-                                         (0.4 * r, 0.2 * r, 0.015 + 0.02 * r), 0.6 * spacing, solid_texture(orange)))
+        foot_h = 0.1 * r
+        parts.append(ellipsoid_gaussians(base + f * 0.55 * r + side * s * 0.4 * r + up * foot_h, R,
+                                         (0.4 * r, 0.2 * r, foot_h), 0.6 * spacing, solid_texture(orange)))
         tilt = geo.quat_to_rotmat(geo.quat_from_axis_angle(f, s * 0.25)) @ R
         parts.append(ellipsoid_gaussians(body_c + side * s * 0.95 * r + up * 0.05 * h, tilt,
                                          (0.3 * r, 0.12 * r, 0.28 * h), spacing, solid_texture(black * 1.5, rng)))
@@ -625,7 +642,7 @@ def build_room_parts(spec: SceneSpec) -> dict[str, Gaussians]:
                     tex = ceiling_texture(rng, rect.size)
                 else:
                     tex = wall_texture(rng, rect.size, wall_bases[k % 4])
-                for (corner, step), w in zip(rect.tiles(), tile_w[name][k]):
+                for (corner, step), w in zip(rect.tiles(), tile_w[name][k], strict=True):
                     pieces.append(rect_gaussians(rect.point(corner), rect.u, rect.v, step, spacing(w), tex, rng,
                                                  uv_offset=corner))
             out[name] = Gaussians.concatenate(pieces)

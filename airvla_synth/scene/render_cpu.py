@@ -92,7 +92,7 @@ def _sh_channel(sh, g, ch, deg, x, y, z):
 
 @njit(parallel=True, cache=True)
 def _preprocess(means, cov3d, opac, sh, deg, R, t, campos, fx, fy, cx, cy, W, H,
-                uv, conic, qmax, depth, rgb, rect, valid):
+                uv, conic, depth, rgb, rect, valid):
     """Per-Gaussian screen quantities; ``rect`` = inclusive pixel box (j0, j1, i0, i1)."""
     n = means.shape[0]
     tan_x = 0.5 * W / fx
@@ -155,7 +155,6 @@ def _preprocess(means, cov3d, opac, sh, deg, R, t, campos, fx, fy, cx, cy, W, H,
         conic[g, 0] = cc / det
         conic[g, 1] = -cb / det
         conic[g, 2] = ca / det
-        qmax[g] = qm
         depth[g] = z
         rect[g, 0] = j0
         rect[g, 1] = j1
@@ -192,8 +191,8 @@ def _bin(valid, depth, rect, ntx, nty):
     return offsets, ids
 
 
-@njit(parallel=True, cache=True)
-def _rasterize(offsets, ids, uv, conic, qmax, opac, rgb, depth, rect, W, H, ntx, bg,
+@njit(parallel=True, cache=True, fastmath=True)
+def _rasterize(offsets, ids, uv, conic, opac, rgb, depth, rect, W, H, ntx, bg,
                out_rgb, out_depth, out_alpha):
     n_tiles = offsets.shape[0] - 1
     for tile in prange(n_tiles):
@@ -218,7 +217,6 @@ def _rasterize(offsets, ids, uv, conic, qmax, opac, rgb, depth, rect, W, H, ntx,
             gj1 = min(rect[g, 1], x1 - 1)
             u, v = uv[g, 0], uv[g, 1]
             A, B, C = conic[g, 0], conic[g, 1], conic[g, 2]
-            qm = qmax[g]
             o = opac[g]
             cr, cg, cb, cz = rgb[g, 0], rgb[g, 1], rgb[g, 2], depth[g]
             # exp(-q/2) over the Gaussian's box by exact multiplicative recurrences: q is
@@ -288,19 +286,18 @@ def render_prepared(prep: Prepared, T_CW: np.ndarray, fx: float, fy: float, cx: 
     W, H = int(width), int(height)
     uv = np.empty((n, 2), np.float32)
     conic = np.empty((n, 3), np.float32)
-    qmax = np.empty(n, np.float32)
     depth = np.empty(n, np.float32)
     rgb = np.empty((n, 3), np.float32)
     rect = np.empty((n, 4), np.int32)
     valid = np.empty(n, np.bool_)
     _preprocess(prep.means, prep.cov3d, prep.opacities, prep.sh, deg, R, t, campos, float(fx), float(fy),
-                float(cx), float(cy), W, H, uv, conic, qmax, depth, rgb, rect, valid)
+                float(cx), float(cy), W, H, uv, conic, depth, rgb, rect, valid)
     ntx, nty = -(-W // rm.TILE), -(-H // rm.TILE)
     offsets, ids = _bin(valid, depth, rect, ntx, nty)
     out_rgb = np.empty((H, W, 3), np.float32)
     out_depth = np.empty((H, W), np.float32)
     out_alpha = np.empty((H, W), np.float32)
     bg = np.ascontiguousarray(background, dtype=np.float64).reshape(3)
-    _rasterize(offsets, ids, uv, conic, qmax, prep.opacities, rgb, depth, rect, W, H, ntx, bg,
+    _rasterize(offsets, ids, uv, conic, prep.opacities, rgb, depth, rect, W, H, ntx, bg,
                out_rgb, out_depth, out_alpha)
     return out_rgb, out_depth, out_alpha

@@ -6,26 +6,22 @@ model and its constants are those of `airvla_synth.scene.render` / `render_model
 backend renders the same image as the numba CPU kernel and gsplat.
 
 How it works: `project` maps every Gaussian to the screen (mean, conic, depth, colour, opacity
-and its exact 1/255 ellipse bounding box); `bin_tiles` lists, per 16x16 tile, the Gaussians
-whose box overlaps it, sorted by depth; `composite_tiles` then evaluates the padded
-[tiles, gaussians-per-tile, 256 px] alpha block chunk by chunk and composites it front to back
-with a cumulative product in log space (the early stop at T < 1e-4 is a prefix mask). Chunks
-are recomputed in the backward pass (activation checkpointing) so memory stays bounded.
+and its exact 1/255 ellipse bounding box); `pixel_pairs` lists every (Gaussian, pixel) pair
+inside those boxes, sorted by pixel and then by depth; `composite_pairs` evaluates alpha per
+pair and composites front to back with a segmented cumulative sum of log(1 - alpha) (the early
+stop at T < 1e-4 is a prefix mask of each pixel's list) and a scatter-add into the image. Work
+and memory are proportional to the pixels the Gaussians actually cover, and every step is
+plain autograd.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
-from torch.utils.checkpoint import checkpoint
 
 from airvla_synth.scene import render_model as rm
 from airvla_synth.scene.sh import degree_of, eval_sh
-
-CHUNK_ELEMENTS = 1 << 22
-"""Upper bound on (tiles x gaussians x pixels) evaluated at once in `composite_tiles`."""
 
 
 def quat_to_rotmat(quats: torch.Tensor) -> torch.Tensor:
@@ -119,106 +115,69 @@ def project(means, quats, scales, opacities, sh, viewmat, K, width: int, height:
 
 
 @dataclass
-class TileBins:
-    """Gaussians per tile, sorted front to back: ``ids`` [M] Gaussian indices grouped by tile,
-    ``offsets`` [n_tiles + 1] into ``ids``; tiles are row-major, ``tiles_x`` per row."""
+class PixelPairs:
+    """Every (Gaussian, pixel) pair with the pixel inside the Gaussian's 1/255 ellipse box, sorted
+    by pixel and then front to back: ``gid`` [M] Gaussian index, ``pix`` [M] pixel index
+    i * width + j, ``first`` [M] bool marking the first pair of each pixel's list."""
 
-    ids: torch.Tensor
-    offsets: torch.Tensor
-    tiles_x: int
-    tiles_y: int
+    gid: torch.Tensor
+    pix: torch.Tensor
+    first: torch.Tensor
 
 
 @torch.no_grad()
-def bin_tiles(p: Projected, width: int, height: int) -> TileBins:
-    """Tile lists from each valid Gaussian's ellipse box (conservative by one pixel)."""
-    ntx, nty = math.ceil(width / rm.TILE), math.ceil(height / rm.TILE)
+def pixel_pairs(p: Projected, width: int, height: int) -> PixelPairs:
+    """The sparse (Gaussian, pixel) list the compositing runs over (no gradient: pure indexing)."""
     device = p.mean2d.device
     idx = torch.nonzero(p.valid).squeeze(1)
     m, e = p.mean2d.detach()[idx], p.extent[idx]
-    # pixel j is touched when |j + 0.5 - u| <= extent
-    j0 = torch.floor(m[:, 0] - e[:, 0] - 0.5).clamp(0, width - 1).long() // rm.TILE
-    j1 = torch.floor(m[:, 0] + e[:, 0] + 0.5).clamp(0, width - 1).long() // rm.TILE
-    i0 = torch.floor(m[:, 1] - e[:, 1] - 0.5).clamp(0, height - 1).long() // rm.TILE
-    i1 = torch.floor(m[:, 1] + e[:, 1] + 0.5).clamp(0, height - 1).long() // rm.TILE
-    nx, ny = j1 - j0 + 1, i1 - i0 + 1
+    # pixel j is inside the box when |j + 0.5 - u| <= extent (a hair wider: the alpha test decides)
+    j0 = torch.ceil(m[:, 0] - e[:, 0] - 0.5 - 1e-3).clamp(0, width - 1).long()
+    j1 = torch.floor(m[:, 0] + e[:, 0] - 0.5 + 1e-3).clamp(0, width - 1).long()
+    i0 = torch.ceil(m[:, 1] - e[:, 1] - 0.5 - 1e-3).clamp(0, height - 1).long()
+    i1 = torch.floor(m[:, 1] + e[:, 1] - 0.5 + 1e-3).clamp(0, height - 1).long()
+    nx, ny = (j1 - j0 + 1).clamp_min(0), (i1 - i0 + 1).clamp_min(0)
     counts = nx * ny
     g = torch.repeat_interleave(torch.arange(len(idx), device=device), counts)
     start = torch.cumsum(counts, 0) - counts
     k = torch.arange(len(g), device=device) - start[g]
-    tile = (i0[g] + k // nx[g]) * ntx + j0[g] + k % nx[g]
+    pix = (i0[g] + k // nx[g]) * width + j0[g] + k % nx[g]
     rank = torch.empty(len(idx), dtype=torch.long, device=device)
     rank[torch.argsort(p.depth.detach()[idx], stable=True)] = torch.arange(len(idx), device=device)
-    order = torch.argsort(tile * max(len(idx), 1) + rank[g])
-    per_tile = torch.bincount(tile, minlength=ntx * nty)
-    offsets = torch.zeros(ntx * nty + 1, dtype=torch.long, device=device)
-    offsets[1:] = torch.cumsum(per_tile, 0)
-    return TileBins(idx[g[order]], offsets, ntx, nty)
+    order = torch.argsort(pix * max(len(idx), 1) + rank[g])
+    pix = pix[order]
+    first = torch.ones_like(pix, dtype=torch.bool)
+    first[1:] = pix[1:] != pix[:-1]
+    return PixelPairs(idx[g[order]], pix, first)
 
 
-def _composite_chunk(mean2d, conic, opacity, feat, pix, gid, gmask):
-    """Front-to-back compositing of one chunk of tiles.
+def composite_pairs(p: Projected, pairs: PixelPairs, width: int, height: int):
+    """Front-to-back compositing over the sorted pairs (segmented by pixel).
 
-    ``gid`` [Tc, Kc] Gaussian indices (padded; ``gmask`` marks real ones), ``pix`` [Tc, P, 2]
-    pixel centres, ``feat`` [N, F] the features to blend (colour and depth).
-    Returns the blended features [Tc, P, F] and the accumulated alpha [Tc, P]."""
-    d = pix[:, None, :, :] - mean2d[gid][:, :, None, :]         # [Tc, Kc, P, 2]
-    cn = conic[gid]
-    dx, dy = d[..., 0], d[..., 1]
-    q = cn[..., 0:1] * dx * dx + 2.0 * cn[..., 1:2] * dx * dy + cn[..., 2:3] * dy * dy
-    alpha = torch.clamp_max(opacity[gid][..., None] * torch.exp(-0.5 * q), rm.ALPHA_MAX)
-    alpha = torch.where((alpha >= rm.ALPHA_MIN) & gmask[..., None], alpha, torch.zeros_like(alpha))
-    log_t = torch.cumsum(torch.log1p(-alpha), dim=1)            # log T after each Gaussian
-    t_incl = torch.exp(log_t)
-    keep = t_incl >= rm.T_MIN                                   # a prefix along the sorted axis
-    w = torch.where(keep, alpha * torch.exp(log_t - torch.log1p(-alpha)), torch.zeros_like(alpha))
-    out = torch.einsum("tkp,tkf->tpf", w, feat[gid])
-    return out, w.sum(1)
-
-
-def composite_tiles(p: Projected, bins: TileBins, width: int, height: int):
-    """Blend colour and depth per pixel; returns (rgb [H, W, 3], depth_sum [H, W], alpha [H, W])."""
-    device, dtype = p.mean2d.device, p.mean2d.dtype
-    n_tiles = bins.tiles_x * bins.tiles_y
-    P = rm.TILE * rm.TILE
-    feat = torch.cat([p.color, p.depth[:, None]], 1)
-    counts = (bins.offsets[1:] - bins.offsets[:-1]).cpu()
-    tiles = torch.nonzero(counts).squeeze(1)
-    tiles = tiles[torch.argsort(counts[tiles], descending=True)]
-    local = torch.arange(P, device=device)
-    out_feat = feat.new_zeros(n_tiles, P, 4)
-    out_alpha = feat.new_zeros(n_tiles, P)
-    grad = torch.is_grad_enabled() and any(
-        t.requires_grad for t in (p.mean2d, p.conic, p.opacity, feat))
-    pieces, done = [], 0
-    while done < len(tiles):
-        kc = int(counts[tiles[done]])
-        tc = max(1, min(len(tiles) - done, CHUNK_ELEMENTS // max(kc * P, 1)))
-        chunk = tiles[done:done + tc].to(device)
-        done += tc
-        ar = torch.arange(kc, device=device)
-        pos = bins.offsets[chunk][:, None] + ar[None, :]
-        gmask = ar[None, :] < (bins.offsets[chunk + 1] - bins.offsets[chunk])[:, None]
-        gid = bins.ids[torch.where(gmask, pos, torch.zeros_like(pos)).clamp_max(max(len(bins.ids) - 1, 0))]
-        tx, ty = chunk % bins.tiles_x, chunk // bins.tiles_x
-        px = (tx[:, None] * rm.TILE + local[None, :] % rm.TILE).to(dtype) + 0.5
-        py = (ty[:, None] * rm.TILE + local[None, :] // rm.TILE).to(dtype) + 0.5
-        pix = torch.stack([px, py], -1)
-        args = (p.mean2d, p.conic, p.opacity, feat, pix, gid, gmask)
-        res = checkpoint(_composite_chunk, *args, use_reentrant=False) if grad else _composite_chunk(*args)
-        pieces.append((chunk, res))
-    if pieces:
-        ids = torch.cat([c for c, _ in pieces])
-        out_feat = out_feat.index_put((ids,), torch.cat([r[0] for _, r in pieces]))
-        out_alpha = out_alpha.index_put((ids,), torch.cat([r[1] for _, r in pieces]))
-
-    def to_image(x):
-        x = x.reshape(bins.tiles_y, bins.tiles_x, rm.TILE, rm.TILE, *x.shape[2:])
-        x = x.transpose(1, 2).reshape(bins.tiles_y * rm.TILE, bins.tiles_x * rm.TILE, *x.shape[4:])
-        return x[:height, :width]
-
-    f = to_image(out_feat)
-    return f[..., :3], f[..., 3], to_image(out_alpha)
+    Returns (rgb [H, W, 3], depth_sum [H, W] = sum w z, alpha [H, W] = sum w)."""
+    gid, pix = pairs.gid, pairs.pix
+    dtype = p.mean2d.dtype
+    cols = (pix % width).to(dtype) + 0.5
+    rows = torch.div(pix, width, rounding_mode="floor").to(dtype) + 0.5
+    mu = p.mean2d[gid]
+    dx, dy = cols - mu[:, 0], rows - mu[:, 1]
+    cn = p.conic[gid]
+    q = cn[:, 0] * dx * dx + 2.0 * cn[:, 1] * dx * dy + cn[:, 2] * dy * dy
+    alpha = torch.clamp_max(p.opacity[gid] * torch.exp(-0.5 * q), rm.ALPHA_MAX)
+    alpha = torch.where(alpha >= rm.ALPHA_MIN, alpha, torch.zeros_like(alpha))
+    log1m = torch.log1p(-alpha)
+    # segmented inclusive cumsum of log(1 - alpha) per pixel, in float64 (one global cumsum
+    # minus the running total at each pixel's start)
+    cs = torch.cumsum(log1m.double(), 0)
+    seg = torch.cumsum(pairs.first.long(), 0) - 1                 # segment (pixel list) id per pair
+    starts = torch.nonzero(pairs.first).squeeze(1)
+    before = torch.where(starts > 0, cs[(starts - 1).clamp_min(0)], torch.zeros_like(cs[starts]))
+    log_t_incl = (cs - before[seg]).to(dtype)
+    keep = torch.exp(log_t_incl) >= rm.T_MIN                      # a prefix of each pixel's list
+    w = torch.where(keep, alpha * torch.exp(log_t_incl - log1m), torch.zeros_like(alpha))
+    feat = torch.cat([p.color[gid], p.depth[gid, None], torch.ones_like(w)[:, None]], 1) * w[:, None]
+    out = feat.new_zeros(width * height, 5).index_add(0, pix, feat).reshape(height, width, 5)
+    return out[..., :3], out[..., 3], out[..., 4]
 
 
 def rasterize(means, quats, scales, opacities, sh, viewmat, K, width: int, height: int,
@@ -233,8 +192,7 @@ def rasterize(means, quats, scales, opacities, sh, viewmat, K, width: int, heigh
     alpha [H, W]).
     """
     p = project(means, quats, scales, opacities, sh, viewmat, K, width, height, sh_degree)
-    bins = bin_tiles(p, width, height)
-    rgb, depth_sum, alpha = composite_tiles(p, bins, width, height)
+    rgb, depth_sum, alpha = composite_pairs(p, pixel_pairs(p, width, height), width, height)
     has = alpha >= rm.DEPTH_ALPHA_MIN
     depth = torch.where(has, depth_sum / torch.where(has, alpha, torch.ones_like(alpha)), torch.zeros_like(alpha))
     if background is not None:

@@ -63,7 +63,8 @@ def _import_ply(src: Path, out_dir: Path, named_in: str | Path, field: str) -> P
     from airvla_synth.scene.splat import load_ply, save_ply
 
     if not src.is_file():
-        raise InputError(f"splat PLY {str(src)!r} not found", named_in, field)
+        what = "splat PLY not found" if Path(named_in) == src else f"splat PLY {str(src)!r} not found"
+        raise InputError(what, named_in, field)
     digest = inputs_digest("import-ply-v1", str(src.resolve()), file_digest(src))
     ply = out_dir / SPLAT_NAME
     if is_fresh(out_dir, digest) and ply.is_file():
@@ -80,7 +81,8 @@ def scene_splat_path(config) -> Path:
     spec = load_scene(config.scene)
     out_dir = config.work_path / SPLAT_DIR
     if config.splat:
-        return _import_ply(Path(config.splat), out_dir, "config", "splat")
+        src = Path(config.splat)
+        return _import_ply(src, out_dir, src, "splat")
     kind = spec.splat.kind
     if kind == "ply":
         if not spec.splat.path:

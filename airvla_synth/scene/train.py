@@ -135,26 +135,20 @@ def load_transforms_views(transforms_path: str | Path, image_dirs: list[Path] | 
 
 
 def read_points_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    """A point-cloud PLY (COLMAP's points3D.ply) -> (xyz [N, 3] float64, rgb [N, 3] float32 in [0, 1])."""
-    import trimesh
+    """The COLMAP stage's ``points3D.ply`` -> (xyz [N, 3] float64 world metres, rgb [N, 3] float32 in [0, 1])."""
+    from airvla_synth.scene.colmap import read_points_ply as read_colmap_points
 
     path = Path(path)
     if not path.is_file():
         raise InputError("file not found; run `airvla-synth colmap` first", path)
     try:
-        cloud = trimesh.load(str(path), process=False)
-    except Exception as exc:  # noqa: BLE001 - any parse failure is bad input
-        raise InputError(f"cannot read PLY: {exc}", path) from exc
-    xyz = np.asarray(getattr(cloud, "vertices", np.zeros((0, 3))), dtype=float)
+        cols = read_colmap_points(path)
+        xyz = np.stack([cols["x"], cols["y"], cols["z"]], axis=1).astype(float)
+        rgb = np.stack([cols["red"], cols["green"], cols["blue"]], axis=1).astype(np.float32) / 255.0
+    except (ValueError, KeyError, StopIteration, UnicodeDecodeError) as exc:
+        raise InputError(f"cannot read the point cloud ({exc})", path) from exc
     if len(xyz) == 0:
         raise InputError("no points", path)
-    colors = getattr(cloud, "colors", None)
-    if colors is None or len(colors) != len(xyz):
-        colors = getattr(getattr(cloud, "visual", None), "vertex_colors", None)
-    if colors is None or len(colors) != len(xyz):
-        rgb = np.full((len(xyz), 3), 0.5, np.float32)
-    else:
-        rgb = np.asarray(colors, dtype=np.float32)[:, :3] / 255.0
     return xyz, rgb
 
 
@@ -223,8 +217,9 @@ class _ViewTensors:
 
 
 def _rasterize(backend: str, means, quats, scales, opacities, sh, sh_degree: int, v: _ViewTensors, background):
-    """One render: (rgb [H, W, 3], alpha [H, W], (means2d, radii) or None). ``means2d`` (gsplat,
-    [1, N, 2] px) has ``.grad`` filled by backward; ``radii`` > 0 marks the Gaussians in view."""
+    """One render: (rgb [H, W, 3], alpha [H, W], (means2d, seen)). ``means2d`` ([N, 2] or [1, N, 2],
+    pixels) has ``.grad`` filled by backward; ``seen`` (bool [N] or radii [1, N(, 2)], > 0 = in view)
+    marks the Gaussians the view rendered."""
     if backend == "gsplat":
         from gsplat import rasterization
 
@@ -243,7 +238,7 @@ def _rasterize(backend: str, means, quats, scales, opacities, sh, sh_degree: int
         p.mean2d.retain_grad()
     rgb, _, alpha = rt.composite_tiles(p, rt.bin_tiles(p, v.width, v.height), v.width, v.height)
     rgb = rgb + (1.0 - alpha)[..., None] * background
-    return rgb, alpha, (p.mean2d[None], p.valid[None])
+    return rgb, alpha, (p.mean2d, p.valid)
 
 
 # ----------------------------------------------------------------------------- the trainable splat
@@ -529,15 +524,16 @@ def train_gaussians(init: Gaussians, views: list[TrainView], cfg: TrainConfig, s
             loss.backward()
             with torch.no_grad():
                 if d.start <= step < d.stop:
-                    means2d, radii = screen
-                    g2 = means2d.grad[0] if means2d.grad is not None else torch.zeros_like(means2d[0])
+                    means2d, seen = screen
+                    n = len(sp)
+                    g2 = means2d.grad.reshape(n, 2) if means2d.grad is not None else means2d.new_zeros(n, 2)
                     gn = torch.sqrt((g2[:, 0] * (0.5 * v.width)) ** 2 + (g2[:, 1] * (0.5 * v.height)) ** 2)
-                    seen = radii[0].reshape(len(gn), -1).float().amax(dim=-1) > 0  # radii [N] / [N, 2] / valid
+                    seen = seen.reshape(n, -1).float().amax(dim=-1) > 0
                     grad_acc += torch.where(seen, gn, torch.zeros_like(gn))
                     count += seen.float()
             sp.opt.step()
             sp.opt.zero_grad(set_to_none=True)
-            losses.append(float(loss))
+            losses.append(loss.item())
             if d.start <= step < d.stop and step % d.every == 0 and step > d.start:
                 grad2d = grad_acc / count.clamp_min(1.0)
                 prune_large = d.reset_every > 0 and step > d.reset_every

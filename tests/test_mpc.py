@@ -1,0 +1,243 @@
+"""Tracking MPC and closed loop on the gate_left course: accuracy, recovery, logging, failure handling."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from airvla_synth.config import load_config
+from airvla_synth.dynamics.mpc import IpoptTrackingMPC, TrackingMPC
+from airvla_synth.dynamics.quadrotor import Quadrotor
+from airvla_synth.dynamics.reference import plan_reference
+from airvla_synth.dynamics.simulate import fly, mpc_for, write_trajectory
+from airvla_synth.geometry import quat_from_euler_zyx, quat_from_yaw, yaw_from_quat
+from airvla_synth.scene.spec import load_scene
+
+
+def gate_left_course() -> np.ndarray:
+    """start -> gate centre -> after_gate -> 1.2 m above the object (scenes/gate_left/scene.yaml)."""
+    scene = load_scene("gate_left")
+    goal = np.asarray(scene.object.top) + np.array([0.0, 0.0, 1.2])
+    return np.array([scene.course.start_position, scene.gate.center, scene.course.after_gate, goal])
+
+
+@pytest.fixture(scope="module")
+def config():
+    return load_config(overrides=["scene=gate_left"])
+
+
+@pytest.fixture(scope="module")
+def nominal(config):
+    wps = gate_left_course()
+    ref = plan_reference(wps, np.zeros(len(wps)), config)
+    assert ref.feasible, ref.reason
+    return ref
+
+
+def test_nominal_gate_left_tracks_within_5cm_and_bounds(config, nominal):
+    ro = fly(nominal.x[0], nominal, config)
+    assert ro.status == "ok", ro.reason
+    m = ro.metrics
+    assert m["position_rmse_clock"] < 0.05 and m["position_rmse"] < 0.05
+    assert m["inputs_within_bounds"]
+    quad = Quadrotor(config.vehicle)
+    assert np.all(ro.u >= quad.u_min) and np.all(ro.u <= quad.u_max)
+    # it flies through the gate centre at the planned time and ends hovering at the goal
+    k_gate = int(round(nominal.waypoint_times[1] * config.control_hz))
+    assert np.linalg.norm(ro.x[k_gate, :3] - gate_left_course()[1]) < 0.05
+    assert m["final_position_error"] < 0.01 and m["final_speed"] < 0.01
+    assert len(ro.t) == len(nominal.t) and ro.u.shape == (len(ro.t) - 1, 4)
+
+
+def test_rollout_logs_states_at_control_instants(config, nominal):
+    """x[k] is the state at t[k] = k / control_hz, u[k] held on [t_k, t_k+1): replaying u reproduces x."""
+    short = config.replace(reference=config.reference.__class__(**{**config.reference.__dict__, "hover_s": 0.0}))
+    wps = gate_left_course()[:2]
+    ref = plan_reference(wps, np.zeros(2), short)
+    ro = fly(ref.x[0], ref, short)
+    assert ro.status == "ok", ro.reason
+    np.testing.assert_array_equal(ro.t, np.arange(len(ro.t)) / config.control_hz)
+    quad = Quadrotor(config.vehicle)
+    x = ro.x[0]
+    for k in range(len(ro.u)):
+        x = quad.step(x, ro.u[k], 1.0 / config.control_hz, config.simulation.substeps)
+        np.testing.assert_allclose(ro.x[k + 1], x, atol=1e-12)
+        x = ro.x[k + 1]
+
+
+def test_twenty_perturbed_starts_all_recover(config):
+    """+-0.3 m, +-0.3 m/s, +-10 deg about the nominal start, tracking the nominal reference (resynchronised)."""
+    lean = config.replace(reference=config.reference.__class__(**{**config.reference.__dict__, "hover_s": 1.5}))
+    wps = gate_left_course()
+    ref = plan_reference(wps, np.zeros(len(wps)), lean)
+    rng = np.random.default_rng(20261213)
+    mpc = mpc_for(lean)
+    failures = []
+    for i in range(20):
+        x0 = ref.x[0].copy()
+        x0[:3] += rng.uniform(-0.3, 0.3, 3)
+        x0[3:6] += rng.uniform(-0.3, 0.3, 3)
+        x0[6:10] = quat_from_euler_zyx(*np.radians(rng.uniform(-10, 10, 3)))
+        ro = fly(x0, ref, lean, mpc=mpc)
+        m = ro.metrics
+        ok = (ro.status == "ok" and m["inputs_within_bounds"] and m["final_position_error"] < 0.05
+              and m["final_speed"] < 0.1 and m["final_attitude_error_deg"] < 5.0)
+        # it also passes the gate opening (0.9 m square) within 0.25 m of its centre
+        near_gate = np.min(np.linalg.norm(ro.x[:, :3] - wps[1], axis=1))
+        if not ok or near_gate > 0.25:
+            failures.append((i, ro.status, ro.reason, m["final_position_error"], near_gate))
+    assert not failures, failures
+
+
+def test_attitude_error_is_sign_safe(config):
+    """Starting at q = -q_ref (the same attitude) must not make the MPC spin round."""
+    quad = Quadrotor(config.vehicle)
+    mpc = TrackingMPC.from_config(config)
+    n = config.mpc.horizon
+    yaw = 0.8
+    x_ref = np.tile(np.concatenate([[0, 0, 1.0], np.zeros(3), quat_from_yaw(yaw)]), (n + 1, 1))
+    u_ref = np.tile(quad.hover_input(), (n, 1))
+    x = x_ref[0].copy()
+    x[6:10] *= -1.0
+    rates = []
+    for _ in range(50):
+        u = mpc.solve(x, (x_ref, u_ref), elapsed=1.0 / config.control_hz)
+        rates.append(np.abs(u[1:]).max())
+        x = quad.step(x, u, 1.0 / config.control_hz, 4)
+    assert max(rates) < 1e-6
+    assert abs(yaw_from_quat(x[6:10]) - yaw) < 1e-6
+    assert np.linalg.norm(x[:3] - [0, 0, 1.0]) < 1e-6
+
+
+def test_stacked_window_equals_tuple_window(config):
+    quad = Quadrotor(config.vehicle)
+    n = config.mpc.horizon
+    x_ref = np.tile(np.concatenate([[0, 0, 1.0], np.zeros(3), quat_from_yaw(0.0)]), (n + 1, 1))
+    u_ref = np.tile(quad.hover_input(), (n, 1))
+    x = x_ref[0] + np.concatenate([[0.2, -0.1, 0.05], np.zeros(7)])
+    a, b = TrackingMPC.from_config(config), TrackingMPC.from_config(config)
+    stacked = np.hstack([x_ref, np.vstack([u_ref, np.zeros((1, 4))])])
+    np.testing.assert_allclose(a.solve(x, (x_ref, u_ref)), b.solve(x, stacked), atol=1e-12)
+    with pytest.raises(ValueError):
+        a.solve(x, (x_ref[:-1], u_ref))
+
+
+def test_rti_closed_loop_matches_ipopt_full_solves():
+    """Gauss-Newton RTI + HPIPM and IPOPT on the same OCP fly the same recovery (N = 10 for speed)."""
+    cfg = load_config(overrides=["mpc.horizon=10", "mpc.dt=0.1"])
+    quad = Quadrotor(cfg.vehicle)
+    n = cfg.mpc.horizon
+    x_ref = np.tile(np.concatenate([[0, 0, 1.0], np.zeros(3), quat_from_yaw(0.0)]), (n + 1, 1))
+    u_ref = np.tile(quad.hover_input(), (n, 1))
+    x0 = np.concatenate([[0.4, -0.3, 1.2], [0.3, 0.2, -0.2], quat_from_euler_zyx(0.15, -0.1, 0.2)])
+    paths = []
+    for mpc in (TrackingMPC.from_config(cfg), IpoptTrackingMPC(cfg.vehicle, n, cfg.mpc.dt, cfg.mpc.weights, cfg.mpc)):
+        x, path = x0.copy(), []
+        for _ in range(100):
+            u = mpc.solve(x, (x_ref, u_ref), elapsed=0.02)
+            assert mpc.last_status == "ok"
+            x = quad.step(x, u, 0.02, 4)
+            path.append(x[:3])
+        paths.append(np.array(path))
+    assert np.max(np.linalg.norm(paths[0] - paths[1], axis=1)) < 0.01
+    assert np.linalg.norm(paths[0][-1] - [0, 0, 1.0]) < 0.01
+
+
+def test_mass_is_a_runtime_parameter_of_the_mpc(config):
+    """A 10 % heavier plant: the MPC told the true mass holds altitude, one with the nominal mass sags."""
+    quad = Quadrotor(config.vehicle)
+    heavy = quad.with_params(mass=1.1 * quad.mass)
+    n = config.mpc.horizon
+    x_ref = np.tile(np.concatenate([[0, 0, 1.0], np.zeros(3), quat_from_yaw(0.0)]), (n + 1, 1))
+    mpc = TrackingMPC.from_config(config)
+    prepare = mpc._prepare
+    offsets = {}
+    for told in ("true", "nominal"):
+        mpc.reset()
+        mpc.set_params(mass=heavy.mass if told == "true" else quad.mass)
+        u_ref = np.tile(mpc.quadrotor.hover_input(), (n, 1))
+        x = x_ref[0].copy()
+        for _ in range(250):
+            x = heavy.step(x, mpc.solve(x, (x_ref, u_ref), elapsed=0.02), 0.02, 4)
+        offsets[told] = abs(x[2] - 1.0)
+    assert mpc._prepare is prepare  # no rebuild
+    assert offsets["true"] < 1e-4
+    assert 0.005 < offsets["nominal"] < 0.05
+
+
+def test_failures_end_the_rollout_with_a_status(config, nominal):
+    x0 = nominal.x[0].copy()
+    x0[0] = np.nan
+    ro = fly(x0, nominal, config)
+    assert ro.status == "solver_failure" and "non-finite" in ro.reason
+    windy = load_config(overrides=["scene=gate_left", "simulation.wind_force=[0.0, 15.0, 0.0]"])
+    ro = fly(nominal.x[0], nominal, windy)
+    assert ro.status in ("diverged", "solver_failure") and ro.reason
+    assert len(ro.t) < len(nominal.t) and len(ro.u) == len(ro.t) - 1
+    assert ro.metrics["disturbances"]["wind_force"] == [0.0, 15.0, 0.0]
+
+
+def test_disturbances_are_seeded_and_recorded(config, nominal):
+    noisy = load_config(overrides=["scene=gate_left", "simulation.actuation_noise=[0.01, 0.05, 0.05, 0.05]",
+                                   "simulation.wind_gust_std=0.05", "simulation.delay_steps=2",
+                                   "reference.hover_s=0.5"])
+    wps = gate_left_course()[:3]
+    ref = plan_reference(wps, np.zeros(3), noisy)
+    a = fly(ref.x[0], ref, noisy, rng=np.random.default_rng(5))
+    b = fly(ref.x[0], ref, noisy, rng=np.random.default_rng(5))
+    assert a.status == "ok", a.reason
+    np.testing.assert_array_equal(a.x, b.x)
+    assert a.metrics["disturbances"]["delay_steps"] == 2
+    np.testing.assert_allclose(a.metrics["disturbances"]["actuation_noise"], [0.01, 0.05, 0.05, 0.05])
+    assert np.std(a.wind[:, 1]) == pytest.approx(0.05, rel=0.3)
+    # the applied input is the command from two steps earlier plus noise
+    diff = a.u[2:] - np.clip(a.u_command[:-2], *(Quadrotor(noisy.vehicle).u_min, Quadrotor(noisy.vehicle).u_max))
+    assert 0.003 < np.std(diff[:, 0]) < 0.03
+    assert a.metrics["position_rmse"] < 0.1
+    with pytest.raises(ValueError):
+        fly(ref.x[0], ref, noisy)  # noise on but no rng
+
+
+def test_write_trajectory_round_trip(tmp_path, config, nominal):
+    wps = gate_left_course()[:2]
+    short = config.replace(reference=config.reference.__class__(**{**config.reference.__dict__, "hover_s": 0.2}))
+    ref = plan_reference(wps, np.zeros(2), short)
+    heavy = Quadrotor(config.vehicle).with_params(mass=0.7)
+    ro = fly(ref.x[0], ref, short, quadrotor=heavy)
+    stem = tmp_path / "trajectories" / "episode_000003"
+    write_trajectory(stem, ro, {"seed": 7, "draws": {"goal_height": 1.2}, "arrays": {"waypoints": wps}})
+    data = np.load(stem.with_suffix(".npz"))
+    np.testing.assert_array_equal(data["t"], ro.t)
+    np.testing.assert_array_equal(data["x"], ro.x)
+    np.testing.assert_array_equal(data["u"], ro.u)
+    np.testing.assert_array_equal(data["reference"], ro.reference_x)
+    np.testing.assert_array_equal(data["waypoints"], wps)
+    assert data["x"].shape == (len(data["t"]), 10) and data["u"].shape == (len(data["t"]) - 1, 4)
+    meta = json.loads(stem.with_suffix(".json").read_text())
+    assert meta["seed"] == 7 and meta["draws"] == {"goal_height": 1.2}
+    assert meta["vehicle"]["mass"] == 0.7 and meta["vehicle"]["k_th"] == config.vehicle.k_th
+    assert meta["vehicle"]["rate_max"] == list(config.vehicle.rate_max)
+    assert meta["status"] == "ok" and meta["rollout_status"] == "ok"
+    assert meta["metrics"]["position_rmse"] == pytest.approx(ro.metrics["position_rmse"])
+    assert not list(stem.parent.glob(".*partial*"))
+    # a rejected verdict from the caller wins; a colliding array name writes nothing
+    write_trajectory(stem, ro, {"status": "rejected", "reason": "collision with the gate"})
+    assert json.loads(stem.with_suffix(".json").read_text())["status"] == "rejected"
+    with pytest.raises(ValueError):
+        write_trajectory(tmp_path / "other", ro, {"arrays": {"x": np.zeros(3)}})
+    assert not (tmp_path / "other.npz").exists() and not (tmp_path / "other.json").exists()
+
+
+def test_resync_follows_the_drone_not_the_clock(config, nominal):
+    """The reference time snaps to the sample nearest the drone within the window around the clock."""
+    mpc = mpc_for(config)
+    back, ahead = config.mpc.resync_window_s
+    k = int(1.5 * config.control_hz)
+    for clock in (1.5 - 0.8 * ahead, 1.5 + 0.8 * back):  # the drone is ahead of / behind the clock
+        mpc.reset()
+        tau = mpc.resync(nominal.x[k], nominal, t=clock)
+        assert tau == pytest.approx(1.5, abs=1e-9)
+    mpc.reset()
+    assert mpc.resync(nominal.x[k], nominal, t=1.5 + 2 * back) == pytest.approx(1.5 + back, abs=1e-9)

@@ -1,0 +1,166 @@
+"""``airvla-synth run`` on ci_tiny end to end (the ``ci_tiny_run`` fixture): the dataset opened
+offline with LeRobot, its schema, counts, dtypes and ranges, actions equal to the state
+differences, every video frame decoding, the synthesis table and report, a rerun that skips,
+and a tiny ACT policy trained on it for a few steps with 50-step action chunks."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from airvla_synth.config import load_config
+from airvla_synth.export import schema
+from airvla_synth.export.lerobot import open_dataset, read_synthesis_table, video_frame_counts
+from airvla_synth.scene.spec import load_scene
+
+CHUNK = 50
+
+
+@pytest.fixture(scope="module")
+def run_dir(ci_tiny_run):
+    return ci_tiny_run
+
+
+@pytest.fixture(scope="module")
+def config(run_dir):
+    return load_config("ci_tiny", [f"work_dir={run_dir}"])
+
+
+@pytest.fixture(scope="module")
+def dataset(run_dir):
+    return open_dataset(run_dir / "dataset")
+
+
+@pytest.fixture(scope="module")
+def columns(dataset):
+    hf = dataset.hf_dataset.with_format("numpy")
+    return {k: np.asarray(hf[k]) for k in ("observation.state", "action", "episode_index", "frame_index",
+                                           "timestamp", "task_index")}
+
+
+def test_features_counts_and_dtypes(dataset, config, run_dir):
+    report = json.loads((run_dir / "report.json").read_text())
+    assert dataset.num_episodes == config.episodes == report["episodes"] == 3
+    assert dataset.fps == config.fps == 10
+    assert len(dataset) == report["frames"]
+    f = dataset.features
+    for cam in schema.CAMERAS:
+        key = f"observation.images.{cam}"
+        assert f[key]["dtype"] == "video" and tuple(f[key]["shape"]) == (64, 64, 3)
+    assert f["observation.state"]["dtype"] == "float32" and tuple(f["observation.state"]["shape"]) == (7,)
+    assert f["action"]["dtype"] == "float32" and tuple(f["action"]["shape"]) == (7,)
+    assert f["observation.state"]["names"] == list(schema.STATE_NAMES)
+    assert f["action"]["names"] == list(schema.ACTION_NAMES)
+    lengths = [ep["length"] for ep in dataset.meta.episodes]
+    assert min(lengths) >= CHUNK  # pi0 reads 50-step action chunks
+    item = dataset[len(dataset) - 1]
+    assert item["observation.state"].dtype.is_floating_point and item["observation.images.forward"].shape == (3, 64, 64)
+    assert item["task"] in load_scene(config.scene_dir).tasks
+
+
+def test_ranges_and_actions_equal_state_differences(columns, config):
+    s, a, ep = columns["observation.state"], columns["action"], columns["episode_index"]
+    assert s.dtype == np.float32 and a.dtype == np.float32
+    room = load_scene(config.scene_dir).room
+    assert np.all(s[:, :3] > np.asarray(room.min)) and np.all(s[:, :3] < np.asarray(room.max))
+    assert np.all(np.abs(s[:, 3]) <= np.pi + 1e-6)
+    np.testing.assert_array_equal(s[:, 4:6], 0.0)
+    np.testing.assert_array_equal(a[:, 4:6], 0.0)
+    assert np.all((s[:, 6] >= 0) & (s[:, 6] <= 1))
+    assert np.all((a[:, 6] >= -1) & (a[:, 6] <= 1))
+    for e in np.unique(ep):
+        idx = np.flatnonzero(ep == e)
+        np.testing.assert_array_equal(columns["frame_index"][idx], np.arange(len(idx)))
+        np.testing.assert_allclose(columns["timestamp"][idx], np.arange(len(idx)) / config.fps, atol=1e-4)
+        se, ae = s[idx].astype(np.float64), a[idx].astype(np.float64)
+        np.testing.assert_allclose(ae[:-1, :3], se[1:, :3] - se[:-1, :3], atol=2e-6)
+        dyaw = (se[1:, 3] - se[:-1, 3] + np.pi) % (2 * np.pi) - np.pi
+        np.testing.assert_allclose(ae[:-1, 3], dyaw, atol=2e-6)
+        np.testing.assert_array_equal(ae[-1, :4], 0.0)
+        # a flown trajectory moves: 10 fps steps are small but not all zero
+        step = np.linalg.norm(ae[:-1, :3], axis=1)
+        assert step.max() > 0.01 and step.max() < 0.5
+
+
+def test_every_video_frame_decodes(dataset, run_dir):
+    counts = video_frame_counts(run_dir / "dataset")
+    per_cam: dict[str, int] = {}
+    for rel, n in counts.items():
+        per_cam[rel.split("/")[1]] = per_cam.get(rel.split("/")[1], 0) + n
+    assert per_cam == {f"observation.images.{c}": len(dataset) for c in schema.CAMERAS}
+    # LeRobot's own decoder (PyAV) at each episode's first and last frame: timestamps must match
+    for ep in dataset.meta.episodes:
+        for i in (ep["dataset_from_index"], ep["dataset_to_index"] - 1):
+            item = dataset[int(i)]
+            for c in schema.CAMERAS:
+                img = item[f"observation.images.{c}"].numpy()
+                assert img.shape == (3, 64, 64) and 0.0 <= img.min() and img.max() <= 1.0 and img.std() > 0.01
+
+
+def test_synthesis_table_and_report(run_dir, dataset):
+    table = read_synthesis_table(run_dir / "dataset")
+    report = json.loads((run_dir / "report.json").read_text())
+    assert table["episode_index"].tolist() == list(range(dataset.num_episodes))
+    assert table["attempt_index"].tolist() == report["episode_attempts"]
+    assert (table["seed"] == 0).all()
+    assert table["num_frames"].tolist() == [ep["length"] for ep in dataset.meta.episodes]
+    draws = [json.loads(d) for d in table["draws"]]
+    assert all(1.0 <= d["goal_height"] <= 1.5 for d in draws)
+    for name in ("trajectories", "draws", "filmstrip", "compositing", "timing"):
+        assert name in report["pngs"], report["png_errors"]
+        with open(report["pngs"][name], "rb") as fh:
+            assert fh.read(8) == b"\x89PNG\r\n\x1a\n"
+    for stage in ("splat", "gripper_library", "episodes", "merge", "report"):
+        assert report["stage_seconds"][stage] >= 0
+    assert set(report["episode_step_seconds"]) == {"trajectory", "render", "composite", "encode"}
+
+
+def test_rerun_with_unchanged_inputs_skips(run_dir):
+    from conftest import run_cli
+
+    stamp = run_dir / "dataset" / "stage.json"
+    before = stamp.stat().st_mtime_ns
+    assert run_cli("run", "--config", "ci_tiny", f"work_dir={run_dir}", "--no-report") == 0
+    assert stamp.stat().st_mtime_ns == before
+
+
+def test_tiny_act_policy_trains_on_the_dataset(run_dir, dataset):
+    import torch
+    from lerobot.configs.types import FeatureType
+    from lerobot.policies.act.configuration_act import ACTConfig
+    from lerobot.policies.act.modeling_act import ACTPolicy
+    from lerobot.policies.factory import make_pre_post_processors
+    from lerobot.utils.feature_utils import dataset_to_policy_features
+
+    torch.manual_seed(0)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # a tiny model: more threads only contend on a shared 2-core machine
+    features = dataset_to_policy_features(dataset.meta.features)
+    outputs = {k: f for k, f in features.items() if f.type is FeatureType.ACTION}
+    inputs = {k: f for k, f in features.items() if k not in outputs}
+    cfg = ACTConfig(input_features=inputs, output_features=outputs, chunk_size=CHUNK, n_action_steps=CHUNK,
+                    pretrained_backbone_weights=None, dim_model=64, dim_feedforward=128, n_heads=2,
+                    n_encoder_layers=1, n_decoder_layers=1, latent_dim=8, device="cpu")
+    policy = ACTPolicy(cfg)
+    pre, _ = make_pre_post_processors(cfg, dataset_stats=dataset.meta.stats)
+    chunked = open_dataset(run_dir / "dataset", delta_timestamps={"action": [i / dataset.fps for i in range(CHUNK)]})
+    loader = torch.utils.data.DataLoader(chunked, batch_size=4, shuffle=True, num_workers=0)
+    batch = next(iter(loader))
+    assert batch["action"].shape == (4, CHUNK, 7) and batch["action_is_pad"].shape == (4, CHUNK)
+    batch = pre(batch)
+    optim = torch.optim.AdamW(policy.parameters(), lr=1e-3)
+    policy.train()
+    losses = []
+    try:
+        for _ in range(8):
+            loss, _ = policy.forward(batch)
+            optim.zero_grad()
+            loss.backward()
+            optim.step()
+            losses.append(loss.item())
+    finally:
+        torch.set_num_threads(threads)
+    assert all(np.isfinite(losses))
+    assert losses[-1] < losses[0]  # it learns (overfits one batch)

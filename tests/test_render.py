@@ -1,0 +1,342 @@
+"""Renderer tests: every backend against a straightforward per-pixel reference written here,
+cpu against torch, torch gradients against finite differences, SH, projection, background."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from airvla_synth import geometry as geo
+from airvla_synth.scene.cameras import Camera
+from airvla_synth.scene.gaussians import Gaussians
+from airvla_synth.scene.render import Render, render, render_batch, resolve_backend
+from airvla_synth.scene.sh import eval_sh
+
+# ----------------------------------------------------------------------------- reference
+
+
+def reference_render(g: Gaussians, cam: Camera, background=(0.0, 0.0, 0.0), sh_degree: int | None = None):
+    """Per-pixel 3DGS reference: every Gaussian evaluated at every pixel centre, front to back.
+
+    Independent of the backends: float64, explicit matrices, the 1.3x-FOV clamp written for a
+    centred principal point, plain compositing loop. Returns (rgb, depth, alpha, stopped) with
+    ``stopped`` the pixels where the early stop at T < 1e-4 happened."""
+    H, W = cam.height, cam.width
+    T_CW = cam.T_CW
+    R, t = T_CW[:3, :3], T_CW[:3, 3]
+    pc = g.means.astype(np.float64) @ R.T + t
+    cols, rows = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
+    T = np.ones((H, W))
+    rgb = np.zeros((H, W, 3))
+    dsum = np.zeros((H, W))
+    done = np.zeros((H, W), bool)
+    deg = g.sh_degree if sh_degree is None else sh_degree
+    dirs = g.means.astype(np.float64) - cam.position
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    colors = np.maximum(eval_sh(g.sh.astype(np.float64), dirs, deg) + 0.5, 0.0)
+    lim_x, lim_y = 1.3 * 0.5 * W / cam.fx, 1.3 * 0.5 * H / cam.fy
+    for n in np.argsort(pc[:, 2], kind="stable"):
+        x, y, z = pc[n]
+        if z < 0.01:
+            continue
+        cx_, cy_ = np.clip(x / z, -lim_x, lim_x), np.clip(y / z, -lim_y, lim_y)
+        J = np.array([[cam.fx / z, 0.0, -cam.fx * cx_ / z], [0.0, cam.fy / z, -cam.fy * cy_ / z]])
+        Rg = geo.quat_to_rotmat(g.quats[n].astype(np.float64))
+        sigma = Rg @ np.diag(g.scales[n].astype(np.float64) ** 2) @ Rg.T
+        cov = J @ R @ sigma @ R.T @ J.T + 0.3 * np.eye(2)
+        inv = np.linalg.inv(cov)
+        dx, dy = cols - (cam.fx * x / z + cam.cx), rows - (cam.fy * y / z + cam.cy)
+        q = inv[0, 0] * dx * dx + 2 * inv[0, 1] * dx * dy + inv[1, 1] * dy * dy
+        alpha = np.minimum(0.99, g.opacities[n] * np.exp(-0.5 * q))
+        active = (alpha >= 1.0 / 255.0) & ~done
+        nxt = T * (1.0 - alpha)
+        stop = active & (nxt < 1e-4)
+        done |= stop
+        use = active & ~stop
+        w = np.where(use, alpha * T, 0.0)
+        rgb += w[..., None] * colors[n]
+        dsum += w * z
+        T = np.where(use, nxt, T)
+    a = 1.0 - T
+    rgb = np.clip(rgb + T[..., None] * np.asarray(background, float), 0, 1)
+    depth = np.where(a >= 1e-6, dsum / np.where(a >= 1e-6, a, 1.0), 0.0)
+    return rgb, depth, a, done
+
+
+def psnr(a, b) -> float:
+    mse = float(np.mean((np.asarray(a, float) - np.asarray(b, float)) ** 2))
+    return float("inf") if mse == 0 else 10.0 * np.log10(1.0 / mse)
+
+
+def random_scene(rng, n: int, degree: int = 0, spread: float = 1.2, depth=(1.5, 5.0), opacity=(0.05, 0.95),
+                 scale=(0.01, 0.15)) -> Gaussians:
+    """Random Gaussians in front of a camera at the origin looking along +z (some off-screen,
+    some behind the camera, some anisotropic and rotated)."""
+    z = rng.uniform(*depth, n)
+    m = np.stack([rng.uniform(-spread, spread, n) * z / 2, rng.uniform(-spread, spread, n) * z / 2, z], axis=1)
+    m[: n // 20, 2] = rng.uniform(-1.0, 0.005, n // 20)          # behind / on the near plane
+    sh = rng.normal(scale=0.5, size=(n, (degree + 1) ** 2, 3))
+    return Gaussians(m, rng.normal(size=(n, 4)), rng.uniform(*scale, (n, 3)), rng.uniform(*opacity, n), sh)
+
+
+def look_camera(width=48, height=40, hfov=70.0, T_WC=None, **kw) -> Camera:
+    return Camera.from_fov(np.eye(4) if T_WC is None else T_WC, hfov, width, height)
+
+
+# ----------------------------------------------------------------------------- tests
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_cpu_matches_reference_on_random_scenes(seed):
+    rng = np.random.default_rng(seed)
+    g = random_scene(rng, 250, degree=1)
+    pose = geo.make_transform(geo.quat_to_rotmat(geo.quat_from_axis_angle([0.3, 1.0, 0.2], 0.1 * seed)),
+                              [0.05 * seed, -0.1, 0.0])
+    cam = look_camera(T_WC=pose)
+    ref_rgb, ref_depth, ref_alpha, _ = reference_render(g, cam)
+    r = render(g, cam, backend="cpu")
+    assert r.rgb.shape == (40, 48, 3) and r.depth.shape == (40, 48) and r.alpha.shape == (40, 48)
+    assert r.rgb.dtype == np.float32
+    assert ref_alpha.mean() > 0.3          # the scene covers the image: the comparison means something
+    assert psnr(r.rgb, ref_rgb) >= 40.0
+    assert np.abs(r.alpha - ref_alpha).max() < 1e-3
+    has = ref_alpha > 0.05
+    assert np.abs(r.depth - ref_depth)[has].max() < 1e-3
+
+
+def test_cpu_early_stop_matches_reference_on_opaque_scene():
+    """Dense opaque scene: most pixels hit T < 1e-4, exercising the early stop."""
+    rng = np.random.default_rng(7)
+    g = random_scene(rng, 600, degree=0, spread=1.4, opacity=(0.9, 0.999), scale=(0.1, 0.4))
+    cam = look_camera(40, 32)
+    ref_rgb, ref_depth, ref_alpha, stopped = reference_render(g, cam)
+    assert stopped.mean() > 0.5
+    r = render(g, cam, backend="cpu")
+    assert psnr(r.rgb, ref_rgb) >= 40.0
+    assert np.abs(r.depth - ref_depth).max() < 1e-3
+
+
+def test_cpu_and_torch_backends_agree():
+    rng = np.random.default_rng(3)
+    g = random_scene(rng, 300, degree=2)
+    cam = look_camera(50, 34, T_WC=geo.make_transform(np.eye(3), [0.1, 0.05, -0.2]))
+    a = render(g, cam, backend="cpu", background=(0.1, 0.2, 0.3))
+    b = render(g, cam, backend="torch", background=(0.1, 0.2, 0.3))
+    assert a.alpha.mean() > 0.3
+    assert psnr(a.rgb, b.rgb) >= 40.0
+    assert np.abs(a.alpha - b.alpha).max() < 1e-3
+    assert np.abs(a.depth - b.depth)[a.alpha > 0.05].max() < 1e-3
+
+
+@pytest.mark.parametrize("degree", [1, 2, 3])
+def test_sh_view_dependence_matches_reference(degree):
+    rng = np.random.default_rng(10 + degree)
+    g = random_scene(rng, 120, degree=3)
+    g.sh[:, 1:] *= 2.0                                           # strong view dependence
+    cams = [look_camera(T_WC=geo.make_transform(geo.quat_to_rotmat(geo.quat_from_axis_angle([0, 1, 0], a)),
+                                                [x, 0.0, 0.0])) for a, x in [(-0.25, -0.6), (0.25, 0.6)]]
+    for cam in cams:
+        ref = reference_render(g, cam, sh_degree=degree)[0]
+        assert psnr(render(g, cam, backend="cpu", sh_degree=degree).rgb, ref) >= 40.0
+        assert psnr(render(g, cam, backend="torch", sh_degree=degree).rgb, ref) >= 40.0
+    # the higher bands change the image: lowering the degree is visible
+    low = render(g, cams[0], backend="cpu", sh_degree=degree - 1).rgb
+    assert psnr(low, render(g, cams[0], backend="cpu", sh_degree=degree).rgb) < 35.0
+
+
+def test_sh_basis_is_orthonormal():
+    """The 3DGS constants give an orthonormal real-SH basis over the unit sphere (up to sign)."""
+    n_t, n_p = 200, 400
+    theta = (np.arange(n_t) + 0.5) * np.pi / n_t
+    phi = (np.arange(n_p) + 0.5) * 2 * np.pi / n_p
+    th, ph = np.meshgrid(theta, phi, indexing="ij")
+    dirs = np.stack([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)], -1).reshape(-1, 3)
+    weight = (np.sin(th) * (np.pi / n_t) * (2 * np.pi / n_p)).reshape(-1)
+    basis = []
+    for k in range(16):
+        sh = np.zeros((len(dirs), 16, 3))
+        sh[:, k, 0] = 1.0
+        basis.append(eval_sh(sh, dirs, 3)[:, 0])
+    B = np.stack(basis, 1)
+    gram = B.T @ (B * weight[:, None])
+    np.testing.assert_allclose(gram, np.eye(16), atol=2e-3)
+
+
+def test_gaussian_straight_ahead_lands_at_principal_point():
+    for cx, cy in [(24.0, 20.0), (20.5, 23.0)]:
+        cam = Camera(np.eye(4), 40.0, 40.0, cx, cy, 48, 40)
+        g = Gaussians.from_colors([[0.0, 0.0, 2.0]], [[1, 0, 0, 0]], [[0.05, 0.05, 0.05]], [0.9], [[1, 1, 1]])
+        for backend in ("cpu", "torch"):
+            r = render(g, cam, backend=backend)
+            jj, ii = np.meshgrid(np.arange(48) + 0.5, np.arange(40) + 0.5)
+            w = r.alpha / r.alpha.sum()
+            assert abs((w * jj).sum() - cx) < 0.05 and abs((w * ii).sum() - cy) < 0.05
+            var = (40.0 * 0.05 / 2.0) ** 2 + 0.3                   # (f s / z)^2 + low-pass, px^2
+            peak = 0.9 * np.exp(-0.5 * ((jj - cx) ** 2 + (ii - cy) ** 2) / var)
+            np.testing.assert_allclose(r.alpha, np.where(peak >= 1 / 255, peak, 0), atol=1e-5)
+            np.testing.assert_allclose(r.depth[r.alpha > 0.01], 2.0, atol=1e-5)
+
+
+def test_world_point_lands_where_camera_projects_it():
+    rng = np.random.default_rng(5)
+    eye, target = np.array([1.0, -2.0, 1.5]), np.array([0.2, 0.3, 1.0])
+    cam = Camera.from_fov(geo.look_at(eye, target), 60.0, 64, 48)
+    p = target + rng.normal(scale=0.1, size=3)
+    g = Gaussians.from_colors([p], [[1, 0, 0, 0]], [[0.02] * 3], [0.8], [[0.5, 0.5, 0.5]])
+    (uv,), (z,) = cam.project(p[None])
+    r = render(g, cam, backend="cpu")
+    jj, ii = np.meshgrid(np.arange(64) + 0.5, np.arange(48) + 0.5)
+    w = r.alpha / r.alpha.sum()
+    assert abs((w * jj).sum() - uv[0]) < 0.05 and abs((w * ii).sum() - uv[1]) < 0.05
+    assert np.abs(r.depth[r.alpha > 0.05] - z).max() < 1e-4
+
+
+def test_background_compositing_and_empty_image():
+    rng = np.random.default_rng(11)
+    g = random_scene(rng, 80)
+    cam = look_camera()
+    bg = np.array([0.2, 0.5, 0.9])
+    for backend in ("cpu", "torch"):
+        black = render(g, cam, backend=backend)
+        blue = render(g, cam, backend=backend, background=bg)
+        expect = np.clip(black.rgb + (1 - black.alpha)[..., None] * bg, 0, 1)
+        np.testing.assert_allclose(blue.rgb, expect, atol=1e-5)
+    # nothing in view: background everywhere, zero alpha and depth
+    away = look_camera(T_WC=geo.make_transform(geo.quat_to_rotmat(geo.quat_from_axis_angle([0, 1, 0], np.pi)),
+                                               [0, 0, -3.0]))
+    for backend in ("cpu", "torch"):
+        r = render(g, away, backend=backend, background=bg)
+        np.testing.assert_allclose(r.rgb, np.broadcast_to(bg, r.rgb.shape), atol=1e-6)
+        assert r.alpha.max() == 0 and r.depth.max() == 0
+
+
+def test_behind_camera_and_near_plane_culled():
+    g = Gaussians.from_colors([[0, 0, -1.0], [0, 0, 0.005]], [[1, 0, 0, 0]] * 2, [[0.5] * 3] * 2, [0.9, 0.9],
+                              [[1, 0, 0]] * 2)
+    for backend in ("cpu", "torch"):
+        assert render(g, look_camera(), backend=backend).alpha.max() == 0
+
+
+def test_render_batch_equals_single_renders():
+    rng = np.random.default_rng(12)
+    g = random_scene(rng, 150, degree=1)
+    cams = [look_camera(T_WC=geo.make_transform(np.eye(3), [x, 0, 0])) for x in (-0.3, 0.0, 0.3)]
+    batch = render_batch(g, cams, backend="cpu")
+    assert len(batch) == 3 and all(isinstance(r, Render) for r in batch)
+    for cam, r in zip(cams, batch, strict=True):
+        single = render(g, cam, backend="cpu")
+        np.testing.assert_array_equal(r.rgb, single.rgb)
+    assert psnr(batch[0].rgb, batch[2].rgb) < 30.0                # different views differ
+
+
+def test_gsplat_without_cuda_is_a_clear_error():
+    from airvla_synth.scene.render import gsplat_available
+
+    if gsplat_available():
+        pytest.skip("gsplat and CUDA are available here")
+    with pytest.raises(RuntimeError, match="CUDA"):
+        resolve_backend("gsplat")
+    assert resolve_backend("auto") == "cpu"
+    with pytest.raises(ValueError, match="unknown render backend"):
+        resolve_backend("opengl")
+
+
+def test_torch_gradients_match_finite_differences():
+    torch = pytest.importorskip("torch")
+    from airvla_synth.scene.render_torch import rasterize
+
+    rng = np.random.default_rng(4)
+    n = 3
+    means = np.array([[0.0, 0.0, 2.0], [0.15, -0.1, 2.5], [-0.2, 0.1, 3.0]]) + rng.normal(scale=0.02, size=(n, 3))
+    params = {
+        "means": torch.tensor(means),
+        "quats": torch.tensor(rng.normal(size=(n, 4))),
+        "scales": torch.tensor(rng.uniform(0.08, 0.2, (n, 3))),
+        "opacities": torch.tensor(rng.uniform(0.4, 0.8, n)),
+        "sh": torch.tensor(rng.normal(scale=0.4, size=(n, 4, 3))),
+    }
+    cam = Camera.from_fov(np.eye(4), 60.0, 14, 12)
+    viewmat, K = torch.tensor(cam.T_CW), torch.tensor(cam.K)
+    wr, wd, wa = (torch.tensor(rng.normal(size=s)) for s in [(12, 14, 3), (12, 14), (12, 14)])
+
+    def loss(p):
+        rgb, depth, alpha = rasterize(p["means"], p["quats"], p["scales"], p["opacities"], p["sh"], viewmat, K,
+                                      14, 12, background=torch.tensor([0.1, 0.2, 0.3], dtype=torch.float64))
+        return (rgb * wr).sum() + 0.1 * (depth * wd).sum() + (alpha * wa).sum()
+
+    leaves = {k: v.clone().requires_grad_(True) for k, v in params.items()}
+    loss(leaves).backward()
+    eps = 1e-6
+    for name, value in params.items():
+        grad = leaves[name].grad
+        assert grad is not None and torch.isfinite(grad).all() and grad.abs().max() > 1e-3, name
+        flat = value.reshape(-1)
+        for i in rng.choice(flat.numel(), size=min(6, flat.numel()), replace=False):
+            plus, minus = {k: v.clone() for k, v in params.items()}, {k: v.clone() for k, v in params.items()}
+            plus[name].reshape(-1)[i] += eps
+            minus[name].reshape(-1)[i] -= eps
+            fd = (loss(plus) - loss(minus)).item() / (2 * eps)
+            an = grad.reshape(-1)[i].item()
+            assert abs(fd - an) <= 1e-4 + 1e-3 * abs(fd), (name, int(i), fd, an)
+
+
+def test_write_filmstrip_grid_reads_back(tmp_path):
+    import matplotlib.image as mpimg
+
+    from airvla_synth.scene.filmstrip import write_filmstrip
+
+    red, blue = np.zeros((16, 16, 3)), np.zeros((16, 16, 3), np.uint8)
+    red[..., 0] = 1.0
+    blue[..., 2] = 255
+    path = write_filmstrip({"a": [red, red, red], "b": [blue, blue, blue]}, tmp_path / "strip.png", ["0", "1", "2"])
+    img = mpimg.imread(path)
+    h, w = img.shape[:2]
+    assert w > h                                              # 3 columns x 2 rows
+    top, bottom = img[: h // 2, ..., :3].reshape(-1, 3), img[h // 2:, ..., :3].reshape(-1, 3)
+    assert ((top[:, 0] > 0.9) & (top[:, 2] < 0.1)).mean() > 0.1       # red row on top
+    assert ((bottom[:, 2] > 0.9) & (bottom[:, 0] < 0.1)).mean() > 0.1
+    with pytest.raises(ValueError, match="same"):
+        write_filmstrip({"a": [red], "b": [red, red]}, tmp_path / "bad.png")
+    assert not (tmp_path / "bad.png").exists()
+
+
+def test_course_poses_follow_the_course():
+    from airvla_synth.scene.filmstrip import course_poses
+    from airvla_synth.scene.spec import load_scene
+
+    spec = load_scene("gate_left")
+    T = course_poses(spec, 6)
+    np.testing.assert_allclose(T[0, :3, 3], spec.course.start_position)
+    np.testing.assert_allclose(T[-1, :3, 3], spec.course.after_gate)
+    pts = np.array([spec.course.start_position, spec.gate.center, spec.course.after_gate])
+    arc = np.linalg.norm(np.diff(pts, axis=0), axis=1).sum() / 5
+    steps = np.linalg.norm(np.diff(T[:, :3, 3], axis=0), axis=1)
+    assert np.all(steps <= arc + 1e-9) and np.isclose(steps, arc).sum() >= 4   # even by arc length (one corner)
+    fwd = T[0, :3, 0]                                               # body x faces the gate
+    to_gate = np.asarray(spec.gate.center) - T[0, :3, 3]
+    to_gate[2] = 0
+    assert fwd @ to_gate / np.linalg.norm(to_gate) > 0.999 and abs(fwd[2]) < 1e-12
+
+
+def test_render_command_writes_filmstrip(tmp_path):
+    import matplotlib.image as mpimg
+
+    from airvla_synth.cli import main
+    from airvla_synth.scene.splat import save_ply
+    from airvla_synth.scene.spec import load_scene
+
+    spec = load_scene("ci_tiny")
+    rng = np.random.default_rng(0)
+    lo, hi = np.asarray(spec.room.min), np.asarray(spec.room.max)
+    n = 3000
+    g = Gaussians.from_colors(rng.uniform(lo, hi, (n, 3)), rng.normal(size=(n, 4)), rng.uniform(0.02, 0.1, (n, 3)),
+                              rng.uniform(0.3, 0.9, n), rng.uniform(0, 1, (n, 3)))
+    ply = tmp_path / "random.ply"
+    save_ply(g, ply)
+    work = tmp_path / "work"
+    rc = main(["render", "--config", "ci_tiny", "--poses", "3", f"work_dir={work}", f"splat={ply}",
+               "render.backend=cpu"])
+    assert rc == 0
+    img = mpimg.imread(work / "filmstrip.png")
+    assert img.shape[1] > img.shape[0] * 0.9 and img[..., :3].std() > 0.05
+    assert main(["render", "--config", "ci_tiny", "--poses", "0", f"work_dir={work}", f"splat={ply}"]) == 2
