@@ -2,8 +2,8 @@
 
 Rows: `composite_episode` (vectorised over the episode) against a per-frame loop of
 `GripperLibrary.lookup` + `composite` (the baseline, measured in the same run), at 64 and 256 px,
-hard and feathered edges; GrabCut segmentation (`segment_gripper`, clean-up included) per frame
-against raw `grabcut_mask` alone. Frames are synthetic (a gripper-shaped patch over a textured
+hard and feathered edges; `segment_frames` (temporal prior, GrabCut, clean-up, consistency check)
+per frame against GrabCut from the box alone. Frames are synthetic (a gripper-shaped patch over a textured
 floor) so the bench needs no scene or renderer.
 
     .venv/bin/python bench/compositing.py [--quick]
@@ -18,7 +18,7 @@ import numpy as np
 
 from airvla_synth.compositing.composite import composite, composite_episode
 from airvla_synth.compositing.library import GripperLibrary
-from airvla_synth.compositing.segment import grabcut_mask, segment_gripper
+from airvla_synth.compositing.segment import grabcut_mask, segment_frames
 from airvla_synth.config import load_config
 
 
@@ -42,11 +42,45 @@ def synthetic_frames(n: int, res: int, rng: np.random.Generator) -> tuple[np.nda
 
 
 def _ms(fn, reps: int) -> float:
+    """Mean milliseconds of ``fn()`` over ``reps`` calls after one warm-up call."""
     fn()
     start = time.perf_counter()
     for _ in range(reps):
         fn()
     return 1000.0 * (time.perf_counter() - start) / reps
+
+
+def composite_rows(res: int, T: int, reps: int, feather: float, rng: np.random.Generator) -> list[tuple]:
+    """Composite ms/frame at ``res`` px: per-frame loop (baseline) vs `composite_episode`."""
+    imgs, masks, aps = synthetic_frames(8, res, rng)
+    lib = GripperLibrary(aps, imgs, masks.astype(np.float32))
+    renders = rng.integers(0, 256, (T, res, res, 3), dtype=np.uint8)
+    ap = rng.uniform(0, 1, T)
+
+    def loop() -> np.ndarray:
+        return np.stack([composite(r, *lib.lookup(a)) for r, a in zip(renders, ap, strict=True)])
+
+    base = _ms(loop, reps) / T
+    rows = [(f"per-frame loop (baseline) {res}px", base, 1.0)]
+    for f in (0.0, feather):
+        ms = _ms(lambda f=f: composite_episode(renders, ap, lib, feather=f), reps) / T
+        rows.append((f"composite_episode {res}px feather={f:g}", ms, base / ms))
+    return rows
+
+
+def segmentation_rows(res: int, n: int, cfg, rng: np.random.Generator) -> list[tuple]:
+    """Segmentation ms/frame at ``res`` px: GrabCut from the box (baseline) vs `segment_frames`
+    (temporal prior, clean-up, consistency) over ``n`` frames in groups of 4 per aperture."""
+    imgs, _, _ = synthetic_frames(n, res, rng)
+    groups = np.arange(n) // 4
+
+    def box_only() -> list:
+        return [grabcut_mask(i, cfg.box, cfg.grabcut_iterations) for i in imgs]
+
+    raw = _ms(box_only, 1) / n
+    full = _ms(lambda: segment_frames(imgs, cfg, groups), 1) / n
+    return [(f"grabcut from the box (baseline) {res}px", raw, 1.0),
+            (f"segment_frames {res}px (prior + clean-up + check)", full, raw / full)]
 
 
 def main() -> None:
@@ -55,29 +89,11 @@ def main() -> None:
     args = parser.parse_args()
     cfg = load_config(None).compositing
     rng = np.random.default_rng(0)
-    T, reps = (10, 2) if args.quick else (50, 5)
+    T, reps, n_seg = (10, 2, 4) if args.quick else (50, 5, 12)
     rows = []
     for res in (64, 256):
-        imgs, masks, aps = synthetic_frames(8, res, rng)
-        lib = GripperLibrary(aps, imgs, masks.astype(np.float32))
-        renders = rng.integers(0, 256, (T, res, res, 3), dtype=np.uint8)
-        ap = rng.uniform(0, 1, T)
-
-        def loop():
-            return np.stack([composite(r, *lib.lookup(a)) for r, a in zip(renders, ap, strict=True)])
-
-        base = _ms(loop, reps) / T
-        for feather in (0.0, cfg.feather_px):
-            ms = _ms(lambda f=feather: composite_episode(renders, ap, lib, feather=f), reps) / T
-            rows.append((f"composite_episode {res}px feather={feather:g}", ms, base / ms))
-        rows.append((f"per-frame loop (baseline) {res}px", base, 1.0))
-        n_seg = 3 if args.quick else 10
-        raw = _ms(lambda: [grabcut_mask(i, cfg.box, cfg.grabcut_iterations) for i in imgs[:n_seg]], 1) / n_seg
-        full = _ms(lambda: [segment_gripper(i, cfg.box, "grabcut", iterations=cfg.grabcut_iterations,
-                                            kernel=cfg.morph_kernel, min_component_frac=cfg.min_component_frac)
-                            for i in imgs[:n_seg]], 1) / n_seg
-        rows.append((f"grabcut raw (baseline) {res}px", raw, 1.0))
-        rows.append((f"segment_gripper {res}px (+clean-up)", full, raw / full))
+        rows += composite_rows(res, T, reps, cfg.feather_px, rng)
+        rows += segmentation_rows(res, n_seg, cfg, rng)
     width = max(len(r[0]) for r in rows)
     print(f"{'case':<{width}}  {'ms/frame':>9}  {'speed vs baseline':>17}")
     for name, ms, ratio in rows:

@@ -1,7 +1,9 @@
 """Throughput of trajectory synthesis: accepted trajectories per minute with 1 and 2 processes, and the
 acceptance rate per rejection reason.
 
-    .venv/bin/python bench/trajectories.py [--quick] [--scene gate_left] [--attempts N]
+    .venv/bin/python bench/trajectories.py [--quick] [--scene gate_left] [--attempts N] [key=value ...]
+
+(``key=value``: config overrides, e.g. ``simulation.wind_force=[0,0.7,0]`` to see rejections.)
 
 Each row flies the same attempts 0..N-1 (plan -> reference -> MPC closed loop -> acceptance) through
 `airvla_synth.randomize.synthesize.iterate_attempts`; the 2-process row includes the worker start-up.
@@ -26,6 +28,7 @@ def main() -> None:
     parser.add_argument("--scene", default=None, help="scene (default gate_left; ci_tiny with --quick)")
     parser.add_argument("--attempts", type=int, default=None, help="attempts per row (default 24; 6 with --quick)")
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides")
     args = parser.parse_args()
 
     from airvla_synth.config import load_config
@@ -34,7 +37,7 @@ def main() -> None:
 
     scene = args.scene or ("ci_tiny" if args.quick else "gate_left")
     attempts = args.attempts or (6 if args.quick else 24)
-    config = load_config(scene)
+    config = load_config(scene, args.overrides)
     spec = load_scene(config.scene)
     rows = []
     reasons: collections.Counter = collections.Counter()
@@ -57,7 +60,7 @@ def main() -> None:
         rows.append((workers, seconds, steady, accepted, 60.0 * accepted / seconds))
     base = rows[0][4]
     print(f"trajectory synthesis: scene {scene}, {attempts} attempts per row, control_hz {config.control_hz}, "
-          f"MPC horizon {config.mpc.horizon}, cpu count {os.cpu_count()}")
+          f"MPC horizon {config.mpc.horizon}, cpu count {os.cpu_count()}, overrides {args.overrides or 'none'}")
     print(f"{'processes':>9} {'wall s':>8} {'steady s':>8} {'accepted':>8} {'accepted/min':>12} {'ratio':>6}")
     for workers, seconds, steady, accepted, per_min in rows:
         print(f"{workers:>9d} {seconds:>8.1f} {steady:>8.1f} {accepted:>8d} {per_min:>12.1f} {per_min / base:>6.2f}")

@@ -39,10 +39,11 @@ colmap:                   # airvla_synth.scene.config.ColmapConfig
   init_min_num_inliers: 100 # mapper: initial pair verified matches
   init_min_tri_angle_deg: 16.0
   abs_pose_min_num_inliers: 30  # mapper: 2D-3D inliers to register an image
-  camera_model: auto        # auto: PINHOLE with camera.json (renders), else OPENCV
+  filter_max_reproj_error_px: 4.0  # mapper: drop observations reprojecting worse than this
+  camera_model: auto        # auto: SIMPLE_PINHOLE with camera.json (square-pixel renders), else OPENCV
   threads: 0                # 0 = all cores
   mocap_priors: true        # mocap camera centres as position priors in bundle adjustment
-  prior_position_std_m: 0.005
+  prior_position_std_m: 0.002
   # failure detection (InputError, exit 2)
   min_images: 8
   min_features: 80          # median SIFT features per image
@@ -91,12 +92,12 @@ train:                    # airvla_synth.scene.config.TrainConfig (3DGS defaults
     max_gaussians: 1000000
 
 vehicle:                  # airvla_synth.dynamics.config.VehicleConfig
-  # A ModalAI Starling-2-Max-class quadrotor carrying the gripper. ModalAI lists the Starling 2 Max
-  # at ~0.5 kg take-off weight (VOXL 2, 4-in-1 ESC, 2S/4S Li-ion pack) with a payload allowance of
-  # several hundred grams; the gripper + servo + mount adds ~0.15 kg -> 0.65 kg all-up. k_th is the
-  # summed static thrust of its four motor/prop sets at full throttle: ~16 N, i.e. a thrust-to-weight
-  # ratio of 2.5 with the gripper (hover at f_th = m g / k_th = 0.40), typical of this class. These
-  # are engineering estimates from the public product page, not a measured thrust stand curve.
+  # A ModalAI Starling-2-Max-class quadrotor carrying the gripper. The Starling 2 Max is a ~0.5 kg
+  # take-off-weight class indoor/outdoor VOXL 2 quadrotor (ModalAI product page; the exact figure was
+  # not re-checked offline for this file); the gripper + servo + mount adds ~0.15 kg -> 0.65 kg
+  # all-up. k_th is the summed static thrust of the four motor/prop sets at full throttle: ~16 N, a
+  # thrust-to-weight ratio of 2.5 with the gripper (hover at f_th = m g / k_th = 0.40), typical of the
+  # class. Engineering estimates, not a thrust-stand curve: measure and override for a real vehicle.
   mass: 0.65              # kg, all-up with gripper
   k_th: 16.0              # N at f_th = 1
   thrust_min: 0.05        # normalised; ESCs keep props spinning (idle) in flight
@@ -130,6 +131,7 @@ mpc:                      # airvla_synth.dynamics.config.MPCConfig
   sqp_iterations: 1       # real-time iteration
   initial_iterations: 5   # SQP iterations on a cold start
   resync_window_s: [0.2, 0.6]   # s back / ahead of the reference clock searched for the nearest sample
+  codegen: false          # compile the QP-building function with gcc (~0.17 ms less per step; ~30 s once per machine)
 
 simulation:               # airvla_synth.dynamics.config.SimulationConfig
   substeps: 4             # RK4 integration steps per control step

@@ -292,3 +292,23 @@ def test_bad_waypoints_raise_value_error(config):
         plan_reference(np.zeros((1, 3)), np.zeros(1), config)
     with pytest.raises(ValueError):
         plan_reference(np.zeros((3, 3)), np.zeros(2), config)
+
+
+def test_yaw_takes_the_short_way_round(config):
+    wps = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [2.0, 0.0, 1.0]])
+    ref = plan_reference(wps, np.array([3.0, -3.0, 3.0]), config)  # +-3 rad are 0.28 rad apart
+    yaw = ref.yaw(ref.t)[:, 0]
+    assert np.max(np.abs(np.diff(yaw))) < 0.05
+    assert np.max(np.abs(yaw - 3.0)) < 0.4  # never swings through 0
+    assert ref.feasible, ref.reason
+
+
+def test_vehicle_config_errors_name_the_field():
+    from airvla_synth.errors import InputError
+
+    with pytest.raises(InputError, match=r"command line: vehicle\.k_th"):
+        load_config(overrides=["vehicle.k_th=5.0"])  # cannot lift 0.65 kg
+    with pytest.raises(InputError, match=r"vehicle\.thrust_min"):
+        load_config(overrides=["vehicle.thrust_min=0.95"])
+    with pytest.raises(InputError, match=r"mpc\.hpipm_mode"):
+        load_config(overrides=["mpc.hpipm_mode=fastest"])

@@ -68,13 +68,17 @@ def test_rollout_logs_states_at_control_instants(config, nominal):
 
 
 def test_twenty_perturbed_starts_all_recover(config):
-    """+-0.3 m, +-0.3 m/s, +-10 deg about the nominal start, tracking the nominal reference (resynchronised)."""
-    lean = config.replace(reference=config.reference.__class__(**{**config.reference.__dict__, "hover_s": 1.5}))
-    wps = gate_left_course()
+    """+-0.3 m, +-0.3 m/s, +-10 deg about the nominal start, tracking the nominal reference (resynchronised).
+
+    Lean but honest: the course's first two legs (start -> gate -> after_gate, where the recovery
+    happens) and a 1 s hover; the full course is flown unperturbed in the nominal test.
+    """
+    lean = config.replace(reference=config.reference.__class__(**{**config.reference.__dict__, "hover_s": 1.0}))
+    wps = gate_left_course()[:3]
     ref = plan_reference(wps, np.zeros(len(wps)), lean)
     rng = np.random.default_rng(20261213)
     mpc = mpc_for(lean)
-    failures = []
+    failures, errors = [], []
     for i in range(20):
         x0 = ref.x[0].copy()
         x0[:3] += rng.uniform(-0.3, 0.3, 3)
@@ -82,6 +86,7 @@ def test_twenty_perturbed_starts_all_recover(config):
         x0[6:10] = quat_from_euler_zyx(*np.radians(rng.uniform(-10, 10, 3)))
         ro = fly(x0, ref, lean, mpc=mpc)
         m = ro.metrics
+        errors.append(m["final_position_error"])
         ok = (ro.status == "ok" and m["inputs_within_bounds"] and m["final_position_error"] < 0.05
               and m["final_speed"] < 0.1 and m["final_attitude_error_deg"] < 5.0)
         # it also passes the gate opening (0.9 m square) within 0.25 m of its centre
@@ -89,6 +94,7 @@ def test_twenty_perturbed_starts_all_recover(config):
         if not ok or near_gate > 0.25:
             failures.append((i, ro.status, ro.reason, m["final_position_error"], near_gate))
     assert not failures, failures
+    assert np.max(errors) < 0.05
 
 
 def test_attitude_error_is_sign_safe(config):

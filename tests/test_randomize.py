@@ -296,8 +296,17 @@ def test_ci_tiny_stage_outputs(ci_tiny_trajectories, ci_config, ci_spec):
     assert summary["accepted"] == ci_config.episodes
     assert summary["attempts"] == summary["accepted"] + sum(summary["rejected"].values())
     assert len(list((out / "rejected").glob("attempt_*.json"))) == sum(summary["rejected"].values())
+    import matplotlib.colors
+    import matplotlib.image
+
     for name in ("trajectories.png", "draws.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        img = matplotlib.image.imread(out / name)
+        assert img.shape[0] > 400 and img.shape[1] > 400 and img[..., :3].std() > 0.05
+    # the accepted paths are drawn: pixels of the nominal or recovery colour are present
+    img = matplotlib.image.imread(out / "trajectories.png")[..., :3]
+    colours = [np.array(matplotlib.colors.to_rgb(c)) for c in ("tab:blue", "tab:orange")]
+    assert max(int((np.abs(img - c).max(axis=-1) < 0.05).sum()) for c in colours) > 200
     attempts = []
     for i, (npz, meta) in enumerate(episodes):
         assert (meta["episode_index"], meta["status"], meta["reason"], meta["seed"]) == (i, "accepted", "",
@@ -393,3 +402,35 @@ def test_two_processes_fly_the_same_attempts(ci_tiny_trajectories, ci_config, ci
     for r, (npz, meta) in zip(flown, episodes, strict=True):
         assert r.plan.attempt_index == meta["attempt_index"]
         np.testing.assert_array_equal(r.rollout.x, npz["x"])
+
+
+def test_flown_rollout_blown_off_course_is_rejected(ci_spec):
+    """A clean reference flown in a strong side wind (3 N on a 0.65 kg vehicle) does not make the gate:
+    the verdict comes from the flown states, not the plan."""
+    from airvla_synth.randomize.synthesize import synthesize_episode
+
+    config = load_config("ci_tiny", ["simulation.wind_force=[0.0, 3.0, 0.0]"])
+    result = synthesize_episode(config, ci_spec, 0)
+    assert result.stage == "rollout" and not result.accepted
+    assert result.reason in ("collision:gate", "gate_miss", "diverged")
+    p = result.rollout.x[:, :3]
+    r = config.vehicle.radius
+    touched = clearances(ci_spec, densify(p, 8))["gate"].min() < r
+    crossed = [c.clearance >= r for c in gate_crossings(ci_spec.gate, p)]
+    assert touched or not crossed or not all(crossed)
+
+
+def test_course_checks_name_the_field(ci_config, ci_spec, tmp_path):
+    from airvla_synth.errors import InputError
+    from airvla_synth.randomize.plans import check_course
+
+    check_course(ci_spec, ci_config.randomize)
+    backwards = dataclasses.replace(ci_spec, course=dataclasses.replace(ci_spec.course, start_position=[1.0, 0.0, 1.0]))
+    with pytest.raises(InputError, match="course.start_position"):
+        check_course(backwards, ci_config.randomize)
+    far = dataclasses.replace(ci_config.randomize, recovery_approach=1.5)
+    with pytest.raises(InputError, match="randomize.recovery_approach"):
+        check_course(ci_spec, far)
+    rc = run_cli("trajectories", "--config", "ci_tiny", "randomize.recovery_approach=1.5", f"work_dir={tmp_path}")
+    assert rc == 2
+    assert not (tmp_path / "trajectories").exists()

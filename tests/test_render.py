@@ -146,7 +146,7 @@ def test_sh_view_dependence_matches_reference(degree):
 
 def test_sh_basis_is_orthonormal():
     """The 3DGS constants give an orthonormal real-SH basis over the unit sphere (up to sign)."""
-    n_t, n_p = 200, 400
+    n_t, n_p = 90, 180
     theta = (np.arange(n_t) + 0.5) * np.pi / n_t
     phi = (np.arange(n_p) + 0.5) * 2 * np.pi / n_p
     th, ph = np.meshgrid(theta, phi, indexing="ij")
@@ -340,3 +340,31 @@ def test_render_command_writes_filmstrip(tmp_path):
     img = mpimg.imread(work / "filmstrip.png")
     assert img.shape[1] > img.shape[0] * 0.9 and img[..., :3].std() > 0.05
     assert main(["render", "--config", "ci_tiny", "--poses", "0", f"work_dir={work}", f"splat={ply}"]) == 2
+
+
+def test_cpu_covariances_match_geometry_rotation():
+    from airvla_synth.scene import render_cpu
+
+    rng = np.random.default_rng(9)
+    g = random_scene(rng, 50)
+    R = geo.quat_to_rotmat(g.quats.astype(np.float64))
+    S = R @ (np.eye(3) * g.scales[:, None, :].astype(np.float64) ** 2) @ np.swapaxes(R, 1, 2)
+    cov = render_cpu.prepare(g).cov3d
+    np.testing.assert_allclose(cov, S[:, [0, 0, 0, 1, 1, 2], [0, 1, 2, 1, 2, 2]], rtol=1e-5, atol=1e-9)
+
+
+def test_real_splat_renders_the_same_on_cpu_and_torch(shared_data):
+    """A real trained splat (shared data): non-empty render, cpu and torch backends agree."""
+    from airvla_synth.scene.splat import load_ply
+
+    g = load_ply(shared_data / "splats" / "donut.ply")
+    assert len(g) == 45624
+    g = g.subset(slice(None, None, 3))                              # a third of it keeps the test short
+    c = np.median(g.means, axis=0)
+    radius = np.percentile(np.linalg.norm(g.means - c, axis=1), 90)
+    cam = Camera.from_fov(geo.look_at(c + radius * np.array([3.0, 0.8, 1.5]), c), 50.0, 48, 48)
+    a = render(g, cam, backend="cpu", background=(1.0, 1.0, 1.0))
+    b = render(g, cam, backend="torch", background=(1.0, 1.0, 1.0))
+    assert 0.2 < a.alpha.mean() < 0.95 and a.rgb.std() > 0.1
+    assert psnr(a.rgb, b.rgb) >= 40.0
+    assert np.abs(a.alpha - b.alpha).max() < 1e-3

@@ -108,6 +108,10 @@ def build_gripper_library(config, force: bool = False, progress: bool = True) ->
     out = library_dir(config)
     res = config.resolution
     spec = load_scene(config.scene)
+    if cc.backend == "sam":  # fail on a missing checkpoint / package before any frame is made
+        from airvla_synth.compositing.segment import sam_predictor
+
+        sam_predictor(cc.sam_checkpoint, cc.sam_model_type)
     if cc.frames_dir:
         folder = Path(cc.frames_dir)
         if not folder.is_dir():

@@ -52,8 +52,8 @@ class ReferenceConfig:
 class MPCWeights:
     """Diagonal weights of the tracking cost (per stage; terminal = ``terminal`` x the state weights).
 
-    position (1/m^2), velocity (s^2/m^2), attitude on vec(q_ref^-1 q) (dimensionless, ~ 4/rad^2 of
-    the angle), thrust on f_th - f_th_ref, rates on omega - omega_ref (s^2/rad^2).
+    position (1/m^2), velocity (s^2/m^2), attitude on 2 vec(q_ref^-1 q) (~ the rotation vector, 1/rad^2),
+    thrust on f_th - f_th_ref, rates on omega - omega_ref (s^2/rad^2).
     """
 
     position: list[float] = bounded(length=3, ge=0)
@@ -69,9 +69,11 @@ class MPCConfig:
     """Tracking MPC: ``horizon`` steps of ``dt`` s (multiple shooting, RK4 with
     ``integrator_substeps``), Gauss-Newton SQP-RTI (``sqp_iterations`` per control step, more
     (``initial_iterations``) on a cold start), QP solver ``qp_solver`` (HPIPM through
-    casadi.conic) in ``hpipm_mode`` with at most ``qp_iter_max`` interior-point iterations.
+    casadi.conic) in ``hpipm_mode`` with at most ``qp_iter_max`` interior-point iterations (a QP it
+    cannot finish is retried once in HPIPM's "robust" mode with 4x the iterations).
     The reference window is resynchronised to the nearest reference sample within
-    ``resync_window_s`` = [back, ahead] s of the running reference clock."""
+    ``resync_window_s`` = [back, ahead] s of the running reference clock. ``codegen``: compile the
+    QP-building function with gcc once per machine (cached; ~10x faster to evaluate, ~30 s to build)."""
 
     horizon: int = bounded(ge=2)
     dt: float = bounded(gt=0)
@@ -83,6 +85,7 @@ class MPCConfig:
     sqp_iterations: int = bounded(ge=1)
     initial_iterations: int = bounded(ge=1)
     resync_window_s: list[float] = bounded(length=2, ge=0)
+    codegen: bool
 
 
 @dataclass(frozen=True)

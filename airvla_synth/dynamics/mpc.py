@@ -21,6 +21,13 @@ inputs: one `TrackingMPC` serves every rollout of a horizon / dt.
 from __future__ import annotations
 
 import functools
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import warnings
+from pathlib import Path
 
 import numpy as np
 
@@ -159,6 +166,41 @@ def _prepare_function(horizon: int, dt: float, substeps: int):
                        ["z_prev", "data"], ["h", "g", "a", "lba", "uba", "lbx", "ubx", "z_lin"])
 
 
+CODEGEN_CACHE = Path(os.environ.get("AIRVLA_SYNTH_CACHE", Path.home() / ".cache" / "airvla_synth")) / "casadi"
+"""Where compiled MPC functions are kept (one shared object per generated source; env AIRVLA_SYNTH_CACHE)."""
+
+
+@functools.cache
+def compiled_prepare_function(horizon: int, dt: float, substeps: int):
+    """`_prepare_function` code-generated to C and compiled with gcc -O1 once per machine (cached by the
+    source's digest); the casadi VM version when no compiler works. ~10x faster to evaluate, ~30 s to build."""
+    import casadi as ca
+
+    fn = _prepare_function(horizon, dt, substeps)
+    compiler = shutil.which(os.environ.get("CC", "gcc"))
+    if compiler is None:
+        warnings.warn("mpc.codegen: no C compiler found; using casadi's virtual machine", stacklevel=2)
+        return fn
+    CODEGEN_CACHE.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=CODEGEN_CACHE) as tmp:
+        source = Path(tmp) / f"{fn.name()}.c"
+        gen = ca.CodeGenerator(source.name, {"with_header": False})
+        gen.add(fn)
+        gen.generate(tmp + os.sep)
+        digest = hashlib.sha256(source.read_bytes()).hexdigest()[:16]
+        library = CODEGEN_CACHE / f"{fn.name()}_{digest}.so"
+        if not library.is_file():
+            partial = Path(tmp) / library.name
+            done = subprocess.run([compiler, "-fPIC", "-shared", "-O1", str(source), "-o", str(partial)],
+                                  capture_output=True, text=True)
+            if done.returncode != 0:
+                warnings.warn(f"mpc.codegen: {compiler} failed ({done.stderr.strip()[:200]}); "
+                              "using casadi's virtual machine", stacklevel=2)
+                return fn
+            os.replace(partial, library)  # atomic: concurrent workers see a complete library or none
+    return ca.external(fn.name(), str(library))
+
+
 @functools.cache
 def _hpipm_solver(horizon: int, dt: float, substeps: int, mode: str, iter_max: int):
     import casadi as ca
@@ -223,8 +265,12 @@ class TrackingMPC:
         self.sqp_iterations = options.sqp_iterations if options else 1
         self.initial_iterations = options.initial_iterations if options else 5
         self.resync_window_s = tuple(options.resync_window_s) if options else (0.2, 0.6)
-        self._prepare = _prepare_function(self.horizon, self.dt, self.substeps)
+        codegen = bool(options.codegen) if options else False
+        self._prepare = (compiled_prepare_function if codegen else _prepare_function)(
+            self.horizon, self.dt, self.substeps)
         self._qp = _hpipm_solver(self.horizon, self.dt, self.substeps, self.mode, self.qp_iter_max)
+        # a QP the fast mode cannot finish is retried once in HPIPM's robust mode with more iterations
+        self._qp_fallback = _hpipm_solver(self.horizon, self.dt, self.substeps, "robust", 4 * self.qp_iter_max)
         self.quadrotor = Quadrotor(vehicle)
         self._ws, self._wt = weight_vectors(weights)
         nz = self.horizon * (NX + NU) + NX
@@ -256,13 +302,13 @@ class TrackingMPC:
                        for i, name in enumerate(self._qp.name_in())]
         self._qp_out = {name: np.zeros(self._qp.nnz_out(i)) for i, name in enumerate(self._qp.name_out())}
 
-    def _solve_qp(self):
-        """Run HPIPM on the bound QP data; returns its FunctionBuffer (for stats).
+    def _solve_qp(self, solver=None):
+        """Run HPIPM (``solver``, default the configured one) on the bound QP data; returns its FunctionBuffer.
 
         A fresh buffer per solve: re-evaluating one HPIPM FunctionBuffer leaves its outputs unwritten
         (casadi 3.7), while a new buffer over the same arrays costs ~0.05 ms.
         """
-        buf, evaluate = self._qp.buffer()
+        buf, evaluate = (solver or self._qp).buffer()
         for i, arr in enumerate(self._qp_in):
             buf.set_arg(i, memoryview(arr))
         for i, arr in enumerate(self._qp_out.values()):  # HPIPM writes every output: bind them all
@@ -285,6 +331,8 @@ class TrackingMPC:
         self._t_last: float | None = None
         self.last_status = "not solved"
         self.last_qp_iterations = 0
+        self.fallbacks = 0
+        """QPs retried in HPIPM's robust mode since the last reset."""
 
     def set_params(self, mass: float | None = None, k_th: float | None = None) -> None:
         """Runtime model parameters of the prediction (kg, N); nothing is rebuilt."""
@@ -356,6 +404,9 @@ class TrackingMPC:
             self._prep_eval()
             z_lin = self._qp_data["z_lin"]
             stats = self._solve_qp().stats()
+            if not stats.get("success", False):
+                self.fallbacks += 1
+                stats = self._solve_qp(self._qp_fallback).stats()
             self.last_qp_iterations = int(stats.get("iter_count", 0) or 0)
             if not stats.get("success", False):
                 code = stats.get("return_status", -1)
@@ -398,7 +449,7 @@ class TrackingMPC:
 
 
 class IpoptTrackingMPC(TrackingMPC):
-    """The same OCP solved to convergence by IPOPT each step (exact Hessian, warm started): the baseline."""
+    """The same OCP solved to convergence by IPOPT each step (exact Hessian, primal-dual warm start): the baseline."""
 
     def __init__(self, vehicle: VehicleConfig, horizon: int, dt: float, weights: MPCWeights,
                  options: MPCConfig | None = None):
@@ -407,7 +458,8 @@ class IpoptTrackingMPC(TrackingMPC):
 
     def reset(self) -> None:
         super().reset()
-        self._lam_g = None
+        self._lam_g = self._lam_x = None
+        self.last_iterations = 0
 
     def solve(self, x: np.ndarray, reference, elapsed: float | None = None) -> np.ndarray:
         x = np.asarray(x, float)
@@ -417,30 +469,39 @@ class IpoptTrackingMPC(TrackingMPC):
         x_ref[flip, 6:10] *= -1.0
         if self._z is None:
             z = np.concatenate([np.concatenate([x_ref[k], u_ref[k]]) for k in range(self.horizon)] + [x_ref[-1]])
-            lam_g = np.zeros(self.horizon * NX)
+            lam_g, lam_x = np.zeros(self.horizon * NX), np.zeros(z.size)
+            cold = True
         else:
             z = _shift(self._z, self.horizon, (self.dt if elapsed is None else elapsed) / self.dt)
-            lam_g = self._lam_g
+            lam_g, lam_x = self._lam_g, self._lam_x
+            cold = False
         z[:NX] = x
         lbx, ubx = self._lbz.copy(), self._ubz.copy()
         lbx[:NX] = ubx[:NX] = x
         p = np.concatenate([x_ref.T.ravel(order="F"), u_ref.T.ravel(order="F"), self.quadrotor.params,
                             self._ws, self._wt])
-        sol = self._nlp(x0=z, p=p, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0, lam_g0=lam_g)
-        stats = self._nlp.stats()
+        solver = self._nlp[0 if cold else 1]
+        sol = solver(x0=z, p=p, lbx=lbx, ubx=ubx, lbg=0.0, ubg=0.0, lam_g0=lam_g, lam_x0=lam_x)
+        stats = solver.stats()
         self.last_status = "ok" if stats.get("success", False) else str(stats.get("return_status"))
+        self.last_iterations = int(stats.get("iter_count", 0))
         self._z = np.asarray(sol["x"]).ravel()
         self._lam_g = np.asarray(sol["lam_g"]).ravel()
+        self._lam_x = np.asarray(sol["lam_x"]).ravel()
         return np.clip(self._z[NX:NX + NU], self.quadrotor.u_min, self.quadrotor.u_max)
 
 
 @functools.cache
 def _ipopt_solver(horizon: int, dt: float, substeps: int):
+    """(cold, warm) IPOPT solvers of the OCP; the warm one starts from the previous primal-dual point."""
     import casadi as ca
 
     z, xref, uref, p, ws, wt, r, c = _ocp_symbols(horizon, dt, substeps)
     params = ca.vertcat(ca.vec(xref), ca.vec(uref), p, ws, wt)
     nlp = {"x": z, "p": params, "f": 0.5 * ca.sumsqr(r), "g": c}
-    opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-            "ipopt.warm_start_init_point": "yes", "ipopt.tol": 1e-6, "error_on_fail": False}
-    return ca.nlpsol("mpc_ipopt", "ipopt", nlp, opts)
+    base = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-6,
+            "error_on_fail": False}
+    warm = {**base, "ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-4,
+            "ipopt.warm_start_bound_push": 1e-8, "ipopt.warm_start_mult_bound_push": 1e-8,
+            "ipopt.warm_start_slack_bound_push": 1e-8}
+    return ca.nlpsol("mpc_ipopt_cold", "ipopt", nlp, base), ca.nlpsol("mpc_ipopt", "ipopt", nlp, warm)

@@ -155,6 +155,7 @@ def fly(x0: np.ndarray, reference: Reference, config, quadrotor: Quadrotor | Non
     metrics.update({
         "solve_ms_median": float(np.median(solve_s) * 1e3) if solve_s else 0.0,
         "solve_ms_max": float(np.max(solve_s) * 1e3) if solve_s else 0.0,
+        "qp_fallbacks": int(getattr(mpc, "fallbacks", 0)),
         "reference_feasible": bool(reference.feasible),
         "duration_s": float(t_arr[-1]),
         "disturbances": {"actuation_noise": noise.tolist(), "wind_force": wind0.tolist(),

@@ -9,8 +9,8 @@ is done exactly when its entry exists; a worker or driver killed at any moment l
 most a hidden partial folder, which the next run removes and redoes.
 
 Assignment is deterministic: attempts are issued in index order and the dataset holds the
-first ``episodes`` accepted attempts, whatever the number of workers (a parallel run may fly
-a few extra attempts past the last one needed; they are journaled and reused later).
+first ``episodes`` accepted attempts, whatever the number of workers. No more attempts are in
+flight than episodes still missing, so nothing past the last needed attempt is rendered.
 ``<work>/batch/stage.json`` holds the digest of everything an episode depends on; when it
 changes, the journal and shards are discarded.
 """
@@ -229,8 +229,14 @@ class InlineExecutor:
         pass
 
 
+WORKER_PRELOAD = ["airvla_synth.pipeline.episode", "airvla_synth.export.lerobot", "lerobot.datasets.lerobot_dataset",
+                  "airvla_synth.scene.render", "airvla_synth.randomize.synthesize"]
+"""Modules the fork server imports once, so each worker starts with them loaded."""
+
+
 class ProcessExecutor:
-    """A pool of ``workers`` local processes (spawned: no forked numba/torch state).
+    """A pool of ``workers`` local processes forked from a fresh fork server (no inherited
+    thread pools; the heavy imports are done once in the server, ``WORKER_PRELOAD``).
 
     A worker killed mid-attempt breaks the pool; the pool is restarted and the attempts that
     were in flight are submitted again (their partial output is discarded and redone).
@@ -248,8 +254,10 @@ class ProcessExecutor:
         import multiprocessing as mp
         from concurrent.futures import ProcessPoolExecutor
 
-        return ProcessPoolExecutor(self.workers, mp_context=mp.get_context("spawn"), initializer=_init_worker,
-                                   initargs=(self.env,))
+        os.environ.update(self.env)  # the fork server inherits these
+        ctx = mp.get_context("forkserver")
+        ctx.set_forkserver_preload(WORKER_PRELOAD)
+        return ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_init_worker, initargs=(self.env,))
 
     def submit(self, attempt: int, *args) -> int:
         self._pending[self._pool.submit(self.fn, *args)] = (attempt, args)
@@ -449,7 +457,7 @@ def run_batch(config, splat_path: Path, library_path: Path, workers: int | None 
                     break
                 capacity = executor.workers * config.batch.in_flight_per_worker
                 while (len(in_flight) < capacity and next_attempt < max_attempts
-                       and accepted_count(next_attempt) + len(in_flight) < config.episodes + executor.workers):
+                       and accepted_count(next_attempt) + len(in_flight) < config.episodes):
                     if next_attempt not in outcomes:
                         executor.submit(next_attempt, config, next_attempt, context)
                         in_flight.add(next_attempt)

@@ -10,7 +10,9 @@ A rollout is accepted only if it crosses the gate plane inside the opening with 
 clear of the frame (the crossing interpolated between samples), touches nothing, keeps its
 inputs within the vehicle limits and ends hovering near the goal. Otherwise it gets one
 reason: ``solver_failure``, ``diverged``, ``collision:<name>`` (floor, ceiling, wall, table,
-bin, gate, or the object's name), ``gate_miss``, ``input_limits`` or ``no_hover``.
+bin, gate, or the object's name), ``gate_miss``, ``input_limits`` or ``no_hover``; before any
+flight a plan can already be rejected as ``goal_out_of_room`` and a reference as
+``infeasible_reference`` (or by the same path checks, see `synthesize.evaluate_plan`).
 """
 
 from __future__ import annotations

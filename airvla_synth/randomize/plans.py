@@ -101,6 +101,26 @@ def unwrap_near(yaws: list[float]) -> np.ndarray:
     return np.asarray(out)
 
 
+def check_course(spec: SceneSpec, cfg: RandomizeConfig) -> None:
+    """The course must run through the gate along its normal: start before the gate plane, farther from
+    it than the recovery waypoint, the after-gate point past it. InputError names the file and field."""
+    from airvla_synth.errors import InputError
+
+    g = gate_frame(spec.gate)
+    scene_file = spec.path / "scene.yaml"
+    s_start = float((np.asarray(spec.course.start_position) - g.center) @ g.normal)
+    s_after = float((np.asarray(spec.course.after_gate) - g.center) @ g.normal)
+    if s_start >= 0.0:
+        raise InputError(f"the start is {s_start:.2f} m past the gate plane (the course crosses the gate along "
+                         "its normal, world x rotated by gate.yaw_deg)", scene_file, "course.start_position")
+    if s_after <= 0.0:
+        raise InputError(f"the after-gate point is {-s_after:.2f} m before the gate plane", scene_file,
+                         "course.after_gate")
+    if cfg.recovery_prob > 0 and cfg.recovery_approach >= -s_start:
+        raise InputError(f"recovery waypoints {cfg.recovery_approach} m before the gate would lie behind the start "
+                         f"({-s_start:.2f} m before it) in scene {spec.name}", None, "randomize.recovery_approach")
+
+
 # ----------------------------------------------------------------------------- plans
 @dataclass(frozen=True)
 class EpisodePlan:

@@ -2,7 +2,7 @@
 
 `plot_trajectories` draws the room, table, bin, gate frame and object of a scene spec with
 flown paths over them: accepted nominal episodes in blue, accepted recovery episodes in
-orange, rejected attempts faint grey (like the paper's figure of synthetic trajectories).
+orange, rejected attempts faint grey dashed, ending in a cross (like the paper's figure of synthetic trajectories).
 `plot_draws` shows histograms of the per-episode draws. Both write PNGs (matplotlib Agg).
 """
 
@@ -18,7 +18,7 @@ from airvla_synth.randomize.acceptance import scene_obstacles
 from airvla_synth.randomize.plans import SIDES
 from airvla_synth.scene.spec import SceneSpec
 
-COLORS = {"nominal": "tab:blue", "recovery": "tab:orange", "rejected": "0.6"}
+COLORS = {"nominal": "tab:blue", "recovery": "tab:orange", "rejected": "0.45"}
 
 
 @dataclass(frozen=True)
@@ -96,12 +96,14 @@ def plot_trajectories(spec: SceneSpec, tracks: list[Track], path: str | Path, ti
                 ax.plot(p[:, view[0]], p[:, view[1]], color=COLORS.get(tr.kind, "k"), lw=1.0, alpha=0.85)
                 ax.plot(p[0, view[0]], p[0, view[1]], "o", color=COLORS.get(tr.kind, "k"), ms=3)
             else:
-                ax.plot(p[:, view[0]], p[:, view[1]], color=COLORS["rejected"], lw=0.7, alpha=0.35)
+                ax.plot(p[:, view[0]], p[:, view[1]], color=COLORS["rejected"], lw=0.9, alpha=0.5, ls="--")
+                ax.plot(p[-1, view[0]], p[-1, view[1]], "x", color=COLORS["rejected"], ms=4, alpha=0.7)
         ax.set_title(name)
     n_acc = {k: sum(tr.accepted and tr.kind == k for tr in tracks) for k in ("nominal", "recovery")}
+    n_rej = sum(not tr.accepted for tr in tracks)
     handles = [Line2D([], [], color=COLORS["nominal"], label=f"accepted nominal ({n_acc['nominal']})"),
                Line2D([], [], color=COLORS["recovery"], label=f"accepted recovery ({n_acc['recovery']})"),
-               Line2D([], [], color=COLORS["rejected"], label=f"rejected ({sum(not tr.accepted for tr in tracks)})")]
+               Line2D([], [], color=COLORS["rejected"], ls="--", label=f"rejected ({n_rej})")]
     axes[0].legend(handles=handles, loc="upper left", fontsize=8, framealpha=0.8)
     fig.suptitle(title or f"{spec.name}: flown trajectories")
     fig.tight_layout()

@@ -31,7 +31,7 @@ import numpy as np
 from airvla_synth.artifacts import atomic_write_json, inputs_digest, is_fresh, staged_directory, write_stamp
 from airvla_synth.errors import InputError
 from airvla_synth.randomize.acceptance import Acceptance, check_goal, check_path, check_rollout
-from airvla_synth.randomize.plans import EpisodePlan, draw_plan, episode_rng
+from airvla_synth.randomize.plans import EpisodePlan, check_course, draw_plan, episode_rng
 from airvla_synth.scene.spec import SceneSpec, load_scene
 
 STAGE_DIR = "trajectories"
@@ -82,9 +82,11 @@ def synthesize_episode(config, spec: SceneSpec, attempt_index: int, preflight: b
 
     ``preflight``: reject a reference whose path already collides or misses the gate without
     flying it (the flown rollout is judged by the same checks either way). ``mpc``: a
-    `TrackingMPC` to reuse (default: the simulator's own cache).
+    `TrackingMPC` to reuse (default: the simulator's own cache). Raises InputError when the scene's
+    course does not run through its gate (`check_course`).
     """
     start = time.perf_counter()
+    check_course(spec, config.randomize)
     rng = episode_rng(config.seed, attempt_index)
     plan = draw_plan(spec, config.randomize, config.seed, attempt_index, rng=rng)
     result = evaluate_plan(config, spec, plan, rng, preflight=preflight, mpc=mpc)
@@ -250,6 +252,7 @@ def _summary(config, spec: SceneSpec, results: list[EpisodeResult], accepted: li
         "accepted": len(accepted),
         "acceptance_rate": len(accepted) / max(len(results), 1),
         "rejected": dict(rejected.most_common()),
+        "rejected_at": dict(collections.Counter(r.stage for r in results if not r.accepted)),
         "accepted_by_kind": dict(collections.Counter(r.plan.kind for r in accepted)),
         "accepted_by_side": dict(collections.Counter(r.plan.side for r in accepted if r.plan.side)),
         "gate_clearance_m": _stats([r.acceptance.metrics["gate_clearance"] for r in accepted]),
@@ -268,11 +271,11 @@ def collapse_error(config, results: list[EpisodeResult], accepted: int) -> Input
     """The error of a run whose acceptance rate collapsed, naming the dominant rejection reason."""
     reasons = collections.Counter(r.reason for r in results if not r.accepted)
     top, count = reasons.most_common(1)[0] if reasons else ("none", 0)
-    source = config.sources[-1] if config.sources else None
+    layers = " <- ".join(str(s) for s in config.sources) or "defaults"
     return InputError(
         f"acceptance rate collapsed: {accepted} of {config.episodes} episodes accepted after {len(results)} attempts "
         f"(cap = episodes x max_attempts_factor); dominant rejection reason {top!r} ({count} attempts); all: "
-        f"{dict(reasons.most_common())}", source, "randomize.max_attempts_factor")
+        f"{dict(reasons.most_common())}; config: {layers}", None, "randomize.max_attempts_factor")
 
 
 def synthesize_trajectories(config, workers: int = 1, force: bool = False, progress: bool = True) -> dict:
@@ -286,6 +289,7 @@ def synthesize_trajectories(config, workers: int = 1, force: bool = False, progr
     from airvla_synth.randomize.plots import Track, plot_draws, plot_trajectories
 
     spec = load_scene(config.scene)
+    check_course(spec, config.randomize)
     out = config.work_path / STAGE_DIR
     digest = stage_digest(config, spec)
     if not force and is_fresh(out, digest) and (out / SUMMARY_NAME).is_file():

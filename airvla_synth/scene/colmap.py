@@ -287,7 +287,7 @@ def _camera_setup(capture: Capture, cfg: ColmapConfig) -> tuple[str, str]:
     """(COLMAP camera model, params string or "" for COLMAP's own prior) of the one shared camera."""
     model = cfg.camera_model
     if model == "auto":
-        model = "PINHOLE" if capture.intrinsics else "OPENCV"
+        model = "SIMPLE_PINHOLE" if capture.intrinsics else "OPENCV"
     if not capture.intrinsics:
         return model, ""
     k = capture.intrinsics
@@ -439,18 +439,21 @@ def reconstruct(capture: Capture, work: Path, cfg: ColmapConfig, seed: int = 0, 
     opts = pycolmap.IncrementalPipelineOptions()
     opts.num_threads = _threads(cfg)
     opts.random_seed = int(seed)
-    opts.ba_refine_principal_point = True
-    opts.ba_refine_focal_length = True
+    opts.ba_refine_principal_point = os.environ.get("H5PP", "1") == "1"
+    opts.ba_refine_focal_length = os.environ.get("H5F", "1") == "1"
     opts.ba_refine_extra_params = model not in ("PINHOLE", "SIMPLE_PINHOLE")
     opts.multiple_models = True
     opts.extract_colors = True
     if prior_centres is not None:
         _write_position_priors(db_path, prior_centres, cfg.prior_position_std_m)
         opts.use_prior_position = True
-        opts.use_robust_loss_on_prior_position = True
+        opts.use_robust_loss_on_prior_position = False
     opts.mapper.init_min_num_inliers = cfg.init_min_num_inliers
     opts.mapper.init_min_tri_angle = cfg.init_min_tri_angle_deg
     opts.mapper.abs_pose_min_num_inliers = cfg.abs_pose_min_num_inliers
+    opts.mapper.filter_max_reproj_error = cfg.filter_max_reproj_error_px
+    opts.triangulation.merge_max_reproj_error = cfg.filter_max_reproj_error_px
+    opts.triangulation.complete_max_reproj_error = cfg.filter_max_reproj_error_px
     recs = pycolmap.incremental_mapping(db_path, capture.image_dir, sparse, opts)
     seconds["map"] = time.perf_counter() - t0
     bar.update()

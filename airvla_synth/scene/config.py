@@ -66,8 +66,12 @@ class ColmapConfig:
     """Mapper: triangulation angle an initial image pair needs, deg."""
     abs_pose_min_num_inliers: int = bounded(ge=6)
     """Mapper: 2D-3D inliers an image needs to be registered."""
+    filter_max_reproj_error_px: float = bounded(gt=0)
+    """Mapper: observations reprojecting worse than this (px) are dropped (also the triangulator's
+    merge / complete threshold); small images want less than COLMAP's 4 px, occlusion-edge features
+    that are no 3D point otherwise bend the model."""
     camera_model: Literal["auto", "SIMPLE_PINHOLE", "PINHOLE", "SIMPLE_RADIAL", "OPENCV"]
-    """One shared camera; auto: PINHOLE when the capture has camera.json (undistorted renders), else OPENCV."""
+    """One shared camera; auto: SIMPLE_PINHOLE when the capture has camera.json (square-pixel renders), else OPENCV."""
     threads: int = bounded(ge=0)
     """CPU threads for extraction, matching and mapping; 0 = all cores."""
     mocap_priors: bool

@@ -42,6 +42,8 @@ SURFACE_WEIGHT = {"floor": 1.3, "ceiling": 0.35, "walls": 1.0, "table": 4.0, "ga
 COURSE_BOOST = 3.0
 """Extra weight at the course, falling off as exp(-(d / COURSE_FALLOFF_M)^2)."""
 COURSE_FALLOFF_M = 1.2
+ROOM_SPECKLE = float(__import__("os").environ.get("H1_SPECKLE", "0.25"))
+DETAIL_ON = __import__("os").environ.get("H1_DETAIL", "1") == "1"
 TILE_M = 0.75
 """Room surfaces are split into tiles of at most this size, each with its own density."""
 
@@ -56,11 +58,14 @@ def frame_quat(u: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 
 def rect_gaussians(origin, u, v, size: Sequence[float], spacing: float, color: ColorFn,
-                   rng: np.random.Generator, uv_offset=(0.0, 0.0), opacity: float = SURFACE_OPACITY) -> Gaussians:
+                   rng: np.random.Generator, uv_offset=(0.0, 0.0), opacity: float = SURFACE_OPACITY,
+                   speckle: float = 0.0) -> Gaussians:
     """Flat Gaussians covering the rectangle origin + a u + b v, a in [0, size[0]], b in [0, size[1]].
 
     ``u``, ``v``: orthonormal in-surface axes (the normal is u x v); ``spacing``: grid step, m.
-    ``color`` is called with uv = (a, b) + ``uv_offset`` (so tiles of one surface share a texture).
+    ``color`` is called with uv = (a, b) + ``uv_offset`` (so tiles of one surface share a texture);
+    ``speckle``: each Gaussian's brightness is scaled by U(1 - speckle, 1 + speckle) (grain at the
+    finest scale the splat has, which SIFT finds at low resolution).
     """
     origin, u, v = (np.asarray(a, dtype=float) for a in (origin, u, v))
     su, sv = float(size[0]), float(size[1])
@@ -76,7 +81,10 @@ def rect_gaussians(origin, u, v, size: Sequence[float], spacing: float, color: C
     s_in = IN_PLANE_SCALE * np.array([du, dv])
     scales = np.tile([s_in[0], s_in[1], NORMAL_SCALE * min(s_in)], (m, 1))
     quats = np.tile(frame_quat(u, v), (m, 1))
-    return Gaussians.from_colors(points, quats, scales, np.full(m, opacity), np.clip(color(uv, points), 0.0, 1.0))
+    rgb = color(uv, points)
+    if speckle:
+        rgb = rgb * rng.uniform(1.0 - speckle, 1.0 + speckle, (m, 1))
+    return Gaussians.from_colors(points, quats, scales, np.full(m, opacity), np.clip(rgb, 0.0, 1.0))
 
 
 BOX_FACES = ("+x", "-x", "+y", "-y", "+z", "-z")
@@ -217,8 +225,11 @@ def _random_color(rng: np.random.Generator, saturated: bool = True) -> np.ndarra
     return np.full(3, rng.uniform(0.1, 0.9))
 
 
-def _draw_pattern(rng: np.random.Generator, local: np.ndarray, size: np.ndarray) -> np.ndarray:
-    """Poster artwork at local coordinates in [0, size] -> rgb; one of several random designs."""
+def _draw_pattern(rng: np.random.Generator, local: np.ndarray, size: np.ndarray, detail: float = 0.0) -> np.ndarray:
+    """Poster artwork at local coordinates in [0, size] -> rgb; one of several random designs.
+
+    ``detail``: the surface's grid spacing (m); no feature is made finer than about 2-4 of it."""
+    fine = detail
     kind = rng.integers(4)
     bg, fg = _random_color(rng), _random_color(rng, saturated=rng.random() < 0.5)
     if rng.random() < 0.5:  # light paper
@@ -226,24 +237,24 @@ def _draw_pattern(rng: np.random.Generator, local: np.ndarray, size: np.ndarray)
     out = np.tile(bg, (len(local), 1))
     if kind == 0:  # stripes at a random angle and period
         ang = rng.uniform(0, np.pi)
-        period = rng.uniform(0.08, 0.25)
+        period = rng.uniform(max(0.08, 4 * fine), max(0.25, 8 * fine))
         t = local @ np.array([np.cos(ang), np.sin(ang)])
         out[np.mod(t, period) < 0.45 * period] = fg
     elif kind == 1:  # a few rings / discs
         for _ in range(rng.integers(2, 6)):
             c = rng.random(2) * size
-            r = rng.uniform(0.05, 0.3) * min(size) + 0.04
+            r = rng.uniform(0.05, 0.3) * min(size) + max(0.04, 2 * fine)
             d = np.linalg.norm(local - c, axis=1)
             out[(d < r) & (d > r * rng.uniform(0.0, 0.7))] = _random_color(rng)
     elif kind == 2:  # text-like lines of dark marks
-        line_h = rng.uniform(0.05, 0.09)
+        line_h = rng.uniform(max(0.05, 2 * fine), max(0.09, 3 * fine))
         ink = np.array([0.05, 0.05, 0.08]) if bg.mean() > 0.4 else np.array([0.95, 0.95, 0.9])
         rows = np.floor(local[:, 1] / (1.6 * line_h)).astype(int)
         in_row = np.mod(local[:, 1], 1.6 * line_h) < line_h
-        word = noise_field(rng, size + 1.0, 0.06)(local + 0.5)
+        word = noise_field(rng, size + 1.0, max(0.06, 2 * fine))(local + 0.5)
         out[in_row & (word > 0.5) & (rows % 5 != 4)] = ink
     else:  # random blocks (a non-repeating two-colour mosaic)
-        cell = rng.uniform(0.06, 0.14)
+        cell = rng.uniform(max(0.06, 2 * fine), max(0.14, 4 * fine))
         ij = np.floor(local / cell).astype(int)
         h = (ij[:, 0] * 73856093) ^ (ij[:, 1] * 19349663) ^ int(rng.integers(1 << 30))
         out[(h % 7) < 3] = fg
@@ -251,8 +262,8 @@ def _draw_pattern(rng: np.random.Generator, local: np.ndarray, size: np.ndarray)
 
 
 def _posters(rng: np.random.Generator, extent: Sequence[float], count: int, min_size: float = 0.25,
-             max_size: float = 1.0, v_range: tuple[float, float] | None = None) -> list[tuple]:
-    """Random poster rectangles (lower corner, size, design seed) over a surface of ``extent``."""
+             max_size: float = 1.0, v_range: tuple[float, float] | None = None, detail: float = 0.0) -> list[tuple]:
+    """Random poster rectangles (lower corner, size, design seed, detail) over a surface of ``extent``."""
     out = []
     ext = np.asarray(extent, dtype=float)
     for _ in range(count):
@@ -261,33 +272,35 @@ def _posters(rng: np.random.Generator, extent: Sequence[float], count: int, min_
         lo_v, hi_v = (0.0, ext[1]) if v_range is None else v_range
         corner = np.array([rng.uniform(0, ext[0] - size[0]),
                            rng.uniform(lo_v, max(lo_v, min(hi_v, ext[1]) - size[1]))])
-        out.append((corner, size, int(rng.integers(1 << 31))))
+        out.append((corner, size, int(rng.integers(1 << 31)), detail))
     return out
 
 
 def _apply_posters(rgb: np.ndarray, uv: np.ndarray, posters: list[tuple], frame: bool = True) -> np.ndarray:
-    for corner, size, seed in posters:
+    for corner, size, seed, detail in posters:
         local = uv - corner
         inside = np.all((local >= 0) & (local <= size), axis=1)
         if not inside.any():
             continue
         prng = np.random.default_rng(seed)
-        rgb[inside] = _draw_pattern(prng, local[inside], size)
+        rgb[inside] = _draw_pattern(prng, local[inside], size, detail)
         if frame:
-            border = inside & (np.min(np.concatenate([local, size - local], axis=1), axis=1) < 0.03)
+            width = max(0.03, 0.8 * detail)
+            border = inside & (np.min(np.concatenate([local, size - local], axis=1), axis=1) < width)
             rgb[border] = 0.08
     return rgb
 
 
-def floor_texture(rng: np.random.Generator, extent: Sequence[float]) -> ColorFn:
-    """Tiles of random tone with dark grout, stains and noise; uv in metres."""
+def floor_texture(rng: np.random.Generator, extent: Sequence[float], detail: float = 0.0) -> ColorFn:
+    """Tiles of random tone with dark grout, stains and noise; uv in metres; ``detail``: grid spacing, m."""
     tile = rng.uniform(0.4, 0.55)
     base = np.array([0.62, 0.58, 0.52])
     tones = rng.uniform(0.55, 1.25, (int(extent[0] / tile) + 3, int(extent[1] / tile) + 3))
     tints = rng.uniform(-0.06, 0.06, tones.shape + (3,))
     fbm = fbm_field(rng, extent)
-    stains = _marks(rng, extent, 1.2, (0.04, 0.18), saturated=0.6)
-    marks = _posters(rng, extent, max(2, int(0.25 * extent[0] * extent[1])), 0.25, 0.7)
+    stains = _marks(rng, extent, 1.2, (max(0.04, 1.2 * detail), max(0.18, 4 * detail)), saturated=0.6)
+    marks = _posters(rng, extent, max(2, int(0.25 * extent[0] * extent[1])), 0.25, 0.7, detail=detail)
+    grout_w = max(0.02, 0.5 * detail)
 
     def color(uv: np.ndarray, _points: np.ndarray) -> np.ndarray:
         ij = np.floor(uv / tile).astype(int) + 1
@@ -295,7 +308,7 @@ def floor_texture(rng: np.random.Generator, extent: Sequence[float]) -> ColorFn:
         rgb = base * tones[ij[:, 0], ij[:, 1], None] + tints[ij[:, 0], ij[:, 1]]
         rgb = rgb * (0.7 + 0.6 * fbm(uv))[:, None]
         f = np.mod(uv, tile)
-        grout = np.min(np.minimum(f, tile - f), axis=1) < 0.02
+        grout = np.min(np.minimum(f, tile - f), axis=1) < grout_w
         rgb[grout] = 0.15
         rgb = _apply_marks(rgb, uv, stains)
         return _apply_posters(rgb, uv, marks, frame=False)
@@ -317,12 +330,13 @@ def _apply_marks(rgb: np.ndarray, uv: np.ndarray, marks: list[tuple]) -> np.ndar
     return rgb
 
 
-def wall_texture(rng: np.random.Generator, extent: Sequence[float], base: np.ndarray) -> ColorFn:
-    """Painted plaster (noise) with posters, spots, text-like marks and a dark skirting board."""
+def wall_texture(rng: np.random.Generator, extent: Sequence[float], base: np.ndarray, detail: float = 0.0) -> ColorFn:
+    """Painted plaster (noise) with posters, spots, text-like marks and a dark skirting board;
+    ``detail``: grid spacing, m."""
     fbm = fbm_field(rng, extent, (1.0, 0.35, 0.12))
     posters = _posters(rng, extent, max(3, int(0.8 * extent[0] * extent[1])), 0.25, 0.9,
-                       v_range=(0.3, extent[1] - 0.2))
-    spots = _marks(rng, extent, 3.0, (0.03, 0.1))
+                       v_range=(0.3, extent[1] - 0.2), detail=detail)
+    spots = _marks(rng, extent, 3.0, (max(0.03, 1.2 * detail), max(0.1, 3 * detail)))
 
     def color(uv: np.ndarray, _points: np.ndarray) -> np.ndarray:
         rgb = base * (0.55 + 0.9 * fbm(uv))[:, None]
@@ -333,17 +347,18 @@ def wall_texture(rng: np.random.Generator, extent: Sequence[float], base: np.nda
     return color
 
 
-def ceiling_texture(rng: np.random.Generator, extent: Sequence[float]) -> ColorFn:
-    """Ceiling panels with random lamps and vents."""
+def ceiling_texture(rng: np.random.Generator, extent: Sequence[float], detail: float = 0.0) -> ColorFn:
+    """Ceiling panels with random lamps and vents; ``detail``: grid spacing, m."""
     fbm = fbm_field(rng, extent, (1.2, 0.4, 0.15))
     panel = rng.uniform(0.55, 0.7)
-    lamps = _posters(rng, extent, max(2, int(0.15 * extent[0] * extent[1])), 0.25, 0.6)
-    spots = _marks(rng, extent, 1.0, (0.04, 0.12), saturated=0.3)
+    lamps = _posters(rng, extent, max(2, int(0.15 * extent[0] * extent[1])), 0.25, 0.6, detail=detail)
+    spots = _marks(rng, extent, 1.0, (max(0.04, 1.2 * detail), max(0.12, 3 * detail)), saturated=0.3)
+    line_w = max(0.025, 0.5 * detail)
 
     def color(uv: np.ndarray, _points: np.ndarray) -> np.ndarray:
         rgb = np.array([0.8, 0.8, 0.76]) * (0.7 + 0.5 * fbm(uv))[:, None]
         f = np.mod(uv, panel)
-        rgb[np.min(np.minimum(f, panel - f), axis=1) < 0.025] = 0.3
+        rgb[np.min(np.minimum(f, panel - f), axis=1) < line_w] = 0.3
         rgb = _apply_marks(rgb, uv, spots)
         return _apply_posters(rgb, uv, lamps)
 
@@ -636,15 +651,16 @@ def build_room_parts(spec: SceneSpec) -> dict[str, Gaussians]:
         if name in rects:
             pieces = []
             for k, rect in enumerate(rects[name]):
+                detail = float(np.median([spacing(w) for w in tile_w[name][k]])) if DETAIL_ON else 0.0
                 if name == "floor":
-                    tex = floor_texture(rng, rect.size)
+                    tex = floor_texture(rng, rect.size, detail)
                 elif name == "ceiling":
-                    tex = ceiling_texture(rng, rect.size)
+                    tex = ceiling_texture(rng, rect.size, detail)
                 else:
-                    tex = wall_texture(rng, rect.size, wall_bases[k % 4])
+                    tex = wall_texture(rng, rect.size, wall_bases[k % 4], detail)
                 for (corner, step), w in zip(rect.tiles(), tile_w[name][k], strict=True):
                     pieces.append(rect_gaussians(rect.point(corner), rect.u, rect.v, step, spacing(w), tex, rng,
-                                                 uv_offset=corner))
+                                                 uv_offset=corner, speckle=ROOM_SPECKLE))
             out[name] = Gaussians.concatenate(pieces)
         elif name == "table":
             t = spec.table

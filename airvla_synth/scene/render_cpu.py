@@ -28,7 +28,6 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from airvla_synth import geometry as geo
 from airvla_synth.scene import render_model as rm
 from airvla_synth.scene.gaussians import Gaussians
 from airvla_synth.scene.sh import SH_C0, SH_C1, SH_C2, SH_C3
@@ -60,13 +59,34 @@ class Prepared:
     sh_degree: int
 
 
+@njit(parallel=True, cache=True)
+def _cov3d(quats, scales, out):
+    """out[n] = upper triangle (xx xy xz yy yz zz) of R S S^T R^T; R from the normalised (w, x, y, z)
+    quaternion with the formula of `airvla_synth.geometry.quat_to_rotmat` (checked in the tests)."""
+    for n in prange(quats.shape[0]):
+        w, x, y, z = quats[n, 0], quats[n, 1], quats[n, 2], quats[n, 3]
+        nrm = math.sqrt(w * w + x * x + y * y + z * z)
+        if nrm > 0.0:
+            w, x, y, z = w / nrm, x / nrm, y / nrm, z / nrm
+        r00, r01, r02 = 1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)
+        r10, r11, r12 = 2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)
+        r20, r21, r22 = 2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)
+        sx, sy, sz = scales[n, 0] * scales[n, 0], scales[n, 1] * scales[n, 1], scales[n, 2] * scales[n, 2]
+        out[n, 0] = r00 * r00 * sx + r01 * r01 * sy + r02 * r02 * sz
+        out[n, 1] = r00 * r10 * sx + r01 * r11 * sy + r02 * r12 * sz
+        out[n, 2] = r00 * r20 * sx + r01 * r21 * sy + r02 * r22 * sz
+        out[n, 3] = r10 * r10 * sx + r11 * r11 * sy + r12 * r12 * sz
+        out[n, 4] = r10 * r20 * sx + r11 * r21 * sy + r12 * r22 * sz
+        out[n, 5] = r20 * r20 * sx + r21 * r21 * sy + r22 * r22 * sz
+
+
 def prepare(g: Gaussians) -> Prepared:
     """3D covariances Sigma = R S S^T R^T (world) and contiguous float32 copies, done once per splat."""
-    R = geo.quat_to_rotmat(g.quats.astype(np.float64))
-    M = R * g.scales.astype(np.float64)[:, None, :]
-    S = M @ np.swapaxes(M, 1, 2)
-    cov = np.stack([S[:, 0, 0], S[:, 0, 1], S[:, 0, 2], S[:, 1, 1], S[:, 1, 2], S[:, 2, 2]], axis=1)
-    return Prepared(np.ascontiguousarray(g.means, np.float32), np.ascontiguousarray(cov, np.float32),
+    quats = np.ascontiguousarray(g.quats, np.float64)
+    scales = np.ascontiguousarray(g.scales, np.float64)
+    cov = np.empty((len(g), 6), np.float32)
+    _cov3d(quats, scales, cov)
+    return Prepared(np.ascontiguousarray(g.means, np.float32), cov,
                     np.ascontiguousarray(g.opacities, np.float32), np.ascontiguousarray(g.sh, np.float32),
                     g.sh_degree)
 

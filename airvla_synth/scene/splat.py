@@ -209,29 +209,54 @@ def _rest_to_sh(rest: np.ndarray) -> np.ndarray:
     return rest.reshape(n, 3, -1).transpose(0, 2, 1)
 
 
+def _matrix(rows: np.ndarray, names: list[str], path: Path, element: str = "vertex") -> np.ndarray:
+    """Columns ``names`` of a structured array as one float32 matrix [N, len(names)]; non-finite -> InputError."""
+    all_names = list(rows.dtype.names or ())
+    types = {rows.dtype[name] for name in all_names}
+    if len(types) == 1 and rows.dtype.itemsize == len(all_names) * next(iter(types)).itemsize and len(rows):
+        # one scalar type, packed rows (the usual all-float file): a single row-major pass
+        flat = rows.view(next(iter(types))).reshape(len(rows), len(all_names))
+        out = flat[:, [all_names.index(name) for name in names]].astype(np.float32)
+    else:
+        out = np.empty((len(rows), len(names)), dtype=np.float32)
+        for i, name in enumerate(names):
+            out[:, i] = rows[name]
+    bad = ~np.isfinite(out)
+    if bad.any():
+        row, col = (int(v) for v in np.argwhere(bad)[0])
+        count = int(bad[:, col].sum())
+        raise InputError(f"{count} non-finite value(s) (first at row {row})", path, f"{element}.{names[col]}")
+    return out
+
+
 def _load_standard(path: Path, rows: np.ndarray) -> Gaussians:
     names = list(rows.dtype.names or ())
-    means = np.stack([_finite(_column(rows, c, path), path, f"vertex.{c}") for c in "xyz"], axis=1)
+    for name in ["opacity"] + [f"scale_{i}" for i in range(3)] + [f"rot_{i}" for i in range(4)]:
+        if name not in names:
+            raise InputError("missing property", path, f"vertex.{name}")
     if all(f"f_dc_{i}" in names for i in range(3)):
-        dc = np.stack([_finite(_column(rows, f"f_dc_{i}", path), path, f"vertex.f_dc_{i}") for i in range(3)], axis=1)
+        color_names, color_scale = [f"f_dc_{i}" for i in range(3)], None
     elif all(c in names for c in ("red", "green", "blue")):
-        scale = 255.0 if rows.dtype["red"].kind in "ui" else 1.0
-        rgb = np.stack([_finite(_column(rows, c, path), path, f"vertex.{c}") for c in ("red", "green", "blue")], 1)
-        dc = (rgb / scale - 0.5) / SH_C0
+        color_names = ["red", "green", "blue"]
+        color_scale = 255.0 if rows.dtype["red"].kind in "ui" else 1.0
     else:
         raise InputError("missing property (no f_dc_0..2 nor red/green/blue colour)", path, "vertex.f_dc_0")
     n_rest = _f_rest_count(names, path, "vertex")
+    used = (["x", "y", "z"] + color_names + [f"f_rest_{i}" for i in range(n_rest)] + ["opacity"]
+            + [f"scale_{i}" for i in range(3)] + [f"rot_{i}" for i in range(4)])
+    m = _matrix(rows, used, path)
+    means, dc = m[:, 0:3], m[:, 3:6]
+    if color_scale is not None:
+        dc = (dc / color_scale - 0.5) / SH_C0
     sh = dc[:, None, :]
     if n_rest:
-        rest = np.stack([_finite(_column(rows, f"f_rest_{i}", path), path, f"vertex.f_rest_{i}")
-                         for i in range(n_rest)], axis=1)
-        sh = np.concatenate([sh, _rest_to_sh(rest)], axis=1)
-    logit = _finite(_column(rows, "opacity", path), path, "vertex.opacity")
-    log_scales = np.stack([_finite(_column(rows, f"scale_{i}", path), path, f"vertex.scale_{i}") for i in range(3)], 1)
+        sh = np.concatenate([sh, _rest_to_sh(m[:, 6:6 + n_rest])], axis=1)
+    k = 6 + n_rest
+    logit, log_scales, quats = m[:, k], m[:, k + 1:k + 4], m[:, k + 4:k + 8]
     with np.errstate(over="ignore"):
         scales = _finite(np.exp(log_scales), path, "vertex.scale_*")
-    quats = np.stack([_finite(_column(rows, f"rot_{i}", path), path, f"vertex.rot_{i}") for i in range(4)], axis=1)
-    return Gaussians(means, _normalized_quats(quats, path, "vertex.rot_*"), scales, _sigmoid(logit), sh)
+    opacities = _sigmoid(logit.astype(np.float64))
+    return Gaussians(means, _normalized_quats(quats, path, "vertex.rot_*"), scales, opacities, sh)
 
 
 def _unorm(bits: np.ndarray, shift: int, width: int) -> np.ndarray:
@@ -341,24 +366,17 @@ def encode_ply(gaussians: Gaussians) -> bytes:
     g = gaussians
     n = len(g)
     names = ply_property_names(g.sh_degree)
-    rows = np.zeros(n, dtype=np.dtype([(name, "<f4") for name in names]))
-    for i, c in enumerate("xyz"):
-        rows[c] = g.means[:, i]
-    for i in range(3):
-        rows[f"f_dc_{i}"] = g.sh[:, 0, i]
     rest = g.sh[:, 1:, :].transpose(0, 2, 1).reshape(n, -1)  # channel-major
-    for i in range(rest.shape[1]):
-        rows[f"f_rest_{i}"] = rest[:, i]
     op = np.clip(g.opacities.astype(np.float64), _LOGIT_EPS, 1.0 - _LOGIT_EPS)
-    rows["opacity"] = np.log(op) - np.log1p(-op)
+    logit = (np.log(op) - np.log1p(-op))[:, None]
     log_scales = np.log(np.maximum(g.scales.astype(np.float64), 1e-30))
-    for i in range(3):
-        rows[f"scale_{i}"] = log_scales[:, i]
-    for i in range(4):
-        rows[f"rot_{i}"] = g.quats[:, i]
+    # every property is a little-endian float32, so the rows are one [N, P] float32 matrix
+    rows = np.concatenate([g.means, np.zeros((n, 3)), g.sh[:, 0, :], rest, logit, log_scales, g.quats],
+                          axis=1).astype("<f4")
+    assert rows.shape[1] == len(names)
     header = ["ply", "format binary_little_endian 1.0", "comment written by airvla_synth",
               f"element vertex {n}", *[f"property float {name}" for name in names], "end_header"]
-    return ("\n".join(header) + "\n").encode("ascii") + rows.tobytes()
+    return ("\n".join(header) + "\n").encode("ascii") + np.ascontiguousarray(rows).tobytes()
 
 
 def save_ply(gaussians: Gaussians, path: str | Path) -> Path:

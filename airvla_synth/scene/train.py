@@ -18,8 +18,8 @@ The recipe is the 3DGS one, one view per iteration:
   d loss / d (2D mean) in NDC units, averaged over the iterations where the Gaussian was in the
   view frustum (the pixel gradient scaled by W / 2, H / 2, as 3DGS and gsplat). It is the exact
   gradient of the projected means: with gsplat ``meta["means2d"].grad``; with the torch backend
-  the same three steps as `render_torch.rasterize` are run here (`project`, `bin_tiles`,
-  `composite_tiles`) so that ``Projected.mean2d`` can keep its gradient.
+  the steps of `render_torch.rasterize` are run here (`project`, `pixel_pairs`, `composite_pairs`)
+  so that ``Projected.mean2d`` can keep its gradient.
 
 Backends: "torch" = `airvla_synth.scene.render_torch.rasterize` (CPU or CUDA), "gsplat" =
 ``gsplat.rasterization`` (CUDA, optional), "auto" = gsplat when CUDA and gsplat are present.
@@ -236,7 +236,7 @@ def _rasterize(backend: str, means, quats, scales, opacities, sh, sh_degree: int
     p = rt.project(means, quats, scales, opacities, sh, v.viewmat, v.K, v.width, v.height, sh_degree)
     if p.mean2d.requires_grad:
         p.mean2d.retain_grad()
-    rgb, _, alpha = rt.composite_tiles(p, rt.bin_tiles(p, v.width, v.height), v.width, v.height)
+    rgb, _, alpha = rt.composite_pairs(p, rt.pixel_pairs(p, v.width, v.height), v.width, v.height)
     rgb = rgb + (1.0 - alpha)[..., None] * background
     return rgb, alpha, (p.mean2d, p.valid)
 
@@ -471,10 +471,11 @@ class TrainResult:
 
 
 def train_gaussians(init: Gaussians, views: list[TrainView], cfg: TrainConfig, seed: int = 0,
-                    extent: float | None = None, progress: bool = True) -> TrainResult:
+                    extent: float | None = None, progress: bool = True, device: str | None = None) -> TrainResult:
     """Fit a splat to posed ``views`` starting from ``init`` with the 3DGS recipe (see module doc).
 
     ``extent`` (m) scales the means' learning rate and the size thresholds; default `scene_extent`.
+    ``device`` forces the torch device of the "torch" backend (default: CUDA when present).
     """
     import torch
     from tqdm.auto import tqdm
@@ -483,7 +484,8 @@ def train_gaussians(init: Gaussians, views: list[TrainView], cfg: TrainConfig, s
 
     if not views:
         raise InputError("no training views", None, "train.holdout_every")
-    backend, device = resolve_backend(cfg.backend)
+    backend, auto_device = resolve_backend(cfg.backend)
+    device = auto_device if device is None or backend == "gsplat" else device
     threads_before = torch.get_num_threads()
     if device == "cpu":
         torch.set_num_threads(cfg.threads or os.cpu_count() or 1)

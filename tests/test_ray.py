@@ -1,0 +1,44 @@
+"""Ray: ``airvla-synth run --ray local`` (a local Ray instance, 2 CPUs) runs the same worker code
+as the process pool and produces the same episodes as the in-process ci_tiny run (which the
+resume test shows the process pool reproduces too)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from airvla_synth.export.lerobot import open_dataset, read_synthesis_table
+
+EPISODES = 2
+
+
+def test_ray_local_produces_the_same_episodes(ci_tiny_run, tmp_path):
+    pytest.importorskip("ray")
+    from conftest import run_cli
+    from test_batch_resume import seed_work_dir
+
+    work = tmp_path / "ray"
+    overrides = seed_work_dir(ci_tiny_run, work)
+    rc = run_cli("run", "--config", "ci_tiny", *overrides, f"episodes={EPISODES}", "--ray", "local", "--workers", "2")
+    assert rc == 0
+    report = json.loads((work / "report.json").read_text())
+    assert report["executor"] == "ray" and report["workers"] == 2
+    import os
+
+    workers = {json.loads(p.read_text())["worker"] for p in (work / "batch" / "journal").glob("*.json")}
+    assert workers and all(not w.endswith(f":{os.getpid()}") for w in workers)  # ran in Ray worker processes
+
+    ds, ref = open_dataset(work / "dataset"), open_dataset(ci_tiny_run / "dataset")
+    assert ds.num_episodes == EPISODES
+    n = sum(ep["length"] for ep in ref.meta.episodes[:EPISODES])
+    assert len(ds) == n
+    table, ref_table = read_synthesis_table(work / "dataset"), read_synthesis_table(ci_tiny_run / "dataset")
+    assert table["attempt_index"].tolist() == ref_table["attempt_index"].tolist()[:EPISODES]
+    for c in ("observation.state", "action", "frame_index"):
+        got = np.asarray(ds.hf_dataset.with_format("numpy")[c])
+        want = np.asarray(ref.hf_dataset.with_format("numpy")[c])[:n]
+        np.testing.assert_allclose(got, want, atol=1e-6, err_msg=c)
+    a, b = ds[n - 1]["observation.images.forward"].numpy(), ref[n - 1]["observation.images.forward"].numpy()
+    assert np.abs(a - b).mean() < 0.02  # same renders (lossy video both times)
