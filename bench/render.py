@@ -147,10 +147,11 @@ def main() -> None:
     threads = sorted({1, min(2, max_threads)})
     has_gsplat = gsplat_available()
 
-    print(f"numba threading layer, threads available: {max_threads}; torch threads: {torch.get_num_threads()}")
+    print(f"numba threads available: {max_threads}; torch threads: {torch.get_num_threads()}")
     header = f"{'N':>8} {'px':>5} " + " ".join(f"{f'cpu {t}t fps':>12}" for t in threads)
     header += f" {'torch fps':>10} {'cpu/torch':>10}" + (f" {'gsplat fps':>11}" if has_gsplat else "")
     print(header)
+    results: dict = {}
     for n in counts:
         g, lo, hi, source = room_scene(n)
         prep = render_cpu.prepare(g)
@@ -158,11 +159,12 @@ def main() -> None:
         for size in sizes:
             cams = cameras(size, frames, lo, hi)
             row = f"{n:>8} {size:>5} "
-            best_cpu = 0.0
+            best_cpu, tf = 0.0, None
             for t in threads:
                 render_cpu.set_threads(t)
                 f = fps(cpu_renderer(prep, size), cams, frames)
                 best_cpu = max(best_cpu, f)
+                results[(n, size, t)] = f
                 row += f"{f:>12.1f} "
             render_cpu.set_threads(0)
             if args.no_torch:
@@ -173,9 +175,19 @@ def main() -> None:
             if has_gsplat:
                 gf = len(cams) * fps(lambda c, cs=cams, g=g: render_batch(g, cs, backend="gsplat"), cams, frames)
                 row += f" {gf:>11.1f}"
+            results[(n, size, "torch")] = tf
             print(row, flush=True)
     print(f"scene: {source} (N = Gaussians built); cameras: 90 deg HFOV inside the room; "
-          "cpu/torch uses the best cpu column; gsplat: batched render_batch over all cameras")
+          "cpu/torch uses the best cpu column; gsplat: batched render_batch over all cameras; "
+          f"numba threading layer: {numba.threading_layer()}")
+    key = (50_000, 256)
+    if (*key, max(threads)) in results:
+        f = results[(*key, max(threads))]
+        print(f"target >= 10 fps at 256 px, 50k Gaussians, {max(threads)} threads: {f:.1f} fps "
+              f"{'PASS' if f >= 10 else 'FAIL'}")
+        if results.get((*key, "torch")):
+            r = max(results[(*key, t)] for t in threads) / results[(*key, "torch")]
+            print(f"target >= 8x the torch backend there: {r:.1f}x {'PASS' if r >= 8 else 'FAIL'}")
 
 
 if __name__ == "__main__":

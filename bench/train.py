@@ -60,7 +60,8 @@ def _forward_rate(g, views, backend: str, device: str, repeats: int) -> float:
 def _train_rate(init, views, backend: str, device: str, iterations: int) -> tuple[float, int]:
     cfg = load_config("ci_tiny", [f"train.backend={backend}", f"train.iterations={iterations}",
                                   "train.sh_degree=0", "train.densify.start=0",
-                                  f"train.densify.stop={iterations + 1}", f"train.densify.every={iterations + 1}"]).train
+                                  f"train.densify.stop={iterations + 1}",
+                                  f"train.densify.every={iterations + 1}"]).train
     res = tr.train_gaussians(init, views, cfg, progress=False, device=device)
     return res.iterations / res.seconds, len(res.gaussians)
 

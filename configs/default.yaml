@@ -131,6 +131,7 @@ mpc:                      # airvla_synth.dynamics.config.MPCConfig
   sqp_iterations: 1       # real-time iteration
   initial_iterations: 5   # SQP iterations on a cold start
   resync_window_s: [0.2, 0.6]   # s back / ahead of the reference clock searched for the nearest sample
+  resync_tolerance_m: 0.05      # resync only when the nearest sample is this much closer than the clock's
   codegen: false          # compile the QP-building function with gcc (~0.17 ms less per step; ~30 s once per machine)
 
 simulation:               # airvla_synth.dynamics.config.SimulationConfig
@@ -141,6 +142,7 @@ simulation:               # airvla_synth.dynamics.config.SimulationConfig
   delay_steps: 0          # command delay, control steps; 0 = off
   divergence_m: 1.5       # m from the reference -> "diverged"
   divergence_tilt_deg: 80.0
+  mpc_knows_params: true  # MPC predicts with the plant's mass / k_th (false: the nominal vehicle's)
 
 randomize:                # airvla_synth.randomize.config.RandomizeConfig (airvla-synth trajectories)
   recovery_prob: 0.5        # P(recovery waypoint near a gate side s ~ U{top, bottom, left, right})

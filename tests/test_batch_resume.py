@@ -87,9 +87,8 @@ def test_sigkill_at_several_points_then_resume(ci_tiny_run, tmp_path):
     proc = start_run(overrides, log, "--workers", "2")
     partial = wait_for(proc, lambda: partial_shards(work), "a shard being written", log)[0]
     os.kill(int(partial.name.rsplit("-", 1)[1]), signal.SIGKILL)
-    # 2. then the whole run killed while another episode is mid-write
-    wait_for(proc, lambda: journal(work) and partial_shards(work), "a journaled episode and another one mid-write",
-             log)
+    # 2. then the whole run killed as soon as an episode is journaled (the other worker is mid-episode)
+    wait_for(proc, lambda: journal(work), "a journaled episode", log)
     kill_all(proc)
     check_consistent(work)
     done_before = journal(work)
@@ -123,3 +122,44 @@ def test_sigkill_at_several_points_then_resume(ci_tiny_run, tmp_path):
         np.testing.assert_allclose(got[c], want[c], atol=1e-6, err_msg=c)
     last = ds[len(ds) - 1]  # the videos decode to the end
     assert last["observation.images.downward"].shape == (3, 64, 64)
+
+
+def test_choose_takes_the_first_accepted_attempts_once_all_before_are_done():
+    from airvla_synth.pipeline.batch import AttemptOutcome, choose
+
+    def o(k, ok):
+        return AttemptOutcome(k, "accepted" if ok else "rejected", None if ok else "collision", 60 if ok else 0,
+                              f"episode_{k:06d}" if ok else None)
+
+    done = {0: o(0, True), 1: o(1, False), 3: o(3, True), 4: o(4, True)}
+    assert choose(done, 2, 20) is None  # attempt 2 is still running: it may be accepted
+    done[2] = o(2, False)
+    assert choose(done, 2, 20) == [0, 3]
+    assert choose(done, 3, 20) == [0, 3, 4]
+    assert choose(done, 4, 20) is None
+    assert choose(done, 3, 4) is None  # the attempt cap
+
+
+def test_journal_entry_without_its_shard_is_not_trusted(tmp_path):
+    from airvla_synth.artifacts import atomic_write_json
+    from airvla_synth.pipeline.batch import AttemptOutcome, BatchPaths, read_journal
+
+    paths = BatchPaths(tmp_path / "batch")
+    for k, shard in ((0, "episode_000000"), (1, "episode_000001")):
+        atomic_write_json(paths.entry(k), AttemptOutcome(k, "accepted", None, 60, shard).__dict__)
+    (paths.shards / "episode_000000").mkdir(parents=True)
+    atomic_write_json(paths.entry(2), AttemptOutcome(2, "rejected", "collision: table", 0, None).__dict__)
+    (paths.journal / ".attempt_000003.json.partial-123").write_text("{")
+    assert sorted(read_journal(paths)) == [0, 2]
+
+
+def test_bad_batch_input_exits_2(tmp_path, capsys):
+    from conftest import run_cli
+
+    assert run_cli("run", "--config", "ci_tiny", f"work_dir={tmp_path}", "--workers", "0") == 2
+    assert "--workers" in capsys.readouterr().err
+    assert run_cli("run", "--config", "ci_tiny", f"work_dir={tmp_path}", "batch.workers=0") == 2
+    assert "batch.workers" in capsys.readouterr().err
+    assert run_cli("export", "--config", "ci_tiny", f"work_dir={tmp_path}", "export.layout=lerobot") == 2
+    assert "export.layout" in capsys.readouterr().err
+    assert not (tmp_path / "dataset").exists()

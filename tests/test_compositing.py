@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 
 import numpy as np
 import pytest
@@ -416,6 +417,12 @@ def test_gripper_library_command_builds_reports_and_skips(tmp_path, capsys):
     assert run_cli(*args) == 0
     assert "up to date" in capsys.readouterr().out
     assert (out / "stage.json").stat().st_mtime_ns == stamp
+    # compositing-time keys do not rebuild the library; a segmentation key does
+    assert run_cli(*args, "compositing.feather_px=3") == 0
+    assert "up to date" in capsys.readouterr().out
+    assert run_cli(*args, "compositing.grabcut_iterations=3") == 0
+    assert "built" in capsys.readouterr().out
+    assert (out / "stage.json").stat().st_mtime_ns != stamp
 
 
 def test_gripper_library_from_a_folder_of_real_frames(frames, tmp_path, capsys):
@@ -491,3 +498,22 @@ def test_external_episode_equals_rendering_the_joined_splat(tiny):
         np.testing.assert_allclose(r.rgb, ref.rgb, atol=1e-6)
         np.testing.assert_allclose(r.depth, ref.depth, atol=1e-5)
         np.testing.assert_allclose(r.alpha, ref.alpha, atol=1e-6)
+
+
+@pytest.mark.parametrize("table, message", [
+    (None, "apertures.csv (columns file,aperture) not found"),
+    ("name,a\nf0.png,0.5\n", "columns file,aperture"),
+    ("file,aperture\nf0.png,half\n", "line 2: aperture 'half' is not a number"),
+    ("file,aperture\nmissing.png,0.5\n", "line 2: cannot read image"),
+])
+def test_frames_folder_errors_name_the_file_and_field(tmp_path, table, message):
+    import cv2
+
+    from airvla_synth.compositing.stage import read_frames_dir
+
+    cv2.imwrite(str(tmp_path / "f0.png"), np.zeros((8, 8, 3), np.uint8))
+    if table is not None:
+        (tmp_path / "apertures.csv").write_text(table)
+    with pytest.raises(InputError, match=re.escape(message)) as err:
+        read_frames_dir(tmp_path, 16)
+    assert str(tmp_path) in str(err.value)

@@ -193,3 +193,18 @@ def test_merge_with_separately_written_teleop_dataset(two_shards, tmp_path):
     assert table["episode_index"].tolist() == [0, 1] and table["attempt_index"].tolist() == [0, 1]
     assert table["source"].tolist() == ["episode_000000", "episode_000001"]
     assert not list(tmp_path.glob(".merged*"))
+
+
+def test_openpi_layout_shard_reads_back(tmp_path):
+    cfg = load_config("ci_tiny", ["export.layout=openpi", "export.keys={action: actions}"])
+    ep = _episode(50, 2)
+    root = write_shard(tmp_path / "openpi", [ep], cfg.export, RES, cfg.fps)
+    ds = open_dataset(root)
+    assert {"image", "wrist_image", "3pov_1", "observation.state", "actions"} <= set(ds.features)
+    assert ds.meta.video_keys == ["3pov_1", "image", "wrist_image"]
+    item = ds[10]
+    np.testing.assert_array_equal(item["actions"].numpy(), ep.action[10])
+    # image is the forward camera, wrist_image the downward one
+    for key, cam in (("image", "forward"), ("wrist_image", "downward"), ("3pov_1", "external")):
+        got = np.transpose(item[key].numpy(), (1, 2, 0))
+        assert np.abs(got - ep.images[cam][10] / 255).mean() < 0.04

@@ -173,6 +173,22 @@ def test_mass_is_a_runtime_parameter_of_the_mpc(config):
     assert 0.005 < offsets["nominal"] < 0.05
 
 
+def test_unknown_payload_leaves_an_offset_in_the_closed_loop():
+    """simulation.mpc_knows_params=false: a 10 % heavier plant, an MPC told the nominal mass."""
+    wps = gate_left_course()[:2]
+    results = {}
+    for knows in (True, False):
+        cfg = load_config(overrides=["scene=gate_left", f"simulation.mpc_knows_params={str(knows).lower()}",
+                                     "reference.hover_s=3.0"])
+        ref = plan_reference(wps, np.zeros(2), cfg)
+        heavy = Quadrotor(cfg.vehicle).with_params(mass=1.1 * cfg.vehicle.mass)
+        ro = fly(ref.x[0], ref, cfg, quadrotor=heavy)
+        assert ro.status == "ok", ro.reason
+        results[knows] = (ro.metrics["final_position_error"], ro.metrics["disturbances"]["mpc_mass"])
+    assert results[True][0] < 1e-3 and results[True][1] == pytest.approx(1.1 * 0.65)
+    assert 0.005 < results[False][0] < 0.05 and results[False][1] == pytest.approx(0.65)
+
+
 def test_failures_end_the_rollout_with_a_status(config, nominal):
     x0 = nominal.x[0].copy()
     x0[0] = np.nan
@@ -234,6 +250,14 @@ def test_write_trajectory_round_trip(tmp_path, config, nominal):
     with pytest.raises(ValueError):
         write_trajectory(tmp_path / "other", ro, {"arrays": {"x": np.zeros(3)}})
     assert not (tmp_path / "other.npz").exists() and not (tmp_path / "other.json").exists()
+    # and a picture of it
+    from matplotlib.image import imread
+
+    from airvla_synth.dynamics.plots import plot_rollout
+
+    png = plot_rollout(ro, tmp_path / "rollout.png")
+    image = imread(png)
+    assert image.shape[0] > 500 and image.shape[1] > 500 and image[..., :3].std() > 0.05
 
 
 def test_resync_follows_the_drone_not_the_clock(config, nominal):
@@ -247,3 +271,19 @@ def test_resync_follows_the_drone_not_the_clock(config, nominal):
         assert tau == pytest.approx(1.5, abs=1e-9)
     mpc.reset()
     assert mpc.resync(nominal.x[k], nominal, t=1.5 + 2 * back) == pytest.approx(1.5 + back, abs=1e-9)
+
+
+@pytest.mark.slow
+def test_codegen_matches_the_virtual_machine(tmp_path, monkeypatch):
+    """mpc.codegen compiles the QP-building function (gcc, ~30-60 s): same numbers as casadi's VM."""
+    import airvla_synth.dynamics.mpc as mpc_module
+
+    monkeypatch.setattr(mpc_module, "CODEGEN_CACHE", tmp_path)
+    compiled = mpc_module.compiled_prepare_function.__wrapped__(8, 0.05, 1)
+    plain = mpc_module._prepare_function(8, 0.05, 1)
+    assert list(tmp_path.glob("*.so"))
+    rng = np.random.default_rng(1)
+    z, data = rng.normal(size=plain.nnz_in(0)), rng.normal(size=plain.nnz_in(1))
+    a, b = compiled(z, data), plain(z, data)
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-12, atol=1e-12)

@@ -5,6 +5,7 @@ resume test shows the process pool reproduces too)."""
 from __future__ import annotations
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -25,14 +26,12 @@ def test_ray_local_produces_the_same_episodes(ci_tiny_run, tmp_path):
     assert rc == 0
     report = json.loads((work / "report.json").read_text())
     assert report["executor"] == "ray" and report["workers"] == 2
-    import os
-
     workers = {json.loads(p.read_text())["worker"] for p in (work / "batch" / "journal").glob("*.json")}
     assert workers and all(not w.endswith(f":{os.getpid()}") for w in workers)  # ran in Ray worker processes
 
     ds, ref = open_dataset(work / "dataset"), open_dataset(ci_tiny_run / "dataset")
     assert ds.num_episodes == EPISODES
-    n = sum(ep["length"] for ep in ref.meta.episodes[:EPISODES])
+    n = int(sum(ref.meta.episodes["length"][:EPISODES]))
     assert len(ds) == n
     table, ref_table = read_synthesis_table(work / "dataset"), read_synthesis_table(ci_tiny_run / "dataset")
     assert table["attempt_index"].tolist() == ref_table["attempt_index"].tolist()[:EPISODES]

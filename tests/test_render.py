@@ -239,6 +239,10 @@ def test_gsplat_without_cuda_is_a_clear_error():
     assert resolve_backend("auto") == "cpu"
     with pytest.raises(ValueError, match="unknown render backend"):
         resolve_backend("opengl")
+    import airvla_synth.scene.render_gsplat  # noqa: F401 - importable without gsplat (imports it lazily)
+    from airvla_synth.cli import main
+
+    assert main(["render", "--config", "ci_tiny", "render.backend=gsplat", "work_dir=/nonexistent/never"]) == 2
 
 
 def test_torch_gradients_match_finite_differences():
@@ -322,8 +326,8 @@ def test_render_command_writes_filmstrip(tmp_path):
     import matplotlib.image as mpimg
 
     from airvla_synth.cli import main
-    from airvla_synth.scene.splat import save_ply
     from airvla_synth.scene.spec import load_scene
+    from airvla_synth.scene.splat import save_ply
 
     spec = load_scene("ci_tiny")
     rng = np.random.default_rng(0)

@@ -47,9 +47,12 @@ def main(config, args) -> str:
     n = int(getattr(args, "poses", DEFAULT_POSES))
     if n < 1:
         raise InputError("--poses must be at least 1", None, "--poses")
+    try:
+        backend = resolve_backend(config.render.backend)
+    except RuntimeError as exc:  # gsplat asked for on a machine without it / without CUDA
+        raise InputError(str(exc), None, "render.backend") from exc
     spec = load_scene(config.scene)
     gaussians = load_scene_splat(config)
-    backend = resolve_backend(config.render.backend)
     if backend == "cpu":
         set_threads(config.render.threads)
     T_WB = course_poses(spec, n)

@@ -97,7 +97,8 @@ def near_gate(spec: SceneSpec, xy: np.ndarray, margin: float) -> bool:
 def gripper_layer(aperture: float, rig: CameraRig, resolution: int, backend: str = "auto"):
     """Render of the gripper alone (body frame) from the downward camera at ``aperture``.
 
-    Camera and gripper are both fixed to the body, so this render is the same at every pose.
+    Camera and gripper are both fixed to the body, so this render is the same at every pose. It is
+    rendered over black, so ``rgb`` is the premultiplied colour (sum of w_i c_i).
     """
     from airvla_synth.scene.drone_asset import drone_splat
     from airvla_synth.scene.render import render

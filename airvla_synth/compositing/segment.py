@@ -6,13 +6,14 @@ same image box (``compositing.box``, fractions x0, y0, x1, y1 of the image). Bac
 - ``grabcut`` (default): OpenCV GrabCut initialised from the box (outside: background; inside:
   probable foreground) or, over several frames at one aperture, from the box plus a temporal prior
   (`temporal_prior`: the gripper is static in the image while the world moves), then a
-  morphological open/close and removal of small components.
+  morphological opening, enclosed holes filled and small components removed (`clean_mask`).
 - ``sam``: segment-anything's ``SamPredictor`` with the box prompt; needs the ``sam`` extra and a
   local checkpoint (``compositing.sam_checkpoint``); nothing is ever downloaded.
 
 Across frames, `check_consistency` compares each mask with the consensus (pixel majority) of
 the frames at the same aperture: a rigid gripper at one aperture always covers the same pixels,
-so a mask far from the consensus is an outlier; it is flagged and replaced by the consensus.
+so blobs the consensus does not share are dropped, and a mask far from the consensus is an
+outlier; it is flagged and replaced by the consensus.
 Masks are boolean [H, W] arrays in image pixels (row = y down, column = x right).
 """
 
@@ -31,6 +32,8 @@ from airvla_synth.compositing.config import CompositingConfig
 from airvla_synth.errors import InputError
 
 BACKENDS = ("grabcut", "sam")
+CROP_MARGIN = 0.15
+"""GrabCut runs on the box plus a ring of this fraction of the image side around it."""
 
 
 def box_pixels(box: Sequence[float], width: int, height: int) -> tuple[int, int, int, int]:
@@ -119,24 +122,34 @@ def grabcut_mask(image: np.ndarray, box: Sequence[float], iterations: int, prior
     if (x1 - x0) * (y1 - y0) >= h * w:
         raise InputError(f"the gripper box {list(box)} covers the whole image; GrabCut needs background outside it",
                          field="compositing.box")
+    # work on the box plus a background ring (CROP_MARGIN of the image side): everything further out
+    # is sure background either way, and the nearby background is the one GrabCut must tell apart
+    m = max(4, int(round(CROP_MARGIN * min(h, w))))
+    cx0, cy0, cx1, cy1 = max(0, x0 - m), max(0, y0 - m), min(w, x1 + m), min(h, y1 + m)
+    if (cx1 - cx0) * (cy1 - cy0) <= (x1 - x0) * (y1 - y0):  # the box reaches every edge: no ring
+        cx0, cy0, cx1, cy1 = 0, 0, w, h
+    bgr = np.ascontiguousarray(img[cy0:cy1, cx0:cx1, ::-1])
+    bx0, by0, bx1, by1 = x0 - cx0, y0 - cy0, x1 - cx0, y1 - cy0
     bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
-    bgr = np.ascontiguousarray(img[..., ::-1])
     cv2.setRNGSeed(seed)
-    gc = np.zeros((h, w), np.uint8)
+    gc = np.zeros(bgr.shape[:2], np.uint8)
+    out = np.zeros((h, w), bool)
     if prior is not None:
         p = np.asarray(prior, np.float32)
         gc[:] = cv2.GC_BGD
-        inside = gc[y0:y1, x0:x1]
+        inside = gc[by0:by1, bx0:bx1]
         pb = p[y0:y1, x0:x1]
         inside[:] = np.where(pb >= 0.5, cv2.GC_PR_FGD, cv2.GC_PR_BGD)
         inside[pb > sure] = cv2.GC_FGD
         inside[pb < 1.0 - sure] = cv2.GC_BGD
-        if np.any((gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)):
+        if np.any((gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)) and np.any(gc == cv2.GC_BGD):
             cv2.grabCut(bgr, gc, None, bgd, fgd, iterations, cv2.GC_INIT_WITH_MASK)
-            return (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
+            out[cy0:cy1, cx0:cx1] = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
+            return out
         gc[:] = 0  # an empty prior carries no gripper: fall back to the box alone
-    cv2.grabCut(bgr, gc, (x0, y0, x1 - x0, y1 - y0), bgd, fgd, iterations, cv2.GC_INIT_WITH_RECT)
-    return (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
+    cv2.grabCut(bgr, gc, (bx0, by0, bx1 - bx0, by1 - by0), bgd, fgd, iterations, cv2.GC_INIT_WITH_RECT)
+    out[cy0:cy1, cx0:cx1] = (gc == cv2.GC_FGD) | (gc == cv2.GC_PR_FGD)
+    return out
 
 
 @functools.lru_cache(maxsize=2)

@@ -37,6 +37,8 @@ from airvla_synth.errors import InputError
 
 STAGE_DIR = "gripper_library"
 APERTURES_CSV = "apertures.csv"
+COMPOSITING_TIME_KEYS = ("feather_px", "lookup")
+"""Keys of the compositing section used when compositing, not when building the library."""
 RNG_STREAM = 6_000_001
 """Second seed word of the generator of the library frames' poses: (run seed, RNG_STREAM)."""
 
@@ -108,6 +110,8 @@ def build_gripper_library(config, force: bool = False, progress: bool = True) ->
     out = library_dir(config)
     res = config.resolution
     spec = load_scene(config.scene)
+    # what the library depends on: not the compositing-time keys (feather_px, lookup)
+    inputs = {k: v for k, v in asdict(cc).items() if k not in COMPOSITING_TIME_KEYS}
     if cc.backend == "sam":  # fail on a missing checkpoint / package before any frame is made
         from airvla_synth.compositing.segment import sam_predictor
 
@@ -116,13 +120,13 @@ def build_gripper_library(config, force: bool = False, progress: bool = True) ->
         folder = Path(cc.frames_dir)
         if not folder.is_dir():
             raise InputError("frames folder not found", folder, "compositing.frames_dir")
-        digest = inputs_digest("gripper_library", cc, res, file_digest(folder), _code_digest())
+        digest = inputs_digest("gripper_library", inputs, res, file_digest(folder), _code_digest())
         scene = None
     else:
         from airvla_synth.scene.source import load_procedural_splat
 
         scene = load_procedural_splat(config)
-        digest = inputs_digest("gripper_library", cc, res, config.seed, spec, config.render.background,
+        digest = inputs_digest("gripper_library", inputs, res, config.seed, spec, config.render.background,
                                _splat_digest(scene), _gripper_digest(cc.apertures), _code_digest())
     if not force and is_fresh(out, digest):
         return out, {"skipped": True, **_read_report(out)}
@@ -130,16 +134,20 @@ def build_gripper_library(config, force: bool = False, progress: bool = True) ->
     start = time.perf_counter()
     if scene is None:
         images, apertures, names = read_frames_dir(cc.frames_dir, res)
-        truth, targets = None, names
+        truth, targets, occluded = None, names, 0
         distinct = np.unique(apertures)  # logged apertures: their own bins if few, else the config's
         bins = distinct.tolist() if len(distinct) <= 32 else list(cc.apertures)
     else:
         from airvla_synth.compositing.frames import generate_downward_frames
+        from airvla_synth.scene.render import resolve_backend, set_threads
 
+        if resolve_backend(config.render.backend) == "cpu":
+            set_threads(config.render.threads)
         rng = np.random.default_rng([config.seed, RNG_STREAM])
         frames = generate_downward_frames(spec, scene, cc.frames, cc.apertures, res, rng, config.render.backend,
                                           background=tuple(config.render.background), progress=progress)
         images, apertures, truth, targets = frames.images, frames.apertures, frames.masks, frames.targets
+        occluded = int(frames.occluded.sum())
         bins = list(cc.apertures)
     t_frames = time.perf_counter() - start
 
@@ -169,6 +177,14 @@ def build_gripper_library(config, force: bool = False, progress: bool = True) ->
         "config": asdict(cc), "per_frame": per_frame,
     }
     if truth is not None:
+        from airvla_synth.compositing.segment import box_pixels
+
+        x0, y0, x1, y1 = box_pixels(cc.box, res, res)
+        inside = np.zeros((res, res), bool)
+        inside[y0:y1, x0:x1] = True
+        report["occluded_frames"] = occluded
+        # the box prompt must hold the gripper: the truth's share outside it says by how much it does not
+        report["truth_outside_box"] = float((truth & ~inside).sum() / max(1, truth.sum()))
         ious = np.array([r["iou"] for r in per_frame])
         raw = np.array([r["iou_raw"] for r in per_frame])
         report.update({"iou_mean": float(ious.mean()), "iou_min": float(ious.min()),

@@ -72,7 +72,8 @@ class MPCConfig:
     casadi.conic) in ``hpipm_mode`` with at most ``qp_iter_max`` interior-point iterations (a QP it
     cannot finish is retried once in HPIPM's "robust" mode with 4x the iterations).
     The reference window is resynchronised to the nearest reference sample within
-    ``resync_window_s`` = [back, ahead] s of the running reference clock. ``codegen``: compile the
+    ``resync_window_s`` = [back, ahead] s of the running reference clock when that sample is closer
+    than the clock's by more than ``resync_tolerance_m``. ``codegen``: compile the
     QP-building function with gcc once per machine (cached; ~10x faster to evaluate, ~30 s to build)."""
 
     horizon: int = bounded(ge=2)
@@ -85,6 +86,7 @@ class MPCConfig:
     sqp_iterations: int = bounded(ge=1)
     initial_iterations: int = bounded(ge=1)
     resync_window_s: list[float] = bounded(length=2, ge=0)
+    resync_tolerance_m: float = bounded(ge=0)
     codegen: bool
 
 
@@ -94,7 +96,9 @@ class SimulationConfig:
     Gaussian actuation noise std per input (f_th, omega_B rad/s), a constant wind force (N, world)
     plus a Gaussian gust std (N, per control step), a command delay (control steps). A rollout ends
     as "diverged" when the position is farther than ``divergence_m`` from the reference or the
-    tilt exceeds ``divergence_tilt_deg``."""
+    tilt exceeds ``divergence_tilt_deg``. ``mpc_knows_params``: the MPC predicts with the plant's mass
+    and k_th (true) or with the nominal ``vehicle`` values (false: a payload the controller was not told
+    about; no integral action, so a 10 % mass error leaves a steady offset of ~1-2 cm)."""
 
     substeps: int = bounded(ge=1)
     actuation_noise: list[float] = bounded(length=4, ge=0)
@@ -103,3 +107,4 @@ class SimulationConfig:
     delay_steps: int = bounded(ge=0)
     divergence_m: float = bounded(gt=0)
     divergence_tilt_deg: float = bounded(gt=0, le=180)
+    mpc_knows_params: bool

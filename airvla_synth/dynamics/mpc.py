@@ -205,7 +205,7 @@ def compiled_prepare_function(horizon: int, dt: float, substeps: int):
 def _hpipm_solver(horizon: int, dt: float, substeps: int, mode: str, iter_max: int):
     import casadi as ca
 
-    gn = _gauss_newton_function(horizon, dt, substeps)
+    prepare = _prepare_function(horizon, dt, substeps)  # the QP data's sparsity, nonzero for nonzero
     opts = {
         "N": horizon,
         "nx": [NX] * (horizon + 1),
@@ -216,7 +216,7 @@ def _hpipm_solver(horizon: int, dt: float, substeps: int, mode: str, iter_max: i
         "print_time": False,
         "hpipm": {"mode": mode, "iter_max": iter_max, "warm_start": 0},
     }
-    return ca.conic("mpc_qp", "hpipm", {"h": gn.sparsity_out("H"), "a": gn.sparsity_out("A")}, opts)
+    return ca.conic("mpc_qp", "hpipm", {"h": prepare.sparsity_out("h"), "a": prepare.sparsity_out("a")}, opts)
 
 
 def _shift(z: np.ndarray, horizon: int, fraction: float) -> np.ndarray:
@@ -246,6 +246,9 @@ def _shift(z: np.ndarray, horizon: int, fraction: float) -> np.ndarray:
 class TrackingMPC:
     """Gauss-Newton SQP-RTI tracking MPC over ``horizon`` steps of ``dt`` s, QP solved by HPIPM.
 
+    ``weights``: `MPCWeights`; ``options``: the rest of an `MPCConfig` (None: the ``mpc`` section of
+    configs/default.yaml). Not thread-safe: it holds its warm start and evaluation buffers.
+
     ``solve(x, reference)``: x [10] the measured state; ``reference`` either a tuple
     (x_ref [N + 1, 10], u_ref [N, 4]) of the window at t, t + dt, ..., or one array [N + 1, 14]
     of (x_ref, u_ref) rows (the last row's u is ignored). Returns u [4] within the vehicle bounds.
@@ -259,13 +262,18 @@ class TrackingMPC:
         self.horizon = int(horizon)
         self.dt = float(dt)
         self.weights = weights
-        self.substeps = options.integrator_substeps if options else 1
-        self.mode = options.hpipm_mode if options else "speed"
-        self.qp_iter_max = options.qp_iter_max if options else 30
-        self.sqp_iterations = options.sqp_iterations if options else 1
-        self.initial_iterations = options.initial_iterations if options else 5
-        self.resync_window_s = tuple(options.resync_window_s) if options else (0.2, 0.6)
-        codegen = bool(options.codegen) if options else False
+        if options is None:  # the defaults live in configs/default.yaml only
+            from airvla_synth.config import load_config
+
+            options = load_config().mpc
+        self.substeps = options.integrator_substeps
+        self.mode = options.hpipm_mode
+        self.qp_iter_max = options.qp_iter_max
+        self.sqp_iterations = options.sqp_iterations
+        self.initial_iterations = options.initial_iterations
+        self.resync_window_s = tuple(options.resync_window_s)
+        self.resync_tolerance_m = float(options.resync_tolerance_m)
+        codegen = bool(options.codegen)
         self._prepare = (compiled_prepare_function if codegen else _prepare_function)(
             self.horizon, self.dt, self.substeps)
         self._qp = _hpipm_solver(self.horizon, self.dt, self.substeps, self.mode, self.qp_iter_max)
@@ -425,18 +433,28 @@ class TrackingMPC:
         return np.clip(u, self.quadrotor.u_min, self.quadrotor.u_max)
 
     def resync(self, x: np.ndarray, reference, t: float) -> float:
-        """The reference time nearest (in position) to x within the resync window around the clock."""
-        if self._tau is None:
-            guess = t
-        else:
-            guess = self._tau + (t - self._t_last)
-        back, ahead = self.resync_window_s
+        """The reference time (s) for state x at clock time t.
+
+        The running reference clock advances with t; it is moved to the reference sample nearest x
+        (within ``resync_window_s`` around the clock) only when that sample is closer than the clock's
+        by more than ``resync_tolerance_m``. So a drone far off its reference (a perturbed start, a
+        gust) is not made to chase the clock, while a small persistent offset (an unknown payload, a
+        steady wind) cannot stall the clock on the slow first samples of a start from rest.
+        """
+        guess = t if self._tau is None else self._tau + (t - self._t_last)
         dt_ref = reference.dt
         last = len(reference.t) - 1
+        guess = float(np.clip(guess, 0.0, reference.t[last]))
+        back, ahead = self.resync_window_s
         i_lo = int(np.clip(np.ceil((guess - back) / dt_ref - 1e-9), 0, last))
         i_hi = int(np.clip(np.floor((guess + ahead) / dt_ref + 1e-9), i_lo, last))
         d = np.linalg.norm(reference.x[i_lo:i_hi + 1, :3] - x[:3], axis=1)
-        tau = float(reference.t[i_lo + int(np.argmin(d))])
+        i_near = i_lo + int(np.argmin(d))
+        i_clock = int(np.clip(round(guess / dt_ref), i_lo, i_hi))
+        if d[i_clock - i_lo] - d[i_near - i_lo] > self.resync_tolerance_m:
+            tau = float(reference.t[i_near])
+        else:
+            tau = guess
         self._tau, self._t_last = tau, t
         return tau
 

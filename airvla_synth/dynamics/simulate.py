@@ -89,20 +89,27 @@ def fly(x0: np.ndarray, reference: Reference, config, quadrotor: Quadrotor | Non
     """Fly ``reference`` from state x0 [10] with the MPC at ``config.control_hz``; never raises on failure.
 
     ``quadrotor`` is the plant (default: the config's vehicle; pass ``Quadrotor(...).with_params(mass=..)``
-    for a payload draw); the MPC predicts with the plant's mass and k_th. ``rng`` drives the noise and
+    for a payload draw); the MPC predicts with the plant's mass and k_th (or the nominal ones when
+    ``simulation.mpc_knows_params`` is false). ``rng`` drives the noise and
     gusts (required only when they are on).
     """
     sim = config.simulation
     quad = quadrotor or Quadrotor(config.vehicle)
     mpc = mpc or mpc_for(config)
     mpc.reset()
-    mpc.set_params(mass=quad.mass, k_th=quad.k_th)
+    if sim.mpc_knows_params:
+        mpc.set_params(mass=quad.mass, k_th=quad.k_th)
+    else:
+        mpc.set_params(mass=config.vehicle.mass, k_th=config.vehicle.k_th)
     noise = np.asarray(sim.actuation_noise, float)
     wind0 = np.asarray(sim.wind_force, float)
     disturbed = bool(np.any(noise > 0) or sim.wind_gust_std > 0)
     if disturbed and rng is None:
         raise ValueError("actuation noise / wind gusts are on: pass rng (a numpy Generator)")
     dt = 1.0 / config.control_hz
+    if len(reference.t) < 2 or abs(reference.dt - dt) > 1e-9:
+        raise ValueError(f"the reference is sampled every {reference.dt} s; control_hz {config.control_hz} "
+                         f"needs {dt} s (plan it with the same config)")
     steps = len(reference.t)
     x = np.zeros((steps, 10))
     u = np.zeros((max(steps - 1, 0), 4))
@@ -159,7 +166,8 @@ def fly(x0: np.ndarray, reference: Reference, config, quadrotor: Quadrotor | Non
         "reference_feasible": bool(reference.feasible),
         "duration_s": float(t_arr[-1]),
         "disturbances": {"actuation_noise": noise.tolist(), "wind_force": wind0.tolist(),
-                         "wind_gust_std": sim.wind_gust_std, "delay_steps": sim.delay_steps},
+                         "wind_gust_std": sim.wind_gust_std, "delay_steps": sim.delay_steps,
+                         "mpc_mass": mpc.quadrotor.mass, "mpc_k_th": mpc.quadrotor.k_th},
     })
     return Rollout(t=t_arr, x=x[:n], u=u[:last], reference_x=reference.x[idx], reference_u=reference.u[idx],
                    reference_t=ref_t[:n], status=status, reason=reason, metrics=metrics, vehicle=quad.limits(),

@@ -164,7 +164,7 @@ def produce_attempt(config, attempt_index: int, context: WorkerContext) -> Attem
 
     paths = BatchPaths.of(config)
     done = AttemptOutcome.read(paths.entry(attempt_index))
-    if done is not None:
+    if done is not None and (done.status != ACCEPTED or (paths.shards / str(done.shard)).is_dir()):
         return done
     _limit_threads(context.threads)
     worker = f"{os.uname().nodename}:{os.getpid()}"
@@ -299,12 +299,19 @@ class ProcessExecutor:
 class RayExecutor:
     """Ray tasks on a cluster (``address``) or a local instance (``"local"``); one CPU per task.
 
-    Ray re-runs a task whose worker died (``max_retries``)."""
+    Ray re-runs a task whose worker died (``max_retries``). On a cluster every node needs the
+    package installed and ``<work>`` on a shared filesystem (workers write shards there)."""
 
     name = "ray"
 
     def __init__(self, fn: Callable, workers: int, address: str, env: dict[str, str] | None = None):
-        import ray
+        try:
+            import ray
+        except ImportError as exc:
+            from airvla_synth.errors import InputError
+
+            raise InputError(f"Ray address {address!r} given but ray is not installed "
+                             "(pip install -e '.[ray]')", "command line", "--ray / batch.ray_address") from exc
 
         self._ray = ray
         self._owns = False

@@ -112,8 +112,9 @@ def _sh_channel(sh, g, ch, deg, x, y, z):
 
 @njit(parallel=True, cache=True)
 def _preprocess(means, cov3d, opac, sh, deg, R, t, campos, fx, fy, cx, cy, W, H,
-                uv, conic, depth, rgb, rect, valid):
-    """Per-Gaussian screen quantities; ``rect`` = inclusive pixel box (j0, j1, i0, i1)."""
+                uv, conic, steps, depth, rgb, rect, valid):
+    """Per-Gaussian screen quantities; ``rect`` = inclusive pixel box (j0, j1, i0, i1); ``steps`` =
+    exp(-conic) (the recurrence factors of `_rasterize`)."""
     n = means.shape[0]
     tan_x = 0.5 * W / fx
     tan_y = 0.5 * H / fy
@@ -175,6 +176,9 @@ def _preprocess(means, cov3d, opac, sh, deg, R, t, campos, fx, fy, cx, cy, W, H,
         conic[g, 0] = cc / det
         conic[g, 1] = -cb / det
         conic[g, 2] = ca / det
+        steps[g, 0] = math.exp(-conic[g, 0])   # from the stored (float32) conic the kernel uses
+        steps[g, 1] = math.exp(-conic[g, 1])
+        steps[g, 2] = math.exp(-conic[g, 2])
         depth[g] = z
         rect[g, 0] = j0
         rect[g, 1] = j1
@@ -212,7 +216,7 @@ def _bin(valid, depth, rect, ntx, nty):
 
 
 @njit(parallel=True, cache=True, fastmath=True)
-def _rasterize(offsets, ids, uv, conic, opac, rgb, depth, rect, W, H, ntx, bg,
+def _rasterize(offsets, ids, uv, conic, steps, opac, rgb, depth, rect, W, H, ntx, bg,
                out_rgb, out_depth, out_alpha):
     n_tiles = offsets.shape[0] - 1
     for tile in prange(n_tiles):
@@ -241,8 +245,9 @@ def _rasterize(offsets, ids, uv, conic, opac, rgb, depth, rect, W, H, ntx, bg,
             cr, cg, cb, cz = rgb[g, 0], rgb[g, 1], rgb[g, 2], depth[g]
             # exp(-q/2) over the Gaussian's box by exact multiplicative recurrences: q is
             # quadratic in the column and in the row, so stepping one pixel multiplies by a
-            # factor that itself changes by a constant (3 exp per Gaussian-tile pair, none per pixel)
-            ea, eb, ec = math.exp(-A), math.exp(-B), math.exp(-C)
+            # factor that itself changes by a constant exp(-A), exp(-B), exp(-C) (precomputed per Gaussian):
+            # 3 exp per Gaussian-tile pair, none per pixel
+            ea, eb, ec = steps[g, 0], steps[g, 1], steps[g, 2]
             dx0 = gj0 + 0.5 - u
             dy = gi0 + 0.5 - v
             e_row = math.exp(-0.5 * (A * dx0 * dx0 + 2.0 * B * dx0 * dy + C * dy * dy))
@@ -306,18 +311,19 @@ def render_prepared(prep: Prepared, T_CW: np.ndarray, fx: float, fy: float, cx: 
     W, H = int(width), int(height)
     uv = np.empty((n, 2), np.float32)
     conic = np.empty((n, 3), np.float32)
+    steps = np.empty((n, 3), np.float64)
     depth = np.empty(n, np.float32)
     rgb = np.empty((n, 3), np.float32)
     rect = np.empty((n, 4), np.int32)
     valid = np.empty(n, np.bool_)
     _preprocess(prep.means, prep.cov3d, prep.opacities, prep.sh, deg, R, t, campos, float(fx), float(fy),
-                float(cx), float(cy), W, H, uv, conic, depth, rgb, rect, valid)
+                float(cx), float(cy), W, H, uv, conic, steps, depth, rgb, rect, valid)
     ntx, nty = -(-W // rm.TILE), -(-H // rm.TILE)
     offsets, ids = _bin(valid, depth, rect, ntx, nty)
     out_rgb = np.empty((H, W, 3), np.float32)
     out_depth = np.empty((H, W), np.float32)
     out_alpha = np.empty((H, W), np.float32)
     bg = np.ascontiguousarray(background, dtype=np.float64).reshape(3)
-    _rasterize(offsets, ids, uv, conic, prep.opacities, rgb, depth, rect, W, H, ntx, bg,
+    _rasterize(offsets, ids, uv, conic, steps, prep.opacities, rgb, depth, rect, W, H, ntx, bg,
                out_rgb, out_depth, out_alpha)
     return out_rgb, out_depth, out_alpha
