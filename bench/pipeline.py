@@ -66,20 +66,21 @@ def main() -> None:
         merge_stage(config, batch, BatchPaths.of(config))
         t_merge = time.perf_counter() - start
         steps = episode_step_seconds(batch)
+        steps["(external view)"] = sum(float(o.timings.get("render_external", 0.0)) for o in batch.outcomes.values())
         rows.append({"workers": workers, "episodes": len(batch.chosen), "attempts": len(batch.outcomes),
                      "batch_s": t_batch, "merge_s": t_merge, "steps": steps,
                      "eph": 3600.0 * len(batch.chosen) / (t_batch + t_merge)})
 
     base_eph = rows[0]["eph"]
-    head = ["workers", "episodes", "attempts", "wall s", "ep/hour", "ratio", *[f"{s} s/ep" for s in EPISODE_STEPS],
-            "merge s"]
+    steps = [*EPISODE_STEPS, "(external view)"]
+    head = ["workers", "episodes", "attempts", "wall s", "ep/hour", "ratio", *[f"{s} s/ep" for s in steps], "merge s"]
     print(f"\n{args.scene} at {args.resolution} x {args.resolution}, {os.cpu_count()} cores "
           f"(per-episode steps: CPU-seconds per accepted episode, summed over workers)")
     print(" | ".join(f"{h:>14}" for h in head))
     for r in rows:
         n = max(r["episodes"], 1)
         cells = [r["workers"], r["episodes"], r["attempts"], f"{r['batch_s'] + r['merge_s']:.1f}", f"{r['eph']:.0f}",
-                 f"{r['eph'] / base_eph:.2f}x", *[f"{r['steps'][s] / n:.2f}" for s in EPISODE_STEPS],
+                 f"{r['eph'] / base_eph:.2f}x", *[f"{r['steps'][s] / n:.2f}" for s in steps],
                  f"{r['merge_s']:.1f}"]
         print(" | ".join(f"{c!s:>14}" for c in cells))
     best = max(r["eph"] for r in rows)

@@ -130,8 +130,9 @@ mpc:                      # airvla_synth.dynamics.config.MPCConfig
   qp_iter_max: 30
   sqp_iterations: 1       # real-time iteration
   initial_iterations: 5   # SQP iterations on a cold start
-  resync_window_s: [0.2, 0.6]   # s back / ahead of the reference clock searched for the nearest sample
-  resync_tolerance_m: 0.05      # resync only when the nearest sample is this much closer than the clock's
+  resync_search_s: 1.0    # s either side of the reference clock searched for the sample nearest the drone
+  resync_min_rate: 0.5    # a drone behind slows the reference clock to no less than this x real time
+  resync_tolerance_m: 0.05  # m: resync only when the nearest sample is this much closer than the clock's
   codegen: false          # compile the QP-building function with gcc (~0.17 ms less per step; ~30 s once per machine)
 
 simulation:               # airvla_synth.dynamics.config.SimulationConfig

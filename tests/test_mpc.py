@@ -261,16 +261,34 @@ def test_write_trajectory_round_trip(tmp_path, config, nominal):
 
 
 def test_resync_follows_the_drone_not_the_clock(config, nominal):
-    """The reference time snaps to the sample nearest the drone within the window around the clock."""
+    """The reference clock jumps to the sample nearest the drone when the drone is off its clock sample."""
     mpc = mpc_for(config)
-    back, ahead = config.mpc.resync_window_s
+    dt = 1.0 / config.control_hz
     k = int(1.5 * config.control_hz)
-    for clock in (1.5 - 0.8 * ahead, 1.5 + 0.8 * back):  # the drone is ahead of / behind the clock
-        mpc.reset()
-        tau = mpc.resync(nominal.x[k], nominal, t=clock)
-        assert tau == pytest.approx(1.5, abs=1e-9)
+    # drone ahead of the clock: the clock jumps forward to it
     mpc.reset()
-    assert mpc.resync(nominal.x[k], nominal, t=1.5 + 2 * back) == pytest.approx(1.5 + back, abs=1e-9)
+    assert mpc.resync(nominal.x[k], nominal, t=1.5 - 0.8 * config.mpc.resync_search_s) == pytest.approx(1.5)
+    # drone on its reference: the clock just runs
+    mpc.reset()
+    for j in range(10):
+        assert mpc.resync(nominal.x[k + j], nominal, t=1.5 + j * dt) == pytest.approx(1.5 + j * dt)
+    # drone stuck at the 1.5 s sample: the clock slows to resync_min_rate of real time, never stops
+    mpc.reset()
+    mpc.resync(nominal.x[k], nominal, t=1.5)
+    taus = [mpc.resync(nominal.x[k], nominal, t=1.5 + j * dt) for j in range(1, 51)]
+    rate = (taus[-1] - 1.5) / (50 * dt)
+    assert rate == pytest.approx(config.mpc.resync_min_rate, abs=0.05)
+
+
+def test_steady_headwind_does_not_stall_the_reference():
+    """A constant wind leaves a tracking offset (no integral action) but the episode still ends at the goal."""
+    cfg = load_config(overrides=["scene=gate_left", "simulation.wind_force=[-1.0, 0.5, 0.0]"])
+    wps = gate_left_course()
+    ref = plan_reference(wps, np.zeros(len(wps)), cfg)
+    ro = fly(ref.x[0], ref, cfg)
+    assert ro.status == "ok", ro.reason
+    assert ro.reference_t[-1] > ref.waypoint_times[-1]  # the clock reached the hover at the goal
+    assert ro.metrics["final_position_error"] < 0.3
 
 
 @pytest.mark.slow

@@ -104,16 +104,18 @@ def test_cpu_matches_reference_on_random_scenes(seed):
     assert np.abs(r.depth - ref_depth)[has].max() < 1e-3
 
 
-def test_cpu_early_stop_matches_reference_on_opaque_scene():
+def test_early_stop_matches_reference_on_opaque_scene():
     """Dense opaque scene: most pixels hit T < 1e-4, exercising the early stop."""
     rng = np.random.default_rng(7)
     g = random_scene(rng, 600, degree=0, spread=1.4, opacity=(0.9, 0.999), scale=(0.1, 0.4))
     cam = look_camera(40, 32)
     ref_rgb, ref_depth, ref_alpha, stopped = reference_render(g, cam)
     assert stopped.mean() > 0.5
-    r = render(g, cam, backend="cpu")
-    assert psnr(r.rgb, ref_rgb) >= 40.0
-    assert np.abs(r.depth - ref_depth).max() < 1e-3
+    for backend in ("cpu", "torch"):
+        r = render(g, cam, backend=backend)
+        assert psnr(r.rgb, ref_rgb) >= 40.0
+        assert np.abs(r.depth - ref_depth).max() < 1e-3
+        assert np.abs(r.alpha - ref_alpha).max() < 1e-4
 
 
 def test_cpu_and_torch_backends_agree():
@@ -227,6 +229,12 @@ def test_render_batch_equals_single_renders():
         single = render(g, cam, backend="cpu")
         np.testing.assert_array_equal(r.rgb, single.rgb)
     assert psnr(batch[0].rgb, batch[2].rgb) < 30.0                # different views differ
+    from airvla_synth.scene.render import set_threads
+
+    assert set_threads(1) == 1
+    one_thread = render(g, cams[0], backend="cpu")
+    assert set_threads(0) >= 1
+    np.testing.assert_array_equal(one_thread.rgb, batch[0].rgb)     # threads do not change the image
 
 
 def test_gsplat_without_cuda_is_a_clear_error():

@@ -71,9 +71,10 @@ class MPCConfig:
     (``initial_iterations``) on a cold start), QP solver ``qp_solver`` (HPIPM through
     casadi.conic) in ``hpipm_mode`` with at most ``qp_iter_max`` interior-point iterations (a QP it
     cannot finish is retried once in HPIPM's "robust" mode with 4x the iterations).
-    The reference window is resynchronised to the nearest reference sample within
-    ``resync_window_s`` = [back, ahead] s of the running reference clock when that sample is closer
-    than the clock's by more than ``resync_tolerance_m``. ``codegen``: compile the
+    The reference window is resynchronised to the reference sample nearest the drone (searched within
+    +-``resync_search_s`` of the running reference clock) when that sample is closer than the clock's
+    by more than ``resync_tolerance_m``: forward at once, backward no faster than a clock slowed to
+    ``resync_min_rate`` x real time. ``codegen``: compile the
     QP-building function with gcc once per machine (cached; ~10x faster to evaluate, ~30 s to build)."""
 
     horizon: int = bounded(ge=2)
@@ -85,7 +86,8 @@ class MPCConfig:
     qp_iter_max: int = bounded(ge=1)
     sqp_iterations: int = bounded(ge=1)
     initial_iterations: int = bounded(ge=1)
-    resync_window_s: list[float] = bounded(length=2, ge=0)
+    resync_search_s: float = bounded(ge=0)
+    resync_min_rate: float = bounded(ge=0, le=1)
     resync_tolerance_m: float = bounded(ge=0)
     codegen: bool
 

@@ -271,7 +271,8 @@ class TrackingMPC:
         self.qp_iter_max = options.qp_iter_max
         self.sqp_iterations = options.sqp_iterations
         self.initial_iterations = options.initial_iterations
-        self.resync_window_s = tuple(options.resync_window_s)
+        self.resync_search_s = float(options.resync_search_s)
+        self.resync_min_rate = float(options.resync_min_rate)
         self.resync_tolerance_m = float(options.resync_tolerance_m)
         codegen = bool(options.codegen)
         self._prepare = (compiled_prepare_function if codegen else _prepare_function)(
@@ -435,24 +436,31 @@ class TrackingMPC:
     def resync(self, x: np.ndarray, reference, t: float) -> float:
         """The reference time (s) for state x at clock time t.
 
-        The running reference clock advances with t; it is moved to the reference sample nearest x
-        (within ``resync_window_s`` around the clock) only when that sample is closer than the clock's
-        by more than ``resync_tolerance_m``. So a drone far off its reference (a perturbed start, a
-        gust) is not made to chase the clock, while a small persistent offset (an unknown payload, a
-        steady wind) cannot stall the clock on the slow first samples of a start from rest.
+        A running reference clock tau advances with t. The reference sample nearest x within
+        +-``resync_search_s`` of the clock says where the drone is along the course; when it is closer to x
+        than the clock's sample by more than ``resync_tolerance_m``, the clock moves to it, forward at once
+        (a drone ahead), backward no faster than the clock slowed to ``resync_min_rate`` x real time (a drone
+        behind: a perturbed start, a gust). So the drone is not made to chase the clock, small tracking
+        errors leave the clock alone, and a persistent offset (an unknown payload, a steady wind) cannot
+        stall it.
         """
-        guess = t if self._tau is None else self._tau + (t - self._t_last)
         dt_ref = reference.dt
         last = len(reference.t) - 1
-        guess = float(np.clip(guess, 0.0, reference.t[last]))
-        back, ahead = self.resync_window_s
-        i_lo = int(np.clip(np.ceil((guess - back) / dt_ref - 1e-9), 0, last))
-        i_hi = int(np.clip(np.floor((guess + ahead) / dt_ref + 1e-9), i_lo, last))
+        end = float(reference.t[last])
+        if self._tau is None:
+            guess = lower = float(np.clip(t, 0.0, end))
+        else:
+            elapsed = max(t - self._t_last, 0.0)
+            guess = min(self._tau + elapsed, end)
+            lower = min(self._tau + self.resync_min_rate * elapsed, end)
+        span = self.resync_search_s
+        i_lo = int(np.clip(np.floor((guess - span) / dt_ref + 1e-9), 0, last))
+        i_hi = int(np.clip(np.floor((guess + span) / dt_ref + 1e-9), i_lo, last))
         d = np.linalg.norm(reference.x[i_lo:i_hi + 1, :3] - x[:3], axis=1)
         i_near = i_lo + int(np.argmin(d))
         i_clock = int(np.clip(round(guess / dt_ref), i_lo, i_hi))
         if d[i_clock - i_lo] - d[i_near - i_lo] > self.resync_tolerance_m:
-            tau = float(reference.t[i_near])
+            tau = float(np.clip(reference.t[i_near], lower, end))
         else:
             tau = guess
         self._tau, self._t_last = tau, t

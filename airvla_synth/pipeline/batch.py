@@ -444,8 +444,10 @@ def run_batch(config, splat_path: Path, library_path: Path, workers: int | None 
     newly = newly_accepted = 0
     executor = None
     if chosen is None:
+        # read by workers at start-up; numba's thread count is set in the worker (`_limit_threads`), never via
+        # NUMBA_NUM_THREADS, which numba refuses to see change in a process whose threads are running
         env = {"OMP_WAIT_POLICY": "PASSIVE", "HF_HUB_OFFLINE": "1", "SVT_LOG": "1",
-               "NUMBA_NUM_THREADS": str(threads), "OMP_NUM_THREADS": str(threads)}
+               "OMP_NUM_THREADS": str(threads), "OPENBLAS_NUM_THREADS": str(threads)}
         executor = make_executor(produce_attempt, workers, ray_address, env)
         if isinstance(executor, ProcessExecutor):
             executor._paths = paths

@@ -128,10 +128,12 @@ def render_views(config, spec, gaussians, frames: FrameStates, library, resoluti
         renders = render_batch(gaussians, cams, backend=config.render.backend,
                                background=tuple(config.render.background))
         images[cam] = np.stack([r.rgb for r in renders]).astype(np.float32)
+    external_start = time.perf_counter()
     external = rig.camera("external", None, res)
     renders = render_external_episode(gaussians, T_WB, frames.aperture, external, backend=config.render.backend)
     images["external"] = np.stack([r.rgb for r in renders]).astype(np.float32)
     timings["render"] = time.perf_counter() - start
+    timings["render_external"] = time.perf_counter() - external_start  # part of "render"
 
     start = time.perf_counter()
     images["downward"] = composite_episode(images["downward"], frames.aperture, library,

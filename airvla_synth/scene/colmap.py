@@ -439,8 +439,8 @@ def reconstruct(capture: Capture, work: Path, cfg: ColmapConfig, seed: int = 0, 
     opts = pycolmap.IncrementalPipelineOptions()
     opts.num_threads = _threads(cfg)
     opts.random_seed = int(seed)
-    opts.ba_refine_principal_point = os.environ.get("H5PP", "1") == "1"
-    opts.ba_refine_focal_length = os.environ.get("H5F", "1") == "1"
+    opts.ba_refine_principal_point = True
+    opts.ba_refine_focal_length = True
     opts.ba_refine_extra_params = model not in ("PINHOLE", "SIMPLE_PINHOLE")
     opts.multiple_models = True
     opts.extract_colors = True

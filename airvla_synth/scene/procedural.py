@@ -42,8 +42,10 @@ SURFACE_WEIGHT = {"floor": 1.3, "ceiling": 0.35, "walls": 1.0, "table": 4.0, "ga
 COURSE_BOOST = 3.0
 """Extra weight at the course, falling off as exp(-(d / COURSE_FALLOFF_M)^2)."""
 COURSE_FALLOFF_M = 1.2
-ROOM_SPECKLE = float(__import__("os").environ.get("H1_SPECKLE", "0.25"))
-DETAIL_ON = __import__("os").environ.get("H1_DETAIL", "1") == "1"
+ROOM_SPECKLE = 0.35
+"""Per-Gaussian brightness grain of the room surfaces, U(1 -/+ this). Together with feature sizes
+tied to the grid spacing, COLMAP registered 48/48 walk-through frames of ci_tiny (128 x 96 px) for
+6 of 6 texture seeds (see scene/README.md for the measurements without)."""
 TILE_M = 0.75
 """Room surfaces are split into tiles of at most this size, each with its own density."""
 
@@ -651,7 +653,7 @@ def build_room_parts(spec: SceneSpec) -> dict[str, Gaussians]:
         if name in rects:
             pieces = []
             for k, rect in enumerate(rects[name]):
-                detail = float(np.median([spacing(w) for w in tile_w[name][k]])) if DETAIL_ON else 0.0
+                detail = float(np.median([spacing(w) for w in tile_w[name][k]]))  # features >= 2-4 spacings
                 if name == "floor":
                     tex = floor_texture(rng, rect.size, detail)
                 elif name == "ceiling":
