@@ -50,10 +50,12 @@ colmap:                   # airvla_synth.scene.config.ColmapConfig
   duplicate_px: 0.5         # median feature displacement of a near-duplicate pair, px
   max_duplicate_ratio: 0.5
   max_rotation_only_ratio: 0.6
+  rotation_only_tolerance: 0.06  # 1 - s_min/s_max of K^-1 H K of a rotation-only pair
   min_baseline_ratio: 0.03  # camera-centre spread / median scene depth
   min_registered_ratio: 0.9
   focal_ratio_range: [0.5, 2.0]
   max_reprojection_px: 2.0
+  max_pair_rotation_error_deg: 5.0  # two-view relative rotations vs mocap (median)
   sim3_inlier_m: 0.05
   min_sim3_inlier_ratio: 0.8
   max_sim3_rmse_m: 0.03
@@ -144,6 +146,7 @@ simulation:               # airvla_synth.dynamics.config.SimulationConfig
   divergence_m: 1.5       # m from the reference -> "diverged"
   divergence_tilt_deg: 80.0
   mpc_knows_params: true  # MPC predicts with the plant's mass / k_th (false: the nominal vehicle's)
+  disturbance_observer_gain: 0.0  # 0 = off (as the paper: no integral action); 0.1: the MPC learns a constant force (offset-free)
 
 randomize:                # airvla_synth.randomize.config.RandomizeConfig (airvla-synth trajectories)
   recovery_prob: 0.5        # P(recovery waypoint near a gate side s ~ U{top, bottom, left, right})

@@ -173,20 +173,24 @@ def test_mass_is_a_runtime_parameter_of_the_mpc(config):
     assert 0.005 < offsets["nominal"] < 0.05
 
 
-def test_unknown_payload_leaves_an_offset_in_the_closed_loop():
-    """simulation.mpc_knows_params=false: a 10 % heavier plant, an MPC told the nominal mass."""
+def test_unknown_payload_offset_and_the_disturbance_observer():
+    """A 10 % heavier plant and an MPC told the nominal mass (simulation.mpc_knows_params=false): without
+    the disturbance observer a steady offset remains (no integral action), with it the offset vanishes."""
     wps = gate_left_course()[:2]
     results = {}
-    for knows in (True, False):
+    for knows, gain in ((True, 0.0), (False, 0.0), (False, 0.1)):
         cfg = load_config(overrides=["scene=gate_left", f"simulation.mpc_knows_params={str(knows).lower()}",
-                                     "reference.hover_s=3.0"])
+                                     f"simulation.disturbance_observer_gain={gain}", "reference.hover_s=3.0"])
         ref = plan_reference(wps, np.zeros(2), cfg)
         heavy = Quadrotor(cfg.vehicle).with_params(mass=1.1 * cfg.vehicle.mass)
         ro = fly(ref.x[0], ref, cfg, quadrotor=heavy)
         assert ro.status == "ok", ro.reason
-        results[knows] = (ro.metrics["final_position_error"], ro.metrics["disturbances"]["mpc_mass"])
-    assert results[True][0] < 1e-3 and results[True][1] == pytest.approx(1.1 * 0.65)
-    assert 0.005 < results[False][0] < 0.05 and results[False][1] == pytest.approx(0.65)
+        results[knows, gain] = (ro.metrics["final_position_error"], ro.metrics["disturbances"])
+    assert results[True, 0.0][0] < 1e-3 and results[True, 0.0][1]["mpc_mass"] == pytest.approx(1.1 * 0.65)
+    assert 0.005 < results[False, 0.0][0] < 0.05 and results[False, 0.0][1]["mpc_mass"] == pytest.approx(0.65)
+    assert results[False, 0.1][0] < 2e-3
+    # the learnt force is the unmodelled weight: -0.1 m g on z
+    np.testing.assert_allclose(results[False, 0.1][1]["force_estimate"], [0, 0, -0.065 * 9.81], atol=0.01)
 
 
 def test_failures_end_the_rollout_with_a_status(config, nominal):
@@ -281,14 +285,21 @@ def test_resync_follows_the_drone_not_the_clock(config, nominal):
 
 
 def test_steady_headwind_does_not_stall_the_reference():
-    """A constant wind leaves a tracking offset (no integral action) but the episode still ends at the goal."""
-    cfg = load_config(overrides=["scene=gate_left", "simulation.wind_force=[-1.0, 0.5, 0.0]"])
+    """A constant wind: without the observer it leaves a tracking offset (no integral action) but the
+    reference clock still reaches the goal; with the observer (gain 0.1) tracking is offset-free."""
     wps = gate_left_course()
-    ref = plan_reference(wps, np.zeros(len(wps)), cfg)
-    ro = fly(ref.x[0], ref, cfg)
-    assert ro.status == "ok", ro.reason
-    assert ro.reference_t[-1] > ref.waypoint_times[-1]  # the clock reached the hover at the goal
-    assert ro.metrics["final_position_error"] < 0.3
+    final = {}
+    for gain in (0.0, 0.1):
+        cfg = load_config(overrides=["scene=gate_left", "simulation.wind_force=[-1.0, 0.5, 0.0]",
+                                     f"simulation.disturbance_observer_gain={gain}"])
+        ref = plan_reference(wps, np.zeros(len(wps)), cfg)
+        ro = fly(ref.x[0], ref, cfg)
+        assert ro.status == "ok", ro.reason
+        assert ro.reference_t[-1] > ref.waypoint_times[-1]  # the clock reached the hover at the goal
+        final[gain] = ro.metrics
+    assert 0.05 < final[0.0]["final_position_error"] < 0.3
+    assert final[0.1]["final_position_error"] < 0.01 and final[0.1]["position_rmse"] < 0.05
+    np.testing.assert_allclose(final[0.1]["disturbances"]["force_estimate"], [-1.0, 0.5, 0.0], atol=0.02)
 
 
 @pytest.mark.slow

@@ -268,3 +268,14 @@ def test_ply_kind_scene_imports_its_file(tmp_path):
     with pytest.raises(InputError) as exc:
         scene_splat_path(config)
     assert exc.value.field == "splat.path" and exc.value.path == scene_dir / "scene.yaml"
+
+
+def test_capture_override_trains_instead_of_building(tmp_path):
+    """``capture=`` makes even a procedural scene's splat come from training, which needs COLMAP's output."""
+    from airvla_synth.errors import InputError
+    from airvla_synth.scene.source import scene_splat_path
+
+    config = load_config("gate_left", [f"work_dir={tmp_path}", f"capture={tmp_path / 'my_capture'}"])
+    with pytest.raises(InputError, match="colmap"):
+        scene_splat_path(config)
+    assert not (tmp_path / "splat" / "splat.ply").exists()

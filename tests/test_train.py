@@ -165,9 +165,9 @@ def _ring_cameras(n: int, size: int) -> list[Camera]:
 
 def test_training_from_a_perturbed_init_raises_holdout_psnr():
     rng = np.random.default_rng(3)
-    n = 150
-    means = rng.uniform(-0.35, 0.35, (n, 3))
-    truth = Gaussians.from_colors(means, geo.quat_normalize(rng.normal(size=(n, 4))), rng.uniform(0.03, 0.07, (n, 3)),
+    n = 200
+    means = rng.uniform(-0.5, 0.5, (n, 3))
+    truth = Gaussians.from_colors(means, geo.quat_normalize(rng.normal(size=(n, 4))), rng.uniform(0.04, 0.09, (n, 3)),
                                   rng.uniform(0.6, 0.95, n), rng.uniform(0.05, 0.95, (n, 3)))
     cams = _ring_cameras(12, 32)
     images = tr.render_views(truth, cams, [0.0, 0.0, 0.0])
@@ -175,9 +175,8 @@ def test_training_from_a_perturbed_init_raises_holdout_psnr():
     train_views, hold = tr.split_holdout(views, 4)
     # init: positions off by ~3 cm, grey, the 3DGS scale/opacity rule
     init = tr.init_gaussians_from_points(means + rng.normal(0, 0.03, means.shape), np.full((n, 3), 0.5), 0.1, 3)
-    cfg = _train_cfg("train.iterations=90", "train.sh_degree=0", "train.background=fixed", "train.threads=2",
-                     "train.densify.start=30", "train.densify.stop=70", "train.densify.every=20",
-                     "train.lr.sh_dc=0.02", "train.lr.opacities=0.05")
+    cfg = _train_cfg("train.iterations=100", "train.init_opacity=0.1", "train.densify.start=30",
+                     "train.densify.stop=80", "train.densify.every=25")
     before = tr.evaluate(init, hold, [0, 0, 0])["psnr"]
     result = tr.train_gaussians(init, train_views, cfg, seed=0, progress=False)
     after = tr.evaluate(result.gaussians, hold, [0, 0, 0])
@@ -231,5 +230,5 @@ def test_config_rejects_bad_train_values():
         load_config("ci_tiny", ["train.densify.prune_opacity=1.5"])
     with pytest.raises(InputError, match="train.background"):
         load_config("ci_tiny", ["train.background=blue"])
-    cfg = load_config("ci_tiny")
+    cfg = load_config()                                                     # the 3DGS defaults
     assert dataclasses.asdict(cfg.train)["lr"]["sh_rest"] == pytest.approx(cfg.train.lr.sh_dc / 20)

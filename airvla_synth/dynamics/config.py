@@ -100,7 +100,10 @@ class SimulationConfig:
     as "diverged" when the position is farther than ``divergence_m`` from the reference or the
     tilt exceeds ``divergence_tilt_deg``. ``mpc_knows_params``: the MPC predicts with the plant's mass
     and k_th (true) or with the nominal ``vehicle`` values (false: a payload the controller was not told
-    about; no integral action, so a 10 % mass error leaves a steady offset of ~1-2 cm)."""
+    about; no integral action, so a 10 % mass error leaves a steady offset of ~1-2 cm).
+    ``disturbance_observer_gain`` in [0, 1] (0 = off): each control step moves the MPC's external-force
+    estimate this fraction towards the force that explains the last step's velocity prediction error
+    (offset-free tracking under wind or an unknown payload)."""
 
     substeps: int = bounded(ge=1)
     actuation_noise: list[float] = bounded(length=4, ge=0)
@@ -110,3 +113,4 @@ class SimulationConfig:
     divergence_m: float = bounded(gt=0)
     divergence_tilt_deg: float = bounded(gt=0, le=180)
     mpc_knows_params: bool
+    disturbance_observer_gain: float = bounded(ge=0, le=1)

@@ -343,9 +343,11 @@ class TrackingMPC:
         self.fallbacks = 0
         """QPs retried in HPIPM's robust mode since the last reset."""
 
-    def set_params(self, mass: float | None = None, k_th: float | None = None) -> None:
-        """Runtime model parameters of the prediction (kg, N); nothing is rebuilt."""
-        self.quadrotor = self.quadrotor.with_params(mass=mass, k_th=k_th)
+    def set_params(self, mass: float | None = None, k_th: float | None = None,
+                   f_ext: np.ndarray | None = None) -> None:
+        """Runtime model parameters of the prediction: mass (kg), k_th (N), external force (N, world);
+        None keeps a value. Nothing is rebuilt."""
+        self.quadrotor = self.quadrotor.with_params(mass=mass, k_th=k_th, f_ext=f_ext)
 
     def set_weights(self, weights: MPCWeights) -> None:
         self.weights = weights

@@ -98,9 +98,11 @@ def fly(x0: np.ndarray, reference: Reference, config, quadrotor: Quadrotor | Non
     mpc = mpc or mpc_for(config)
     mpc.reset()
     if sim.mpc_knows_params:
-        mpc.set_params(mass=quad.mass, k_th=quad.k_th)
+        mpc.set_params(mass=quad.mass, k_th=quad.k_th, f_ext=np.zeros(3))
     else:
-        mpc.set_params(mass=config.vehicle.mass, k_th=config.vehicle.k_th)
+        mpc.set_params(mass=config.vehicle.mass, k_th=config.vehicle.k_th, f_ext=np.zeros(3))
+    observer = sim.disturbance_observer_gain
+    f_hat = np.zeros(3)
     noise = np.asarray(sim.actuation_noise, float)
     wind0 = np.asarray(sim.wind_force, float)
     disturbed = bool(np.any(noise > 0) or sim.wind_gust_std > 0)
@@ -134,13 +136,16 @@ def fly(x0: np.ndarray, reference: Reference, config, quadrotor: Quadrotor | Non
             break
         u_cmd[k] = cmd
         pending.append(cmd)
-        applied = pending.popleft()
-        if np.any(noise > 0):
-            applied = applied + noise * rng.standard_normal(4)
+        intended = pending.popleft()  # what the controller's model believes is applied (noise unknown to it)
+        applied = intended + noise * rng.standard_normal(4) if np.any(noise > 0) else intended
         u[k] = np.clip(applied, quad.u_min, quad.u_max)
         wind[k] = wind0 + (sim.wind_gust_std * rng.standard_normal(3) if sim.wind_gust_std > 0 else 0.0)
         plant = quad if not np.any(wind[k]) else quad.with_params(f_ext=wind[k])
         x[k + 1] = plant.step(x[k], u[k], dt, sim.substeps)
+        if observer > 0:  # the force that explains the velocity the MPC's model did not predict
+            predicted = mpc.quadrotor.step(x[k], intended, dt, sim.substeps)
+            f_hat = f_hat + observer * (mpc.quadrotor.mass * (x[k + 1, 3:6] - predicted[3:6]) / dt)
+            mpc.set_params(f_ext=f_hat)
         i_ref = min(int(round(tau / reference.dt)), len(reference.t) - 1)
         off = np.linalg.norm(x[k + 1, :3] - reference.x[i_ref, :3])
         tilt_cos = quat_to_rotmat(x[k + 1, 6:10])[2, 2]
@@ -167,7 +172,8 @@ def fly(x0: np.ndarray, reference: Reference, config, quadrotor: Quadrotor | Non
         "duration_s": float(t_arr[-1]),
         "disturbances": {"actuation_noise": noise.tolist(), "wind_force": wind0.tolist(),
                          "wind_gust_std": sim.wind_gust_std, "delay_steps": sim.delay_steps,
-                         "mpc_mass": mpc.quadrotor.mass, "mpc_k_th": mpc.quadrotor.k_th},
+                         "mpc_mass": mpc.quadrotor.mass, "mpc_k_th": mpc.quadrotor.k_th,
+                         "observer_gain": observer, "force_estimate": f_hat.tolist()},
     })
     return Rollout(t=t_arr, x=x[:n], u=u[:last], reference_x=reference.x[idx], reference_u=reference.u[idx],
                    reference_t=ref_t[:n], status=status, reason=reason, metrics=metrics, vehicle=quad.limits(),

@@ -2,8 +2,10 @@
 
 Stages, in order (each timed for the report):
 
-1. ``splat``: the scene's splat, `airvla_synth.scene.source.scene_splat_path` (procedural,
-   a PLY, or capture -> COLMAP -> training, each with its own skip stamp);
+1. ``capture``, ``colmap`` (capture scenes without a ``splat`` override:
+   `scene.capture.make_capture`, `scene.colmap.make_colmap`) and ``splat``:
+   `airvla_synth.scene.source.scene_splat_path` (procedural, a PLY, or training from the
+   COLMAP model), each with its own skip stamp;
 2. ``gripper_library``: `airvla_synth.compositing.stage.build_gripper_library`;
 3. ``episodes``: `airvla_synth.pipeline.batch.run_batch` (trajectories, renders, compositing
    and one shard dataset per accepted attempt, over the driver / processes / Ray, resumable);
@@ -61,10 +63,25 @@ def run_pipeline(config, workers: int | None = None, ray_address: str | None = N
     from airvla_synth.compositing.stage import build_gripper_library
     from airvla_synth.pipeline.batch import BatchPaths, run_batch
     from airvla_synth.scene.source import scene_splat_path
+    from airvla_synth.scene.spec import load_scene
 
     seconds: dict[str, float] = {}
     skipped: list[str] = []
 
+    if not config.splat and load_scene(config.scene_dir).splat.kind == "capture":
+        from airvla_synth.scene.capture import make_capture
+        from airvla_synth.scene.colmap import make_colmap
+
+        start = time.perf_counter()
+        _, ran = make_capture(config, progress=progress)
+        seconds["capture"] = time.perf_counter() - start
+        if not ran:
+            skipped.append("capture")
+        start = time.perf_counter()
+        _, _, ran = make_colmap(config, progress=progress)
+        seconds["colmap"] = time.perf_counter() - start
+        if not ran:
+            skipped.append("colmap")
     start = time.perf_counter()
     splat = Path(scene_splat_path(config))
     seconds["splat"] = time.perf_counter() - start

@@ -357,16 +357,14 @@ def capture_source(config) -> Path | None:
     return None
 
 
-def _scene_splat_for_capture(config, spec: SceneSpec):
-    """The splat a simulated walk-through is rendered from: ``config.splat`` or the scene's PLY when
-    given, else the procedural room (also for a "capture" scene without a capture folder)."""
+def _splat_ply_for_capture(config, spec: SceneSpec) -> Path:
+    """The PLY a simulated walk-through is rendered from: the run's splat when it is ``config.splat`` or
+    the scene's PLY, else the cached procedural room (also for a "capture" scene without a folder)."""
+    from airvla_synth.scene import source
+
     if config.splat or spec.splat.kind == "ply":
-        from airvla_synth.scene.source import load_scene_splat
-
-        return load_scene_splat(config)
-    from airvla_synth.scene.procedural import build_room_splat
-
-    return build_room_splat(spec)
+        return source.scene_splat_path(config)
+    return source.procedural_splat_path(config, spec)
 
 
 def make_capture(config, progress: bool = True) -> tuple[Path, bool]:
@@ -388,19 +386,20 @@ def make_capture(config, progress: bool = True) -> tuple[Path, bool]:
             write_stamp(tmp, digest, source=str(source), images=len(capture), simulated=False)
         return out, True
     spec = load_scene(config.scene)
-    splat_digest = file_digest(config.splat) if config.splat else None
+    splat_ply = _splat_ply_for_capture(config, spec)
     digest = inputs_digest("capture-sim", config.walkthrough, spec, config.seed, config.fps, config.render.background,
-                           splat_digest)
+                           file_digest(splat_ply))
     if is_fresh(out, digest):
         return out, False
     from airvla_synth.scene.render import render_batch
+    from airvla_synth.scene.splat import load_ply
 
     rig = CameraRig.from_spec(spec.cameras)
     width = config.walkthrough.resolution
     height = max(16, int(round(width * config.walkthrough.aspect)))
     T_WB = walkthrough_body_poses(spec, config.walkthrough)
     camera = rig.camera("forward", T_WB[0], width, height)
-    gaussians = _scene_splat_for_capture(config, spec)
+    gaussians = load_ply(splat_ply)
 
     def render_rgb(cameras):
         return [r.rgb for r in render_batch(gaussians, cameras, config.render.backend, config.render.background)]

@@ -50,6 +50,7 @@ class ColmapFailure(InputError):
 
     def __init__(self, cause: str, message: str, folder: Path):
         self.cause = cause
+        self.detail = message
         super().__init__(f"COLMAP failed ({cause}): {message}", folder)
 
 
@@ -258,6 +259,7 @@ class SfmReport:
     pair_types: dict[str, int]
     duplicate_pairs: int
     sequential_pairs: int
+    pair_rotation_error_median_deg: float | None = None
     num_models: int = 0
     registered: int = 0
     seconds: dict[str, float] = field(default_factory=dict)
@@ -298,8 +300,9 @@ def _camera_setup(capture: Capture, cfg: ColmapConfig) -> tuple[str, str]:
     return model, ",".join(f"{v:.10g}" for v in params)
 
 
-def _read_pairs(db, names_by_id: dict[int, str]) -> list[tuple[str, str, str, np.ndarray, np.ndarray]]:
-    """(name1, name2, config type, inlier matches [K, 2] or raw matches when none, keypoints) per matched pair."""
+def _read_pairs(db, names_by_id: dict[int, str]) -> list[tuple]:
+    """(name1, name2, config type name, inlier matches [K, 2], (image_id1, image_id2), TwoViewGeometry)
+    per matched pair."""
     import pycolmap
 
     out = []
@@ -308,7 +311,7 @@ def _read_pairs(db, names_by_id: dict[int, str]) -> list[tuple[str, str, str, np
         i1, i2 = pycolmap.pair_id_to_image_pair(pid)
         config = pycolmap.TwoViewGeometryConfiguration(g.config).name
         m = np.asarray(g.inlier_matches)
-        out.append((names_by_id[i1], names_by_id[i2], config, m, (i1, i2)))
+        out.append((names_by_id[i1], names_by_id[i2], config, m, (i1, i2), g))
     return out
 
 
@@ -337,11 +340,43 @@ def _write_position_priors(db_path: Path, centres: dict[str, np.ndarray], std_m:
             db.write_pose_prior(prior)
 
 
+def homography_rotation_gap(db, ids: tuple[int, int], matches: np.ndarray, K: np.ndarray) -> float:
+    """1 - s_min / s_max of K^-1 H K for the homography H fitted to a pair's inlier matches: ~0 when the
+    two views differ by a pure rotation (H = K R K^-1), larger with baseline; inf when no H fits."""
+    import cv2
+
+    if len(matches) < 8:
+        return float("inf")
+    k1 = np.asarray(db.read_keypoints(ids[0]))[:, :2]
+    k2 = np.asarray(db.read_keypoints(ids[1]))[:, :2]
+    H, _mask = cv2.findHomography(k1[matches[:, 0]], k2[matches[:, 1]], cv2.RANSAC, 2.0)
+    if H is None:
+        return float("inf")
+    sv = np.linalg.svd(np.linalg.inv(K) @ H @ K, compute_uv=False)
+    return float(1.0 - sv[-1] / sv[0])
+
+
+def pair_rotation_errors(pairs: list, mocap_T_WC: dict[str, np.ndarray]) -> np.ndarray:
+    """Angle (deg) between each verified pair's two-view relative rotation (images only) and the mocap one."""
+    out = []
+    for name1, name2, _config, _m, _ids, g in pairs:
+        rel = g.cam2_from_cam1
+        if rel is None:
+            continue
+        R_img = np.asarray(rel.rotation.matrix())
+        R_moc = mocap_T_WC[name2][:3, :3].T @ mocap_T_WC[name1][:3, :3]
+        cos = 0.5 * (np.trace(R_img.T @ R_moc) - 1.0)
+        out.append(np.rad2deg(np.arccos(np.clip(cos, -1.0, 1.0))))
+    return np.array(out)
+
+
 def reconstruct(capture: Capture, work: Path, cfg: ColmapConfig, seed: int = 0, progress: bool = True,
-                prior_centres: dict[str, np.ndarray] | None = None) -> tuple[object, SfmReport]:
+                mocap_T_WC: dict[str, np.ndarray] | None = None,
+                use_priors: bool = False) -> tuple[object, SfmReport]:
     """Extract, match and map ``capture`` in scratch folder ``work``; return (the model with the most
-    registered images, report). ``prior_centres``: image name -> camera centre (mocap frame, m) used as
-    position priors of the mapper. Raises `ColmapFailure` on degenerate input (see the module docstring)."""
+    registered images, report). ``mocap_T_WC``: image name -> mocap camera pose (world = mocap frame, m),
+    checked against the two-view geometries and, with ``use_priors``, given to the mapper as position
+    priors. Raises `ColmapFailure` on degenerate input (see the module docstring)."""
     import pycolmap
     from tqdm import tqdm
 
@@ -417,6 +452,15 @@ def reconstruct(capture: Capture, work: Path, cfg: ColmapConfig, seed: int = 0, 
         # near-duplicates: neighbours in capture order whose features did not move
         seq = [m for m in matched if abs(order[m[0]] - order[m[1]]) == 1]
         dup = sum(_median_displacement(db, m[4], m[3]) < cfg.duplicate_px for m in seq)
+        (cam_db,) = db.read_all_cameras()
+        if capture.intrinsics:
+            k = capture.intrinsics
+            K = np.array([[k["fx"], 0, k["cx"]], [0, k["fy"], k["cy"]], [0, 0, 1.0]])
+        else:
+            f = DEFAULT_FOCAL_FACTOR * max(cam_db.width, cam_db.height)
+            K = np.array([[f, 0, 0.5 * cam_db.width], [0, f, 0.5 * cam_db.height], [0, 0, 1.0]])
+        rot_only = sum(m[2] in ROTATION_ONLY_TYPES
+                       or homography_rotation_gap(db, m[4], m[3], K) < cfg.rotation_only_tolerance for m in verified)
     report = SfmReport(n, features, len(pairs), len(verified), dict(types), dup, max(len(seq), 1), seconds=seconds)
     if n > 1 and dup / (n - 1) > cfg.max_duplicate_ratio:
         raise ColmapFailure("near-duplicate images", f"{dup} of {n - 1} consecutive image pairs show (nearly) the "
@@ -425,11 +469,19 @@ def reconstruct(capture: Capture, work: Path, cfg: ColmapConfig, seed: int = 0, 
     if not verified:
         raise ColmapFailure("no verified image pairs", f"none of {len(pairs)} image pairs passed two-view "
                             "geometric verification (too little overlap or texture)", folder)
-    rot_only = sum(types.get(t, 0) for t in ROTATION_ONLY_TYPES)
     if rot_only / len(verified) > cfg.max_rotation_only_ratio:
         raise ColmapFailure("pure rotation", f"{rot_only} of {len(verified)} verified pairs are explained by a "
-                            f"homography without baseline ({dict(types)}): the camera rotated in place; a capture "
-                            "needs translation (parallax)", folder)
+                            f"rotation-only homography (pair types {dict(types)}): the camera turned in place; a "
+                            "capture needs translation (parallax)", folder)
+
+    if mocap_T_WC is not None:
+        rot_err = pair_rotation_errors(verified, mocap_T_WC)
+        if len(rot_err) and np.median(rot_err) > cfg.max_pair_rotation_error_deg:
+            raise ColmapFailure("poses disagree with mocap", f"the relative rotations of {len(rot_err)} verified "
+                                f"image pairs differ from mocap's by {np.median(rot_err):.1f} deg (median) > "
+                                f"colmap.max_pair_rotation_error_deg={cfg.max_pair_rotation_error_deg}: mocap.csv "
+                                "does not belong to these images (order, time stamps or body frame)", folder)
+        report.pair_rotation_error_median_deg = float(np.median(rot_err)) if len(rot_err) else None
 
     # -- incremental mapping
     t0 = time.perf_counter()
@@ -444,8 +496,8 @@ def reconstruct(capture: Capture, work: Path, cfg: ColmapConfig, seed: int = 0, 
     opts.ba_refine_extra_params = model not in ("PINHOLE", "SIMPLE_PINHOLE")
     opts.multiple_models = True
     opts.extract_colors = True
-    if prior_centres is not None:
-        _write_position_priors(db_path, prior_centres, cfg.prior_position_std_m)
+    if mocap_T_WC is not None and use_priors:
+        _write_position_priors(db_path, {k: T[:3, 3] for k, T in mocap_T_WC.items()}, cfg.prior_position_std_m)
         opts.use_prior_position = True
         opts.use_robust_loss_on_prior_position = False
     opts.mapper.init_min_num_inliers = cfg.init_min_num_inliers
@@ -570,13 +622,11 @@ def run_colmap(capture: Capture, out_dir: Path, cfg: ColmapConfig, T_BC: np.ndar
     from airvla_synth.artifacts import atomic_write_json
 
     scratch = out_dir / "_work"
-    priors = None
-    if capture.has_mocap and cfg.mocap_priors:
-        priors = {k: T[:3, 3] for k, T in mocap_camera_poses(capture, T_BC).items()}
-    rec, report = reconstruct(capture, scratch, cfg, seed, progress, priors)
-    stats = check_model(rec, capture, cfg)
+    mocap = mocap_camera_poses(capture, T_BC) if capture.has_mocap else None
+    rec, report = reconstruct(capture, scratch, cfg, seed, progress, mocap, cfg.mocap_priors)
     t0 = time.perf_counter()
     if capture.has_mocap:
+        # first: a mocap.csv that contradicts the images is the cause to name, before what it led to
         alignment = align_to_mocap(rec, capture, T_BC, cfg, seed)
         frame = "mocap"
     else:
@@ -585,6 +635,7 @@ def run_colmap(capture: Capture, out_dir: Path, cfg: ColmapConfig, T_BC: np.ndar
         alignment = None
         frame = "colmap"
     report.seconds["align"] = time.perf_counter() - t0
+    stats = check_model(rec, capture, cfg)
     model_dir = out_dir / "sparse" / "0"
     model_dir.mkdir(parents=True)
     rec.write(model_dir)
@@ -597,7 +648,9 @@ def run_colmap(capture: Capture, out_dir: Path, cfg: ColmapConfig, T_BC: np.ndar
            **stats, "models": report.num_models, "features_median": float(np.median(report.features)),
            "features_min": int(min(report.features)), "pairs_matched": report.pairs_matched,
            "pairs_verified": report.pairs_verified, "pair_types": report.pair_types,
-           "duplicate_pairs": report.duplicate_pairs, "seconds": report.seconds,
+           "duplicate_pairs": report.duplicate_pairs,
+           "pair_rotation_error_median_deg": report.pair_rotation_error_median_deg,
+           "mocap_priors": bool(capture.has_mocap and cfg.mocap_priors), "seconds": report.seconds,
            "seconds_per_image": {k: v / len(capture) for k, v in report.seconds.items()},
            "sim3": alignment}
     atomic_write_json(out_dir / "alignment.json", doc)
@@ -616,7 +669,7 @@ def make_colmap(config, progress: bool = True) -> tuple[Path, dict, bool]:
 
     from airvla_synth.artifacts import STAMP_NAME, inputs_digest, is_fresh, staged_directory, write_stamp
     from airvla_synth.scene.cameras import CameraRig
-    from airvla_synth.scene.capture import load_capture, make_capture
+    from airvla_synth.scene.capture import capture_source, load_capture, make_capture
     from airvla_synth.scene.spec import load_scene
 
     capture_dir, _ = make_capture(config, progress)
@@ -628,7 +681,14 @@ def make_colmap(config, progress: bool = True) -> tuple[Path, dict, bool]:
     if is_fresh(out, digest):
         return out, json.loads((out / "alignment.json").read_text()), False
     capture = load_capture(capture_dir)
-    with staged_directory(out) as tmp:
-        doc = run_colmap(capture, tmp, config.colmap, T_BC, config.seed, progress)
-        write_stamp(tmp, digest, registered=doc["registered"], frame=doc["frame"])
+    source = capture_source(config)
+    try:
+        with staged_directory(out) as tmp:
+            doc = run_colmap(capture, tmp, config.colmap, T_BC, config.seed, progress)
+            write_stamp(tmp, digest, registered=doc["registered"], frame=doc["frame"])
+    except ColmapFailure as exc:
+        if source is None:
+            raise
+        # name the user's capture folder, not our copy of it
+        raise ColmapFailure(exc.cause, exc.detail, source) from None
     return out, doc, True

@@ -88,7 +88,11 @@ class ColmapConfig:
     max_duplicate_ratio: float = bounded(ge=0, le=1)
     """More near-duplicate sequential pairs than this fraction -> InputError (near-duplicates)."""
     max_rotation_only_ratio: float = bounded(ge=0, le=1)
-    """More verified pairs typed PANORAMIC / PLANAR_OR_PANORAMIC than this fraction -> InputError (pure rotation)."""
+    """More rotation-only verified pairs than this fraction -> InputError (pure rotation). A pair is
+    rotation-only when typed PANORAMIC / PLANAR_OR_PANORAMIC, or when its inlier homography H is a
+    rotation: the singular values of K^-1 H K agree within ``rotation_only_tolerance``."""
+    rotation_only_tolerance: float = bounded(ge=0, lt=1)
+    """1 - s_min / s_max of K^-1 H K below this: the pair's views differ by a rotation only."""
     min_baseline_ratio: float = bounded(ge=0)
     """RMS spread of the registered camera centres / median point depth below this -> InputError (pure rotation)."""
     min_registered_ratio: float = bounded(ge=0, le=1)
@@ -97,6 +101,10 @@ class ColmapConfig:
     """Plausible focal length / the prior (camera.json, or 1.2 x longest side without one); outside -> InputError."""
     max_reprojection_px: float = bounded(gt=0)
     """Mean reprojection error above this (px) -> InputError."""
+    max_pair_rotation_error_deg: float = bounded(gt=0)
+    """With mocap: median over verified pairs of the angle between the two-view relative rotation (from
+    the images alone) and the mocap one above this -> InputError (poses disagree with mocap). Checked
+    before mapping, independent of the position priors."""
     sim3_inlier_m: float = bounded(gt=0)
     """Robust Sim3: a camera centre within this distance of its mocap centre (m) after alignment is an inlier."""
     min_sim3_inlier_ratio: float = bounded(ge=0, le=1)

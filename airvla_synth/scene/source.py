@@ -6,7 +6,10 @@
   it, re-saved in the standard layout;
 - scene ``splat.kind: ply``: the scene's ``splat.path`` (relative to the scene folder), the same way;
 - ``procedural``: `build_room_splat` of the scene spec (cached in ``<work>/procedural/``);
-- ``capture``: `airvla_synth.scene.train.train_splat_from_capture` (COLMAP output -> training).
+- ``capture`` (or any scene when ``config.capture`` names a capture folder):
+  `airvla_synth.scene.train.train_splat_from_capture` (COLMAP output -> training).
+
+``config.splat`` wins over ``config.capture``, which wins over the scene's own kind.
 
 Every output folder carries a ``stage.json`` stamp of its inputs (`artifacts.is_fresh`), so an
 unchanged input is not rebuilt, and files are written atomically.
@@ -83,7 +86,7 @@ def scene_splat_path(config) -> Path:
     if config.splat:
         src = Path(config.splat)
         return _import_ply(src, out_dir, src, "splat")
-    kind = spec.splat.kind
+    kind = "capture" if config.capture else spec.splat.kind
     if kind == "ply":
         if not spec.splat.path:
             raise InputError("splat.kind is 'ply' but splat.path is empty", spec.path / "scene.yaml", "splat.path")
