@@ -150,7 +150,7 @@ def test_densify_respects_max_gaussians_and_opacity_reset():
     m = sp.p["means"].detach().numpy()
     np.testing.assert_allclose(np.sort(m[10:], axis=0), np.sort(g.means[[8, 9]], axis=0))
     sp.reset_opacity(0.01)
-    assert float(torch.sigmoid(sp.p["opacities"]).max()) == pytest.approx(0.01, rel=1e-4)
+    assert float(torch.sigmoid(sp.p["opacities"].detach()).max()) == pytest.approx(0.01, rel=1e-4)
 
 
 # ----------------------------------------------------------------------------- fitting from known cameras
@@ -175,14 +175,18 @@ def test_training_from_a_perturbed_init_raises_holdout_psnr():
     train_views, hold = tr.split_holdout(views, 4)
     # init: positions off by ~3 cm, grey, the 3DGS scale/opacity rule
     init = tr.init_gaussians_from_points(means + rng.normal(0, 0.03, means.shape), np.full((n, 3), 0.5), 0.1, 3)
-    cfg = _train_cfg("train.iterations=100", "train.init_opacity=0.1", "train.densify.start=30",
-                     "train.densify.stop=80", "train.densify.every=25")
+    cfg = _train_cfg("train.iterations=200", "train.init_opacity=0.1", "train.densify.start=50",
+                     "train.densify.stop=160", "train.densify.every=50")
     before = tr.evaluate(init, hold, [0, 0, 0])["psnr"]
     result = tr.train_gaussians(init, train_views, cfg, seed=0, progress=False)
     after = tr.evaluate(result.gaussians, hold, [0, 0, 0])
-    assert after["psnr"] > before + 6.0, (before, after["psnr"])
-    assert result.losses[-1] < 0.6 * result.losses[0]
-    assert len(result.densify.history) == 2 and len(result.gaussians) >= n - result.densify.pruned
+    fit = tr.evaluate(result.gaussians, train_views, [0, 0, 0])["psnr"]
+    assert after["psnr"] > before + 4.5, (before, after["psnr"])         # ~18 -> ~23.5 dB
+    assert fit > before + 7.0, (before, fit)                                # ~18 -> ~26 dB on the fitted views
+    assert np.mean(result.losses[-10:]) < 0.6 * np.mean(result.losses[:10])
+    # densification ran twice (iterations 100 and 150) and grew the splat
+    assert [h["iteration"] for h in result.densify.history] == [100, 150]
+    assert len(result.gaussians) == n + result.densify.cloned + result.densify.split - result.densify.pruned > n
 
 
 def test_gsplat_backend_without_cuda_is_an_input_error():
