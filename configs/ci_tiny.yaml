@@ -5,8 +5,8 @@ resolution: 64
 walkthrough:
   frames: 48
   resolution: 128
-train:                      # ~1-2 min on 2 CPU cores at 64 x 48 (the 128 x 96 capture, halved); a short
-  iterations: 400             # run, so faster learning rates and densification than 3DGS' 30k schedule
+train:                      # ~1 min on 2 idle CPU cores at 64 x 48 (the 128 x 96 capture, halved); a short
+  iterations: 700             # run, so faster learning rates and densification than 3DGS' 30k schedule
   resolution_scale: 0.5
   sh_degree: 0                # the procedural room is view-independent
   background: fixed
@@ -18,8 +18,8 @@ train:                      # ~1-2 min on 2 CPU cores at 64 x 48 (the 128 x 96 c
     sh_dc: 1.0e-2
   densify:
     start: 50
-    stop: 300
-    every: 40
+    stop: 500
+    every: 50
     grad_threshold: 1.0e-4
     reset_every: 0            # too short a run to recover from an opacity reset
     max_gaussians: 6000

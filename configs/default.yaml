@@ -32,7 +32,7 @@ walkthrough:              # airvla_synth.scene.config.WalkthroughConfig (airvla-
 colmap:                   # airvla_synth.scene.config.ColmapConfig
   matcher: sequential       # sequential | exhaustive
   overlap: 10               # sequential: neighbours per image
-  loop: true                # sequential: pair the end of the capture with its start too
+  loop: auto                # sequential: pair the end with the start too (auto: when mocap closes the loop)
   max_image_size: 1024      # SIFT on images downscaled to this longest side, px
   max_num_features: 8192
   peak_threshold: 0.0066667 # SIFT contrast threshold

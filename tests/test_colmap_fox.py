@@ -97,9 +97,9 @@ def test_gate_left_rotations(gate_left_work):
 
 
 def test_view_consistent_splat_accuracy(tmp_path):
-    """The ci_tiny walk-through rendered from the room splat with its Gaussians shrunk to 0.6 x (no
-    overlap, so no depth-order popping): centres within 1 cm RMS and every rotation within 0.5 deg
-    of the truth. Isolates COLMAP + alignment accuracy from the splat's view consistency."""
+    """The ci_tiny walk-through (256 x 192) rendered from the room splat with its Gaussians shrunk to
+    0.6 x (little overlap, so no depth-order popping): centres within 1 cm RMS and every rotation
+    within 0.5 deg of the truth. Isolates COLMAP + alignment accuracy from the splat's view consistency."""
     from airvla_synth.config import load_config
     from airvla_synth.scene import capture as cap
     from airvla_synth.scene.cameras import CameraRig
@@ -112,7 +112,8 @@ def test_view_consistent_splat_accuracy(tmp_path):
     spec = load_scene("ci_tiny")
     g = build_room_splat(spec)
     g = Gaussians(g.means, g.quats, 0.6 * g.scales, g.opacities, g.sh)
-    config = load_config("ci_tiny", [f"work_dir={tmp_path / 'work'}", f"capture={tmp_path / 'cap'}"])
+    config = load_config("ci_tiny", [f"work_dir={tmp_path / 'work'}", f"capture={tmp_path / 'cap'}",
+                                     "walkthrough.resolution=256"])
     rig = CameraRig.from_spec(spec.cameras)
     T_WB = cap.walkthrough_body_poses(spec, config.walkthrough)
     w = config.walkthrough.resolution

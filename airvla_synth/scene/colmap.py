@@ -269,7 +269,16 @@ def _threads(cfg: ColmapConfig) -> int:
     return cfg.threads if cfg.threads > 0 else -1
 
 
-def image_pairs(names: list[str], cfg: ColmapConfig) -> list[tuple[str, str]]:
+def closes_loop(centres: np.ndarray, overlap: int) -> bool:
+    """True when a capture's camera centres [N, 3] (capture order) end within ``overlap`` median steps
+    of where they started."""
+    if len(centres) < 3:
+        return False
+    step = float(np.median(np.linalg.norm(np.diff(centres, axis=0), axis=1)))
+    return bool(np.linalg.norm(centres[-1] - centres[0]) <= overlap * step)
+
+
+def image_pairs(names: list[str], cfg: ColmapConfig, loop: bool) -> list[tuple[str, str]]:
     """Pairs to match: every image with its next ``overlap`` images (wrapping round when ``loop``)."""
     n = len(names)
     pairs = set()
@@ -277,7 +286,7 @@ def image_pairs(names: list[str], cfg: ColmapConfig) -> list[tuple[str, str]]:
         for k in range(1, cfg.overlap + 1):
             j = i + k
             if j >= n:
-                if not cfg.loop or n <= cfg.overlap + 1:
+                if not loop or n <= cfg.overlap + 1:
                     continue
                 j -= n
             if i != j:
@@ -435,7 +444,11 @@ def reconstruct(capture: Capture, work: Path, cfg: ColmapConfig, seed: int = 0, 
                                   device=pycolmap.Device.cpu)
         pairs = [(names[i], names[j]) for i in range(n) for j in range(i + 1, n)]
     else:
-        pairs = image_pairs(names, cfg)
+        loop = cfg.loop
+        if loop == "auto":
+            loop = mocap_T_WC is not None and closes_loop(np.array([mocap_T_WC[k][:3, 3] for k in names]),
+                                                          cfg.overlap)
+        pairs = image_pairs(names, cfg, bool(loop))
         pair_file = work / "pairs.txt"
         pair_file.write_text("".join(f"{a} {b}\n" for a, b in pairs))
         popts = pycolmap.ImportedPairingOptions()

@@ -52,8 +52,9 @@ class ColmapConfig:
     """sequential: each image with its next ``overlap`` images (+ wrap-around when ``loop``); exhaustive: all pairs."""
     overlap: int = bounded(ge=1)
     """Sequential matching: neighbours per image."""
-    loop: bool
-    """Sequential matching: also pair the last images with the first ones (a capture that closes a loop)."""
+    loop: bool | Literal["auto"]
+    """Sequential matching: also pair the last images with the first ones (a capture that closes a loop);
+    auto: when mocap shows the last camera back within ``overlap`` steps of the first one."""
     max_image_size: int = bounded(ge=64)
     """SIFT runs on images downscaled to this longest side, px."""
     max_num_features: int = bounded(ge=100)
