@@ -348,3 +348,19 @@ def test_mocap_disagreeing_with_images_exit_2(tmp_path, ci_tiny_capture, capsys)
     (folder / "mocap.csv").write_text("\n".join([lines[0]] + shuffled) + "\n")
     rc, err = _colmap_exit(tmp_path, folder, capsys)
     assert rc == 2 and "disagree with mocap" in err and str(folder) in err
+
+
+def test_sequential_pairs_wrap_only_for_a_closed_loop():
+    from airvla_synth.scene.colmap import closes_loop, image_pairs
+
+    cfg = load_config("ci_tiny").colmap
+    n, k = 40, cfg.overlap
+    names = [f"{i:04d}.png" for i in range(n)]
+    open_pairs = image_pairs(names, cfg, loop=False)
+    loop_pairs = image_pairs(names, cfg, loop=True)
+    assert len(open_pairs) == sum(min(k, n - 1 - i) for i in range(n))
+    assert len(loop_pairs) == n * k and set(open_pairs) < set(loop_pairs)
+    assert ("0000.png", "0039.png") in loop_pairs and ("0000.png", "0039.png") not in open_pairs
+    s = np.linspace(0, 2 * np.pi, 40, endpoint=False)
+    circle = np.stack([np.cos(s), np.sin(s), 0 * s], 1)
+    assert closes_loop(circle, 3) and not closes_loop(circle[:25], 3)

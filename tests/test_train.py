@@ -89,6 +89,12 @@ def test_load_transforms_views_scales_images_and_intrinsics(tmp_path):
     assert view.image[:, 3:].max() == 0.0
     assert (view.camera.fx, view.camera.cx, view.camera.cy, view.camera.width) == (5.0, 3.0, 2.0, 6)
     np.testing.assert_allclose(view.camera.T_WC, cam.T_WC, atol=1e-12)
+    # the stage on a broken points3D.ply: exit-2 error naming the file, and no <work>/splat left
+    (colmap / "points3D.ply").write_bytes(b"not a ply")
+    config = load_config("ci_tiny", [f"work_dir={tmp_path}"])
+    with pytest.raises(InputError, match="points3D.ply"):
+        tr.train_splat_from_capture(config)
+    assert not (tmp_path / "splat").exists()
     # a frame whose image is missing names the file and the field
     frame["file_path"] = "../capture/images/missing.png"
     (colmap / "transforms.json").write_text(json.dumps({"frames": [frame]}))
@@ -163,7 +169,7 @@ def _ring_cameras(n: int, size: int) -> list[Camera]:
     return cams
 
 
-def test_training_from_a_perturbed_init_raises_holdout_psnr():
+def test_training_from_a_perturbed_init_raises_holdout_psnr(tmp_path):
     rng = np.random.default_rng(3)
     n = 200
     means = rng.uniform(-0.5, 0.5, (n, 3))
@@ -181,12 +187,37 @@ def test_training_from_a_perturbed_init_raises_holdout_psnr():
     result = tr.train_gaussians(init, train_views, cfg, seed=0, progress=False)
     after = tr.evaluate(result.gaussians, hold, [0, 0, 0])
     fit = tr.evaluate(result.gaussians, train_views, [0, 0, 0])["psnr"]
+    # the exported standard PLY reads back to the same splat
+    from airvla_synth.scene.splat import load_ply, save_ply
+
+    back = load_ply(save_ply(result.gaussians, tmp_path / "fit.ply"))
+    for name in ("means", "scales", "opacities", "sh"):
+        np.testing.assert_allclose(getattr(back, name), getattr(result.gaussians, name), rtol=1e-5, atol=1e-6)
+    assert np.allclose(np.abs(np.sum(back.quats * result.gaussians.quats, axis=1)), 1.0, atol=1e-5)
     assert after["psnr"] > before + 4.5, (before, after["psnr"])         # ~18 -> ~23.5 dB
     assert fit > before + 7.0, (before, fit)                                # ~18 -> ~26 dB on the fitted views
     assert np.mean(result.losses[-10:]) < 0.6 * np.mean(result.losses[:10])
     # densification ran twice (iterations 100 and 150) and grew the splat
     assert [h["iteration"] for h in result.densify.history] == [100, 150]
     assert len(result.gaussians) == n + result.densify.cloned + result.densify.split - result.densify.pruned > n
+
+
+def test_sh_degree_ramp_and_random_background():
+    rng = np.random.default_rng(5)
+    n = 60
+    means = rng.uniform(-0.4, 0.4, (n, 3))
+    truth = Gaussians.from_colors(means, np.tile([1, 0, 0, 0], (n, 1)), np.full((n, 3), 0.06), np.full(n, 0.9),
+                                  rng.uniform(0.1, 0.9, (n, 3)))
+    cams = _ring_cameras(6, 24)
+    views = [tr.TrainView(str(k), c, im) for k, (c, im) in
+             enumerate(zip(cams, tr.render_views(truth, cams, [0, 0, 0]), strict=True))]
+    cfg = _train_cfg("train.iterations=25", "train.sh_degree=2", "train.sh_increase_every=10",
+                     "train.background=random", "train.lr.sh_rest=0.01", "train.densify.start=100")
+    result = tr.train_gaussians(truth, views, cfg, seed=1, progress=False)
+    # degree 0 for iterations 1-10, 1 for 11-20, 2 from 21: the export carries 9 coefficients
+    assert result.sh_degree == 2 and result.gaussians.sh.shape == (n, 9, 3)
+    assert np.abs(result.gaussians.sh[:, 1:4]).max() > 1e-3                  # degree-1 terms were trained
+    assert np.all(np.isfinite(result.losses)) and not result.densify.history
 
 
 def test_gsplat_backend_without_cuda_is_an_input_error():

@@ -1,8 +1,11 @@
 """COLMAP pose recovery of a capture (pycolmap 4.x, CPU) and metric Sim3 alignment into the mocap frame.
 
-Steps (`reconstruct`): SIFT extraction into a database with ONE shared camera, sequential or
-exhaustive matching with two-view geometric verification, incremental mapping (principal point
-refined), the model with the most registered images kept. `align_to_mocap` estimates the Sim3
+Steps (`reconstruct`): SIFT extraction into a database with ONE shared camera, sequential (with
+wrap-around pairs for a closed loop) or exhaustive matching with two-view geometric verification,
+incremental mapping (principal point refined; with mocap, the mocap camera centres as position
+priors of the bundle adjustment), the model with the most registered images kept. With mocap the
+two-view relative rotations are first checked against mocap's, independently of the priors.
+`align_to_mocap` estimates the Sim3
 taking COLMAP camera centres to the mocap camera centres (body poses composed with the forward
 camera's T_BC) by LO-RANSAC (pycolmap) plus a least-squares (Umeyama) refit on the inliers, and
 applies it to the model. `run_colmap` does it all into a staged output folder::

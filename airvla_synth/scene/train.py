@@ -603,11 +603,12 @@ def train_splat_from_capture(config) -> Path:
     """The splat stage for a capture: train from ``<work>/colmap`` into ``<work>/splat``.
 
     Writes ``splat.ply``, ``train_report.json`` and ``holdout.png`` as one staged folder, stamped
-    with the digest of the inputs (train config, seed, transforms.json, points3D.ply, the images);
-    returns the PLY path at once when that stamp matches.
+    with the digest of the inputs (train config, seed, transforms.json, points3D.ply, the images,
+    the code of this module and `losses`); returns the PLY path at once when that stamp matches.
     """
     from airvla_synth.scene.splat import save_ply
 
+    t_stage = time.perf_counter()
     work = config.work_path
     colmap_dir = work / "colmap"
     transforms = colmap_dir / TRANSFORMS_NAME
@@ -618,8 +619,11 @@ def train_splat_from_capture(config) -> Path:
     cfg: TrainConfig = config.train
     views = load_transforms_views(transforms, _capture_image_dirs(config), cfg.resolution_scale)
     out_dir = work / "splat"
+    from airvla_synth.scene import losses
+
+    code = [artifacts.file_digest(Path(m.__file__)) for m in (losses,)] + [artifacts.file_digest(Path(__file__))]
     digest = artifacts.inputs_digest(
-        "train-v1", cfg, config.seed, artifacts.file_digest(transforms), artifacts.file_digest(points),
+        "train-v1", cfg, config.seed, code, artifacts.file_digest(transforms), artifacts.file_digest(points),
         [v.image.shape for v in views], [artifacts.file_digest(v.path) for v in views])
     ply = out_dir / SPLAT_NAME
     if artifacts.is_fresh(out_dir, digest) and ply.is_file():
@@ -637,6 +641,7 @@ def train_splat_from_capture(config) -> Path:
         "holdout_psnr": held["psnr"], "holdout_ssim": held["ssim"],
         "train_psnr": seen["psnr"], "train_ssim": seen["ssim"],
         "iterations": result.iterations, "seconds": result.seconds,
+        "stage_seconds": time.perf_counter() - t_stage,
         "iterations_per_s": result.iterations / max(result.seconds, 1e-9),
         "gaussians": len(result.gaussians), "initial_gaussians": result.initial_gaussians,
         "sh_degree": result.sh_degree, "backend": result.backend, "device": result.device,
