@@ -73,17 +73,20 @@ def atomic_save_npz(path: str | Path, **arrays: np.ndarray) -> Path:
 
 
 @contextlib.contextmanager
-def staged_directory(final: str | Path) -> Iterator[Path]:
+def staged_directory(final: str | Path, create: bool = True) -> Iterator[Path]:
     """Build a folder at a temporary sibling; on success it replaces ``final`` whole.
 
     On an exception the partial folder is removed and ``final`` is left as it was.
+    ``create=False`` hands out the sibling's path without making it, for writers that
+    refuse an existing folder (LeRobot's ``create``/``aggregate``).
     """
     final = Path(final)
     final.parent.mkdir(parents=True, exist_ok=True)
     tmp = _tmp_sibling(final)
     if tmp.exists():
         shutil.rmtree(tmp)
-    tmp.mkdir()
+    if create:
+        tmp.mkdir()
     try:
         yield tmp
     except BaseException:

@@ -45,7 +45,8 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, (module, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
-        p.add_argument("--config", default=None, help="config file or name under configs/ (default: configs/default.yaml only)")
+        p.add_argument("--config", default=None,
+                       help="config file or name under configs/ (default: configs/default.yaml only)")
         p.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides")
         p.set_defaults(_module=module)
         if name == chosen:

@@ -65,7 +65,8 @@ def _convert(value: Any, tp: Any, where: str, source: str) -> Any:
         if origin is tuple and args and args[-1] is not Ellipsis:
             if len(value) != len(args):
                 raise InputError(f"expected {len(args)} values, got {len(value)}", source, where)
-            return tuple(_convert(v, a, f"{where}[{i}]", source) for i, (v, a) in enumerate(zip(value, args)))
+            pairs = enumerate(zip(value, args, strict=True))
+            return tuple(_convert(v, a, f"{where}[{i}]", source) for i, (v, a) in pairs)
         item = args[0] if args else Any
         out = [_convert(v, item, f"{where}[{i}]", source) for i, v in enumerate(value)]
         return tuple(out) if origin is tuple else out
@@ -89,6 +90,12 @@ def _convert(value: Any, tp: Any, where: str, source: str) -> Any:
             raise InputError(f"expected an integer, got {value!r}", source, where)
         return value
     if tp is float:
+        if isinstance(value, str):
+            # YAML 1.1 reads 1e-4 (no dot) as a string; accept what Python reads as a number
+            try:
+                value = float(value)
+            except ValueError:
+                pass
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise InputError(f"expected a number, got {value!r}", source, where)
         return float(value)

@@ -12,9 +12,9 @@ floor) so the bench needs no scene or renderer.
 from __future__ import annotations
 
 import argparse
-import time
 
 import numpy as np
+from timing import mean_ms  # bench/timing.py
 
 from airvla_synth.compositing.composite import composite, composite_episode
 from airvla_synth.compositing.library import GripperLibrary
@@ -41,13 +41,6 @@ def synthetic_frames(n: int, res: int, rng: np.random.Generator) -> tuple[np.nda
     return images, masks, apertures
 
 
-def _ms(fn, reps: int) -> float:
-    """Mean milliseconds of ``fn()`` over ``reps`` calls after one warm-up call."""
-    fn()
-    start = time.perf_counter()
-    for _ in range(reps):
-        fn()
-    return 1000.0 * (time.perf_counter() - start) / reps
 
 
 def composite_rows(res: int, T: int, reps: int, feather: float, rng: np.random.Generator) -> list[tuple]:
@@ -60,10 +53,10 @@ def composite_rows(res: int, T: int, reps: int, feather: float, rng: np.random.G
     def loop() -> np.ndarray:
         return np.stack([composite(r, *lib.lookup(a)) for r, a in zip(renders, ap, strict=True)])
 
-    base = _ms(loop, reps) / T
+    base = mean_ms(loop, reps) / T
     rows = [(f"per-frame loop (baseline) {res}px", base, 1.0)]
     for f in (0.0, feather):
-        ms = _ms(lambda f=f: composite_episode(renders, ap, lib, feather=f), reps) / T
+        ms = mean_ms(lambda f=f: composite_episode(renders, ap, lib, feather=f), reps) / T
         rows.append((f"composite_episode {res}px feather={f:g}", ms, base / ms))
     return rows
 
@@ -77,8 +70,8 @@ def segmentation_rows(res: int, n: int, cfg, rng: np.random.Generator) -> list[t
     def box_only() -> list:
         return [grabcut_mask(i, cfg.box, cfg.grabcut_iterations) for i in imgs]
 
-    raw = _ms(box_only, 1) / n
-    full = _ms(lambda: segment_frames(imgs, cfg, groups), 1) / n
+    raw = mean_ms(box_only, 1) / n
+    full = mean_ms(lambda: segment_frames(imgs, cfg, groups), 1) / n
     return [(f"grabcut from the box (baseline) {res}px", raw, 1.0),
             (f"segment_frames {res}px (prior + clean-up + check)", full, raw / full)]
 

@@ -12,10 +12,10 @@ from __future__ import annotations
 
 import argparse
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
+from timing import mean_ms  # bench/timing.py
 
 from airvla_synth import geometry as geo
 from airvla_synth.config import SCENES_DIR
@@ -27,12 +27,6 @@ from airvla_synth.scene.splat import load_ply, save_ply
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "splats"
 
 
-def _ms(fn, reps: int) -> float:
-    fn()
-    start = time.perf_counter()
-    for _ in range(reps):
-        fn()
-    return 1000.0 * (time.perf_counter() - start) / reps
 
 
 def _trimesh_parse(path: Path) -> None:
@@ -61,20 +55,20 @@ def main() -> None:
         for n in sizes:
             path = Path(tmp) / f"synthetic_{n}_sh3.ply"
             g = synthetic(n, 3)
-            save_ms = _ms(lambda g=g, path=path: save_ply(g, path), max(1, reps // 5))
+            save_ms = mean_ms(lambda g=g, path=path: save_ply(g, path), max(1, reps // 5))
             files.append((f"synthetic {n:,} SH3", path))
             rows.append(("save_ply", f"synthetic {n:,} SH3", n, save_ms, float("nan")))
         for name, path in files:
             n = len(load_ply(path))
-            ours = _ms(lambda path=path: load_ply(path), reps)
+            ours = mean_ms(lambda path=path: load_ply(path), reps)
             try:
-                base = _ms(lambda path=path: _trimesh_parse(path), reps)
+                base = mean_ms(lambda path=path: _trimesh_parse(path), reps)
             except ValueError:  # trimesh cannot read the compressed layout (no x/y/z): no baseline
                 base = float("nan")
             rows.append(("load_ply", name, n, ours, base))
     for scene in sorted(p.name for p in SCENES_DIR.iterdir() if (p / "scene.yaml").is_file()):
         spec = load_scene(scene)
-        ms = _ms(lambda spec=spec: build_room_splat(spec), 1 if args.quick else 3)
+        ms = mean_ms(lambda spec=spec: build_room_splat(spec), 1 if args.quick else 3)
         rows.append(("build_room_splat", scene, spec.splat.gaussians, ms, float("nan")))
 
     print(f"{'operation':<18} {'input':<28} {'gaussians':>10} {'ms':>9} {'baseline ms':>12} {'ratio':>7} "

@@ -143,3 +143,11 @@ def test_bad_scene_names_file_and_field(tmp_path, edit, field, words):
     err = exc.value
     assert err.path == path and err.field == field, str(err)
     assert words in str(err), str(err)
+
+
+def test_exponent_floats_without_a_dot_are_numbers(tmp_path):
+    """YAML 1.1 reads ``1e-4`` as a string; the loader accepts it as the number it means."""
+    cfg = load_config("ci_tiny", ["train.lr.sh_dc=2.5e-3", "mpc.dt=5e-2"])
+    assert cfg.mpc.dt == 0.05 and cfg.train.lr.sh_dc == 0.0025
+    with pytest.raises(InputError, match="mpc.dt"):
+        load_config("ci_tiny", ["mpc.dt=fast"])

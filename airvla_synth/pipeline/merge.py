@@ -10,10 +10,10 @@ Episodes keep the order of ``sources``.
 from __future__ import annotations
 
 import logging
-import os
 import shutil
 from pathlib import Path
 
+from airvla_synth.artifacts import staged_directory
 from airvla_synth.errors import InputError
 from airvla_synth.export.lerobot import (
     dataset_repo_id,
@@ -52,9 +52,8 @@ def merge_datasets(sources: list[str | Path], out: str | Path, repo_id: str) -> 
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     clean_stale_partials(out.parent, out.name)
-    tmp = out.with_name(f".{out.name}.partial-{os.getpid()}")
     logging.getLogger("lerobot").setLevel(logging.WARNING)
-    try:
+    with staged_directory(out, create=False) as tmp:
         aggregate_datasets([dataset_repo_id(s) for s in sources], repo_id, roots=sources, aggr_root=tmp)
         rows, offset = [], 0
         for s in sources:
@@ -67,14 +66,6 @@ def merge_datasets(sources: list[str | Path], out: str | Path, repo_id: str) -> 
         if rows:
             write_synthesis_table(tmp, rows)
         make_group_readable(tmp)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    old = out.with_name(f".{out.name}.old-{os.getpid()}")
-    if out.exists():
-        os.replace(out, old)
-    os.replace(tmp, out)
-    shutil.rmtree(old, ignore_errors=True)
     return out
 
 

@@ -25,7 +25,7 @@ class Room:
     max: list[float] = bounded(length=3)
 
     def validate(self, where) -> None:
-        if not all(a < b for a, b in zip(self.min, self.max)):
+        if not all(a < b for a, b in zip(self.min, self.max, strict=True)):
             raise InputError("min must be below max on every axis", *where("min"))
 
 
