@@ -221,9 +221,10 @@ def _errors_vs_truth(work: Path) -> tuple[int, np.ndarray, np.ndarray, dict, dic
     return len(true_T), np.array(err_p), np.array(err_r), tf, truth
 
 
-@pytest.mark.xfail(reason="the procedural splat's overlapping opaque surface discs change depth order with the "
-                          "viewpoint (sort popping), so texture features are not fixed 3D points and COLMAP biases "
-                          "rotations by ~0.5-1 deg; on a view-consistent splat the same pipeline gets < 0.3 deg "
+@pytest.mark.xfail(reason="renders of the procedural splat are not view-consistent enough (likely depth-order "
+                          "popping of its overlapping opaque surface discs): the true poses reproject COLMAP's "
+                          "tracks worse than COLMAP's own poses (1.4 vs 0.7 px RMS) and rotations come out biased by "
+                          "~0.5-1 deg; with the discs shrunk the same pipeline gets < 0.3 deg "
                           "(tests/test_colmap_fox.py::test_view_consistent_splat_accuracy)", strict=False)
 def test_ci_tiny_colmap_rotations_within_half_degree(ci_tiny_colmap):
     _n, _p, err_r, _tf, _truth = _errors_vs_truth(ci_tiny_colmap)
@@ -364,3 +365,48 @@ def test_sequential_pairs_wrap_only_for_a_closed_loop():
     s = np.linspace(0, 2 * np.pi, 40, endpoint=False)
     circle = np.stack([np.cos(s), np.sin(s), 0 * s], 1)
     assert closes_loop(circle, 3) and not closes_loop(circle[:25], 3)
+
+
+def test_given_capture_is_validated_copied_and_skipped_when_unchanged(tmp_path, ci_tiny_capture):
+    src = tmp_path / "mine"
+    cap.copy_capture(cap.load_capture(ci_tiny_capture / "capture"), src)
+    work = tmp_path / "work"
+    assert run_cli("capture", "--config", "ci_tiny", f"capture={src}", f"work_dir={work}") == 0
+    copied = cap.load_capture(work / "capture")
+    assert copied.names == cap.load_capture(src).names and copied.has_mocap
+    np.testing.assert_allclose(copied.T_WB, cap.load_capture(src).T_WB)
+    stamp = work / "capture" / "stage.json"
+    before = stamp.stat().st_mtime_ns
+    assert run_cli("capture", "--config", "ci_tiny", f"capture={src}", f"work_dir={work}") == 0
+    assert stamp.stat().st_mtime_ns == before
+    (src / "mocap.csv").write_text((src / "mocap.csv").read_text().replace("t,x,y", "t,x,why"))
+    assert run_cli("capture", "--config", "ci_tiny", f"capture={src}", f"work_dir={work}") == 2
+    assert stamp.stat().st_mtime_ns == before, "a bad capture must not replace the last good copy"
+
+
+def test_without_mocap_poses_stay_in_colmap_frame(tmp_path, ci_tiny_capture):
+    """No mocap.csv: exit 0 with a warning, alignment.json says frame "colmap", and the poses equal
+    the true ones up to a similarity."""
+    import shutil
+
+    src = tmp_path / "nomocap"
+    shutil.copytree(ci_tiny_capture / "capture" / "images", src / "images")
+    shutil.copy(ci_tiny_capture / "capture" / "camera.json", src / "camera.json")
+    work = tmp_path / "work"
+    with pytest.warns(UserWarning, match="no mocap"):
+        assert run_cli("colmap", "--config", "ci_tiny", f"capture={src}", f"work_dir={work}") == 0
+    al = json.loads((work / "colmap" / "alignment.json").read_text())
+    assert al["frame"] == "colmap" and not al["metric"] and al["sim3"] is None
+    tf = json.loads((work / "colmap" / "transforms.json").read_text())
+    assert tf["world_frame"].startswith("colmap")
+    truth = _truth(ci_tiny_capture)
+    true_c = dict(zip(truth["names"], np.asarray(truth["T_WC"])[:, :3, 3], strict=True))
+    est = {Path(f["file_path"]).name: Camera.from_nerfstudio_frame(f, tf).position for f in tf["frames"]}
+    names = sorted(est)
+    src_c, tgt_c = np.array([est[n] for n in names]), np.array([true_c[n] for n in names])
+    sim = umeyama(src_c, tgt_c)
+    assert abs(sim.scale - 1.0) > 1e-3, "COLMAP's own scale is arbitrary, not metres"
+    rms = np.sqrt(np.mean(np.sum((sim.apply(src_c) - tgt_c) ** 2, axis=1)))
+    extent = float(np.linalg.norm(np.ptp(tgt_c, axis=0)))
+    # vision alone drifts on this small, popping splat (~3 % of the loop); mocap priors remove that
+    assert rms < 0.05 * extent, f"{1000 * rms:.1f} mm RMS after a Sim3 to the true centres (extent {extent:.2f} m)"

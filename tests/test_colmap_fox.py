@@ -61,6 +61,8 @@ def test_fox_real_capture(shared_data, tmp_path):
     centres = np.array([T[:3, 3] for T in ref.values()])
     extent = float(np.linalg.norm(centres.max(0) - centres.min(0)))
     ate = float(np.sqrt(np.mean(pos ** 2)))
+    print(f"fox: {len(est)}/50 registered, ATE {100 * ate / extent:.3f} % of {extent:.2f}, rotation median "
+          f"{np.median(rot):.3f} deg, s/img {al['seconds_per_image']}")
     assert ate < 0.005 * extent, f"ATE {ate:.4f} = {100 * ate / extent:.3f} % of the extent {extent:.2f}"
     assert np.median(rot) < 0.5, f"median rotation error {np.median(rot):.3f} deg"
 
@@ -83,14 +85,17 @@ def _vs_truth(work: Path) -> tuple[int, np.ndarray, np.ndarray]:
 
 def test_gate_left_registration_and_centres(gate_left_work):
     """>= 95 % registered; camera centres within 1 cm RMS of the TRUE poses (metric mocap frame)."""
-    n, pos, _rot = _vs_truth(gate_left_work)
+    n, pos, rot = _vs_truth(gate_left_work)
+    print(f"gate_left: {len(pos)}/{n} registered, centres {1000 * np.sqrt(np.mean(pos ** 2)):.2f} mm RMS, "
+          f"rotation mean {rot.mean():.3f} max {rot.max():.3f} deg")
     assert len(pos) >= 0.95 * n
     assert np.sqrt(np.mean(pos ** 2)) < 0.01
 
 
-@pytest.mark.xfail(reason="the procedural splat's overlapping opaque surface discs change their depth order with "
-                          "the viewpoint (sort popping), so texture features are not fixed 3D points; COLMAP then "
-                          "biases rotations by ~0.5-1 deg (see test_view_consistent_splat_accuracy)", strict=False)
+@pytest.mark.xfail(reason="renders of the procedural splat are not view-consistent enough (likely depth-order "
+                          "popping of its overlapping opaque surface discs), so texture features are not fixed 3D "
+                          "points; COLMAP then biases rotations by ~0.5-1 deg (see "
+                          "test_view_consistent_splat_accuracy)", strict=False)
 def test_gate_left_rotations(gate_left_work):
     _n, _pos, rot = _vs_truth(gate_left_work)
     assert rot.max() < 0.5, f"rotation error mean {rot.mean():.3f}, max {rot.max():.3f} deg"
@@ -98,8 +103,9 @@ def test_gate_left_rotations(gate_left_work):
 
 def test_view_consistent_splat_accuracy(tmp_path):
     """The ci_tiny walk-through (256 x 192) rendered from the room splat with its Gaussians shrunk to
-    0.6 x (little overlap, so no depth-order popping): centres within 1 cm RMS and every rotation
-    within 0.5 deg of the truth. Isolates COLMAP + alignment accuracy from the splat's view consistency."""
+    0.6 x (the discs no longer overlap: no depth-order popping, and the gaps between them make sharp,
+    view-consistent corners): centres within 1 cm RMS and every rotation within 0.5 deg of the truth.
+    Isolates COLMAP + alignment accuracy from the splat's view consistency."""
     from airvla_synth.config import load_config
     from airvla_synth.scene import capture as cap
     from airvla_synth.scene.cameras import CameraRig
