@@ -60,8 +60,11 @@ class EpisodeData:
 
 
 def _lerobot():
+    import datasets
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    # HF datasets draws a "Map" bar per saved episode; the pipeline shows its own progress
+    datasets.disable_progress_bars()
     return LeRobotDataset
 
 

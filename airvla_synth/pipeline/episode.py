@@ -122,15 +122,16 @@ def render_views(config, spec, gaussians, frames: FrameStates, library, resoluti
     timings: dict[str, float] = {}
     images: dict[str, np.ndarray] = {}
 
+    background = tuple(config.render.background)
     start = time.perf_counter()
     for cam in ("forward", "downward"):
         cams = rig.cameras_along(cam, T_WB, res)
-        renders = render_batch(gaussians, cams, backend=config.render.backend,
-                               background=tuple(config.render.background))
+        renders = render_batch(gaussians, cams, backend=config.render.backend, background=background)
         images[cam] = np.stack([r.rgb for r in renders]).astype(np.float32)
     external_start = time.perf_counter()
     external = rig.camera("external", None, res)
-    renders = render_external_episode(gaussians, T_WB, frames.aperture, external, backend=config.render.backend)
+    renders = render_external_episode(gaussians, T_WB, frames.aperture, external, backend=config.render.backend,
+                                      background=background)
     images["external"] = np.stack([r.rgb for r in renders]).astype(np.float32)
     timings["render"] = time.perf_counter() - start
     timings["render_external"] = time.perf_counter() - external_start  # part of "render"

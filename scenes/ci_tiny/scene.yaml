@@ -30,7 +30,7 @@ tasks:
 cameras:
   forward: {position: [0.08, 0.0, 0.02], optical_axis: [1.0, 0.0, -0.15], image_down: [0.0, 0.0, -1.0], hfov_deg: 90.0}
   downward: {position: [0.05, 0.0, -0.04], optical_axis: [0.0, 0.0, -1.0], image_down: [-1.0, 0.0, 0.0], hfov_deg: 100.0}
-  external: {position: [-1.7, -1.3, 2.3], look_at: [0.2, 0.0, 0.9], hfov_deg: 85.0}
+  external: {position: [-1.35, -0.9, 1.9], look_at: [0.0, 0.0, 1.0], hfov_deg: 90.0}  # clear of the walls: a trained splat is poor in unseen corners
 splat:                       # CI covers the capture path: capture -> COLMAP -> training
   kind: capture
   path: null                 # null: render the walk-through from the procedural splat
