@@ -221,10 +221,10 @@ def _errors_vs_truth(work: Path) -> tuple[int, np.ndarray, np.ndarray, dict, dic
     return len(true_T), np.array(err_p), np.array(err_r), tf, truth
 
 
-@pytest.mark.xfail(reason="renders of the procedural splat are not view-consistent enough (likely depth-order "
-                          "popping of its overlapping opaque surface discs): the true poses reproject COLMAP's "
-                          "tracks worse than COLMAP's own poses (1.4 vs 0.7 px RMS) and rotations come out biased by "
-                          "~0.5-1 deg; with the discs shrunk the same pipeline gets < 0.3 deg "
+@pytest.mark.xfail(reason="renders of the procedural splat are not view-consistent enough (depth-order popping "
+                          "of its overlapping opaque surface discs); with the room's discs at 0.6 x spacing the "
+                          "bias is halved (0.86 / 2.1 -> 0.43 / 1.16 deg mean / max) but at 128 x 96 px the max "
+                          "stays > 0.5 deg; at 256 px with the discs shrunk further the same pipeline gets < 0.3 deg "
                           "(tests/test_colmap_fox.py::test_view_consistent_splat_accuracy)", strict=False)
 def test_ci_tiny_colmap_rotations_within_half_degree(ci_tiny_colmap):
     _n, _p, err_r, _tf, _truth = _errors_vs_truth(ci_tiny_colmap)

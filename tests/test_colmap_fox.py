@@ -92,11 +92,9 @@ def test_gate_left_registration_and_centres(gate_left_work):
     assert np.sqrt(np.mean(pos ** 2)) < 0.01
 
 
-@pytest.mark.xfail(reason="renders of the procedural splat are not view-consistent enough (likely depth-order "
-                          "popping of its overlapping opaque surface discs), so texture features are not fixed 3D "
-                          "points; COLMAP then biases rotations by ~0.5-1 deg (see "
-                          "test_view_consistent_splat_accuracy)", strict=False)
 def test_gate_left_rotations(gate_left_work):
+    """Every rotation within 0.5 deg of the truth (measured 0.22 mean / 0.49 max with the room's smaller,
+    unjittered discs; 0.44 / 0.87 with the old overlapping ones, whose depth-order popping biased COLMAP)."""
     _n, _pos, rot = _vs_truth(gate_left_work)
     assert rot.max() < 0.5, f"rotation error mean {rot.mean():.3f}, max {rot.max():.3f} deg"
 

@@ -42,12 +42,27 @@ SURFACE_WEIGHT = {"floor": 1.3, "ceiling": 0.35, "walls": 1.0, "table": 4.0, "ga
 COURSE_BOOST = 3.0
 """Extra weight at the course, falling off as exp(-(d / COURSE_FALLOFF_M)^2)."""
 COURSE_FALLOFF_M = 1.2
-ROOM_SPECKLE = 0.35
+ROOM_SPECKLE = 0.5
 """Per-Gaussian brightness grain of the room surfaces, U(1 -/+ this). Together with feature sizes
 tied to the grid spacing, COLMAP registered 48/48 walk-through frames of ci_tiny (128 x 96 px) for
-6 of 6 texture seeds (see scene/README.md for the measurements without)."""
+6 of 6 texture seeds at 0.35 with the old 0.75-spacing discs (see scene/README.md for the measurements
+without); with the smaller `ROOM_IN_PLANE_SCALE` discs 0.5 gave ci_tiny (seed 2) 48/48 and gate_left
+80/80 with rotations 0.22 deg mean / 0.49 max (0.35: 0.24 / 0.51)."""
 TILE_M = 0.75
 """Room surfaces are split into tiles of at most this size, each with its own density."""
+ROOM_IN_PLANE_SCALE = 0.6
+"""`IN_PLANE_SCALE` of the room's Gaussians (all parts). The renderer composites each pixel in the order
+of the Gaussians' centre depths, so where two coplanar opaque discs overlap the one nearer the camera
+wins and the texture (here with per-Gaussian grain) slides along the surface as the viewpoint moves:
+COLMAP's rotations on walk-throughs of this room came out biased (0.75 with jitter 0.15: ci_tiny
+0.86 deg mean / 2.1 max, gate_left 0.44 / 0.87; 0.6 without jitter: ci_tiny 0.43 / 1.16, gate_left
+0.22 / 0.49). Smaller discs on an unjittered grid overlap less and still cover the surfaces (min alpha
+0.95 at 128 px from inside ci_tiny's room; 0.55 drops it to 0.92). A second, smooth layer of larger
+discs behind small grained ones (to fill their gaps) did worse: the centre-depth sort puts the back
+discs in front of the grain at grazing views, painting it over (ci_tiny registration fell to 20-45/48)."""
+ROOM_JITTER = 0.0
+"""`JITTER` of the room's grids: none (jitter opens holes between the smaller discs)."""
+_ROOM_GRID = {"in_plane_scale": ROOM_IN_PLANE_SCALE, "jitter": ROOM_JITTER}
 
 
 # ----------------------------------------------------------------------------- primitives
@@ -61,13 +76,14 @@ def frame_quat(u: np.ndarray, v: np.ndarray) -> np.ndarray:
 
 def rect_gaussians(origin, u, v, size: Sequence[float], spacing: float, color: ColorFn,
                    rng: np.random.Generator, uv_offset=(0.0, 0.0), opacity: float = SURFACE_OPACITY,
-                   speckle: float = 0.0) -> Gaussians:
+                   speckle: float = 0.0, in_plane_scale: float = IN_PLANE_SCALE, jitter: float = JITTER) -> Gaussians:
     """Flat Gaussians covering the rectangle origin + a u + b v, a in [0, size[0]], b in [0, size[1]].
 
     ``u``, ``v``: orthonormal in-surface axes (the normal is u x v); ``spacing``: grid step, m.
     ``color`` is called with uv = (a, b) + ``uv_offset`` (so tiles of one surface share a texture);
     ``speckle``: each Gaussian's brightness is scaled by U(1 - speckle, 1 + speckle) (grain at the
-    finest scale the splat has, which SIFT finds at low resolution).
+    finest scale the splat has, which SIFT finds at low resolution); ``in_plane_scale``, ``jitter``: as
+    `IN_PLANE_SCALE`, `JITTER`.
     """
     origin, u, v = (np.asarray(a, dtype=float) for a in (origin, u, v))
     su, sv = float(size[0]), float(size[1])
@@ -75,12 +91,12 @@ def rect_gaussians(origin, u, v, size: Sequence[float], spacing: float, color: C
     nv = max(1, int(round(sv / spacing)))
     du, dv = su / nu, sv / nv
     a, b = np.meshgrid((np.arange(nu) + 0.5) * du, (np.arange(nv) + 0.5) * dv, indexing="ij")
-    a = a.ravel() + rng.uniform(-JITTER, JITTER, a.size) * du
-    b = b.ravel() + rng.uniform(-JITTER, JITTER, b.size) * dv
+    a = a.ravel() + rng.uniform(-jitter, jitter, a.size) * du
+    b = b.ravel() + rng.uniform(-jitter, jitter, b.size) * dv
     points = origin + a[:, None] * u + b[:, None] * v
     uv = np.stack([a + uv_offset[0], b + uv_offset[1]], axis=1)
     m = len(points)
-    s_in = IN_PLANE_SCALE * np.array([du, dv])
+    s_in = in_plane_scale * np.array([du, dv])
     scales = np.tile([s_in[0], s_in[1], NORMAL_SCALE * min(s_in)], (m, 1))
     quats = np.tile(frame_quat(u, v), (m, 1))
     rgb = color(uv, points)
@@ -93,11 +109,13 @@ BOX_FACES = ("+x", "-x", "+y", "-y", "+z", "-z")
 
 
 def box_gaussians(center, R, size: Sequence[float], spacing: float, color: ColorFn, rng: np.random.Generator,
-                  faces: Sequence[str] = BOX_FACES, opacity: float = SURFACE_OPACITY) -> Gaussians:
+                  faces: Sequence[str] = BOX_FACES, opacity: float = SURFACE_OPACITY,
+                  in_plane_scale: float = IN_PLANE_SCALE, jitter: float = JITTER) -> Gaussians:
     """The faces of a box: ``center`` (world), rotation ``R`` (box axes -> world), full ``size`` along them.
 
     ``faces`` picks faces by outward box-frame normal ("+x" ... "-z"). The colour function gets
-    per-face uv in metres (offset per face so faces do not share a pattern).
+    per-face uv in metres (offset per face so faces do not share a pattern). ``in_plane_scale``,
+    ``jitter``: as in `rect_gaussians`.
     """
     center = np.asarray(center, dtype=float)
     R = np.asarray(R, dtype=float)
@@ -114,7 +132,8 @@ def box_gaussians(center, R, size: Sequence[float], spacing: float, color: Color
             u = -u  # keep u x v pointing outwards
         origin = center + half[axis] * n - half[i] * u - half[j] * v
         parts.append(rect_gaussians(origin, u, v, (2 * half[i], 2 * half[j]), spacing, color, rng,
-                                    uv_offset=(7.3 * k, 3.1 * k), opacity=opacity))
+                                    uv_offset=(7.3 * k, 3.1 * k), opacity=opacity,
+                                    in_plane_scale=in_plane_scale, jitter=jitter))
     return Gaussians.concatenate(parts)
 
 
@@ -133,11 +152,11 @@ def ellipsoid_area(semi_axes: Sequence[float]) -> float:
 
 
 def ellipsoid_gaussians(center, R, semi_axes: Sequence[float], spacing: float, color: ColorFn,
-                        opacity: float = SURFACE_OPACITY) -> Gaussians:
+                        opacity: float = SURFACE_OPACITY, in_plane_scale: float = IN_PLANE_SCALE) -> Gaussians:
     """Flat Gaussians covering an ellipsoid surface (Fibonacci lattice, so deterministic without a generator).
 
     ``R``: ellipsoid axes -> world; ``semi_axes`` in metres. ``color`` gets uv = (azimuth,
-    elevation) in radians and world points.
+    elevation) in radians and world points; ``in_plane_scale``: as `IN_PLANE_SCALE`.
     """
     center = np.asarray(center, dtype=float)
     R = np.asarray(R, dtype=float)
@@ -155,7 +174,7 @@ def ellipsoid_gaussians(center, R, semi_axes: Sequence[float], spacing: float, c
     points = center + local @ R.T
     t1, t2 = _tangent_frames(normals)
     rot = np.stack([t1, t2, normals], axis=-1)
-    s = IN_PLANE_SCALE * spacing
+    s = in_plane_scale * spacing
     scales = np.tile([s, s, NORMAL_SCALE * s], (m, 1))
     uv = np.stack([np.mod(phi, 2 * np.pi), np.arcsin(np.clip(z, -1, 1))], axis=1)
     return Gaussians.from_colors(points, geo.rotmat_to_quat(rot), scales, np.full(m, opacity),
@@ -551,18 +570,21 @@ def _penguin(spec: SceneSpec, spacing: float, rng: np.random.Generator) -> Gauss
         return rgb
 
     parts = [
-        ellipsoid_gaussians(body_c, R, body_ax, spacing, body_color),
-        ellipsoid_gaussians(head_c, R, (head_r,) * 3, spacing, head_color),
+        ellipsoid_gaussians(body_c, R, body_ax, spacing, body_color, in_plane_scale=ROOM_IN_PLANE_SCALE),
+        ellipsoid_gaussians(head_c, R, (head_r,) * 3, spacing, head_color, in_plane_scale=ROOM_IN_PLANE_SCALE),
         ellipsoid_gaussians(head_c + f * 0.95 * head_r - up * 0.15 * head_r, R,
-                            (0.55 * head_r, 0.25 * head_r, 0.18 * head_r), 0.6 * spacing, solid_texture(orange)),
+                            (0.55 * head_r, 0.25 * head_r, 0.18 * head_r), 0.6 * spacing, solid_texture(orange),
+                            in_plane_scale=ROOM_IN_PLANE_SCALE),
     ]
     for s in (1.0, -1.0):
         foot_h = 0.1 * r
         parts.append(ellipsoid_gaussians(base + f * 0.55 * r + side * s * 0.4 * r + up * foot_h, R,
-                                         (0.4 * r, 0.2 * r, foot_h), 0.6 * spacing, solid_texture(orange)))
+                                         (0.4 * r, 0.2 * r, foot_h), 0.6 * spacing, solid_texture(orange),
+                                         in_plane_scale=ROOM_IN_PLANE_SCALE))
         tilt = geo.quat_to_rotmat(geo.quat_from_axis_angle(f, s * 0.25)) @ R
         parts.append(ellipsoid_gaussians(body_c + side * s * 0.95 * r + up * 0.05 * h, tilt,
-                                         (0.3 * r, 0.12 * r, 0.28 * h), spacing, solid_texture(black * 1.5, rng)))
+                                         (0.3 * r, 0.12 * r, 0.28 * h), spacing, solid_texture(black * 1.5, rng),
+                                         in_plane_scale=ROOM_IN_PLANE_SCALE))
     return Gaussians.concatenate(parts)
 
 
@@ -599,10 +621,12 @@ def _bin(spec: SceneSpec, spacing: float, rng: np.random.Generator) -> Gaussians
         rgb = side_color(uv, p)
         return _apply_posters(rgb, uv, label)
 
-    walls = [box_gaussians(center, np.eye(3), size, spacing, front_color if k == 0 else side_color, rng, faces=(f,))
+    walls = [box_gaussians(center, np.eye(3), size, spacing, front_color if k == 0 else side_color, rng, faces=(f,),
+                           **_ROOM_GRID)
              for k, f in enumerate(BIN_FACES)]
     bottom = rect_gaussians(center - 0.5 * size + np.array([0, 0, 0.01]), np.array([1.0, 0, 0]),
-                            np.array([0, 1.0, 0]), size[:2], spacing, solid_texture(color * 0.55, rng), rng)
+                            np.array([0, 1.0, 0]), size[:2], spacing, solid_texture(color * 0.55, rng), rng,
+                            **_ROOM_GRID)
     return Gaussians.concatenate(walls + [bottom])
 
 
@@ -662,19 +686,20 @@ def build_room_parts(spec: SceneSpec) -> dict[str, Gaussians]:
                     tex = wall_texture(rng, rect.size, wall_bases[k % 4], detail)
                 for (corner, step), w in zip(rect.tiles(), tile_w[name][k], strict=True):
                     pieces.append(rect_gaussians(rect.point(corner), rect.u, rect.v, step, spacing(w), tex, rng,
-                                                 uv_offset=corner, speckle=ROOM_SPECKLE))
+                                                 uv_offset=corner, speckle=ROOM_SPECKLE, **_ROOM_GRID))
             out[name] = Gaussians.concatenate(pieces)
         elif name == "table":
             t = spec.table
             out[name] = box_gaussians(t.center, np.eye(3), t.size, spacing(SURFACE_WEIGHT["table"]),
-                                      wood_texture(rng, t.color), rng, faces=TABLE_FACES)
+                                      wood_texture(rng, t.color), rng, faces=TABLE_FACES, **_ROOM_GRID)
         elif name == "gate":
             R = gate_rotation(spec)
             sp = spacing(SURFACE_WEIGHT["gate"])
             bars = []
             for c, s in gate_boxes(spec):
                 long_axis = spec.gate.lateral if s[1] > s[2] else np.array([0.0, 0.0, 1.0])
-                bars.append(box_gaussians(c, R, s, sp, banded_texture(rng, spec.gate.color, long_axis), rng))
+                bars.append(box_gaussians(c, R, s, sp, banded_texture(rng, spec.gate.color, long_axis), rng,
+                                          **_ROOM_GRID))
             out[name] = Gaussians.concatenate(bars)
         elif name == "object":
             out[name] = _penguin(spec, spacing(SURFACE_WEIGHT["object"]), rng)
