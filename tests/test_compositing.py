@@ -298,8 +298,9 @@ def test_grabcut_is_weak_from_the_box_alone(frames, tiny):
 def test_grabcut_is_weak_over_a_room_of_the_gripper_s_colour(tiny):
     """Measured weakness: a flat light-grey room (the fingers' grey, 0.82). The background hardly
     changes between frames, so there is no temporal prior and GrabCut works from the box alone on
-    similar colours: measured mean IoU 0.70 (0/8 frames >= 0.9) at 96 px, against 0.96 over the
-    textured room. (A grey room that keeps its texture: mean 0.92, the prior still works.)"""
+    similar colours: measured mean IoU 0.91 with 4/8 frames below the 0.9 target at 96 px (0.70 and
+    0/8 with the earlier, jittered room discs), against every frame >= 0.9 (mean 0.96) over the
+    textured room. (A grey room that keeps its texture: the prior still works.)"""
     from airvla_synth.compositing.frames import generate_downward_frames
     from airvla_synth.compositing.library import bin_apertures
     from airvla_synth.scene.gaussians import Gaussians
@@ -311,7 +312,7 @@ def test_grabcut_is_weak_over_a_room_of_the_gripper_s_colour(tiny):
     seg = segment_frames(fr.images, config.compositing, bin_apertures(fr.apertures, [0.0, 1.0]))
     assert all(p is None for p in seg.priors.values())
     ious = np.array([mask_iou(m, t) for m, t in zip(seg.masks, fr.masks, strict=True)])
-    assert ious.mean() < 0.85, ious.round(3)
+    assert (ious < 0.9).sum() >= 2 and ious.mean() < 0.94, ious.round(3)
 
 
 def test_temporal_prior_estimates_gripper_coverage(frames, tiny):
