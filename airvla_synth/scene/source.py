@@ -44,18 +44,24 @@ def procedural_splat_path(config, spec: SceneSpec | None = None) -> Path:
     ``spec.splat.kind`` says.
     """
     from airvla_synth.scene.procedural import build_room_splat
-    from airvla_synth.scene.splat import save_ply
 
     spec = spec or load_scene(config.scene)
     out_dir = config.work_path / PROCEDURAL_DIR
     digest = inputs_digest("procedural-v1", spec, _generator_digest())
+    return _cached_splat(out_dir, digest, lambda: build_room_splat(spec), source="procedural", scene=spec.name)
+
+
+def _cached_splat(out_dir: Path, digest: str, make, **stamp) -> Path:
+    """``out_dir/splat.ply`` from ``make() -> Gaussians``, rebuilt only when ``digest`` changed."""
+    from airvla_synth.scene.splat import save_ply
+
     ply = out_dir / SPLAT_NAME
     if is_fresh(out_dir, digest) and ply.is_file():
         return ply
-    gaussians = build_room_splat(spec)
+    gaussians = make()
     with staged_directory(out_dir) as tmp:
         save_ply(gaussians, tmp / SPLAT_NAME)
-        write_stamp(tmp, digest, source="procedural", scene=spec.name, gaussians=len(gaussians))
+        write_stamp(tmp, digest, gaussians=len(gaussians), **stamp)
     return ply
 
 
@@ -63,20 +69,13 @@ def _import_ply(src: Path, out_dir: Path, named_in: str | Path, field: str) -> P
     """Validate ``src`` by loading it and re-save it as ``out_dir/splat.ply`` (skipped when unchanged).
 
     ``named_in`` / ``field``: where the path was given (for the error when it does not exist)."""
-    from airvla_synth.scene.splat import load_ply, save_ply
+    from airvla_synth.scene.splat import load_ply
 
     if not src.is_file():
         what = "splat PLY not found" if Path(named_in) == src else f"splat PLY {str(src)!r} not found"
         raise InputError(what, named_in, field)
     digest = inputs_digest("import-ply-v1", str(src.resolve()), file_digest(src))
-    ply = out_dir / SPLAT_NAME
-    if is_fresh(out_dir, digest) and ply.is_file():
-        return ply
-    gaussians = load_ply(src)
-    with staged_directory(out_dir) as tmp:
-        save_ply(gaussians, tmp / SPLAT_NAME)
-        write_stamp(tmp, digest, source=str(src), gaussians=len(gaussians))
-    return ply
+    return _cached_splat(out_dir, digest, lambda: load_ply(src), source=str(src))
 
 
 def scene_splat_path(config) -> Path:
