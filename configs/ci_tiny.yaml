@@ -8,6 +8,7 @@ walkthrough:
 train:                      # ~1 min on 2 idle CPU cores at 64 x 48 (the 128 x 96 capture, halved); a short
   iterations: 700             # run, so faster learning rates and densification than 3DGS' 30k schedule
   resolution_scale: 0.5
+  threads: 1                # deterministic (torch's multi-threaded CPU scatter-add changes the summation order); as fast as 2 here
   sh_degree: 0                # the procedural room is view-independent
   background: fixed
   init_opacity: 0.3
