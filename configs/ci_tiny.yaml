@@ -5,6 +5,8 @@ resolution: 64
 walkthrough:
   frames: 48
   resolution: 128
+colmap:
+  threads: 1                  # deterministic: multi-threaded mapping under load returns another (equally good) model
 train:                      # ~1 min on 2 idle CPU cores at 64 x 48 (the 128 x 96 capture, halved); a short
   iterations: 700             # run, so faster learning rates and densification than 3DGS' 30k schedule
   resolution_scale: 0.5
