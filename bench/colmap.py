@@ -26,7 +26,7 @@ STEPS = ("extract", "match", "map", "align")
 
 
 def _case(name: str, capture, cfg, T_BC, work: Path) -> dict:
-    from airvla_synth.scene.colmap import run_colmap
+    from airvla_synth.reconstruct.colmap import run_colmap
 
     out = work / name.replace(" ", "_")
     out.mkdir(parents=True)
@@ -44,8 +44,8 @@ def main() -> int:
     args = parser.parse_args()
 
     from airvla_synth.config import load_config
+    from airvla_synth.reconstruct.capture import Capture, load_capture, make_capture
     from airvla_synth.scene.cameras import CameraRig
-    from airvla_synth.scene.capture import Capture, load_capture, make_capture
     from airvla_synth.scene.spec import load_scene
 
     work = Path(tempfile.mkdtemp(prefix="bench_colmap_"))

@@ -38,12 +38,12 @@ def main() -> None:
     import lerobot.datasets.lerobot_dataset  # noqa: F401 - one-time import, not an episode's cost
 
     from airvla_synth.compositing.library import LIBRARY_FILE
-    from airvla_synth.compositing.stage import build_gripper_library
     from airvla_synth.config import load_config
-    from airvla_synth.pipeline.batch import BatchPaths, run_batch
-    from airvla_synth.pipeline.report import EPISODE_STEPS, episode_step_seconds
-    from airvla_synth.pipeline.run import merge_stage
-    from airvla_synth.scene.source import scene_splat_path
+    from airvla_synth.stages.episodes import BatchPaths, run_batch
+    from airvla_synth.stages.gripper_library import build_gripper_library
+    from airvla_synth.stages.report import EPISODE_STEPS, episode_step_seconds
+    from airvla_synth.stages.run import merge_stage
+    from airvla_synth.stages.splat import scene_splat_path
 
     root = Path(tempfile.mkdtemp(prefix="bench_pipeline_"))
     base = [f"resolution={args.resolution}", f"episodes={episodes}"]

@@ -1,6 +1,6 @@
 """Renderer throughput: frames/s of the cpu (numba) and torch backends, gsplat when CUDA exists.
 
-Scenes are room-like: the procedural room splat of a scene (when `airvla_synth.scene.procedural`
+Scenes are room-like: the procedural room splat of a scene (when `airvla_synth.splats.procedural`
 is available) built with the requested count, else a synthetic surface cloud (flat
 Gaussians on the walls, floor and a few boxes of a 6 x 5 x 3 m room). Cameras look around the room
 from inside it, as the drone does.
@@ -26,7 +26,7 @@ import numpy as np  # noqa: E402
 
 from airvla_synth import geometry as geo  # noqa: E402
 from airvla_synth.scene.cameras import Camera  # noqa: E402
-from airvla_synth.scene.gaussians import Gaussians  # noqa: E402
+from airvla_synth.splats.gaussians import Gaussians  # noqa: E402
 
 ROOM_MIN = np.array([0.0, 0.0, 0.0])
 ROOM_MAX = np.array([6.0, 5.0, 3.0])
@@ -74,8 +74,8 @@ def room_scene(n: int, seed: int = 0) -> tuple[Gaussians, np.ndarray, np.ndarray
     """The procedural gate_left room built with ``n`` Gaussians (or, without H1's procedural
     module, a surface cloud), its room bounds (min, max) and a description."""
     try:
-        from airvla_synth.scene.procedural import build_room_splat
         from airvla_synth.scene.spec import load_scene
+        from airvla_synth.splats.procedural import build_room_splat
     except ImportError:
         return surface_cloud(n, seed), ROOM_MIN, ROOM_MAX, "synthetic surface cloud"
     spec = load_scene("gate_left")
@@ -108,7 +108,7 @@ def fps(fn, cams: list[Camera], frames: int) -> float:
 
 def cpu_renderer(prep, size: int):
     """One-camera cpu-backend frame from prepared splat data (what `render_batch` does per camera)."""
-    from airvla_synth.scene import render_cpu
+    from airvla_synth.render import cpu as render_cpu
 
     bg = np.zeros(3)
     return lambda c: render_cpu.render_prepared(prep, c.T_CW, c.fx, c.fy, c.cx, c.cy, size, size, bg)
@@ -118,7 +118,7 @@ def torch_renderer(tensors, size: int):
     """One-camera torch-backend frame (no autograd) from tensors uploaded once."""
     import torch
 
-    from airvla_synth.scene import render_torch
+    from airvla_synth.render import torch_raster as render_torch
 
     def frame(c: Camera):
         with torch.no_grad():
@@ -137,8 +137,8 @@ def main() -> None:
     import numba
     import torch
 
-    from airvla_synth.scene import render_cpu
-    from airvla_synth.scene.render import gsplat_available, render_batch
+    from airvla_synth.render import cpu as render_cpu
+    from airvla_synth.render.api import gsplat_available, render_batch
 
     sizes = (64, 256) if args.quick else (64, 128, 256)
     counts = (10_000, 50_000) if args.quick else (10_000, 50_000, 200_000)

@@ -18,11 +18,10 @@ import numpy as np
 from timing import mean_ms  # bench/timing.py
 
 from airvla_synth import geometry as geo
-from airvla_synth.config import SCENES_DIR
-from airvla_synth.scene.gaussians import Gaussians
-from airvla_synth.scene.procedural import build_room_splat
-from airvla_synth.scene.spec import load_scene
-from airvla_synth.scene.splat import load_ply, save_ply
+from airvla_synth.scene.spec import SCENES_DIR, load_scene
+from airvla_synth.splats.gaussians import Gaussians
+from airvla_synth.splats.ply import load_ply, save_ply
+from airvla_synth.splats.procedural import build_room_splat
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data" / "splats"
 

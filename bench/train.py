@@ -1,4 +1,4 @@
-"""Splat training speed: iterations per second of `airvla_synth.scene.train.train_gaussians`.
+"""Splat training speed: iterations per second of `airvla_synth.reconstruct.train.train_gaussians`.
 
 Scene: the ci_tiny procedural room rendered (torch rasterizer) along the simulated walk-through
 from the forward camera; the fit starts from a perturbed subset of the room's Gaussians, as from
@@ -22,11 +22,11 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from airvla_synth.config import load_config  # noqa: E402
-from airvla_synth.scene import train as tr  # noqa: E402
+from airvla_synth.reconstruct.capture import walkthrough_body_poses  # noqa: E402
+from airvla_synth.reconstruct import train as tr  # noqa: E402
 from airvla_synth.scene.cameras import CameraRig  # noqa: E402
-from airvla_synth.scene.capture import walkthrough_body_poses  # noqa: E402
-from airvla_synth.scene.procedural import build_room_splat  # noqa: E402
 from airvla_synth.scene.spec import load_scene  # noqa: E402
+from airvla_synth.splats.procedural import build_room_splat  # noqa: E402
 
 
 def _views(width: int, height: int, frames: int):

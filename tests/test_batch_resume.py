@@ -125,7 +125,7 @@ def test_sigkill_at_several_points_then_resume(ci_tiny_run, tmp_path):
 
 
 def test_choose_takes_the_first_accepted_attempts_once_all_before_are_done():
-    from airvla_synth.pipeline.batch import AttemptOutcome, choose
+    from airvla_synth.stages.episodes import AttemptOutcome, choose
 
     def o(k, ok):
         return AttemptOutcome(k, "accepted" if ok else "rejected", None if ok else "collision", 60 if ok else 0,
@@ -142,7 +142,7 @@ def test_choose_takes_the_first_accepted_attempts_once_all_before_are_done():
 
 def test_journal_entry_without_its_shard_is_not_trusted(tmp_path):
     from airvla_synth.artifacts import atomic_write_json
-    from airvla_synth.pipeline.batch import AttemptOutcome, BatchPaths, read_journal
+    from airvla_synth.stages.episodes import AttemptOutcome, BatchPaths, read_journal
 
     paths = BatchPaths(tmp_path / "batch")
     for k, shard in ((0, "episode_000000"), (1, "episode_000001")):

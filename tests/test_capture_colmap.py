@@ -13,9 +13,9 @@ from airvla_synth import geometry as geo
 from airvla_synth.cli import main as _cli_main
 from airvla_synth.config import load_config
 from airvla_synth.errors import InputError
-from airvla_synth.scene import capture as cap
+from airvla_synth.reconstruct import capture as cap
+from airvla_synth.reconstruct.colmap import Sim3, read_points_ply, robust_sim3, umeyama
 from airvla_synth.scene.cameras import Camera, CameraRig
-from airvla_synth.scene.colmap import Sim3, read_points_ply, robust_sim3, umeyama
 from airvla_synth.scene.spec import load_scene
 
 
@@ -56,7 +56,7 @@ def ci_spec():
 
 @pytest.fixture(scope="module")
 def ci_splat(ci_spec):
-    from airvla_synth.scene.procedural import build_room_splat
+    from airvla_synth.splats.procedural import build_room_splat
 
     return build_room_splat(ci_spec)
 
@@ -64,7 +64,7 @@ def ci_splat(ci_spec):
 def _simulate(folder: Path, spec, splat, T_WB: np.ndarray, width: int = 128, height: int = 96) -> None:
     """Render body poses T_WB of the ci_tiny room into a capture folder (noise-free mocap)."""
     from airvla_synth.config import load_config
-    from airvla_synth.scene.render import render_batch
+    from airvla_synth.render.api import render_batch
 
     cfg = load_config("ci_tiny", ["walkthrough.position_noise_m=0", "walkthrough.rotation_noise_deg=0"]).walkthrough
     rig = CameraRig.from_spec(spec.cameras)
@@ -352,7 +352,7 @@ def test_mocap_disagreeing_with_images_exit_2(tmp_path, ci_tiny_capture, capsys)
 
 
 def test_sequential_pairs_wrap_only_for_a_closed_loop():
-    from airvla_synth.scene.colmap import closes_loop, image_pairs
+    from airvla_synth.reconstruct.colmap import closes_loop, image_pairs
 
     cfg = load_config("ci_tiny").colmap
     n, k = 40, cfg.overlap

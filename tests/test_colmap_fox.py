@@ -14,8 +14,8 @@ import pytest
 
 from airvla_synth import geometry as geo
 from airvla_synth.cli import main as cli_main
+from airvla_synth.reconstruct.colmap import umeyama
 from airvla_synth.scene.cameras import Camera
-from airvla_synth.scene.colmap import umeyama
 
 pytestmark = pytest.mark.slow
 
@@ -105,13 +105,13 @@ def test_view_consistent_splat_accuracy(tmp_path):
     view-consistent corners): centres within 1 cm RMS and every rotation within 0.5 deg of the truth.
     Isolates COLMAP + alignment accuracy from the splat's view consistency."""
     from airvla_synth.config import load_config
-    from airvla_synth.scene import capture as cap
+    from airvla_synth.reconstruct import capture as cap
+    from airvla_synth.reconstruct.colmap import make_colmap
+    from airvla_synth.render.api import render_batch
     from airvla_synth.scene.cameras import CameraRig
-    from airvla_synth.scene.colmap import make_colmap
-    from airvla_synth.scene.gaussians import Gaussians
-    from airvla_synth.scene.procedural import build_room_splat
-    from airvla_synth.scene.render import render_batch
     from airvla_synth.scene.spec import load_scene
+    from airvla_synth.splats.gaussians import Gaussians
+    from airvla_synth.splats.procedural import build_room_splat
 
     spec = load_scene("ci_tiny")
     g = build_room_splat(spec)

@@ -42,8 +42,8 @@ N_FRAMES = 20
 def tiny():
     """ci_tiny's config, spec, camera rig and procedural room splat."""
     from airvla_synth.scene.cameras import CameraRig
-    from airvla_synth.scene.procedural import build_room_splat
     from airvla_synth.scene.spec import load_scene
+    from airvla_synth.splats.procedural import build_room_splat
 
     config = load_config("ci_tiny")
     spec = load_scene("ci_tiny")
@@ -303,7 +303,7 @@ def test_grabcut_is_weak_over_a_room_of_the_gripper_s_colour(tiny):
     textured room. (A grey room that keeps its texture: the prior still works.)"""
     from airvla_synth.compositing.frames import generate_downward_frames
     from airvla_synth.compositing.library import bin_apertures
-    from airvla_synth.scene.gaussians import Gaussians
+    from airvla_synth.splats.gaussians import Gaussians
 
     config, spec, _, scene = tiny
     grey = Gaussians.from_colors(scene.means, scene.quats, scene.scales, scene.opacities,
@@ -364,7 +364,7 @@ def test_library_from_generated_frames_composites_the_right_gripper(frames, tiny
 # ----------------------------------------------------------------------------- external view
 def test_external_view_draws_the_drone_where_it_is(tiny):
     from airvla_synth.compositing.external import render_external_episode, scene_with_drone
-    from airvla_synth.scene.render import render
+    from airvla_synth.render.api import render
 
     _, _, rig, scene = tiny
     cam = rig.camera("external", None, 128)
@@ -480,8 +480,8 @@ def test_external_episode_equals_rendering_the_joined_splat(tiny):
     """The cpu path (scene prepared once, drone per frame) renders exactly what the joined splat does,
     also for a scene with view-dependent colour (SH degree 1 padded against the degree-0 drone)."""
     from airvla_synth.compositing.external import render_external_episode, scene_with_drone
-    from airvla_synth.scene.gaussians import Gaussians
-    from airvla_synth.scene.render import render
+    from airvla_synth.render.api import render
+    from airvla_synth.splats.gaussians import Gaussians
 
     _, _, rig, scene = tiny
     rng = np.random.default_rng(3)
@@ -510,7 +510,7 @@ def test_external_episode_equals_rendering_the_joined_splat(tiny):
 def test_frames_folder_errors_name_the_file_and_field(tmp_path, table, message):
     import cv2
 
-    from airvla_synth.compositing.stage import read_frames_dir
+    from airvla_synth.stages.gripper_library import read_frames_dir
 
     cv2.imwrite(str(tmp_path / "f0.png"), np.zeros((8, 8, 3), np.uint8))
     if table is not None:

@@ -11,6 +11,7 @@ import pytest
 
 from airvla_synth import geometry as geo
 from airvla_synth.config import load_config
+from airvla_synth.episode import dataset_episode, frame_times, sample_frames
 from airvla_synth.errors import InputError
 from airvla_synth.export import schema
 from airvla_synth.export.lerobot import (
@@ -20,8 +21,7 @@ from airvla_synth.export.lerobot import (
     read_synthesis_table,
     write_shard,
 )
-from airvla_synth.pipeline.episode import dataset_episode, frame_times, sample_frames
-from airvla_synth.pipeline.merge import merge_datasets
+from airvla_synth.export.merge import merge_datasets
 
 RES = 64
 

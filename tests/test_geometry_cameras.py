@@ -6,9 +6,8 @@ import numpy as np
 import pytest
 
 from airvla_synth import geometry as geo
-from airvla_synth.config import SCENES_DIR
 from airvla_synth.scene.cameras import Camera, CameraRig
-from airvla_synth.scene.spec import load_scene
+from airvla_synth.scene.spec import SCENES_DIR, load_scene
 
 RNG = np.random.default_rng(42)
 

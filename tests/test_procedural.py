@@ -12,9 +12,9 @@ import pytest
 from airvla_synth import geometry as geo
 from airvla_synth.config import SCENES_DIR, load_config
 from airvla_synth.scene.cameras import Camera, CameraRig
-from airvla_synth.scene.drone_asset import PARTS, drone_splat, finger_gap, gripper_image_box
-from airvla_synth.scene.procedural import ROOM_PARTS, build_room_parts, build_room_splat, gate_rotation
 from airvla_synth.scene.spec import load_scene
+from airvla_synth.splats.drone_asset import PARTS, drone_splat, finger_gap, gripper_image_box
+from airvla_synth.splats.procedural import ROOM_PARTS, build_room_parts, build_room_splat, gate_rotation
 
 SCENES = sorted(p.name for p in SCENES_DIR.iterdir() if (p / "scene.yaml").is_file())
 
@@ -138,7 +138,7 @@ def test_render_from_inside_has_no_holes_and_sift_features():
     """Renders from inside ci_tiny's room are fully covered and give SIFT plenty of keypoints."""
     import cv2
 
-    from airvla_synth.scene.render import render
+    from airvla_synth.render.api import render
 
     spec = load_scene("ci_tiny")
     g = build_room_splat(spec)
@@ -199,7 +199,7 @@ def test_downward_camera_sees_fingers_in_the_lower_middle():
         assert box[1] >= y0 and box[3] > 0.9  # from the bottom edge up into the lower part
         assert box[0] > x0 - 0.05 and box[2] < x1 + 0.05  # about the prompt box horizontally
     # and the render agrees: gripper pixels in the lower middle only
-    from airvla_synth.scene.render import render
+    from airvla_synth.render.api import render
 
     cam = Camera.from_fov(rig.T_BC["downward"], spec.cameras.downward.hfov_deg, 64, 64)
     alpha = render(drone_splat(1.0, parts=("gripper",)), cam, backend="cpu").alpha
@@ -209,8 +209,8 @@ def test_downward_camera_sees_fingers_in_the_lower_middle():
 
 
 def test_scene_splat_path_caches_and_rebuilds(tmp_path):
-    from airvla_synth.scene.source import load_scene_splat, procedural_splat_path, scene_splat_path
-    from airvla_synth.scene.splat import load_ply
+    from airvla_synth.splats.ply import load_ply
+    from airvla_synth.stages.splat import load_scene_splat, procedural_splat_path, scene_splat_path
 
     config = load_config("gate_left", [f"work_dir={tmp_path}"]).replace(scene="ci_tiny")
     spec = load_scene("ci_tiny")
@@ -234,8 +234,8 @@ def test_scene_splat_path_caches_and_rebuilds(tmp_path):
 
 
 def test_procedural_kind_writes_work_splat(tmp_path):
-    from airvla_synth.scene.source import scene_splat_path
-    from airvla_synth.scene.splat import load_ply
+    from airvla_synth.splats.ply import load_ply
+    from airvla_synth.stages.splat import scene_splat_path
 
     config = load_config("gate_left", [f"work_dir={tmp_path}"])
     p = scene_splat_path(config)
@@ -251,8 +251,8 @@ def test_ply_kind_scene_imports_its_file(tmp_path):
     import yaml
 
     from airvla_synth.errors import InputError
-    from airvla_synth.scene.source import scene_splat_path
-    from airvla_synth.scene.splat import load_ply, save_ply
+    from airvla_synth.splats.ply import load_ply, save_ply
+    from airvla_synth.stages.splat import scene_splat_path
 
     scene_dir = tmp_path / "my_room"
     scene_dir.mkdir()
@@ -273,7 +273,7 @@ def test_ply_kind_scene_imports_its_file(tmp_path):
 def test_capture_override_trains_instead_of_building(tmp_path):
     """``capture=`` makes even a procedural scene's splat come from training, which needs COLMAP's output."""
     from airvla_synth.errors import InputError
-    from airvla_synth.scene.source import scene_splat_path
+    from airvla_synth.stages.splat import scene_splat_path
 
     config = load_config("gate_left", [f"work_dir={tmp_path}", f"capture={tmp_path / 'my_capture'}"])
     with pytest.raises(InputError, match="colmap"):

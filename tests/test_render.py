@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from airvla_synth import geometry as geo
+from airvla_synth.render.api import Render, render, render_batch, resolve_backend
+from airvla_synth.render.sh import eval_sh
 from airvla_synth.scene.cameras import Camera
-from airvla_synth.scene.gaussians import Gaussians
-from airvla_synth.scene.render import Render, render, render_batch, resolve_backend
-from airvla_synth.scene.sh import eval_sh
+from airvla_synth.splats.gaussians import Gaussians
 
 # ----------------------------------------------------------------------------- reference
 
@@ -229,7 +229,7 @@ def test_render_batch_equals_single_renders():
         single = render(g, cam, backend="cpu")
         np.testing.assert_array_equal(r.rgb, single.rgb)
     assert psnr(batch[0].rgb, batch[2].rgb) < 30.0                # different views differ
-    from airvla_synth.scene.render import set_threads
+    from airvla_synth.render.api import set_threads
 
     assert set_threads(1) == 1
     one_thread = render(g, cams[0], backend="cpu")
@@ -238,7 +238,7 @@ def test_render_batch_equals_single_renders():
 
 
 def test_gsplat_without_cuda_is_a_clear_error():
-    from airvla_synth.scene.render import gsplat_available
+    from airvla_synth.render.api import gsplat_available
 
     if gsplat_available():
         pytest.skip("gsplat and CUDA are available here")
@@ -247,7 +247,7 @@ def test_gsplat_without_cuda_is_a_clear_error():
     assert resolve_backend("auto") == "cpu"
     with pytest.raises(ValueError, match="unknown render backend"):
         resolve_backend("opengl")
-    import airvla_synth.scene.render_gsplat  # noqa: F401 - importable without gsplat (imports it lazily)
+    import airvla_synth.render.gsplat_backend  # noqa: F401 - importable without gsplat (imports it lazily)
     from airvla_synth.cli import main
 
     assert main(["render", "--config", "ci_tiny", "render.backend=gsplat", "work_dir=/nonexistent/never"]) == 2
@@ -255,7 +255,7 @@ def test_gsplat_without_cuda_is_a_clear_error():
 
 def test_torch_gradients_match_finite_differences():
     torch = pytest.importorskip("torch")
-    from airvla_synth.scene.render_torch import rasterize
+    from airvla_synth.render.torch_raster import rasterize
 
     rng = np.random.default_rng(4)
     n = 3
@@ -295,7 +295,7 @@ def test_torch_gradients_match_finite_differences():
 def test_write_filmstrip_grid_reads_back(tmp_path):
     import matplotlib.image as mpimg
 
-    from airvla_synth.scene.filmstrip import write_filmstrip
+    from airvla_synth.figures import write_filmstrip
 
     red, blue = np.zeros((16, 16, 3)), np.zeros((16, 16, 3), np.uint8)
     red[..., 0] = 1.0
@@ -313,7 +313,7 @@ def test_write_filmstrip_grid_reads_back(tmp_path):
 
 
 def test_course_poses_follow_the_course():
-    from airvla_synth.scene.filmstrip import course_poses
+    from airvla_synth.figures import course_poses
     from airvla_synth.scene.spec import load_scene
 
     spec = load_scene("gate_left")
@@ -335,7 +335,7 @@ def test_render_command_writes_filmstrip(tmp_path):
 
     from airvla_synth.cli import main
     from airvla_synth.scene.spec import load_scene
-    from airvla_synth.scene.splat import save_ply
+    from airvla_synth.splats.ply import save_ply
 
     spec = load_scene("ci_tiny")
     rng = np.random.default_rng(0)
@@ -355,7 +355,7 @@ def test_render_command_writes_filmstrip(tmp_path):
 
 
 def test_cpu_covariances_match_geometry_rotation():
-    from airvla_synth.scene import render_cpu
+    from airvla_synth.render import cpu as render_cpu
 
     rng = np.random.default_rng(9)
     g = random_scene(rng, 50)
@@ -367,7 +367,7 @@ def test_cpu_covariances_match_geometry_rotation():
 
 def test_real_splat_renders_the_same_on_cpu_and_torch(shared_data):
     """A real trained splat (shared data): non-empty render, cpu and torch backends agree."""
-    from airvla_synth.scene.splat import load_ply
+    from airvla_synth.splats.ply import load_ply
 
     g = load_ply(shared_data / "splats" / "donut.ply")
     assert len(g) == 45624

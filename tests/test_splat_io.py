@@ -7,8 +7,8 @@ import pytest
 
 from airvla_synth import geometry as geo
 from airvla_synth.errors import InputError
-from airvla_synth.scene.gaussians import SH_C0, Gaussians
-from airvla_synth.scene.splat import encode_ply, load_ply, read_header, save_ply
+from airvla_synth.splats.gaussians import SH_C0, Gaussians
+from airvla_synth.splats.ply import encode_ply, load_ply, read_header, save_ply
 
 DONUT = "splats/donut.ply"
 GUITAR = "splats/guitar.compressed.ply"
@@ -113,7 +113,7 @@ def test_guitar_compressed_loads(shared_data):
     assert len(g) == 90_854
     _sane(g)
     # decoded positions stay inside their chunk's bounds; read the chunk table independently
-    from airvla_synth.scene.splat import read_elements
+    from airvla_synth.splats.ply import read_elements
 
     _, data = read_elements(shared_data / GUITAR, ("chunk", "vertex"))
     chunks = data["chunk"]
@@ -149,8 +149,8 @@ def _sane(g: Gaussians) -> None:
                                                   (GUITAR, (1.0, 0.0, 0.0), (0, -1, 0))])  # the guitar is y-down
 def test_shared_plys_render(shared_data, name, direction, up):
     """Both real splats render a non-empty, textured image from a camera looking at their centre."""
+    from airvla_synth.render.api import render
     from airvla_synth.scene.cameras import Camera
-    from airvla_synth.scene.render import render
 
     g = load_ply(shared_data / name)
     lo, hi = np.percentile(g.means, [2, 98], axis=0)
@@ -256,7 +256,7 @@ def test_compressed_bad_chunks(shared_data, tmp_path):
 def test_bad_splat_override_leaves_no_output(tmp_path):
     """A bad PLY given as ``splat=`` raises InputError (CLI exit 2) and writes no splat.ply."""
     from airvla_synth.config import load_config
-    from airvla_synth.scene.source import scene_splat_path
+    from airvla_synth.stages.splat import scene_splat_path
 
     bad = tmp_path / "bad.ply"
     bad.write_bytes(b"ply\nformat ascii 1.0\nelement vertex 0\nend_header\n")

@@ -1,4 +1,4 @@
-"""Splat training (airvla_synth.scene.train): losses, init, densification, a fit from known cameras,
+"""Splat training (airvla_synth.reconstruct.train): losses, init, densification, a fit from known cameras,
 and the ci_tiny capture -> colmap -> train stage."""
 
 from __future__ import annotations
@@ -15,10 +15,10 @@ torch = pytest.importorskip("torch")
 from airvla_synth import geometry as geo  # noqa: E402
 from airvla_synth.config import load_config  # noqa: E402
 from airvla_synth.errors import InputError  # noqa: E402
-from airvla_synth.scene import train as tr  # noqa: E402
+from airvla_synth.reconstruct.losses import l1_loss, photometric_loss, psnr, ssim  # noqa: E402
+from airvla_synth.reconstruct import train as tr  # noqa: E402
 from airvla_synth.scene.cameras import Camera  # noqa: E402
-from airvla_synth.scene.gaussians import Gaussians  # noqa: E402
-from airvla_synth.scene.losses import l1_loss, photometric_loss, psnr, ssim  # noqa: E402
+from airvla_synth.splats.gaussians import Gaussians  # noqa: E402
 
 
 def _train_cfg(*overrides: str):
@@ -188,7 +188,7 @@ def test_training_from_a_perturbed_init_raises_holdout_psnr(tmp_path):
     after = tr.evaluate(result.gaussians, hold, [0, 0, 0])
     fit = tr.evaluate(result.gaussians, train_views, [0, 0, 0])["psnr"]
     # the exported standard PLY reads back to the same splat
-    from airvla_synth.scene.splat import load_ply, save_ply
+    from airvla_synth.splats.ply import load_ply, save_ply
 
     back = load_ply(save_ply(result.gaussians, tmp_path / "fit.ply"))
     for name in ("means", "scales", "opacities", "sh"):
@@ -240,7 +240,7 @@ def test_train_stage_missing_colmap_is_exit_2(tmp_path, capsys):
 def test_ci_tiny_trained_splat(ci_tiny_splat, capsys):
     from conftest import run_cli
 
-    from airvla_synth.scene.splat import load_ply
+    from airvla_synth.splats.ply import load_ply
 
     splat_dir = ci_tiny_splat / "splat"
     report = json.loads((splat_dir / "train_report.json").read_text())

@@ -1,11 +1,11 @@
 """``airvla-synth colmap``: COLMAP pose recovery of the capture and metric Sim3 alignment to mocap
-(`airvla_synth.scene.colmap.make_colmap`); writes ``<work>/colmap/``."""
+(`airvla_synth.reconstruct.colmap.make_colmap`); writes ``<work>/colmap/``."""
 
 from __future__ import annotations
 
 
 def main(config, args) -> str:
-    from airvla_synth.scene.colmap import make_colmap
+    from airvla_synth.reconstruct.colmap import make_colmap
 
     folder, doc, ran = make_colmap(config)
     line = (f"{doc['registered']}/{doc['images']} images registered, {doc['points3D']} points, "

@@ -13,9 +13,9 @@ def main(config, args) -> str:
     from airvla_synth.artifacts import is_fresh
     from airvla_synth.commands.run import summary_line
     from airvla_synth.errors import InputError
-    from airvla_synth.pipeline.run import run_pipeline
     from airvla_synth.randomize.synthesize import STAGE_DIR, stage_digest
     from airvla_synth.scene.spec import load_scene
+    from airvla_synth.stages.run import run_pipeline
 
     stage = config.work_path / STAGE_DIR
     if not is_fresh(stage, stage_digest(config, load_scene(config.scene_dir))):

@@ -2,7 +2,7 @@
 
 Frames: ``compositing.frames_dir`` (real frames + apertures.csv) or generated over the scene's
 splat. Writes ``<work>/gripper_library/`` (library.npz, previews, report.json); skipped when
-unchanged. See `airvla_synth.compositing.stage`.
+unchanged. See `airvla_synth.stages.gripper_library`.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ def add_arguments(parser) -> None:
 
 
 def main(config, args) -> str:
-    from airvla_synth.compositing.stage import build_gripper_library, summary_line
+    from airvla_synth.stages.gripper_library import build_gripper_library, summary_line
 
     out, report = build_gripper_library(config, force=bool(getattr(args, "force", False)), progress=True)
     return summary_line(out, report)

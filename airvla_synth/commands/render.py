@@ -1,6 +1,6 @@
 """``airvla-synth render``: render the rig's cameras along the scene's course -> ``<work>/filmstrip.png``.
 
-Loads the run's scene splat (`airvla_synth.scene.source.load_scene_splat`), places the drone at
+Loads the run's scene splat (`airvla_synth.stages.splat.load_scene_splat`), places the drone at
 ``--poses`` body poses along the nominal course (start -> gate centre -> after-gate point, yaw
 along the path, `filmstrip.course_poses`), renders the external camera (with the drone drawn in),
 the forward and the downward camera at ``resolution`` with ``render.backend``, and writes the
@@ -24,8 +24,8 @@ def render_course_views(gaussians, spec, T_WB: np.ndarray, resolution: int, back
                         aperture: float = 1.0) -> dict[str, list[np.ndarray]]:
     """RGB images {external, forward, downward: [len(T_WB) x (res, res, 3)]} at body poses ``T_WB``."""
     from airvla_synth.compositing.external import render_external_episode
+    from airvla_synth.render.api import render_batch
     from airvla_synth.scene.cameras import CameraRig
-    from airvla_synth.scene.render import render_batch
 
     rig = CameraRig.from_spec(spec.cameras)
     ext = rig.camera("external", None, resolution)
@@ -39,10 +39,10 @@ def render_course_views(gaussians, spec, T_WB: np.ndarray, resolution: int, back
 
 def main(config, args) -> str:
     from airvla_synth.errors import InputError
-    from airvla_synth.scene.filmstrip import course_poses, write_filmstrip
-    from airvla_synth.scene.render import resolve_backend, set_threads
-    from airvla_synth.scene.source import load_scene_splat
+    from airvla_synth.figures import course_poses, write_filmstrip
+    from airvla_synth.render.api import resolve_backend, set_threads
     from airvla_synth.scene.spec import load_scene
+    from airvla_synth.stages.splat import load_scene_splat
 
     n = int(getattr(args, "poses", DEFAULT_POSES))
     if n < 1:

@@ -1,4 +1,4 @@
-"""``airvla-synth run``: every stage end to end (see `airvla_synth.pipeline.run`).
+"""``airvla-synth run``: every stage end to end (see `airvla_synth.stages.run`).
 
 ``--workers N`` spreads episode attempts over N local processes, ``--ray ADDRESS`` over a Ray
 cluster ("local" starts one here); a rerun after an interruption resumes from the journal.
@@ -23,7 +23,7 @@ def summary_line(result) -> str:
 
 def main(config, args) -> str:
     from airvla_synth.errors import InputError
-    from airvla_synth.pipeline.run import run_pipeline
+    from airvla_synth.stages.run import run_pipeline
 
     workers = getattr(args, "workers", None)
     if workers is not None and workers < 1:

@@ -5,8 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
-from airvla_synth.config_fields import bounded
 from airvla_synth.errors import InputError
+from airvla_synth.typed_yaml import bounded
 
 
 @dataclass(frozen=True)

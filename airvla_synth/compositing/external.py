@@ -2,7 +2,7 @@
 
 A static room splat has no drone in it, but real external footage always shows the drone.
 For the external camera only, the drone asset splat (body frame FLU, origin at the CoM, from
-`airvla_synth.scene.drone_asset.drone_splat`) is posed at the episode's ``T_WB(t)`` with its
+`airvla_synth.splats.drone_asset.drone_splat`) is posed at the episode's ``T_WB(t)`` with its
 gripper at aperture ``a(t)`` and concatenated with the scene splat. Body cameras never render
 it (they see only the composited gripper layer, see `composite`).
 """
@@ -14,14 +14,14 @@ from collections.abc import Sequence
 import numpy as np
 
 from airvla_synth.scene.cameras import Camera
-from airvla_synth.scene.gaussians import Gaussians
+from airvla_synth.splats.gaussians import Gaussians
 
 DRONE_PARTS = ("body", "arms", "gripper")
 
 
 def drone_at(T_WB: np.ndarray, aperture: float, parts: Sequence[str] = DRONE_PARTS) -> Gaussians:
     """The drone asset (``parts``) with the gripper at ``aperture`` in [0, 1], posed at T_WB (4x4, body -> world)."""
-    from airvla_synth.scene.drone_asset import drone_splat
+    from airvla_synth.splats.drone_asset import drone_splat
 
     return drone_splat(float(np.clip(aperture, 0.0, 1.0)), parts=tuple(parts)).transformed(np.asarray(T_WB, float))
 
@@ -37,12 +37,12 @@ def render_external_episode(scene: Gaussians, T_WB: np.ndarray, apertures: np.nd
     """Render ``camera`` (the fixed external view) over an episode with the drone drawn in.
 
     ``T_WB`` [T, 4, 4] body poses, ``apertures`` [T] gripper apertures, ``background`` rgb as for
-    `airvla_synth.scene.render.render`; returns one `Render` (rgb, depth, alpha) per frame, each the
+    `airvla_synth.render.api.render`; returns one `Render` (rgb, depth, alpha) per frame, each the
     render of `scene_with_drone`. On the cpu backend the scene's camera-independent data are prepared
     once per episode and only the drone's per frame (the same image, less work).
     """
-    from airvla_synth.scene.drone_asset import drone_splat
-    from airvla_synth.scene.render import render, resolve_backend
+    from airvla_synth.render.api import render, resolve_backend
+    from airvla_synth.splats.drone_asset import drone_splat
 
     T_WB = np.asarray(T_WB, float).reshape(-1, 4, 4)
     apertures = np.asarray(apertures, float).reshape(-1)
@@ -76,14 +76,14 @@ class _StaticScene:
     """
 
     def __init__(self, scene: Gaussians) -> None:
-        from airvla_synth.scene import render_cpu
+        from airvla_synth.render import cpu as render_cpu
 
         self.prep = render_cpu.prepare(scene)
         self.buffer = None
 
     def render_with(self, part: Gaussians, camera: Camera, background):
-        from airvla_synth.scene import render_cpu
-        from airvla_synth.scene.render import Render
+        from airvla_synth.render import cpu as render_cpu
+        from airvla_synth.render.api import Render
 
         s, d = self.prep, render_cpu.prepare(part)
         n, m = len(s.means), len(d.means)

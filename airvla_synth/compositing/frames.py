@@ -18,8 +18,8 @@ import numpy as np
 
 from airvla_synth import geometry as geo
 from airvla_synth.scene.cameras import CameraRig
-from airvla_synth.scene.gaussians import Gaussians
 from airvla_synth.scene.spec import SceneSpec
+from airvla_synth.splats.gaussians import Gaussians
 
 TARGETS = ("floor", "table", "bin", "object")
 """What lies under the drone in generated frames, cycled frame by frame."""
@@ -100,8 +100,8 @@ def gripper_layer(aperture: float, rig: CameraRig, resolution: int, backend: str
     Camera and gripper are both fixed to the body, so this render is the same at every pose. It is
     rendered over black, so ``rgb`` is the premultiplied colour (sum of w_i c_i).
     """
-    from airvla_synth.scene.drone_asset import drone_splat
-    from airvla_synth.scene.render import render
+    from airvla_synth.render.api import render
+    from airvla_synth.splats.drone_asset import drone_splat
 
     gripper = drone_splat(float(aperture), parts=("gripper",))
     return render(gripper, rig.camera("downward", np.eye(4), resolution), backend=backend)
@@ -130,8 +130,8 @@ def render_downward_frames(scene: Gaussians, rig: CameraRig, T_WB: np.ndarray, a
                            background=None, progress: bool = False) -> DownwardFrames:
     """Downward frames of ``scene`` + the gripper at ``apertures`` [N] for body poses ``T_WB`` [N, 4, 4]
     at ``resolution`` px square (``background`` rgb behind the splat), with ground-truth masks."""
-    from airvla_synth.scene.drone_asset import drone_splat
-    from airvla_synth.scene.render import render
+    from airvla_synth.render.api import render
+    from airvla_synth.splats.drone_asset import drone_splat
 
     T_WB = np.asarray(T_WB, float).reshape(-1, 4, 4)
     apertures = np.asarray(apertures, float).reshape(-1)

@@ -69,8 +69,8 @@ def gate_obstacles(spec: SceneSpec) -> list[Obstacle]:
     """The gate frame, all named ``gate``: top, bottom, left and right bars of width ``frame_width``
     (in the gate plane) and depth ``frame_depth`` (along the normal) around the opening, and two
     posts under the side bars down to the floor — the same boxes the procedural splat is built from
-    (`airvla_synth.scene.procedural.gate_boxes`)."""
-    from airvla_synth.scene.procedural import gate_boxes, gate_rotation
+    (`airvla_synth.splats.procedural.gate_boxes`)."""
+    from airvla_synth.splats.procedural import gate_boxes, gate_rotation
 
     axes = gate_rotation(spec)
     return [Obstacle("gate", "box", np.asarray(c, dtype=float), axes, 0.5 * np.asarray(size, dtype=float))

@@ -1,1 +1,1 @@
-"""The room: scene specs, splat I/O, procedural splats, cameras, rendering, capture, COLMAP, training."""
+"""The room as declared: the scene spec (room, furniture, gate, course, camera rig) and pinhole cameras."""

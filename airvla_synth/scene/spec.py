@@ -13,8 +13,11 @@ from typing import Literal
 
 import numpy as np
 
-from airvla_synth.config import SCENES_DIR, bounded, build_dataclass, read_yaml
 from airvla_synth.errors import InputError
+from airvla_synth.typed_yaml import bounded, build_dataclass, read_yaml
+
+SCENES_DIR = Path(__file__).resolve().parents[2] / "scenes"
+"""The scene folders: ``scenes/<name>/scene.yaml``."""
 
 
 @dataclass(frozen=True)

@@ -38,9 +38,9 @@ import numpy as np
 
 from airvla_synth import geometry as geo
 from airvla_synth.errors import InputError
+from airvla_synth.reconstruct.capture import Capture
+from airvla_synth.reconstruct.config import ColmapConfig
 from airvla_synth.scene.cameras import Camera
-from airvla_synth.scene.capture import Capture
-from airvla_synth.scene.config import ColmapConfig
 
 DEFAULT_FOCAL_FACTOR = 1.2
 """COLMAP's prior focal length without calibration: this factor x the longest image side."""
@@ -684,8 +684,8 @@ def make_colmap(config, progress: bool = True) -> tuple[Path, dict, bool]:
     import json
 
     from airvla_synth.artifacts import STAMP_NAME, inputs_digest, is_fresh, staged_directory, write_stamp
+    from airvla_synth.reconstruct.capture import capture_source, load_capture, make_capture
     from airvla_synth.scene.cameras import CameraRig
-    from airvla_synth.scene.capture import capture_source, load_capture, make_capture
     from airvla_synth.scene.spec import load_scene
 
     capture_dir, _ = make_capture(config, progress)

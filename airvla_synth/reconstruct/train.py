@@ -3,7 +3,7 @@
 Inputs (the COLMAP stage's outputs, world frame = the metric mocap frame when aligned):
 ``<work>/colmap/transforms.json`` (nerfstudio, OpenGL camera->world) and
 ``<work>/colmap/points3D.ply`` (xyz, normals, rgb). Output: ``<work>/splat/splat.ply``
-(standard 3DGS PLY through `airvla_synth.scene.splat.save_ply`) and ``train_report.json``.
+(standard 3DGS PLY through `airvla_synth.splats.ply.save_ply`) and ``train_report.json``.
 
 The recipe is the 3DGS one, one view per iteration:
 
@@ -21,7 +21,7 @@ The recipe is the 3DGS one, one view per iteration:
   the steps of `render_torch.rasterize` are run here (`project`, `pixel_pairs`, `composite_pairs`)
   so that ``Projected.mean2d`` can keep its gradient.
 
-Backends: "torch" = `airvla_synth.scene.render_torch.rasterize` (CPU or CUDA), "gsplat" =
+Backends: "torch" = `airvla_synth.render.torch_raster.rasterize` (CPU or CUDA), "gsplat" =
 ``gsplat.rasterization`` (CUDA, optional), "auto" = gsplat when CUDA and gsplat are present.
 """
 
@@ -41,9 +41,9 @@ import numpy as np
 
 from airvla_synth import artifacts
 from airvla_synth.errors import InputError
+from airvla_synth.reconstruct.config import TrainConfig
 from airvla_synth.scene.cameras import Camera
-from airvla_synth.scene.config import TrainConfig
-from airvla_synth.scene.gaussians import Gaussians, rgb_to_sh_dc
+from airvla_synth.splats.gaussians import Gaussians, rgb_to_sh_dc
 
 log = logging.getLogger(__name__)
 
@@ -136,7 +136,7 @@ def load_transforms_views(transforms_path: str | Path, image_dirs: list[Path] | 
 
 def read_points_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """The COLMAP stage's ``points3D.ply`` -> (xyz [N, 3] float64 world metres, rgb [N, 3] float32 in [0, 1])."""
-    from airvla_synth.scene.colmap import read_points_ply as read_colmap_points
+    from airvla_synth.reconstruct.colmap import read_points_ply as read_colmap_points
 
     path = Path(path)
     if not path.is_file():
@@ -230,7 +230,7 @@ def _rasterize(backend: str, means, quats, scales, opacities, sh, sh_degree: int
         if means2d.requires_grad:
             means2d.retain_grad()
         return colors[0], alphas[0, ..., 0], (means2d, meta["radii"])
-    from airvla_synth.scene import render_torch as rt
+    from airvla_synth.render import torch_raster as rt
 
     # render_torch.rasterize, unrolled to keep the projected means' gradient (depth not needed)
     p = rt.project(means, quats, scales, opacities, sh, v.viewmat, v.K, v.width, v.height, sh_degree)
@@ -358,7 +358,7 @@ def _densify_and_prune(sp: _SplatParams, grad2d, cfg: TrainConfig, extent: float
     """One 3DGS refinement: clone small / split large high-gradient Gaussians, then prune."""
     import torch
 
-    from airvla_synth.scene.render_torch import quat_to_rotmat
+    from airvla_synth.render.torch_raster import quat_to_rotmat
 
     d = cfg.densify
     n0 = len(sp)
@@ -442,7 +442,7 @@ def evaluate(gaussians: Gaussians, views: list[TrainView], background, backend: 
     """PSNR (dB) and SSIM of ``gaussians`` rendered against each view's image (fixed background)."""
     import torch
 
-    from airvla_synth.scene.losses import psnr, ssim
+    from airvla_synth.reconstruct.losses import psnr, ssim
 
     if not views:
         return {"psnr": None, "ssim": None, "views": []}
@@ -480,7 +480,7 @@ def train_gaussians(init: Gaussians, views: list[TrainView], cfg: TrainConfig, s
     import torch
     from tqdm.auto import tqdm
 
-    from airvla_synth.scene.losses import photometric_loss
+    from airvla_synth.reconstruct.losses import photometric_loss
 
     if not views:
         raise InputError("no training views", None, "train.holdout_every")
@@ -606,7 +606,7 @@ def train_splat_from_capture(config) -> Path:
     with the digest of the inputs (train config, seed, transforms.json, points3D.ply, the images,
     the code of this module and `losses`); returns the PLY path at once when that stamp matches.
     """
-    from airvla_synth.scene.splat import save_ply
+    from airvla_synth.splats.ply import save_ply
 
     t_stage = time.perf_counter()
     work = config.work_path
@@ -619,7 +619,7 @@ def train_splat_from_capture(config) -> Path:
     cfg: TrainConfig = config.train
     views = load_transforms_views(transforms, _capture_image_dirs(config), cfg.resolution_scale)
     out_dir = work / "splat"
-    from airvla_synth.scene import losses
+    from airvla_synth.reconstruct import losses
 
     code = [artifacts.file_digest(Path(m.__file__)) for m in (losses,)] + [artifacts.file_digest(Path(__file__))]
     digest = artifacts.inputs_digest(

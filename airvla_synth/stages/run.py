@@ -4,14 +4,14 @@ Stages, in order (each timed for the report):
 
 1. ``capture``, ``colmap`` (capture scenes without a ``splat`` override:
    `scene.capture.make_capture`, `scene.colmap.make_colmap`) and ``splat``:
-   `airvla_synth.scene.source.scene_splat_path` (procedural, a PLY, or training from the
+   `airvla_synth.stages.splat.scene_splat_path` (procedural, a PLY, or training from the
    COLMAP model), each with its own skip stamp;
-2. ``gripper_library``: `airvla_synth.compositing.stage.build_gripper_library`;
-3. ``episodes``: `airvla_synth.pipeline.batch.run_batch` (trajectories, renders, compositing
+2. ``gripper_library``: `airvla_synth.stages.gripper_library.build_gripper_library`;
+3. ``episodes``: `airvla_synth.stages.episodes.run_batch` (trajectories, renders, compositing
    and one shard dataset per accepted attempt, over the driver / processes / Ray, resumable);
 4. ``merge``: the chosen shards merged into ``<work>/dataset`` (`merge.merge_datasets`),
    skipped when ``dataset/stage.json`` names the same shards and inputs;
-5. ``report``: ``<work>/report.json`` and PNGs (`airvla_synth.pipeline.report`).
+5. ``report``: ``<work>/report.json`` and PNGs (`airvla_synth.stages.report`).
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ def dataset_path(config) -> Path:
 
 def merge_stage(config, batch, paths) -> tuple[Path, bool]:
     """Merge the chosen shards into ``<work>/dataset``; returns (path, skipped)."""
-    from airvla_synth.pipeline.merge import merge_datasets
+    from airvla_synth.export.merge import merge_datasets
 
     out = dataset_path(config)
     digest = inputs_digest("dataset", batch.digest, batch.chosen, config.export.repo_id)
@@ -60,17 +60,17 @@ def run_pipeline(config, workers: int | None = None, ray_address: str | None = N
                  report: bool = True) -> RunResult:
     """Run every stage for ``config``; ``workers`` / ``ray_address`` override ``config.batch``."""
     from airvla_synth.compositing.library import LIBRARY_FILE
-    from airvla_synth.compositing.stage import build_gripper_library
-    from airvla_synth.pipeline.batch import BatchPaths, run_batch
-    from airvla_synth.scene.source import scene_splat_path
     from airvla_synth.scene.spec import load_scene
+    from airvla_synth.stages.episodes import BatchPaths, run_batch
+    from airvla_synth.stages.gripper_library import build_gripper_library
+    from airvla_synth.stages.splat import scene_splat_path
 
     seconds: dict[str, float] = {}
     skipped: list[str] = []
 
     if not config.splat and load_scene(config.scene_dir).splat.kind == "capture":
-        from airvla_synth.scene.capture import make_capture
-        from airvla_synth.scene.colmap import make_colmap
+        from airvla_synth.reconstruct.capture import make_capture
+        from airvla_synth.reconstruct.colmap import make_colmap
 
         start = time.perf_counter()
         _, ran = make_capture(config, progress=progress)
@@ -112,7 +112,7 @@ def run_pipeline(config, workers: int | None = None, ray_address: str | None = N
                        rejected=batch.rejected_reasons, stage_seconds=seconds, skipped=skipped,
                        executor=batch.executor, workers=batch.workers)
     if report:
-        from airvla_synth.pipeline.report import write_report
+        from airvla_synth.stages.report import write_report
 
         start = time.perf_counter()
         seconds["report"] = 0.0

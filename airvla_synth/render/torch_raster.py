@@ -2,7 +2,7 @@
 
 `rasterize` renders one camera and is differentiable with respect to the five Gaussian
 tensors (means, quats, scales, opacities, sh), which is what splat training needs. The forward
-model and its constants are those of `airvla_synth.scene.render` / `render_model`, so this
+model and its constants are those of `airvla_synth.render.api` / `render_model`, so this
 backend renders the same image as the numba CPU kernel and gsplat.
 
 How it works: `project` maps every Gaussian to the screen (mean, conic, depth, colour, opacity
@@ -20,8 +20,8 @@ from dataclasses import dataclass
 
 import torch
 
-from airvla_synth.scene import render_model as rm
-from airvla_synth.scene.sh import degree_of, eval_sh
+from airvla_synth.render import model as rm
+from airvla_synth.render.sh import degree_of, eval_sh
 
 
 def quat_to_rotmat(quats: torch.Tensor) -> torch.Tensor:

@@ -1,20 +1,12 @@
-"""Config sections of the scene stages (types and ranges; defaults in configs/default.yaml)."""
+"""Config sections of reconstruction: the simulated walk-through, COLMAP, splat training (types and
+ranges; defaults in configs/default.yaml)."""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from typing import Literal
 
-from airvla_synth.config_fields import bounded
-
-
-@dataclass(frozen=True)
-class RenderConfig:
-    """Rendering: backend "auto" | "cpu" | "torch" | "gsplat"; ``threads`` 0 = all cores."""
-
-    backend: Literal["auto", "cpu", "torch", "gsplat"]
-    threads: int = bounded(ge=0)
-    background: list[float] = bounded(length=3, ge=0, le=1)
+from airvla_synth.typed_yaml import bounded
 
 
 @dataclass(frozen=True)
@@ -152,7 +144,7 @@ class TrainDensify:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Splat training from a capture (``airvla_synth.scene.train``).
+    """Splat training from a capture (``airvla_synth.reconstruct.train``).
 
     ``resolution_scale`` scales the capture images (and intrinsics) to the training size;
     ``background`` "random" draws a colour per iteration (pushes the splat to be opaque),

@@ -13,7 +13,7 @@ Pipeline per camera (all in numba, ``cache=True`` so only the very first run com
    and no per-pixel transcendental; per-pixel early stop at T < 1e-4; a tile stops when all its
    pixels have stopped.
 
-The forward model and constants are those of `airvla_synth.scene.render` (see
+The forward model and constants are those of `airvla_synth.render.api` (see
 `render_model`); the numba code reads them as compile-time constants.
 `prepare` computes the per-splat data that does not depend on the camera (3D covariances,
 contiguous float32 arrays) once, so `render_prepared` over many cameras reuses it.
@@ -28,9 +28,9 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from airvla_synth.scene import render_model as rm
-from airvla_synth.scene.gaussians import Gaussians
-from airvla_synth.scene.sh import SH_C0, SH_C1, SH_C2, SH_C3
+from airvla_synth.render import model as rm
+from airvla_synth.render.sh import SH_C0, SH_C1, SH_C2, SH_C3
+from airvla_synth.splats.gaussians import Gaussians
 
 _NEAR = rm.NEAR_PLANE
 _MARGIN = rm.FOV_CLAMP_MARGIN

@@ -7,7 +7,7 @@
 - scene ``splat.kind: ply``: the scene's ``splat.path`` (relative to the scene folder), the same way;
 - ``procedural``: `build_room_splat` of the scene spec (cached in ``<work>/procedural/``);
 - ``capture`` (or any scene when ``config.capture`` names a capture folder):
-  `airvla_synth.scene.train.train_splat_from_capture` (COLMAP output -> training).
+  `airvla_synth.reconstruct.train.train_splat_from_capture` (COLMAP output -> training).
 
 ``config.splat`` wins over ``config.capture``, which wins over the scene's own kind.
 
@@ -22,8 +22,8 @@ from pathlib import Path
 
 from airvla_synth.artifacts import file_digest, inputs_digest, is_fresh, staged_directory, write_stamp
 from airvla_synth.errors import InputError
-from airvla_synth.scene.gaussians import Gaussians
 from airvla_synth.scene.spec import SceneSpec, load_scene
+from airvla_synth.splats.gaussians import Gaussians
 
 SPLAT_DIR = "splat"
 SPLAT_NAME = "splat.ply"
@@ -32,7 +32,7 @@ PROCEDURAL_DIR = "procedural"
 
 def _generator_digest() -> str:
     """Digest of the procedural generator's code: a changed generator rebuilds cached rooms."""
-    from airvla_synth.scene import procedural
+    from airvla_synth.splats import procedural
 
     return file_digest(Path(procedural.__file__))
 
@@ -43,7 +43,7 @@ def procedural_splat_path(config, spec: SceneSpec | None = None) -> Path:
     This is the room for every scene kind (the capture simulation renders it too), whatever
     ``spec.splat.kind`` says.
     """
-    from airvla_synth.scene.procedural import build_room_splat
+    from airvla_synth.splats.procedural import build_room_splat
 
     spec = spec or load_scene(config.scene)
     out_dir = config.work_path / PROCEDURAL_DIR
@@ -53,7 +53,7 @@ def procedural_splat_path(config, spec: SceneSpec | None = None) -> Path:
 
 def _cached_splat(out_dir: Path, digest: str, make, **stamp) -> Path:
     """``out_dir/splat.ply`` from ``make() -> Gaussians``, rebuilt only when ``digest`` changed."""
-    from airvla_synth.scene.splat import save_ply
+    from airvla_synth.splats.ply import save_ply
 
     ply = out_dir / SPLAT_NAME
     if is_fresh(out_dir, digest) and ply.is_file():
@@ -69,7 +69,7 @@ def _import_ply(src: Path, out_dir: Path, named_in: str | Path, field: str) -> P
     """Validate ``src`` by loading it and re-save it as ``out_dir/splat.ply`` (skipped when unchanged).
 
     ``named_in`` / ``field``: where the path was given (for the error when it does not exist)."""
-    from airvla_synth.scene.splat import load_ply
+    from airvla_synth.splats.ply import load_ply
 
     if not src.is_file():
         what = "splat PLY not found" if Path(named_in) == src else f"splat PLY {str(src)!r} not found"
@@ -101,7 +101,7 @@ def scene_splat_path(config) -> Path:
             write_stamp(tmp, digest, source="procedural", scene=spec.name)
         return ply
     if kind == "capture":
-        from airvla_synth.scene.train import train_splat_from_capture
+        from airvla_synth.reconstruct.train import train_splat_from_capture
 
         return Path(train_splat_from_capture(config))
     raise InputError(f"unknown splat kind {kind!r}", spec.path / "scene.yaml", "splat.kind")
@@ -109,13 +109,13 @@ def scene_splat_path(config) -> Path:
 
 def load_scene_splat(config) -> Gaussians:
     """The run's scene splat (`scene_splat_path`, loaded)."""
-    from airvla_synth.scene.splat import load_ply
+    from airvla_synth.splats.ply import load_ply
 
     return load_ply(scene_splat_path(config))
 
 
 def load_procedural_splat(config) -> Gaussians:
     """The scene's procedural room (`procedural_splat_path`, loaded)."""
-    from airvla_synth.scene.splat import load_ply
+    from airvla_synth.splats.ply import load_ply
 
     return load_ply(procedural_splat_path(config))

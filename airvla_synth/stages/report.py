@@ -114,8 +114,8 @@ def decode_episode_frames(dataset_root: Path, export, episode: int = 0,
 
 
 def _trajectory_tracks(config, batch):
-    from airvla_synth.pipeline.trajectory import read_trajectory
     from airvla_synth.randomize.plots import Track
+    from airvla_synth.stages.flown import read_trajectory
 
     tracks, draws = [], []
     for k in sorted(batch.outcomes):
@@ -134,15 +134,15 @@ def _trajectory_tracks(config, batch):
 def _compositing_preview(config, batch, splat: Path, library_dir: Path, film: dict, film_idx: list[int],
                          out: Path) -> Path | None:
     """Re-render the first episode's downward view at the filmstrip's frames, before / after compositing."""
+    from airvla_synth import episode as ep
     from airvla_synth.compositing.composite import composite_episode
     from airvla_synth.compositing.library import load_library
     from airvla_synth.compositing.preview import write_compositing_preview
-    from airvla_synth.pipeline import episode as ep
-    from airvla_synth.pipeline.trajectory import read_trajectory
+    from airvla_synth.render.api import render_batch
     from airvla_synth.scene.cameras import CameraRig
-    from airvla_synth.scene.render import render_batch
     from airvla_synth.scene.spec import load_scene
-    from airvla_synth.scene.splat import load_ply
+    from airvla_synth.splats.ply import load_ply
+    from airvla_synth.stages.flown import read_trajectory
 
     traj = read_trajectory(config, batch.chosen[0])
     if traj is None or traj.x is None:

@@ -1,7 +1,7 @@
 """The constants of the 3DGS forward model, shared by every renderer backend.
 
 One copy: `render_cpu` (numba), `render_torch` and `render_gsplat` read them from here, and the
-tests' reference renderer does too. See `airvla_synth.scene.render` for the model they define.
+tests' reference renderer does too. See `airvla_synth.render.api` for the model they define.
 """
 
 from __future__ import annotations

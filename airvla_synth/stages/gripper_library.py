@@ -3,7 +3,7 @@
 Frames come from ``compositing.frames_dir`` when set (real downward frames: a folder with
 ``apertures.csv``, columns ``file,aperture``, file names relative to the folder), otherwise they are
 generated (`frames.generate_downward_frames`) over the scene's procedural room
-(`airvla_synth.scene.source.load_procedural_splat`: cheap for every scene kind, and the room whose
+(`airvla_synth.stages.splat.load_procedural_splat`: cheap for every scene kind, and the room whose
 floor/table/bin/object positions the spec describes exactly), which also gives the ground-truth
 masks. Only the gripper's pixels enter the library, so the backgrounds need only vary. Frames are
 used at ``resolution`` x ``resolution`` px (real frames are resized). The folder holds
@@ -97,7 +97,7 @@ def _code_digest() -> str:
 
 
 def _gripper_digest(apertures) -> str:
-    from airvla_synth.scene.drone_asset import drone_splat
+    from airvla_synth.splats.drone_asset import drone_splat
 
     return inputs_digest([_splat_digest(drone_splat(float(a), parts=("gripper",))) for a in apertures])
 
@@ -123,7 +123,7 @@ def build_gripper_library(config, force: bool = False, progress: bool = True) ->
         digest = inputs_digest("gripper_library", inputs, res, file_digest(folder), _code_digest())
         scene = None
     else:
-        from airvla_synth.scene.source import load_procedural_splat
+        from airvla_synth.stages.splat import load_procedural_splat
 
         scene = load_procedural_splat(config)
         digest = inputs_digest("gripper_library", inputs, res, config.seed, spec, config.render.background,
@@ -139,7 +139,7 @@ def build_gripper_library(config, force: bool = False, progress: bool = True) ->
         bins = distinct.tolist() if len(distinct) <= 32 else list(cc.apertures)
     else:
         from airvla_synth.compositing.frames import generate_downward_frames
-        from airvla_synth.scene.render import resolve_backend, set_threads
+        from airvla_synth.render.api import resolve_backend, set_threads
 
         if resolve_backend(config.render.backend) == "cpu":
             set_threads(config.render.threads)

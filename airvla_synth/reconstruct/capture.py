@@ -37,8 +37,8 @@ import numpy as np
 
 from airvla_synth import geometry as geo
 from airvla_synth.errors import InputError
+from airvla_synth.reconstruct.config import WalkthroughConfig
 from airvla_synth.scene.cameras import Camera
-from airvla_synth.scene.config import WalkthroughConfig
 from airvla_synth.scene.spec import SceneSpec
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -360,7 +360,7 @@ def capture_source(config) -> Path | None:
 def _splat_ply_for_capture(config, spec: SceneSpec) -> Path:
     """The PLY a simulated walk-through is rendered from: the run's splat when it is ``config.splat`` or
     the scene's PLY, else the cached procedural room (also for a "capture" scene without a folder)."""
-    from airvla_synth.scene import source
+    from airvla_synth.stages import splat as source
 
     if config.splat or spec.splat.kind == "ply":
         return source.scene_splat_path(config)
@@ -391,8 +391,8 @@ def make_capture(config, progress: bool = True) -> tuple[Path, bool]:
                            file_digest(splat_ply))
     if is_fresh(out, digest):
         return out, False
-    from airvla_synth.scene.render import render_batch
-    from airvla_synth.scene.splat import load_ply
+    from airvla_synth.render.api import render_batch
+    from airvla_synth.splats.ply import load_ply
 
     rig = CameraRig.from_spec(spec.cameras)
     width = config.walkthrough.resolution

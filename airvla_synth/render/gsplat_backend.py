@@ -1,10 +1,10 @@
 """CUDA rendering through gsplat (``pip install 'airvla_synth[gsplat]'``; gsplat 1.5 API).
 
-Only imported when the "gsplat" backend is chosen (`airvla_synth.scene.render.resolve_backend`
+Only imported when the "gsplat" backend is chosen (`airvla_synth.render.api.resolve_backend`
 checks that gsplat is installed and CUDA is available first). One ``gsplat.rasterization`` call
 renders all cameras of a batch.
 
-Mapping onto the forward model of `airvla_synth.scene.render`:
+Mapping onto the forward model of `airvla_synth.render.api`:
 
 - pixel centres: gsplat evaluates pixel (i, j) at (j + 0.5, i + 0.5), the same convention as
   `Camera` (and COLMAP / 3DGS), so ``K`` is passed unchanged;
@@ -21,9 +21,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from airvla_synth.scene import render_model as rm
+from airvla_synth.render import model as rm
 from airvla_synth.scene.cameras import Camera
-from airvla_synth.scene.gaussians import Gaussians
+from airvla_synth.splats.gaussians import Gaussians
 
 
 def render_batch(gaussians: Gaussians, cameras: list[Camera], background: np.ndarray, sh_degree: int | None = None,

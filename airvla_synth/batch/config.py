@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from airvla_synth.config_fields import bounded
+from airvla_synth.typed_yaml import bounded
 
 
 @dataclass(frozen=True)

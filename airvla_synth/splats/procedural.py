@@ -22,8 +22,8 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from airvla_synth import geometry as geo
-from airvla_synth.scene.gaussians import Gaussians
 from airvla_synth.scene.spec import SceneSpec
+from airvla_synth.splats.gaussians import Gaussians
 
 ColorFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """colour(uv [M, 2] surface coordinates in metres, points [M, 3] world) -> rgb [M, 3]."""

@@ -22,8 +22,8 @@ from functools import lru_cache
 import numpy as np
 
 from airvla_synth import geometry as geo
-from airvla_synth.scene.gaussians import Gaussians
-from airvla_synth.scene.procedural import (
+from airvla_synth.splats.gaussians import Gaussians
+from airvla_synth.splats.procedural import (
     banded_texture,
     box_gaussians,
     disc_gaussians,

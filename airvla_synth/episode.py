@@ -113,8 +113,8 @@ def render_views(config, spec, gaussians, frames: FrameStates, library, resoluti
     """
     from airvla_synth.compositing.composite import composite_episode
     from airvla_synth.compositing.external import render_external_episode
+    from airvla_synth.render.api import render_batch
     from airvla_synth.scene.cameras import CameraRig
-    from airvla_synth.scene.render import render_batch
 
     res = resolution or config.resolution
     rig = CameraRig.from_spec(spec.cameras)

@@ -142,7 +142,7 @@ def _limit_threads(threads: int) -> None:
     if threads <= 0 or _CACHE.get("threads") == threads:
         return
     _CACHE["threads"] = threads
-    from airvla_synth.scene.render import set_threads
+    from airvla_synth.render.api import set_threads
 
     set_threads(threads)
     import torch
@@ -155,12 +155,12 @@ def produce_attempt(config, attempt_index: int, context: WorkerContext) -> Attem
 
     Idempotent: a journaled attempt is returned as it is. The one code path of every executor.
     """
+    from airvla_synth import episode as ep
     from airvla_synth.compositing.library import load_library
     from airvla_synth.export.lerobot import write_shard
-    from airvla_synth.pipeline import episode as ep
-    from airvla_synth.pipeline.trajectory import flown_trajectory
     from airvla_synth.scene.spec import load_scene
-    from airvla_synth.scene.splat import load_ply
+    from airvla_synth.splats.ply import load_ply
+    from airvla_synth.stages.flown import flown_trajectory
 
     paths = BatchPaths.of(config)
     done = AttemptOutcome.read(paths.entry(attempt_index))
@@ -229,8 +229,8 @@ class InlineExecutor:
         pass
 
 
-WORKER_PRELOAD = ["airvla_synth.pipeline.episode", "airvla_synth.export.lerobot", "lerobot.datasets.lerobot_dataset",
-                  "airvla_synth.scene.render", "airvla_synth.randomize.synthesize"]
+WORKER_PRELOAD = ["airvla_synth.episode", "airvla_synth.export.lerobot", "lerobot.datasets.lerobot_dataset",
+                  "airvla_synth.render.api", "airvla_synth.randomize.synthesize"]
 """Modules the fork server imports once, so each worker starts with them loaded."""
 
 

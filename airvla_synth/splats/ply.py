@@ -31,7 +31,7 @@ import numpy as np
 
 from airvla_synth.artifacts import atomic_write_bytes
 from airvla_synth.errors import InputError
-from airvla_synth.scene.gaussians import SH_C0, Gaussians
+from airvla_synth.splats.gaussians import SH_C0, Gaussians
 
 PLY_TYPES = {
     "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",

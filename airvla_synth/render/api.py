@@ -1,7 +1,7 @@
 """Render a Gaussian splat from a pinhole camera: `render`, `render_batch`, backend choice.
 
 Forward model (standard 3DGS EWA splatting; every backend implements exactly this, constants in
-`airvla_synth.scene.render_model`):
+`airvla_synth.render.model`):
 
 - world -> camera with ``T_CW`` (OpenCV); Gaussians with camera z < ``NEAR_PLANE`` = 0.01 m are
   culled;
@@ -15,7 +15,7 @@ Forward model (standard 3DGS EWA splatting; every backend implements exactly thi
 - front to back by camera z of the mean; a pixel stops before the Gaussian that would bring
   transmittance T below 1e-4;
 - colour = max(SH(view direction) + 0.5, 0), view direction = mean - camera centre (world),
-  SH degree 0-3 (`airvla_synth.scene.sh`);
+  SH degree 0-3 (`airvla_synth.render.sh`);
 - rgb = sum w_i c_i + T_final * background, alpha = 1 - T_final = sum w_i,
   depth = sum w_i z_i / alpha (camera z, metres), 0 where alpha < 1e-6.
 
@@ -33,7 +33,7 @@ from functools import lru_cache
 import numpy as np
 
 from airvla_synth.scene.cameras import Camera
-from airvla_synth.scene.gaussians import Gaussians
+from airvla_synth.splats.gaussians import Gaussians
 
 BACKENDS = ("auto", "cpu", "torch", "gsplat")
 
@@ -77,7 +77,7 @@ def resolve_backend(backend: str) -> str:
 
 def set_threads(threads: int) -> int:
     """CPU threads for the cpu backend (0 = all cores); returns the number in use."""
-    from airvla_synth.scene import render_cpu
+    from airvla_synth.render import cpu as render_cpu
 
     return render_cpu.set_threads(threads)
 
@@ -114,7 +114,7 @@ def render_batch(gaussians: Gaussians, cameras: list[Camera], backend: str = "au
     if not cameras:
         return []
     if backend == "cpu":
-        from airvla_synth.scene import render_cpu
+        from airvla_synth.render import cpu as render_cpu
 
         prep = render_cpu.prepare(gaussians)
         return [_finish(*render_cpu.render_prepared(prep, c.T_CW, c.fx, c.fy, c.cx, c.cy, c.width, c.height, bg,
@@ -122,7 +122,7 @@ def render_batch(gaussians: Gaussians, cameras: list[Camera], backend: str = "au
     if backend == "torch":
         import torch
 
-        from airvla_synth.scene import render_torch
+        from airvla_synth.render import torch_raster as render_torch
 
         dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
         t = [torch.as_tensor(a, device=dev) for a in (gaussians.means, gaussians.quats, gaussians.scales,
@@ -135,6 +135,6 @@ def render_batch(gaussians: Gaussians, cameras: list[Camera], backend: str = "au
                 rgb, depth, alpha = render_torch.rasterize(*t, viewmat, K, c.width, c.height, bg, sh_degree)
                 out.append(_finish(rgb.cpu().numpy(), depth.cpu().numpy(), alpha.cpu().numpy()))
         return out
-    from airvla_synth.scene import render_gsplat
+    from airvla_synth.render import gsplat_backend as render_gsplat
 
     return [_finish(*r) for r in render_gsplat.render_batch(gaussians, cameras, bg, sh_degree)]

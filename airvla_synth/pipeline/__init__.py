@@ -1,1 +1,0 @@
-"""End-to-end runs: stage orchestration, batch over processes / Ray, resume, run report."""
