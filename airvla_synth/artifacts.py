@@ -1,38 +1,54 @@
-"""Writing stage artifacts safely, and knowing when a stage's inputs are unchanged.
+"""Stage artifacts: written atomically, and redone exactly when what they depend on changed.
 
-A stage writes every artifact through these helpers: files appear under their final name
-only once complete (write to a temporary sibling, then ``os.replace``), and a folder is
-built beside its final place and renamed into it. A stage's output folder carries a
-``stage.json`` stamp with the digest of its inputs; `is_fresh` tells a later run that it may
-skip the stage.
+Every stage goes through `run_stage`: it digests the stage's inputs (config sections and other
+values, the bytes of input files and folders, and the source of the code the stage runs), skips
+the stage when the output folder's ``stage.json`` stamp holds the same digest, and otherwise
+builds the output in a hidden sibling folder that replaces the old one only when complete, with
+the stamp written last. A resumable stage (the episodes batch) is built in place instead: its
+folder is wiped when the digest changed and its build function resumes from what it finds.
+
+The code of a stage is the transitive closure of the package modules its entry modules import
+(module-level and function-level imports, read with ``ast``, `code_digest`), so editing a
+renderer, the compositor or the dataset schema redoes every stage that runs it, and nothing else.
+
+Files appear under their final name only once complete (`atomic_write_bytes`: a temporary
+sibling, then ``os.replace``); hidden ``.<name>.partial-<pid>`` / ``.<name>.old-<pid>`` siblings
+left by a killed process are removed by `clean_partials`.
 """
 
 from __future__ import annotations
 
+import ast
 import contextlib
 import dataclasses
+import functools
 import hashlib
 import io
 import json
 import os
 import shutil
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 STAMP_NAME = "stage.json"
+PACKAGE = "airvla_synth"
+PACKAGE_DIR = Path(__file__).resolve().parent
 
 
-def _tmp_sibling(path: Path) -> Path:
+# ----------------------------------------------------------------------------- atomic files
+def partial_sibling(path: Path) -> Path:
+    """The hidden sibling a file or folder is built in before it takes its final name."""
     return path.with_name(f".{path.name}.partial-{os.getpid()}")
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _tmp_sibling(path)
+    tmp = partial_sibling(path)
     with open(tmp, "wb") as fh:
         fh.write(data)
         fh.flush()
@@ -46,7 +62,7 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
 
 
 def to_jsonable(obj: Any) -> Any:
-    """Plain JSON types from numpy arrays/scalars, dataclasses, paths and tuples."""
+    """Plain JSON types from numpy arrays/scalars, dataclasses, enums, paths and tuples."""
     if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
         return to_jsonable(dataclasses.asdict(obj))
     if isinstance(obj, dict):
@@ -72,9 +88,20 @@ def atomic_save_npz(path: str | Path, **arrays: np.ndarray) -> Path:
     return atomic_write_bytes(path, buf.getvalue())
 
 
+def clean_partials(folder: str | Path) -> None:
+    """Remove the hidden partial / old siblings (``.<name>.partial-<pid>``, ``.<name>.old-<pid>``)
+    that killed processes left in ``folder``."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return
+    for p in folder.glob(".*"):
+        if ".partial-" in p.name or ".old-" in p.name:
+            shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
+
+
 @contextlib.contextmanager
 def staged_directory(final: str | Path, create: bool = True) -> Iterator[Path]:
-    """Build a folder at a temporary sibling; on success it replaces ``final`` whole.
+    """Build a folder at a hidden sibling; on success it replaces ``final`` whole.
 
     On an exception the partial folder is removed and ``final`` is left as it was.
     ``create=False`` hands out the sibling's path without making it, for writers that
@@ -82,7 +109,7 @@ def staged_directory(final: str | Path, create: bool = True) -> Iterator[Path]:
     """
     final = Path(final)
     final.parent.mkdir(parents=True, exist_ok=True)
-    tmp = _tmp_sibling(final)
+    tmp = partial_sibling(final)
     if tmp.exists():
         shutil.rmtree(tmp)
     if create:
@@ -100,6 +127,7 @@ def staged_directory(final: str | Path, create: bool = True) -> Iterator[Path]:
         shutil.rmtree(old, ignore_errors=True)
 
 
+# ----------------------------------------------------------------------------- digests
 def file_digest(path: str | Path) -> str:
     """sha256 of a file's bytes (or, for a folder, of its files' names and bytes in order)."""
     path = Path(path)
@@ -114,20 +142,154 @@ def file_digest(path: str | Path) -> str:
 
 
 def inputs_digest(*parts: Any) -> str:
-    """A digest of a stage's inputs: config sections, scene specs, digests of upstream files."""
+    """A digest of plain values: config sections, scene specs, digests of other things."""
     text = json.dumps(to_jsonable(list(parts)), sort_keys=True, default=str)
     return hashlib.sha256(text.encode()).hexdigest()
 
 
+def module_path(module: str) -> Path | None:
+    """The source file of package module ``module`` (dotted), or None when it is not one."""
+    if module != PACKAGE and not module.startswith(PACKAGE + "."):
+        return None
+    rel = Path(*module.split(".")[1:])
+    for candidate in (PACKAGE_DIR / rel / "__init__.py", (PACKAGE_DIR / rel).with_suffix(".py")):
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def imported_modules(module: str) -> set[str]:
+    """Package modules that ``module`` imports anywhere in its source (module and function level),
+    with the package ``__init__`` modules Python runs on the way."""
+    path = module_path(module)
+    if path is None:
+        return set()
+    out: set[str] = set()
+    is_package = path.name == "__init__.py"
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        names: list[str] = []
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:  # relative import
+                anchor = module.split(".") if is_package else module.split(".")[:-1]
+                anchor = anchor[:len(anchor) - node.level + 1]
+                base = ".".join(anchor + ([base] if base else []))
+            names = [base] + [f"{base}.{a.name}" for a in node.names]
+        for name in names:
+            parts = name.split(".")
+            for k in range(1, len(parts) + 1):
+                prefix = ".".join(parts[:k])
+                if module_path(prefix) is not None:
+                    out.add(prefix)
+    out.discard(module)
+    return out
+
+
+@functools.cache
+def code_closure(modules: tuple[str, ...]) -> tuple[str, ...]:
+    """``modules`` and every package module they reach through imports, sorted."""
+    seen: set[str] = set()
+    todo = [m for m in modules if module_path(m) is not None]
+    missing = [m for m in modules if module_path(m) is None]
+    if missing:
+        raise ValueError(f"not modules of {PACKAGE}: {missing}")
+    while todo:
+        m = todo.pop()
+        if m in seen:
+            continue
+        seen.add(m)
+        todo.extend(imported_modules(m) - seen)
+    return tuple(sorted(seen))
+
+
+def code_digest(*modules: str) -> str:
+    """sha256 over the source of ``modules`` and of every package module they import, in order:
+    the digest of the code a stage runs."""
+    h = hashlib.sha256()
+    for m in code_closure(tuple(sorted(modules))):
+        h.update(m.encode())
+        h.update(module_path(m).read_bytes())
+    return h.hexdigest()
+
+
+# ----------------------------------------------------------------------------- stamps
+def read_stamp(out_dir: str | Path) -> dict:
+    """The ``stage.json`` of a stage folder ({} when missing or unreadable)."""
+    try:
+        return json.loads((Path(out_dir) / STAMP_NAME).read_text())
+    except (OSError, ValueError):
+        return {}
+
+
 def is_fresh(out_dir: str | Path, digest: str) -> bool:
     """True when ``out_dir`` holds a complete stage output made from inputs with ``digest``."""
-    stamp = Path(out_dir) / STAMP_NAME
-    try:
-        return json.loads(stamp.read_text()).get("inputs") == digest
-    except (OSError, ValueError):
-        return False
+    stamp = read_stamp(out_dir)
+    return stamp.get("inputs") == digest and stamp.get("complete", True) is True
 
 
 def write_stamp(out_dir: str | Path, digest: str, **info: Any) -> None:
-    """Mark ``out_dir`` complete for inputs ``digest`` (write this last)."""
+    """Mark ``out_dir`` as made from inputs ``digest`` (write this last)."""
     atomic_write_json(Path(out_dir) / STAMP_NAME, {"inputs": digest, **info})
+
+
+# ----------------------------------------------------------------------------- the stage helper
+@dataclass(frozen=True)
+class StageInputs:
+    """What a stage's output depends on: ``values`` (config sections, scene spec, seeds: anything
+    JSON-able), ``files`` (input files or folders, by content) and ``code`` (the package modules
+    the stage runs; their import closure is digested)."""
+
+    values: tuple[Any, ...] = ()
+    files: tuple[Path, ...] = ()
+    code: tuple[str, ...] = ()
+
+    def digest(self, name: str) -> str:
+        return inputs_digest(name, list(self.values), [file_digest(p) for p in self.files],
+                             code_digest(*self.code) if self.code else None)
+
+
+@dataclass(frozen=True)
+class StageResult:
+    """A stage's output folder ``path``, whether this call ``ran`` the stage (False: unchanged
+    inputs, skipped) and its ``summary`` (JSON values the build returned, kept in the stamp)."""
+
+    name: str
+    path: Path
+    ran: bool
+    summary: dict = field(default_factory=dict)
+
+
+def run_stage(name: str, out_dir: str | Path, inputs: StageInputs, build: Callable[[Path], dict | None],
+              force: bool = False, resumable: bool = False, create: bool = True, goal: Any = None) -> StageResult:
+    """Run stage ``name`` into ``out_dir`` unless its stamp says ``inputs`` are unchanged.
+
+    ``build(folder) -> summary`` writes the stage's files into ``folder``. Normally that folder is a
+    hidden sibling renamed over ``out_dir`` when ``build`` returns (``create=False``: not made
+    beforehand); a failure leaves ``out_dir`` as it was. ``resumable=True`` builds in ``out_dir``
+    itself and calls ``build`` whenever the stage is not complete for ``inputs``: the folder is
+    emptied first only when the inputs changed, so ``build`` resumes what a killed run left (it
+    must tolerate, and clean, partial files of its own). ``goal`` is what a resumable stage must
+    reach (the episode count of a batch): a changed goal runs ``build`` again without emptying the
+    folder. ``force`` rebuilds from scratch.
+    """
+    out_dir = Path(out_dir)
+    digest = inputs.digest(name)
+    goal = to_jsonable(goal)
+    if not force and is_fresh(out_dir, digest) and read_stamp(out_dir).get("goal") == goal:
+        return StageResult(name, out_dir, False, dict(read_stamp(out_dir).get("summary") or {}))
+    clean_partials(out_dir.parent)
+    if not resumable:
+        with staged_directory(out_dir, create=create) as tmp:
+            summary = dict(build(tmp) or {})
+            Path(tmp).mkdir(parents=True, exist_ok=True)
+            write_stamp(tmp, digest, stage=name, goal=goal, summary=summary)
+        return StageResult(name, out_dir, True, summary)
+    if force or read_stamp(out_dir).get("inputs") != digest:
+        shutil.rmtree(out_dir, ignore_errors=True)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_stamp(out_dir, digest, stage=name, complete=False, goal=goal)
+    summary = dict(build(out_dir) or {})
+    write_stamp(out_dir, digest, stage=name, complete=True, goal=goal, summary=summary)
+    return StageResult(name, out_dir, True, summary)

@@ -14,6 +14,9 @@ import sys
 import time
 import traceback
 
+from airvla_synth.config import load_config
+from airvla_synth.errors import InputError
+
 # name -> (module under airvla_synth.commands, one-line help). Each module defines
 # ``main(config, args) -> str`` (the summary line) and optionally ``add_arguments(parser)``.
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -58,8 +61,6 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     _limit_thread_spin()
-    from airvla_synth.config import load_config
-    from airvla_synth.errors import InputError
 
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser(argv)

@@ -18,13 +18,17 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 
 from airvla_synth import geometry as geo
+from airvla_synth.compositing.composite import composite_episode
+from airvla_synth.compositing.external import render_external_episode
 from airvla_synth.export import schema
 from airvla_synth.export.lerobot import EpisodeData
+from airvla_synth.pixels import to_uint8
+from airvla_synth.render.api import render_batch
+from airvla_synth.scene.cameras import CameraRig
 
 
 @dataclass(frozen=True)
@@ -101,21 +105,12 @@ class Views:
     timings: dict[str, float] = field(default_factory=dict)
 
 
-def _to_uint8(rgb: np.ndarray) -> np.ndarray:
-    return np.clip(np.rint(np.asarray(rgb, dtype=np.float32) * 255.0), 0, 255).astype(np.uint8)
-
-
 def render_views(config, spec, gaussians, frames: FrameStates, library, resolution: int | None = None) -> Views:
     """Render external (drone drawn in), forward and downward (gripper composited) at every frame.
 
     ``config``: the run `Config` (render backend, compositing); ``spec``: the `SceneSpec`
     (camera rig); ``gaussians``: the scene splat; ``library``: the gripper `GripperLibrary`.
     """
-    from airvla_synth.compositing.composite import composite_episode
-    from airvla_synth.compositing.external import render_external_episode
-    from airvla_synth.render.api import render_batch
-    from airvla_synth.scene.cameras import CameraRig
-
     res = resolution or config.resolution
     rig = CameraRig.from_spec(spec.cameras)
     T_WB = frames.T_WB
@@ -140,11 +135,5 @@ def render_views(config, spec, gaussians, frames: FrameStates, library, resoluti
     images["downward"] = composite_episode(images["downward"], frames.aperture, library,
                                            config.compositing.feather_px, mode=config.compositing.lookup)
     timings["composite"] = time.perf_counter() - start
-    out = {cam: (img if img.dtype == np.uint8 else _to_uint8(img)) for cam, img in images.items()}
+    out = {cam: (img if img.dtype == np.uint8 else to_uint8(img)) for cam, img in images.items()}
     return Views(images=out, timings=timings)
-
-
-def load_trajectory(npz_path: str | Path) -> dict[str, np.ndarray]:
-    """Arrays of a trajectory file ``episode_NNNNNN.npz`` (t, x, u, reference, gripper_*)."""
-    with np.load(npz_path, allow_pickle=False) as z:
-        return {k: z[k] for k in z.files}

@@ -1,4 +1,5 @@
-"""COLMAP stage speed: seconds per image for each step (extract, match, map, align).
+"""COLMAP stage speed (seconds per image for each step: extract, match, map, align) and, for the
+simulated walk-through, its rotation error against the true camera poses (deg, mean / max).
 
 Cases (all measured in this run; ratios are against the first row, the baseline):
 - ci_tiny walk-through (simulated with the ci_tiny config), sequential matching (the CI default);
@@ -11,6 +12,7 @@ Cases (all measured in this run; ratios are against the first row, the baseline)
 from __future__ import annotations
 
 import argparse
+import json
 import shutil
 import sys
 import tempfile
@@ -25,6 +27,23 @@ FOX = REPO.parent / "shared" / "data" / "fox"
 STEPS = ("extract", "match", "map", "align")
 
 
+def _rotation_errors(capture_dir: Path, colmap_dir: Path) -> tuple[float, float]:
+    """(mean, max) angle in degrees between the recovered and the true camera rotations."""
+    from airvla_synth import geometry as geo
+    from airvla_synth.scene.cameras import Camera
+
+    truth_file = capture_dir / "ground_truth.json"
+    if not truth_file.is_file():
+        return float("nan"), float("nan")
+    truth = json.loads(truth_file.read_text())
+    true_T = dict(zip(truth["names"], np.asarray(truth["T_WC"]), strict=True))
+    tf = json.loads((colmap_dir / "transforms.json").read_text())
+    err = [np.rad2deg(geo.quat_angle_between(geo.rotmat_to_quat(Camera.from_nerfstudio_frame(fr, tf).T_WC[:3, :3]),
+                                            geo.rotmat_to_quat(true_T[Path(fr["file_path"]).name][:3, :3])))
+           for fr in tf["frames"]]
+    return float(np.mean(err)), float(np.max(err))
+
+
 def _case(name: str, capture, cfg, T_BC, work: Path) -> dict:
     from airvla_synth.reconstruct.colmap import run_colmap
 
@@ -33,7 +52,9 @@ def _case(name: str, capture, cfg, T_BC, work: Path) -> dict:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         doc = run_colmap(capture, out, cfg, T_BC, seed=0, progress=False)
-    return {"name": name, "images": len(capture), "registered": doc["registered"], **doc["seconds_per_image"]}
+    rot_mean, rot_max = _rotation_errors(capture.folder, out)
+    return {"name": name, "images": len(capture), "registered": doc["registered"], "rot_mean": rot_mean,
+            "rot_max": rot_max, **doc["seconds_per_image"]}
 
 
 def main() -> int:
@@ -44,15 +65,15 @@ def main() -> int:
     args = parser.parse_args()
 
     from airvla_synth.config import load_config
-    from airvla_synth.reconstruct.capture import Capture, load_capture, make_capture
+    from airvla_synth.reconstruct.capture import Capture, load_capture
     from airvla_synth.scene.cameras import CameraRig
     from airvla_synth.scene.spec import load_scene
+    from airvla_synth.stages.capture import capture_stage
 
     work = Path(tempfile.mkdtemp(prefix="bench_colmap_"))
     try:
         config = load_config("ci_tiny", [f"work_dir={work / 'ci_tiny'}"])
-        folder, _ = make_capture(config, progress=False)
-        capture = load_capture(folder)
+        capture = load_capture(capture_stage(config, progress=False).path)
         T_BC = CameraRig.from_spec(load_scene("ci_tiny").cameras).T_BC["forward"]
         rows = [_case("ci_tiny sequential", capture, config.colmap, T_BC, work),
                 _case("ci_tiny exhaustive", capture, replace(config.colmap, matcher="exhaustive"), T_BC, work)]
@@ -69,14 +90,15 @@ def main() -> int:
 
     base = rows[0]
     head = (f"{'case':<26} {'reg':>7} " + " ".join(f"{s + ' s/img':>13}" for s in STEPS)
-            + f" {'total s/img':>12} {'ratio':>6}")
+            + f" {'total s/img':>12} {'ratio':>6} {'rot mean/max deg':>17}")
     print(head)
     print("-" * len(head))
     base_total = sum(base[s] for s in STEPS)
     for r in rows:
         total = sum(r[s] for s in STEPS)
         print(f"{r['name']:<26} {r['registered']:>3}/{r['images']:<3} "
-              + " ".join(f"{r[s]:>13.4f}" for s in STEPS) + f" {total:>12.4f} {total / base_total:>6.2f}")
+              + " ".join(f"{r[s]:>13.4f}" for s in STEPS) + f" {total:>12.4f} {total / base_total:>6.2f}"
+              + f" {r['rot_mean']:>8.3f}/{r['rot_max']:<8.3f}")
     return 0
 
 

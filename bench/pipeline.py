@@ -37,12 +37,11 @@ def main() -> None:
 
     import lerobot.datasets.lerobot_dataset  # noqa: F401 - one-time import, not an episode's cost
 
-    from airvla_synth.compositing.library import LIBRARY_FILE
     from airvla_synth.config import load_config
-    from airvla_synth.stages.episodes import BatchPaths, run_batch
-    from airvla_synth.stages.gripper_library import build_gripper_library
+    from airvla_synth.stages.episodes import BatchPaths, episodes_stage, read_journal, shard_paths
+    from airvla_synth.stages.gripper_library import gripper_library_stage, library_path
+    from airvla_synth.stages.merge import merge_stage
     from airvla_synth.stages.report import EPISODE_STEPS, episode_step_seconds
-    from airvla_synth.stages.run import merge_stage
     from airvla_synth.stages.splat import scene_splat_path
 
     root = Path(tempfile.mkdtemp(prefix="bench_pipeline_"))
@@ -50,7 +49,7 @@ def main() -> None:
     setup = load_config(args.scene, [*base, f"work_dir={root / 'setup'}"])
     t0 = time.perf_counter()
     splat = Path(scene_splat_path(setup))
-    library_dir, _ = build_gripper_library(setup, progress=False)
+    library_dir = gripper_library_stage(setup, progress=False).path
     print(f"setup (splat + gripper library, not timed below): {time.perf_counter() - t0:.1f} s")
 
     rows = []
@@ -60,16 +59,19 @@ def main() -> None:
         shutil.copytree(library_dir, work / "gripper_library")
         config = load_config(args.scene, [*base, f"work_dir={work}", f"splat={splat}", f"batch.workers={workers}"])
         start = time.perf_counter()
-        batch = run_batch(config, splat, work / "gripper_library" / LIBRARY_FILE, workers=workers, progress=False)
+        batch = episodes_stage(config, splat, library_path(gripper_library_stage(config, progress=False)),
+                               workers=workers, progress=False)
         t_batch = time.perf_counter() - start
         start = time.perf_counter()
-        merge_stage(config, batch, BatchPaths.of(config))
+        merge_stage(config, shard_paths(config, batch))
         t_merge = time.perf_counter() - start
-        steps = episode_step_seconds(batch)
-        steps["(external view)"] = sum(float(o.timings.get("render_external", 0.0)) for o in batch.outcomes.values())
-        rows.append({"workers": workers, "episodes": len(batch.chosen), "attempts": len(batch.outcomes),
+        outcomes = read_journal(BatchPaths.of(config))
+        chosen = batch.summary["chosen"]
+        steps = episode_step_seconds(outcomes)
+        steps["(external view)"] = sum(float(o.timings.get("render_external", 0.0)) for o in outcomes.values())
+        rows.append({"workers": workers, "episodes": len(chosen), "attempts": len(outcomes),
                      "batch_s": t_batch, "merge_s": t_merge, "steps": steps,
-                     "eph": 3600.0 * len(batch.chosen) / (t_batch + t_merge)})
+                     "eph": 3600.0 * len(chosen) / (t_batch + t_merge)})
 
     base_eph = rows[0]["eph"]
     steps = [*EPISODE_STEPS, "(external view)"]

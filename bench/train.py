@@ -22,8 +22,8 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from airvla_synth.config import load_config  # noqa: E402
-from airvla_synth.reconstruct.capture import walkthrough_body_poses  # noqa: E402
 from airvla_synth.reconstruct import train as tr  # noqa: E402
+from airvla_synth.reconstruct.capture import walkthrough_body_poses  # noqa: E402
 from airvla_synth.scene.cameras import CameraRig  # noqa: E402
 from airvla_synth.scene.spec import load_scene  # noqa: E402
 from airvla_synth.splats.procedural import build_room_splat  # noqa: E402
@@ -36,7 +36,7 @@ def _views(width: int, height: int, frames: int):
     rig = CameraRig.from_spec(spec.cameras)
     T_WB = walkthrough_body_poses(spec, config.walkthrough)[:frames]
     cams = rig.cameras_along("forward", T_WB, width, height)
-    images = tr.render_views(room, cams, [0.0, 0.0, 0.0])
+    images = tr.render_training_views(room, cams, [0.0, 0.0, 0.0])
     return room, [tr.TrainView(f"{k:04d}", c, im) for k, (c, im) in enumerate(zip(cams, images, strict=True))]
 
 
@@ -48,10 +48,10 @@ def _init(room, n: int, seed: int = 0):
 
 
 def _forward_rate(g, views, backend: str, device: str, repeats: int) -> float:
-    tr.render_views(g, [views[0].camera], [0, 0, 0], backend, device)        # warm-up
+    tr.render_training_views(g, [views[0].camera], [0, 0, 0], backend, device)        # warm-up
     t0 = time.perf_counter()
     for k in range(repeats):
-        tr.render_views(g, [views[k % len(views)].camera], [0, 0, 0], backend, device)
+        tr.render_training_views(g, [views[k % len(views)].camera], [0, 0, 0], backend, device)
     if device == "cuda":
         torch.cuda.synchronize()
     return repeats / (time.perf_counter() - t0)
@@ -78,7 +78,7 @@ def main() -> None:
     targets = [("torch", "cpu")]
     if torch.cuda.is_available():
         targets.append(("torch", "cuda"))
-        if tr.resolve_backend("auto")[0] == "gsplat":
+        if tr.training_backend("auto")[0] == "gsplat":
             targets.append(("gsplat", "cuda"))
     for width, height in ((64, 48), (128, 96)):
         room, views = _views(width, height, 8 if args.quick else 24)

@@ -5,8 +5,9 @@ acceptance rate per rejection reason.
 
 (``key=value``: config overrides, e.g. ``simulation.wind_force=[0,0.7,0]`` to see rejections.)
 
-Each row flies the same attempts 0..N-1 (plan -> reference -> MPC closed loop -> acceptance) through
-`airvla_synth.randomize.synthesize.iterate_attempts`; the 2-process row includes the worker start-up.
+Each row flies the same attempts 0..N-1 (plan -> reference -> MPC closed loop -> acceptance,
+`airvla_synth.randomize.attempt.fly_attempt`) over the attempt executor the trajectories stage uses
+(`airvla_synth.batch`); the 2-process row includes the worker start-up.
 Ratios are against the 1-process row measured in the same run.
 """
 
@@ -31,8 +32,10 @@ def main() -> None:
     parser.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides")
     args = parser.parse_args()
 
+    from airvla_synth.batch.executors import make_executor
+    from airvla_synth.batch.ordered import run_in_order
     from airvla_synth.config import load_config
-    from airvla_synth.randomize.synthesize import iterate_attempts
+    from airvla_synth.randomize.attempt import fly_attempt
     from airvla_synth.scene.spec import load_scene
 
     scene = args.scene or ("ci_tiny" if args.quick else "gate_left")
@@ -44,10 +47,17 @@ def main() -> None:
     reference_attempts = None
     for workers in args.workers:
         start = time.perf_counter()
-        results, first = [], None
-        for r in iterate_attempts(config, spec, attempts, workers):
-            results.append(r)
-            first = first or time.perf_counter()
+        stamps: list[float] = []
+        executor = make_executor(fly_attempt, workers, None, {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"},
+                                 preload=("airvla_synth.randomize.attempt",))
+        try:
+            run = run_in_order(executor, lambda k: (config, spec, k), attempts, attempts, accepted=lambda r: True,
+                               on_result=lambda k, r, s=stamps: s.append(time.perf_counter()),
+                               progress=False)
+        finally:
+            executor.close()
+        results = [run.outcomes[k] for k in range(attempts)]
+        first = stamps[0]
         seconds = time.perf_counter() - start
         steady = (time.perf_counter() - first) / max(attempts - 1, 1) * attempts
         accepted = sum(r.accepted for r in results)

@@ -12,12 +12,12 @@ capture: null             # a folder with images/ (+ mocap.csv) replacing the sc
 fps: 10                   # dataset frame rate, Hz
 control_hz: 50            # simulation / MPC rate, Hz (a multiple of fps)
 
-render:                   # airvla_synth.scene.config.RenderConfig
+render:                   # airvla_synth.render.config.RenderConfig
   backend: auto           # auto | cpu | torch | gsplat
   threads: 0              # CPU threads for rendering, 0 = all cores
   background: [0.0, 0.0, 0.0]
 
-walkthrough:              # airvla_synth.scene.config.WalkthroughConfig (airvla-synth capture)
+walkthrough:              # airvla_synth.reconstruct.config.WalkthroughConfig (airvla-synth capture)
   frames: 80                # images in one loop around the room
   resolution: 320           # image width, px
   aspect: 0.75              # height / width
@@ -29,7 +29,7 @@ walkthrough:              # airvla_synth.scene.config.WalkthroughConfig (airvla-
   look_ahead_deg: 45.0      # heading turned from the target towards the direction of travel
   clearance_m: 0.35         # path distance from furniture and gate, m
 
-colmap:                   # airvla_synth.scene.config.ColmapConfig
+colmap:                   # airvla_synth.reconstruct.config.ColmapConfig
   matcher: sequential       # sequential | exhaustive
   overlap: 10               # sequential: neighbours per image
   loop: auto                # sequential: pair the end with the start too (auto: when mocap closes the loop)
@@ -60,7 +60,7 @@ colmap:                   # airvla_synth.scene.config.ColmapConfig
   min_sim3_inlier_ratio: 0.8
   max_sim3_rmse_m: 0.03
 
-train:                    # airvla_synth.scene.config.TrainConfig (3DGS defaults, 7k-iteration schedule)
+train:                    # airvla_synth.reconstruct.config.TrainConfig (3DGS defaults, 7k-iteration schedule)
   backend: auto             # auto (gsplat on CUDA, else torch) | torch | gsplat
   iterations: 7000
   holdout_every: 8          # views 0, 8, 16, ... are held out for PSNR / SSIM
@@ -194,8 +194,8 @@ export:                   # airvla_synth.export.config.ExportConfig
   min_frames: 50          # shorter episodes are rejected: pi0 reads 50-step action chunks
   decode_backend: pyav    # reading back: pyav needs no system ffmpeg
 
-batch:                    # airvla_synth.pipeline.config.BatchConfig
-  workers: 1              # local worker processes (1 = in the driver process); --workers N
+batch:                    # airvla_synth.batch.config.BatchConfig
+  workers: 0              # --workers N: local worker processes (1 = in the driver), or Ray tasks at once; 0 = 1 locally, every CPU of a Ray cluster
   ray_address: null       # Ray cluster address, "local" = ray.init(); --ray ADDRESS
   in_flight_per_worker: 2 # attempts queued ahead per worker
   worker_threads: 0       # render/encode threads per worker, 0 = cores / workers

@@ -1,13 +1,14 @@
 """``airvla-synth colmap``: COLMAP pose recovery of the capture and metric Sim3 alignment to mocap
-(`airvla_synth.reconstruct.colmap.make_colmap`); writes ``<work>/colmap/``."""
+(`airvla_synth.stages.colmap`); writes ``<work>/colmap/``."""
 
 from __future__ import annotations
 
+from airvla_synth.stages.colmap import colmap_stage
+
 
 def main(config, args) -> str:
-    from airvla_synth.reconstruct.colmap import make_colmap
-
-    folder, doc, ran = make_colmap(config)
+    result = colmap_stage(config)
+    doc = result.summary
     line = (f"{doc['registered']}/{doc['images']} images registered, {doc['points3D']} points, "
             f"reprojection {doc['mean_reprojection_error_px']:.2f} px")
     if doc["sim3"]:
@@ -16,4 +17,4 @@ def main(config, args) -> str:
                  f"{s['inliers']} inliers")
     else:
         line += ", NOT metric (no mocap: COLMAP frame and scale)"
-    return line + f" -> {folder}" + ("" if ran else " (unchanged, skipped)")
+    return line + f" -> {result.path}" + ("" if result.ran else " (unchanged, skipped)")

@@ -1,11 +1,13 @@
 """``airvla-synth gripper-library``: segment the gripper in downward frames and build its library.
 
 Frames: ``compositing.frames_dir`` (real frames + apertures.csv) or generated over the scene's
-splat. Writes ``<work>/gripper_library/`` (library.npz, previews, report.json); skipped when
-unchanged. See `airvla_synth.stages.gripper_library`.
+procedural room. Writes ``<work>/gripper_library/`` (library.npz, previews, report.json); skipped
+when unchanged. See `airvla_synth.stages.gripper_library`.
 """
 
 from __future__ import annotations
+
+from airvla_synth.stages.gripper_library import gripper_library_stage, summary_line
 
 
 def add_arguments(parser) -> None:
@@ -13,7 +15,4 @@ def add_arguments(parser) -> None:
 
 
 def main(config, args) -> str:
-    from airvla_synth.stages.gripper_library import build_gripper_library, summary_line
-
-    out, report = build_gripper_library(config, force=bool(getattr(args, "force", False)), progress=True)
-    return summary_line(out, report)
+    return summary_line(gripper_library_stage(config, force=bool(getattr(args, "force", False)), progress=True))

@@ -6,6 +6,9 @@ cluster ("local" starts one here); a rerun after an interruption resumes from th
 
 from __future__ import annotations
 
+from airvla_synth.errors import InputError
+from airvla_synth.stages.run import run_pipeline
+
 
 def add_arguments(parser) -> None:
     parser.add_argument("--workers", type=int, default=None, help="local worker processes (default: batch.workers)")
@@ -22,9 +25,6 @@ def summary_line(result) -> str:
 
 
 def main(config, args) -> str:
-    from airvla_synth.errors import InputError
-    from airvla_synth.stages.run import run_pipeline
-
     workers = getattr(args, "workers", None)
     if workers is not None and workers < 1:
         raise InputError(f"must be >= 1, got {workers}", "command line", "--workers")

@@ -1,10 +1,12 @@
 """``airvla-synth trajectories``: randomized episode plans flown by the MPC; accepted episodes written.
 
-Writes ``<work>/trajectories/`` (episode_NNNNNN.npz/json, rejected/attempt_NNNNNN.json,
+Writes ``<work>/trajectories/`` (episode_NNNNNN.npz/json by attempt index, rejected/attempt_NNNNNN.json,
 summary.json, trajectories.png, draws.png, stage.json); skipped when its inputs are unchanged.
 """
 
 from __future__ import annotations
+
+from airvla_synth.stages.trajectories import one_line, trajectories_stage
 
 
 def add_arguments(parser) -> None:
@@ -13,8 +15,6 @@ def add_arguments(parser) -> None:
 
 
 def main(config, args) -> str:
-    from airvla_synth.randomize.synthesize import one_line, synthesize_trajectories
-
-    summary = synthesize_trajectories(config, workers=max(1, getattr(args, "workers", 1)),
-                                      force=getattr(args, "force", False))
-    return f"{one_line(summary)} -> {config.work_path / 'trajectories'}"
+    result = trajectories_stage(config, workers=max(1, getattr(args, "workers", 1)),
+                                force=getattr(args, "force", False))
+    return f"{one_line(result)} -> {result.path}"

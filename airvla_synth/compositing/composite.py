@@ -8,37 +8,10 @@ in [0, 1]; the output has the renders' dtype.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
-import cv2
 import numpy as np
 
-if TYPE_CHECKING:
-    from airvla_synth.compositing.library import GripperLibrary
-
-
-def to_uint8(image: np.ndarray) -> np.ndarray:
-    """uint8 image(s) from uint8 (returned as is) or float in [0, 1] (rounded, clipped)."""
-    image = np.asarray(image)
-    if image.dtype == np.uint8:
-        return image
-    return np.clip(np.rint(np.asarray(image, np.float32) * 255.0), 0, 255).astype(np.uint8)
-
-
-def feather_mask(mask: np.ndarray, feather: float) -> np.ndarray:
-    """Mask weights [H, W] float32 in [0, 1] with a soft inner edge ``feather`` px wide.
-
-    A pixel at (chamfer-exact L2) distance d >= 1 px from the nearest pixel with mask 0 keeps
-    ``mask * min(1, d / feather)``; ``feather <= 1`` returns the mask unchanged. Zero stays zero.
-    """
-    m = np.asarray(mask, np.float32)
-    if feather <= 1.0:
-        return m.copy()
-    inside = (m > 0).astype(np.uint8)
-    # replicate the border so the image edge is not a mask edge: the gripper leaves the image there
-    padded = cv2.copyMakeBorder(inside, 1, 1, 1, 1, cv2.BORDER_REPLICATE)
-    d = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
-    return m * np.clip(d / float(feather), 0.0, 1.0)
+from airvla_synth.compositing.library import GripperLibrary, feather_mask
+from airvla_synth.pixels import quantize, to_uint8
 
 
 def composite(render: np.ndarray, patch: np.ndarray, mask: np.ndarray) -> np.ndarray:
@@ -52,7 +25,7 @@ def composite(render: np.ndarray, patch: np.ndarray, mask: np.ndarray) -> np.nda
     if render.dtype == np.uint8:
         g = to_uint8(patch).astype(np.float32)
         out = (1.0 - m) * render.astype(np.float32) + m * g
-        return np.clip(np.rint(out), 0, 255).astype(np.uint8)
+        return quantize(out)
     patch = np.asarray(patch)
     g = patch.astype(np.float32) / 255.0 if patch.dtype == np.uint8 else patch.astype(np.float32)
     out = (1.0 - m) * render.astype(np.float32) + m * g

@@ -11,15 +11,25 @@ cameras never see the drone body, only the gripper layer.
 
 from __future__ import annotations
 
+import csv
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 
+import cv2
 import numpy as np
+from tqdm import tqdm
 
 from airvla_synth import geometry as geo
+from airvla_synth.errors import InputError
+from airvla_synth.render.api import render
 from airvla_synth.scene.cameras import CameraRig
 from airvla_synth.scene.spec import SceneSpec
+from airvla_synth.splats.drone_asset import drone_splat
 from airvla_synth.splats.gaussians import Gaussians
+
+APERTURES_CSV = "apertures.csv"
+"""The table of a folder of real downward frames: columns ``file,aperture``."""
 
 TARGETS = ("floor", "table", "bin", "object")
 """What lies under the drone in generated frames, cycled frame by frame."""
@@ -100,8 +110,6 @@ def gripper_layer(aperture: float, rig: CameraRig, resolution: int, backend: str
     Camera and gripper are both fixed to the body, so this render is the same at every pose. It is
     rendered over black, so ``rgb`` is the premultiplied colour (sum of w_i c_i).
     """
-    from airvla_synth.render.api import render
-    from airvla_synth.splats.drone_asset import drone_splat
 
     gripper = drone_splat(float(aperture), parts=("gripper",))
     return render(gripper, rig.camera("downward", np.eye(4), resolution), backend=backend)
@@ -130,8 +138,6 @@ def render_downward_frames(scene: Gaussians, rig: CameraRig, T_WB: np.ndarray, a
                            background=None, progress: bool = False) -> DownwardFrames:
     """Downward frames of ``scene`` + the gripper at ``apertures`` [N] for body poses ``T_WB`` [N, 4, 4]
     at ``resolution`` px square (``background`` rgb behind the splat), with ground-truth masks."""
-    from airvla_synth.render.api import render
-    from airvla_synth.splats.drone_asset import drone_splat
 
     T_WB = np.asarray(T_WB, float).reshape(-1, 4, 4)
     apertures = np.asarray(apertures, float).reshape(-1)
@@ -141,7 +147,6 @@ def render_downward_frames(scene: Gaussians, rig: CameraRig, T_WB: np.ndarray, a
     images, masks, occluded = [], [], []
     frames = range(len(T_WB))
     if progress:
-        from tqdm import tqdm
 
         frames = tqdm(frames, desc="downward frames", unit="frame")
     for k in frames:
@@ -182,3 +187,36 @@ def generate_downward_frames(spec: SceneSpec, scene: Gaussians, n: int, aperture
             frames.images[k], frames.masks[k], frames.T_WB[k] = again.images[0], again.masks[0], again.T_WB[0]
             frames.occluded[k] = again.occluded[0]
     return frames
+
+
+def read_frames_dir(folder: str | Path, resolution: int) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Real downward frames of ``folder``/apertures.csv (``file,aperture``) -> (images [N, R, R, 3]
+    uint8 RGB resized to ``resolution``, apertures [N], file names). Bad input raises InputError
+    naming the file and field."""
+    folder = Path(folder)
+    table = folder / APERTURES_CSV
+    if not folder.is_dir():
+        raise InputError("frames folder not found", folder, "compositing.frames_dir")
+    if not table.is_file():
+        raise InputError(f"{APERTURES_CSV} (columns file,aperture) not found in the frames folder", table)
+    with open(table, newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    if not rows or not {"file", "aperture"} <= set(rows[0]):
+        raise InputError("expected a header with columns file,aperture and at least one row", table)
+    images, apertures, names = [], [], []
+    for i, row in enumerate(rows, start=2):
+        try:
+            a = float(row["aperture"])
+        except (TypeError, ValueError):
+            raise InputError(f"line {i}: aperture {row['aperture']!r} is not a number", table, "aperture") from None
+        if not 0.0 <= a <= 1.0:
+            raise InputError(f"line {i}: aperture {a} is outside [0, 1]", table, "aperture")
+        path = folder / row["file"]
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if img is None:
+            raise InputError(f"line {i}: cannot read image", path, "file")
+        img = cv2.resize(img, (resolution, resolution), interpolation=cv2.INTER_AREA)
+        images.append(img[..., ::-1])
+        apertures.append(a)
+        names.append(row["file"])
+    return np.stack(images), np.asarray(apertures), names

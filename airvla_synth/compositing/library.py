@@ -10,7 +10,6 @@ disagree). On disk: ``library.npz`` (arrays ``apertures`` [K], ``patches`` [K, H
 
 from __future__ import annotations
 
-import io
 import json
 import warnings
 from collections.abc import Sequence
@@ -20,11 +19,28 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from airvla_synth.artifacts import atomic_save_npz, atomic_write_bytes
-from airvla_synth.compositing.composite import feather_mask, to_uint8
+from airvla_synth.artifacts import atomic_save_npz
 from airvla_synth.errors import InputError
+from airvla_synth.figures import save_figure, subplots
+from airvla_synth.pixels import quantize, to_uint8
 
 LIBRARY_FILE = "library.npz"
+
+
+def feather_mask(mask: np.ndarray, feather: float) -> np.ndarray:
+    """Mask weights [H, W] float32 in [0, 1] with a soft inner edge ``feather`` px wide.
+
+    A pixel at (chamfer-exact L2) distance d >= 1 px from the nearest pixel with mask 0 keeps
+    ``mask * min(1, d / feather)``; ``feather <= 1`` returns the mask unchanged. Zero stays zero.
+    """
+    m = np.asarray(mask, np.float32)
+    if feather <= 1.0:
+        return m.copy()
+    inside = (m > 0).astype(np.uint8)
+    # replicate the border so the image edge is not a mask edge: the gripper leaves the image there
+    padded = cv2.copyMakeBorder(inside, 1, 1, 1, 1, cv2.BORDER_REPLICATE)
+    d = cv2.distanceTransform(padded, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)[1:-1, 1:-1]
+    return m * np.clip(d / float(feather), 0.0, 1.0)
 
 
 @dataclass
@@ -96,7 +112,7 @@ class GripperLibrary:
         with np.errstate(invalid="ignore", divide="ignore"):
             num = mi[..., None] * gi + mj[..., None] * gj
             g = np.where(m[..., None] > 0, num / m[..., None], (1 - w[..., None]) * gi + w[..., None] * gj)
-        return np.clip(np.rint(g), 0, 255).astype(np.uint8), m.astype(np.float32)
+        return quantize(g), m.astype(np.float32)
 
     def resized(self, width: int, height: int) -> GripperLibrary:
         """The library at another image size (area averaging when shrinking, bilinear when growing)."""
@@ -158,20 +174,15 @@ def build_library(images: np.ndarray, masks: np.ndarray, apertures: np.ndarray, 
     if not out_a:
         raise ValueError("no frames left to build a gripper library from")
     info = {"frames_per_aperture": dict(zip([f"{a:g}" for a in out_a], counts, strict=True)), "empty_bins": empty}
-    return GripperLibrary(np.array(out_a), np.clip(np.rint(np.stack(out_p)), 0, 255).astype(np.uint8),
+    return GripperLibrary(np.array(out_a), quantize(np.stack(out_p)),
                           np.stack(out_m), info)
 
 
-def _preview_png(patch: np.ndarray, mask: np.ndarray, title: str) -> bytes:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+def _write_preview(path: Path, patch: np.ndarray, mask: np.ndarray, title: str) -> Path:
     checker = ((np.indices(mask.shape) // max(2, mask.shape[0] // 16)).sum(axis=0) % 2)[..., None]
     bg = np.where(checker, 0.8, 0.55) * np.array([1.0, 0.6, 1.0])
     over = mask[..., None] * patch / 255.0 + (1 - mask[..., None]) * bg
-    fig, axes = plt.subplots(1, 3, figsize=(7.5, 2.8), dpi=100)
+    fig, axes = subplots(1, 3, figsize=(7.5, 2.8), dpi=100)
     for ax, img, name in zip(axes, (patch, mask, over), ("patch G_a", "mask M_a", "G_a over checkerboard"),
                              strict=True):
         ax.imshow(img, cmap="gray" if img.ndim == 2 else None, vmin=0, vmax=1 if img.ndim == 2 else None,
@@ -179,10 +190,7 @@ def _preview_png(patch: np.ndarray, mask: np.ndarray, title: str) -> bytes:
         ax.set_title(name, fontsize=9)
         ax.axis("off")
     fig.suptitle(title, fontsize=10)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", bbox_inches="tight")
-    plt.close(fig)
-    return buf.getvalue()
+    return save_figure(fig, path, tight=True)
 
 
 def preview_name(aperture: float) -> str:
@@ -197,7 +205,7 @@ def save_library(library: GripperLibrary, out_dir: str | Path, previews: bool = 
     if previews:
         for a, p, m in zip(library.apertures, library.patches, library.masks, strict=True):
             title = f"gripper aperture {a:.3f} (0 closed, 1 open), {library.size[0]}x{library.size[1]} px"
-            atomic_write_bytes(out_dir / preview_name(a), _preview_png(p, m, title))
+            _write_preview(out_dir / preview_name(a), p, m, title)
     return path
 
 

@@ -3,26 +3,13 @@ external view with the drone; the segmentation of library frames against ground 
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
+import cv2
 import numpy as np
 
-from airvla_synth.artifacts import atomic_write_bytes
-from airvla_synth.compositing.composite import to_uint8
-
-
-def _pick(n: int, k: int) -> np.ndarray:
-    return np.unique(np.linspace(0, n - 1, min(n, k)).round().astype(int))
-
-
-def _save(fig, path: str | Path) -> Path:
-    import matplotlib.pyplot as plt
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", bbox_inches="tight")
-    plt.close(fig)
-    return atomic_write_bytes(path, buf.getvalue())
+from airvla_synth.figures import evenly_spaced, save_figure, subplots
+from airvla_synth.pixels import to_uint8
 
 
 def write_compositing_preview(path: str | Path, downward_before: np.ndarray, downward_after: np.ndarray,
@@ -33,17 +20,12 @@ def write_compositing_preview(path: str | Path, downward_before: np.ndarray, dow
 
     Images [T, H, W, 3] uint8 or float in [0, 1]; ``apertures`` [T] label the columns.
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     before, after = to_uint8(np.asarray(downward_before)), to_uint8(np.asarray(downward_after))
     rows = [("downward render", before), ("downward + gripper", after)]
     if external is not None:
         rows.append(("external + drone", to_uint8(np.asarray(external))))
-    cols = _pick(len(before), max_frames)
-    fig, axes = plt.subplots(len(rows), len(cols), figsize=(1.9 * len(cols), 2.0 * len(rows)), dpi=110,
+    cols = evenly_spaced(len(before), max_frames)
+    fig, axes = subplots(len(rows), len(cols), figsize=(1.9 * len(cols), 2.0 * len(rows)), dpi=110,
                              squeeze=False)
     for r, (name, imgs) in enumerate(rows):
         for c, t in enumerate(cols):
@@ -58,22 +40,16 @@ def write_compositing_preview(path: str | Path, downward_before: np.ndarray, dow
                 ax.set_ylabel(name, fontsize=8)
     if title:
         fig.suptitle(title, fontsize=10)
-    return _save(fig, path)
+    return save_figure(fig, path, dpi=110, tight=True)
 
 
 def write_segmentation_preview(path: str | Path, images: np.ndarray, masks: np.ndarray,
                                truth: np.ndarray | None = None, labels: list[str] | None = None,
                                max_frames: int = 8) -> Path:
     """A PNG of frames with the segmented gripper outlined (green) and the ground truth (magenta)."""
-    import cv2
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     images = to_uint8(np.asarray(images))
-    cols = _pick(len(images), max_frames)
-    fig, axes = plt.subplots(1, len(cols), figsize=(2.0 * len(cols), 2.3), dpi=110, squeeze=False)
+    cols = evenly_spaced(len(images), max_frames)
+    fig, axes = subplots(1, len(cols), figsize=(2.0 * len(cols), 2.3), dpi=110, squeeze=False)
     for c, t in enumerate(cols):
         img = images[t].copy()
         for m, colour in ((truth[t] if truth is not None else None, (255, 0, 255)), (masks[t], (0, 255, 0))):
@@ -87,4 +63,4 @@ def write_segmentation_preview(path: str | Path, images: np.ndarray, masks: np.n
         ax.set_title(labels[t] if labels else f"frame {t}", fontsize=7)
     fig.suptitle("gripper masks: green = segmented" + (", magenta = ground truth" if truth is not None else ""),
                  fontsize=9)
-    return _save(fig, path)
+    return save_figure(fig, path, dpi=110, tight=True)

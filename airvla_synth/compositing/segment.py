@@ -26,10 +26,11 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from tqdm import tqdm
 
-from airvla_synth.compositing.composite import to_uint8
 from airvla_synth.compositing.config import CompositingConfig
 from airvla_synth.errors import InputError
+from airvla_synth.pixels import to_uint8
 
 BACKENDS = ("grabcut", "sam")
 CROP_MARGIN = 0.15
@@ -165,14 +166,17 @@ def sam_predictor(checkpoint: str | None, model_type: str):
     if not path.is_file():
         raise InputError("SAM checkpoint file not found (it is never downloaded)", path, "compositing.sam_checkpoint")
     try:
-        from segment_anything import SamPredictor, sam_model_registry
+        from segment_anything import (  # lazy: segment-anything is optional (the [sam] extra)
+            SamPredictor,
+            sam_model_registry,
+        )
     except ImportError as exc:
         raise InputError("the sam backend needs the segment-anything package: pip install 'airvla_synth[sam]'",
                          field="compositing.backend") from exc
     if model_type not in sam_model_registry:
         raise InputError(f"unknown SAM model type {model_type!r} (known: {sorted(sam_model_registry)})",
                          field="compositing.sam_model_type")
-    import torch
+    import torch  # lazy: torch is slow to import and only this path needs it
 
     try:
         model = sam_model_registry[model_type](checkpoint=str(path))
@@ -316,7 +320,6 @@ def segment_frames(images: np.ndarray, config: CompositingConfig, groups: Sequen
         priors[key] = temporal_prior(images[labels == g], config.box) if use else None
     frames = range(len(images))
     if progress:
-        from tqdm import tqdm
 
         frames = tqdm(frames, desc="segment gripper", unit="frame")
     raw = np.stack([

@@ -14,9 +14,9 @@ Nothing is ever fetched from the Hugging Face hub (``HF_HUB_OFFLINE=1``).
 
 from __future__ import annotations
 
+import io
 import json
 import os
-import shutil
 import stat
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,9 +24,11 @@ from typing import Any
 
 import numpy as np
 
-from airvla_synth.artifacts import to_jsonable
+from airvla_synth.artifacts import atomic_write_bytes, staged_directory, to_jsonable
 from airvla_synth.export import schema
 from airvla_synth.export.config import ExportConfig
+from airvla_synth.figures import evenly_spaced
+from airvla_synth.pixels import to_uint8
 
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("SVT_LOG", "1")  # SVT-AV1: errors only on stderr
@@ -60,8 +62,8 @@ class EpisodeData:
 
 
 def _lerobot():
-    import datasets
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+    import datasets  # lazy: HF datasets is slow to import
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset  # lazy: lerobot is slow to import
 
     # HF datasets draws a "Map" bar per saved episode; the pipeline shows its own progress
     datasets.disable_progress_bars()
@@ -70,7 +72,7 @@ def _lerobot():
 
 def encoder_config(export: ExportConfig):
     """LeRobot's RGB encoder settings from the export section."""
-    from lerobot.configs.video import RGBEncoderConfig
+    from lerobot.configs.video import RGBEncoderConfig  # lazy: lerobot (with torch and datasets) is slow to import
 
     return RGBEncoderConfig(vcodec=export.vcodec, crf=export.crf, g=export.gop)
 
@@ -108,7 +110,7 @@ def add_episode(dataset, episode: EpisodeData, keys: schema.DatasetKeys) -> None
 
 def video_frame_counts(root: str | Path) -> dict[str, int]:
     """Decoded frame count of every mp4 under dataset ``root`` (path relative to root -> frames)."""
-    import av
+    import av  # lazy: PyAV loads FFmpeg; only video code needs it
 
     root = Path(root)
     counts = {}
@@ -154,22 +156,21 @@ def synthesis_rows(episodes: list[EpisodeData], first_index: int = 0) -> list[di
 
 def write_synthesis_table(root: str | Path, rows: list[dict]) -> Path:
     """Write ``meta/synthesis.parquet`` under dataset ``root`` (rows sorted by episode_index)."""
-    import pandas as pd
+    import pandas as pd  # lazy: pandas is slow to import
 
     path = Path(root) / SYNTHESIS_TABLE
     path.parent.mkdir(parents=True, exist_ok=True)
     frame = pd.DataFrame(rows)
     if len(frame):
         frame = frame.sort_values("episode_index").reset_index(drop=True)
-    tmp = path.with_name(f".{path.name}.partial-{os.getpid()}")
-    frame.to_parquet(tmp, index=False)
-    os.replace(tmp, path)
-    return path
+    buf = io.BytesIO()
+    frame.to_parquet(buf, index=False)
+    return atomic_write_bytes(path, buf.getvalue())
 
 
 def read_synthesis_table(root: str | Path):
     """The synthesis table of a dataset as a pandas DataFrame (empty when the dataset has none)."""
-    import pandas as pd
+    import pandas as pd  # lazy: pandas is slow to import
 
     path = Path(root) / SYNTHESIS_TABLE
     if not path.is_file():
@@ -184,13 +185,8 @@ def write_shard(root: str | Path, episodes: list[EpisodeData], export: ExportCon
     The dataset is built in a hidden sibling folder and renamed to ``root`` only after
     ``finalize``, the synthesis table and the permission fix; an existing ``root`` is replaced.
     """
-    root = Path(root)
-    root.parent.mkdir(parents=True, exist_ok=True)
-    tmp = root.with_name(f".{root.name}.partial-{os.getpid()}")
-    if tmp.exists():
-        shutil.rmtree(tmp)
     keys = schema.DatasetKeys.from_config(export)
-    try:
+    with staged_directory(root, create=False) as tmp:
         dataset = create_dataset(tmp, export, resolution, fps, encoder_threads,
                                  max_episode_frames=max(ep.num_frames for ep in episodes))
         try:
@@ -201,13 +197,7 @@ def write_shard(root: str | Path, episodes: list[EpisodeData], export: ExportCon
         check_video_frames(tmp, sum(ep.num_frames for ep in episodes))
         write_synthesis_table(tmp, synthesis_rows(episodes))
         make_group_readable(tmp)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    if root.exists():
-        shutil.rmtree(root)
-    os.replace(tmp, root)
-    return root
+    return Path(root)
 
 
 def open_dataset(root: str | Path, repo_id: str | None = None, decode_backend: str = "pyav", **kwargs):
@@ -233,3 +223,18 @@ def is_complete_dataset(root: str | Path) -> bool:
         return False
     episodes = any((root / "meta" / "episodes").rglob("*.parquet"))
     return total > 0 and episodes and any((root / "data").rglob("*.parquet"))
+
+
+def decode_episode_frames(root: str | Path, export: ExportConfig, episode: int = 0,
+                          max_frames: int = 8) -> tuple[dict[str, np.ndarray], list[int]]:
+    """Up to ``max_frames`` evenly spaced frames of ``episode`` decoded from the dataset's videos:
+    (camera -> uint8 [K, H, W, 3], the K frame indices within the episode)."""
+    ds = open_dataset(root, decode_backend=export.decode_backend, episodes=[episode])
+    keys = schema.DatasetKeys.from_config(export)
+    idx = evenly_spaced(len(ds), max_frames)
+    out: dict[str, list] = {c: [] for c in schema.CAMERAS}
+    for i in idx:
+        item = ds[int(i)]
+        for c in schema.CAMERAS:
+            out[c].append(to_uint8(np.transpose(item[keys.images[c]].numpy(), (1, 2, 0))))
+    return {c: np.stack(v) for c, v in out.items()}, [int(i) for i in idx]

@@ -12,119 +12,54 @@ inputs within the vehicle limits and ends hovering near the goal. Otherwise it g
 reason: ``solver_failure``, ``diverged``, ``collision:<name>`` (floor, ceiling, wall, table,
 bin, gate, or the object's name), ``gate_miss``, ``input_limits`` or ``no_hover``; before any
 flight a plan can already be rejected as ``goal_out_of_room`` and a reference as
-``infeasible_reference`` (or by the same path checks, see `synthesize.evaluate_plan`).
+``infeasible_reference`` (or by the same path checks, see `attempt.evaluate_plan`). `RejectReason`
+names them all.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import numpy as np
 
 from airvla_synth.dynamics.config import VehicleConfig
 from airvla_synth.randomize.config import RandomizeConfig
-from airvla_synth.randomize.plans import gate_frame
+from airvla_synth.scene.obstacles import clearances, densify, first_collision
 from airvla_synth.scene.spec import Gate, SceneSpec
 
 LIMIT_TOLERANCE = 1e-6
 """Slack on input limits for floating-point round-off (normalised thrust, rad/s)."""
 
-REASONS = ("infeasible_reference", "goal_out_of_room", "solver_failure", "diverged", "collision", "gate_miss",
-           "input_limits", "no_hover")
-"""Rejection reasons, in the order they are checked (``collision`` appears as ``collision:<name>``)."""
 
 
-# ----------------------------------------------------------------------------- obstacles
-@dataclass(frozen=True)
-class Obstacle:
-    """A solid the vehicle must not touch: an oriented box (``shape='box'``: ``center``, ``axes``
-    [3, 3] whose columns are the box axes in world, ``half`` extents along them) or a vertical
-    cylinder (``shape='cylinder'``: ``center`` of its axis midpoint, ``half`` = (radius, radius,
-    half height)). World metres."""
+class AttemptStatus(StrEnum):
+    """The verdict on an episode attempt, as written in its files."""
 
-    name: str
-    shape: str
-    center: np.ndarray
-    axes: np.ndarray
-    half: np.ndarray
-
-    def distance(self, points: np.ndarray) -> np.ndarray:
-        """Signed distance [N] from ``points`` [N, 3] to the solid's surface (negative inside), m."""
-        local = (np.asarray(points, dtype=float) - self.center) @ self.axes
-        if self.shape == "cylinder":
-            d = np.stack([np.hypot(local[:, 0], local[:, 1]) - self.half[0], np.abs(local[:, 2]) - self.half[2]], -1)
-        else:
-            d = np.abs(local) - self.half
-        outside = np.linalg.norm(np.maximum(d, 0.0), axis=-1)
-        return outside + np.minimum(d.max(axis=-1), 0.0)
+    ACCEPTED = "accepted"
+    REJECTED = "rejected"
 
 
-def axis_box(name: str, lo: np.ndarray, hi: np.ndarray) -> Obstacle:
-    """An axis-aligned box obstacle from its corners."""
-    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
-    return Obstacle(name, "box", 0.5 * (lo + hi), np.eye(3), 0.5 * (hi - lo))
+class RejectReason(StrEnum):
+    """Why an attempt was rejected, in the order the checks run. A reason text is the value, or
+    ``collision:<surface>`` for a collision (floor, ceiling, wall, table, bin, gate, the object)."""
+
+    GOAL_OUT_OF_ROOM = "goal_out_of_room"
+    INFEASIBLE_REFERENCE = "infeasible_reference"
+    SOLVER_FAILURE = "solver_failure"
+    DIVERGED = "diverged"
+    COLLISION = "collision"
+    GATE_MISS = "gate_miss"
+    INPUT_LIMITS = "input_limits"
+    NO_HOVER = "no_hover"
+    TOO_SHORT = "too_short"
+    """Accepted flight, but fewer dataset frames than ``export.min_frames``."""
 
 
-def gate_obstacles(spec: SceneSpec) -> list[Obstacle]:
-    """The gate frame, all named ``gate``: top, bottom, left and right bars of width ``frame_width``
-    (in the gate plane) and depth ``frame_depth`` (along the normal) around the opening, and two
-    posts under the side bars down to the floor — the same boxes the procedural splat is built from
-    (`airvla_synth.splats.procedural.gate_boxes`)."""
-    from airvla_synth.splats.procedural import gate_boxes, gate_rotation
-
-    axes = gate_rotation(spec)
-    return [Obstacle("gate", "box", np.asarray(c, dtype=float), axes, 0.5 * np.asarray(size, dtype=float))
-            for c, size in gate_boxes(spec)]
-
-
-def scene_obstacles(spec: SceneSpec) -> list[Obstacle]:
-    """Every solid of the scene except the room shell: table, bin, gate frame and posts, the object."""
-    obj = spec.object
-    base = np.asarray(obj.base, dtype=float)
-    return [
-        axis_box("table", spec.table.min, spec.table.max),
-        axis_box("bin", spec.bin.min, spec.bin.max),
-        *gate_obstacles(spec),
-        Obstacle(obj.name, "cylinder", base + np.array([0.0, 0.0, 0.5 * obj.height]), np.eye(3),
-                 np.array([obj.radius, obj.radius, 0.5 * obj.height])),
-    ]
-
-
-def clearances(spec: SceneSpec, points: np.ndarray) -> dict[str, np.ndarray]:
-    """Distance [N] of ``points`` [N, 3] from each named surface (room shell: floor, ceiling, wall;
-    solids: min over the obstacles of that name), m; negative means inside a solid / outside the room."""
-    p = np.atleast_2d(np.asarray(points, dtype=float))
-    lo, hi = np.asarray(spec.room.min), np.asarray(spec.room.max)
-    out = {
-        "floor": p[:, 2] - lo[2],
-        "ceiling": hi[2] - p[:, 2],
-        "wall": np.minimum(np.min(p[:, :2] - lo[:2], axis=1), np.min(hi[:2] - p[:, :2], axis=1)),
-    }
-    for ob in scene_obstacles(spec):
-        d = ob.distance(p)
-        out[ob.name] = np.minimum(out[ob.name], d) if ob.name in out else d
-    return out
-
-
-def densify(p: np.ndarray, substeps: int) -> np.ndarray:
-    """Positions [T, 3] with ``substeps`` - 1 linearly interpolated points inserted per interval."""
-    p = np.asarray(p, dtype=float)
-    if substeps <= 1 or len(p) < 2:
-        return p
-    f = np.arange(substeps) / substeps
-    seg = p[:-1, None, :] + f[None, :, None] * (p[1:] - p[:-1])[:, None, :]
-    return np.concatenate([seg.reshape(-1, 3), p[-1:]], axis=0)
-
-
-def first_collision(spec: SceneSpec, points: np.ndarray, radius: float) -> tuple[str, int] | None:
-    """(surface name, index of the first point) where a sphere of ``radius`` at ``points`` touches
-    something, or None when the path is clear."""
-    first: tuple[str, int] | None = None
-    for name, d in clearances(spec, points).items():
-        hit = np.flatnonzero(d < radius)
-        if hit.size and (first is None or hit[0] < first[1]):
-            first = (name, int(hit[0]))
-    return first
+def reason_key(reason: str | None) -> str:
+    """The reason of a reason text without its detail: ``collision:gate`` -> ``collision``,
+    ``too_short (12 frames ...)`` -> ``too_short`` (an unknown text is returned cut the same way)."""
+    return (reason or RejectReason.SOLVER_FAILURE).split(" (")[0].split(":")[0]
 
 
 # ----------------------------------------------------------------------------- gate passage
@@ -146,14 +81,13 @@ class Crossing:
 
 def gate_crossings(gate: Gate, p: np.ndarray) -> list[Crossing]:
     """Every crossing of the gate plane by the path ``p`` [T, 3], linearly interpolated between samples."""
-    g = gate_frame(gate)
-    s = (np.asarray(p, dtype=float) - g.center) @ g.normal
+    s = (np.asarray(p, dtype=float) - np.asarray(gate.center, dtype=float)) @ gate.normal
     out = []
     for k in np.flatnonzero((s[:-1] < 0.0) != (s[1:] < 0.0)):
         f = float(s[k] / (s[k] - s[k + 1]))
         point = p[k] + f * (p[k + 1] - p[k])
-        _, lat, ver = g.to_gate(point)
-        clearance = min(g.half_width - abs(lat), g.half_height - abs(ver))
+        _, lat, ver = gate.to_gate(point)
+        clearance = min(gate.half_width - abs(lat), gate.half_height - abs(ver))
         out.append(Crossing(int(k), f, point, float(lat), float(ver), float(clearance), bool(s[k + 1] >= 0.0)))
     return out
 
@@ -165,8 +99,7 @@ def gate_passage(gate: Gate, p: np.ndarray, radius: float) -> tuple[bool, float 
     if not crossings:
         return False, None, crossings
     clearance = min(c.clearance for c in crossings)
-    g = gate_frame(gate)
-    s0, s1 = (np.asarray(p[[0, -1]], dtype=float) - g.center) @ g.normal
+    s0, s1 = (np.asarray(p[[0, -1]], dtype=float) - np.asarray(gate.center, dtype=float)) @ gate.normal
     return bool(s0 < 0.0 <= s1 and clearance >= radius), clearance, crossings
 
 
@@ -188,7 +121,7 @@ def check_goal(spec: SceneSpec, goal: np.ndarray, radius: float) -> Acceptance:
     """The goal hover point must leave the sphere clear of the ceiling, walls and floor."""
     d = {k: float(v[0]) for k, v in clearances(spec, goal[None]).items() if k in ("floor", "ceiling", "wall")}
     if min(d.values()) < radius:
-        return _reject("goal_out_of_room", goal_clearance=d)
+        return _reject(RejectReason.GOAL_OUT_OF_ROOM, goal_clearance=d)
     return Acceptance(True, "", {"goal_clearance": d})
 
 
@@ -200,13 +133,13 @@ def check_path(spec: SceneSpec, positions: np.ndarray, vehicle: VehicleConfig, c
     hit = first_collision(spec, dense, vehicle.radius)
     if hit is not None:
         metrics["collision_point"] = dense[hit[1]].tolist()
-        return _reject(f"collision:{hit[0]}", **metrics)
+        return _reject(f"{RejectReason.COLLISION}:{hit[0]}", **metrics)
     passed, gate_clear, crossings = gate_passage(spec.gate, positions, vehicle.radius)
     metrics["gate_clearance"] = gate_clear
     metrics["gate_crossings"] = [{"point": c.point.tolist(), "lateral": c.lateral, "vertical": c.vertical,
                                   "clearance": c.clearance, "forward": c.forward} for c in crossings]
     if not passed:
-        return _reject("gate_miss", **metrics)
+        return _reject(RejectReason.GATE_MISS, **metrics)
     return Acceptance(True, "", metrics)
 
 
@@ -219,7 +152,7 @@ def check_inputs(u: np.ndarray, vehicle: VehicleConfig) -> Acceptance:
                "rate_abs_max": np.abs(u[:, 1:]).max(axis=0).tolist()}
     ok = (u[:, 0].min() >= vehicle.thrust_min - LIMIT_TOLERANCE and u[:, 0].max() <= vehicle.thrust_max
           + LIMIT_TOLERANCE and np.all(np.abs(u[:, 1:]) <= np.asarray(vehicle.rate_max) + LIMIT_TOLERANCE))
-    return Acceptance(bool(ok), "" if ok else "input_limits", metrics)
+    return Acceptance(bool(ok), "" if ok else RejectReason.INPUT_LIMITS, metrics)
 
 
 def check_hover(t: np.ndarray, x: np.ndarray, goal: np.ndarray, cfg: RandomizeConfig) -> Acceptance:
@@ -231,7 +164,7 @@ def check_hover(t: np.ndarray, x: np.ndarray, goal: np.ndarray, cfg: RandomizeCo
     metrics = {"final_goal_distance": float(dist[-1]), "hover_max_distance": float(dist.max()),
                "hover_max_speed": float(speed.max())}
     ok = dist.max() <= cfg.hover_position_tol and speed.max() <= cfg.hover_speed_tol
-    return Acceptance(bool(ok), "" if ok else "no_hover", metrics)
+    return Acceptance(bool(ok), "" if ok else RejectReason.NO_HOVER, metrics)
 
 
 def check_rollout(spec: SceneSpec, t: np.ndarray, x: np.ndarray, u: np.ndarray, goal: np.ndarray,
@@ -247,8 +180,9 @@ def check_rollout(spec: SceneSpec, t: np.ndarray, x: np.ndarray, u: np.ndarray, 
         dense = densify(x[:, :3], cfg.collision_substeps)
         hit = first_collision(spec, dense, vehicle.radius)
         if hit is not None:
-            return _reject(f"collision:{hit[0]}", collision_point=dense[hit[1]].tolist(), simulator_status=status)
-        return _reject(status if status in ("solver_failure", "diverged") else f"simulator:{status}")
+            return _reject(f"{RejectReason.COLLISION}:{hit[0]}", collision_point=dense[hit[1]].tolist(),
+                           simulator_status=str(status))
+        return _reject(RejectReason(str(status)))
     metrics: dict = {}
     for verdict in (lambda: check_path(spec, x[:, :3], vehicle, cfg), lambda: check_inputs(u, vehicle),
                     lambda: check_hover(t, x, goal, cfg)):

@@ -16,55 +16,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from airvla_synth import geometry as geo
+from airvla_synth.errors import InputError
 from airvla_synth.randomize.config import RandomizeConfig
-from airvla_synth.scene.spec import Gate, SceneSpec
-
-SIDES = ("top", "bottom", "left", "right")
-"""Gate sides a recovery waypoint can be drawn near (as seen flying along the gate normal)."""
+from airvla_synth.scene.spec import GATE_SIDES, Gate, SceneSpec
 
 
 def episode_rng(seed: int, index: int) -> np.random.Generator:
     """The one generator of episode attempt ``index`` of a run with ``seed``."""
     return np.random.default_rng([int(seed), int(index)])
-
-
-# ----------------------------------------------------------------------------- gate geometry
-@dataclass(frozen=True)
-class GateFrame:
-    """The gate's own axes (world frame): ``center`` of the opening, unit ``normal`` (direction of
-    travel), ``lateral`` (left when flying along the normal), ``up`` (world z); the opening's clear
-    ``half_width`` (along lateral) and ``half_height`` (along up), m."""
-
-    center: np.ndarray
-    normal: np.ndarray
-    lateral: np.ndarray
-    up: np.ndarray
-    half_width: float
-    half_height: float
-
-    def side_axis(self, side: str) -> tuple[np.ndarray, float]:
-        """(unit in-plane direction from the centre towards the frame bar of ``side``, half-extent)."""
-        if side == "top":
-            return self.up, self.half_height
-        if side == "bottom":
-            return -self.up, self.half_height
-        if side == "left":
-            return self.lateral, self.half_width
-        if side == "right":
-            return -self.lateral, self.half_width
-        raise ValueError(f"unknown gate side {side!r} (sides: {', '.join(SIDES)})")
-
-    def to_gate(self, p: np.ndarray) -> np.ndarray:
-        """World points [..., 3] -> gate coordinates [..., 3]: (along normal, along lateral, along up)."""
-        d = np.asarray(p, dtype=float) - self.center
-        return np.stack([d @ self.normal, d @ self.lateral, d @ self.up], axis=-1)
-
-
-def gate_frame(gate: Gate) -> GateFrame:
-    """`GateFrame` of a scene's gate."""
-    return GateFrame(center=np.asarray(gate.center, dtype=float), normal=gate.normal, lateral=gate.lateral,
-                     up=np.array([0.0, 0.0, 1.0]), half_width=0.5 * gate.opening[0],
-                     half_height=0.5 * gate.opening[1])
 
 
 def recovery_waypoint(gate: Gate, side: str, cfg: RandomizeConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -75,9 +34,9 @@ def recovery_waypoint(gate: Gate, side: str, cfg: RandomizeConfig) -> tuple[np.n
     frame); n_s is the in-plane unit vector pointing away from that frame bar (into the opening) and
     b = ``cfg.recovery_buffer``. World frame, metres.
     """
-    g = gate_frame(gate)
-    e_s, half = g.side_axis(side)
-    p_bar = g.center - cfg.recovery_approach * g.normal + (half + cfg.recovery_edge_offset) * e_s
+    e_s, half = gate.side_axis(side)
+    center = np.asarray(gate.center, dtype=float)
+    p_bar = center - cfg.recovery_approach * gate.normal + (half + cfg.recovery_edge_offset) * e_s
     n_s = -e_s
     return p_bar + cfg.recovery_buffer * n_s, p_bar, n_s
 
@@ -104,12 +63,10 @@ def unwrap_near(yaws: list[float]) -> np.ndarray:
 def check_course(spec: SceneSpec, cfg: RandomizeConfig) -> None:
     """The course must run through the gate along its normal: start before the gate plane, farther from
     it than the recovery waypoint, the after-gate point past it. InputError names the file and field."""
-    from airvla_synth.errors import InputError
 
-    g = gate_frame(spec.gate)
-    scene_file = spec.path / "scene.yaml"
-    s_start = float((np.asarray(spec.course.start_position) - g.center) @ g.normal)
-    s_after = float((np.asarray(spec.course.after_gate) - g.center) @ g.normal)
+    scene_file = spec.file
+    s_start = float(spec.gate.to_gate(spec.course.start_position)[0])
+    s_after = float(spec.gate.to_gate(spec.course.after_gate)[0])
     if s_start >= 0.0:
         raise InputError(f"the start is {s_start:.2f} m past the gate plane (the course crosses the gate along "
                          "its normal, world x rotated by gate.yaw_deg)", scene_file, "course.start_position")
@@ -196,7 +153,7 @@ def draw_plan(spec: SceneSpec, cfg: RandomizeConfig, seed: int, attempt_index: i
     radius = cfg.after_gate_radius * float(rng.uniform()) ** (1.0 / 3.0)
     delta = radius * direction
     recovery = bool(rng.uniform() < cfg.recovery_prob)
-    side_index = int(rng.integers(len(SIDES)))
+    side_index = int(rng.integers(len(GATE_SIDES)))
     task_index = int(rng.integers(len(spec.tasks)))
 
     p0 = np.asarray(spec.course.start_position, dtype=float) + dp
@@ -209,7 +166,7 @@ def draw_plan(spec: SceneSpec, cfg: RandomizeConfig, seed: int, attempt_index: i
     goal_yaw = heading(after, goal, gate_yaw)
 
     points, yaws, names = [p0], [yaw0], ["start"]
-    side = SIDES[side_index] if recovery else None
+    side = GATE_SIDES[side_index] if recovery else None
     p_wp = None
     if recovery:
         p_wp, _, _ = recovery_waypoint(spec.gate, side, cfg)

@@ -12,11 +12,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import ConvexHull
 
-from airvla_synth.artifacts import atomic_write_bytes
-from airvla_synth.randomize.acceptance import scene_obstacles
-from airvla_synth.randomize.plans import SIDES
-from airvla_synth.scene.spec import SceneSpec
+from airvla_synth.figures import save_figure, subplots
+from airvla_synth.scene.obstacles import scene_obstacles
+from airvla_synth.scene.spec import GATE_SIDES, SceneSpec
 
 COLORS = {"nominal": "tab:blue", "recovery": "tab:orange", "rejected": "0.45"}
 
@@ -30,20 +30,8 @@ class Track:
     accepted: bool
 
 
-def _save(fig, path: Path) -> Path:
-    import io
-
-    import matplotlib.pyplot as plt
-
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    return atomic_write_bytes(path, buf.getvalue())
-
-
 def _box_outline(center: np.ndarray, axes: np.ndarray, half: np.ndarray, view: tuple[int, int]) -> np.ndarray:
     """Convex outline [K, 2] of a box's corners projected on world axes ``view``."""
-    from scipy.spatial import ConvexHull
 
     signs = np.array([[a, b, c] for a in (-1, 1) for b in (-1, 1) for c in (-1, 1)], dtype=float)
     corners = center + (signs * half) @ axes.T
@@ -54,7 +42,11 @@ def _box_outline(center: np.ndarray, axes: np.ndarray, half: np.ndarray, view: t
 
 def draw_scene(ax, spec: SceneSpec, view: tuple[int, int]) -> None:
     """Room outline and every obstacle of ``spec`` projected on world axes ``view`` ((0, 1) top, (0, 2) side)."""
-    from matplotlib.patches import Circle, Polygon, Rectangle
+    from matplotlib.patches import (  # lazy: matplotlib is slow to import and only pictures need it
+        Circle,
+        Polygon,
+        Rectangle,
+    )
 
     lo, hi = np.asarray(spec.room.min), np.asarray(spec.room.max)
     a, b = view
@@ -76,16 +68,12 @@ def draw_scene(ax, spec: SceneSpec, view: tuple[int, int]) -> None:
 
 def plot_trajectories(spec: SceneSpec, tracks: list[Track], path: str | Path, title: str = "") -> Path:
     """Top (x-y) and side (x-z) views of the scene with ``tracks`` drawn over it -> PNG at ``path``."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.lines import Line2D
+    from matplotlib.lines import Line2D  # lazy: matplotlib is slow to import and only pictures need it
 
     lo, hi = np.asarray(spec.room.min), np.asarray(spec.room.max)
     ratio_top = (hi[1] - lo[1]) / (hi[0] - lo[0])
     ratio_side = (hi[2] - lo[2]) / (hi[0] - lo[0])
-    fig, axes = plt.subplots(2, 1, figsize=(8, 8 * (ratio_top + ratio_side) + 1.2),
+    fig, axes = subplots(2, 1, figsize=(8, 8 * (ratio_top + ratio_side) + 1.2),
                              gridspec_kw={"height_ratios": [ratio_top, ratio_side]})
     for ax, view, name in ((axes[0], (0, 1), "top view"), (axes[1], (0, 2), "side view")):
         draw_scene(ax, spec, view)
@@ -107,25 +95,20 @@ def plot_trajectories(spec: SceneSpec, tracks: list[Track], path: str | Path, ti
     axes[0].legend(handles=handles, loc="upper left", fontsize=8, framealpha=0.8)
     fig.suptitle(title or f"{spec.name}: flown trajectories")
     fig.tight_layout()
-    return _save(fig, Path(path))
+    return save_figure(fig, path, dpi=110)
 
 
 def plot_draws(draws: list[dict], path: str | Path, title: str = "") -> Path:
     """Histograms of the draws (the ``draws`` dicts of `EpisodePlan.draws`): h, |delta|, side, x0 deltas."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(3, 4, figsize=(13, 8))
+    fig, axes = subplots(3, 4, figsize=(13, 8))
     ax = axes.ravel()
     bins = max(5, min(30, int(np.sqrt(max(len(draws), 1))) + 2))
     ax[0].hist([d["goal_height"] for d in draws], bins=bins, color="tab:green")
     ax[0].set_title("goal height h (m)")
     ax[1].hist([d["after_gate_delta_norm"] for d in draws], bins=bins, color="tab:purple")
     ax[1].set_title("|delta| after gate (m)")
-    counts = [sum(d.get("side") == s for d in draws) for s in SIDES]
-    ax[2].bar(list(SIDES) + ["none"], counts + [sum(d.get("side") is None for d in draws)], color="tab:orange")
+    counts = [sum(d.get("side") == s for d in draws) for s in GATE_SIDES]
+    ax[2].bar(list(GATE_SIDES) + ["none"], counts + [sum(d.get("side") is None for d in draws)], color="tab:orange")
     ax[2].set_title("recovery side")
     ax[3].hist([d["x0_yaw_delta_deg"] for d in draws], bins=bins, color="tab:red")
     ax[3].set_title("x0 yaw delta (deg)")
@@ -140,25 +123,4 @@ def plot_draws(draws: list[dict], path: str | Path, title: str = "") -> Path:
     ax[11].set_title("|delta xy| after gate (m)")
     fig.suptitle(title or f"draws of {len(draws)} attempts")
     fig.tight_layout()
-    return _save(fig, Path(path))
-
-
-def load_tracks(trajectories_dir: str | Path) -> list[Track]:
-    """Accepted episodes of a trajectories folder (``episode_*.npz`` + json) as tracks to draw."""
-    import json
-
-    tracks = []
-    for npz in sorted(Path(trajectories_dir).glob("episode_*.npz")):
-        meta = json.loads(npz.with_suffix(".json").read_text())
-        with np.load(npz) as data:
-            tracks.append(Track(data["x"][:, :3].copy(), meta.get("kind", "nominal"), meta.get("status") == "accepted"))
-    return tracks
-
-
-def load_draws(trajectories_dir: str | Path) -> list[dict]:
-    """The draws of every attempt recorded in a trajectories folder (episodes and ``rejected/``), attempt order."""
-    import json
-
-    d = Path(trajectories_dir)
-    metas = [json.loads(p.read_text()) for p in [*d.glob("episode_*.json"), *d.glob("rejected/attempt_*.json")]]
-    return [m["draws"] for m in sorted(metas, key=lambda m: m["attempt_index"])]
+    return save_figure(fig, path, dpi=110)

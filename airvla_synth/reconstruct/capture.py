@@ -33,12 +33,17 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+from tqdm import tqdm
 
 from airvla_synth import geometry as geo
 from airvla_synth.errors import InputError
+from airvla_synth.pixels import to_uint8
 from airvla_synth.reconstruct.config import WalkthroughConfig
 from airvla_synth.scene.cameras import Camera
+from airvla_synth.scene.obstacles import box_distance, footprint_boxes
 from airvla_synth.scene.spec import SceneSpec
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -154,7 +159,6 @@ def read_image_times(path: str | Path, names: list[str]) -> np.ndarray:
 
 def interpolate_poses(t: np.ndarray, p: np.ndarray, q: np.ndarray, t_query: np.ndarray) -> np.ndarray:
     """Body poses T_WB [K, 4, 4] at ``t_query`` from a pose stream: linear position, slerp attitude."""
-    from scipy.spatial.transform import Rotation, Slerp
 
     pos = np.stack([np.interp(t_query, t, p[:, i]) for i in range(3)], axis=1)
     rot = Slerp(t, Rotation.from_quat(q[:, [1, 2, 3, 0]]))(t_query)
@@ -224,29 +228,6 @@ def copy_capture(capture: Capture, out_dir: Path) -> None:
 
 
 # ----------------------------------------------------------------------------- simulated walk-through
-def _distance_to_box(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Euclidean distance of points [N, 3] to an axis-aligned box (0 inside)."""
-    d = np.maximum(np.maximum(lo - points, points - hi), 0.0)
-    return np.linalg.norm(d, axis=1)
-
-
-def obstacle_boxes(spec: SceneSpec) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(min, max) corners of the solid things a walk-through must avoid: table, bin, object, gate frame."""
-    boxes = [(spec.table.min, spec.table.max), (spec.bin.min, spec.bin.max)]
-    base = np.asarray(spec.object.base, dtype=float)
-    r = spec.object.radius
-    boxes.append((base - [r, r, 0.0], base + [r, r, spec.object.height]))
-    g = spec.gate
-    c = np.asarray(g.center, dtype=float)
-    half_w = 0.5 * g.opening[0] + g.frame_width
-    half_d = 0.5 * g.frame_depth
-    # the gate frame and posts as one box over its footprint, floor to top bar (conservative)
-    corners = np.array([c + s * half_w * g.lateral + e * half_d * g.normal for s in (-1, 1) for e in (-1, 1)])
-    top = c[2] + 0.5 * g.opening[1] + g.frame_width
-    boxes.append((np.r_[corners[:, :2].min(0), 0.0], np.r_[corners[:, :2].max(0), top]))
-    return [(np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)) for lo, hi in boxes]
-
-
 def walkthrough_body_poses(spec: SceneSpec, cfg: WalkthroughConfig) -> np.ndarray:
     """Noise-free body poses T_WB [frames, 4, 4] (world frame, m) of one loop around the room.
 
@@ -264,11 +245,11 @@ def walkthrough_body_poses(spec: SceneSpec, cfg: WalkthroughConfig) -> np.ndarra
     s = np.arange(n) / n * 2.0 * np.pi
     h_lo, h_hi = (lo[2] + f * (hi[2] - lo[2]) for f in cfg.height_range)
     z = 0.5 * (h_lo + h_hi) + 0.5 * (h_hi - h_lo) * np.sin(2.0 * s + 0.3)
-    boxes = obstacle_boxes(spec)
+    boxes = footprint_boxes(spec)
     inset = cfg.inset
     for _ in range(60):
         p = np.stack([centre[0] + inset * half[0] * np.cos(s), centre[1] + inset * half[1] * np.sin(s), z], axis=1)
-        clear = min(_distance_to_box(p, blo, bhi).min() for blo, bhi in boxes)
+        clear = min(box_distance(p, blo, bhi).min() for blo, bhi in boxes)
         wall = np.min(np.minimum(p - lo, hi - p))
         if clear >= cfg.clearance_m and wall >= cfg.clearance_m:
             break
@@ -316,8 +297,6 @@ def write_simulated_capture(out_dir: Path, T_WB: np.ndarray, T_BC: np.ndarray, c
     ``render_rgb(cameras) -> [(H, W, 3) float in [0, 1], ...]`` renders ``chunk`` cameras per call.
     Frames are ``frame_dt`` s apart; mocap.csv holds the body poses with `mocap_noise`.
     """
-    import cv2
-    from tqdm import tqdm
 
     image_dir = out_dir / "images"
     image_dir.mkdir(parents=True, exist_ok=True)
@@ -327,7 +306,7 @@ def write_simulated_capture(out_dir: Path, T_WB: np.ndarray, T_BC: np.ndarray, c
         for start in range(0, len(T_WB), chunk):
             cams = [camera.with_pose(T) for T in T_WC[start:start + chunk]]
             for name, rgb in zip(names[start:start + chunk], render_rgb(cams), strict=True):
-                img = np.clip(np.rint(np.asarray(rgb, dtype=np.float32) * 255.0), 0, 255).astype(np.uint8)
+                img = to_uint8(rgb)
                 if not cv2.imwrite(str(image_dir / name), cv2.cvtColor(img, cv2.COLOR_RGB2BGR)):
                     raise OSError(f"cannot write {image_dir / name}")
                 bar.update()
@@ -341,72 +320,3 @@ def write_simulated_capture(out_dir: Path, T_WB: np.ndarray, T_BC: np.ndarray, c
              "T_WC": T_WC.tolist(), "camera": intr,
              "noise": {"position_noise_m": cfg.position_noise_m, "rotation_noise_deg": cfg.rotation_noise_deg}}
     (out_dir / "ground_truth.json").write_text(json.dumps(truth) + "\n")
-
-
-# ----------------------------------------------------------------------------- the stage
-def capture_source(config) -> Path | None:
-    """The capture folder a run reads instead of simulating one: ``config.capture``, else the scene's
-    ``splat.path`` when its splat kind is "capture"; None -> simulate from the scene's splat."""
-    if config.capture:
-        return Path(config.capture)
-    from airvla_synth.scene.spec import load_scene
-
-    spec = load_scene(config.scene)
-    if spec.splat.kind == "capture" and spec.splat.path:
-        return spec.resolve(spec.splat.path)
-    return None
-
-
-def _splat_ply_for_capture(config, spec: SceneSpec) -> Path:
-    """The PLY a simulated walk-through is rendered from: the run's splat when it is ``config.splat`` or
-    the scene's PLY, else the cached procedural room (also for a "capture" scene without a folder)."""
-    from airvla_synth.stages import splat as source
-
-    if config.splat or spec.splat.kind == "ply":
-        return source.scene_splat_path(config)
-    return source.procedural_splat_path(config, spec)
-
-
-def make_capture(config, progress: bool = True) -> tuple[Path, bool]:
-    """The capture stage: ``<work>/capture`` (validated copy of a given capture, or a simulated
-    walk-through). Skipped when its inputs are unchanged. Returns (folder, ran)."""
-    from airvla_synth.artifacts import file_digest, inputs_digest, is_fresh, staged_directory, write_stamp
-    from airvla_synth.scene.cameras import CameraRig
-    from airvla_synth.scene.spec import load_scene
-
-    out = config.work_path / "capture"
-    source = capture_source(config)
-    if source is not None:
-        capture = load_capture(source)
-        digest = inputs_digest("capture-copy", str(source.resolve()), file_digest(source))
-        if is_fresh(out, digest):
-            return out, False
-        with staged_directory(out) as tmp:
-            copy_capture(capture, tmp)
-            write_stamp(tmp, digest, source=str(source), images=len(capture), simulated=False)
-        return out, True
-    spec = load_scene(config.scene)
-    splat_ply = _splat_ply_for_capture(config, spec)
-    digest = inputs_digest("capture-sim", config.walkthrough, spec, config.seed, config.fps, config.render.background,
-                           file_digest(splat_ply))
-    if is_fresh(out, digest):
-        return out, False
-    from airvla_synth.render.api import render_batch
-    from airvla_synth.splats.ply import load_ply
-
-    rig = CameraRig.from_spec(spec.cameras)
-    width = config.walkthrough.resolution
-    height = max(16, int(round(width * config.walkthrough.aspect)))
-    T_WB = walkthrough_body_poses(spec, config.walkthrough)
-    camera = rig.camera("forward", T_WB[0], width, height)
-    gaussians = load_ply(splat_ply)
-
-    def render_rgb(cameras):
-        return [r.rgb for r in render_batch(gaussians, cameras, config.render.backend, config.render.background)]
-
-    rng = np.random.default_rng([config.seed, 0xCA])
-    with staged_directory(out) as tmp:
-        write_simulated_capture(tmp, T_WB, rig.T_BC["forward"], camera, render_rgb, config.walkthrough, rng,
-                                frame_dt=1.0 / config.fps, progress=progress)
-        write_stamp(tmp, digest, images=len(T_WB), simulated=True, resolution=[width, height])
-    return out, True

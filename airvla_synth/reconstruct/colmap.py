@@ -28,15 +28,19 @@ Frames: COLMAP poses are world->camera (OpenCV); converted once here with `geome
 from __future__ import annotations
 
 import os
+import shutil
 import time
 import warnings
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
+from tqdm import tqdm
 
 from airvla_synth import geometry as geo
+from airvla_synth.artifacts import atomic_write_json
 from airvla_synth.errors import InputError
 from airvla_synth.reconstruct.capture import Capture
 from airvla_synth.reconstruct.config import ColmapConfig
@@ -111,7 +115,7 @@ def robust_sim3(src: np.ndarray, tgt: np.ndarray, inlier_threshold: float, seed:
                 refits: int = 3) -> tuple[Sim3, np.ndarray]:
     """Sim3 tgt ~ s R src + t robust to outliers: pycolmap LO-RANSAC, then Umeyama refits on the
     points within ``inlier_threshold`` (tgt units). Returns (sim3, inlier mask [N])."""
-    import pycolmap
+    import pycolmap  # lazy: pycolmap is slow to import and only COLMAP needs it
 
     src = np.asarray(src, dtype=float)
     tgt = np.asarray(tgt, dtype=float)
@@ -315,7 +319,7 @@ def _camera_setup(capture: Capture, cfg: ColmapConfig) -> tuple[str, str]:
 def _read_pairs(db, names_by_id: dict[int, str]) -> list[tuple]:
     """(name1, name2, config type name, inlier matches [K, 2], (image_id1, image_id2), TwoViewGeometry)
     per matched pair."""
-    import pycolmap
+    import pycolmap  # lazy: pycolmap is slow to import and only COLMAP needs it
 
     out = []
     pair_ids, geoms = db.read_two_view_geometries()
@@ -339,7 +343,7 @@ def _median_displacement(db, ids: tuple[int, int], matches: np.ndarray) -> float
 
 def _write_position_priors(db_path: Path, centres: dict[str, np.ndarray], std_m: float) -> None:
     """Store a position prior (world = mocap frame, m; isotropic ``std_m``) for each image in the database."""
-    import pycolmap
+    import pycolmap  # lazy: pycolmap is slow to import and only COLMAP needs it
 
     cov = np.eye(3) * std_m ** 2
     with pycolmap.Database.open(db_path) as db:
@@ -355,7 +359,6 @@ def _write_position_priors(db_path: Path, centres: dict[str, np.ndarray], std_m:
 def homography_rotation_gap(db, ids: tuple[int, int], matches: np.ndarray, K: np.ndarray) -> float:
     """1 - s_min / s_max of K^-1 H K for the homography H fitted to a pair's inlier matches: ~0 when the
     two views differ by a pure rotation (H = K R K^-1), larger with baseline; inf when no H fits."""
-    import cv2
 
     if len(matches) < 8:
         return float("inf")
@@ -389,8 +392,7 @@ def reconstruct(capture: Capture, work: Path, cfg: ColmapConfig, seed: int = 0, 
     registered images, report). ``mocap_T_WC``: image name -> mocap camera pose (world = mocap frame, m),
     checked against the two-view geometries and, with ``use_priors``, given to the mapper as position
     priors. Raises `ColmapFailure` on degenerate input (see the module docstring)."""
-    import pycolmap
-    from tqdm import tqdm
+    import pycolmap  # lazy: pycolmap is slow to import and only COLMAP needs it
 
     folder = capture.folder
     names = list(capture.names)
@@ -596,7 +598,7 @@ def mocap_camera_poses(capture: Capture, T_BC: np.ndarray) -> dict[str, np.ndarr
 def align_to_mocap(rec, capture: Capture, T_BC: np.ndarray, cfg: ColmapConfig, seed: int = 0) -> dict:
     """Estimate the Sim3 from COLMAP camera centres to the mocap camera centres, apply it to ``rec`` in
     place, and return the alignment statistics; raises `ColmapFailure` when the residual is too large."""
-    import pycolmap
+    import pycolmap  # lazy: pycolmap is slow to import and only COLMAP needs it
 
     folder = capture.folder
     poses = image_poses(rec)
@@ -635,7 +637,6 @@ def run_colmap(capture: Capture, out_dir: Path, cfg: ColmapConfig, T_BC: np.ndar
     """The whole stage into ``out_dir`` (a staging folder): model, transforms.json, points3D.ply,
     alignment.json. Returns the alignment.json content. Without mocap the COLMAP frame and scale
     are kept, with a warning."""
-    from airvla_synth.artifacts import atomic_write_json
 
     scratch = out_dir / "_work"
     mocap = mocap_camera_poses(capture, T_BC) if capture.has_mocap else None
@@ -670,41 +671,6 @@ def run_colmap(capture: Capture, out_dir: Path, cfg: ColmapConfig, T_BC: np.ndar
            "seconds_per_image": {k: v / len(capture) for k, v in report.seconds.items()},
            "sim3": alignment}
     atomic_write_json(out_dir / "alignment.json", doc)
-    import shutil
 
     shutil.rmtree(scratch, ignore_errors=True)
     return doc
-
-
-# ----------------------------------------------------------------------------- the stage
-def make_colmap(config, progress: bool = True) -> tuple[Path, dict, bool]:
-    """The colmap stage: runs the capture stage if needed, then `run_colmap` into ``<work>/colmap``
-    (staged: the folder only appears when every check passed). Skipped when its inputs are unchanged.
-    Returns (folder, alignment.json content, ran)."""
-    import json
-
-    from airvla_synth.artifacts import STAMP_NAME, inputs_digest, is_fresh, staged_directory, write_stamp
-    from airvla_synth.reconstruct.capture import capture_source, load_capture, make_capture
-    from airvla_synth.scene.cameras import CameraRig
-    from airvla_synth.scene.spec import load_scene
-
-    capture_dir, _ = make_capture(config, progress)
-    capture_stamp = json.loads((capture_dir / STAMP_NAME).read_text())["inputs"]
-    spec = load_scene(config.scene)
-    T_BC = CameraRig.from_spec(spec.cameras).T_BC["forward"]
-    out = config.work_path / "colmap"
-    digest = inputs_digest("colmap", config.colmap, config.seed, T_BC, capture_stamp)
-    if is_fresh(out, digest):
-        return out, json.loads((out / "alignment.json").read_text()), False
-    capture = load_capture(capture_dir)
-    source = capture_source(config)
-    try:
-        with staged_directory(out) as tmp:
-            doc = run_colmap(capture, tmp, config.colmap, T_BC, config.seed, progress)
-            write_stamp(tmp, digest, registered=doc["registered"], frame=doc["frame"])
-    except ColmapFailure as exc:
-        if source is None:
-            raise
-        # name the user's capture folder, not our copy of it
-        raise ColmapFailure(exc.cause, exc.detail, source) from None
-    return out, doc, True

@@ -37,11 +37,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import cv2
 import numpy as np
+import torch
+from scipy.spatial import cKDTree
+from tqdm.auto import tqdm
 
-from airvla_synth import artifacts
 from airvla_synth.errors import InputError
+from airvla_synth.reconstruct.colmap import read_points_ply
 from airvla_synth.reconstruct.config import TrainConfig
+from airvla_synth.reconstruct.losses import photometric_loss, psnr, ssim
+from airvla_synth.render import torch_raster as rt
+from airvla_synth.render.torch_raster import quat_to_rotmat
 from airvla_synth.scene.cameras import Camera
 from airvla_synth.splats.gaussians import Gaussians, rgb_to_sh_dc
 
@@ -69,7 +76,6 @@ class TrainView:
 
 def load_image(path: Path, width: int, height: int) -> np.ndarray:
     """An image file as float32 RGB [height, width, 3] in [0, 1] (area-averaged when downscaled)."""
-    import cv2
 
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
@@ -134,15 +140,13 @@ def load_transforms_views(transforms_path: str | Path, image_dirs: list[Path] | 
     return views
 
 
-def read_points_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+def read_point_colors(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
     """The COLMAP stage's ``points3D.ply`` -> (xyz [N, 3] float64 world metres, rgb [N, 3] float32 in [0, 1])."""
-    from airvla_synth.reconstruct.colmap import read_points_ply as read_colmap_points
-
     path = Path(path)
     if not path.is_file():
         raise InputError("file not found; run `airvla-synth colmap` first", path)
     try:
-        cols = read_colmap_points(path)
+        cols = read_points_ply(path)
         xyz = np.stack([cols["x"], cols["y"], cols["z"]], axis=1).astype(float)
         rgb = np.stack([cols["red"], cols["green"], cols["blue"]], axis=1).astype(np.float32) / 255.0
     except (ValueError, KeyError, StopIteration, UnicodeDecodeError) as exc:
@@ -156,7 +160,6 @@ def init_gaussians_from_points(xyz: np.ndarray, rgb: np.ndarray, opacity: float,
                                sh_degree: int = 0) -> Gaussians:
     """3DGS initialisation: a Gaussian per point, isotropic scale = mean distance (m) to the
     ``neighbours`` nearest other points, identity rotation, the point's colour as SH DC."""
-    from scipy.spatial import cKDTree
 
     xyz = np.asarray(xyz, dtype=float)
     n = len(xyz)
@@ -188,14 +191,12 @@ def split_holdout(views: list[TrainView], every: int) -> tuple[list[TrainView], 
 
 
 # ----------------------------------------------------------------------------- rasterizer backends
-def resolve_backend(name: str) -> tuple[str, str]:
+def training_backend(name: str) -> tuple[str, str]:
     """(backend, torch device) for config value ``name`` ("auto" | "torch" | "gsplat")."""
-    import torch
-
     cuda = torch.cuda.is_available()
     if name in ("auto", "gsplat"):
         try:
-            import gsplat  # noqa: F401
+            import gsplat  # noqa: F401  # lazy: gsplat is optional (CUDA only)
             has_gsplat = True
         except ImportError:
             has_gsplat = False
@@ -221,7 +222,7 @@ def _rasterize(backend: str, means, quats, scales, opacities, sh, sh_degree: int
     pixels) has ``.grad`` filled by backward; ``seen`` (bool [N] or radii [1, N(, 2)], > 0 = in view)
     marks the Gaussians the view rendered."""
     if backend == "gsplat":
-        from gsplat import rasterization
+        from gsplat import rasterization  # lazy: gsplat is optional (CUDA only)
 
         colors, alphas, meta = rasterization(
             means, quats, scales, opacities, sh, v.viewmat[None], v.K[None], v.width, v.height,
@@ -230,7 +231,6 @@ def _rasterize(backend: str, means, quats, scales, opacities, sh, sh_degree: int
         if means2d.requires_grad:
             means2d.retain_grad()
         return colors[0], alphas[0, ..., 0], (means2d, meta["radii"])
-    from airvla_synth.render import torch_raster as rt
 
     # render_torch.rasterize, unrolled to keep the projected means' gradient (depth not needed)
     p = rt.project(means, quats, scales, opacities, sh, v.viewmat, v.K, v.width, v.height, sh_degree)
@@ -246,8 +246,6 @@ _GROUPS = ("means", "scales", "quats", "opacities", "sh_dc", "sh_rest")
 
 
 def _logit(p):
-    import torch
-
     p = torch.clamp(p, 1e-6, 1 - 1e-6)
     return torch.log(p / (1 - p))
 
@@ -256,8 +254,6 @@ class _SplatParams:
     """The splat in optimiser space with its Adam optimiser; densification edits both together."""
 
     def __init__(self, g: Gaussians, sh_degree: int, cfg: TrainConfig, extent: float, device: str):
-        import torch
-
         k = (sh_degree + 1) ** 2
         sh = np.zeros((len(g), k, 3), np.float32)
         kk = min(k, g.sh.shape[1])
@@ -290,8 +286,6 @@ class _SplatParams:
 
     def activated(self, sh_degree: int):
         """(means, quats, scales, opacities, sh [N, (d+1)^2, 3]) in the renderer's units."""
-        import torch
-
         k = (sh_degree + 1) ** 2
         sh = self.p["sh_dc"] if k == 1 else torch.cat([self.p["sh_dc"], self.p["sh_rest"][:, : k - 1]], dim=1)
         quats = self.p["quats"] / self.p["quats"].norm(dim=-1, keepdim=True).clamp_min(1e-12)
@@ -300,8 +294,6 @@ class _SplatParams:
 
     def _edit(self, fn_param: Callable, fn_state: Callable, names=_GROUPS) -> None:
         """Replace each named parameter by fn_param(old) and its Adam moments by fn_state(old)."""
-        import torch
-
         for group in self.opt.param_groups:
             name = group["name"]
             if name not in names:
@@ -323,20 +315,14 @@ class _SplatParams:
 
     def append(self, extra: dict) -> None:
         """Append Gaussians given in optimiser space (one tensor per group); new moments are zero."""
-        import torch
-
         self._edit(lambda n, t: torch.cat([t, extra[n].to(t)], dim=0),
                    lambda n, s: torch.cat([s, torch.zeros_like(extra[n]).to(s)], dim=0))
 
     def reset_opacity(self, value: float) -> None:
-        import torch
-
         cap = float(_logit(torch.tensor(value)))
         self._edit(lambda _, t: torch.clamp(t, max=cap), lambda _, s: torch.zeros_like(s), names=("opacities",))
 
     def to_gaussians(self, sh_degree: int) -> Gaussians:
-        import torch
-
         with torch.no_grad():
             means, quats, scales, opac, sh = (t.detach().cpu().numpy() for t in self.activated(sh_degree))
         return Gaussians(means, quats, scales, opac, sh)
@@ -356,9 +342,6 @@ class DensifyStats:
 def _densify_and_prune(sp: _SplatParams, grad2d, cfg: TrainConfig, extent: float, prune_large: bool,
                        gen, stats: DensifyStats, step: int) -> None:
     """One 3DGS refinement: clone small / split large high-gradient Gaussians, then prune."""
-    import torch
-
-    from airvla_synth.render.torch_raster import quat_to_rotmat
 
     d = cfg.densify
     n0 = len(sp)
@@ -409,8 +392,6 @@ def _densify_and_prune(sp: _SplatParams, grad2d, cfg: TrainConfig, extent: float
 
 
 def _view_tensors(views: list[TrainView], device: str) -> list[_ViewTensors]:
-    import torch
-
     out = []
     for v in views:
         out.append(_ViewTensors(
@@ -421,11 +402,9 @@ def _view_tensors(views: list[TrainView], device: str) -> list[_ViewTensors]:
     return out
 
 
-def render_views(gaussians: Gaussians, cameras: list[Camera], background, backend: str = "torch",
+def render_training_views(gaussians: Gaussians, cameras: list[Camera], background, backend: str = "torch",
                  device: str = "cpu") -> list[np.ndarray]:
     """Render ``gaussians`` from each camera with the training rasterizer: RGB [H, W, 3] in [0, 1] each."""
-    import torch
-
     bg = torch.as_tensor(np.asarray(background, np.float32), device=device)
     args = [torch.as_tensor(a, device=device) for a in (gaussians.means, gaussians.quats, gaussians.scales,
                                                            gaussians.opacities, gaussians.sh)]
@@ -440,13 +419,10 @@ def render_views(gaussians: Gaussians, cameras: list[Camera], background, backen
 def evaluate(gaussians: Gaussians, views: list[TrainView], background, backend: str = "torch",
              device: str = "cpu") -> dict:
     """PSNR (dB) and SSIM of ``gaussians`` rendered against each view's image (fixed background)."""
-    import torch
-
-    from airvla_synth.reconstruct.losses import psnr, ssim
 
     if not views:
         return {"psnr": None, "ssim": None, "views": []}
-    renders = render_views(gaussians, [v.camera for v in views], background, backend, device)
+    renders = render_training_views(gaussians, [v.camera for v in views], background, backend, device)
     per = []
     for v, img in zip(views, renders, strict=True):
         a, b = torch.as_tensor(img), torch.as_tensor(v.image)
@@ -477,14 +453,10 @@ def train_gaussians(init: Gaussians, views: list[TrainView], cfg: TrainConfig, s
     ``extent`` (m) scales the means' learning rate and the size thresholds; default `scene_extent`.
     ``device`` forces the torch device of the "torch" backend (default: CUDA when present).
     """
-    import torch
-    from tqdm.auto import tqdm
-
-    from airvla_synth.reconstruct.losses import photometric_loss
 
     if not views:
         raise InputError("no training views", None, "train.holdout_every")
-    backend, auto_device = resolve_backend(cfg.backend)
+    backend, auto_device = training_backend(cfg.backend)
     device = auto_device if device is None or backend == "gsplat" else device
     threads_before = torch.get_num_threads()
     if device == "cpu":
@@ -555,84 +527,27 @@ def train_gaussians(init: Gaussians, views: list[TrainView], cfg: TrainConfig, s
         torch.set_num_threads(threads_before)
 
 
-# ----------------------------------------------------------------------------- the pipeline stage
-def _preview_png(path: Path, views: list[TrainView], renders: list[np.ndarray], per_view: list[dict]) -> None:
-    """Held-out views: captured image above, trained render below, PSNR in the title."""
-    import matplotlib
+# ----------------------------------------------------------------------------- from COLMAP to a splat
+@dataclass
+class TrainedSplat:
+    """A splat trained from posed views: the Gaussians (world frame), the report (held-out and
+    training PSNR / SSIM, counts, timings), and up to six held-out views with their renders."""
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    n = min(len(views), 6)
-    if n == 0:
-        return
-    fig, axes = plt.subplots(2, n, figsize=(2.2 * n, 4.6), squeeze=False)
-    for i in range(n):
-        axes[0, i].imshow(np.clip(views[i].image, 0, 1))
-        axes[0, i].set_title(views[i].name, fontsize=8)
-        axes[1, i].imshow(np.clip(renders[i], 0, 1))
-        axes[1, i].set_title(f"{per_view[i]['psnr']:.1f} dB", fontsize=8)
-        for ax in axes[:, i]:
-            ax.set_axis_off()
-    fig.suptitle("held-out views: capture (top) / trained splat (bottom)", fontsize=9)
-    fig.tight_layout()
-    tmp = path.with_name(f".{path.name}.partial.png")
-    fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    os.replace(tmp, path)
+    gaussians: Gaussians
+    report: dict
+    holdout: list[TrainView]
+    holdout_renders: list[np.ndarray]
 
 
-def _capture_image_dirs(config) -> list[Path]:
-    """Folders where the capture's images may be (for transforms.json file paths)."""
-    dirs = []
-    if config.capture:
-        dirs.append(Path(config.capture) / "images")
-    try:
-        from airvla_synth.scene.spec import load_scene
-
-        spec = load_scene(config.scene)
-        if spec.splat.path:
-            dirs.append(spec.resolve(spec.splat.path) / "images")
-    except InputError:
-        pass
-    dirs.append(config.work_path / "capture" / "images")
-    return dirs
-
-
-def train_splat_from_capture(config) -> Path:
-    """The splat stage for a capture: train from ``<work>/colmap`` into ``<work>/splat``.
-
-    Writes ``splat.ply``, ``train_report.json`` and ``holdout.png`` as one staged folder, stamped
-    with the digest of the inputs (train config, seed, transforms.json, points3D.ply, the images,
-    the code of this module and `losses`); returns the PLY path at once when that stamp matches.
-    """
-    from airvla_synth.splats.ply import save_ply
-
+def train_splat(views: list[TrainView], points_path: Path, cfg: TrainConfig, seed: int = 0,
+                progress: bool = True) -> TrainedSplat:
+    """Train a splat on ``views`` from the COLMAP point cloud at ``points_path`` (3DGS recipe):
+    views 0, k, 2k, ... (k = ``cfg.holdout_every``) are held out and evaluated."""
     t_stage = time.perf_counter()
-    work = config.work_path
-    colmap_dir = work / "colmap"
-    transforms = colmap_dir / TRANSFORMS_NAME
-    points = colmap_dir / POINTS_NAME
-    for p in (transforms, points):
-        if not p.is_file():
-            raise InputError("not found; run `airvla-synth colmap` first", p)
-    cfg: TrainConfig = config.train
-    views = load_transforms_views(transforms, _capture_image_dirs(config), cfg.resolution_scale)
-    out_dir = work / "splat"
-    from airvla_synth.reconstruct import losses
-
-    code = [artifacts.file_digest(Path(m.__file__)) for m in (losses,)] + [artifacts.file_digest(Path(__file__))]
-    digest = artifacts.inputs_digest(
-        "train-v1", cfg, config.seed, code, artifacts.file_digest(transforms), artifacts.file_digest(points),
-        [v.image.shape for v in views], [artifacts.file_digest(v.path) for v in views])
-    ply = out_dir / SPLAT_NAME
-    if artifacts.is_fresh(out_dir, digest) and ply.is_file():
-        return ply
-
-    xyz, rgb = read_points_ply(points)
+    xyz, rgb = read_point_colors(points_path)
     train_views, hold_views = split_holdout(views, cfg.holdout_every)
     init = init_gaussians_from_points(xyz, rgb, cfg.init_opacity, cfg.init_neighbours)
-    result = train_gaussians(init, train_views, cfg, seed=config.seed)
+    result = train_gaussians(init, train_views, cfg, seed=seed, progress=progress)
     eval_bg = cfg.background_color
     held = evaluate(result.gaussians, hold_views, eval_bg, result.backend, result.device)
     seen = evaluate(result.gaussians, train_views, eval_bg, result.backend, result.device)
@@ -653,23 +568,9 @@ def train_splat_from_capture(config) -> Path:
                     "steps": result.densify.history},
         "loss_first_last": [float(np.mean(result.losses[:20])), float(np.mean(result.losses[-20:]))],
         "holdout_views_detail": held["views"],
-        "inputs": {"transforms": str(transforms), "points": str(points), "points_count": len(xyz)},
+        "inputs": {"points": str(points_path), "points_count": len(xyz)},
     }
-    with artifacts.staged_directory(out_dir) as tmp:
-        save_ply(result.gaussians, tmp / SPLAT_NAME)
-        artifacts.atomic_write_json(tmp / REPORT_NAME, report)
-        if hold_views:
-            renders = render_views(result.gaussians, [v.camera for v in hold_views[:6]], eval_bg, result.backend,
-                                   result.device)
-            _preview_png(tmp / PREVIEW_NAME, hold_views[:6], renders, held["views"][:6])
-        artifacts.write_stamp(tmp, digest, stage="splat", holdout_psnr=held["psnr"])
-    return ply
-
-
-def read_train_report(splat_path: str | Path) -> dict | None:
-    """The ``train_report.json`` beside a trained ``splat.ply`` (None when there is none)."""
-    p = Path(splat_path).with_name(REPORT_NAME)
-    try:
-        return json.loads(p.read_text())
-    except (OSError, ValueError):
-        return None
+    shown = hold_views[:6]
+    renders = render_training_views(result.gaussians, [v.camera for v in shown], eval_bg, result.backend,
+                                    result.device) if shown else []
+    return TrainedSplat(result.gaussians, report, shown, renders)

@@ -32,6 +32,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from airvla_synth.pixels import to_uint8
 from airvla_synth.scene.cameras import Camera
 from airvla_synth.splats.gaussians import Gaussians
 
@@ -50,7 +51,7 @@ class Render:
 
     def to_uint8(self) -> np.ndarray:
         """The colour image as uint8 (H, W, 3)."""
-        return (np.clip(self.rgb, 0.0, 1.0) * 255.0 + 0.5).astype(np.uint8)
+        return to_uint8(self.rgb)
 
 
 @lru_cache(maxsize=1)

@@ -7,6 +7,7 @@ point, object to hover over), the task prompts, the camera rig and the splat sou
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
@@ -18,6 +19,9 @@ from airvla_synth.typed_yaml import bounded, build_dataclass, read_yaml
 
 SCENES_DIR = Path(__file__).resolve().parents[2] / "scenes"
 """The scene folders: ``scenes/<name>/scene.yaml``."""
+
+GATE_SIDES = ("top", "bottom", "left", "right")
+"""Sides of the gate opening (as seen flying along the gate normal)."""
 
 
 @dataclass(frozen=True)
@@ -57,7 +61,8 @@ class Gate:
     by ``yaw_deg`` about z, and the course crosses it along +normal. ``opening`` is the
     clear inner (width, height); ``frame_width`` the bar width in the gate plane and
     ``frame_depth`` its thickness along the normal. The frame stands on two posts down
-    to the floor.
+    to the floor. The methods below are the one definition of the gate's geometry (its axes, its
+    sides, the boxes of its frame) for the procedural room, the collision checks and the plans.
     """
 
     center: list[float] = bounded(length=3)
@@ -78,6 +83,65 @@ class Gate:
         """Unit in-plane horizontal axis, pointing to the left when flying along the normal."""
         a = np.deg2rad(self.yaw_deg)
         return np.array([-np.sin(a), np.cos(a), 0.0])
+
+    @property
+    def up(self) -> np.ndarray:
+        """Unit in-plane vertical axis (world z)."""
+        return np.array([0.0, 0.0, 1.0])
+
+    @property
+    def axes(self) -> np.ndarray:
+        """Gate axes -> world, 3x3 with columns (normal, lateral, up)."""
+        return np.stack([self.normal, self.lateral, self.up], axis=1)
+
+    @property
+    def half_width(self) -> float:
+        """Half the clear opening along ``lateral``, m."""
+        return 0.5 * float(self.opening[0])
+
+    @property
+    def half_height(self) -> float:
+        """Half the clear opening along ``up``, m."""
+        return 0.5 * float(self.opening[1])
+
+    def to_gate(self, p: np.ndarray) -> np.ndarray:
+        """World points [..., 3] -> gate coordinates [..., 3]: (along normal, along lateral, along up)
+        from the centre of the opening, m."""
+        return (np.asarray(p, dtype=float) - np.asarray(self.center, dtype=float)) @ self.axes
+
+    def side_axis(self, side: str) -> tuple[np.ndarray, float]:
+        """(unit in-plane direction from the centre towards the frame bar of ``side``, half-extent of
+        the opening that way); ``side`` one of `GATE_SIDES`."""
+        if side == "top":
+            return self.up, self.half_height
+        if side == "bottom":
+            return -self.up, self.half_height
+        if side == "left":
+            return self.lateral, self.half_width
+        if side == "right":
+            return -self.lateral, self.half_width
+        raise ValueError(f"unknown gate side {side!r} (sides: {', '.join(GATE_SIDES)})")
+
+    def frame_boxes(self, floor_z: float) -> list[tuple[np.ndarray, np.ndarray]]:
+        """The gate as boxes (world centre, full size along (normal, lateral, up)): the top, bottom,
+        left and right bars of width ``frame_width`` and depth ``frame_depth`` around the opening, and
+        two posts under the side bars down to the floor at ``floor_z`` (when it is below the frame)."""
+        c = np.asarray(self.center, dtype=float)
+        w, h = self.opening
+        fw, fd = self.frame_width, self.frame_depth
+        lat, up = self.lateral, self.up
+        boxes = [
+            (c + (0.5 * h + 0.5 * fw) * up, np.array([fd, w + 2 * fw, fw])),  # top bar
+            (c - (0.5 * h + 0.5 * fw) * up, np.array([fd, w + 2 * fw, fw])),  # bottom bar
+            (c + (0.5 * w + 0.5 * fw) * lat, np.array([fd, fw, h])),  # left bar
+            (c - (0.5 * w + 0.5 * fw) * lat, np.array([fd, fw, h])),  # right bar
+        ]
+        bottom = c[2] - 0.5 * h - fw
+        if bottom - floor_z > 1e-3:
+            for side in (1.0, -1.0):
+                p = c + side * (0.5 * w + 0.5 * fw) * lat
+                boxes.append((np.array([p[0], p[1], 0.5 * (floor_z + bottom)]), np.array([fd, fw, bottom - floor_z])))
+        return boxes
 
 
 @dataclass(frozen=True)
@@ -174,6 +238,17 @@ class SceneSpec:
     @property
     def path(self) -> Path:
         return Path(self.directory)
+
+    @property
+    def file(self) -> Path:
+        """The ``scene.yaml`` the spec was read from (errors about a field name it)."""
+        return self.path / "scene.yaml"
+
+    def values(self) -> dict:
+        """The spec as plain values, without the folder it was read from (what outputs depend on)."""
+        out = dataclasses.asdict(self)
+        out.pop("directory", None)
+        return out
 
     def resolve(self, relative: str) -> Path:
         """A path from the spec, relative to the scene folder."""

@@ -22,6 +22,7 @@ from functools import lru_cache
 import numpy as np
 
 from airvla_synth import geometry as geo
+from airvla_synth.scene.cameras import Camera
 from airvla_synth.splats.gaussians import Gaussians
 from airvla_synth.splats.procedural import (
     banded_texture,
@@ -165,7 +166,6 @@ def drone_splat(aperture: float, parts: Sequence[str] = PARTS) -> Gaussians:
 def gripper_image_box(aperture: float, T_BC: np.ndarray, hfov_deg: float, size: int = 256) -> np.ndarray:
     """Normalised image box (x0, y0, x1, y1) in [0, 1] of the gripper's visible Gaussian means
     (body camera ``T_BC``, square image, centred principal point); NaN when none is in view."""
-    from airvla_synth.scene.cameras import Camera
 
     g = drone_splat(aperture, parts=("gripper",))
     cam = Camera.from_fov(T_BC, hfov_deg, size, size)  # body frame as the world

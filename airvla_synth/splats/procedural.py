@@ -501,33 +501,6 @@ def _room_rects(spec: SceneSpec) -> dict[str, list[_Rect]]:
     }
 
 
-def gate_boxes(spec: SceneSpec) -> list[tuple[np.ndarray, np.ndarray]]:
-    """The gate as boxes (centre, full size along (normal, lateral, up)): 4 frame bars and 2 posts."""
-    g = spec.gate
-    c = np.asarray(g.center, dtype=float)
-    w, h = g.opening
-    fw, fd = g.frame_width, g.frame_depth
-    lat, up = g.lateral, np.array([0.0, 0.0, 1.0])
-    floor = spec.room.min[2]
-    boxes = [
-        (c + (0.5 * h + 0.5 * fw) * up, np.array([fd, w + 2 * fw, fw])),  # top bar
-        (c - (0.5 * h + 0.5 * fw) * up, np.array([fd, w + 2 * fw, fw])),  # bottom bar
-        (c + (0.5 * w + 0.5 * fw) * lat, np.array([fd, fw, h])),  # left bar
-        (c - (0.5 * w + 0.5 * fw) * lat, np.array([fd, fw, h])),  # right bar
-    ]
-    bottom = c[2] - 0.5 * h - fw
-    if bottom - floor > 1e-3:
-        for side in (1.0, -1.0):
-            p = c + side * (0.5 * w + 0.5 * fw) * lat
-            boxes.append((np.array([p[0], p[1], 0.5 * (floor + bottom)]), np.array([fd, fw, bottom - floor])))
-    return boxes
-
-
-def gate_rotation(spec: SceneSpec) -> np.ndarray:
-    """Gate axes -> world: columns (normal, lateral, up)."""
-    return np.stack([spec.gate.normal, spec.gate.lateral, np.array([0.0, 0.0, 1.0])], axis=1)
-
-
 def _penguin_facing(spec: SceneSpec) -> np.ndarray:
     d = np.asarray(spec.course.start_position, dtype=float) - np.asarray(spec.object.base, dtype=float)
     d[2] = 0.0
@@ -632,7 +605,7 @@ def _bin(spec: SceneSpec, spacing: float, rng: np.random.Generator) -> Gaussians
 
 def _part_weight_area(spec: SceneSpec) -> dict[str, float]:
     """Weighted area (m^2) of the non-room parts (the room surfaces are weighted per tile)."""
-    gate_area = sum(_box_area(s, BOX_FACES) for _, s in gate_boxes(spec))
+    gate_area = sum(_box_area(s, BOX_FACES) for _, s in spec.gate.frame_boxes(spec.room.min[2]))
     table_area = _box_area(np.asarray(spec.table.size), TABLE_FACES)
     bin_size = np.asarray(spec.bin.size)
     bin_area = _box_area(bin_size, BIN_FACES) + bin_size[0] * bin_size[1]
@@ -693,10 +666,10 @@ def build_room_parts(spec: SceneSpec) -> dict[str, Gaussians]:
             out[name] = box_gaussians(t.center, np.eye(3), t.size, spacing(SURFACE_WEIGHT["table"]),
                                       wood_texture(rng, t.color), rng, faces=TABLE_FACES, **_ROOM_GRID)
         elif name == "gate":
-            R = gate_rotation(spec)
+            R = spec.gate.axes
             sp = spacing(SURFACE_WEIGHT["gate"])
             bars = []
-            for c, s in gate_boxes(spec):
+            for c, s in spec.gate.frame_boxes(spec.room.min[2]):
                 long_axis = spec.gate.lateral if s[1] > s[2] else np.array([0.0, 0.0, 1.0])
                 bars.append(box_gaussians(c, R, s, sp, banded_texture(rng, spec.gate.color, long_axis), rng,
                                           **_ROOM_GRID))

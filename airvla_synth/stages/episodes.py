@@ -1,27 +1,27 @@
-"""Episode attempts spread over workers: in the driver, a local process pool, or Ray.
+"""The episodes stage: accepted attempts rendered and written as one-episode shard datasets.
 
-Every way runs the same function, `produce_attempt(config, attempt_index)`: fly attempt k
-(its randomness comes from (seed, k) only), and if it is accepted render its views, build
-its dataset frames and write them as a one-episode *shard* dataset
-``<work>/batch/shards/episode_<k>/`` (built in a hidden folder, renamed when finalized).
-Its journal entry ``<work>/batch/journal/attempt_<k>.json`` is written last, so an attempt
-is done exactly when its entry exists; a worker or driver killed at any moment leaves at
-most a hidden partial folder, which the next run removes and redoes.
+Every executor (`airvla_synth.batch.executors`: in the driver, a local process pool, Ray) runs the
+same function, `produce_attempt(config, attempt_index, context)`: fly attempt k (its randomness
+comes from (seed, k) only, `airvla_synth.randomize.attempt`) or reuse its files, and if it is
+accepted sample the states at the frame instants, render and composite its views
+(`airvla_synth.episode`) and write a one-episode *shard* dataset ``<work>/batch/shards/episode_<k>/``
+(built in a hidden folder, renamed when finalized). Its journal entry
+``<work>/batch/journal/attempt_<k>.json`` is written last, so an attempt is done exactly when its
+entry exists; a process killed at any moment leaves at most a hidden partial folder, which the next
+run removes and redoes. The attempts are issued in order (`airvla_synth.batch.ordered`) and the
+dataset holds the first ``episodes`` accepted ones, whatever the number of workers.
 
-Assignment is deterministic: attempts are issued in index order and the dataset holds the
-first ``episodes`` accepted attempts, whatever the number of workers. No more attempts are in
-flight than episodes still missing, so nothing past the last needed attempt is rendered.
-``<work>/batch/stage.json`` holds the digest of everything an episode depends on; when it
-changes, the journal and shards are discarded.
+``<work>/batch/`` is a resumable stage folder (`airvla_synth.artifacts.run_stage`): its stamp holds
+the digest of everything an episode depends on (config sections, scene spec, splat and gripper
+library bytes, and the code that flies, renders, composites and writes an episode); when it changes
+the folder is emptied and every episode redone.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import os
-import shutil
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -29,10 +29,51 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from airvla_synth.artifacts import atomic_write_json, file_digest, inputs_digest, is_fresh, write_stamp
+import torch
 
-ACCEPTED = "accepted"
-REJECTED = "rejected"
+from airvla_synth import episode as ep
+from airvla_synth.artifacts import (
+    StageInputs,
+    StageResult,
+    atomic_write_bytes,
+    atomic_write_json,
+    clean_partials,
+    read_stamp,
+    run_stage,
+)
+from airvla_synth.batch.executors import ProcessExecutor, make_executor
+from airvla_synth.batch.ordered import run_in_order
+from airvla_synth.compositing.library import load_library
+from airvla_synth.errors import InputError
+from airvla_synth.export.lerobot import write_shard
+from airvla_synth.randomize.acceptance import AttemptStatus, RejectReason, reason_key
+from airvla_synth.randomize.attempt import fly_attempt
+from airvla_synth.randomize.trajectory_files import (
+    FlownTrajectory,
+    episode_stem,
+    read_attempt,
+    rejected_path,
+    write_attempt,
+)
+from airvla_synth.render.api import set_threads
+from airvla_synth.scene.spec import SceneSpec, load_scene
+from airvla_synth.splats.ply import load_ply
+from airvla_synth.stages.trajectories import (
+    STAGE_DIR as TRAJECTORIES_DIR,
+)
+from airvla_synth.stages.trajectories import (
+    collapse_error,
+    max_attempts,
+    trajectories_stage_digest,
+    trajectory_inputs,
+)
+
+BATCH_DIR = "batch"
+CODE = ("airvla_synth.episode", "airvla_synth.export.lerobot", "airvla_synth.randomize.attempt",
+        "airvla_synth.randomize.trajectory_files")
+"""The library an episode runs through (flight, frames, renders, compositing, schema, writer)."""
+WORKER_PRELOAD = ("airvla_synth.stages.episodes", "lerobot.datasets.lerobot_dataset")
+"""Modules the fork server imports once, so each worker starts with them loaded."""
 
 
 # ----------------------------------------------------------------------------- layout
@@ -50,15 +91,24 @@ class BatchPaths:
     def shards(self) -> Path:
         return self.root / "shards"
 
+    @property
+    def trajectories(self) -> Path:
+        return self.root / "trajectories"
+
     def entry(self, attempt: int) -> Path:
         return self.journal / f"attempt_{attempt:06d}.json"
 
     def shard(self, attempt: int) -> Path:
         return self.shards / f"episode_{attempt:06d}"
 
+    def clean(self) -> None:
+        """Remove the partial shards and files that killed processes left."""
+        for folder in (self.shards, self.journal, self.trajectories, self.trajectories / "rejected"):
+            clean_partials(folder)
+
     @staticmethod
     def of(config) -> BatchPaths:
-        return BatchPaths(config.work_path / "batch")
+        return BatchPaths(config.work_path / BATCH_DIR)
 
 
 @dataclass(frozen=True)
@@ -67,7 +117,7 @@ class AttemptOutcome:
 
     attempt_index: int
     status: str
-    """"accepted" or "rejected"."""
+    """"accepted" or "rejected" (`AttemptStatus`)."""
     reason: str | None
     num_frames: int
     shard: str | None
@@ -76,11 +126,14 @@ class AttemptOutcome:
     """Seconds: trajectory, render, composite, encode."""
     worker: str = ""
 
+    @property
+    def accepted(self) -> bool:
+        return self.status == AttemptStatus.ACCEPTED
+
     @staticmethod
     def read(path: Path) -> AttemptOutcome | None:
         try:
-            data = json.loads(path.read_text())
-            return AttemptOutcome(**data)
+            return AttemptOutcome(**json.loads(path.read_text()))
         except (OSError, ValueError, TypeError):
             return None
 
@@ -92,41 +145,40 @@ def read_journal(paths: BatchPaths) -> dict[int, AttemptOutcome]:
         return out
     for p in sorted(paths.journal.glob("attempt_*.json")):
         o = AttemptOutcome.read(p)
-        if o is None:
-            continue
-        if o.status == ACCEPTED and not (paths.shards / str(o.shard)).is_dir():
+        if o is None or (o.accepted and not (paths.shards / str(o.shard)).is_dir()):
             continue
         out[o.attempt_index] = o
     return out
 
 
-# ----------------------------------------------------------------------------- inputs
-def episode_inputs(config) -> dict[str, Any]:
-    """Everything one episode's bytes depend on (not the episode count, workers or threads)."""
-    from airvla_synth.scene.spec import load_scene
+def rejected_reasons(outcomes: dict[int, AttemptOutcome]) -> dict[str, int]:
+    """Rejected attempts counted by reason (without the detail: ``collision:gate`` -> ``collision``)."""
+    return dict(Counter(reason_key(o.reason) for o in outcomes.values() if not o.accepted))
 
+
+# ----------------------------------------------------------------------------- inputs
+def episode_inputs(config, spec: SceneSpec, splat_path: Path, library_path: Path) -> StageInputs:
+    """Everything one episode's bytes depend on: what its flight depends on, plus resolution, fps,
+    rendering (not the thread count), compositing and export sections, the splat and gripper library
+    files and the code that renders and writes it (not the episode count, workers or threads)."""
     render = dataclasses.asdict(config.render)
     render.pop("threads", None)
-    return {
-        "seed": config.seed, "resolution": config.resolution, "fps": config.fps, "control_hz": config.control_hz,
-        "render": render, "vehicle": config.vehicle, "reference": config.reference, "mpc": config.mpc,
-        "simulation": config.simulation, "randomize": config.randomize, "compositing": config.compositing,
-        "export": config.export, "scene": dataclasses.asdict(load_scene(config.scene_dir)),
-    }
-
-
-def batch_digest(config, splat_path: Path, library_path: Path) -> str:
-    return inputs_digest(episode_inputs(config), file_digest(splat_path), file_digest(library_path))
+    flight = trajectory_inputs(config, spec)
+    return StageInputs(values=(*flight.values, config.resolution, config.fps, render, config.compositing,
+                               config.export), files=(Path(splat_path), Path(library_path)),
+                       code=flight.code + CODE)
 
 
 # ----------------------------------------------------------------------------- the worker
 @dataclass(frozen=True)
 class WorkerContext:
-    """What a worker needs besides the config: the splat and gripper library paths, threads."""
+    """What a worker needs besides the config: the splat and gripper library paths, threads, and the
+    trajectories stage's folder when its files may be reused."""
 
     splat_path: str
     library_path: str
     threads: int
+    trajectories: str | None = None
 
 
 _CACHE: dict[str, Any] = {}
@@ -142,12 +194,31 @@ def _limit_threads(threads: int) -> None:
     if threads <= 0 or _CACHE.get("threads") == threads:
         return
     _CACHE["threads"] = threads
-    from airvla_synth.render.api import set_threads
-
     set_threads(threads)
-    import torch
-
     torch.set_num_threads(threads)
+
+
+def flown_trajectory(config, spec: SceneSpec, attempt_index: int, folder: Path, reuse: Path | None) -> FlownTrajectory:
+    """Attempt ``attempt_index`` from ``folder``, else copied from the trajectories stage's ``reuse``
+    folder, else flown and written into ``folder``; read back."""
+    done = read_attempt(folder, attempt_index)
+    if done is not None:
+        return done
+    copied = False
+    if reuse is not None:
+        stem = episode_stem(reuse, attempt_index)
+        for src, dst in ((stem.with_suffix(".npz"), episode_stem(folder, attempt_index).with_suffix(".npz")),
+                         (stem.with_suffix(".json"), episode_stem(folder, attempt_index).with_suffix(".json")),
+                         (rejected_path(reuse, attempt_index), rejected_path(folder, attempt_index))):
+            if src.is_file():
+                atomic_write_bytes(dst, src.read_bytes())
+                copied = True
+    if not copied:
+        write_attempt(folder, fly_attempt(config, spec, attempt_index), config, spec)
+    traj = read_attempt(folder, attempt_index)
+    if traj is None:
+        raise RuntimeError(f"attempt {attempt_index}: trajectory files missing under {folder} after writing them")
+    return traj
 
 
 def produce_attempt(config, attempt_index: int, context: WorkerContext) -> AttemptOutcome:
@@ -155,16 +226,9 @@ def produce_attempt(config, attempt_index: int, context: WorkerContext) -> Attem
 
     Idempotent: a journaled attempt is returned as it is. The one code path of every executor.
     """
-    from airvla_synth import episode as ep
-    from airvla_synth.compositing.library import load_library
-    from airvla_synth.export.lerobot import write_shard
-    from airvla_synth.scene.spec import load_scene
-    from airvla_synth.splats.ply import load_ply
-    from airvla_synth.stages.flown import flown_trajectory
-
     paths = BatchPaths.of(config)
     done = AttemptOutcome.read(paths.entry(attempt_index))
-    if done is not None and (done.status != ACCEPTED or (paths.shards / str(done.shard)).is_dir()):
+    if done is not None and (not done.accepted or (paths.shards / str(done.shard)).is_dir()):
         return done
     _limit_threads(context.threads)
     worker = f"{os.uname().nodename}:{os.getpid()}"
@@ -172,7 +236,8 @@ def produce_attempt(config, attempt_index: int, context: WorkerContext) -> Attem
     timings: dict[str, float] = {}
 
     start = time.perf_counter()
-    traj = flown_trajectory(config, spec, attempt_index)
+    reuse = Path(context.trajectories) if context.trajectories else None
+    traj = flown_trajectory(config, spec, attempt_index, paths.trajectories, reuse)
     timings["trajectory"] = time.perf_counter() - start
 
     def finish(status: str, reason: str | None, n: int, shard: str | None) -> AttemptOutcome:
@@ -180,12 +245,12 @@ def produce_attempt(config, attempt_index: int, context: WorkerContext) -> Attem
         atomic_write_json(paths.entry(attempt_index), dataclasses.asdict(out))
         return out
 
-    if traj.status != ACCEPTED:
-        return finish(REJECTED, traj.reason or "rejected", 0, None)
+    if not traj.accepted:
+        return finish(AttemptStatus.REJECTED, traj.reason or RejectReason.SOLVER_FAILURE, 0, None)
     frames = ep.sample_frames(traj.t, traj.x, traj.gripper_aperture, traj.gripper_command, config.fps)
     if len(frames) < config.export.min_frames:
-        return finish(REJECTED, f"too_short ({len(frames)} frames < export.min_frames {config.export.min_frames})",
-                      len(frames), None)
+        return finish(AttemptStatus.REJECTED, f"{RejectReason.TOO_SHORT} ({len(frames)} frames < export.min_frames "
+                      f"{config.export.min_frames})", len(frames), None)
 
     gaussians = _cached(f"splat:{context.splat_path}", lambda: load_ply(context.splat_path))
     library = _cached(f"library:{context.library_path}", lambda: load_library(context.library_path))
@@ -199,292 +264,69 @@ def produce_attempt(config, attempt_index: int, context: WorkerContext) -> Attem
     write_shard(shard, [episode], config.export, config.resolution, config.fps,
                 encoder_threads=context.threads or None)
     timings["encode"] = time.perf_counter() - start
-    return finish(ACCEPTED, None, len(frames), shard.name)
+    return finish(AttemptStatus.ACCEPTED, None, len(frames), shard.name)
 
 
-def _init_worker(env: dict[str, str]) -> None:
-    os.environ.update(env)
+# ----------------------------------------------------------------------------- the stage
+def episodes_stage(config, splat_path: Path, library_path: Path, workers: int | None = None,
+                   ray_address: str | None = None, progress: bool = True) -> StageResult:
+    """Produce the first ``config.episodes`` accepted attempts' shards, resuming the journal.
 
-
-# ----------------------------------------------------------------------------- executors
-class InlineExecutor:
-    """Runs attempts one at a time in the driver process."""
-
-    name = "inline"
-
-    def __init__(self, fn: Callable, workers: int = 1):
-        self.fn = fn
-        self.workers = 1
-        self._ready: list[tuple[int, Any]] = []
-
-    def submit(self, attempt: int, *args) -> int:
-        self._ready.append((attempt, self.fn(*args)))
-        return attempt
-
-    def wait_any(self) -> list[tuple[int, Any]]:
-        ready, self._ready = self._ready, []
-        return ready
-
-    def close(self) -> None:
-        pass
-
-
-WORKER_PRELOAD = ["airvla_synth.episode", "airvla_synth.export.lerobot", "lerobot.datasets.lerobot_dataset",
-                  "airvla_synth.render.api", "airvla_synth.randomize.synthesize"]
-"""Modules the fork server imports once, so each worker starts with them loaded."""
-
-
-class ProcessExecutor:
-    """A pool of ``workers`` local processes forked from a fresh fork server (no inherited
-    thread pools; the heavy imports are done once in the server, ``WORKER_PRELOAD``).
-
-    A worker killed mid-attempt breaks the pool; the pool is restarted and the attempts that
-    were in flight are submitted again (their partial output is discarded and redone).
-    """
-
-    name = "processes"
-
-    def __init__(self, fn: Callable, workers: int, env: dict[str, str] | None = None, max_restarts: int = 3):
-        self.fn, self.workers, self.env = fn, workers, dict(env or {})
-        self.max_restarts, self.restarts = max_restarts, 0
-        self._pending: dict[Any, tuple[int, tuple]] = {}
-        self._pool = self._start()
-
-    def _start(self):
-        import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
-
-        os.environ.update(self.env)  # the fork server inherits these
-        ctx = mp.get_context("forkserver")
-        ctx.set_forkserver_preload(WORKER_PRELOAD)
-        return ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_init_worker, initargs=(self.env,))
-
-    def submit(self, attempt: int, *args) -> int:
-        self._pending[self._pool.submit(self.fn, *args)] = (attempt, args)
-        return attempt
-
-    def wait_any(self) -> list[tuple[int, Any]]:
-        from concurrent.futures import FIRST_COMPLETED, wait
-        from concurrent.futures.process import BrokenProcessPool
-
-        done, _ = wait(list(self._pending), return_when=FIRST_COMPLETED)
-        out = []
-        broken = False
-        for fut in done:
-            attempt, args = self._pending.pop(fut)
-            try:
-                out.append((attempt, fut.result()))
-            except BrokenProcessPool:
-                broken = True
-                self._pending[fut] = (attempt, args)
-        if broken:
-            if self.restarts >= self.max_restarts:
-                raise RuntimeError(f"worker processes died {self.restarts + 1} times; giving up")
-            self.restarts += 1
-            self._pool.shutdown(wait=False, cancel_futures=True)
-            retry = list(self._pending.values())
-            self._pending.clear()
-            clean_partials(self._paths)
-            self._pool = self._start()
-            for attempt, args in retry:
-                self.submit(attempt, *args)
-        return out
-
-    _paths: BatchPaths | None = None
-
-    def close(self) -> None:
-        self._pool.shutdown(wait=True, cancel_futures=True)
-
-
-class RayExecutor:
-    """Ray tasks on a cluster (``address``) or a local instance (``"local"``); one CPU per task.
-
-    Ray re-runs a task whose worker died (``max_retries``). On a cluster every node needs the
-    package installed and ``<work>`` on a shared filesystem (workers write shards there)."""
-
-    name = "ray"
-
-    def __init__(self, fn: Callable, workers: int, address: str, env: dict[str, str] | None = None):
-        try:
-            import ray
-        except ImportError as exc:
-            from airvla_synth.errors import InputError
-
-            raise InputError(f"Ray address {address!r} given but ray is not installed "
-                             "(pip install -e '.[ray]')", "command line", "--ray / batch.ray_address") from exc
-
-        self._ray = ray
-        self._owns = False
-        if not ray.is_initialized():
-            kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False,
-                                      "runtime_env": {"env_vars": dict(env or {})}}
-            if address == "local":
-                ray.init(num_cpus=workers, **kwargs)
-            else:
-                ray.init(address=address, **kwargs)
-            self._owns = True
-        self.workers = max(1, int(ray.cluster_resources().get("CPU", workers)))
-        self._remote = ray.remote(num_cpus=1, max_retries=3)(fn)
-        self._pending: dict[Any, int] = {}
-
-    def submit(self, attempt: int, *args) -> int:
-        self._pending[self._remote.remote(*args)] = attempt
-        return attempt
-
-    def wait_any(self) -> list[tuple[int, Any]]:
-        ready, _ = self._ray.wait(list(self._pending), num_returns=1)
-        return [(self._pending.pop(ref), self._ray.get(ref)) for ref in ready]
-
-    def close(self) -> None:
-        if self._owns:
-            self._ray.shutdown()
-
-
-def make_executor(fn: Callable, workers: int, ray_address: str | None, env: dict[str, str]):
-    if ray_address:
-        return RayExecutor(fn, workers, ray_address, env)
-    if workers > 1:
-        return ProcessExecutor(fn, workers, env)
-    return InlineExecutor(fn)
-
-
-# ----------------------------------------------------------------------------- the driver
-@dataclass
-class BatchResult:
-    """The outcome of a batch run."""
-
-    chosen: list[int]
-    """Attempt indices of the dataset's episodes, in episode order."""
-    outcomes: dict[int, AttemptOutcome]
-    """Every journaled attempt."""
-    executor: str
-    workers: int
-    digest: str
-    seconds: float
-    newly_done: int = 0
-    """Attempts flown by this run (not read from the journal)."""
-    newly_accepted: int = 0
-
-    @property
-    def rejected_reasons(self) -> dict[str, int]:
-        return dict(Counter(_reason_key(o.reason) for o in self.outcomes.values() if o.status == REJECTED))
-
-    def shard_paths(self, paths: BatchPaths) -> list[Path]:
-        return [paths.shards / str(self.outcomes[k].shard) for k in self.chosen]
-
-
-def _reason_key(reason: str | None) -> str:
-    return (reason or "rejected").split(" (")[0].split(":")[0]
-
-
-def clean_partials(paths: BatchPaths | None) -> None:
-    """Remove hidden partial shard folders and journal temporaries left by killed processes."""
-    if paths is None:
-        return
-    for folder in (paths.shards, paths.journal):
-        if folder.is_dir():
-            for p in folder.glob(".*.partial-*"):
-                shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
-
-
-def prepare(config, digest: str) -> BatchPaths:
-    """The batch folder for ``digest``: reset when the inputs changed, partials removed."""
+    ``workers`` / ``ray_address`` override ``config.batch``. The summary holds the chosen attempts
+    (``chosen``, in episode order), the executor, and how many attempts this call ran."""
+    spec = load_scene(config.scene)
     paths = BatchPaths.of(config)
-    if paths.root.exists() and not is_fresh(paths.root, digest):
-        for folder in (paths.journal, paths.shards, paths.root / "trajectories"):
-            shutil.rmtree(folder, ignore_errors=True)
-    paths.journal.mkdir(parents=True, exist_ok=True)
-    paths.shards.mkdir(parents=True, exist_ok=True)
-    if not is_fresh(paths.root, digest):
-        write_stamp(paths.root, digest)
-    clean_partials(paths)
-    return paths
-
-
-def choose(outcomes: dict[int, AttemptOutcome], episodes: int, upto: int) -> list[int] | None:
-    """The first ``episodes`` accepted attempts if every attempt before the last of them is done."""
-    accepted = []
-    for k in range(upto):
-        o = outcomes.get(k)
-        if o is None:
-            return None
-        if o.status == ACCEPTED:
-            accepted.append(k)
-            if len(accepted) == episodes:
-                return accepted
-    return None
-
-
-def _collapse(config, outcomes: dict[int, AttemptOutcome], accepted: int):
-    """The trajectories stage's error for a collapsed acceptance rate (InputError naming the config key)."""
-    from types import SimpleNamespace
-
-    from airvla_synth.randomize.synthesize import collapse_error
-
-    flown = [SimpleNamespace(accepted=o.status == ACCEPTED, reason=_reason_key(o.reason)) for o in outcomes.values()]
-    return collapse_error(config, flown, accepted)
-
-
-def run_batch(config, splat_path: Path, library_path: Path, workers: int | None = None,
-              ray_address: str | None = None, progress: bool = True) -> BatchResult:
-    """Produce the first ``config.episodes`` accepted attempts' shards (resuming a journal)."""
-    from tqdm import tqdm
-
-    start = time.perf_counter()
     workers = workers or config.batch.workers
     ray_address = ray_address if ray_address is not None else config.batch.ray_address
-    digest = batch_digest(config, splat_path, library_path)
-    paths = prepare(config, digest)
-    outcomes = read_journal(paths)
-    n_cores = os.cpu_count() or 1
-    threads = config.batch.worker_threads or max(1, n_cores // max(1, workers))
-    context = WorkerContext(str(Path(splat_path).resolve()), str(Path(library_path).resolve()), threads)
-    max_attempts = math.ceil(config.episodes * config.randomize.max_attempts_factor)
-    chosen = choose(outcomes, config.episodes, max_attempts)
-    newly = newly_accepted = 0
-    executor = None
-    if chosen is None:
+    cap = max_attempts(config)
+
+    def build(root: Path) -> dict:
+        start = time.perf_counter()
+        paths.journal.mkdir(parents=True, exist_ok=True)
+        paths.shards.mkdir(parents=True, exist_ok=True)
+        paths.clean()
+        n_local = max(1, workers) if not ray_address else 1
+        threads = config.batch.worker_threads or max(1, (os.cpu_count() or 1) // n_local)
+        stage = config.work_path / TRAJECTORIES_DIR
+        reuse = str(stage) if read_stamp(stage).get("inputs") == trajectories_stage_digest(config, spec) else None
+        context = WorkerContext(str(Path(splat_path).resolve()), str(Path(library_path).resolve()), threads, reuse)
+        done = read_journal(paths)
         # read by workers at start-up; numba's thread count is set in the worker (`_limit_threads`), never via
         # NUMBA_NUM_THREADS, which numba refuses to see change in a process whose threads are running
         env = {"OMP_WAIT_POLICY": "PASSIVE", "HF_HUB_OFFLINE": "1", "SVT_LOG": "1",
                "OMP_NUM_THREADS": str(threads), "OPENBLAS_NUM_THREADS": str(threads)}
-        executor = make_executor(produce_attempt, workers, ray_address, env)
-        if isinstance(executor, ProcessExecutor):
-            executor._paths = paths
-        in_flight: set[int] = set()
-        next_attempt = 0
-        bar = tqdm(total=config.episodes, desc="episodes", unit="ep", disable=not progress)
-
-        def accepted_count(below: int = max_attempts) -> int:
-            return sum(o.status == ACCEPTED for k, o in outcomes.items() if k < below)
-
-        bar.update(min(config.episodes, accepted_count()))
+        executor = make_executor(produce_attempt, n_local if not ray_address else workers, ray_address, env,
+                                 preload=WORKER_PRELOAD, on_restart=paths.clean)
         try:
-            while True:
-                chosen = choose(outcomes, config.episodes, max_attempts)
-                if chosen is not None:
-                    break
-                capacity = executor.workers * config.batch.in_flight_per_worker
-                while (len(in_flight) < capacity and next_attempt < max_attempts
-                       and accepted_count(next_attempt) + len(in_flight) < config.episodes):
-                    if next_attempt not in outcomes:
-                        executor.submit(next_attempt, config, next_attempt, context)
-                        in_flight.add(next_attempt)
-                    next_attempt += 1
-                if not in_flight:
-                    if next_attempt >= max_attempts:
-                        raise _collapse(config, outcomes, accepted_count())
-                    continue
-                for attempt, outcome in executor.wait_any():
-                    in_flight.discard(attempt)
-                    outcomes[attempt] = outcome
-                    newly += 1
-                    newly_accepted += outcome.status == ACCEPTED
-                    if outcome.status == ACCEPTED and accepted_count() <= config.episodes:
-                        bar.update(1)
+            run = run_in_order(executor, lambda k: (config, k, context), config.episodes, cap,
+                               accepted=lambda o: o.accepted, done=done,
+                               in_flight_per_worker=config.batch.in_flight_per_worker, progress=progress)
         finally:
-            bar.close()
             executor.close()
-    name = executor.name if executor is not None else "none (all journaled)"
-    n_workers = executor.workers if executor is not None else workers
-    return BatchResult(chosen, outcomes, name, n_workers, digest, time.perf_counter() - start, newly, newly_accepted)
+        if run.chosen is None:
+            reasons = Counter(reason_key(o.reason) for o in run.outcomes.values() if not o.accepted)
+            raise collapse_error(config, reasons, sum(o.accepted for o in run.outcomes.values()), len(run.outcomes))
+        new = [o for k, o in run.outcomes.items() if k not in done]
+        return {"chosen": run.chosen, "executor": executor.name if run.ran else "none (all journaled)",
+                "workers": executor.workers, "ran": run.ran, "accepted_now": sum(o.accepted for o in new),
+                "frames": sum(run.outcomes[k].num_frames for k in run.chosen), "seconds": time.perf_counter() - start,
+                "process_restarts": executor.restarts if isinstance(executor, ProcessExecutor) else 0}
+
+    return run_stage("episodes", paths.root, episode_inputs(config, spec, splat_path, library_path), build,
+                     resumable=True, goal=config.episodes)
+
+
+def shard_paths(config, result: StageResult) -> list[Path]:
+    """The chosen shards of an episodes-stage result, in episode order."""
+    paths = BatchPaths.of(config)
+    return [paths.shard(k) for k in result.summary["chosen"]]
+
+
+def require_trajectories(config) -> None:
+    """InputError unless the trajectories stage is up to date for ``config`` (the ``export`` command
+    renders its episodes without flying new ones)."""
+    spec = load_scene(config.scene)
+    stage = config.work_path / TRAJECTORIES_DIR
+    if read_stamp(stage).get("inputs") != trajectories_stage_digest(config, spec):
+        raise InputError("no up-to-date trajectories for this config: run `airvla-synth trajectories` first "
+                         "(or `airvla-synth run` for every stage)", stage)

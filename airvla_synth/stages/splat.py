@@ -1,18 +1,16 @@
-"""The scene's splat source: where ``<work>/splat/splat.ply`` comes from.
+"""The splat stage: ``<work>/splat/splat.ply``, the room splat every later stage renders.
 
-`scene_splat_path(config)` makes sure the run's splat exists and returns its path:
+Where it comes from, first match wins:
 
-- ``config.splat`` set (a PLY path from the command line): that file, validated by loading
-  it, re-saved in the standard layout;
-- scene ``splat.kind: ply``: the scene's ``splat.path`` (relative to the scene folder), the same way;
-- ``procedural``: `build_room_splat` of the scene spec (cached in ``<work>/procedural/``);
-- ``capture`` (or any scene when ``config.capture`` names a capture folder):
-  `airvla_synth.reconstruct.train.train_splat_from_capture` (COLMAP output -> training).
+- ``config.splat`` (a PLY path from the command line): that file, validated by loading it and
+  re-saved in the standard layout;
+- ``config.capture`` (a capture folder) or a scene whose ``splat.kind`` is ``capture``: trained from
+  the COLMAP stage's output (`airvla_synth.reconstruct.train`), with ``train_report.json`` and
+  ``holdout.png`` beside it;
+- scene ``splat.kind: ply``: the scene's ``splat.path`` (relative to the scene folder), imported;
+- ``procedural``: the procedural room of the spec.
 
-``config.splat`` wins over ``config.capture``, which wins over the scene's own kind.
-
-Every output folder carries a ``stage.json`` stamp of its inputs (`artifacts.is_fresh`), so an
-unchanged input is not rebuilt, and files are written atomically.
+The procedural room itself is its own artifact (`airvla_synth.stages.procedural`).
 """
 
 from __future__ import annotations
@@ -20,102 +18,107 @@ from __future__ import annotations
 import shutil
 from pathlib import Path
 
-from airvla_synth.artifacts import file_digest, inputs_digest, is_fresh, staged_directory, write_stamp
+from airvla_synth.artifacts import StageInputs, StageResult, atomic_write_json, run_stage
 from airvla_synth.errors import InputError
+from airvla_synth.figures import write_filmstrip
+from airvla_synth.reconstruct import train
 from airvla_synth.scene.spec import SceneSpec, load_scene
 from airvla_synth.splats.gaussians import Gaussians
+from airvla_synth.splats.ply import load_ply, save_ply
+from airvla_synth.stages.colmap import COLMAP_DIR
+from airvla_synth.stages.procedural import SPLAT_NAME, procedural_stage
 
 SPLAT_DIR = "splat"
-SPLAT_NAME = "splat.ply"
-PROCEDURAL_DIR = "procedural"
 
 
-def _generator_digest() -> str:
-    """Digest of the procedural generator's code: a changed generator rebuilds cached rooms."""
-    from airvla_synth.splats import procedural
-
-    return file_digest(Path(procedural.__file__))
-
-
-def procedural_splat_path(config, spec: SceneSpec | None = None) -> Path:
-    """``<work>/procedural/splat.ply``: the scene's procedural room, built once per spec and generator.
-
-    This is the room for every scene kind (the capture simulation renders it too), whatever
-    ``spec.splat.kind`` says.
-    """
-    from airvla_synth.splats.procedural import build_room_splat
-
-    spec = spec or load_scene(config.scene)
-    out_dir = config.work_path / PROCEDURAL_DIR
-    digest = inputs_digest("procedural-v1", spec, _generator_digest())
-    return _cached_splat(out_dir, digest, lambda: build_room_splat(spec), source="procedural", scene=spec.name)
-
-
-def _cached_splat(out_dir: Path, digest: str, make, **stamp) -> Path:
-    """``out_dir/splat.ply`` from ``make() -> Gaussians``, rebuilt only when ``digest`` changed."""
-    from airvla_synth.splats.ply import save_ply
-
-    ply = out_dir / SPLAT_NAME
-    if is_fresh(out_dir, digest) and ply.is_file():
-        return ply
-    gaussians = make()
-    with staged_directory(out_dir) as tmp:
-        save_ply(gaussians, tmp / SPLAT_NAME)
-        write_stamp(tmp, digest, gaussians=len(gaussians), **stamp)
-    return ply
-
-
-def _import_ply(src: Path, out_dir: Path, named_in: str | Path, field: str) -> Path:
-    """Validate ``src`` by loading it and re-save it as ``out_dir/splat.ply`` (skipped when unchanged).
-
+def _import_ply(config, src: Path, named_in: str | Path, field: str) -> StageResult:
+    """Validate ``src`` by loading it and re-save it as ``<work>/splat/splat.ply``.
     ``named_in`` / ``field``: where the path was given (for the error when it does not exist)."""
-    from airvla_synth.splats.ply import load_ply
-
     if not src.is_file():
         what = "splat PLY not found" if Path(named_in) == src else f"splat PLY {str(src)!r} not found"
         raise InputError(what, named_in, field)
-    digest = inputs_digest("import-ply-v1", str(src.resolve()), file_digest(src))
-    return _cached_splat(out_dir, digest, lambda: load_ply(src), source=str(src))
+
+    def build(out: Path) -> dict:
+        gaussians = load_ply(src)
+        save_ply(gaussians, out / SPLAT_NAME)
+        return {"gaussians": len(gaussians), "source": str(src)}
+
+    inputs = StageInputs(values=("import", str(src.resolve())), files=(src,), code=("airvla_synth.splats.ply",))
+    return run_stage("splat", config.work_path / SPLAT_DIR, inputs, build)
 
 
-def scene_splat_path(config) -> Path:
-    """Make sure ``<work>/splat/splat.ply`` exists for ``config``'s scene and return its path."""
+def _copy_procedural(config, spec: SceneSpec) -> StageResult:
+    room = procedural_stage(config, spec).path / SPLAT_NAME
+
+    def build(out: Path) -> dict:
+        shutil.copyfile(room, out / SPLAT_NAME)
+        return {"source": "procedural", "scene": spec.name}
+
+    return run_stage("splat", config.work_path / SPLAT_DIR, StageInputs(values=("procedural",), files=(room,)), build)
+
+
+def _train(config, progress: bool) -> StageResult:
+    """Train the splat from the COLMAP stage's ``<work>/colmap`` (which must exist)."""
+    colmap = config.work_path / COLMAP_DIR
+    transforms, points = colmap / train.TRANSFORMS_NAME, colmap / train.POINTS_NAME
+    for p in (transforms, points):
+        if not p.is_file():
+            raise InputError("not found; run `airvla-synth colmap` first", p)
+    views = train.load_transforms_views(transforms, capture_image_dirs(config), config.train.resolution_scale)
+
+    def build(out: Path) -> dict:
+        trained = train.train_splat(views, points, config.train, config.seed, progress=progress)
+        save_ply(trained.gaussians, out / SPLAT_NAME)
+        atomic_write_json(out / train.REPORT_NAME, trained.report)
+        if trained.holdout:
+            write_filmstrip({"capture": [v.image for v in trained.holdout], "trained splat": trained.holdout_renders},
+                            out / train.PREVIEW_NAME, titles=[f"{v.name}: {d['psnr']:.1f} dB"
+                                                              for v, d in zip(trained.holdout, trained.report[
+                                                                  "holdout_views_detail"], strict=False)],
+                            suptitle="held-out views: capture (top) / trained splat (bottom)")
+        return {"source": "capture", "holdout_psnr": trained.report["holdout_psnr"],
+                "gaussians": len(trained.gaussians)}
+
+    inputs = StageInputs(values=("train", config.train, config.seed, [v.image.shape for v in views]),
+                         files=(transforms, points, *(v.path for v in views)), code=("airvla_synth.reconstruct.train",))
+    return run_stage("splat", config.work_path / SPLAT_DIR, inputs, build)
+
+
+def capture_image_dirs(config) -> list[Path]:
+    """Folders where the capture's images may be (``transforms.json`` names them relative to COLMAP's folder)."""
+    dirs = []
+    if config.capture:
+        dirs.append(Path(config.capture) / "images")
     spec = load_scene(config.scene)
-    out_dir = config.work_path / SPLAT_DIR
+    if spec.splat.path:
+        dirs.append(spec.resolve(spec.splat.path) / "images")
+    dirs.append(config.work_path / "capture" / "images")
+    return dirs
+
+
+def splat_stage(config, progress: bool = True) -> StageResult:
+    """Make sure ``<work>/splat/splat.ply`` exists for ``config``'s scene (see the module docstring)."""
+    spec = load_scene(config.scene)
     if config.splat:
         src = Path(config.splat)
-        return _import_ply(src, out_dir, src, "splat")
+        return _import_ply(config, src, src, "splat")
     kind = "capture" if config.capture else spec.splat.kind
     if kind == "ply":
         if not spec.splat.path:
-            raise InputError("splat.kind is 'ply' but splat.path is empty", spec.path / "scene.yaml", "splat.path")
-        return _import_ply(spec.resolve(spec.splat.path), out_dir, spec.path / "scene.yaml", "splat.path")
+            raise InputError("splat.kind is 'ply' but splat.path is empty", spec.file, "splat.path")
+        return _import_ply(config, spec.resolve(spec.splat.path), spec.file, "splat.path")
     if kind == "procedural":
-        room = procedural_splat_path(config, spec)
-        digest = inputs_digest("procedural-copy-v1", file_digest(room))
-        ply = out_dir / SPLAT_NAME
-        if is_fresh(out_dir, digest) and ply.is_file():
-            return ply
-        with staged_directory(out_dir) as tmp:
-            shutil.copyfile(room, tmp / SPLAT_NAME)
-            write_stamp(tmp, digest, source="procedural", scene=spec.name)
-        return ply
+        return _copy_procedural(config, spec)
     if kind == "capture":
-        from airvla_synth.reconstruct.train import train_splat_from_capture
+        return _train(config, progress)
+    raise InputError(f"unknown splat kind {kind!r}", spec.file, "splat.kind")
 
-        return Path(train_splat_from_capture(config))
-    raise InputError(f"unknown splat kind {kind!r}", spec.path / "scene.yaml", "splat.kind")
+
+def scene_splat_path(config, progress: bool = True) -> Path:
+    """The run's splat file (`splat_stage`, made when missing or stale)."""
+    return splat_stage(config, progress).path / SPLAT_NAME
 
 
 def load_scene_splat(config) -> Gaussians:
-    """The run's scene splat (`scene_splat_path`, loaded)."""
-    from airvla_synth.splats.ply import load_ply
-
+    """The run's scene splat, loaded."""
     return load_ply(scene_splat_path(config))
-
-
-def load_procedural_splat(config) -> Gaussians:
-    """The scene's procedural room (`procedural_splat_path`, loaded)."""
-    from airvla_synth.splats.ply import load_ply
-
-    return load_ply(procedural_splat_path(config))

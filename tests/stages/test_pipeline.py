@@ -117,9 +117,7 @@ def test_synthesis_table_and_report(run_dir, dataset):
     assert set(report["episode_step_seconds"]) == {"trajectory", "render", "composite", "encode"}
 
 
-def test_rerun_with_unchanged_inputs_skips(run_dir):
-    from conftest import run_cli
-
+def test_rerun_with_unchanged_inputs_skips(run_cli, run_dir):
     stamp = run_dir / "dataset" / "stage.json"
     before = stamp.stat().st_mtime_ns
     assert run_cli("run", "--config", "ci_tiny", f"work_dir={run_dir}", "--no-report") == 0

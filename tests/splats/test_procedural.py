@@ -3,18 +3,17 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 from functools import lru_cache
 
 import numpy as np
 import pytest
 
 from airvla_synth import geometry as geo
-from airvla_synth.config import SCENES_DIR, load_config
+from airvla_synth.config import load_config
 from airvla_synth.scene.cameras import Camera, CameraRig
-from airvla_synth.scene.spec import load_scene
+from airvla_synth.scene.spec import SCENES_DIR, load_scene
 from airvla_synth.splats.drone_asset import PARTS, drone_splat, finger_gap, gripper_image_box
-from airvla_synth.splats.procedural import ROOM_PARTS, build_room_parts, build_room_splat, gate_rotation
+from airvla_synth.splats.procedural import ROOM_PARTS, build_room_parts, build_room_splat
 
 SCENES = sorted(p.name for p in SCENES_DIR.iterdir() if (p / "scene.yaml").is_file())
 
@@ -87,7 +86,7 @@ def test_gate_frame_lies_in_the_frame_region(name, yaw_deg):
     else:  # a turned gate: the frame turns with it
         spec = dataclasses.replace(spec, gate=dataclasses.replace(spec.gate, yaw_deg=yaw_deg))
         gate = build_room_parts(spec)["gate"]
-    local = (gate.means - np.asarray(spec.gate.center)) @ gate_rotation(spec)  # (normal, lateral, up)
+    local = (gate.means - np.asarray(spec.gate.center)) @ spec.gate.axes  # (normal, lateral, up)
     w, h = spec.gate.opening
     fw, fd = spec.gate.frame_width, spec.gate.frame_depth
     tol = 1e-3
@@ -206,68 +205,6 @@ def test_downward_camera_sees_fingers_in_the_lower_middle():
     rows, cols = np.nonzero(alpha > 0.5)
     assert len(rows) > 30
     assert rows.min() >= y0 * 64 - 2 and cols.min() >= (x0 - 0.06) * 64 and cols.max() <= (x1 + 0.06) * 64
-
-
-def test_scene_splat_path_caches_and_rebuilds(tmp_path):
-    from airvla_synth.splats.ply import load_ply
-    from airvla_synth.stages.splat import load_scene_splat, procedural_splat_path, scene_splat_path
-
-    config = load_config("gate_left", [f"work_dir={tmp_path}"]).replace(scene="ci_tiny")
-    spec = load_scene("ci_tiny")
-    # ci_tiny's own kind is "capture"; the procedural room is always available for the capture simulation
-    room = procedural_splat_path(config)
-    assert room == tmp_path / "procedural" / "splat.ply"
-    stamp = (room.parent / "stage.json").read_text()
-    mtime = room.stat().st_mtime_ns
-    assert procedural_splat_path(config) == room and room.stat().st_mtime_ns == mtime  # unchanged: not rebuilt
-    assert (room.parent / "stage.json").read_text() == stamp
-    g = load_ply(room)
-    ref = build_room_splat(spec)
-    np.testing.assert_allclose(g.means, ref.means, atol=1e-6)
-    # a PLY override is validated and re-saved as <work>/splat/splat.ply
-    override = config.replace(splat=str(room))
-    p = scene_splat_path(override)
-    assert p == tmp_path / "splat" / "splat.ply"
-    assert len(load_scene_splat(override)) == len(ref)
-    info = json.loads((p.parent / "stage.json").read_text())
-    assert info["gaussians"] == len(ref)
-
-
-def test_procedural_kind_writes_work_splat(tmp_path):
-    from airvla_synth.splats.ply import load_ply
-    from airvla_synth.stages.splat import scene_splat_path
-
-    config = load_config("gate_left", [f"work_dir={tmp_path}"])
-    p = scene_splat_path(config)
-    assert p == tmp_path / "splat" / "splat.ply"
-    spec = load_scene("gate_left")
-    assert abs(len(load_ply(p)) - spec.splat.gaussians) < 0.05 * spec.splat.gaussians
-    mtime = p.stat().st_mtime_ns
-    assert scene_splat_path(config) == p and p.stat().st_mtime_ns == mtime
-
-
-def test_ply_kind_scene_imports_its_file(tmp_path):
-    """A scene with ``splat.kind: ply`` imports the PLY at its (scene-relative) path; a missing one is named."""
-    import yaml
-
-    from airvla_synth.errors import InputError
-    from airvla_synth.splats.ply import load_ply, save_ply
-    from airvla_synth.stages.splat import scene_splat_path
-
-    scene_dir = tmp_path / "my_room"
-    scene_dir.mkdir()
-    data = yaml.safe_load((SCENES_DIR / "ci_tiny" / "scene.yaml").read_text())
-    data["splat"] = {"kind": "ply", "path": "room.ply", "gaussians": 1000, "texture_seed": 0}
-    (scene_dir / "scene.yaml").write_text(yaml.safe_dump(data))
-    g = drone_splat(1.0)
-    save_ply(g, scene_dir / "room.ply")
-    config = load_config("ci_tiny", [f"work_dir={tmp_path / 'work'}"]).replace(scene=str(scene_dir))
-    p = scene_splat_path(config)
-    np.testing.assert_allclose(load_ply(p).means, g.means, atol=1e-6)
-    (scene_dir / "room.ply").unlink()
-    with pytest.raises(InputError) as exc:
-        scene_splat_path(config)
-    assert exc.value.field == "splat.path" and exc.value.path == scene_dir / "scene.yaml"
 
 
 def test_capture_override_trains_instead_of_building(tmp_path):

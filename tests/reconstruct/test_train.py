@@ -15,10 +15,11 @@ torch = pytest.importorskip("torch")
 from airvla_synth import geometry as geo  # noqa: E402
 from airvla_synth.config import load_config  # noqa: E402
 from airvla_synth.errors import InputError  # noqa: E402
-from airvla_synth.reconstruct.losses import l1_loss, photometric_loss, psnr, ssim  # noqa: E402
 from airvla_synth.reconstruct import train as tr  # noqa: E402
+from airvla_synth.reconstruct.losses import l1_loss, photometric_loss, psnr, ssim  # noqa: E402
 from airvla_synth.scene.cameras import Camera  # noqa: E402
 from airvla_synth.splats.gaussians import Gaussians  # noqa: E402
+from airvla_synth.stages.splat import splat_stage  # noqa: E402
 
 
 def _train_cfg(*overrides: str):
@@ -93,7 +94,7 @@ def test_load_transforms_views_scales_images_and_intrinsics(tmp_path):
     (colmap / "points3D.ply").write_bytes(b"not a ply")
     config = load_config("ci_tiny", [f"work_dir={tmp_path}"])
     with pytest.raises(InputError, match="points3D.ply"):
-        tr.train_splat_from_capture(config)
+        splat_stage(config)
     assert not (tmp_path / "splat").exists()
     # a frame whose image is missing names the file and the field
     frame["file_path"] = "../capture/images/missing.png"
@@ -176,7 +177,7 @@ def test_training_from_a_perturbed_init_raises_holdout_psnr(tmp_path):
     truth = Gaussians.from_colors(means, geo.quat_normalize(rng.normal(size=(n, 4))), rng.uniform(0.04, 0.09, (n, 3)),
                                   rng.uniform(0.6, 0.95, n), rng.uniform(0.05, 0.95, (n, 3)))
     cams = _ring_cameras(12, 32)
-    images = tr.render_views(truth, cams, [0.0, 0.0, 0.0])
+    images = tr.render_training_views(truth, cams, [0.0, 0.0, 0.0])
     views = [tr.TrainView(f"{k:02d}", c, im) for k, (c, im) in enumerate(zip(cams, images, strict=True))]
     train_views, hold = tr.split_holdout(views, 4)
     # init: positions off by ~3 cm, grey, the 3DGS scale/opacity rule
@@ -210,7 +211,7 @@ def test_sh_degree_ramp_and_random_background():
                                   rng.uniform(0.1, 0.9, (n, 3)))
     cams = _ring_cameras(6, 24)
     views = [tr.TrainView(str(k), c, im) for k, (c, im) in
-             enumerate(zip(cams, tr.render_views(truth, cams, [0, 0, 0]), strict=True))]
+             enumerate(zip(cams, tr.render_training_views(truth, cams, [0, 0, 0]), strict=True))]
     cfg = _train_cfg("train.iterations=25", "train.sh_degree=2", "train.sh_increase_every=10",
                      "train.background=random", "train.lr.sh_rest=0.01", "train.densify.start=100")
     result = tr.train_gaussians(truth, views, cfg, seed=1, progress=False)
@@ -224,22 +225,18 @@ def test_gsplat_backend_without_cuda_is_an_input_error():
     if torch.cuda.is_available():
         pytest.skip("CUDA present")
     with pytest.raises(InputError, match="train.backend"):
-        tr.resolve_backend("gsplat")
-    assert tr.resolve_backend("auto") == ("torch", "cpu")
+        tr.training_backend("gsplat")
+    assert tr.training_backend("auto") == ("torch", "cpu")
 
 
 # ----------------------------------------------------------------------------- the stage on ci_tiny
-def test_train_stage_missing_colmap_is_exit_2(tmp_path, capsys):
-    from conftest import run_cli
-
+def test_train_stage_missing_colmap_is_exit_2(run_cli, tmp_path, capsys):
     rc = run_cli("train", "--config", "ci_tiny", f"work_dir={tmp_path}")
     assert rc == 2
     assert "transforms.json" in capsys.readouterr().err
 
 
-def test_ci_tiny_trained_splat(ci_tiny_splat, capsys):
-    from conftest import run_cli
-
+def test_ci_tiny_trained_splat(ci_tiny_splat, run_cli, capsys):
     from airvla_synth.splats.ply import load_ply
 
     splat_dir = ci_tiny_splat / "splat"

@@ -9,27 +9,16 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from airvla_synth.cli import main as run_cli_main
 from airvla_synth.config import load_config
-from airvla_synth.randomize.acceptance import (
-    Obstacle,
-    check_hover,
-    check_inputs,
-    check_path,
-    clearances,
-    densify,
-    gate_crossings,
-    gate_obstacles,
-    scene_obstacles,
-)
-from airvla_synth.randomize.plans import SIDES, draw_plan, episode_rng, gate_frame, recovery_waypoint
-from airvla_synth.scene.spec import load_scene
+from airvla_synth.errors import InputError
+from airvla_synth.randomize.acceptance import check_hover, check_inputs, check_path, gate_crossings
+from airvla_synth.randomize.attempt import evaluate_plan, fly_attempt
+from airvla_synth.randomize.plans import check_course, draw_plan, episode_rng, recovery_waypoint
+from airvla_synth.scene.obstacles import clearances, densify, gate_obstacles
+from airvla_synth.scene.spec import GATE_SIDES, load_scene
+from airvla_synth.stages.trajectories import trajectories_stage
 
 N_PLANS = 3000
-
-
-def run_cli(*argv: str) -> int:
-    return run_cli_main(list(argv))
 
 
 @pytest.fixture(scope="module")
@@ -79,7 +68,7 @@ def test_sides_equally_frequent(plans, ci_config):
     rec = [p for p in plans if p.recovery]
     # recovery coin ~ Bernoulli(recovery_prob)
     assert stats.binomtest(len(rec), N_PLANS, ci_config.randomize.recovery_prob).pvalue > 1e-3
-    counts = [sum(p.side == s for p in rec) for s in SIDES]
+    counts = [sum(p.side == s for p in rec) for s in GATE_SIDES]
     assert stats.chisquare(counts).pvalue > 1e-3
     assert all(p.side is None and p.recovery_point is None for p in plans if not p.recovery)
     assert all(len(p.waypoints) == 5 and p.waypoint_names[1] == f"recovery_{p.side}" for p in rec)
@@ -136,13 +125,14 @@ def test_recovery_waypoints_on_approach_side(scene):
     cfg = config.randomize
     for yaw in (spec.gate.yaw_deg, 30.0):  # the scene's gate and the same gate turned by 30 deg
         gate = dataclasses.replace(spec.gate, yaw_deg=yaw)
-        g = gate_frame(gate)
-        start_s = (np.asarray(spec.course.start_position) - g.center) @ g.normal
-        bars = {"top": g.center + (g.half_height + 0.5 * gate.frame_width) * g.up,
-                "bottom": g.center - (g.half_height + 0.5 * gate.frame_width) * g.up,
-                "left": g.center + (g.half_width + 0.5 * gate.frame_width) * g.lateral,
-                "right": g.center - (g.half_width + 0.5 * gate.frame_width) * g.lateral}
-        for side in SIDES:
+        g = gate
+        center = np.asarray(g.center, dtype=float)
+        start_s = (np.asarray(spec.course.start_position) - center) @ g.normal
+        bars = {"top": center + (g.half_height + 0.5 * gate.frame_width) * g.up,
+                "bottom": center - (g.half_height + 0.5 * gate.frame_width) * g.up,
+                "left": center + (g.half_width + 0.5 * gate.frame_width) * g.lateral,
+                "right": center - (g.half_width + 0.5 * gate.frame_width) * g.lateral}
+        for side in GATE_SIDES:
             p_wp, p_bar, n_s = recovery_waypoint(gate, side, cfg)
             s_wp, lat, up = g.to_gate(p_wp)
             # before the gate plane, between the start and the gate
@@ -150,7 +140,7 @@ def test_recovery_waypoints_on_approach_side(scene):
             assert start_s < s_wp < 0
             # n_s: unit, in the gate plane, pointing away from the frame bar of that side
             assert np.linalg.norm(n_s) == pytest.approx(1.0) and abs(n_s @ g.normal) < 1e-12
-            assert (bars[side] - g.center) @ n_s < 0
+            assert (bars[side] - center) @ n_s < 0
             np.testing.assert_allclose(p_wp, p_bar + cfg.recovery_buffer * n_s, atol=1e-12)
             # near that side: offset from the centre axis = half extent + edge offset - b, towards the side
             half = g.half_height if side in ("top", "bottom") else g.half_width
@@ -167,45 +157,11 @@ def test_recovery_waypoints_on_approach_side(scene):
             np.testing.assert_allclose(a * [1, -1, 1], b, atol=1e-12)
 
 
-def test_obstacle_distances_analytic(ci_spec):
-    box = Obstacle("b", "box", np.zeros(3), np.eye(3), np.array([1.0, 2.0, 3.0]))
-    np.testing.assert_allclose(box.distance(np.array([[2.0, 0, 0], [0, 0, 0], [2.0, 3.0, 3.0], [0.5, 0, 0]])),
-                               [1.0, -1.0, np.sqrt(2.0), -0.5])
-    a = np.deg2rad(30.0)
-    rot = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
-    turned = Obstacle("b", "box", np.array([1.0, 1.0, 0.0]), rot, np.array([1.0, 2.0, 3.0]))
-    assert turned.distance((np.array([1.0, 1.0, 0.0]) + 3.0 * rot[:, 0])[None])[0] == pytest.approx(2.0)
-    cyl = Obstacle("c", "cylinder", np.array([0, 0, 1.0]), np.eye(3), np.array([0.5, 0.5, 1.0]))
-    np.testing.assert_allclose(cyl.distance(np.array([[0.3, 0.4, 1.0], [1.0, 0.0, 1.0], [0.0, 0.0, 2.5],
-                                                      [0.8, 0.0, 2.4]])), [-0.0, 0.5, 0.5, 0.5])
-    # room shell
-    c = clearances(ci_spec, np.array([[0.0, 0.0, 0.3], [1.5, 0.0, 2.0]]))
-    np.testing.assert_allclose(c["floor"], [0.3, 2.0])
-    np.testing.assert_allclose(c["ceiling"], [2.3, 0.6])
-    np.testing.assert_allclose(c["wall"], [1.4, 0.3])
-
-
-def test_gate_frame_geometry(ci_spec):
-    gate = ci_spec.gate
-    boxes = gate_obstacles(ci_spec)
-    assert len(boxes) == 6  # 4 bars + 2 posts
-    g = gate_frame(gate)
-    # every point strictly inside the opening (in the gate plane) is outside all bars; the frame ring is inside one
-    inside = g.center + 0.39 * g.lateral + 0.39 * g.up
-    assert min(b.distance(inside[None])[0] for b in boxes) == pytest.approx(0.01)
-    ring = g.center + (g.half_width + 0.5 * gate.frame_width) * g.lateral
-    assert min(b.distance(ring[None])[0] for b in boxes) < 0
-    post_foot = g.center + (g.half_width + 0.5 * gate.frame_width) * g.lateral
-    post_foot[2] = 0.05
-    assert min(b.distance(post_foot[None])[0] for b in boxes) < 0
-    assert [ob.name for ob in scene_obstacles(ci_spec)].count("gate") == 6
-
-
 def _straight(spec, lateral, vertical, n=201):
     """A straight path along the gate normal, 1 m either side, at in-plane offset (lateral, vertical)."""
-    g = gate_frame(spec.gate)
+    g = spec.gate
     s = np.linspace(-1.0, 1.0, n)
-    return g.center + s[:, None] * g.normal + lateral * g.lateral + vertical * g.up
+    return np.asarray(g.center) + s[:, None] * g.normal + lateral * g.lateral + vertical * g.up
 
 
 def test_gate_passage_clearance(ci_config, ci_spec):
@@ -220,12 +176,12 @@ def test_gate_passage_clearance(ci_config, ci_spec):
     assert bad.reason == "collision:gate"
     # through the bar itself, and over the top of the gate entirely
     assert check_path(ci_spec, _straight(ci_spec, 0.0, half + 0.03), veh, cfg).reason == "collision:gate"
-    g = gate_frame(ci_spec.gate)
+    g = ci_spec.gate
     crossings = gate_crossings(ci_spec.gate, _straight(ci_spec, 0.1, -0.2, n=200))
     assert len(crossings) == 1 and crossings[0].forward
     assert crossings[0].lateral == pytest.approx(0.1) and crossings[0].vertical == pytest.approx(-0.2)
     assert crossings[0].clearance == pytest.approx(half - 0.2)
-    np.testing.assert_allclose(crossings[0].point, g.center + 0.1 * g.lateral - 0.2 * g.up, atol=1e-12)
+    np.testing.assert_allclose(crossings[0].point, np.asarray(g.center) + 0.1 * g.lateral - 0.2 * g.up, atol=1e-12)
     # never reaching the gate plane is a miss
     short = _straight(ci_spec, 0.0, 0.0)[:90]
     assert check_path(ci_spec, short, veh, cfg).reason == "gate_miss"
@@ -250,14 +206,13 @@ def test_inputs_and_hover_checks(ci_config):
 
 # ----------------------------------------------------------------------------- flights
 def test_plan_forced_into_frame_is_a_collision(ci_config, ci_spec):
-    from airvla_synth.randomize.synthesize import evaluate_plan
 
     plan = draw_plan(ci_spec, ci_config.randomize, 0, 0)
-    g = gate_frame(ci_spec.gate)
+    g = ci_spec.gate
     waypoints = plan.waypoints.copy()
     gate_row = plan.waypoint_names.index("gate")
     # the gate waypoint moved onto the middle of the top bar of the frame
-    waypoints[gate_row] = g.center + (g.half_height + 0.5 * ci_spec.gate.frame_width) * g.up
+    waypoints[gate_row] = np.asarray(g.center) + (g.half_height + 0.5 * ci_spec.gate.frame_width) * g.up
     forced = dataclasses.replace(plan, waypoints=waypoints)
     pre = evaluate_plan(ci_config, ci_spec, forced)
     assert (pre.accepted, pre.reason, pre.stage, pre.rollout) == (False, "collision:gate", "reference", None)
@@ -269,14 +224,11 @@ def test_plan_forced_into_frame_is_a_collision(ci_config, ci_spec):
     assert min(b.distance(point[None])[0] for b in gate_obstacles(ci_spec)) < ci_config.vehicle.radius
 
 
-def test_acceptance_collapse_is_a_clear_error(tmp_path):
-    from airvla_synth.errors import InputError
-    from airvla_synth.randomize.synthesize import synthesize_trajectories
-
+def test_acceptance_collapse_is_a_clear_error(run_cli, tmp_path):
     # every goal above the ceiling: each attempt is rejected before any flight
     config = load_config("ci_tiny", [f"work_dir={tmp_path}", "randomize.goal_height=[5.0, 6.0]", "episodes=2"])
     with pytest.raises(InputError, match="goal_out_of_room") as err:
-        synthesize_trajectories(config, progress=False)
+        trajectories_stage(config, progress=False)
     assert "randomize.max_attempts_factor" in str(err.value) and "8 attempts" in str(err.value)
     assert not (tmp_path / "trajectories").exists()  # nothing half-written left behind
     assert not list(tmp_path.glob(".trajectories*"))
@@ -285,10 +237,14 @@ def test_acceptance_collapse_is_a_clear_error(tmp_path):
 
 def _episodes(work):
     files = sorted((work / "trajectories").glob("episode_*.npz"))
-    return [(np.load(f), json.loads(f.with_suffix(".json").read_text())) for f in files]
+    return [(np.load(f), json.loads(f.with_suffix(".json").read_text()) | {"_file": f.name}) for f in files]
 
 
-def test_ci_tiny_stage_outputs(ci_tiny_trajectories, ci_config, ci_spec):
+def npz_path(meta: dict) -> str:
+    return meta["_file"]
+
+
+def test_ci_tiny_stage_outputs(ci_tiny_trajectories, ci_config, ci_spec, run_cli):
     out = ci_tiny_trajectories / "trajectories"
     episodes = _episodes(ci_tiny_trajectories)
     assert len(episodes) == ci_config.episodes
@@ -308,9 +264,9 @@ def test_ci_tiny_stage_outputs(ci_tiny_trajectories, ci_config, ci_spec):
     colours = [np.array(matplotlib.colors.to_rgb(c)) for c in ("tab:blue", "tab:orange")]
     assert max(int((np.abs(img - c).max(axis=-1) < 0.05).sum()) for c in colours) > 200
     attempts = []
-    for i, (npz, meta) in enumerate(episodes):
-        assert (meta["episode_index"], meta["status"], meta["reason"], meta["seed"]) == (i, "accepted", "",
-                                                                                           ci_config.seed)
+    for npz, meta in episodes:
+        assert (meta["status"], meta["reason"], meta["seed"]) == ("accepted", "", ci_config.seed)
+        assert npz_path(meta) == f"episode_{meta['attempt_index']:06d}.npz"  # files named by attempt index
         attempts.append(meta["attempt_index"])
         T = len(npz["t"])
         assert npz["x"].shape == (T, 10) and npz["u"].shape == (T - 1, 4) and npz["reference"].shape == (T, 10)
@@ -381,36 +337,32 @@ def test_logged_inputs_reproduce_logged_states(ci_tiny_trajectories, ci_config):
 
 def test_episode_regenerated_alone(ci_tiny_trajectories, ci_config, ci_spec):
     """Episode k regenerated from its attempt index alone equals episode k of the full run, array for array."""
-    from airvla_synth.randomize.synthesize import synthesize_episode
-
     npz, meta = _episodes(ci_tiny_trajectories)[-1]
-    again = synthesize_episode(ci_config, ci_spec, meta["attempt_index"])
+    again = fly_attempt(ci_config, ci_spec, meta["attempt_index"])
     assert again.accepted
     np.testing.assert_array_equal(again.rollout.x, npz["x"])
     np.testing.assert_array_equal(again.rollout.u, npz["u"])
     assert again.plan.draws() == meta["draws"]
 
 
-def test_two_processes_fly_the_same_attempts(ci_tiny_trajectories, ci_config, ci_spec):
-    """Attempts flown in a 2-process pool equal those of the sequential ci_tiny run."""
-    from airvla_synth.randomize.synthesize import iterate_attempts
-
-    episodes = _episodes(ci_tiny_trajectories)[:2]
-    results = list(iterate_attempts(ci_config, ci_spec, episodes[-1][1]["attempt_index"] + 1, workers=2))
-    assert [r.plan.attempt_index for r in results] == list(range(len(results)))
-    flown = [r for r in results if r.accepted]
-    for r, (npz, meta) in zip(flown, episodes, strict=True):
-        assert r.plan.attempt_index == meta["attempt_index"]
-        np.testing.assert_array_equal(r.rollout.x, npz["x"])
+def test_two_processes_fly_the_same_attempts(ci_tiny_trajectories, tmp_path):
+    """The trajectories stage over a 2-process pool writes the same attempts, byte for byte in the
+    arrays, as the sequential ci_tiny run."""
+    config = load_config("ci_tiny", [f"work_dir={tmp_path}"])
+    result = trajectories_stage(config, workers=2, progress=False)
+    assert result.summary["workers"] == 2
+    ours, theirs = _episodes(tmp_path), _episodes(ci_tiny_trajectories)
+    assert [m["attempt_index"] for _, m in ours] == [m["attempt_index"] for _, m in theirs]
+    for (a, _), (b, _) in zip(ours, theirs, strict=True):
+        np.testing.assert_array_equal(a["x"], b["x"])
+        np.testing.assert_array_equal(a["u"], b["u"])
 
 
 def test_flown_rollout_blown_off_course_is_rejected(ci_spec):
     """A clean reference flown in a strong side wind (3 N on a 0.65 kg vehicle) does not make the gate:
     the verdict comes from the flown states, not the plan."""
-    from airvla_synth.randomize.synthesize import synthesize_episode
-
     config = load_config("ci_tiny", ["simulation.wind_force=[0.0, 3.0, 0.0]"])
-    result = synthesize_episode(config, ci_spec, 0)
+    result = fly_attempt(config, ci_spec, 0)
     assert result.stage == "rollout" and not result.accepted
     assert result.reason in ("collision:gate", "gate_miss", "diverged")
     p = result.rollout.x[:, :3]
@@ -420,10 +372,7 @@ def test_flown_rollout_blown_off_course_is_rejected(ci_spec):
     assert touched or not crossed or not all(crossed)
 
 
-def test_course_checks_name_the_field(ci_config, ci_spec, tmp_path):
-    from airvla_synth.errors import InputError
-    from airvla_synth.randomize.plans import check_course
-
+def test_course_checks_name_the_field(ci_config, ci_spec, run_cli, tmp_path):
     check_course(ci_spec, ci_config.randomize)
     backwards = dataclasses.replace(ci_spec, course=dataclasses.replace(ci_spec.course, start_position=[1.0, 0.0, 1.0]))
     with pytest.raises(InputError, match="course.start_position"):

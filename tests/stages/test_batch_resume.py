@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import signal
 import subprocess
 import sys
@@ -20,16 +19,6 @@ import pytest
 from airvla_synth.export.lerobot import is_complete_dataset, open_dataset, read_synthesis_table
 
 TIMEOUT_S = 400
-
-
-def seed_work_dir(src: Path, dst: Path) -> list[str]:
-    """A fresh work dir that reuses ``src``'s splat, gripper library and trajectories (stage outputs
-    with matching stamps) so that only the batch stage runs. Returns the config overrides."""
-    dst.mkdir(parents=True, exist_ok=True)
-    for name in ("gripper_library", "trajectories"):
-        if (src / name).is_dir():
-            shutil.copytree(src / name, dst / name)
-    return [f"work_dir={dst}", f"splat={src / 'splat' / 'splat.ply'}"]
 
 
 def start_run(overrides: list[str], log: Path, *flags: str) -> subprocess.Popen:
@@ -78,7 +67,7 @@ def check_consistent(work: Path) -> None:
         assert is_complete_dataset(work / "dataset")
 
 
-def test_sigkill_at_several_points_then_resume(ci_tiny_run, tmp_path):
+def test_sigkill_at_several_points_then_resume(ci_tiny_run, seed_work_dir, tmp_path):
     work = tmp_path / "resume"
     overrides = seed_work_dir(ci_tiny_run, work)
     log = tmp_path / "run.log"
@@ -125,7 +114,11 @@ def test_sigkill_at_several_points_then_resume(ci_tiny_run, tmp_path):
 
 
 def test_choose_takes_the_first_accepted_attempts_once_all_before_are_done():
-    from airvla_synth.stages.episodes import AttemptOutcome, choose
+    from airvla_synth.batch.ordered import first_accepted
+    from airvla_synth.stages.episodes import AttemptOutcome
+
+    def choose(outcomes, episodes, upto):
+        return first_accepted(outcomes, episodes, upto, accepted=lambda o: o.accepted)
 
     def o(k, ok):
         return AttemptOutcome(k, "accepted" if ok else "rejected", None if ok else "collision", 60 if ok else 0,
@@ -153,12 +146,10 @@ def test_journal_entry_without_its_shard_is_not_trusted(tmp_path):
     assert sorted(read_journal(paths)) == [0, 2]
 
 
-def test_bad_batch_input_exits_2(tmp_path, capsys):
-    from conftest import run_cli
-
+def test_bad_batch_input_exits_2(run_cli, tmp_path, capsys):
     assert run_cli("run", "--config", "ci_tiny", f"work_dir={tmp_path}", "--workers", "0") == 2
     assert "--workers" in capsys.readouterr().err
-    assert run_cli("run", "--config", "ci_tiny", f"work_dir={tmp_path}", "batch.workers=0") == 2
+    assert run_cli("run", "--config", "ci_tiny", f"work_dir={tmp_path}", "batch.workers=-1") == 2
     assert "batch.workers" in capsys.readouterr().err
     assert run_cli("export", "--config", "ci_tiny", f"work_dir={tmp_path}", "export.layout=lerobot") == 2
     assert "export.layout" in capsys.readouterr().err

@@ -16,6 +16,7 @@ from airvla_synth.errors import InputError
 from airvla_synth.reconstruct import capture as cap
 from airvla_synth.reconstruct.colmap import Sim3, read_points_ply, robust_sim3, umeyama
 from airvla_synth.scene.cameras import Camera, CameraRig
+from airvla_synth.scene.obstacles import box_distance, footprint_boxes
 from airvla_synth.scene.spec import load_scene
 
 
@@ -150,8 +151,8 @@ def test_walkthrough_loop_clears_obstacles_and_has_parallax(ci_spec):
     p = T_WB[:, :3, 3]
     lo, hi = np.asarray(ci_spec.room.min), np.asarray(ci_spec.room.max)
     assert np.all(p > lo + cfg.clearance_m) and np.all(p < hi - cfg.clearance_m)
-    for blo, bhi in cap.obstacle_boxes(ci_spec):
-        assert cap._distance_to_box(p, blo, bhi).min() >= cfg.clearance_m - 1e-9
+    for blo, bhi in footprint_boxes(ci_spec):
+        assert box_distance(p, blo, bhi).min() >= cfg.clearance_m - 1e-9
     # real translation: centres spread over most of the room, heights vary
     assert np.ptp(p[:, 0]) > 0.5 * (hi[0] - lo[0]) and np.ptp(p[:, 2]) > 0.2
     # body level (FLU z up) and the forward camera looks inward (towards the room centre)
@@ -221,19 +222,19 @@ def _errors_vs_truth(work: Path) -> tuple[int, np.ndarray, np.ndarray, dict, dic
     return len(true_T), np.array(err_p), np.array(err_r), tf, truth
 
 
-@pytest.mark.xfail(reason="renders of the procedural splat are not view-consistent enough (depth-order popping "
-                          "of its overlapping opaque surface discs); with the room's discs at 0.6 x spacing the "
-                          "bias is halved (0.86 / 2.1 -> 0.43 / 1.16 deg mean / max) but at 128 x 96 px the max "
-                          "stays > 0.5 deg; at 256 px with the discs shrunk further the same pipeline gets < 0.3 deg "
-                          "(tests/test_colmap_fox.py::test_view_consistent_splat_accuracy)", strict=False)
-def test_ci_tiny_colmap_rotations_within_half_degree(ci_tiny_colmap):
+def test_ci_tiny_colmap_rotations(ci_tiny_colmap):
+    """ci_tiny's COLMAP rotations against the true poses: 0.43 deg mean / 1.15 deg max, the same on every
+    run (one thread). The 0.5 deg max met by gate_left (slow test) is not met at 128 x 96 px: renders of
+    the procedural splat are not view-consistent enough (depth-order popping of overlapping opaque surface
+    discs); bench/colmap.py prints these errors. This bound keeps them from getting worse."""
     _n, _p, err_r, _tf, _truth = _errors_vs_truth(ci_tiny_colmap)
-    assert err_r.max() < 0.5, f"rotation error mean {err_r.mean():.3f}, max {err_r.max():.3f} deg"
+    assert err_r.mean() < 0.5 and err_r.max() < 1.5, \
+        f"rotation error mean {err_r.mean():.3f}, max {err_r.max():.3f} deg"
 
 
 def test_ci_tiny_colmap_metric_poses(ci_tiny_colmap):
     """>= 95 % registered; after the Sim3 to (noisy) mocap, camera centres within 1 cm RMS of the
-    TRUE poses; rotations within 3 deg (0.5 deg: see the xfail test above)."""
+    TRUE poses; rotations within 3 deg (tighter: see the test above)."""
     truth = _truth(ci_tiny_colmap)
     tf = json.loads((ci_tiny_colmap / "colmap" / "transforms.json").read_text())
     assert np.allclose(tf["applied_transform"], np.eye(4)[:3])

@@ -313,8 +313,8 @@ def test_write_filmstrip_grid_reads_back(tmp_path):
 
 
 def test_course_poses_follow_the_course():
-    from airvla_synth.figures import course_poses
     from airvla_synth.scene.spec import load_scene
+    from airvla_synth.stages.preview import course_poses
 
     spec = load_scene("gate_left")
     T = course_poses(spec, 6)

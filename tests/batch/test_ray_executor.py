@@ -15,10 +15,8 @@ from airvla_synth.export.lerobot import open_dataset, read_synthesis_table
 EPISODES = 2
 
 
-def test_ray_local_produces_the_same_episodes(ci_tiny_run, tmp_path):
+def test_ray_local_produces_the_same_episodes(ci_tiny_run, run_cli, seed_work_dir, tmp_path):
     pytest.importorskip("ray")
-    from conftest import run_cli
-    from test_batch_resume import seed_work_dir
 
     work = tmp_path / "ray"
     overrides = seed_work_dir(ci_tiny_run, work)

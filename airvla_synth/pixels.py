@@ -1,0 +1,32 @@
+"""Pixel values, defined once: float RGB in [0, 1] <-> uint8 0..255.
+
+Renders are float32 RGB in [0, 1]; images that are stored, encoded or composited as bytes are
+uint8. The one rounding rule between them is `to_uint8`: scale by 255, round half to even
+(``np.rint``), clip to 0..255 (`quantize` is that rule for values already on the 0..255 scale,
+e.g. blends of uint8 images). `to_float` is its inverse on the uint8 grid.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def quantize(values: np.ndarray) -> np.ndarray:
+    """uint8 from values on the 0..255 scale: rounded half to even, clipped."""
+    return np.clip(np.rint(values), 0, 255).astype(np.uint8)
+
+
+def to_uint8(image: np.ndarray) -> np.ndarray:
+    """uint8 image(s) from uint8 (returned as is) or float in [0, 1] (x 255, then `quantize`)."""
+    image = np.asarray(image)
+    if image.dtype == np.uint8:
+        return image
+    return quantize(np.asarray(image, np.float32) * 255.0)
+
+
+def to_float(image: np.ndarray) -> np.ndarray:
+    """float32 image(s) in [0, 1] from uint8 (/ 255) or float (returned as float32)."""
+    image = np.asarray(image)
+    if image.dtype == np.uint8:
+        return image.astype(np.float32) / 255.0
+    return image.astype(np.float32)

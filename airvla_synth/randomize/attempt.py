@@ -1,0 +1,104 @@
+"""One episode attempt, with no file writes: plan -> reference -> flight -> verdict.
+
+`fly_attempt(config, spec, attempt_index)`: the plan's draws come from `episode_rng(seed,
+attempt_index)`, then the goal check, the reference (`dynamics.reference.plan_reference`), a
+geometric pre-check of the reference, the closed-loop flight (`dynamics.simulate.fly`) and the
+acceptance of the flown rollout. Attempt k is the same wherever and whenever it runs, so the
+accepted episodes of a run are the first ``episodes`` accepted attempts in attempt order.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from airvla_synth.dynamics.reference import plan_reference
+from airvla_synth.dynamics.simulate import fly
+from airvla_synth.randomize.acceptance import Acceptance, RejectReason, check_goal, check_path, check_rollout
+from airvla_synth.randomize.plans import EpisodePlan, check_course, draw_plan, episode_rng
+from airvla_synth.scene.spec import SceneSpec
+
+
+@dataclass
+class Attempt:
+    """One attempt: its plan, reference and rollout (None where it was rejected before them), the verdict."""
+
+    plan: EpisodePlan
+    reference: Any
+    """`dynamics.reference.Reference` or None."""
+    rollout: Any
+    """`dynamics.simulate.Rollout` or None."""
+    acceptance: Acceptance
+    stage: str
+    """Where the verdict was reached: 'plan', 'reference' or 'rollout'."""
+    seconds: float
+
+    @property
+    def accepted(self) -> bool:
+        return self.acceptance.accepted
+
+    @property
+    def reason(self) -> str:
+        return self.acceptance.reason
+
+    def positions(self) -> np.ndarray | None:
+        """Flown positions [T, 3] (or the reference's when it was not flown), world m."""
+        if self.rollout is not None:
+            return np.asarray(self.rollout.x)[:, :3]
+        if self.reference is not None:
+            return np.asarray(self.reference.x)[:, :3]
+        return None
+
+
+def fly_attempt(config, spec: SceneSpec, attempt_index: int, preflight: bool = True, mpc=None) -> Attempt:
+    """Plan, fly and judge attempt ``attempt_index`` of the run (no file writes).
+
+    ``preflight``: reject a reference whose path already collides or misses the gate without
+    flying it (the flown rollout is judged by the same checks either way). ``mpc``: a
+    `TrackingMPC` to reuse (default: the simulator's own cache). Raises InputError when the scene's
+    course does not run through its gate (`check_course`).
+    """
+    start = time.perf_counter()
+    check_course(spec, config.randomize)
+    rng = episode_rng(config.seed, attempt_index)
+    plan = draw_plan(spec, config.randomize, config.seed, attempt_index, rng=rng)
+    result = evaluate_plan(config, spec, plan, rng, preflight=preflight, mpc=mpc)
+    result.seconds = time.perf_counter() - start
+    return result
+
+
+def evaluate_plan(config, spec: SceneSpec, plan: EpisodePlan, rng: np.random.Generator | None = None,
+                  preflight: bool = True, mpc=None) -> Attempt:
+    """Judge a given plan: goal check -> reference -> (pre-flight path check) -> flight -> acceptance.
+
+    ``rng`` continues the attempt's generator for the simulator's disturbances (when they are on).
+    """
+    start = time.perf_counter()
+
+    def done(verdict: Acceptance, stage: str, reference=None, rollout=None) -> Attempt:
+        return Attempt(plan, reference, rollout, verdict, stage, time.perf_counter() - start)
+
+    verdict = check_goal(spec, plan.goal, config.vehicle.radius)
+    if not verdict.accepted:
+        return done(verdict, "plan")
+    reference = plan_reference(plan.waypoints, plan.yaws, config, x0=plan.x0)
+    if not reference.feasible:
+        return done(Acceptance(False, RejectReason.INFEASIBLE_REFERENCE, {"reference_reason": reference.reason}),
+                    "reference", reference)
+    if preflight:
+        verdict = check_path(spec, reference.x[:, :3], config.vehicle, config.randomize)
+        if not verdict.accepted:
+            return done(verdict, "reference", reference)
+    rollout = fly(plan.x0, reference, config, mpc=mpc, rng=rng)
+    verdict = check_rollout(spec, rollout.t, rollout.x, rollout.u, plan.goal, config.vehicle, config.randomize,
+                            status=rollout.status)
+    if rollout.status != "ok":
+        verdict.metrics["simulator_reason"] = rollout.reason
+    else:
+        verdict.metrics["tracking_rmse"] = float(rollout.metrics["position_rmse"])
+    verdict.metrics["duration_s"] = float(rollout.t[-1] - rollout.t[0]) if len(rollout.t) else 0.0
+    verdict.metrics["reference_retimes"] = int(getattr(reference, "retimes", 0))
+    return done(verdict, "rollout", reference, rollout)
