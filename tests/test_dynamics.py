@@ -312,3 +312,22 @@ def test_vehicle_config_errors_name_the_field():
         load_config(overrides=["vehicle.thrust_min=0.95"])
     with pytest.raises(InputError, match=r"mpc\.hpipm_mode"):
         load_config(overrides=["mpc.hpipm_mode=fastest"])
+
+
+def test_decision_layout_slices_states_and_inputs():
+    """z = (x_0, u_0, ..., x_{N-1}, u_{N-1}, x_N): each x_k and u_k where the stage order puts it."""
+    from airvla_synth.dynamics.state import ATTITUDE, BODY_RATES, POSITION, THRUST, VELOCITY, DecisionLayout
+
+    layout = DecisionLayout(3)
+    assert layout.size == 3 * 14 + 10
+    assert (layout.state(0), layout.input(0), layout.state(1), layout.input(2), layout.state(3)) == (
+        slice(0, 10), slice(10, 14), slice(14, 24), slice(38, 42), slice(42, 52))
+    xs, us = np.arange(40.0).reshape(4, 10), -np.arange(12.0).reshape(3, 4)
+    z = layout.pack(xs, us)
+    np.testing.assert_array_equal(z, np.concatenate([xs[0], us[0], xs[1], us[1], xs[2], us[2], xs[3]]))
+    np.testing.assert_array_equal(layout.states(z), xs)
+    np.testing.assert_array_equal(layout.inputs(z), us)
+    x = np.arange(10)
+    assert list(x[POSITION]) == [0, 1, 2] and list(x[VELOCITY]) == [3, 4, 5] and list(x[ATTITUDE]) == [6, 7, 8, 9]
+    u = np.arange(4)
+    assert u[THRUST] == 0 and list(u[BODY_RATES]) == [1, 2, 3]

@@ -316,3 +316,37 @@ def test_codegen_matches_the_virtual_machine(tmp_path, monkeypatch):
     a, b = compiled(z, data), plain(z, data)
     for x, y in zip(a, b, strict=True):
         np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-12, atol=1e-12)
+
+
+def test_exit_checks_are_pure_and_ordered(config):
+    """Each exit check looks at one instant; `diverged` ORs them: non-finite, then too far, then too tilted."""
+    from airvla_synth.dynamics.simulate import (
+        ExitStatus,
+        diverged,
+        non_finite_state,
+        solver_failed,
+        too_far_from_reference,
+        too_tilted,
+    )
+
+    x = np.concatenate([[1.0, 2.0, 1.5], np.zeros(3), quat_from_yaw(0.3)])
+    p_ref = np.array([1.0, 2.0, 1.5])
+    assert solver_failed("ok", 1.0) is None and non_finite_state(x, 1.0) is None
+    assert too_far_from_reference(x, p_ref, 0.5, 1.0) is None and too_tilted(x, 80.0, 1.0) is None
+    assert diverged(x, p_ref, config.simulation, 1.0) is None
+    fail = solver_failed("HPIPM status 3: NaN in the QP solution", 0.42)
+    assert fail.status == ExitStatus.SOLVER_FAILURE == "solver_failure"
+    assert fail.reason == "QP failed at t = 0.42 s: HPIPM status 3: NaN in the QP solution"
+    far = too_far_from_reference(x, p_ref + [0.0, 0.6, 0.0], 0.5, 2.0)
+    assert far.status == "diverged" and far.reason == "0.60 m from the reference at t = 2.00 s"
+    tilted = x.copy()
+    tilted[6:10] = quat_from_euler_zyx(0.0, np.radians(85.0), 0.0)
+    assert too_tilted(tilted, 80.0, 3.0).reason == "tilt 85 deg at t = 3.00 s"
+    assert too_tilted(tilted, 89.0, 3.0) is None
+    broken = tilted.copy()
+    broken[0] = np.nan
+    broken[1] = 10.0  # far too, but non-finite is reported first
+    assert diverged(broken, p_ref, config.simulation, 3.0).reason == "non-finite state at t = 3.00 s"
+    far_and_tilted = tilted.copy()
+    far_and_tilted[:3] += [0.0, 0.0, 2.0]
+    assert diverged(far_and_tilted, p_ref, config.simulation, 3.0).reason.startswith("2.00 m from the reference")

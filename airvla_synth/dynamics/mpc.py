@@ -2,7 +2,7 @@
 
 The optimal control problem over N steps of dt (decision vector
 z = (x_0, u_0, x_1, u_1, ..., x_{N-1}, u_{N-1}, x_N), the order HPIPM's CasADi interface
-expects):
+expects, sliced by `airvla_synth.dynamics.state.DecisionLayout`):
 
     min  sum_k |W_s r_k(x_k, u_k)|^2 + |W_N r_N(x_N)|^2
     s.t. F(x_k, u_k) - x_{k+1} = 0,  x_0 = measured state,  u_min <= u_k <= u_max
@@ -32,7 +32,8 @@ from pathlib import Path
 import numpy as np
 
 from airvla_synth.dynamics.config import MPCConfig, MPCWeights, VehicleConfig
-from airvla_synth.dynamics.quadrotor import NP, NU, NX, Quadrotor, rk4_expr
+from airvla_synth.dynamics.quadrotor import Quadrotor, rk4_expr
+from airvla_synth.dynamics.state import ATTITUDE, NP, NU, NX, POSITION, VELOCITY, DecisionLayout
 
 NR = 13
 """Stage residual size: position 3, velocity 3, attitude 3, input 4."""
@@ -56,13 +57,14 @@ def _attitude_error(q, q_ref):
 def _stage_residual(x, u, x_ref, u_ref):
     import casadi as ca
 
-    return ca.vertcat(x[0:3] - x_ref[0:3], x[3:6] - x_ref[3:6], _attitude_error(x[6:10], x_ref[6:10]), u - u_ref)
+    return ca.vertcat(_terminal_residual(x, x_ref), u - u_ref)
 
 
 def _terminal_residual(x, x_ref):
     import casadi as ca
 
-    return ca.vertcat(x[0:3] - x_ref[0:3], x[3:6] - x_ref[3:6], _attitude_error(x[6:10], x_ref[6:10]))
+    return ca.vertcat(x[POSITION] - x_ref[POSITION], x[VELOCITY] - x_ref[VELOCITY],
+                      _attitude_error(x[ATTITUDE], x_ref[ATTITUDE]))
 
 
 def weight_vectors(weights: MPCWeights) -> tuple[np.ndarray, np.ndarray]:
@@ -77,15 +79,15 @@ def _ocp_symbols(horizon: int, dt: float, substeps: int):
     """Symbolic OCP pieces: z, parameters, scaled residual vector r(z), gaps c(z)."""
     import casadi as ca
 
-    nz = horizon * (NX + NU) + NX
-    z = ca.SX.sym("z", nz)
+    layout = DecisionLayout(horizon)
+    z = ca.SX.sym("z", layout.size)
     xref = ca.SX.sym("xref", NX, horizon + 1)
     uref = ca.SX.sym("uref", NU, horizon)
     p = ca.SX.sym("p", NP)
     ws = ca.SX.sym("ws", NR)
     wt = ca.SX.sym("wt", NR_TERMINAL)
-    xs = [z[k * (NX + NU):k * (NX + NU) + NX] for k in range(horizon + 1)]
-    us = [z[k * (NX + NU) + NX:(k + 1) * (NX + NU)] for k in range(horizon)]
+    xs = [z[layout.state(k)] for k in range(horizon + 1)]
+    us = [z[layout.input(k)] for k in range(horizon)]
     res, gaps = [], []
     for k in range(horizon):
         res.append(ws * _stage_residual(xs[k], us[k], xref[:, k], uref[:, k]))
@@ -131,17 +133,16 @@ def _prepare_function(horizon: int, dt: float, substeps: int):
     import casadi as ca
 
     lay = data_layout(horizon)
-    nxu = NX + NU
-    nz = horizon * nxu + NX
-    z_prev = ca.SX.sym("z_prev", nz)
+    layout = DecisionLayout(horizon)
+    z_prev = ca.SX.sym("z_prev", layout.size)
     data = ca.SX.sym("data", lay["size"].stop)
     x_meas = data[lay["x"]]
     xref = ca.reshape(data[lay["xref"]], NX, horizon + 1)
     uref = ca.reshape(data[lay["uref"]], NU, horizon)
     a = data[lay["shift"]]
     cold = data[lay["cold"]]
-    xs = [z_prev[k * nxu:k * nxu + NX] for k in range(horizon + 1)]
-    us = [z_prev[k * nxu + NX:(k + 1) * nxu] for k in range(horizon)]
+    xs = [z_prev[layout.state(k)] for k in range(horizon + 1)]
+    us = [z_prev[layout.input(k)] for k in range(horizon)]
     parts = []
     for k in range(horizon):
         xw = (1 - a) * xs[k] + a * xs[min(k + 1, horizon)]
@@ -223,9 +224,8 @@ def _shift(z: np.ndarray, horizon: int, fraction: float) -> np.ndarray:
     """Warm start: the previous solution advanced by ``fraction`` of a step (linear interpolation)."""
     if fraction <= 0:
         return z.copy()
-    nxu = NX + NU
-    xs = np.vstack([z[k * nxu:k * nxu + NX] for k in range(horizon + 1)])
-    us = np.vstack([z[k * nxu + NX:(k + 1) * nxu] for k in range(horizon)])
+    layout = DecisionLayout(horizon)
+    xs, us = layout.states(z), layout.inputs(z)
     whole = int(np.floor(fraction))
     a = fraction - whole
     idx = np.arange(horizon + 1) + whole
@@ -235,19 +235,15 @@ def _shift(z: np.ndarray, horizon: int, fraction: float) -> np.ndarray:
     ju0 = np.minimum(idx[:horizon], horizon - 1)
     ju1 = np.minimum(idx[:horizon] + 1, horizon - 1)
     us_new = (1 - a) * us[ju0] + a * us[ju1]
-    out = np.empty_like(z)
-    for k in range(horizon):
-        out[k * nxu:k * nxu + NX] = xs_new[k]
-        out[k * nxu + NX:(k + 1) * nxu] = us_new[k]
-    out[horizon * nxu:] = xs_new[horizon]
-    return out
+    return layout.pack(xs_new, us_new)
 
 
 class TrackingMPC:
     """Gauss-Newton SQP-RTI tracking MPC over ``horizon`` steps of ``dt`` s, QP solved by HPIPM.
 
-    ``weights``: `MPCWeights`; ``options``: the rest of an `MPCConfig` (None: the ``mpc`` section of
-    configs/default.yaml). Not thread-safe: it holds its warm start and evaluation buffers.
+    ``weights``: `MPCWeights`; ``options``: the solver settings of an `MPCConfig` (integrator, QP,
+    SQP iterations, resynchronisation, codegen; its horizon / dt / weights are not read).
+    Not thread-safe: it holds its warm start and evaluation buffers.
 
     ``solve(x, reference)``: x [10] the measured state; ``reference`` either a tuple
     (x_ref [N + 1, 10], u_ref [N, 4]) of the window at t, t + dt, ..., or one array [N + 1, 14]
@@ -257,17 +253,12 @@ class TrackingMPC:
     """
 
     def __init__(self, vehicle: VehicleConfig, horizon: int, dt: float, weights: MPCWeights,
-                 options: MPCConfig | None = None):
-        self.vehicle = vehicle
+                 options: MPCConfig):
         self.horizon = int(horizon)
         self.dt = float(dt)
-        self.weights = weights
-        if options is None:  # the defaults live in configs/default.yaml only
-            from airvla_synth.config import load_config
-
-            options = load_config().mpc
+        self.layout = DecisionLayout(self.horizon)
+        """Where x_k and u_k sit in the decision vector z."""
         self.substeps = options.integrator_substeps
-        self.mode = options.hpipm_mode
         self.qp_iter_max = options.qp_iter_max
         self.sqp_iterations = options.sqp_iterations
         self.initial_iterations = options.initial_iterations
@@ -277,18 +268,12 @@ class TrackingMPC:
         codegen = bool(options.codegen)
         self._prepare = (compiled_prepare_function if codegen else _prepare_function)(
             self.horizon, self.dt, self.substeps)
-        self._qp = _hpipm_solver(self.horizon, self.dt, self.substeps, self.mode, self.qp_iter_max)
+        self._qp = _hpipm_solver(self.horizon, self.dt, self.substeps, options.hpipm_mode, self.qp_iter_max)
         # a QP the fast mode cannot finish is retried once in HPIPM's robust mode with more iterations
         self._qp_fallback = _hpipm_solver(self.horizon, self.dt, self.substeps, "robust", 4 * self.qp_iter_max)
         self.quadrotor = Quadrotor(vehicle)
         self._ws, self._wt = weight_vectors(weights)
-        nz = self.horizon * (NX + NU) + NX
-        lo, hi = np.full(nz, -_INF), np.full(nz, _INF)
-        for k in range(self.horizon):
-            lo[k * (NX + NU) + NX:(k + 1) * (NX + NU)] = self.quadrotor.u_min
-            hi[k * (NX + NU) + NX:(k + 1) * (NX + NU)] = self.quadrotor.u_max
-        self._lbz, self._ubz = lo, hi
-        self._bind_buffers(nz)
+        self._bind_buffers(self.layout.size)
         self.reset()
 
     def _bind_buffers(self, nz: int) -> None:
@@ -297,8 +282,8 @@ class TrackingMPC:
         Converting numpy arrays to casadi matrices costs more than the QP on this problem size, so the
         QP data live in numpy arrays that both functions read and write in place.
         """
-        self._layout = data_layout(self.horizon)
-        self._data = np.zeros(self._layout["size"].stop)
+        self._data_layout = data_layout(self.horizon)
+        self._data = np.zeros(self._data_layout["size"].stop)
         self._z_prev = np.zeros(nz)
         self._pbuf, self._prep_eval = self._prepare.buffer()
         self._pbuf.set_arg(0, memoryview(self._z_prev))
@@ -349,21 +334,6 @@ class TrackingMPC:
         None keeps a value. Nothing is rebuilt."""
         self.quadrotor = self.quadrotor.with_params(mass=mass, k_th=k_th, f_ext=f_ext)
 
-    def set_weights(self, weights: MPCWeights) -> None:
-        self.weights = weights
-        self._ws, self._wt = weight_vectors(weights)
-
-    @property
-    def solution(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """The current predicted states [N + 1, 10] and inputs [N, 4], or None before a solve."""
-        if self._z is None:
-            return None
-        z = np.asarray(self._z, float).ravel()
-        nxu = NX + NU
-        xs = np.vstack([z[k * nxu:k * nxu + NX] for k in range(self.horizon + 1)])
-        us = np.vstack([z[k * nxu + NX:(k + 1) * nxu] for k in range(self.horizon)])
-        return xs, us
-
     # ----------------------------------------------------------------------------- solving
     def _window(self, reference) -> tuple[np.ndarray, np.ndarray]:
         if isinstance(reference, tuple):
@@ -388,12 +358,12 @@ class TrackingMPC:
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(x_ref)) and np.all(np.isfinite(u_ref))):
             self.last_status = "non-finite state or reference"
             return self.quadrotor.hover_input()
-        flip = np.sum(x_ref[:, 6:10] * x[6:10], axis=1) < 0  # same attitudes, sign nearest the state
+        flip = np.sum(x_ref[:, ATTITUDE] * x[ATTITUDE], axis=1) < 0  # same attitudes, sign nearest the state
         if np.any(flip):
             x_ref = x_ref.copy()
-            x_ref[flip, 6:10] *= -1.0
+            x_ref[flip, ATTITUDE] *= -1.0
         cold = self._z is None
-        lay, data = self._layout, self._data
+        lay, data = self._data_layout, self._data
         data[lay["x"]] = x
         data[lay["xref"]] = x_ref.ravel()
         data[lay["uref"]] = u_ref.ravel()
@@ -425,7 +395,7 @@ class TrackingMPC:
                 z = z_lin.copy()
                 break
             z = z_lin + self._qp_out["x"]
-        u = z[NX:NX + NU]
+        u = z[self.layout.input(0)]
         if status == "ok" and not np.all(np.isfinite(z)):
             status = "non-finite QP step"
         self.last_status = status
@@ -458,7 +428,7 @@ class TrackingMPC:
         span = self.resync_search_s
         i_lo = int(np.clip(np.floor((guess - span) / dt_ref + 1e-9), 0, last))
         i_hi = int(np.clip(np.floor((guess + span) / dt_ref + 1e-9), i_lo, last))
-        d = np.linalg.norm(reference.x[i_lo:i_hi + 1, :3] - x[:3], axis=1)
+        d = np.linalg.norm(reference.x[i_lo:i_hi + 1, POSITION] - x[POSITION], axis=1)
         i_near = i_lo + int(np.argmin(d))
         i_clock = int(np.clip(round(guess / dt_ref), i_lo, i_hi))
         if d[i_clock - i_lo] - d[i_near - i_lo] > self.resync_tolerance_m:
@@ -480,9 +450,14 @@ class IpoptTrackingMPC(TrackingMPC):
     """The same OCP solved to convergence by IPOPT each step (exact Hessian, primal-dual warm start): the baseline."""
 
     def __init__(self, vehicle: VehicleConfig, horizon: int, dt: float, weights: MPCWeights,
-                 options: MPCConfig | None = None):
+                 options: MPCConfig):
         super().__init__(vehicle, horizon, dt, weights, options)
         self._nlp = _ipopt_solver(self.horizon, self.dt, self.substeps)
+        lo, hi = np.full(self.layout.size, -_INF), np.full(self.layout.size, _INF)
+        for k in range(self.horizon):
+            lo[self.layout.input(k)] = self.quadrotor.u_min
+            hi[self.layout.input(k)] = self.quadrotor.u_max
+        self._lbz, self._ubz = lo, hi
 
     def reset(self) -> None:
         super().reset()
@@ -493,19 +468,19 @@ class IpoptTrackingMPC(TrackingMPC):
         x = np.asarray(x, float)
         x_ref, u_ref = self._window(reference)
         x_ref = x_ref.copy()
-        flip = np.sum(x_ref[:, 6:10] * x[6:10], axis=1) < 0
-        x_ref[flip, 6:10] *= -1.0
+        flip = np.sum(x_ref[:, ATTITUDE] * x[ATTITUDE], axis=1) < 0
+        x_ref[flip, ATTITUDE] *= -1.0
         if self._z is None:
-            z = np.concatenate([np.concatenate([x_ref[k], u_ref[k]]) for k in range(self.horizon)] + [x_ref[-1]])
+            z = self.layout.pack(x_ref, u_ref)
             lam_g, lam_x = np.zeros(self.horizon * NX), np.zeros(z.size)
             cold = True
         else:
             z = _shift(self._z, self.horizon, (self.dt if elapsed is None else elapsed) / self.dt)
             lam_g, lam_x = self._lam_g, self._lam_x
             cold = False
-        z[:NX] = x
+        z[self.layout.state(0)] = x
         lbx, ubx = self._lbz.copy(), self._ubz.copy()
-        lbx[:NX] = ubx[:NX] = x
+        lbx[self.layout.state(0)] = ubx[self.layout.state(0)] = x
         p = np.concatenate([x_ref.T.ravel(order="F"), u_ref.T.ravel(order="F"), self.quadrotor.params,
                             self._ws, self._wt])
         solver = self._nlp[0 if cold else 1]
@@ -516,7 +491,7 @@ class IpoptTrackingMPC(TrackingMPC):
         self._z = np.asarray(sol["x"]).ravel()
         self._lam_g = np.asarray(sol["lam_g"]).ravel()
         self._lam_x = np.asarray(sol["lam_x"]).ravel()
-        return np.clip(self._z[NX:NX + NU], self.quadrotor.u_min, self.quadrotor.u_max)
+        return np.clip(self._z[self.layout.input(0)], self.quadrotor.u_min, self.quadrotor.u_max)
 
 
 @functools.cache

@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from airvla_synth.artifacts import atomic_write_bytes
+from airvla_synth.dynamics.state import BODY_RATES, POSITION, THRUST
 
 
 def plot_rollout(rollout, path: str | Path, title: str = "") -> Path:
@@ -26,21 +27,22 @@ def plot_rollout(rollout, path: str | Path, title: str = "") -> Path:
     ref = rollout.reference_x
     veh = rollout.vehicle
     fig, axes = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
+    p, p_ref = x[:, POSITION], ref[:, POSITION]
     for i, (name, color) in enumerate(zip("xyz", ("tab:red", "tab:green", "tab:blue"), strict=True)):
-        axes[0].plot(t, x[:, i], color=color, label=name)
-        axes[0].plot(t, ref[:, i], color=color, linestyle="--", linewidth=0.8)
+        axes[0].plot(t, p[:, i], color=color, label=name)
+        axes[0].plot(t, p_ref[:, i], color=color, linestyle="--", linewidth=0.8)
     axes[0].set_ylabel("position (m)")
     axes[0].legend(loc="best", fontsize=8)
-    err = np.linalg.norm(x[:, :3] - ref[:, :3], axis=1)
+    err = np.linalg.norm(p - p_ref, axis=1)
     axes[1].plot(t, 100 * err, color="k")
     axes[1].set_ylabel("error (cm)")
     tu = t[:-1]
-    axes[2].step(tu, u[:, 0], where="post", color="k")
+    axes[2].step(tu, u[:, THRUST], where="post", color="k")
     for bound in (veh["thrust_min"], veh["thrust_max"]):
         axes[2].axhline(bound, color="gray", linestyle=":")
     axes[2].set_ylabel("f_th")
     for i, name in enumerate(("wx", "wy", "wz")):
-        axes[3].step(tu, u[:, 1 + i], where="post", label=name)
+        axes[3].step(tu, u[:, BODY_RATES][:, i], where="post", label=name)
     axes[3].axhline(max(veh["rate_max"]), color="gray", linestyle=":")
     axes[3].axhline(-max(veh["rate_max"]), color="gray", linestyle=":")
     axes[3].set_ylabel("rates (rad/s)")

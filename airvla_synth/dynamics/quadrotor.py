@@ -23,25 +23,32 @@ from functools import cached_property
 import numpy as np
 
 from airvla_synth.dynamics.config import VehicleConfig
+from airvla_synth.dynamics.state import (
+    ATTITUDE,
+    BODY_RATES,
+    NP,
+    NU,
+    NX,
+    PARAM_F_EXT,
+    PARAM_K_TH,
+    PARAM_MASS,
+    THRUST,
+    VELOCITY,
+)
 from airvla_synth.geometry import GRAVITY
-
-NX = 10
-"""State size: p (3), v (3), q_WB (4)."""
-NU = 4
-"""Control size: f_th (1), omega_B (3)."""
-NP = 5
-"""Parameter size: mass (kg), k_th (N), f_ext (3, world N)."""
 
 
 def dynamics_expr(x, u, params):
     """Continuous-time right-hand side x' for CasADi symbols (or numbers) x [10], u [4], params [5]."""
     import casadi as ca
 
-    v = x[3:6]
-    qw, qx, qy, qz = x[6], x[7], x[8], x[9]
-    f_th, wx, wy, wz = u[0], u[1], u[2], u[3]
-    mass, k_th = params[0], params[1]
-    f_ext = params[2:5]
+    v = x[VELOCITY]
+    q = x[ATTITUDE]
+    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
+    omega = u[BODY_RATES]
+    f_th, wx, wy, wz = u[THRUST], omega[0], omega[1], omega[2]
+    mass, k_th = params[PARAM_MASS], params[PARAM_K_TH]
+    f_ext = params[PARAM_F_EXT]
     # third column of R(q): the body z axis in world coordinates
     zb = ca.vertcat(2 * (qx * qz + qw * qy), 2 * (qy * qz - qw * qx), 1 - 2 * (qx * qx + qy * qy))
     acc = (k_th / mass) * f_th * zb + f_ext / mass + ca.vertcat(0, 0, -GRAVITY)
@@ -188,7 +195,7 @@ class Quadrotor:
         arg[-1] = dt
         evaluate()
         out = res.copy()
-        out[6:10] /= np.linalg.norm(out[6:10])
+        out[ATTITUDE] /= np.linalg.norm(out[ATTITUDE])
         return out
 
     def limits(self) -> dict:

@@ -22,6 +22,7 @@ from math import factorial
 
 import numpy as np
 
+from airvla_synth.dynamics.state import ATTITUDE, BODY_RATES, POSITION, THRUST, VELOCITY
 from airvla_synth.geometry import GRAVITY, quat_to_rotmat, rotmat_to_quat, yaw_from_quat
 
 
@@ -160,11 +161,8 @@ class Reference:
 
     @property
     def dt(self) -> float:
+        """Sample spacing (s), 1 / control_hz."""
         return float(self.t[1] - self.t[0]) if len(self.t) > 1 else 0.0
-
-    @property
-    def duration(self) -> float:
-        return float(self.t[-1])
 
     def window(self, t0: float, steps: int, dt: float) -> tuple[np.ndarray, np.ndarray]:
         """Reference states [steps + 1, 10] and inputs [steps, 4] at t0 + k dt (linear interpolation,
@@ -174,7 +172,7 @@ class Reference:
         i0 = np.minimum(np.floor(s).astype(int), len(self.t) - 2)
         a = (s - i0)[:, None]
         xs = (1 - a) * self.x[i0] + a * self.x[i0 + 1]
-        xs[:, 6:10] /= np.linalg.norm(xs[:, 6:10], axis=1, keepdims=True)
+        xs[:, ATTITUDE] /= np.linalg.norm(xs[:, ATTITUDE], axis=1, keepdims=True)
         us = (1 - a) * self.u[i0] + a * self.u[i0 + 1]
         return xs, us[:steps]
 
@@ -193,11 +191,11 @@ def _start_derivatives(x0: np.ndarray | None) -> tuple[np.ndarray, float | None]
     if x0 is None:
         return start, None
     x0 = np.asarray(x0, float)
-    start[0] = x0[3:6]
-    zb = quat_to_rotmat(x0[6:10])[:, 2]
+    start[0] = x0[VELOCITY]
+    zb = quat_to_rotmat(x0[ATTITUDE])[:, 2]
     # thrust that holds altitude at the given tilt: the horizontal acceleration the attitude implies
     start[1] = GRAVITY * zb / max(zb[2], 0.2) - np.array([0.0, 0.0, GRAVITY])
-    return start, float(yaw_from_quat(x0[6:10]))
+    return start, float(yaw_from_quat(x0[ATTITUDE]))
 
 
 def _sample(times: np.ndarray, points: np.ndarray, yaws: np.ndarray, start: np.ndarray, hover_s: float,
@@ -227,19 +225,19 @@ def _violations(t: np.ndarray, x: np.ndarray, u: np.ndarray, times: np.ndarray, 
     span = veh.thrust_max - veh.thrust_min
     lo, hi = veh.thrust_min + (1 - m) * span, veh.thrust_max - (1 - m) * span
     rate = m * np.asarray(veh.rate_max)
-    speed = np.linalg.norm(x[:, 3:6], axis=1)
+    speed = np.linalg.norm(x[:, VELOCITY], axis=1)
     course = t <= times[-1]
     seg = np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(times) - 2)
-    bad_thrust = (u[:, 0] < lo) | (u[:, 0] > hi)
-    bad_rate = np.any(np.abs(u[:, 1:]) > rate, axis=1)
+    bad_thrust = (u[:, THRUST] < lo) | (u[:, THRUST] > hi)
+    bad_rate = np.any(np.abs(u[:, BODY_RATES]) > rate, axis=1)
     bad_hard = (bad_thrust | bad_rate) & course
     bad_speed = (speed > ref.v_max / m) & course
     peaks = np.array([speed[course & (seg == s)].max(initial=0.0) for s in range(len(times) - 1)])
     hard_text = speed_text = ""
     if np.any(bad_hard):
         k = int(np.flatnonzero(bad_hard)[0])
-        what = (f"thrust {u[k, 0]:.3f} outside [{lo:.3f}, {hi:.3f}]" if bad_thrust[k] else
-                f"body rate {np.abs(u[k, 1:]).max():.2f} rad/s beyond {m:.0%} of rate_max")
+        what = (f"thrust {u[k, THRUST]:.3f} outside [{lo:.3f}, {hi:.3f}]" if bad_thrust[k] else
+                f"body rate {np.abs(u[k, BODY_RATES]).max():.2f} rad/s beyond {m:.0%} of rate_max")
         hard_text = f"{what} at t = {t[k]:.2f} s"
     if np.any(bad_speed):
         k = int(np.flatnonzero(bad_speed)[0])
@@ -264,7 +262,7 @@ def plan_reference(waypoints: np.ndarray, yaws: np.ndarray, config, x0: np.ndarr
         raise ValueError(f"waypoints must be [M >= 2, 3] with yaws [M]; got {points.shape} and {yaw_in.shape}")
     start, yaw0 = _start_derivatives(x0)
     if x0 is not None:
-        points[0] = np.asarray(x0, float)[:3]
+        points[0] = np.asarray(x0, float)[POSITION]
         yaw_in[0] = yaw0
     yaw_unwrapped = np.unwrap(yaw_in)
     ref_cfg, veh = config.reference, config.vehicle

@@ -6,14 +6,16 @@ long as the reference. Disturbances (off by default, all recorded in ``metrics``
 actuation noise on the applied input, a constant wind force plus Gaussian gusts (world N, held per
 control step), a command delay of whole control steps. A QP failure or a state that leaves the
 reference by ``simulation.divergence_m`` (or tilts past ``divergence_tilt_deg``) ends the rollout
-with status "solver_failure" / "diverged" and the reason; nothing raises.
+with `ExitStatus` "solver_failure" / "diverged" and the reason; nothing raises. The exits are small pure
+checks (`solver_failed`, `non_finite_state`, `too_far_from_reference`, `too_tilted`) ORed in order.
 """
 
 from __future__ import annotations
 
+import enum
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -22,14 +24,74 @@ from airvla_synth.artifacts import atomic_save_npz, atomic_write_json, to_jsonab
 from airvla_synth.dynamics.mpc import TrackingMPC
 from airvla_synth.dynamics.quadrotor import Quadrotor
 from airvla_synth.dynamics.reference import Reference
+from airvla_synth.dynamics.state import ATTITUDE, BODY_RATES, NU, NX, POSITION, THRUST, VELOCITY
 from airvla_synth.geometry import quat_angle_between, quat_to_rotmat
 
 
+class ExitStatus(enum.StrEnum):
+    """How a rollout ended (the value is what trajectory files record)."""
+
+    OK = "ok"
+    """Flew the whole reference."""
+    SOLVER_FAILURE = "solver_failure"
+    """The MPC's QP failed (or its input was not finite)."""
+    DIVERGED = "diverged"
+    """The state left the reference (non-finite, too far, too tilted)."""
+
+
+@dataclass(frozen=True)
+class Exit:
+    """An exit check's verdict: the status and a reason naming what and when."""
+
+    status: ExitStatus
+    reason: str
+
+
+# ----------------------------------------------------------------------------- exit checks
+# Each check is pure: it looks at one instant and returns an `Exit` or None; `fly` ORs them.
+def solver_failed(mpc_status: str, t: float) -> Exit | None:
+    """The MPC's solve at time t (s) did not succeed (``mpc_status`` is its `last_status`)."""
+    if mpc_status == "ok":
+        return None
+    return Exit(ExitStatus.SOLVER_FAILURE, f"QP failed at t = {t:.2f} s: {mpc_status}")
+
+
+def non_finite_state(x: np.ndarray, t: float) -> Exit | None:
+    """Some entry of the state x [10] at time t (s) is NaN or infinite."""
+    if np.all(np.isfinite(x)):
+        return None
+    return Exit(ExitStatus.DIVERGED, f"non-finite state at t = {t:.2f} s")
+
+
+def too_far_from_reference(x: np.ndarray, p_ref: np.ndarray, limit_m: float, t: float) -> Exit | None:
+    """The position of x [10] is more than ``limit_m`` (m) from the reference position p_ref [3] at time t (s)."""
+    off = np.linalg.norm(x[POSITION] - p_ref)
+    if not off > limit_m:
+        return None
+    return Exit(ExitStatus.DIVERGED, f"{off:.2f} m from the reference at t = {t:.2f} s")
+
+
+def too_tilted(x: np.ndarray, limit_deg: float, t: float) -> Exit | None:
+    """The body z axis of x [10] is tilted from the world z axis by more than ``limit_deg`` at time t (s)."""
+    tilt_cos = quat_to_rotmat(x[ATTITUDE])[2, 2]
+    if not tilt_cos < np.cos(np.radians(limit_deg)):
+        return None
+    return Exit(ExitStatus.DIVERGED, f"tilt {np.degrees(np.arccos(np.clip(tilt_cos, -1, 1))):.0f} deg at t = {t:.2f} s")
+
+
+def diverged(x: np.ndarray, p_ref: np.ndarray, sim, t: float) -> Exit | None:
+    """The state checks of one instant, in order: non-finite, too far (``sim.divergence_m``), too tilted
+    (``sim.divergence_tilt_deg``); ``sim`` a `SimulationConfig`."""
+    return (non_finite_state(x, t) or too_far_from_reference(x, p_ref, sim.divergence_m, t)
+            or too_tilted(x, sim.divergence_tilt_deg, t))
+
+
+# ----------------------------------------------------------------------------- rollouts
 @dataclass
 class Rollout:
     """A flown trajectory. t [T] s; x [T, 10] states at t; u [T - 1, 4] applied inputs (u[k] on
     [t_k, t_k+1)); reference_x [T, 10] / reference_u [T, 4] the reference at the resynchronised
-    reference time ``reference_t`` [T]; status "ok" | "solver_failure" | "diverged"."""
+    reference time ``reference_t`` [T]; how it ended: ``status`` and ``reason`` ("" when ok)."""
 
     t: np.ndarray
     x: np.ndarray
@@ -37,20 +99,15 @@ class Rollout:
     reference_x: np.ndarray
     reference_u: np.ndarray
     reference_t: np.ndarray
-    status: str
+    status: ExitStatus
     reason: str
     metrics: dict
     vehicle: dict
     """Vehicle parameters used by the plant (mass, k_th, limits)."""
-    reference: Reference | None = field(default=None, repr=False)
     u_command: np.ndarray | None = None
     """[T - 1, 4] MPC outputs before delay and noise."""
     wind: np.ndarray | None = None
     """[T - 1, 3] wind force applied on each control interval (N, world)."""
-
-    @property
-    def ok(self) -> bool:
-        return self.status == "ok"
 
 
 _MPC_CACHE: dict = {}
@@ -67,8 +124,8 @@ def mpc_for(config) -> TrackingMPC:
 
 def tracking_metrics(x: np.ndarray, ref_x: np.ndarray, clock_x: np.ndarray, u: np.ndarray, quad: Quadrotor) -> dict:
     """Position RMSE (vs the resynchronised and the clock reference), final errors, input bound checks."""
-    err = np.linalg.norm(x[:, :3] - ref_x[:, :3], axis=1)
-    err_clock = np.linalg.norm(x[:, :3] - clock_x[:, :3], axis=1)
+    err = np.linalg.norm(x[:, POSITION] - ref_x[:, POSITION], axis=1)
+    err_clock = np.linalg.norm(x[:, POSITION] - clock_x[:, POSITION], axis=1)
     tol = 1e-9
     inside = bool(np.all(u >= quad.u_min - tol) and np.all(u <= quad.u_max + tol)) if len(u) else True
     return {
@@ -76,11 +133,11 @@ def tracking_metrics(x: np.ndarray, ref_x: np.ndarray, clock_x: np.ndarray, u: n
         "position_rmse_clock": float(np.sqrt(np.mean(err_clock ** 2))),
         "position_error_max": float(err.max()),
         "final_position_error": float(err_clock[-1]),
-        "final_speed": float(np.linalg.norm(x[-1, 3:6])),
-        "final_attitude_error_deg": float(np.degrees(quat_angle_between(x[-1, 6:10], clock_x[-1, 6:10]))),
+        "final_speed": float(np.linalg.norm(x[-1, VELOCITY])),
+        "final_attitude_error_deg": float(np.degrees(quat_angle_between(x[-1, ATTITUDE], clock_x[-1, ATTITUDE]))),
         "inputs_within_bounds": inside,
-        "thrust_range": [float(u[:, 0].min()), float(u[:, 0].max())] if len(u) else [],
-        "rate_max_abs": np.abs(u[:, 1:]).max(axis=0).tolist() if len(u) else [],
+        "thrust_range": [float(u[:, THRUST].min()), float(u[:, THRUST].max())] if len(u) else [],
+        "rate_max_abs": np.abs(u[:, BODY_RATES]).max(axis=0).tolist() if len(u) else [],
     }
 
 
@@ -88,10 +145,12 @@ def fly(x0: np.ndarray, reference: Reference, config, quadrotor: Quadrotor | Non
         mpc: TrackingMPC | None = None, rng: np.random.Generator | None = None) -> Rollout:
     """Fly ``reference`` from state x0 [10] with the MPC at ``config.control_hz``; never raises on failure.
 
+    ``config`` is a run config: its ``simulation``, ``vehicle``, ``control_hz`` and ``mpc`` are read.
     ``quadrotor`` is the plant (default: the config's vehicle; pass ``Quadrotor(...).with_params(mass=..)``
     for a payload draw); the MPC predicts with the plant's mass and k_th (or the nominal ones when
     ``simulation.mpc_knows_params`` is false). ``rng`` drives the noise and
-    gusts (required only when they are on).
+    gusts (required only when they are on). Each step: the MPC solves (a failure ends the rollout,
+    `solver_failed`), the plant integrates, the state checks (`diverged`) may end it.
     """
     sim = config.simulation
     quad = quadrotor or Quadrotor(config.vehicle)
@@ -113,51 +172,47 @@ def fly(x0: np.ndarray, reference: Reference, config, quadrotor: Quadrotor | Non
         raise ValueError(f"the reference is sampled every {reference.dt} s; control_hz {config.control_hz} "
                          f"needs {dt} s (plan it with the same config)")
     steps = len(reference.t)
-    x = np.zeros((steps, 10))
-    u = np.zeros((max(steps - 1, 0), 4))
+    x = np.zeros((steps, NX))
+    u = np.zeros((max(steps - 1, 0), NU))
     u_cmd = np.zeros_like(u)
     wind = np.zeros((max(steps - 1, 0), 3))
     ref_t = np.zeros(steps)
     x[0] = np.asarray(x0, float)
-    x[0, 6:10] /= np.linalg.norm(x[0, 6:10])
+    x[0, ATTITUDE] /= np.linalg.norm(x[0, ATTITUDE])
     pending: deque = deque([quad.hover_input()] * sim.delay_steps)
-    status, reason = "ok", ""
+    ended = Exit(ExitStatus.OK, "")
     last = steps - 1
     solve_s = []
-    cos_tilt = np.cos(np.radians(sim.divergence_tilt_deg))
     for k in range(steps - 1):
         t = k / config.control_hz
         tic = time.perf_counter()
         cmd, tau = mpc.track(x[k], reference, t)
         solve_s.append(time.perf_counter() - tic)
         ref_t[k] = tau
-        if mpc.last_status != "ok":
-            status, reason, last = "solver_failure", f"QP failed at t = {t:.2f} s: {mpc.last_status}", k
+        failure = solver_failed(mpc.last_status, t)
+        if failure:
+            ended, last = failure, k
             break
         u_cmd[k] = cmd
         pending.append(cmd)
         intended = pending.popleft()  # what the controller's model believes is applied (noise unknown to it)
-        applied = intended + noise * rng.standard_normal(4) if np.any(noise > 0) else intended
+        applied = intended + noise * rng.standard_normal(NU) if np.any(noise > 0) else intended
         u[k] = np.clip(applied, quad.u_min, quad.u_max)
         wind[k] = wind0 + (sim.wind_gust_std * rng.standard_normal(3) if sim.wind_gust_std > 0 else 0.0)
         plant = quad if not np.any(wind[k]) else quad.with_params(f_ext=wind[k])
         x[k + 1] = plant.step(x[k], u[k], dt, sim.substeps)
         if observer > 0:  # the force that explains the velocity the MPC's model did not predict
             predicted = mpc.quadrotor.step(x[k], intended, dt, sim.substeps)
-            f_hat = f_hat + observer * (mpc.quadrotor.mass * (x[k + 1, 3:6] - predicted[3:6]) / dt)
+            f_hat = f_hat + observer * (mpc.quadrotor.mass * (x[k + 1, VELOCITY] - predicted[VELOCITY]) / dt)
             mpc.set_params(f_ext=f_hat)
         i_ref = min(int(round(tau / reference.dt)), len(reference.t) - 1)
-        off = np.linalg.norm(x[k + 1, :3] - reference.x[i_ref, :3])
-        tilt_cos = quat_to_rotmat(x[k + 1, 6:10])[2, 2]
-        if not np.all(np.isfinite(x[k + 1])) or off > sim.divergence_m or tilt_cos < cos_tilt:
-            what = ("non-finite state" if not np.all(np.isfinite(x[k + 1])) else
-                    f"{off:.2f} m from the reference" if off > sim.divergence_m else
-                    f"tilt {np.degrees(np.arccos(np.clip(tilt_cos, -1, 1))):.0f} deg")
-            status, reason, last = "diverged", f"{what} at t = {t + dt:.2f} s", k + 1
+        divergence = diverged(x[k + 1], reference.x[i_ref, POSITION], sim, t + dt)
+        if divergence:
+            ended, last = divergence, k + 1
             break
-    if status == "ok":
+    if ended.status == ExitStatus.OK:
         ref_t[last] = mpc.resync(x[last], reference, last * dt)
-    elif status == "diverged":
+    elif ended.status == ExitStatus.DIVERGED:
         ref_t[last] = min(ref_t[last - 1] + dt, reference.t[-1])
     n = last + 1
     t_arr = np.arange(n) / config.control_hz
@@ -167,7 +222,7 @@ def fly(x0: np.ndarray, reference: Reference, config, quadrotor: Quadrotor | Non
     metrics.update({
         "solve_ms_median": float(np.median(solve_s) * 1e3) if solve_s else 0.0,
         "solve_ms_max": float(np.max(solve_s) * 1e3) if solve_s else 0.0,
-        "qp_fallbacks": int(getattr(mpc, "fallbacks", 0)),
+        "qp_fallbacks": int(mpc.fallbacks),
         "reference_feasible": bool(reference.feasible),
         "duration_s": float(t_arr[-1]),
         "disturbances": {"actuation_noise": noise.tolist(), "wind_force": wind0.tolist(),
@@ -176,8 +231,8 @@ def fly(x0: np.ndarray, reference: Reference, config, quadrotor: Quadrotor | Non
                          "observer_gain": observer, "force_estimate": f_hat.tolist()},
     })
     return Rollout(t=t_arr, x=x[:n], u=u[:last], reference_x=reference.x[idx], reference_u=reference.u[idx],
-                   reference_t=ref_t[:n], status=status, reason=reason, metrics=metrics, vehicle=quad.limits(),
-                   reference=reference, u_command=u_cmd[:last], wind=wind[:last])
+                   reference_t=ref_t[:n], status=ended.status, reason=ended.reason, metrics=metrics,
+                   vehicle=quad.limits(), u_command=u_cmd[:last], wind=wind[:last])
 
 
 def write_trajectory(stem: str | Path, rollout: Rollout, meta: dict) -> None:
@@ -202,9 +257,9 @@ def write_trajectory(stem: str | Path, rollout: Rollout, meta: dict) -> None:
         arrays[name] = np.asarray(value)
     doc = dict(meta)
     doc["vehicle"] = rollout.vehicle
-    doc["rollout_status"] = rollout.status
+    doc["rollout_status"] = str(rollout.status)
     doc["rollout_reason"] = rollout.reason
-    doc.setdefault("status", rollout.status)
+    doc.setdefault("status", str(rollout.status))
     doc.setdefault("reason", rollout.reason)
     doc["metrics"] = {**rollout.metrics, **(meta.get("metrics") or {})}
     atomic_save_npz(stem.with_name(stem.name + ".npz"), **arrays)
