@@ -20,7 +20,13 @@ from typing import Any
 
 from airvla_synth.batch.config import BatchConfig
 from airvla_synth.compositing.config import CompositingConfig
-from airvla_synth.dynamics.config import MPCConfig, ReferenceConfig, SimulationConfig, VehicleConfig
+from airvla_synth.dynamics.config import (
+    DisturbanceConfig,
+    MPCConfig,
+    ReferenceConfig,
+    SimulationConfig,
+    VehicleConfig,
+)
 from airvla_synth.errors import InputError
 from airvla_synth.export.config import ExportConfig
 from airvla_synth.randomize.config import RandomizeConfig
@@ -84,6 +90,7 @@ class Config:
     reference: ReferenceConfig
     mpc: MPCConfig
     simulation: SimulationConfig
+    disturbances: DisturbanceConfig
     randomize: RandomizeConfig
     compositing: CompositingConfig
     export: ExportConfig

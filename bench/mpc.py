@@ -12,6 +12,17 @@ and the closed-loop position RMSE of both against the resynchronised reference (
 solver is not less accurate). One thread: OPENBLAS_NUM_THREADS / OMP_NUM_THREADS are set to 1 before
 anything imports numpy or casadi.
 Targets (issue 3): >= 6x faster than IPOPT and <= 1.0 ms median per step at N = 20 on one core.
+
+    .venv/bin/python bench/mpc.py --disturbances 20
+
+instead prints closed-loop tracking with the per-rollout disturbance draw (configs/default.yaml
+``disturbances:``) off and on, over 20 draws: on the gate_left nominal course (start -> gate centre ->
+after-gate -> 1.25 m above the object, unperturbed start, `draw_plan` with the perturbations zeroed) and
+on the trajectories stage's own randomized plans (attempts 0..19 of seed 0, re-planned from the
+perturbed x0). Each attempt draws its plan, then its `Disturbances`, then the rollout's gusts and
+noise from `episode_rng(seed, attempt)`. Columns: position RMSE and max deviation from the tracked
+(resynchronised) reference, the final position error, rollouts that ended "diverged" /
+"solver_failure", and (randomized plans) how many the acceptance checks accept.
 """
 
 from __future__ import annotations
@@ -22,6 +33,7 @@ os.environ["OPENBLAS_NUM_THREADS"] = "1"
 os.environ["OMP_NUM_THREADS"] = "1"
 
 import argparse  # noqa: E402
+import dataclasses  # noqa: E402
 import time  # noqa: E402
 from dataclasses import replace  # noqa: E402
 
@@ -57,6 +69,55 @@ def closed_loop(mpc, reference, x0, steps: int, config) -> dict:
             "cpu": cpu, "rmse": float(np.sqrt(np.mean(np.square(err)))), "iters": float(np.mean(iters[1:]))}
 
 
+def disturbance_table(draws: int) -> None:
+    """Tracking with disturbances off vs on over ``draws`` attempts (see the module docstring)."""
+    from airvla_synth.config import load_config
+    from airvla_synth.dynamics.disturbances import Disturbances
+    from airvla_synth.dynamics.reference import plan_reference
+    from airvla_synth.dynamics.simulate import fly, mpc_for
+    from airvla_synth.randomize.acceptance import check_rollout
+    from airvla_synth.randomize.plans import draw_plan, episode_rng
+    from airvla_synth.scene.spec import load_scene
+
+    spec = load_scene("gate_left")
+    fixed = ["randomize.x0_position=[0,0,0]", "randomize.x0_velocity=[0,0,0]", "randomize.x0_yaw_deg=0",
+             "randomize.recovery_prob=0", "randomize.after_gate_radius=0", "randomize.goal_height=[1.25,1.25]"]
+    courses = {"nominal course": load_config(overrides=["scene=gate_left", *fixed]),
+               "randomized plans": load_config(overrides=["scene=gate_left"])}
+    gain = courses["nominal course"].simulation.disturbance_observer_gain
+    print(f"closed-loop tracking on gate_left, {draws} attempts per row (seed 0), disturbances off vs on "
+          f"(configs/default.yaml disturbances:), disturbance observer gain {gain} unless 'no observer'")
+    print(f"{'plans':<17} {'disturbances':<16} {'RMSE mm med':>11} {'RMSE mm max':>11} {'max dev mm med':>14} "
+          f"{'max dev mm max':>14} {'final mm max':>12} {'diverged':>8} {'QP fail':>7} {'accepted':>8} {'s':>6}")
+    for name, config in courses.items():
+        mpc = mpc_for(config)
+        no_observer = config.replace(simulation=dataclasses.replace(config.simulation, disturbance_observer_gain=0.0))
+        for mode, on, flown_config in (("off", False, config), ("on", True, config),
+                                       ("on, no observer", True, no_observer)):
+            rmse, dev, final, diverged, failed, accepted = [], [], [], 0, 0, 0
+            tic = time.perf_counter()
+            for k in range(draws):
+                rng = episode_rng(config.seed, k)
+                plan = draw_plan(spec, config.randomize, config.seed, k, rng=rng)
+                reference = plan_reference(plan.waypoints, plan.yaws, config, x0=plan.x0)
+                drawn = Disturbances.draw(rng, config.disturbances)
+                ro = fly(plan.x0, reference, flown_config, mpc=mpc, rng=rng, disturbances=drawn if on else None)
+                diverged += ro.status == "diverged"
+                failed += ro.status == "solver_failure"
+                m = ro.metrics
+                rmse.append(m["position_rmse"])
+                dev.append(m["position_error_max"])
+                final.append(m["final_position_error"])
+                verdict = check_rollout(spec, ro.t, ro.x, ro.u, plan.goal, config.vehicle, config.randomize,
+                                        status=ro.status)
+                accepted += verdict.accepted
+            seconds = time.perf_counter() - tic
+            mm = lambda v, f: 1e3 * f(v)  # noqa: E731
+            print(f"{name:<17} {mode:<16} {mm(rmse, np.median):>11.2f} {mm(rmse, np.max):>11.2f} "
+                  f"{mm(dev, np.median):>14.2f} {mm(dev, np.max):>14.2f} {mm(final, np.max):>12.2f} "
+                  f"{diverged:>8d} {failed:>7d} {accepted:>5d}/{draws:<2d} {seconds:>6.1f}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="2 s trajectories instead of 10 s")
@@ -64,7 +125,12 @@ def main() -> None:
     parser.add_argument("--codegen", action="store_true",
                         help="also time the RTI with the QP-building function compiled (mpc.codegen=true; "
                              "the first run compiles, ~30-60 s per horizon)")
+    parser.add_argument("--disturbances", type=int, metavar="DRAWS", default=0,
+                        help="print tracking with disturbances off vs on over DRAWS attempts instead of timings")
     args = parser.parse_args()
+    if args.disturbances:
+        disturbance_table(args.disturbances)
+        return
 
     from airvla_synth.config import load_config
     from airvla_synth.dynamics.mpc import IpoptTrackingMPC, TrackingMPC

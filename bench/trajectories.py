@@ -3,7 +3,8 @@ acceptance rate per rejection reason.
 
     .venv/bin/python bench/trajectories.py [--quick] [--scene gate_left] [--attempts N] [key=value ...]
 
-(``key=value``: config overrides, e.g. ``simulation.wind_force=[0,0.7,0]`` to see rejections.)
+(``key=value``: config overrides, e.g. ``disturbances.wind_mean_n=[1.0,1.0,0.2]`` to see rejections, once the
+trajectories stage draws `Disturbances` per attempt.)
 
 Each row flies the same attempts 0..N-1 (plan -> reference -> MPC closed loop -> acceptance) through
 `airvla_synth.randomize.synthesize.iterate_attempts`; the 2-process row includes the worker start-up.

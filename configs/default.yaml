@@ -139,14 +139,34 @@ mpc:                      # airvla_synth.dynamics.config.MPCConfig
 
 simulation:               # airvla_synth.dynamics.config.SimulationConfig
   substeps: 4             # RK4 integration steps per control step
-  actuation_noise: [0.0, 0.0, 0.0, 0.0]   # std of f_th and omega_B (rad/s) noise; 0 = off
-  wind_force: [0.0, 0.0, 0.0]             # N, constant world force; 0 = off
-  wind_gust_std: 0.0      # N, Gaussian gust per control step; 0 = off
-  delay_steps: 0          # command delay, control steps; 0 = off
   divergence_m: 1.5       # m from the reference -> "diverged"
   divergence_tilt_deg: 80.0
-  mpc_knows_params: true  # MPC predicts with the plant's mass / k_th (false: the nominal vehicle's)
-  disturbance_observer_gain: 0.0  # 0 = off (as the paper: no integral action); 0.1: the MPC learns a constant force (offset-free)
+  mpc_knows_params: false # the MPC predicts with the nominal vehicle (true: the plant's drawn mass / k_th); false = model mismatch, as on a real vehicle
+  disturbance_observer_gain: 0.1  # 0 = off (the paper's MPC: no integral action); 0.1 per control step = ~0.2 s time constant at 50 Hz: learns the mean wind and a payload error, averages the actuation noise
+
+disturbances:             # airvla_synth.dynamics.config.DisturbanceConfig: drawn per rollout (dynamics.disturbances.Disturbances.draw); [lo, hi] = uniform
+  enabled: true           # false: nominal plant, no wind, noise or delay
+  # plant mass = vehicle.mass x U(lo, hi): +-10 % of 0.65 kg = +-65 g: battery packs of the class differ
+  # by +-10-20 g, a grasped object or other fingers add up to ~50 g; the MPC keeps planning with 0.65 kg
+  mass_scale: [0.9, 1.1]
+  # plant k_th = vehicle.k_th x U(lo, hi): thrust at a fixed normalised command follows battery voltage
+  # (~V^2: a 2.5 % sag is ~5 % thrust) and prop wear; PX4's voltage compensation removes most of it
+  k_th_scale: [0.95, 1.05]
+  # mean world force ~ U(-w, w) per axis, N: indoor drafts (HVAC outlets, doors) and the forces the
+  # paper's model leaves out: rotor drag is ~0.4 1/s x m x v horizontally (Faessler et al., RA-L 2018),
+  # ~0.25 N at 1 m/s on 0.65 kg; 0.3 N is 0.05 g, a 2.7 deg lean to hold; vertical: ground/ceiling effect
+  wind_mean_n: [0.3, 0.3, 0.1]
+  # gusts: Ornstein-Uhlenbeck force per axis, stationary std ~ U(lo, hi) N and correlation time
+  # ~ U(lo, hi) s: room-scale eddies (~1 m) drifting at ~0.5-1 m/s change over about a second
+  gust_std_n: [0.0, 0.15]
+  gust_time_constant_s: [0.5, 2.0]
+  # Gaussian noise on the applied input per control step, std of f_th (normalised; 0.01 = 0.16 N, ESC
+  # and motor response ripple) and omega_B (rad/s; 0.05 = 3 deg/s, a rate loop's tracking error in
+  # flight, far above gyro noise)
+  actuation_noise: [0.01, 0.05, 0.05, 0.05]
+  # command delay U{lo..hi} control steps: 20-40 ms at 50 Hz, a companion computer -> flight
+  # controller offboard link (MAVLink, ~10-20 ms) plus the age of the state estimate
+  delay_steps: [1, 2]
 
 randomize:                # airvla_synth.randomize.config.RandomizeConfig (airvla-synth trajectories)
   recovery_prob: 0.5        # P(recovery waypoint near a gate side s ~ U{top, bottom, left, right})

@@ -331,3 +331,14 @@ def test_decision_layout_slices_states_and_inputs():
     assert list(x[POSITION]) == [0, 1, 2] and list(x[VELOCITY]) == [3, 4, 5] and list(x[ATTITUDE]) == [6, 7, 8, 9]
     u = np.arange(4)
     assert u[THRUST] == 0 and list(u[BODY_RATES]) == [1, 2, 3]
+
+
+def test_disturbance_ranges_are_checked():
+    from airvla_synth.errors import InputError
+
+    with pytest.raises(InputError, match=r"disturbances\.mass_scale"):
+        load_config(overrides=["disturbances.mass_scale=[1.1, 0.9]"])
+    with pytest.raises(InputError, match=r"disturbances\.delay_steps"):
+        load_config(overrides=["disturbances.delay_steps=[-1, 2]"])
+    with pytest.raises(InputError, match=r"disturbances\.wind_mean_n"):
+        load_config(overrides=["disturbances.wind_mean_n=[0.3, 0.3]"])

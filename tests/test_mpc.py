@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from airvla_synth.config import load_config
+from airvla_synth.dynamics.disturbances import Disturbances, gust_forces
 from airvla_synth.dynamics.mpc import IpoptTrackingMPC, TrackingMPC
 from airvla_synth.dynamics.quadrotor import Quadrotor
 from airvla_synth.dynamics.reference import plan_reference
@@ -198,32 +199,133 @@ def test_failures_end_the_rollout_with_a_status(config, nominal):
     x0[0] = np.nan
     ro = fly(x0, nominal, config)
     assert ro.status == "solver_failure" and "non-finite" in ro.reason
-    windy = load_config(overrides=["scene=gate_left", "simulation.wind_force=[0.0, 15.0, 0.0]"])
-    ro = fly(nominal.x[0], nominal, windy)
+    ro = fly(nominal.x[0], nominal, config, disturbances=Disturbances(wind_mean=(0.0, 15.0, 0.0)))
     assert ro.status in ("diverged", "solver_failure") and ro.reason
-    assert len(ro.t) < len(nominal.t) and len(ro.u) == len(ro.t) - 1
-    assert ro.metrics["disturbances"]["wind_force"] == [0.0, 15.0, 0.0]
+    assert len(ro.t) < len(nominal.t) and len(ro.u) == len(ro.t) - 1 and len(ro.f_ext) == len(ro.u)
+    assert ro.metrics["disturbances"]["wind_mean"] == (0.0, 15.0, 0.0)
+    np.testing.assert_array_equal(ro.f_ext, np.tile([0.0, 15.0, 0.0], (len(ro.u), 1)))
 
 
-def test_disturbances_are_seeded_and_recorded(config, nominal):
-    noisy = load_config(overrides=["scene=gate_left", "simulation.actuation_noise=[0.01, 0.05, 0.05, 0.05]",
-                                   "simulation.wind_gust_std=0.05", "simulation.delay_steps=2",
-                                   "reference.hover_s=0.5"])
+def test_disturbances_are_seeded_and_recorded(config):
+    """Noise, gusts and delay come from the rollout's rng: the same seed flies the same rollout; the
+    applied input is the command from two steps earlier plus noise."""
+    short = config.replace(reference=config.reference.__class__(**{**config.reference.__dict__, "hover_s": 0.5}))
     wps = gate_left_course()[:3]
-    ref = plan_reference(wps, np.zeros(3), noisy)
-    a = fly(ref.x[0], ref, noisy, rng=np.random.default_rng(5))
-    b = fly(ref.x[0], ref, noisy, rng=np.random.default_rng(5))
+    ref = plan_reference(wps, np.zeros(3), short)
+    noisy = Disturbances(actuation_noise=(0.01, 0.05, 0.05, 0.05), gust_std=0.05, gust_time_constant=0.02,
+                         delay_steps=2)
+    a = fly(ref.x[0], ref, short, rng=np.random.default_rng(5), disturbances=noisy)
+    b = fly(ref.x[0], ref, short, rng=np.random.default_rng(5), disturbances=noisy)
     assert a.status == "ok", a.reason
     np.testing.assert_array_equal(a.x, b.x)
-    assert a.metrics["disturbances"]["delay_steps"] == 2
+    assert a.metrics["disturbances"]["delay_steps"] == 2 and a.disturbances == noisy
     np.testing.assert_allclose(a.metrics["disturbances"]["actuation_noise"], [0.01, 0.05, 0.05, 0.05])
-    assert np.std(a.wind[:, 1]) == pytest.approx(0.05, rel=0.3)
-    # the applied input is the command from two steps earlier plus noise
-    diff = a.u[2:] - np.clip(a.u_command[:-2], *(Quadrotor(noisy.vehicle).u_min, Quadrotor(noisy.vehicle).u_max))
+    assert np.std(a.f_ext[:, 1]) == pytest.approx(0.05, rel=0.3)
+    quad = Quadrotor(short.vehicle)
+    diff = a.u[2:] - np.clip(a.u_command[:-2], quad.u_min, quad.u_max)
     assert 0.003 < np.std(diff[:, 0]) < 0.03
+    np.testing.assert_array_equal(a.u[:2, 1:] != 0, True)  # the first two steps: hover + noise, not commands
+    assert np.all(np.abs(a.u[:2, 0] - quad.hover_thrust) < 0.05)
     assert a.metrics["position_rmse"] < 0.1
     with pytest.raises(ValueError):
-        fly(ref.x[0], ref, noisy)  # noise on but no rng
+        fly(ref.x[0], ref, short, disturbances=noisy)  # noise on but no rng
+
+
+def test_gust_process_has_the_configured_std_and_correlation_time():
+    """The Ornstein-Uhlenbeck gusts: stationary std and lag autocorrelation exp(-lag dt / tau), checked on a
+    long sample against the closed form."""
+    dt, std, tau = 0.02, 0.2, 0.8
+    g = gust_forces(np.random.default_rng(0), 200_000, dt, std, tau)
+    assert g.shape == (200_000, 3)
+    np.testing.assert_allclose(g.std(axis=0), std, rtol=0.03)
+    np.testing.assert_allclose(g.mean(axis=0), 0.0, atol=0.02)
+    for lag in (1, 10, 40):
+        rho = np.mean([np.corrcoef(g[:-lag, i], g[lag:, i])[0, 1] for i in range(3)])
+        assert rho == pytest.approx(np.exp(-lag * dt / tau), abs=0.02)
+    # stationary from the first step: the first samples of many independent processes have the same std
+    first = np.array([gust_forces(np.random.default_rng(s), 1, dt, std, tau)[0] for s in range(2000)])
+    assert first.std() == pytest.approx(std, rel=0.05)
+    assert not gust_forces(np.random.default_rng(0), 5, dt, 0.0, tau).any()
+
+
+def test_disturbance_draws_follow_the_config_ranges():
+    cfg = load_config().disturbances
+    rng = np.random.default_rng(11)
+    draws = [Disturbances.draw(rng, cfg) for _ in range(400)]
+    mass = np.array([d.mass_scale for d in draws])
+    lo, hi = cfg.mass_scale
+    assert lo <= mass.min() < lo + 0.02 and hi - 0.02 < mass.max() <= hi
+    k_th = np.array([d.k_th_scale for d in draws])
+    assert np.all((k_th >= cfg.k_th_scale[0]) & (k_th <= cfg.k_th_scale[1]))
+    wind = np.array([d.wind_mean for d in draws])
+    w = np.asarray(cfg.wind_mean_n)
+    assert np.all(np.abs(wind) <= w) and np.all(wind.std(axis=0) > 0.2 * w)
+    assert {d.delay_steps for d in draws} == set(range(cfg.delay_steps[0], cfg.delay_steps[1] + 1))
+    assert all(d.actuation_noise == tuple(cfg.actuation_noise) for d in draws)
+    assert all(cfg.gust_time_constant_s[0] <= d.gust_time_constant <= cfg.gust_time_constant_s[1] for d in draws)
+    again = np.random.default_rng(11)
+    assert [Disturbances.draw(again, cfg) for _ in range(400)] == draws
+    off = load_config(overrides=["disturbances.enabled=false"]).disturbances
+    untouched = np.random.default_rng(3)
+    assert Disturbances.draw(untouched, off) == Disturbances()
+    assert untouched.random() == np.random.default_rng(3).random()  # nothing drawn
+
+
+def _paper_model_step(x, u, f_ext, mass, k_th, dt):
+    """An independent integration of the paper's model plus f_ext / m (scipy, DOP853, tight tolerances)."""
+    from scipy.integrate import solve_ivp
+
+    from airvla_synth.geometry import GRAVITY, quat_multiply, quat_to_rotmat
+
+    def rhs(_t, s):
+        a = -GRAVITY * np.array([0, 0, 1.0]) + (k_th / mass) * u[0] * quat_to_rotmat(s[6:])[:, 2] + f_ext / mass
+        return np.concatenate([s[3:6], a, 0.5 * quat_multiply(s[6:], np.r_[0.0, u[1:]])])
+
+    end = solve_ivp(rhs, (0, dt), x, rtol=1e-10, atol=1e-12, method="DOP853").y[:, -1]
+    end[6:] /= np.linalg.norm(end[6:])
+    return end
+
+
+@pytest.fixture(scope="module")
+def disturbed_rollout(config):
+    """The gate_left course (start -> gate -> after-gate) flown with every disturbance on: one draw from
+    the default ranges plus gusts and a 2-step delay for sure."""
+    short = config.replace(reference=config.reference.__class__(**{**config.reference.__dict__, "hover_s": 1.0}))
+    wps = gate_left_course()[:3]
+    ref = plan_reference(wps, np.zeros(3), short)
+    drawn = Disturbances.draw(np.random.default_rng(2), short.disturbances)
+    dist = Disturbances(**{**drawn.__dict__, "gust_std": 0.15, "delay_steps": 2})
+    ro = fly(ref.x[0], ref, short, rng=np.random.default_rng(8), disturbances=dist)
+    return short, ref, dist, ro
+
+
+def test_logged_inputs_and_forces_reintegrate_to_the_logged_states(disturbed_rollout):
+    """With mass / k_th mismatch, wind, gusts, noise and delay on, x[k + 1] is the paper's model integrated
+    from the logged x[k] with the logged u[k], f_ext[k], mass and k_th: what is logged is what acted."""
+    cfg, ref, dist, ro = disturbed_rollout
+    assert ro.status == "ok", ro.reason
+    assert dist.mass_scale != 1.0 and dist.k_th_scale != 1.0 and min(dist.actuation_noise) > 0
+    mass, k_th = ro.vehicle["mass"], ro.vehicle["k_th"]
+    assert mass == pytest.approx(cfg.vehicle.mass * dist.mass_scale, rel=1e-15)
+    assert k_th == pytest.approx(cfg.vehicle.k_th * dist.k_th_scale, rel=1e-15)
+    assert ro.metrics["disturbances"]["mpc_mass"] == cfg.vehicle.mass  # the MPC plans with the nominal vehicle
+    dt = 1.0 / cfg.control_hz
+    assert ro.f_ext.shape == (len(ro.u), 3) and np.std(ro.f_ext, axis=0).min() > 0.01
+    err = np.array([np.abs(_paper_model_step(ro.x[k], ro.u[k], ro.f_ext[k], mass, k_th, dt) - ro.x[k + 1])
+                    for k in range(len(ro.u))])
+    assert err[:, :3].max() < 1e-3  # the requirement: 1 mm per step
+    assert err.max() < 1e-7  # in fact the same up to integration error
+    # the MPC's command differs from what acted (delay + noise): logging u_command instead would not re-integrate
+    assert np.abs(ro.u_command - ro.u).max() > 0.01
+
+
+def test_disturbed_rollout_is_bit_identical_when_regenerated(disturbed_rollout):
+    cfg, ref, dist, ro = disturbed_rollout
+    again = fly(ref.x[0], ref, cfg, rng=np.random.default_rng(8), disturbances=dist)
+    for name in ("t", "x", "u", "f_ext", "x_ref", "u_ref", "t_ref", "u_command"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(ro, name), err_msg=name)
+    other = fly(ref.x[0], ref, cfg, rng=np.random.default_rng(9), disturbances=dist)
+    assert not np.array_equal(other.x, ro.x)
 
 
 def test_write_trajectory_round_trip(tmp_path, config, nominal):
@@ -238,7 +340,9 @@ def test_write_trajectory_round_trip(tmp_path, config, nominal):
     np.testing.assert_array_equal(data["t"], ro.t)
     np.testing.assert_array_equal(data["x"], ro.x)
     np.testing.assert_array_equal(data["u"], ro.u)
-    np.testing.assert_array_equal(data["reference"], ro.reference_x)
+    np.testing.assert_array_equal(data["x_ref"], ro.x_ref)
+    np.testing.assert_array_equal(data["f_ext"], ro.f_ext)
+    assert data["x_ref"].shape == (len(data["t"]), 10) and data["f_ext"].shape == (len(data["t"]) - 1, 3)
     np.testing.assert_array_equal(data["waypoints"], wps)
     assert data["x"].shape == (len(data["t"]), 10) and data["u"].shape == (len(data["t"]) - 1, 4)
     meta = json.loads(stem.with_suffix(".json").read_text())
@@ -290,12 +394,11 @@ def test_steady_headwind_does_not_stall_the_reference():
     wps = gate_left_course()
     final = {}
     for gain in (0.0, 0.1):
-        cfg = load_config(overrides=["scene=gate_left", "simulation.wind_force=[-1.0, 0.5, 0.0]",
-                                     f"simulation.disturbance_observer_gain={gain}"])
+        cfg = load_config(overrides=["scene=gate_left", f"simulation.disturbance_observer_gain={gain}"])
         ref = plan_reference(wps, np.zeros(len(wps)), cfg)
-        ro = fly(ref.x[0], ref, cfg)
+        ro = fly(ref.x[0], ref, cfg, disturbances=Disturbances(wind_mean=(-1.0, 0.5, 0.0)))
         assert ro.status == "ok", ro.reason
-        assert ro.reference_t[-1] > ref.waypoint_times[-1]  # the clock reached the hover at the goal
+        assert ro.t_ref[-1] > ref.waypoint_times[-1]  # the clock reached the hover at the goal
         final[gain] = ro.metrics
     assert 0.05 < final[0.0]["final_position_error"] < 0.3
     assert final[0.1]["final_position_error"] < 0.01 and final[0.1]["position_rmse"] < 0.05

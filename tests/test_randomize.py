@@ -313,7 +313,7 @@ def test_ci_tiny_stage_outputs(ci_tiny_trajectories, ci_config, ci_spec):
                                                                                            ci_config.seed)
         attempts.append(meta["attempt_index"])
         T = len(npz["t"])
-        assert npz["x"].shape == (T, 10) and npz["u"].shape == (T - 1, 4) and npz["reference"].shape == (T, 10)
+        assert npz["x"].shape == (T, 10) and npz["u"].shape == (T - 1, 4) and npz["x_ref"].shape == (T, 10)
         np.testing.assert_array_equal(npz["gripper_aperture"], np.ones(T))
         np.testing.assert_array_equal(npz["gripper_command"], -np.ones(T))
         assert meta["task"] in ci_spec.tasks
@@ -407,13 +407,20 @@ def test_two_processes_fly_the_same_attempts(ci_tiny_trajectories, ci_config, ci
 def test_flown_rollout_blown_off_course_is_rejected(ci_spec):
     """A clean reference flown in a strong side wind (3 N on a 0.65 kg vehicle) does not make the gate:
     the verdict comes from the flown states, not the plan."""
+    from airvla_synth.dynamics.disturbances import Disturbances
+    from airvla_synth.dynamics.simulate import fly
+    from airvla_synth.randomize.acceptance import check_rollout
     from airvla_synth.randomize.synthesize import synthesize_episode
 
-    config = load_config("ci_tiny", ["simulation.wind_force=[0.0, 3.0, 0.0]"])
-    result = synthesize_episode(config, ci_spec, 0)
-    assert result.stage == "rollout" and not result.accepted
-    assert result.reason in ("collision:gate", "gate_miss", "diverged")
-    p = result.rollout.x[:, :3]
+    config = load_config("ci_tiny", ["simulation.disturbance_observer_gain=0.0"])  # an observer learns 3 N
+    calm = synthesize_episode(config, ci_spec, 0)
+    assert calm.stage == "rollout"  # its reference passed the pre-flight path check
+    ro = fly(calm.plan.x0, calm.reference, config, disturbances=Disturbances(wind_mean=(0.0, 3.0, 0.0)))
+    verdict = check_rollout(ci_spec, ro.t, ro.x, ro.u, calm.plan.goal, config.vehicle, config.randomize,
+                            status=ro.status)
+    assert not verdict.accepted
+    assert verdict.reason in ("collision:gate", "gate_miss", "diverged")
+    p = ro.x[:, :3]
     r = config.vehicle.radius
     touched = clearances(ci_spec, densify(p, 8))["gate"].min() < r
     crossed = [c.clearance >= r for c in gate_crossings(ci_spec.gate, p)]

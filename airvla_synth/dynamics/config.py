@@ -94,23 +94,47 @@ class MPCConfig:
 
 @dataclass(frozen=True)
 class SimulationConfig:
-    """Closed-loop simulation: integration substeps per control step; disturbances (all off at 0):
-    Gaussian actuation noise std per input (f_th, omega_B rad/s), a constant wind force (N, world)
-    plus a Gaussian gust std (N, per control step), a command delay (control steps). A rollout ends
-    as "diverged" when the position is farther than ``divergence_m`` from the reference or the
-    tilt exceeds ``divergence_tilt_deg``. ``mpc_knows_params``: the MPC predicts with the plant's mass
-    and k_th (true) or with the nominal ``vehicle`` values (false: a payload the controller was not told
-    about; no integral action, so a 10 % mass error leaves a steady offset of ~1-2 cm).
-    ``disturbance_observer_gain`` in [0, 1] (0 = off): each control step moves the MPC's external-force
-    estimate this fraction towards the force that explains the last step's velocity prediction error
-    (offset-free tracking under wind or an unknown payload)."""
+    """Closed-loop simulation: RK4 integration ``substeps`` per control step. A rollout ends as
+    "diverged" when the position is farther than ``divergence_m`` from the reference or the tilt
+    exceeds ``divergence_tilt_deg``. ``mpc_knows_params``: the MPC predicts with the plant's mass
+    and k_th (true) or with the nominal ``vehicle`` values (false: a payload the controller was not
+    told about; no integral action, so a 10 % mass error leaves a steady offset of ~1-2 cm without
+    the observer). ``disturbance_observer_gain`` in [0, 1] (0 = off): each control step moves the
+    MPC's external-force estimate this fraction towards the force that explains the last step's
+    velocity prediction error (offset-free tracking under wind or an unknown payload). What
+    disturbs the plant is not here but in `DisturbanceConfig` (drawn per rollout)."""
 
     substeps: int = bounded(ge=1)
-    actuation_noise: list[float] = bounded(length=4, ge=0)
-    wind_force: list[float] = bounded(length=3)
-    wind_gust_std: float = bounded(ge=0)
-    delay_steps: int = bounded(ge=0)
     divergence_m: float = bounded(gt=0)
     divergence_tilt_deg: float = bounded(gt=0, le=180)
     mpc_knows_params: bool
     disturbance_observer_gain: float = bounded(ge=0, le=1)
+
+
+@dataclass(frozen=True)
+class DisturbanceConfig:
+    """Ranges of the per-rollout plant and disturbance draw (`airvla_synth.dynamics.disturbances`).
+
+    ``[lo, hi]`` pairs are uniform ranges (lo = hi: a fixed value). Plant mass = vehicle mass x
+    U(``mass_scale``), k_th = vehicle k_th x U(``k_th_scale``) (the MPC keeps the nominal vehicle
+    unless ``simulation.mpc_knows_params``); mean wind force ~ U(-w, w) per world axis with w =
+    ``wind_mean_n`` (N); gusts: a first-order Gauss-Markov (Ornstein-Uhlenbeck) force per world axis
+    with stationary std ~ U(``gust_std_n``) (N) and correlation time ~ U(``gust_time_constant_s``)
+    (s); Gaussian ``actuation_noise`` std per input (f_th, omega_B rad/s), drawn per control step;
+    command delay ~ U{``delay_steps``} whole control steps. ``enabled: false``: the nominal plant,
+    no wind, noise or delay (nothing drawn)."""
+
+    enabled: bool
+    mass_scale: list[float] = bounded(length=2, gt=0)
+    k_th_scale: list[float] = bounded(length=2, gt=0)
+    wind_mean_n: list[float] = bounded(length=3, ge=0)
+    gust_std_n: list[float] = bounded(length=2, ge=0)
+    gust_time_constant_s: list[float] = bounded(length=2, gt=0)
+    actuation_noise: list[float] = bounded(length=4, ge=0)
+    delay_steps: list[int] = bounded(length=2, ge=0)
+
+    def validate(self, where) -> None:
+        for name in ("mass_scale", "k_th_scale", "gust_std_n", "gust_time_constant_s", "delay_steps"):
+            lo, hi = getattr(self, name)
+            if lo > hi:
+                raise InputError(f"range [{lo}, {hi}] is empty (lo > hi)", *where(name))

@@ -24,7 +24,7 @@ def plot_rollout(rollout, path: str | Path, title: str = "") -> Path:
     import matplotlib.pyplot as plt
 
     t, x, u = rollout.t, rollout.x, rollout.u
-    ref = rollout.reference_x
+    ref = rollout.x_ref
     veh = rollout.vehicle
     fig, axes = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
     p, p_ref = x[:, POSITION], ref[:, POSITION]

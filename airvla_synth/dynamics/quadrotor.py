@@ -199,7 +199,7 @@ class Quadrotor:
         return out
 
     def limits(self) -> dict:
-        """Vehicle parameters and limits as written into trajectory metadata."""
+        """Vehicle parameters (mass kg, k_th N) and limits as written into trajectory metadata."""
         return {"mass": self.mass, "k_th": self.k_th, "thrust_min": self.vehicle.thrust_min,
                 "thrust_max": self.vehicle.thrust_max, "rate_max": list(self.vehicle.rate_max),
-                "radius": self.vehicle.radius, "f_ext": list(self.f_ext)}
+                "radius": self.vehicle.radius}

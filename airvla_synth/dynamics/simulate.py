@@ -1,13 +1,16 @@
 """Closed loop: the tracking MPC at ``control_hz`` flying the RK4 quadrotor, and trajectory files.
 
 Timing (exact, no rounding): t[k] = k / control_hz; x[k] is the state at t[k]; u[k] is the input
-held on [t[k], t[k+1]) and integrated in ``simulation.substeps`` RK4 steps. The rollout lasts as
-long as the reference. Disturbances (off by default, all recorded in ``metrics``): Gaussian
-actuation noise on the applied input, a constant wind force plus Gaussian gusts (world N, held per
-control step), a command delay of whole control steps. A QP failure or a state that leaves the
-reference by ``simulation.divergence_m`` (or tilts past ``divergence_tilt_deg``) ends the rollout
-with `ExitStatus` "solver_failure" / "diverged" and the reason; nothing raises. The exits are small pure
-checks (`solver_failed`, `non_finite_state`, `too_far_from_reference`, `too_tilted`) ORed in order.
+that acted on [t[k], t[k+1]) and integrated in ``simulation.substeps`` RK4 steps with the world
+force f_ext[k]. The rollout lasts as long as the reference. What disturbs the plant is one
+`Disturbances` value (nominal by default; `Disturbances.draw` draws one per rollout): plant mass and
+k_th scales, a mean wind force plus Ornstein-Uhlenbeck gusts (world N, held per control step),
+Gaussian actuation noise on the applied input, a command delay of whole control steps. The logged
+u and f_ext are what acted, so x[k + 1] = step(x[k], u[k]) with the logged mass, k_th and f_ext[k].
+A QP failure or a state that leaves the reference by ``simulation.divergence_m`` (or tilts past
+``divergence_tilt_deg``) ends the rollout with `ExitStatus` "solver_failure" / "diverged" and the
+reason; nothing raises. The exits are small pure checks (`solver_failed`, `non_finite_state`,
+`too_far_from_reference`, `too_tilted`) ORed in order.
 """
 
 from __future__ import annotations
@@ -15,12 +18,13 @@ from __future__ import annotations
 import enum
 import time
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from airvla_synth.artifacts import atomic_save_npz, atomic_write_json, to_jsonable
+from airvla_synth.dynamics.disturbances import Disturbances, gust_forces
 from airvla_synth.dynamics.mpc import TrackingMPC
 from airvla_synth.dynamics.quadrotor import Quadrotor
 from airvla_synth.dynamics.reference import Reference
@@ -89,25 +93,28 @@ def diverged(x: np.ndarray, p_ref: np.ndarray, sim, t: float) -> Exit | None:
 # ----------------------------------------------------------------------------- rollouts
 @dataclass
 class Rollout:
-    """A flown trajectory. t [T] s; x [T, 10] states at t; u [T - 1, 4] applied inputs (u[k] on
-    [t_k, t_k+1)); reference_x [T, 10] / reference_u [T, 4] the reference at the resynchronised
-    reference time ``reference_t`` [T]; how it ended: ``status`` and ``reason`` ("" when ok)."""
+    """A flown trajectory. t [T] s; x [T, 10] states at t; u [T - 1, 4] the inputs that acted (u[k] on
+    [t_k, t_k+1), after delay, noise and the bounds); f_ext [T - 1, 3] the world force that acted over
+    each step (N: wind + gusts; zeros when off); x_ref [T, 10] / u_ref [T, 4] the reference the MPC
+    tracked at each control instant (the reference at the resynchronised time ``t_ref`` [T], s); how it
+    ended: ``status`` and ``reason`` ("" when ok)."""
 
     t: np.ndarray
     x: np.ndarray
     u: np.ndarray
-    reference_x: np.ndarray
-    reference_u: np.ndarray
-    reference_t: np.ndarray
+    f_ext: np.ndarray
+    x_ref: np.ndarray
+    u_ref: np.ndarray
+    t_ref: np.ndarray
     status: ExitStatus
     reason: str
     metrics: dict
     vehicle: dict
-    """Vehicle parameters used by the plant (mass, k_th, limits)."""
-    u_command: np.ndarray | None = None
+    """The plant's parameters (the mass and k_th that acted, limits)."""
+    u_command: np.ndarray
     """[T - 1, 4] MPC outputs before delay and noise."""
-    wind: np.ndarray | None = None
-    """[T - 1, 3] wind force applied on each control interval (N, world)."""
+    disturbances: Disturbances = field(default_factory=Disturbances)
+    """What was drawn for this rollout."""
 
 
 _MPC_CACHE: dict = {}
@@ -142,18 +149,24 @@ def tracking_metrics(x: np.ndarray, ref_x: np.ndarray, clock_x: np.ndarray, u: n
 
 
 def fly(x0: np.ndarray, reference: Reference, config, quadrotor: Quadrotor | None = None,
-        mpc: TrackingMPC | None = None, rng: np.random.Generator | None = None) -> Rollout:
+        mpc: TrackingMPC | None = None, rng: np.random.Generator | None = None, *,
+        disturbances: Disturbances | None = None) -> Rollout:
     """Fly ``reference`` from state x0 [10] with the MPC at ``config.control_hz``; never raises on failure.
 
     ``config`` is a run config: its ``simulation``, ``vehicle``, ``control_hz`` and ``mpc`` are read.
-    ``quadrotor`` is the plant (default: the config's vehicle; pass ``Quadrotor(...).with_params(mass=..)``
-    for a payload draw); the MPC predicts with the plant's mass and k_th (or the nominal ones when
-    ``simulation.mpc_knows_params`` is false). ``rng`` drives the noise and
-    gusts (required only when they are on). Each step: the MPC solves (a failure ends the rollout,
-    `solver_failed`), the plant integrates, the state checks (`diverged`) may end it.
+    ``quadrotor``: the nominal plant (default: the config's vehicle); ``disturbances`` (default: none)
+    scales its mass and k_th and adds wind, gusts, actuation noise and delay. The MPC predicts with the
+    nominal ``config.vehicle`` (or, with ``simulation.mpc_knows_params``, the plant's mass and k_th) and,
+    with ``simulation.disturbance_observer_gain`` > 0, learns an external force. ``rng`` drives the
+    gusts and noise (required only when they are on; gusts are drawn first, then the noise step by step).
+    With a delay of d steps the first d steps act with the plant's hover input.
+    Each step: the MPC solves (a failure ends the rollout, `solver_failed`), the plant integrates, the
+    state checks (`diverged`) may end it.
     """
     sim = config.simulation
-    quad = quadrotor or Quadrotor(config.vehicle)
+    dist = disturbances or Disturbances()
+    nominal = quadrotor or Quadrotor(config.vehicle)
+    quad = nominal.with_params(mass=nominal.mass * dist.mass_scale, k_th=nominal.k_th * dist.k_th_scale)
     mpc = mpc or mpc_for(config)
     mpc.reset()
     if sim.mpc_knows_params:
@@ -162,24 +175,24 @@ def fly(x0: np.ndarray, reference: Reference, config, quadrotor: Quadrotor | Non
         mpc.set_params(mass=config.vehicle.mass, k_th=config.vehicle.k_th, f_ext=np.zeros(3))
     observer = sim.disturbance_observer_gain
     f_hat = np.zeros(3)
-    noise = np.asarray(sim.actuation_noise, float)
-    wind0 = np.asarray(sim.wind_force, float)
-    disturbed = bool(np.any(noise > 0) or sim.wind_gust_std > 0)
-    if disturbed and rng is None:
-        raise ValueError("actuation noise / wind gusts are on: pass rng (a numpy Generator)")
+    if dist.stochastic and rng is None:
+        raise ValueError("gusts / actuation noise are on: pass rng (a numpy Generator)")
     dt = 1.0 / config.control_hz
     if len(reference.t) < 2 or abs(reference.dt - dt) > 1e-9:
         raise ValueError(f"the reference is sampled every {reference.dt} s; control_hz {config.control_hz} "
                          f"needs {dt} s (plan it with the same config)")
     steps = len(reference.t)
     x = np.zeros((steps, NX))
-    u = np.zeros((max(steps - 1, 0), NU))
+    u = np.zeros((steps - 1, NU))
     u_cmd = np.zeros_like(u)
-    wind = np.zeros((max(steps - 1, 0), 3))
+    f_ext = (np.asarray(quad.f_ext) + np.asarray(dist.wind_mean)
+             + gust_forces(rng, steps - 1, dt, dist.gust_std, dist.gust_time_constant))
+    noise = np.asarray(dist.actuation_noise)
+    noisy = bool(np.any(noise > 0))
     ref_t = np.zeros(steps)
     x[0] = np.asarray(x0, float)
     x[0, ATTITUDE] /= np.linalg.norm(x[0, ATTITUDE])
-    pending: deque = deque([quad.hover_input()] * sim.delay_steps)
+    pending: deque = deque([quad.hover_input()] * dist.delay_steps)
     ended = Exit(ExitStatus.OK, "")
     last = steps - 1
     solve_s = []
@@ -195,12 +208,10 @@ def fly(x0: np.ndarray, reference: Reference, config, quadrotor: Quadrotor | Non
             break
         u_cmd[k] = cmd
         pending.append(cmd)
-        intended = pending.popleft()  # what the controller's model believes is applied (noise unknown to it)
-        applied = intended + noise * rng.standard_normal(NU) if np.any(noise > 0) else intended
+        intended = pending.popleft()  # the command acting now (the controller knows it; not the noise)
+        applied = intended + noise * rng.standard_normal(NU) if noisy else intended
         u[k] = np.clip(applied, quad.u_min, quad.u_max)
-        wind[k] = wind0 + (sim.wind_gust_std * rng.standard_normal(3) if sim.wind_gust_std > 0 else 0.0)
-        plant = quad if not np.any(wind[k]) else quad.with_params(f_ext=wind[k])
-        x[k + 1] = plant.step(x[k], u[k], dt, sim.substeps)
+        x[k + 1] = quad.with_params(f_ext=f_ext[k]).step(x[k], u[k], dt, sim.substeps)
         if observer > 0:  # the force that explains the velocity the MPC's model did not predict
             predicted = mpc.quadrotor.step(x[k], intended, dt, sim.substeps)
             f_hat = f_hat + observer * (mpc.quadrotor.mass * (x[k + 1, VELOCITY] - predicted[VELOCITY]) / dt)
@@ -225,19 +236,18 @@ def fly(x0: np.ndarray, reference: Reference, config, quadrotor: Quadrotor | Non
         "qp_fallbacks": int(mpc.fallbacks),
         "reference_feasible": bool(reference.feasible),
         "duration_s": float(t_arr[-1]),
-        "disturbances": {"actuation_noise": noise.tolist(), "wind_force": wind0.tolist(),
-                         "wind_gust_std": sim.wind_gust_std, "delay_steps": sim.delay_steps,
-                         "mpc_mass": mpc.quadrotor.mass, "mpc_k_th": mpc.quadrotor.k_th,
+        "disturbances": {**asdict(dist), "mpc_mass": mpc.quadrotor.mass, "mpc_k_th": mpc.quadrotor.k_th,
                          "observer_gain": observer, "force_estimate": f_hat.tolist()},
     })
-    return Rollout(t=t_arr, x=x[:n], u=u[:last], reference_x=reference.x[idx], reference_u=reference.u[idx],
-                   reference_t=ref_t[:n], status=ended.status, reason=ended.reason, metrics=metrics,
-                   vehicle=quad.limits(), u_command=u_cmd[:last], wind=wind[:last])
+    return Rollout(t=t_arr, x=x[:n], u=u[:last], f_ext=f_ext[:last], x_ref=reference.x[idx],
+                   u_ref=reference.u[idx], t_ref=ref_t[:n], status=ended.status, reason=ended.reason,
+                   metrics=metrics, vehicle=quad.limits(), u_command=u_cmd[:last], disturbances=dist)
 
 
 def write_trajectory(stem: str | Path, rollout: Rollout, meta: dict) -> None:
-    """Write ``<stem>.npz`` (t, x, u, reference, reference_u, reference_t, u_command, wind + meta["arrays"])
-    and ``<stem>.json`` (meta + vehicle + status, reason, metrics), each atomically.
+    """Write ``<stem>.npz`` (t, x, u, f_ext, x_ref, u_ref, t_ref, u_command + meta["arrays"]) and
+    ``<stem>.json`` (meta + vehicle (the plant's mass, k_th, limits) + status, reason, metrics (with the
+    disturbance draw under ``metrics["disturbances"]``)), each atomically.
 
     ``meta["status"]`` / ``meta["reason"]`` (an acceptance verdict) win over the rollout's, which stay
     under ``rollout_status`` / ``rollout_reason``; ``meta["metrics"]`` is merged into the rollout metrics.
@@ -245,12 +255,8 @@ def write_trajectory(stem: str | Path, rollout: Rollout, meta: dict) -> None:
     stem = Path(stem)
     meta = dict(meta)
     extra = meta.pop("arrays", None) or {}
-    arrays = {"t": rollout.t, "x": rollout.x, "u": rollout.u, "reference": rollout.reference_x,
-              "reference_u": rollout.reference_u, "reference_t": rollout.reference_t}
-    if rollout.u_command is not None:
-        arrays["u_command"] = rollout.u_command
-    if rollout.wind is not None:
-        arrays["wind"] = rollout.wind
+    arrays = {"t": rollout.t, "x": rollout.x, "u": rollout.u, "f_ext": rollout.f_ext, "x_ref": rollout.x_ref,
+              "u_ref": rollout.u_ref, "t_ref": rollout.t_ref, "u_command": rollout.u_command}
     for name, value in extra.items():
         if name in arrays:
             raise ValueError(f"meta arrays may not replace {name!r}")
