@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from airvla_synth import geometry as geo
+from airvla_synth.splats.sh_rotation import rotate_sh
 
 SH_C0 = 0.28209479177387814
 """Degree-0 real SH basis constant: rgb = SH_C0 * f_dc + 0.5."""
@@ -73,12 +74,15 @@ class Gaussians:
                          self.opacities[index], self.sh[index])
 
     def transformed(self, T: np.ndarray) -> Gaussians:
-        """The splat moved by rigid transform ``T`` (4x4). Higher-order SH are kept as they are
-        (exact only for degree 0)."""
+        """The splat moved by rigid transform ``T`` (4x4, rotation block orthonormal): means and
+        rotations moved, SH bands 1-3 rotated with it (`sh_rotation.rotate_sh`), so view-dependent
+        colour is kept exactly; degree-0 splats (the drone, every frame) skip the SH work. For a
+        similarity (with scale) use `airvla_synth.splats.transform.transform_gaussians`."""
         T = np.asarray(T, dtype=float)
         q = geo.rotmat_to_quat(T[:3, :3])
+        sh = self.sh if self.sh.shape[1] == 1 else rotate_sh(self.sh, T[:3, :3])
         return Gaussians(geo.transform_points(T, self.means), geo.quat_multiply(q, self.quats),
-                         self.scales, self.opacities, self.sh)
+                         self.scales, self.opacities, sh)
 
     @staticmethod
     def concatenate(parts: list[Gaussians]) -> Gaussians:
