@@ -76,6 +76,9 @@ class Config:
     """Square render and dataset image size, px."""
     splat: str | None
     """A PLY path that replaces the scene's splat source."""
+    splat_transform: str | None
+    """A transform file (nerfstudio ``dataparser_transforms.json`` or a 4x4 similarity JSON) that brings
+    the imported PLY from its trainer's frame into the mocap frame (`airvla_synth.splats.transform`)."""
     capture: str | None
     """A folder with ``images/`` (+ optional ``mocap.csv``) that replaces the scene's capture."""
     fps: int = bounded(ge=1, le=120)

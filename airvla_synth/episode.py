@@ -24,6 +24,7 @@ import numpy as np
 from airvla_synth import geometry as geo
 from airvla_synth.compositing.composite import composite_episode
 from airvla_synth.compositing.external import render_external_episode
+from airvla_synth.dynamics.state import ATTITUDE, POSITION
 from airvla_synth.export import schema
 from airvla_synth.export.lerobot import EpisodeData
 from airvla_synth.pixels import to_uint8
@@ -79,8 +80,8 @@ def sample_frames(t: np.ndarray, x: np.ndarray, aperture: np.ndarray, command: n
     span = np.where(j > i, rel[j] - rel[i], 1.0)
     s = np.clip((tf - rel[i]) / span, 0.0, 1.0)
     s[np.abs(tf - rel[i]) < 1e-9] = 0.0
-    p = (1 - s)[:, None] * x[i, :3] + s[:, None] * x[j, :3]
-    qa, qb = x[i, 6:10], x[j, 6:10]
+    p = (1 - s)[:, None] * x[i, POSITION] + s[:, None] * x[j, POSITION]
+    qa, qb = x[i, ATTITUDE], x[j, ATTITUDE]
     sign = np.where(np.sum(qa * qb, axis=1) < 0, -1.0, 1.0)[:, None]
     q = geo.quat_normalize((1 - s)[:, None] * qa + s[:, None] * sign * qb)
     ap = np.asarray(aperture, dtype=float)

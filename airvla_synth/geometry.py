@@ -7,11 +7,15 @@
   ``T_WC`` camera to world; all transforms are 4x4 homogeneous, "T_AB maps B to A".
 - nerfstudio transforms.json: camera -> world in OpenGL (x right, y up, z back).
 - COLMAP: world -> camera in OpenCV.
+- Similarity transforms between frames (`Similarity`: p -> s R p + t): COLMAP's frame to the mocap
+  frame, a splat trainer's normalized frame to the mocap frame.
 
 All functions accept a single item or a leading batch dimension (``...``).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -199,3 +203,95 @@ def opencv_c2w_to_colmap(T_WC: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def colmap_to_opencv_c2w(qvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
     """COLMAP world->camera (qvec (w, x, y, z), tvec) -> OpenCV camera->world."""
     return invert_transform(make_transform(quat_to_rotmat(qvec), tvec))
+
+
+# ----------------------------------------------------------------------------- similarity transforms
+ROTATION_TOLERANCE = 1e-4
+"""Largest |R^T R - I| entry accepted for a rotation read from a file (after dividing out the scale)."""
+
+BOTTOM_ROW_TOLERANCE = 1e-6
+"""Largest deviation of a 4x4's last row from (0, 0, 0, 1)."""
+
+
+@dataclass(frozen=True)
+class Similarity:
+    """x -> scale * rotation @ x + translation: ``scale`` > 0, ``rotation`` 3x3 proper orthonormal,
+    ``translation`` [3] (in the target frame's units)."""
+
+    scale: float
+    rotation: np.ndarray
+    translation: np.ndarray
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "scale", float(self.scale))
+        object.__setattr__(self, "rotation", np.asarray(self.rotation, dtype=float).reshape(3, 3))
+        object.__setattr__(self, "translation", np.asarray(self.translation, dtype=float).reshape(3))
+
+    @staticmethod
+    def identity() -> Similarity:
+        return Similarity(1.0, np.eye(3), np.zeros(3))
+
+    @staticmethod
+    def from_matrix(M: np.ndarray, tolerance: float = ROTATION_TOLERANCE) -> Similarity:
+        """The similarity of a 4x4 [[s R, t], [0, 0, 0, 1]]; raises ValueError (saying what is wrong)
+        when it is not one within ``tolerance``."""
+        M = np.asarray(M, dtype=float)
+        if M.shape != (4, 4):
+            raise ValueError(f"expected a 4x4 matrix, got shape {M.shape}")
+        if not np.all(np.isfinite(M)):
+            raise ValueError("has non-finite entries")
+        bottom = float(np.abs(M[3] - np.array([0.0, 0.0, 0.0, 1.0])).max())
+        if bottom > BOTTOM_ROW_TOLERANCE:
+            raise ValueError(f"last row {M[3].tolist()} is not (0, 0, 0, 1): not an affine transform")
+        scale, rotation = scale_and_rotation(M[:3, :3], tolerance)
+        return Similarity(scale, rotation, M[:3, 3])
+
+    def matrix(self) -> np.ndarray:
+        """4x4 [[s R, t], [0, 0, 0, 1]]."""
+        M = np.eye(4)
+        M[:3, :3] = self.scale * self.rotation
+        M[:3, 3] = self.translation
+        return M
+
+    def apply(self, points: np.ndarray) -> np.ndarray:
+        """Points [..., 3] mapped: s R p + t."""
+        return self.scale * np.asarray(points, dtype=float) @ self.rotation.T + self.translation
+
+    def inverse(self) -> Similarity:
+        """The map back: p = R^T (q - t) / s."""
+        Rt = self.rotation.T
+        return Similarity(1.0 / self.scale, Rt, -(Rt @ self.translation) / self.scale)
+
+    def __matmul__(self, other: Similarity) -> Similarity:
+        """Composition: (self @ other).apply(p) == self.apply(other.apply(p))."""
+        return Similarity(self.scale * other.scale, self.rotation @ other.rotation,
+                          self.scale * self.rotation @ other.translation + self.translation)
+
+    def transform_pose(self, T_AX: np.ndarray) -> np.ndarray:
+        """A pose [..., 4, 4] (X -> source frame, e.g. an OpenCV camera->world) moved into the target
+        frame: rotation composed, origin mapped; the pose stays rigid (the scale moves only its origin)."""
+        T_AX = np.asarray(T_AX, dtype=float)
+        out = T_AX.copy()
+        out[..., :3, :3] = self.rotation @ T_AX[..., :3, :3]
+        out[..., :3, 3] = self.apply(T_AX[..., :3, 3])
+        return out
+
+
+def scale_and_rotation(A: np.ndarray, tolerance: float) -> tuple[float, np.ndarray]:
+    """(s, R) with A = s R, R snapped to the nearest rotation; ValueError for a reflection, a singular
+    or a non-uniformly scaled / sheared A."""
+    det = float(np.linalg.det(A))
+    norm = float(np.linalg.norm(A))
+    if not np.isfinite(det) or abs(det) <= 1e-12 * max(norm, 1e-300) ** 3:
+        raise ValueError(f"is degenerate (singular, det = {det:.3g})")
+    if det < 0.0:
+        raise ValueError(f"is improper: a reflection (det = {det:.6g} < 0), not a rotation")
+    scale = det ** (1.0 / 3.0)
+    R = A / scale
+    off = float(np.abs(R.T @ R - np.eye(3)).max())
+    if off > tolerance:
+        sv = np.linalg.svd(A, compute_uv=False)
+        raise ValueError(f"is not a scaled rotation: |R^T R - I| = {off:.3g} > {tolerance:g} "
+                         f"(singular values {np.array2string(sv, precision=6)}; shear or non-uniform scale)")
+    U, _, Vt = np.linalg.svd(R)
+    return scale, U @ Vt

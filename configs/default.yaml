@@ -8,6 +8,8 @@ episodes: 50              # accepted episodes to produce (the paper's count)
 work_dir: null            # null -> outputs/<scene>
 resolution: 256           # square image size of renders and dataset videos, px
 splat: null               # a PLY path replacing the scene's splat source
+splat_transform: null     # with splat (or a ply scene): nerfstudio dataparser_transforms.json or a 4x4 similarity JSON
+                          # (T_mocap_splat / T_splat_mocap) that brings that PLY into the mocap frame
 capture: null             # a folder with images/ (+ mocap.csv) replacing the scene's capture
 fps: 10                   # dataset frame rate, Hz
 control_hz: 50            # simulation / MPC rate, Hz (a multiple of fps)

@@ -29,6 +29,7 @@ import tempfile
 import warnings
 from pathlib import Path
 
+import casadi as ca
 import numpy as np
 
 from airvla_synth.dynamics.config import MPCConfig, MPCWeights, VehicleConfig
@@ -45,8 +46,6 @@ HPIPM_STATUS = {1: "maximum QP iterations reached", 2: "minimum step length reac
 
 def _attitude_error(q, q_ref):
     """2 vec(q_ref^-1 (x) q) for CasADi symbols: ~ the rotation vector from q_ref to q (rad)."""
-    import casadi as ca
-
     rw, rx, ry, rz = q_ref[0], q_ref[1], q_ref[2], q_ref[3]
     qw, qx, qy, qz = q[0], q[1], q[2], q[3]
     return 2 * ca.vertcat(rw * qx - rx * qw - ry * qz + rz * qy,
@@ -55,14 +54,10 @@ def _attitude_error(q, q_ref):
 
 
 def _stage_residual(x, u, x_ref, u_ref):
-    import casadi as ca
-
     return ca.vertcat(_terminal_residual(x, x_ref), u - u_ref)
 
 
 def _terminal_residual(x, x_ref):
-    import casadi as ca
-
     return ca.vertcat(x[POSITION] - x_ref[POSITION], x[VELOCITY] - x_ref[VELOCITY],
                       _attitude_error(x[ATTITUDE], x_ref[ATTITUDE]))
 
@@ -77,8 +72,6 @@ def weight_vectors(weights: MPCWeights) -> tuple[np.ndarray, np.ndarray]:
 @functools.cache
 def _ocp_symbols(horizon: int, dt: float, substeps: int):
     """Symbolic OCP pieces: z, parameters, scaled residual vector r(z), gaps c(z)."""
-    import casadi as ca
-
     layout = DecisionLayout(horizon)
     z = ca.SX.sym("z", layout.size)
     xref = ca.SX.sym("xref", NX, horizon + 1)
@@ -99,8 +92,6 @@ def _ocp_symbols(horizon: int, dt: float, substeps: int):
 @functools.cache
 def _gauss_newton_function(horizon: int, dt: float, substeps: int):
     """``(z, xref, uref, p, ws, wt) -> (H = J^T J, g = J^T r, A = dc/dz, c)`` as one casadi.Function."""
-    import casadi as ca
-
     z, xref, uref, p, ws, wt, r, c = _ocp_symbols(horizon, dt, substeps)
     J = ca.jacobian(r, z)
     H = ca.mtimes(J.T, J)
@@ -130,8 +121,6 @@ def _prepare_function(horizon: int, dt: float, substeps: int):
     shifted by ``shift`` in [0, 1] of a step. All numbers travel as one vector (see `data_layout`):
     converting numpy arrays to casadi costs more than the arithmetic, so there is one conversion per call.
     """
-    import casadi as ca
-
     lay = data_layout(horizon)
     layout = DecisionLayout(horizon)
     z_prev = ca.SX.sym("z_prev", layout.size)
@@ -175,8 +164,6 @@ CODEGEN_CACHE = Path(os.environ.get("AIRVLA_SYNTH_CACHE", Path.home() / ".cache"
 def compiled_prepare_function(horizon: int, dt: float, substeps: int):
     """`_prepare_function` code-generated to C and compiled with gcc -O1 once per machine (cached by the
     source's digest); the casadi VM version when no compiler works. ~10x faster to evaluate, ~30 s to build."""
-    import casadi as ca
-
     fn = _prepare_function(horizon, dt, substeps)
     compiler = shutil.which(os.environ.get("CC", "gcc"))
     if compiler is None:
@@ -204,8 +191,6 @@ def compiled_prepare_function(horizon: int, dt: float, substeps: int):
 
 @functools.cache
 def _hpipm_solver(horizon: int, dt: float, substeps: int, mode: str, iter_max: int):
-    import casadi as ca
-
     prepare = _prepare_function(horizon, dt, substeps)  # the QP data's sparsity, nonzero for nonzero
     opts = {
         "N": horizon,
@@ -497,8 +482,6 @@ class IpoptTrackingMPC(TrackingMPC):
 @functools.cache
 def _ipopt_solver(horizon: int, dt: float, substeps: int):
     """(cold, warm) IPOPT solvers of the OCP; the warm one starts from the previous primal-dual point."""
-    import casadi as ca
-
     z, xref, uref, p, ws, wt, r, c = _ocp_symbols(horizon, dt, substeps)
     params = ca.vertcat(ca.vec(xref), ca.vec(uref), p, ws, wt)
     nlp = {"x": z, "p": params, "f": 0.5 * ca.sumsqr(r), "g": c}

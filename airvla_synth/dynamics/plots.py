@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from airvla_synth.artifacts import atomic_write_bytes
 from airvla_synth.dynamics.state import BODY_RATES, POSITION, THRUST
+from airvla_synth.figures import save_figure, subplots
 
 
 def plot_rollout(rollout, path: str | Path, title: str = "") -> Path:
@@ -16,17 +16,10 @@ def plot_rollout(rollout, path: str | Path, title: str = "") -> Path:
     Rows: x / y / z (m) flown (solid) and reference at the resynchronised time (dashed); position error
     (cm); thrust f_th and body rates (rad/s) with the vehicle bounds.
     """
-    import io
-
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     t, x, u = rollout.t, rollout.x, rollout.u
     ref = rollout.x_ref
     veh = rollout.vehicle
-    fig, axes = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
+    fig, axes = subplots(4, 1, figsize=(8, 9), sharex=True)
     p, p_ref = x[:, POSITION], ref[:, POSITION]
     for i, (name, color) in enumerate(zip("xyz", ("tab:red", "tab:green", "tab:blue"), strict=True)):
         axes[0].plot(t, p[:, i], color=color, label=name)
@@ -52,7 +45,4 @@ def plot_rollout(rollout, path: str | Path, title: str = "") -> Path:
     fig.suptitle(title or f"{rollout.status}: RMSE {100 * m.get('position_rmse', float('nan')):.2f} cm "
                           f"{rollout.reason}".strip())
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
-    plt.close(fig)
-    return atomic_write_bytes(path, buf.getvalue())
+    return save_figure(fig, path)

@@ -20,6 +20,7 @@ import threading
 from dataclasses import dataclass, replace
 from functools import cached_property
 
+import casadi as ca
 import numpy as np
 
 from airvla_synth.dynamics.config import VehicleConfig
@@ -40,8 +41,6 @@ from airvla_synth.geometry import GRAVITY
 
 def dynamics_expr(x, u, params):
     """Continuous-time right-hand side x' for CasADi symbols (or numbers) x [10], u [4], params [5]."""
-    import casadi as ca
-
     v = x[VELOCITY]
     q = x[ATTITUDE]
     qw, qx, qy, qz = q[0], q[1], q[2], q[3]
@@ -65,8 +64,6 @@ def dynamics_expr(x, u, params):
 @functools.cache
 def continuous_function():
     """``f(x [10], u [4], params [5]) -> x' [10]`` as a casadi.Function."""
-    import casadi as ca
-
     x = ca.SX.sym("x", NX)
     u = ca.SX.sym("u", NU)
     p = ca.SX.sym("p", NP)
@@ -88,8 +85,6 @@ def rk4_expr(x, u, params, dt, substeps: int):
 @functools.cache
 def rk4_function(substeps: int):
     """``F(x [10], u [4], params [5], dt) -> x_next [10]``: RK4 with ``substeps`` steps (no renorm)."""
-    import casadi as ca
-
     x = ca.SX.sym("x", NX)
     u = ca.SX.sym("u", NU)
     p = ca.SX.sym("p", NP)
@@ -101,8 +96,6 @@ def rk4_function(substeps: int):
 @functools.cache
 def _rk4_packed_function(substeps: int):
     """`rk4_function` taking one vector (x, u, params, dt) [20]: one numpy -> casadi conversion per call."""
-    import casadi as ca
-
     v = ca.SX.sym("v", NX + NU + NP + 1)
     out = rk4_function(substeps)(v[:NX], v[NX:NX + NU], v[NX + NU:NX + NU + NP], v[-1])
     return ca.Function(f"quad_rk4_packed_{substeps}", [v], [out])

@@ -24,6 +24,7 @@ from enum import StrEnum
 import numpy as np
 
 from airvla_synth.dynamics.config import VehicleConfig
+from airvla_synth.dynamics.state import POSITION, VELOCITY
 from airvla_synth.randomize.config import RandomizeConfig
 from airvla_synth.scene.obstacles import clearances, densify, first_collision
 from airvla_synth.scene.spec import Gate, SceneSpec
@@ -159,8 +160,8 @@ def check_hover(t: np.ndarray, x: np.ndarray, goal: np.ndarray, cfg: RandomizeCo
     """Over the final ``cfg.hover_window_s`` the vehicle stays within the hover tolerances of ``goal``."""
     t = np.asarray(t, dtype=float)
     window = t >= t[-1] - cfg.hover_window_s - 1e-9
-    dist = np.linalg.norm(x[window, :3] - goal, axis=1)
-    speed = np.linalg.norm(x[window, 3:6], axis=1)
+    dist = np.linalg.norm(x[window, POSITION] - goal, axis=1)
+    speed = np.linalg.norm(x[window, VELOCITY], axis=1)
     metrics = {"final_goal_distance": float(dist[-1]), "hover_max_distance": float(dist.max()),
                "hover_max_speed": float(speed.max())}
     ok = dist.max() <= cfg.hover_position_tol and speed.max() <= cfg.hover_speed_tol
@@ -177,14 +178,14 @@ def check_rollout(spec: SceneSpec, t: np.ndarray, x: np.ndarray, u: np.ndarray, 
     its status. Metrics of every check that ran are kept.
     """
     if status != "ok":
-        dense = densify(x[:, :3], cfg.collision_substeps)
+        dense = densify(x[:, POSITION], cfg.collision_substeps)
         hit = first_collision(spec, dense, vehicle.radius)
         if hit is not None:
             return _reject(f"{RejectReason.COLLISION}:{hit[0]}", collision_point=dense[hit[1]].tolist(),
                            simulator_status=str(status))
         return _reject(RejectReason(str(status)))
     metrics: dict = {}
-    for verdict in (lambda: check_path(spec, x[:, :3], vehicle, cfg), lambda: check_inputs(u, vehicle),
+    for verdict in (lambda: check_path(spec, x[:, POSITION], vehicle, cfg), lambda: check_inputs(u, vehicle),
                     lambda: check_hover(t, x, goal, cfg)):
         v = verdict()
         metrics.update(v.metrics)

@@ -17,6 +17,7 @@ import numpy as np
 
 from airvla_synth.dynamics.reference import plan_reference
 from airvla_synth.dynamics.simulate import fly
+from airvla_synth.dynamics.state import POSITION
 from airvla_synth.randomize.acceptance import Acceptance, RejectReason, check_goal, check_path, check_rollout
 from airvla_synth.randomize.plans import EpisodePlan, check_course, draw_plan, episode_rng
 from airvla_synth.scene.spec import SceneSpec
@@ -47,9 +48,9 @@ class Attempt:
     def positions(self) -> np.ndarray | None:
         """Flown positions [T, 3] (or the reference's when it was not flown), world m."""
         if self.rollout is not None:
-            return np.asarray(self.rollout.x)[:, :3]
+            return np.asarray(self.rollout.x)[:, POSITION]
         if self.reference is not None:
-            return np.asarray(self.reference.x)[:, :3]
+            return np.asarray(self.reference.x)[:, POSITION]
         return None
 
 
@@ -89,7 +90,7 @@ def evaluate_plan(config, spec: SceneSpec, plan: EpisodePlan, rng: np.random.Gen
         return done(Acceptance(False, RejectReason.INFEASIBLE_REFERENCE, {"reference_reason": reference.reason}),
                     "reference", reference)
     if preflight:
-        verdict = check_path(spec, reference.x[:, :3], config.vehicle, config.randomize)
+        verdict = check_path(spec, reference.x[:, POSITION], config.vehicle, config.randomize)
         if not verdict.accepted:
             return done(verdict, "reference", reference)
     rollout = fly(plan.x0, reference, config, mpc=mpc, rng=rng)

@@ -42,6 +42,7 @@ from tqdm import tqdm
 from airvla_synth import geometry as geo
 from airvla_synth.artifacts import atomic_write_json
 from airvla_synth.errors import InputError
+from airvla_synth.geometry import Similarity
 from airvla_synth.reconstruct.capture import Capture
 from airvla_synth.reconstruct.config import ColmapConfig
 from airvla_synth.scene.cameras import Camera
@@ -62,39 +63,7 @@ class ColmapFailure(InputError):
 
 
 # ----------------------------------------------------------------------------- Sim3
-@dataclass(frozen=True)
-class Sim3:
-    """x_new = scale * R @ x_old + t (maps COLMAP world coordinates into the mocap world)."""
-
-    scale: float
-    rotation: np.ndarray
-    translation: np.ndarray
-
-    @staticmethod
-    def identity() -> Sim3:
-        return Sim3(1.0, np.eye(3), np.zeros(3))
-
-    def apply(self, points: np.ndarray) -> np.ndarray:
-        """Transform points [N, 3]."""
-        return self.scale * np.asarray(points, dtype=float) @ self.rotation.T + self.translation
-
-    def transform_pose(self, T_WC: np.ndarray) -> np.ndarray:
-        """A camera->world pose [..., 4, 4] moved into the new world (rotation composed, centre mapped)."""
-        T_WC = np.asarray(T_WC, dtype=float)
-        out = T_WC.copy()
-        out[..., :3, :3] = self.rotation @ T_WC[..., :3, :3]
-        out[..., :3, 3] = self.scale * T_WC[..., :3, 3] @ self.rotation.T + self.translation
-        return out
-
-    def matrix(self) -> np.ndarray:
-        """4x4 [sR | t]."""
-        M = np.eye(4)
-        M[:3, :3] = self.scale * self.rotation
-        M[:3, 3] = self.translation
-        return M
-
-
-def umeyama(src: np.ndarray, tgt: np.ndarray) -> Sim3:
+def umeyama(src: np.ndarray, tgt: np.ndarray) -> Similarity:
     """Least-squares similarity tgt ~ s R src + t (Umeyama 1991) for corresponding points [N, 3], N >= 3."""
     src = np.asarray(src, dtype=float)
     tgt = np.asarray(tgt, dtype=float)
@@ -108,11 +77,11 @@ def umeyama(src: np.ndarray, tgt: np.ndarray) -> Sim3:
     R = U @ D @ Vt
     var_s = (a * a).sum() / len(src)
     s = float(np.trace(np.diag(S) @ D) / var_s) if var_s > 0 else 1.0
-    return Sim3(s, R, mu_t - s * R @ mu_s)
+    return Similarity(s, R, mu_t - s * R @ mu_s)
 
 
 def robust_sim3(src: np.ndarray, tgt: np.ndarray, inlier_threshold: float, seed: int = 0,
-                refits: int = 3) -> tuple[Sim3, np.ndarray]:
+                refits: int = 3) -> tuple[Similarity, np.ndarray]:
     """Sim3 tgt ~ s R src + t robust to outliers: pycolmap LO-RANSAC, then Umeyama refits on the
     points within ``inlier_threshold`` (tgt units). Returns (sim3, inlier mask [N])."""
     import pycolmap  # lazy: pycolmap is slow to import and only COLMAP needs it
@@ -128,7 +97,7 @@ def robust_sim3(src: np.ndarray, tgt: np.ndarray, inlier_threshold: float, seed:
     if est is None:
         sim = umeyama(src, tgt)
     else:
-        sim = Sim3(float(np.asarray(est.scale).reshape(-1)[0]), np.asarray(est.rotation.matrix()),
+        sim = Similarity(float(np.asarray(est.scale).reshape(-1)[0]), np.asarray(est.rotation.matrix()),
                    np.asarray(est.translation, dtype=float).reshape(3))
     inliers = np.linalg.norm(sim.apply(src) - tgt, axis=1) <= inlier_threshold
     for _ in range(refits):

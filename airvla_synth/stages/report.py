@@ -30,6 +30,7 @@ from airvla_synth.artifacts import (
 from airvla_synth.compositing.composite import composite_episode
 from airvla_synth.compositing.library import load_library
 from airvla_synth.compositing.preview import write_compositing_preview
+from airvla_synth.dynamics.state import POSITION
 from airvla_synth.episode import sample_frames
 from airvla_synth.export.lerobot import decode_episode_frames
 from airvla_synth.figures import save_figure, subplots, write_filmstrip
@@ -97,7 +98,7 @@ def _tracks(paths: BatchPaths, outcomes) -> tuple[list[Track], list[dict]]:
             continue
         d = traj.synthesis.get("draws") or {}
         if traj.x is not None:
-            tracks.append(Track(np.asarray(traj.x)[:, :3], str(d.get("kind", "nominal")), traj.accepted))
+            tracks.append(Track(np.asarray(traj.x)[:, POSITION], str(d.get("kind", "nominal")), traj.accepted))
         if d:
             draws.append(d)
     return tracks, draws

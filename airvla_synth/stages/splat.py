@@ -25,6 +25,7 @@ from airvla_synth.reconstruct import train
 from airvla_synth.scene.spec import SceneSpec, load_scene
 from airvla_synth.splats.gaussians import Gaussians
 from airvla_synth.splats.ply import load_ply, save_ply
+from airvla_synth.splats.transform import read_splat_transform, transform_gaussians
 from airvla_synth.stages.colmap import COLMAP_DIR
 from airvla_synth.stages.procedural import SPLAT_NAME, procedural_stage
 
@@ -32,18 +33,28 @@ SPLAT_DIR = "splat"
 
 
 def _import_ply(config, src: Path, named_in: str | Path, field: str) -> StageResult:
-    """Validate ``src`` by loading it and re-save it as ``<work>/splat/splat.ply``.
-    ``named_in`` / ``field``: where the path was given (for the error when it does not exist)."""
+    """Validate ``src`` by loading it and re-save it as ``<work>/splat/splat.ply``, brought into the
+    mocap frame by ``config.splat_transform`` when given. ``named_in`` / ``field``: where the path
+    was given (for the error when it does not exist)."""
     if not src.is_file():
         what = "splat PLY not found" if Path(named_in) == src else f"splat PLY {str(src)!r} not found"
         raise InputError(what, named_in, field)
+    transform_file = Path(config.splat_transform) if config.splat_transform else None
+    # read first: a bad transform file is an error even when the PLY was imported before
+    similarity = read_splat_transform(transform_file) if transform_file else None
 
     def build(out: Path) -> dict:
         gaussians = load_ply(src)
+        if similarity is not None:
+            gaussians = transform_gaussians(gaussians, similarity)
         save_ply(gaussians, out / SPLAT_NAME)
-        return {"gaussians": len(gaussians), "source": str(src)}
+        return {"gaussians": len(gaussians), "source": str(src),
+                "transform": None if similarity is None else {"file": str(transform_file),
+                                                              "T_mocap_splat": similarity.matrix()}}
 
-    inputs = StageInputs(values=("import", str(src.resolve())), files=(src,), code=("airvla_synth.splats.ply",))
+    files = (src, transform_file) if transform_file else (src,)
+    inputs = StageInputs(values=("import", str(src.resolve())), files=files,
+                         code=("airvla_synth.splats.ply", "airvla_synth.splats.transform"))
     return run_stage("splat", config.work_path / SPLAT_DIR, inputs, build)
 
 
@@ -103,6 +114,9 @@ def splat_stage(config, progress: bool = True) -> StageResult:
         src = Path(config.splat)
         return _import_ply(config, src, src, "splat")
     kind = "capture" if config.capture else spec.splat.kind
+    if config.splat_transform and kind != "ply":
+        raise InputError(f"a splat transform applies to an imported PLY (splat=<file.ply> or a scene of splat.kind "
+                         f"'ply'), not to a {kind!r} splat", "command line", "splat_transform")
     if kind == "ply":
         if not spec.splat.path:
             raise InputError("splat.kind is 'ply' but splat.path is empty", spec.file, "splat.path")

@@ -13,8 +13,9 @@ from airvla_synth import geometry as geo
 from airvla_synth.cli import main as _cli_main
 from airvla_synth.config import load_config
 from airvla_synth.errors import InputError
+from airvla_synth.geometry import Similarity
 from airvla_synth.reconstruct import capture as cap
-from airvla_synth.reconstruct.colmap import Sim3, read_points_ply, robust_sim3, umeyama
+from airvla_synth.reconstruct.colmap import read_points_ply, robust_sim3, umeyama
 from airvla_synth.scene.cameras import Camera, CameraRig
 from airvla_synth.scene.obstacles import box_distance, footprint_boxes
 from airvla_synth.scene.spec import load_scene
@@ -178,7 +179,7 @@ def test_umeyama_recovers_known_similarity():
     rng = np.random.default_rng(0)
     src = rng.normal(size=(30, 3))
     R = geo.quat_to_rotmat(geo.quat_normalize(np.array([0.3, -0.2, 0.9, 0.1])))
-    true = Sim3(2.5, R, np.array([1.0, -2.0, 0.5]))
+    true = Similarity(2.5, R, np.array([1.0, -2.0, 0.5]))
     est = umeyama(src, true.apply(src))
     assert abs(est.scale - 2.5) < 1e-10
     np.testing.assert_allclose(est.rotation, R, atol=1e-10)

@@ -68,3 +68,30 @@ def test_ply_kind_scene_imports_its_file(tmp_path):
     with pytest.raises(InputError) as exc:
         scene_splat_path(config)
     assert exc.value.field == "splat.path" and exc.value.path == scene_dir / "scene.yaml"
+
+
+def test_splat_transform_brings_an_imported_ply_into_the_mocap_frame(run_cli, tmp_path, capsys):
+    """``splat=<ply> splat_transform=<4x4 json>``: the imported splat's means are the file's mapped by the
+    similarity; a broken transform file or a transform without an imported PLY is exit 2 naming it."""
+    g = drone_splat(1.0)
+    src = save_ply(g, tmp_path / "in_trainer_frame.ply")
+    a = np.deg2rad(30.0)
+    M = np.eye(4)
+    M[:3, :3] = 2.0 * np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    M[:3, 3] = [0.5, -1.0, 0.25]
+    transform = tmp_path / "T.json"
+    transform.write_text(json.dumps({"T_mocap_splat": M.tolist()}))
+    work = tmp_path / "work"
+    assert run_cli("train", "--config", "ci_tiny", f"work_dir={work}", f"splat={src}",
+                   f"splat_transform={transform}") == 0
+    out = load_ply(work / "splat" / "splat.ply")
+    np.testing.assert_allclose(out.means, load_ply(src).means @ M[:3, :3].T + M[:3, 3], atol=1e-5)
+    np.testing.assert_allclose(out.scales, 2.0 * load_ply(src).scales, rtol=1e-5)
+    capsys.readouterr()
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"T_mocap_splat": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, -1, 0], [0, 0, 0, 1]]}))
+    assert run_cli("train", "--config", "ci_tiny", f"work_dir={work}", f"splat={src}", f"splat_transform={bad}") == 2
+    err = capsys.readouterr().err
+    assert "bad.json" in err and "T_mocap_splat" in err and "reflection" in err
+    assert run_cli("train", "--config", "ci_tiny", f"work_dir={tmp_path / 'w2'}", f"splat_transform={transform}") == 2
+    assert "splat_transform" in capsys.readouterr().err

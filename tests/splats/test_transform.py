@@ -13,13 +13,14 @@ import pytest
 
 from airvla_synth import geometry as geo
 from airvla_synth.errors import InputError
+from airvla_synth.geometry import Similarity
 from airvla_synth.render.api import render
 from airvla_synth.render.sh import eval_sh
 from airvla_synth.scene.cameras import Camera
 from airvla_synth.splats.gaussians import Gaussians
 from airvla_synth.splats.ply import load_ply
 from airvla_synth.splats.sh_rotation import band_rotations, rotate_sh
-from airvla_synth.splats.transform import Similarity, read_splat_transform, transform_gaussians
+from airvla_synth.splats.transform import read_splat_transform, transform_gaussians
 
 # ----------------------------------------------------------------------------- independent SH reference
 
