@@ -98,7 +98,7 @@ def disturbance_table(draws: int) -> None:
             tic = time.perf_counter()
             for k in range(draws):
                 rng = episode_rng(config.seed, k)
-                plan = draw_plan(spec, config.randomize, config.seed, k, rng=rng)
+                plan = draw_plan(spec, config.randomize, config.seed, k, config.vehicle.radius, rng=rng)
                 reference = plan_reference(plan.waypoints, plan.yaws, config, x0=plan.x0)
                 drawn = Disturbances.draw(rng, config.disturbances)
                 ro = fly(plan.x0, reference, flown_config, mpc=mpc, rng=rng, disturbances=drawn if on else None)

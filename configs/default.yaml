@@ -171,15 +171,20 @@ disturbances:             # airvla_synth.dynamics.config.DisturbanceConfig: draw
   delay_steps: [1, 2]
 
 randomize:                # airvla_synth.randomize.config.RandomizeConfig (airvla-synth trajectories)
+  rollout: track            # track: the MPC tracks the nominal reference from the perturbed x0 (FiGS); replan: plan from x0
   recovery_prob: 0.5        # P(recovery waypoint near a gate side s ~ U{top, bottom, left, right})
-  goal_height: [1.0, 1.5]   # h ~ U(lo, hi): hover at the object's TOP + (0, 0, h), m
-  after_gate_radius: 0.125  # after-gate point + delta, delta uniform in the ball of this radius, m
+  goal_height: [1.0, 1.5]   # h ~ U(lo, hi): hover at p_obj + (0, 0, h), p_obj = object.goal_reference (base by default), m (the paper's range)
+  after_gate_radius: 0.125  # after-gate point + delta, delta uniform in the ball of this radius, m (the paper's 0.125 m)
   x0_position: [0.3, 0.3, 0.2]  # x0 half-widths around course.start_position, m
   x0_velocity: [0.3, 0.3, 0.2]  # x0 half-widths around rest, m/s (world)
   x0_yaw_deg: 10.0          # x0 yaw half-width around course.start_yaw_deg, deg
-  recovery_approach: 0.6    # recovery waypoint this far before the gate plane (along -normal), m
+  x0_tilt_deg: 5.0          # x0 roll / pitch half-width, deg: a pilot's hand-over attitude, well inside the MPC's reach
+  crossing_margin: 0.03     # crossing point uniform over the opening shrunk by vehicle.radius + this, m (0.9 m gate: +-0.25 m)
+  crossing_tilt_deg: 15.0   # crossing direction yaw / pitch within +-this of the gate normal, deg
+  crossing_lead: 0.2        # the path enters / leaves along that direction: waypoints 0.2 m either side of the crossing, m
+  recovery_approach: 0.4    # recovery waypoint this far before the gate plane (along -normal), m
   recovery_edge_offset: 0.0 # p_bar_s: this far outwards from the opening's edge s (towards the frame), m
-  recovery_buffer: 0.15     # b: p_wp = p_bar_s + b n_s, n_s pointing away from the frame, m
+  recovery_buffer: 0.25     # b: p_wp = p_bar_s + b n_s, n_s pointing away from the frame: vehicle.radius 0.17 + 0.08, m
   hover_position_tol: 0.15  # accept: within this of the goal over the final window, m
   hover_speed_tol: 0.15     # accept: slower than this over the final window, m/s
   hover_window_s: 1.0       # accept: final window that must hover near the goal, s

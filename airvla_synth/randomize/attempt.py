@@ -1,7 +1,8 @@
 """One episode attempt, with no file writes: plan -> reference -> flight -> verdict.
 
 `fly_attempt(config, spec, attempt_index)`: the plan's draws come from `episode_rng(seed,
-attempt_index)`, then the goal check, the reference (`dynamics.reference.plan_reference`), a
+attempt_index)`, then the plant and disturbance draw (`dynamics.disturbances.Disturbances.draw`) from
+the same generator, then the goal check, the reference (`dynamics.reference.plan_reference`), a
 geometric pre-check of the reference, the closed-loop flight (`dynamics.simulate.fly`) and the
 acceptance of the flown rollout. Attempt k is the same wherever and whenever it runs, so the
 accepted episodes of a run are the first ``episodes`` accepted attempts in attempt order.
@@ -15,11 +16,13 @@ from typing import Any
 
 import numpy as np
 
+from airvla_synth.dynamics.disturbances import Disturbances
 from airvla_synth.dynamics.reference import plan_reference
 from airvla_synth.dynamics.simulate import fly
 from airvla_synth.dynamics.state import POSITION
 from airvla_synth.randomize.acceptance import Acceptance, RejectReason, check_goal, check_path, check_rollout
 from airvla_synth.randomize.plans import EpisodePlan, check_course, draw_plan, episode_rng
+from airvla_synth.randomize.recovery import recovery_metrics
 from airvla_synth.scene.spec import SceneSpec
 
 
@@ -36,6 +39,8 @@ class Attempt:
     stage: str
     """Where the verdict was reached: 'plan', 'reference' or 'rollout'."""
     seconds: float
+    disturbances: Disturbances
+    """The plant and disturbance draw it was flown with."""
 
     @property
     def accepted(self) -> bool:
@@ -63,29 +68,33 @@ def fly_attempt(config, spec: SceneSpec, attempt_index: int, preflight: bool = T
     course does not run through its gate (`check_course`).
     """
     start = time.perf_counter()
-    check_course(spec, config.randomize)
+    check_course(spec, config.randomize, config.vehicle.radius)
     rng = episode_rng(config.seed, attempt_index)
-    plan = draw_plan(spec, config.randomize, config.seed, attempt_index, rng=rng)
-    result = evaluate_plan(config, spec, plan, rng, preflight=preflight, mpc=mpc)
+    plan = draw_plan(spec, config.randomize, config.seed, attempt_index, config.vehicle.radius, rng=rng)
+    disturbances = Disturbances.draw(rng, config.disturbances)
+    result = evaluate_plan(config, spec, plan, rng, preflight=preflight, mpc=mpc, disturbances=disturbances)
     result.seconds = time.perf_counter() - start
     return result
 
 
 def evaluate_plan(config, spec: SceneSpec, plan: EpisodePlan, rng: np.random.Generator | None = None,
-                  preflight: bool = True, mpc=None) -> Attempt:
-    """Judge a given plan: goal check -> reference -> (pre-flight path check) -> flight -> acceptance.
+                  preflight: bool = True, mpc=None, disturbances: Disturbances | None = None) -> Attempt:
+    """Judge a given plan: goal check -> reference (from ``plan.reference_start``) -> (pre-flight path
+    check) -> flight from ``plan.x0`` under ``disturbances`` -> acceptance, with the rollout's recovery
+    content in the metrics.
 
-    ``rng`` continues the attempt's generator for the simulator's disturbances (when they are on).
+    ``rng`` continues the attempt's generator for the simulator's gusts and noise (when they are on).
     """
+    disturbances = disturbances or Disturbances()
     start = time.perf_counter()
 
     def done(verdict: Acceptance, stage: str, reference=None, rollout=None) -> Attempt:
-        return Attempt(plan, reference, rollout, verdict, stage, time.perf_counter() - start)
+        return Attempt(plan, reference, rollout, verdict, stage, time.perf_counter() - start, disturbances)
 
     verdict = check_goal(spec, plan.goal, config.vehicle.radius)
     if not verdict.accepted:
         return done(verdict, "plan")
-    reference = plan_reference(plan.waypoints, plan.yaws, config, x0=plan.x0)
+    reference = plan_reference(plan.waypoints, plan.yaws, config, x0=plan.reference_start)
     if not reference.feasible:
         return done(Acceptance(False, RejectReason.INFEASIBLE_REFERENCE, {"reference_reason": reference.reason}),
                     "reference", reference)
@@ -93,13 +102,15 @@ def evaluate_plan(config, spec: SceneSpec, plan: EpisodePlan, rng: np.random.Gen
         verdict = check_path(spec, reference.x[:, POSITION], config.vehicle, config.randomize)
         if not verdict.accepted:
             return done(verdict, "reference", reference)
-    rollout = fly(plan.x0, reference, config, mpc=mpc, rng=rng)
+    rollout = fly(plan.x0, reference, config, mpc=mpc, rng=rng, disturbances=disturbances)
     verdict = check_rollout(spec, rollout.t, rollout.x, rollout.u, plan.goal, config.vehicle, config.randomize,
                             status=rollout.status)
     if rollout.status != "ok":
         verdict.metrics["simulator_reason"] = rollout.reason
-    else:
-        verdict.metrics["tracking_rmse"] = float(rollout.metrics["position_rmse"])
+    verdict.metrics["recovery"] = recovery_metrics(spec, rollout.t, rollout.x, rollout.x_ref,
+                                                   reference.x[:, POSITION], config.vehicle.radius,
+                                                   config.randomize.collision_substeps)
+    verdict.metrics["tracking_rmse"] = verdict.metrics["recovery"]["tracking_rmse"]
     verdict.metrics["duration_s"] = float(rollout.t[-1] - rollout.t[0]) if len(rollout.t) else 0.0
     verdict.metrics["reference_retimes"] = int(getattr(reference, "retimes", 0))
     return done(verdict, "rollout", reference, rollout)

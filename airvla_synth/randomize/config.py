@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal
 
 from airvla_synth.errors import InputError
 from airvla_synth.typed_yaml import bounded
@@ -16,10 +17,13 @@ class RandomizeConfig:
     below means a draw from U(nominal - d, nominal + d).
     """
 
+    rollout: Literal["track", "replan"]
+    """``track``: the reference is planned from the unperturbed start and tracked from the perturbed x0
+    (FiGS; the first seconds are a feedback recovery); ``replan``: planned from the perturbed x0."""
     recovery_prob: float = bounded(ge=0, le=1)
     """Probability that an episode gets a recovery waypoint near one side of the gate."""
     goal_height: list[float] = bounded(length=2, ge=0)
-    """Range [lo, hi] of h: the goal hover point is the object's top + (0, 0, h)."""
+    """Range [lo, hi] of h: the goal hover point is the object's reference point + (0, 0, h)."""
     after_gate_radius: float = bounded(ge=0)
     """Radius of the ball (uniform in its volume) around the nominal after-gate point, m."""
     x0_position: list[float] = bounded(length=3, ge=0)
@@ -28,6 +32,15 @@ class RandomizeConfig:
     """Half-widths of the initial velocity box around rest (x, y, z, world), m/s."""
     x0_yaw_deg: float = bounded(ge=0, le=180)
     """Half-width of the initial yaw range around course.start_yaw_deg, deg."""
+    x0_tilt_deg: float = bounded(ge=0, le=45)
+    """Half-width of the initial roll and pitch around level, deg."""
+    crossing_margin: float = bounded(ge=0)
+    """The crossing point is uniform over the opening shrunk by the vehicle radius plus this, m."""
+    crossing_tilt_deg: float = bounded(ge=0, lt=60)
+    """Half-width of the crossing direction's yaw and pitch away from the gate normal, deg."""
+    crossing_lead: float = bounded(gt=0)
+    """The path enters and leaves along the crossing direction: waypoints this far before and after the
+    crossing point, m."""
     recovery_approach: float = bounded(gt=0)
     """Distance of the recovery waypoint before the gate plane (along -normal), m."""
     recovery_edge_offset: float

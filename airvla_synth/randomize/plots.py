@@ -124,3 +124,48 @@ def plot_draws(draws: list[dict], path: str | Path, title: str = "") -> Path:
     fig.suptitle(title or f"draws of {len(draws)} attempts")
     fig.tight_layout()
     return save_figure(fig, path, dpi=110)
+
+
+def plot_recovery(rows: list[dict], spec: SceneSpec, radius: float, path: str | Path, title: str = "") -> Path:
+    """Histograms of the recovery content of accepted rollouts (``rows``: each a
+    `airvla_synth.randomize.recovery.recovery_metrics` dict plus ``kind``): minimum frame clearance by
+    kind, the gate-plane crossing points over the opening, the largest deviation from the nominal path,
+    the time back on it, the tracking error."""
+    from matplotlib.patches import Rectangle  # lazy: matplotlib is slow to import and only pictures need it
+
+    fig, axes = subplots(2, 3, figsize=(14, 8))
+    ax = axes.ravel()
+    bins = max(5, min(30, int(np.sqrt(max(len(rows), 1))) + 2))
+    for kind in ("nominal", "recovery"):
+        v = [r["min_frame_clearance"] for r in rows if r.get("kind") == kind]
+        if v:
+            ax[0].hist(v, bins=bins, alpha=0.6, color=COLORS[kind], label=f"{kind} ({len(v)})")
+    ax[0].axvline(0.15, color="k", ls=":", lw=1)
+    ax[0].set_title("min clearance to the gate frame (m, minus radius)")
+    ax[0].legend(fontsize=8)
+    hw, hh = spec.gate.half_width, spec.gate.half_height
+    ax[1].add_patch(Rectangle((-hw, -hh), 2 * hw, 2 * hh, fill=False, ec="k", lw=1.5))
+    ax[1].add_patch(Rectangle((-hw + radius, -hh + radius), 2 * (hw - radius), 2 * (hh - radius), fill=False,
+                              ec="0.5", ls="--", lw=1))
+    for kind in ("nominal", "recovery"):
+        pts = [(r["crossing_lateral"], r["crossing_vertical"]) for r in rows
+               if r.get("kind") == kind and r.get("crossing_lateral") is not None]
+        if pts:
+            a = np.asarray(pts)
+            ax[1].plot(a[:, 0], a[:, 1], "o", ms=3, color=COLORS[kind], alpha=0.7, label=kind)
+    ax[1].set_aspect("equal")
+    ax[1].set_title("gate-plane crossings (lateral, vertical; m): opening, radius inset")
+    ax[2].hist([r["max_deviation"] for r in rows], bins=bins, color="tab:red")
+    ax[2].axvline(0.10, color="k", ls=":", lw=1)
+    ax[2].set_title("largest deviation from the nominal path (m)")
+    back = [r["reconverge_s"] for r in rows if r.get("reconverge_s") is not None]
+    ax[3].hist(back, bins=bins, color="tab:green")
+    ax[3].set_title(f"time back within 0.05 m (s); {sum(r.get('reconverged_before_gate', False) for r in rows)}"
+                    f"/{len(rows)} before the gate")
+    ax[4].hist([r["tracking_rmse"] for r in rows], bins=bins, color="tab:purple")
+    ax[4].set_title("MPC tracking RMSE (m)")
+    ax[5].hist([r.get("crossing_t") or 0.0 for r in rows], bins=bins, color="tab:gray")
+    ax[5].set_title("time of the gate crossing (s)")
+    fig.suptitle(title or f"recovery content of {len(rows)} rollouts")
+    fig.tight_layout()
+    return save_figure(fig, path, dpi=110)

@@ -53,7 +53,7 @@ def attempt_record(config, spec: SceneSpec, attempt: Attempt) -> dict:
         "rng": {"seed_sequence": [config.seed, plan.attempt_index]},
         "kind": plan.kind,
         "task": plan.task,
-        "draws": plan.draws(),
+        "draws": {**plan.draws(), "disturbances": dataclasses.asdict(attempt.disturbances)},
         "status": AttemptStatus.ACCEPTED if attempt.accepted else AttemptStatus.REJECTED,
         "reason": attempt.reason,
         "rejected_at": None if attempt.accepted else attempt.stage,
@@ -105,12 +105,20 @@ class FlownTrajectory:
         return self.status == AttemptStatus.ACCEPTED
 
 
+RECOVERY_COLUMNS = ("min_frame_clearance", "crossing_lateral", "crossing_vertical", "max_deviation", "reconverge_s",
+                    "reconverged_before_gate", "tracking_rmse")
+"""Recovery-content metrics (`airvla_synth.randomize.recovery`) kept as their own columns of the
+dataset's synthesis table."""
+
+
 def _from_files(attempt_index: int, npz: Path | None, meta: dict) -> FlownTrajectory:
+    recovery = (meta.get("acceptance") or {}).get("recovery") or {}
     synthesis = {
         "kind": meta.get("kind"),
         "draws": meta.get("draws", {}),
         "metrics": {**(meta.get("metrics") or {}), **(meta.get("acceptance") or {})},
         "vehicle": meta.get("vehicle", {}),
+        **{k: recovery.get(k) for k in RECOVERY_COLUMNS},
     }
     traj = FlownTrajectory(attempt_index, meta.get("status", AttemptStatus.REJECTED), meta.get("reason"),
                            meta.get("task", ""), synthesis=synthesis)

@@ -146,16 +146,27 @@ class Gate:
 
 @dataclass(frozen=True)
 class SceneObject:
-    """The object to hover over (a stuffed penguin), standing with its base at ``base``."""
+    """The object to hover over (a stuffed penguin), standing with its base at ``base``.
+
+    ``goal_reference`` is the point p_obj the goal hovers above (p_goal = p_obj + (0, 0, h)): the
+    object's ``base`` (its position as the mocap measures it: the paper's p_obj, the default), its
+    ``center`` or its ``top``."""
 
     name: str
     base: list[float] = bounded(length=3)
     height: float = bounded(gt=0)
     radius: float = bounded(gt=0)
+    goal_reference: Literal["base", "center", "top"] = "base"
 
     @property
     def top(self) -> np.ndarray:
         return np.asarray(self.base) + np.array([0.0, 0.0, self.height])
+
+    @property
+    def reference_point(self) -> np.ndarray:
+        """p_obj, the point the goal is measured from (``goal_reference``), world metres."""
+        fraction = {"base": 0.0, "center": 0.5, "top": 1.0}[self.goal_reference]
+        return np.asarray(self.base, dtype=float) + np.array([0.0, 0.0, fraction * self.height])
 
 
 @dataclass(frozen=True)

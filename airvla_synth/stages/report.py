@@ -6,6 +6,8 @@
 - ``filmstrip.png``: the three cameras of the first episode, decoded back from the dataset's videos;
 - ``compositing.png``: the downward view before / after the gripper is composited and the external
   view with the drone (`airvla_synth.compositing.preview`);
+- ``recovery.png``: the recovery content of the episodes (clearance to the gate frame, crossing
+  points over the opening, deviation from the nominal path and the time back on it, tracking error);
 - ``timing.png``: seconds per stage, and per episode split into trajectory, render, composite, encode.
 
 A picture that fails is named under ``png_errors`` and does not fail the run.
@@ -34,7 +36,8 @@ from airvla_synth.dynamics.state import POSITION
 from airvla_synth.episode import sample_frames
 from airvla_synth.export.lerobot import decode_episode_frames
 from airvla_synth.figures import save_figure, subplots, write_filmstrip
-from airvla_synth.randomize.plots import Track, plot_draws, plot_trajectories
+from airvla_synth.randomize.plots import Track, plot_draws, plot_recovery, plot_trajectories
+from airvla_synth.randomize.recovery import recovery_summary
 from airvla_synth.randomize.trajectory_files import read_attempt
 from airvla_synth.render.api import render_batch
 from airvla_synth.scene.cameras import CameraRig
@@ -166,6 +169,14 @@ def report_stage(config, result: RunResult, chosen: list[int], splat: Path, libr
                 attempt("compositing", lambda: _compositing_preview(config, paths, chosen[0], splat, library,
                                                                     film["external"], film_idx,
                                                                     png_dir / "compositing.png"))
+        recovery_rows = [{**(m.get("recovery") or {}), "kind": t.synthesis.get("kind")}
+                         for k in chosen if (t := read_attempt(paths.trajectories, k)) is not None
+                         and (m := t.synthesis.get("metrics") or {}).get("recovery")]
+        if recovery_rows:
+            attempt("recovery", lambda: plot_recovery(recovery_rows, spec, config.vehicle.radius,
+                                                      png_dir / "recovery.png",
+                                                      title=f"{config.scene}: recovery content of "
+                                                            f"{len(recovery_rows)} episodes"))
         steps = episode_step_seconds(outcomes)
         stage_seconds = dict(result.stage_seconds)
         stage_seconds["report"] = time.perf_counter() - start
@@ -189,6 +200,8 @@ def report_stage(config, result: RunResult, chosen: list[int], splat: Path, libr
             "attempts_accepted": accepted,
             "acceptance_rate": accepted / flown if flown else None,
             "rejected": rejected_reasons(outcomes),
+            "rejection_rate": {k: v / flown for k, v in rejected_reasons(outcomes).items()} if flown else {},
+            "recovery": recovery_summary(recovery_rows),
             "executor": result.executor,
             "workers": result.workers,
             "stage_seconds": stage_seconds,
@@ -205,7 +218,8 @@ def report_stage(config, result: RunResult, chosen: list[int], splat: Path, libr
 
     stamps = [(r.name, read_stamp(r.path).get("inputs")) for r in depends_on]
     inputs = StageInputs(values=(stamps, chosen, config.scene, config.fps, config.resolution, config.render,
-                                 config.compositing, config.export), files=(Path(splat), Path(library)),
+                                 config.compositing, config.export, config.vehicle.radius),
+                         files=(Path(splat), Path(library)),
                          code=("airvla_synth.stages.report",))
     out = run_stage("report", work / REPORT_DIR, inputs, build)
     atomic_write_bytes(work / REPORT_NAME, (out.path / REPORT_NAME).read_bytes())

@@ -24,7 +24,8 @@ from airvla_synth.errors import InputError
 from airvla_synth.randomize.acceptance import reason_key
 from airvla_synth.randomize.attempt import Attempt, fly_attempt
 from airvla_synth.randomize.plans import check_course
-from airvla_synth.randomize.plots import Track, plot_draws, plot_trajectories
+from airvla_synth.randomize.plots import Track, plot_draws, plot_recovery, plot_trajectories
+from airvla_synth.randomize.recovery import recovery_summary
 from airvla_synth.randomize.trajectory_files import write_attempt
 from airvla_synth.scene.spec import SceneSpec, load_scene
 
@@ -39,7 +40,7 @@ def trajectory_inputs(config, spec: SceneSpec) -> StageInputs:
     """Everything a flown attempt depends on: seed, rates, the dynamics and randomization sections,
     the scene spec and the code."""
     return StageInputs(values=(config.seed, config.control_hz, config.vehicle, config.reference, config.mpc,
-                               config.simulation, config.randomize, spec.values()), code=CODE)
+                               config.simulation, config.disturbances, config.randomize, spec.values()), code=CODE)
 
 
 def trajectories_stage_inputs(config, spec: SceneSpec) -> StageInputs:
@@ -93,6 +94,7 @@ def _summary(config, spec: SceneSpec, results: list[Attempt], chosen: list[int],
         "accepted_by_side": dict(collections.Counter(r.plan.side for r in accepted if r.plan.side)),
         "gate_clearance_m": _stats([r.acceptance.metrics["gate_clearance"] for r in accepted]),
         "tracking_rmse_m": _stats([r.acceptance.metrics["tracking_rmse"] for r in accepted]),
+        "recovery": recovery_summary([{**r.acceptance.metrics["recovery"], "kind": r.plan.kind} for r in accepted]),
         "final_goal_distance_m": _stats([r.acceptance.metrics["final_goal_distance"] for r in accepted]),
         "duration_s": _stats([r.acceptance.metrics["duration_s"] for r in accepted]),
         "vehicle_radius_m": config.vehicle.radius,
@@ -105,7 +107,7 @@ def _summary(config, spec: SceneSpec, results: list[Attempt], chosen: list[int],
 def trajectories_stage(config, workers: int = 1, force: bool = False, progress: bool = True) -> StageResult:
     """Run the stage into ``<work>/trajectories/`` (skipped when its inputs are unchanged)."""
     spec = load_scene(config.scene)
-    check_course(spec, config.randomize)
+    check_course(spec, config.randomize, config.vehicle.radius)
     cap = max_attempts(config)
 
     def build(out: Path) -> dict:
@@ -130,6 +132,9 @@ def trajectories_stage(config, workers: int = 1, force: bool = False, progress: 
         plot_trajectories(spec, tracks, out / "trajectories.png", title=f"{spec.name}: {rate}, seed {config.seed}")
         plot_draws([r.plan.draws() for r in results], out / "draws.png",
                    title=f"{spec.name}: draws of {len(results)} attempts (seed {config.seed})")
+        plot_recovery([{**r.acceptance.metrics["recovery"], "kind": r.plan.kind} for r in results if r.accepted],
+                      spec, config.vehicle.radius, out / "recovery.png",
+                      title=f"{spec.name}: recovery content of {len(run.chosen)} accepted rollouts")
         return summary
 
     return run_stage(STAGE_NAME, config.work_path / STAGE_DIR, trajectories_stage_inputs(config, spec), build,

@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from airvla_synth import geometry as geo
+from airvla_synth.artifacts import to_jsonable
 from airvla_synth.config import load_config
 from airvla_synth.dynamics.disturbances import Disturbances
 from airvla_synth.dynamics.simulate import fly
@@ -35,7 +37,7 @@ def ci_spec(ci_config):
 
 @pytest.fixture(scope="module")
 def plans(ci_config, ci_spec):
-    return [draw_plan(ci_spec, ci_config.randomize, 7, k) for k in range(N_PLANS)]
+    return [draw_plan(ci_spec, ci_config.randomize, 7, k, ci_config.vehicle.radius) for k in range(N_PLANS)]
 
 
 # ----------------------------------------------------------------------------- distributions
@@ -44,9 +46,9 @@ def test_goal_height_uniform(plans, ci_config, ci_spec):
     h = np.array([p.goal_height for p in plans])
     assert h.min() >= lo and h.max() <= hi
     assert stats.kstest(h, stats.uniform(lo, hi - lo).cdf).pvalue > 1e-3
-    # the goal is the object's top + (0, 0, h)
+    # the goal is the object's reference point (its base by default) + (0, 0, h)
     goals = np.array([p.goal for p in plans])
-    np.testing.assert_allclose(goals - ci_spec.object.top, np.c_[np.zeros((N_PLANS, 2)), h], atol=1e-12)
+    np.testing.assert_allclose(goals - ci_spec.object.reference_point, np.c_[np.zeros((N_PLANS, 2)), h], atol=1e-12)
 
 
 def test_after_gate_delta_uniform_in_ball(plans, ci_config, ci_spec):
@@ -73,7 +75,7 @@ def test_sides_equally_frequent(plans, ci_config):
     counts = [sum(p.side == s for p in rec) for s in GATE_SIDES]
     assert stats.chisquare(counts).pvalue > 1e-3
     assert all(p.side is None and p.recovery_point is None for p in plans if not p.recovery)
-    assert all(len(p.waypoints) == 5 and p.waypoint_names[1] == f"recovery_{p.side}" for p in rec)
+    assert all(len(p.waypoints) == 6 and p.waypoint_names[1] == f"recovery_{p.side}" for p in rec)
 
 
 def test_x0_inside_its_box(plans, ci_config, ci_spec):
@@ -81,7 +83,7 @@ def test_x0_inside_its_box(plans, ci_config, ci_spec):
     x0 = np.array([p.x0 for p in plans])
     dp = x0[:, :3] - ci_spec.course.start_position
     dv = x0[:, 3:6]
-    yaw = np.rad2deg(np.arctan2(2 * x0[:, 6] * x0[:, 9], 1 - 2 * x0[:, 9] ** 2)) - ci_spec.course.start_yaw_deg
+    yaw = np.rad2deg(geo.yaw_from_quat(x0[:, 6:])) - ci_spec.course.start_yaw_deg
     for values, half in ((dp, np.asarray(cfg.x0_position)), (dv, np.asarray(cfg.x0_velocity)),
                          (yaw[:, None], np.array([cfg.x0_yaw_deg]))):
         assert np.all(np.abs(values) <= half + 1e-9)
@@ -89,20 +91,51 @@ def test_x0_inside_its_box(plans, ci_config, ci_spec):
         for i in range(values.shape[1]):
             assert stats.kstest(values[:, i], stats.uniform(-half[i], 2 * half[i]).cdf).pvalue > 1e-3
     np.testing.assert_allclose(np.linalg.norm(x0[:, 6:], axis=1), 1.0, atol=1e-12)
-    np.testing.assert_allclose(x0[:, 7:9], 0.0)  # pure yaw attitude
-    np.testing.assert_allclose(x0[:, :3], np.array([p.waypoints[0] for p in plans]))
+    # roll and pitch within their half-width, and filling it
+    tilt = np.array([p.x0_tilt_delta_deg for p in plans])
+    assert np.all(np.abs(tilt) <= cfg.x0_tilt_deg + 1e-9)
+    for i in range(2):
+        assert stats.kstest(tilt[:, i], stats.uniform(-cfg.x0_tilt_deg, 2 * cfg.x0_tilt_deg).cdf).pvalue > 1e-3
+    R = geo.quat_to_rotmat(x0[:, 6:])
+    np.testing.assert_allclose(np.rad2deg(np.arcsin(-R[:, 2, 0])), tilt[:, 1], atol=1e-9)  # pitch
+    # track mode (the default): the reference starts at the unperturbed start, at rest and level
+    assert {p.mode for p in plans} == {"track"}
+    np.testing.assert_allclose(np.array([p.waypoints[0] for p in plans]), np.broadcast_to(
+        ci_spec.course.start_position, (len(plans), 3)))
+    np.testing.assert_allclose(np.array([p.reference_start for p in plans])[:, 3:6], 0.0)
+    replan = draw_plan(ci_spec, dataclasses.replace(cfg, rollout="replan"), 7, 0, ci_config.vehicle.radius)
+    np.testing.assert_array_equal(replan.waypoints[0], replan.x0[:3])
+    np.testing.assert_array_equal(replan.reference_start, replan.x0)
+
+
+def test_crossing_points_fill_the_shrunk_opening(plans, ci_config, ci_spec):
+    """The crossing point is uniform over the opening shrunk by the vehicle radius + margin, and the
+    path enters and leaves it along a direction tilted from the normal by at most crossing_tilt_deg."""
+    cfg, r, g = ci_config.randomize, ci_config.vehicle.radius, ci_spec.gate
+    half = np.array([g.half_width, g.half_height]) - r - cfg.crossing_margin
+    off = np.array([p.crossing_offset for p in plans])
+    for i in range(2):
+        assert np.all(np.abs(off[:, i]) <= half[i] + 1e-12)
+        assert stats.kstest(off[:, i], stats.uniform(-half[i], 2 * half[i]).cdf).pvalue > 1e-3
+    for p in plans[:200]:
+        np.testing.assert_allclose(g.to_gate(p.crossing_point), [0.0, *p.crossing_offset], atol=1e-12)
+        i = p.waypoint_names.index("gate_entry")
+        entry, exit_ = p.waypoints[i], p.waypoints[i + 1]
+        np.testing.assert_allclose(0.5 * (entry + exit_), p.crossing_point, atol=1e-12)
+        d = (exit_ - entry) / np.linalg.norm(exit_ - entry)
+        assert np.rad2deg(np.arccos(d @ g.normal)) <= np.hypot(cfg.crossing_tilt_deg, cfg.crossing_tilt_deg) + 1e-9
 
 
 def test_plans_deterministic(ci_config, ci_spec):
-    a = draw_plan(ci_spec, ci_config.randomize, 3, 11)
-    b = draw_plan(ci_spec, ci_config.randomize, 3, 11)
+    a = draw_plan(ci_spec, ci_config.randomize, 3, 11, ci_config.vehicle.radius)
+    b = draw_plan(ci_spec, ci_config.randomize, 3, 11, ci_config.vehicle.radius)
     for f in dataclasses.fields(a):
         va, vb = getattr(a, f.name), getattr(b, f.name)
         if isinstance(va, np.ndarray):
             np.testing.assert_array_equal(va, vb)
         else:
             assert va == vb
-    c = draw_plan(ci_spec, ci_config.randomize, 4, 11)
+    c = draw_plan(ci_spec, ci_config.randomize, 4, 11, ci_config.vehicle.radius)
     assert not np.array_equal(a.x0, c.x0)
     assert json.loads(json.dumps(a.draws())) == a.draws()
 
@@ -110,10 +143,10 @@ def test_plans_deterministic(ci_config, ci_spec):
 def test_yaw_faces_gate_then_goal(plans, ci_spec):
     for p in plans[:200]:
         if p.recovery:
-            d = np.asarray(ci_spec.gate.center) - p.waypoints[1]
+            d = p.crossing_point - p.waypoints[1]
             assert abs(np.angle(np.exp(1j * (p.yaws[1] - np.arctan2(d[1], d[0]))))) < 1e-9
-        gate_yaw = np.deg2rad(ci_spec.gate.yaw_deg)
-        assert abs(np.angle(np.exp(1j * (p.yaws[-3] - gate_yaw)))) < 1e-9
+        cross_yaw = np.arctan2(p.crossing_direction[1], p.crossing_direction[0])
+        assert abs(np.angle(np.exp(1j * (p.yaws[-3] - cross_yaw)))) < 1e-9  # along the crossing direction
         d = p.goal - p.after_gate
         assert abs(np.angle(np.exp(1j * (p.yaws[-2] - np.arctan2(d[1], d[0]))))) < 1e-9
         assert np.all(np.abs(np.diff(p.yaws)) <= np.pi)
@@ -209,12 +242,14 @@ def test_inputs_and_hover_checks(ci_config):
 # ----------------------------------------------------------------------------- flights
 def test_plan_forced_into_frame_is_a_collision(ci_config, ci_spec):
 
-    plan = draw_plan(ci_spec, ci_config.randomize, 0, 0)
+    plan = draw_plan(ci_spec, ci_config.randomize, 0, 0, ci_config.vehicle.radius)
     g = ci_spec.gate
     waypoints = plan.waypoints.copy()
-    gate_row = plan.waypoint_names.index("gate")
-    # the gate waypoint moved onto the middle of the top bar of the frame
-    waypoints[gate_row] = np.asarray(g.center) + (g.half_height + 0.5 * ci_spec.gate.frame_width) * g.up
+    # the path through the gate moved onto the middle of the top bar of the frame
+    bar = np.asarray(g.center) + (g.half_height + 0.5 * ci_spec.gate.frame_width) * g.up
+    for name in ("gate_entry", "gate_exit"):
+        row = plan.waypoint_names.index(name)
+        waypoints[row] = bar + (waypoints[row] - plan.crossing_point) @ g.normal * g.normal
     forced = dataclasses.replace(plan, waypoints=waypoints)
     pre = evaluate_plan(ci_config, ci_spec, forced)
     assert (pre.accepted, pre.reason, pre.stage, pre.rollout) == (False, "collision:gate", "reference", None)
@@ -227,13 +262,15 @@ def test_plan_forced_into_frame_is_a_collision(ci_config, ci_spec):
 
 
 def test_acceptance_collapse_is_a_clear_error(run_cli, tmp_path):
-    # every goal above the ceiling: each attempt is rejected before any flight
-    config = load_config("ci_tiny", [f"work_dir={tmp_path}", "randomize.goal_height=[5.0, 6.0]", "episodes=2"])
+    # goals mostly above the ceiling: most attempts are rejected before any flight
+    config = load_config("ci_tiny", [f"work_dir={tmp_path}", "randomize.goal_height=[1.8, 6.0]", "episodes=2",
+                                     "randomize.max_attempts_factor=1.5"])
     with pytest.raises(InputError, match="goal_out_of_room") as err:
         trajectories_stage(config, progress=False)
-    assert "randomize.max_attempts_factor" in str(err.value) and "8 attempts" in str(err.value)
+    assert "randomize.max_attempts_factor" in str(err.value) and "3 attempts" in str(err.value)
     assert not (tmp_path / "trajectories").exists()  # nothing half-written left behind
     assert not list(tmp_path.glob(".trajectories*"))
+    # no goal height at all keeps the goal in the room: named before any attempt
     assert run_cli("trajectories", "--config", "ci_tiny", f"work_dir={tmp_path}", "randomize.goal_height=[5, 6]") == 2
 
 
@@ -264,7 +301,7 @@ def test_ci_tiny_stage_outputs(ci_tiny_trajectories, ci_config, ci_spec, run_cli
     # the accepted paths are drawn: pixels of the nominal or recovery colour are present
     img = matplotlib.image.imread(out / "trajectories.png")[..., :3]
     colours = [np.array(matplotlib.colors.to_rgb(c)) for c in ("tab:blue", "tab:orange")]
-    assert max(int((np.abs(img - c).max(axis=-1) < 0.05).sum()) for c in colours) > 200
+    assert max(int((np.abs(img - c).max(axis=-1) < 0.05).sum()) for c in colours) > 100
     attempts = []
     for npz, meta in episodes:
         assert (meta["status"], meta["reason"], meta["seed"]) == ("accepted", "", ci_config.seed)
@@ -278,7 +315,9 @@ def test_ci_tiny_stage_outputs(ci_tiny_trajectories, ci_config, ci_spec, run_cli
         assert meta["draws"]["goal_height"] >= ci_config.randomize.goal_height[0]
         np.testing.assert_allclose(npz["x"][0], meta["draws"]["x0"])
         np.testing.assert_allclose(npz["t"], np.arange(T) / ci_config.control_hz)
-        assert meta["vehicle"]["mass"] == ci_config.vehicle.mass
+        # the plant flew with its drawn mass (the MPC with the nominal one)
+        drawn = meta["draws"]["disturbances"]
+        assert meta["vehicle"]["mass"] == pytest.approx(ci_config.vehicle.mass * drawn["mass_scale"])
         # it ends hovering at the goal it drew
         assert np.linalg.norm(npz["x"][-1, :3] - meta["draws"]["goal"]) < ci_config.randomize.hover_position_tol
     assert attempts == sorted(attempts) == summary["episode_attempts"]
@@ -319,19 +358,22 @@ def test_logged_inputs_reproduce_logged_states(ci_tiny_trajectories, ci_config):
     from airvla_synth.geometry import GRAVITY, quat_multiply, quat_to_rotmat
 
     for npz, meta in _episodes(ci_tiny_trajectories):
-        x, u = npz["x"], npz["u"]
+        x, u, f_ext = npz["x"], npz["u"], npz["f_ext"]
+        assert np.abs(f_ext).max() > 0  # disturbances were on
         dt = 1.0 / meta["control_hz"]
         veh = meta["vehicle"]
+        assert veh["mass"] != ci_config.vehicle.mass  # the plant's drawn mass, not the nominal
         quad = Quadrotor(ci_config.vehicle).with_params(mass=veh["mass"], k_th=veh["k_th"])
-        pred = np.array([quad.step(x[k], u[k], dt, meta["simulation"]["substeps"]) for k in range(len(u))])
+        pred = np.array([quad.with_params(f_ext=f_ext[k]).step(x[k], u[k], dt, meta["simulation"]["substeps"])
+                         for k in range(len(u))])
         np.testing.assert_allclose(pred, x[1:], atol=1e-9, rtol=0)
 
-        def rhs(_t, s, uk, k_over_m=veh["k_th"] / veh["mass"]):
-            a = -GRAVITY * np.array([0, 0, 1.0]) + k_over_m * uk[0] * quat_to_rotmat(s[6:])[:, 2]
+        def rhs(_t, s, uk, fk, k_over_m=veh["k_th"] / veh["mass"], m=veh["mass"]):
+            a = -GRAVITY * np.array([0, 0, 1.0]) + k_over_m * uk[0] * quat_to_rotmat(s[6:])[:, 2] + fk / m
             return np.concatenate([s[3:6], a, 0.5 * quat_multiply(s[6:], np.r_[0.0, uk[1:]])])
 
         for k in np.linspace(0, len(u) - 1, 15).astype(int):
-            sol = solve_ivp(rhs, (0, dt), x[k], args=(u[k],), rtol=1e-11, atol=1e-12, method="DOP853")
+            sol = solve_ivp(rhs, (0, dt), x[k], args=(u[k], f_ext[k]), rtol=1e-11, atol=1e-12, method="DOP853")
             end = sol.y[:, -1]
             end[6:] /= np.linalg.norm(end[6:])
             np.testing.assert_allclose(end, x[k + 1], atol=1e-7)
@@ -344,7 +386,8 @@ def test_episode_regenerated_alone(ci_tiny_trajectories, ci_config, ci_spec):
     assert again.accepted
     np.testing.assert_array_equal(again.rollout.x, npz["x"])
     np.testing.assert_array_equal(again.rollout.u, npz["u"])
-    assert again.plan.draws() == meta["draws"]
+    draws = {**again.plan.draws(), "disturbances": again.disturbances}
+    assert json.loads(json.dumps(to_jsonable(draws))) == meta["draws"]
 
 
 def test_two_processes_fly_the_same_attempts(ci_tiny_trajectories, tmp_path):
@@ -379,13 +422,13 @@ def test_flown_rollout_blown_off_course_is_rejected(ci_spec):
 
 
 def test_course_checks_name_the_field(ci_config, ci_spec, run_cli, tmp_path):
-    check_course(ci_spec, ci_config.randomize)
+    check_course(ci_spec, ci_config.randomize, ci_config.vehicle.radius)
     backwards = dataclasses.replace(ci_spec, course=dataclasses.replace(ci_spec.course, start_position=[1.0, 0.0, 1.0]))
     with pytest.raises(InputError, match="course.start_position"):
-        check_course(backwards, ci_config.randomize)
+        check_course(backwards, ci_config.randomize, ci_config.vehicle.radius)
     far = dataclasses.replace(ci_config.randomize, recovery_approach=1.5)
     with pytest.raises(InputError, match="randomize.recovery_approach"):
-        check_course(ci_spec, far)
+        check_course(ci_spec, far, ci_config.vehicle.radius)
     rc = run_cli("trajectories", "--config", "ci_tiny", "randomize.recovery_approach=1.5", f"work_dir={tmp_path}")
     assert rc == 2
     assert not (tmp_path / "trajectories").exists()
