@@ -33,6 +33,7 @@ from airvla_synth.randomize.config import RandomizeConfig
 from airvla_synth.reconstruct.config import ColmapConfig, TrainConfig, WalkthroughConfig
 from airvla_synth.render.config import RenderConfig
 from airvla_synth.scene.spec import SCENES_DIR
+from airvla_synth.sim.config import SimConfig
 from airvla_synth.typed_yaml import (
     COMMAND_LINE,
     bounded,
@@ -98,6 +99,7 @@ class Config:
     compositing: CompositingConfig
     export: ExportConfig
     batch: BatchConfig
+    sim: SimConfig
     sources: tuple[str, ...] = ()
     """Files the config was layered from (for the report)."""
 

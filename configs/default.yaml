@@ -221,3 +221,12 @@ batch:                    # airvla_synth.batch.config.BatchConfig
   ray_address: null       # Ray cluster address, "local" = ray.init(); --ray ADDRESS
   in_flight_per_worker: 2 # attempts queued ahead per worker
   worker_threads: 0       # render/encode threads per worker, 0 = cores / workers
+
+sim:                      # airvla_synth.sim.config.SimConfig (the closed-loop evaluation env, airvla_synth.sim)
+  max_episode_s: 30.0       # truncate ("timeout") after this long, s; data episodes last ~8 s (ci_tiny) to ~15 s
+  setpoint_coast_s: 0.3     # s: per frame the MPC tracks a ramp to the commanded setpoint that then coasts on,
+                            # speed decaying with this time constant (0: stop there; see airvla_synth/sim/README.md)
+  max_step_m: 0.5           # action bound per axis and frame, m (5 m/s at 10 fps; the data's reference stays under reference.v_max)
+  max_step_yaw_deg: 30.0    # yaw action bound per frame, deg (300 deg/s at 10 fps, above vehicle.rate_max[2])
+  gripper_rate: 2.0         # aperture change per s towards (1 - command) / 2 (a full stroke in 0.5 s)
+  goal: region              # hover anywhere over the object within randomize.goal_height (| drawn: the episode's own goal)

@@ -1,0 +1,1 @@
+"""Closed-loop evaluation in the splat: a gymnasium env whose observations and actions are dataset frames."""

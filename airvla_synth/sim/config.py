@@ -1,0 +1,34 @@
+"""Config section of the closed-loop evaluation env (types and ranges; defaults in configs/default.yaml)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from airvla_synth.typed_yaml import bounded
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """How `airvla_synth.sim.AirvlaEnv` executes dataset actions and ends episodes.
+
+    The success test reuses the data's acceptance tolerances (``randomize.hover_position_tol``,
+    ``hover_speed_tol``, ``hover_window_s``), the collision test ``vehicle.radius`` and
+    ``randomize.collision_substeps``, divergence ``simulation.divergence_m`` / ``divergence_tilt_deg``:
+    an evaluated flight succeeds where an accepted data episode would.
+    """
+
+    max_episode_s: float = bounded(gt=0)
+    """Episodes are truncated ("timeout") after this long, s."""
+    setpoint_coast_s: float = bounded(ge=0)
+    """The MPC reference of a frame is a ramp from the state to the commanded setpoint over the frame that
+    then coasts on, its speed decaying with this time constant (s; 0 = stop at the setpoint), see `sim.setpoint`."""
+    max_step_m: float = bounded(gt=0)
+    """Bound of the motion action per axis and frame (the action space; larger actions are clipped), m."""
+    max_step_yaw_deg: float = bounded(gt=0, le=180)
+    """Bound of the yaw action per frame, deg."""
+    gripper_rate: float = bounded(gt=0)
+    """Gripper aperture change per second towards the commanded aperture (1 - command) / 2, 1/s."""
+    goal: Literal["region", "drawn"]
+    """Where the vehicle must hover: anywhere on the goal segment the randomizer draws from (the object's
+    top + (0, 0, h), h in ``randomize.goal_height``: the prompt does not say h) or at the episode's drawn goal."""

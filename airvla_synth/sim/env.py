@@ -1,0 +1,327 @@
+"""`AirvlaEnv`: the synthesizer's closed loop as a gymnasium env that speaks the dataset's schema.
+
+An episode is attempt ``k`` of the run's randomizer: ``reset(seed=k)`` draws its plan with
+`randomize.plans.draw_plan` from `episode_rng(config.seed, k)` (perturbed start x0, goal height,
+task prompt, ...), exactly as ``airvla-synth trajectories`` draws attempt k; the same generator then
+draws the plant and its disturbances (`Disturbances.draw` with the ``disturbances`` section: mass and
+k_th scales, wind, gusts, actuation noise, delay) and the per-step gusts and noise. ``reset()``
+without a seed takes the next attempt (k + 1; 0 first), so a sequence of resets is deterministic
+too. ``options``: ``{"attempt": k}`` (same as seed k), ``{"x0": [10]}`` to start from another state,
+``{"aperture": a}``.
+
+Observation = one dataset frame at the current instant, made by the export's own code:
+``{"pixels": {"external", "forward", "downward": uint8 [H, W, 3]}, "agent_pos": float32 [7]}``,
+images from `airvla_synth.episode.render_views` (body cameras at ``T_WB @ T_BC``, the drone drawn
+into the external view, the gripper composited on the downward one), state from
+`schema.state_from_flown` (x, y, z, yaw, 0, 0, aperture). The key names are LeRobot's env
+convention (``preprocess_observation`` maps ``pixels/<cam>`` to ``observation.images.<cam>`` and
+``agent_pos`` to ``observation.state``); `dataset_frame` maps them to the dataset's own keys.
+
+Action = one dataset action [7] (`airvla_synth.sim.setpoint`: delta or absolute setpoint of the
+next frame, gripper command at index 6), clipped to the action space (``sim.max_step_m``,
+``sim.max_step_yaw_deg``) and executed for 1 / ``fps`` s: at every control step (``control_hz``)
+the tracking MPC solves towards the frame's setpoint ramp and its command goes through
+`dynamics.closed_loop.ClosedLoopPlant` (delay, noise, input bounds, wind and gusts, the drawn plant).
+
+The episode ends (terminated) on success (gate passed, then the goal held: `sim.outcome`), a
+contact with the room or its solids, divergence (non-finite state, tilt beyond
+``simulation.divergence_tilt_deg``, or farther than ``simulation.divergence_m`` from the commanded
+setpoint at the end of a frame), an MPC failure or a non-finite action; it is truncated after
+``sim.max_episode_s``. Reward: 1 on the success step, else 0. ``info``: is_success, gate_passed,
+reached_goal, collision, collided_with, reason, min_frame_clearance, min_clearance, path_length,
+time, goal_distance, attempt, action_clipped.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from airvla_synth import geometry as geo
+from airvla_synth.dynamics.closed_loop import ClosedLoopPlant
+from airvla_synth.dynamics.disturbances import Disturbances
+from airvla_synth.dynamics.mpc import TrackingMPC
+from airvla_synth.dynamics.reference import plan_reference
+from airvla_synth.dynamics.state import ATTITUDE, NX, POSITION
+from airvla_synth.episode import FrameStates, render_views
+from airvla_synth.export import schema
+from airvla_synth.randomize.plans import EpisodePlan, check_course, draw_plan, episode_rng
+from airvla_synth.randomize.trajectory_files import GRIPPER_COMMAND_OPEN, GRIPPER_OPEN
+from airvla_synth.sim.assets import SimAssets
+from airvla_synth.sim.outcome import FlightMonitor, goal_region
+from airvla_synth.sim.setpoint import GRIPPER_INDEX, SetpointRamp, setpoint_from_action
+
+PIXELS = "pixels"
+STATE = "agent_pos"
+ROOM_MARGIN_M = 1.0
+"""The state space's positions: the room's box grown by this much (a terminal state may overshoot a wall)."""
+
+REASONS = ("success", "collision", "diverged", "solver_failure", "invalid_action", "timeout")
+"""Why an episode ended (``info["reason"]``; ``collision`` appears as ``collision:<surface>``)."""
+
+
+class AirvlaEnv(gym.Env):
+    """The closed-loop evaluation env of ``config`` (a run `Config`; the ``sim`` section) in ``assets``.
+
+    ``action_meaning``: "delta" or "absolute" (the dataset's); ``observe_images``: False leaves the
+    cameras out of the observation (state-only flights, e.g. for scripted policies); ``task``:
+    a prompt replacing the episode's drawn one.
+    """
+
+    def __init__(self, config, assets: SimAssets, action_meaning: str = "delta", observe_images: bool = True,
+                 render_mode: str | None = "rgb_array", task: str | None = None):
+        if config.control_hz % config.fps:
+            raise ValueError(f"control_hz ({config.control_hz}) must be a multiple of fps ({config.fps})")
+        if observe_images and (assets.gaussians is None or assets.library is None):
+            raise ValueError("observe_images needs the assets' splat and gripper library")
+        self.config = config
+        self.assets = assets
+        self.scene = assets.spec
+        check_course(self.scene, config.randomize)
+        self.action_meaning = action_meaning
+        self.observe_images = observe_images
+        self.render_mode = render_mode
+        self.task_override = task
+        self.metadata = {"render_modes": ["rgb_array"], "render_fps": config.fps}
+        self.frame_dt = 1.0 / config.fps
+        self.control_dt = 1.0 / config.control_hz
+        self.steps_per_frame = config.control_hz // config.fps
+        self.max_episode_steps = int(math.ceil(config.sim.max_episode_s * config.fps - 1e-9))
+        self._max_episode_steps = self.max_episode_steps  # the name LeRobot's rollout reads
+        self.observation_space = self._observation_space()
+        self.action_space = self._action_space()
+        self._mpc = TrackingMPC.from_config(config)  # one per env: it holds its warm start
+        self._attempt = -1
+        self._plan: EpisodePlan | None = None
+        self._reference = None
+        self._done = True
+        self._frame_images: dict[str, np.ndarray] | None = None
+
+    # ----------------------------------------------------------------------------- spaces
+    def _observation_space(self) -> spaces.Dict:
+        res = self.config.resolution
+        room_lo = np.asarray(self.scene.room.min, dtype=np.float32) - ROOM_MARGIN_M
+        room_hi = np.asarray(self.scene.room.max, dtype=np.float32) + ROOM_MARGIN_M
+        # the pads are always 0; their bounds are [-1, 1] so that no dimension of the box is degenerate
+        low = np.concatenate([room_lo, [-np.pi, -1.0, -1.0, 0.0]]).astype(np.float32)
+        high = np.concatenate([room_hi, [np.pi, 1.0, 1.0, 1.0]]).astype(np.float32)
+        parts: dict[str, spaces.Space] = {STATE: spaces.Box(low, high, (schema.STATE_DIM,), np.float32)}
+        if self.observe_images:
+            parts[PIXELS] = spaces.Dict({cam: spaces.Box(0, 255, (res, res, 3), np.uint8) for cam in schema.CAMERAS})
+        return spaces.Dict(parts)
+
+    def _action_space(self) -> spaces.Box:
+        sim = self.config.sim
+        if self.action_meaning == "absolute":
+            lo, hi = np.asarray(self.scene.room.min, float), np.asarray(self.scene.room.max, float)
+            yaw = np.pi
+        else:
+            lo, hi = -np.full(3, sim.max_step_m), np.full(3, sim.max_step_m)
+            yaw = np.deg2rad(sim.max_step_yaw_deg)
+        low = np.concatenate([lo, [-yaw, -1.0, -1.0, -1.0]]).astype(np.float32)
+        high = np.concatenate([hi, [yaw, 1.0, 1.0, 1.0]]).astype(np.float32)
+        return spaces.Box(low, high, (schema.STATE_DIM,), np.float32)
+
+    # ----------------------------------------------------------------------------- episode
+    @property
+    def plan(self) -> EpisodePlan | None:
+        """The randomizer's plan of the current episode (x0, goal, waypoints, task, ...)."""
+        return self._plan
+
+    @property
+    def attempt(self) -> int:
+        """The randomizer attempt index of the current episode."""
+        return self._attempt
+
+    @property
+    def task_description(self) -> str:
+        """The episode's language prompt (LeRobot's rollout reads ``task_description``)."""
+        if self.task_override:
+            return self.task_override
+        return self._plan.task if self._plan is not None else self.scene.tasks[0]
+
+    @property
+    def task(self) -> str:
+        return self.task_description
+
+    @property
+    def state(self) -> np.ndarray:
+        """The plant state [10] (p, v, q_WB) now."""
+        return self._x.copy()
+
+    @property
+    def disturbances(self) -> Disturbances:
+        """The plant and disturbance draw of the current episode."""
+        return self._disturbances
+
+    def planned_reference(self):
+        """The randomizer's reference for this episode from its start (`dynamics.reference.Reference`): what the
+        data generator would track from here. Computed on first use."""
+        if self._reference is None:
+            self._reference = plan_reference(self._plan.waypoints, self._plan.yaws, self.config, x0=self._x0)
+        return self._reference
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        options = dict(options or {})
+        if "attempt" in options:
+            attempt = int(options["attempt"])
+        elif seed is not None:
+            attempt = int(seed)
+        else:
+            attempt = self._attempt + 1
+        if attempt < 0:
+            raise ValueError(f"attempt / seed must be >= 0, got {attempt}")
+        self._attempt = attempt
+        rng = episode_rng(self.config.seed, attempt)
+        self._plan = draw_plan(self.scene, self.config.randomize, self.config.seed, attempt, rng=rng)
+        self._disturbances = Disturbances.draw(rng, self.config.disturbances)  # after the plan's draws
+        x0 = np.array(options["x0"] if "x0" in options else self._plan.x0, dtype=float, copy=True).reshape(NX)
+        x0[ATTITUDE] /= np.linalg.norm(x0[ATTITUDE])
+        self._x0 = x0.copy()
+        self._x = x0
+        self._reference = None
+        self._aperture = float(options.get("aperture", GRIPPER_OPEN))
+        self._command = GRIPPER_COMMAND_OPEN
+        self._mpc.reset()
+        self._plant = ClosedLoopPlant(self.config, self._mpc, self.max_episode_steps * self.steps_per_frame,
+                                      self._disturbances, rng)
+        goal = goal_region(self.scene, self.config.randomize.goal_height, self._plan.goal, self.config.sim.goal)
+        self._monitor = FlightMonitor(self.scene, goal, x0, self.config.vehicle.radius, self.config.randomize,
+                                      self.control_dt)
+        self._frame = 0
+        self._reason = ""
+        self._done = False
+        self._frame_images = None
+        obs = self._observe()
+        return obs, self._info(action_clipped=False)
+
+    def step(self, action):
+        if self._done:
+            raise RuntimeError("the episode has ended: call reset()")
+        a = np.asarray(action, dtype=np.float32).reshape(-1)
+        if a.shape != (schema.STATE_DIM,):
+            raise ValueError(f"expected an action [{schema.STATE_DIM}], got shape {np.shape(action)}")
+        if not np.all(np.isfinite(a)):
+            self._reason = "invalid_action"
+            return self._finish(terminated=True, truncated=False, clipped=False)
+        clipped_action = np.clip(a, self.action_space.low, self.action_space.high)
+        clipped = bool(np.any(clipped_action != a))
+        state = self._dataset_state()
+        setpoint = setpoint_from_action(state, clipped_action, self.action_meaning)
+        ramp = SetpointRamp.between(self._x, setpoint, self.frame_dt, self.config.sim.setpoint_coast_s)
+        self._command = setpoint.gripper_command
+        target_aperture = 0.5 * (1.0 - setpoint.gripper_command)
+        max_change = self.config.sim.gripper_rate * self.control_dt
+        sim = self.config.simulation
+        cos_tilt = np.cos(np.radians(sim.divergence_tilt_deg))
+        mpc = self._mpc
+        for j in range(self.steps_per_frame):
+            window = ramp.window(j * self.control_dt, mpc.horizon, mpc.dt, mpc.quadrotor.hover_thrust)
+            command = mpc.solve(self._x, window, elapsed=self.control_dt)
+            if mpc.last_status != "ok":
+                self._reason = "solver_failure"
+                break
+            x_prev = self._x
+            self._x = self._plant.apply(x_prev, command).x
+            self._aperture += float(np.clip(target_aperture - self._aperture, -max_change, max_change))
+            self._monitor.update(x_prev, self._x)
+            if not np.all(np.isfinite(self._x)) or geo.quat_to_rotmat(self._x[ATTITUDE])[2, 2] < cos_tilt:
+                self._reason = "diverged"
+                break
+            if self._monitor.collision:
+                self._reason = f"collision:{self._monitor.collided_with}"
+                break
+            if self._monitor.success:
+                self._reason = "success"
+                break
+        else:
+            if np.linalg.norm(self._x[POSITION] - setpoint.position) > sim.divergence_m:
+                self._reason = "diverged"
+        self._frame += 1
+        if self._reason:
+            return self._finish(terminated=True, truncated=False, clipped=clipped)
+        if self._frame >= self.max_episode_steps:
+            self._reason = "timeout"
+            return self._finish(terminated=False, truncated=True, clipped=clipped)
+        obs = self._observe()
+        return obs, 0.0, False, False, self._info(action_clipped=clipped)
+
+    def _finish(self, terminated: bool, truncated: bool, clipped: bool):
+        self._done = True
+        obs = self._observe()
+        reward = 1.0 if self._reason == "success" else 0.0
+        return obs, reward, terminated, truncated, self._info(action_clipped=clipped)
+
+    # ----------------------------------------------------------------------------- observations
+    def _dataset_state(self) -> np.ndarray:
+        """The dataset state [7] float32 now (x, y, z, yaw, 0, 0, aperture)."""
+        yaw = geo.yaw_from_quat(self._x[ATTITUDE])
+        return schema.state_from_flown(self._x[None, POSITION], np.array([yaw]), np.array([self._aperture]))[0]
+
+    def frame_states(self) -> FrameStates:
+        """The current instant as the one-frame `FrameStates` the export renders."""
+        return FrameStates(t=np.array([self._monitor.time]), p=self._x[None, POSITION].copy(),
+                           q=self._x[None, ATTITUDE].copy(),
+                           aperture=np.array([self._aperture]), command=np.array([self._command]))
+
+    def _render_frame(self) -> dict[str, np.ndarray]:
+        views = render_views(self.config, self.scene, self.assets.gaussians, self.frame_states(), self.assets.library)
+        return {cam: views.images[cam][0] for cam in schema.CAMERAS}
+
+    def _observe(self) -> dict[str, Any]:
+        obs: dict[str, Any] = {STATE: self._dataset_state()}
+        if self.observe_images:
+            self._frame_images = self._render_frame()
+            obs[PIXELS] = {cam: img.copy() for cam, img in self._frame_images.items()}
+        return obs
+
+    def _info(self, action_clipped: bool) -> dict[str, Any]:
+        m = self._monitor
+        return {
+            "is_success": self._reason == "success",
+            "gate_passed": bool(m.gate_passed),
+            "reached_goal": bool(m.reached_goal),
+            "collision": bool(m.collision),
+            "collided_with": m.collided_with,
+            "reason": self._reason,
+            "min_frame_clearance": float(m.min_frame_clearance),
+            "min_clearance": float(m.min_clearance),
+            "path_length": float(m.path_length),
+            "time": float(m.time),
+            "goal_distance": float(m.goal_distance),
+            "attempt": int(self._attempt),
+            "action_clipped": bool(action_clipped),
+        }
+
+    def render(self) -> np.ndarray | None:
+        """The three views of the current frame side by side (external | forward | downward), uint8 [H, 3W, 3]."""
+        if self.render_mode != "rgb_array":
+            return None
+        images = self._frame_images if self._frame_images is not None else self._render_frame()
+        return np.concatenate([images[cam] for cam in schema.CAMERAS], axis=1)
+
+    @property
+    def path(self) -> np.ndarray:
+        """Flown positions [n, 3] at the control instants of this episode."""
+        return self._monitor.path
+
+
+def dataset_frame(observation: dict[str, Any], keys: schema.DatasetKeys) -> dict[str, np.ndarray]:
+    """An env observation under the dataset's keys (``keys``: `schema.DatasetKeys` of the export config)."""
+    frame = {keys.state: observation[STATE]}
+    for cam, image in observation.get(PIXELS, {}).items():
+        frame[keys.images[cam]] = image
+    return frame
+
+
+ENV_ID = "airvla_synth/Airvla-v0"
+"""The gymnasium id: ``gymnasium.make(ENV_ID, config=..., assets=...)``."""
+if ENV_ID not in gym.registry:
+    gym.register(ENV_ID, entry_point="airvla_synth.sim.env:AirvlaEnv", disable_env_checker=True)
+
+__all__ = ["ENV_ID", "AirvlaEnv", "GRIPPER_INDEX", "PIXELS", "REASONS", "STATE", "dataset_frame"]
