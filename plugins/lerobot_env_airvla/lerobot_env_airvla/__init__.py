@@ -1,0 +1,129 @@
+"""LeRobot env plugin ``airvla``: evaluate a LeRobot policy closed loop in an airvla_synth splat.
+
+LeRobot 0.6 (``lerobot.utils.import_utils.register_third_party_plugins``, called by ``lerobot-eval``,
+``lerobot-train`` and the other scripts before they parse their arguments) imports every installed
+distribution whose metadata Name starts with ``lerobot_env_`` as a module of that name; importing
+this one registers `AirvlaEnvConfig` under ``--env.type=airvla``::
+
+    lerobot-eval --policy.path=<checkpoint>/pretrained_model --env.type=airvla --env.scene=ci_tiny \\
+        --env.work_dir=outputs/ci_tiny --eval.n_episodes=20 --eval.batch_size=1
+
+The env is `airvla_synth.sim.AirvlaEnv` of the airvla_synth config ``--env.config`` (a name under
+``configs/`` or a path; default ``configs/<scene>.yaml`` when it exists) with ``--env.overrides``
+(``key=value`` strings) layered on top, rendering from the splat and gripper library that
+``airvla-synth run`` left in ``--env.work_dir`` (default ``outputs/<scene>``). Its features match
+the dataset that run exported (same keys, image size, state and action). Episode seeds are attempt
+indices of the config's randomizer (``lerobot-eval`` seeds episode i with ``--seed`` + i, 1000 by
+default, so the starts are not the training episodes' attempts 0, 1, ...). Only module-level
+imports of LeRobot and gymnasium here (LeRobot imports plugins in every script): airvla_synth is
+imported when an env config is made.
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+from lerobot.configs import FeatureType, PolicyFeature
+from lerobot.envs.configs import EnvConfig
+from lerobot.envs.utils import freeze_after_episode_end
+from lerobot.processor import PolicyProcessorPipeline, RenameObservationsProcessorStep
+from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
+
+PIXELS = "pixels"
+STATE = "agent_pos"
+"""The env's observation keys (LeRobot's convention: `lerobot.envs.utils.preprocess_observation`)."""
+
+
+def airvla_config(scene: str, config: str | None, work_dir: str | None, resolution: int | None,
+                  overrides: list[str] | tuple[str, ...] = ()):
+    """The airvla_synth `Config` of the env: ``config`` (default ``configs/<scene>.yaml`` if it exists) with
+    ``scene``, ``work_dir``, ``resolution`` and ``overrides`` (``key=value``) on top."""
+    from airvla_synth.config import CONFIG_DIR, load_config  # lazy: only when an airvla env is configured
+
+    name = config if config is not None else (scene if (CONFIG_DIR / f"{scene}.yaml").is_file() else None)
+    args = [f"scene={scene}"]
+    if work_dir is not None:
+        args.append(f"work_dir={work_dir}")
+    if resolution is not None:
+        args.append(f"resolution={resolution}")
+    return load_config(name, [*args, *overrides])
+
+
+def make_airvla_env(scene: str, config: str | None, work_dir: str | None, resolution: int | None,
+                    overrides: tuple[str, ...], action_meaning: str, task: str | None, render_mode: str):
+    """One `AirvlaEnv` (a top-level function so that AsyncVectorEnv workers can rebuild it)."""
+    from airvla_synth.sim.env import AirvlaEnv  # lazy: the simulator, renderer and splat I/O
+    from airvla_synth.stages.sim_assets import load_run_assets  # lazy: as above
+
+    cfg = airvla_config(scene, config, work_dir, resolution, overrides)
+    return AirvlaEnv(cfg, load_run_assets(cfg), action_meaning=action_meaning, render_mode=render_mode, task=task)
+
+
+@EnvConfig.register_subclass("airvla")
+@dataclass
+class AirvlaEnvConfig(EnvConfig):
+    """``--env.type=airvla``: fly in the splat of an airvla_synth run.
+
+    ``scene``: a folder under ``scenes/``; ``config``: the airvla_synth config (None: ``configs/<scene>.yaml``
+    when it exists, else the defaults); ``work_dir``: the run's work folder (None: ``outputs/<scene>``);
+    ``resolution``: image size (None: the config's); ``overrides``: more ``key=value`` settings
+    (e.g. ``sim.max_episode_s=20``); ``action_meaning``: "delta" or "absolute", as the dataset's;
+    ``task``: a prompt replacing each episode's drawn one. ``fps``, ``features`` and ``features_map``
+    are set from the config.
+    """
+
+    scene: str = "gate_left"
+    config: str | None = None
+    work_dir: str | None = None
+    resolution: int | None = None
+    overrides: list[str] = field(default_factory=list)
+    action_meaning: str = "delta"
+    task: str | None = None
+    fps: int = 10
+    render_mode: str = "rgb_array"
+    features: dict[str, PolicyFeature] = field(default_factory=dict)
+    features_map: dict[str, str] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        from airvla_synth.export.schema import CAMERAS, STATE_DIM, DatasetKeys  # lazy: only when configured
+
+        cfg = airvla_config(self.scene, self.config, self.work_dir, self.resolution, self.overrides)
+        self.fps = cfg.fps
+        keys = DatasetKeys.from_config(cfg.export)
+        res = cfg.resolution
+        self.features = {ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(STATE_DIM,)),
+                         STATE: PolicyFeature(type=FeatureType.STATE, shape=(STATE_DIM,))}
+        self.features_map = {ACTION: keys.action, STATE: keys.state}
+        for cam in CAMERAS:
+            self.features[f"{PIXELS}/{cam}"] = PolicyFeature(type=FeatureType.VISUAL, shape=(res, res, 3))
+            self.features_map[f"{PIXELS}/{cam}"] = keys.images[cam]
+
+    @property
+    def gym_kwargs(self) -> dict[str, Any]:
+        return {"scene": self.scene, "config": self.config, "work_dir": self.work_dir,
+                "resolution": self.resolution, "overrides": tuple(self.overrides),
+                "action_meaning": self.action_meaning, "task": self.task, "render_mode": self.render_mode}
+
+    def create_envs(self, n_envs: int, use_async_envs: bool = False):
+        """``{"airvla": {0: VectorEnv}}`` of ``n_envs`` envs (AsyncVectorEnv when asked and n_envs > 1); a
+        finished sub-env is frozen (LeRobot's `freeze_after_episode_end`) instead of starting a new episode."""
+        factory = functools.partial(make_airvla_env, **self.gym_kwargs)
+        fns = [freeze_after_episode_end(factory) for _ in range(n_envs)]
+        mode = gym.vector.AutoresetMode.SAME_STEP
+        if use_async_envs and n_envs > 1:
+            vec = gym.vector.AsyncVectorEnv(fns, context="forkserver", autoreset_mode=mode)
+        else:
+            vec = gym.vector.SyncVectorEnv(fns, autoreset_mode=mode)
+        return {self.type: {0: vec}}
+
+    def get_env_processors(self):
+        """Rename LeRobot's default observation keys (``observation.images.<cam>``, ``observation.state``) to the
+        dataset's where its layout names them otherwise (e.g. the "openpi" layout)."""
+        default = {f"{PIXELS}/{cam}": f"{OBS_IMAGES}.{cam}" for cam in ("external", "forward", "downward")}
+        default[STATE] = OBS_STATE
+        rename = {default[k]: v for k, v in self.features_map.items() if k in default and default[k] != v}
+        steps = [RenameObservationsProcessorStep(rename_map=rename)] if rename else []
+        return PolicyProcessorPipeline(steps=steps), PolicyProcessorPipeline(steps=[])

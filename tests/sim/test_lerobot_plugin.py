@@ -1,0 +1,122 @@
+"""The LeRobot env plugin ``lerobot_env_airvla`` (installed by ``make install``): LeRobot discovers it
+the way ``lerobot-eval`` does, its features are the exported dataset's, its vector env reports
+success through LeRobot's ``final_info``, and (slow) ``lerobot-train`` with ``--env.type=airvla``
+evaluates while training and ``lerobot-eval`` evaluates the checkpoint it wrote."""
+
+from __future__ import annotations
+
+import importlib.metadata
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from airvla_synth.export.lerobot import open_dataset, read_synthesis_table
+
+
+@pytest.fixture(scope="module")
+def run_dir(ci_tiny_run):
+    return ci_tiny_run
+
+
+@pytest.fixture(scope="module")
+def env_config(run_dir):
+    from lerobot.envs.factory import make_env_config
+    from lerobot.utils.import_utils import register_third_party_plugins
+
+    register_third_party_plugins()  # what lerobot-eval and lerobot-train do before parsing --env.type
+    return make_env_config("airvla", scene="ci_tiny", work_dir=str(run_dir))
+
+
+def test_lerobot_discovers_the_plugin(env_config):
+    from lerobot.envs.configs import EnvConfig
+
+    dist = importlib.metadata.distribution("lerobot_env_airvla")
+    assert dist.metadata["Name"] == "lerobot_env_airvla"  # underscores: LeRobot imports the Name as the module
+    assert "airvla" in EnvConfig.get_known_choices()
+    assert type(env_config).__module__ == "lerobot_env_airvla" and env_config.type == "airvla"
+
+
+def test_env_features_are_the_datasets(env_config, run_dir):
+    from lerobot.envs.utils import env_to_policy_features
+    from lerobot.utils.feature_utils import dataset_to_policy_features
+
+    meta = open_dataset(run_dir / "dataset").meta
+    assert env_config.fps == meta.fps
+    from_env = env_to_policy_features(env_config)
+    from_dataset = dataset_to_policy_features(meta.features)
+    assert from_env == from_dataset  # keys, types and (channel-first) shapes
+
+
+def test_vector_env_reports_success_in_final_info(env_config, run_dir):
+    from lerobot.envs.utils import NEW_ROLLOUT_OPTION, env_to_policy_features, preprocess_observation
+
+    from airvla_synth import geometry as geo
+
+    table = read_synthesis_table(run_dir / "dataset")
+    attempt = int(table["attempt_index"].iloc[0])  # an attempt the randomizer flew and accepted
+    envs = env_config.create_envs(n_envs=1)
+    vec = envs["airvla"][0]
+    try:
+        obs, _ = vec.reset(seed=[attempt], options={NEW_ROLLOUT_OPTION: True})
+        batch = preprocess_observation(obs)
+        expected = env_to_policy_features(env_config)
+        for key, feature in expected.items():
+            if key != "action":
+                assert batch[key].shape == (1, *feature.shape) and str(batch[key].dtype) == "torch.float32", key
+        env = vec.envs[0].unwrapped
+        assert list(vec.call("task_description")) == [env.plan.task] and vec.call("_max_episode_steps")[0] == 300
+        ref, cfg = env.planned_reference(), env.config
+        last = len(ref.t) - 1
+        for k in range(300):
+            i0, i1 = (min(int(round(f * cfg.control_hz / cfg.fps)), last) for f in (k, k + 1))
+            state = obs["agent_pos"][0].astype(float)
+            action = np.zeros((1, 7), np.float32)
+            action[0, :3] = ref.x[i1, :3] - ref.x[i0, :3] + 0.5 * (ref.x[i0, :3] - state[:3])
+            yaw0, yaw1 = (float(geo.yaw_from_quat(ref.x[i, 6:10])) for i in (i0, i1))
+            action[0, 3] = geo.wrap_angle(yaw1 - yaw0 + 0.5 * geo.wrap_angle(yaw0 - state[3]))
+            action[0, 6] = -1.0
+            obs, reward, terminated, truncated, info = vec.step(action)
+            if terminated[0] or truncated[0]:
+                break
+        assert terminated[0] and reward[0] == 1.0
+        final = info["final_info"]
+        assert bool(final["is_success"][0]) and bool(final["gate_passed"][0]) and final["reason"][0] == "success"
+        frame = vec.envs[0].render()
+        assert frame.dtype == np.uint8 and frame.shape == (64, 192, 3)
+    finally:
+        vec.close()
+
+
+def _script(name: str) -> str:
+    return str(Path(sys.executable).with_name(name))
+
+
+@pytest.mark.slow
+def test_lerobot_train_evaluates_in_the_env_and_lerobot_eval_runs_its_checkpoint(run_dir, tmp_path):
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "2"}
+    env_args = ["--env.type=airvla", "--env.scene=ci_tiny", f"--env.work_dir={run_dir}",
+                '--env.overrides=["sim.max_episode_s=2"]']
+    eval_args = ["--eval.batch_size=1", "--eval.use_async_envs=false"]
+    train = tmp_path / "train"
+    subprocess.run([
+        _script("lerobot-train"), "--dataset.repo_id=airvla_synth/synthetic", f"--dataset.root={run_dir / 'dataset'}",
+        "--dataset.video_backend=pyav", "--policy.type=act", "--policy.device=cpu", "--policy.push_to_hub=false",
+        "--policy.pretrained_backbone_weights=null", "--policy.dim_model=64", "--policy.dim_feedforward=128",
+        "--policy.n_heads=2", "--policy.n_encoder_layers=1", "--policy.n_decoder_layers=1", "--policy.chunk_size=10",
+        "--policy.n_action_steps=10", "--policy.use_vae=false", f"--output_dir={train}", "--steps=4",
+        "--batch_size=4", "--num_workers=0", "--save_freq=4", "--log_freq=1", "--wandb.enable=false",
+        *env_args, "--env_eval_freq=4", "--eval.n_episodes=1", *eval_args,
+    ], check=True, env=env, timeout=900)
+    assert (train / "eval" / "videos_step_000004" / "airvla_0" / "eval_episode_0.mp4").is_file()
+    checkpoint = train / "checkpoints" / "last" / "pretrained_model"
+    out = tmp_path / "eval"
+    subprocess.run([_script("lerobot-eval"), f"--policy.path={checkpoint}", "--policy.device=cpu", *env_args,
+                    "--eval.n_episodes=2", *eval_args, f"--output_dir={out}"], check=True, env=env, timeout=900)
+    info = json.loads((out / "eval_info.json").read_text())
+    assert info["overall"]["n_episodes"] == 2 and len(info["per_task"][0]["metrics"]["successes"]) == 2
+    assert len(info["overall"]["video_paths"]) == 2 and all(Path(p).is_file() for p in info["overall"]["video_paths"])
