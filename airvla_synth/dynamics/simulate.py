@@ -17,14 +17,14 @@ from __future__ import annotations
 
 import enum
 import time
-from collections import deque
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from airvla_synth.artifacts import atomic_save_npz, atomic_write_json, to_jsonable
-from airvla_synth.dynamics.disturbances import Disturbances, gust_forces
+from airvla_synth.dynamics.closed_loop import ClosedLoopPlant
+from airvla_synth.dynamics.disturbances import Disturbances
 from airvla_synth.dynamics.mpc import TrackingMPC
 from airvla_synth.dynamics.quadrotor import Quadrotor
 from airvla_synth.dynamics.reference import Reference
@@ -164,35 +164,21 @@ def fly(x0: np.ndarray, reference: Reference, config, quadrotor: Quadrotor | Non
     state checks (`diverged`) may end it.
     """
     sim = config.simulation
-    dist = disturbances or Disturbances()
-    nominal = quadrotor or Quadrotor(config.vehicle)
-    quad = nominal.with_params(mass=nominal.mass * dist.mass_scale, k_th=nominal.k_th * dist.k_th_scale)
-    mpc = mpc or mpc_for(config)
-    mpc.reset()
-    if sim.mpc_knows_params:
-        mpc.set_params(mass=quad.mass, k_th=quad.k_th, f_ext=np.zeros(3))
-    else:
-        mpc.set_params(mass=config.vehicle.mass, k_th=config.vehicle.k_th, f_ext=np.zeros(3))
-    observer = sim.disturbance_observer_gain
-    f_hat = np.zeros(3)
-    if dist.stochastic and rng is None:
-        raise ValueError("gusts / actuation noise are on: pass rng (a numpy Generator)")
     dt = 1.0 / config.control_hz
     if len(reference.t) < 2 or abs(reference.dt - dt) > 1e-9:
         raise ValueError(f"the reference is sampled every {reference.dt} s; control_hz {config.control_hz} "
                          f"needs {dt} s (plan it with the same config)")
+    mpc = mpc or mpc_for(config)
+    mpc.reset()
     steps = len(reference.t)
+    plant = ClosedLoopPlant(config, mpc, steps - 1, disturbances, rng, quadrotor)
+    quad, dist = plant.quadrotor, plant.disturbances
     x = np.zeros((steps, NX))
     u = np.zeros((steps - 1, NU))
     u_cmd = np.zeros_like(u)
-    f_ext = (np.asarray(quad.f_ext) + np.asarray(dist.wind_mean)
-             + gust_forces(rng, steps - 1, dt, dist.gust_std, dist.gust_time_constant))
-    noise = np.asarray(dist.actuation_noise)
-    noisy = bool(np.any(noise > 0))
     ref_t = np.zeros(steps)
     x[0] = np.asarray(x0, float)
     x[0, ATTITUDE] /= np.linalg.norm(x[0, ATTITUDE])
-    pending: deque = deque([quad.hover_input()] * dist.delay_steps)
     ended = Exit(ExitStatus.OK, "")
     last = steps - 1
     solve_s = []
@@ -207,20 +193,15 @@ def fly(x0: np.ndarray, reference: Reference, config, quadrotor: Quadrotor | Non
             ended, last = failure, k
             break
         u_cmd[k] = cmd
-        pending.append(cmd)
-        intended = pending.popleft()  # the command acting now (the controller knows it; not the noise)
-        applied = intended + noise * rng.standard_normal(NU) if noisy else intended
-        u[k] = np.clip(applied, quad.u_min, quad.u_max)
-        x[k + 1] = quad.with_params(f_ext=f_ext[k]).step(x[k], u[k], dt, sim.substeps)
-        if observer > 0:  # the force that explains the velocity the MPC's model did not predict
-            predicted = mpc.quadrotor.step(x[k], intended, dt, sim.substeps)
-            f_hat = f_hat + observer * (mpc.quadrotor.mass * (x[k + 1, VELOCITY] - predicted[VELOCITY]) / dt)
-            mpc.set_params(f_ext=f_hat)
+        acted = plant.apply(x[k], cmd)
+        x[k + 1], u[k] = acted.x, acted.u
         i_ref = min(int(round(tau / reference.dt)), len(reference.t) - 1)
         divergence = diverged(x[k + 1], reference.x[i_ref, POSITION], sim, t + dt)
         if divergence:
             ended, last = divergence, k + 1
             break
+    f_ext = plant.f_ext
+    observer, f_hat = sim.disturbance_observer_gain, plant.force_estimate
     if ended.status == ExitStatus.OK:
         ref_t[last] = mpc.resync(x[last], reference, last * dt)
     elif ended.status == ExitStatus.DIVERGED:

@@ -59,6 +59,16 @@ class Attempt:
         return None
 
 
+def draw_attempt(config, spec: SceneSpec, attempt_index: int) -> tuple[EpisodePlan, Disturbances, np.random.Generator]:
+    """The draws of attempt ``attempt_index``, in their fixed order from `episode_rng(seed, attempt_index)`:
+    the plan, then the plant and disturbance draw; and the generator, which goes on to drive the
+    rollout's gusts and noise. Raises InputError when the scene makes every attempt impossible."""
+    check_course(spec, config.randomize, config.vehicle.radius)
+    rng = episode_rng(config.seed, attempt_index)
+    plan = draw_plan(spec, config.randomize, config.seed, attempt_index, config.vehicle.radius, rng=rng)
+    return plan, Disturbances.draw(rng, config.disturbances), rng
+
+
 def fly_attempt(config, spec: SceneSpec, attempt_index: int, preflight: bool = True, mpc=None) -> Attempt:
     """Plan, fly and judge attempt ``attempt_index`` of the run (no file writes).
 
@@ -68,10 +78,7 @@ def fly_attempt(config, spec: SceneSpec, attempt_index: int, preflight: bool = T
     course does not run through its gate (`check_course`).
     """
     start = time.perf_counter()
-    check_course(spec, config.randomize, config.vehicle.radius)
-    rng = episode_rng(config.seed, attempt_index)
-    plan = draw_plan(spec, config.randomize, config.seed, attempt_index, config.vehicle.radius, rng=rng)
-    disturbances = Disturbances.draw(rng, config.disturbances)
+    plan, disturbances, rng = draw_attempt(config, spec, attempt_index)
     result = evaluate_plan(config, spec, plan, rng, preflight=preflight, mpc=mpc, disturbances=disturbances)
     result.seconds = time.perf_counter() - start
     return result

@@ -49,7 +49,8 @@ from airvla_synth.dynamics.reference import plan_reference
 from airvla_synth.dynamics.state import ATTITUDE, NX, POSITION
 from airvla_synth.episode import FrameStates, render_views
 from airvla_synth.export import schema
-from airvla_synth.randomize.plans import EpisodePlan, check_course, draw_plan, episode_rng
+from airvla_synth.randomize.attempt import draw_attempt
+from airvla_synth.randomize.plans import EpisodePlan, check_course
 from airvla_synth.randomize.trajectory_files import GRIPPER_COMMAND_OPEN, GRIPPER_OPEN
 from airvla_synth.sim.assets import SimAssets
 from airvla_synth.sim.outcome import FlightMonitor, goal_region
@@ -81,7 +82,7 @@ class AirvlaEnv(gym.Env):
         self.config = config
         self.assets = assets
         self.scene = assets.spec
-        check_course(self.scene, config.randomize)
+        check_course(self.scene, config.randomize, config.vehicle.radius)
         self.action_meaning = action_meaning
         self.observe_images = observe_images
         self.render_mode = render_mode
@@ -177,9 +178,7 @@ class AirvlaEnv(gym.Env):
         if attempt < 0:
             raise ValueError(f"attempt / seed must be >= 0, got {attempt}")
         self._attempt = attempt
-        rng = episode_rng(self.config.seed, attempt)
-        self._plan = draw_plan(self.scene, self.config.randomize, self.config.seed, attempt, rng=rng)
-        self._disturbances = Disturbances.draw(rng, self.config.disturbances)  # after the plan's draws
+        self._plan, self._disturbances, rng = draw_attempt(self.config, self.scene, attempt)
         x0 = np.array(options["x0"] if "x0" in options else self._plan.x0, dtype=float, copy=True).reshape(NX)
         x0[ATTITUDE] /= np.linalg.norm(x0[ATTITUDE])
         self._x0 = x0.copy()

@@ -19,7 +19,7 @@ from airvla_synth.scene.spec import load_scene
 
 def test_closed_loop_plant_reproduces_fly_with_every_disturbance_on():
     cfg = load_config("ci_tiny", ["simulation.disturbance_observer_gain=0.1"])
-    plan = draw_plan(load_scene(cfg.scene_dir), cfg.randomize, cfg.seed, 4)
+    plan = draw_plan(load_scene(cfg.scene_dir), cfg.randomize, cfg.seed, 4, cfg.vehicle.radius)
     reference = plan_reference(plan.waypoints, plan.yaws, cfg, x0=plan.x0)
     drawn = Disturbances(mass_scale=1.08, k_th_scale=0.97, wind_mean=(0.2, -0.1, 0.05), gust_std=0.1,
                          gust_time_constant=0.8, actuation_noise=(0.01, 0.05, 0.05, 0.05), delay_steps=2)
