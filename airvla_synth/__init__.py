@@ -1,9 +1,11 @@
 """airvla_synth: synthetic LeRobot episodes for aerial manipulators from Gaussian splats.
 
-Stages (each a subpackage): scene (capture, COLMAP, splat, cameras, rendering),
-dynamics (quadrotor model, references, MPC, closed loop), randomize (episode plans and
-acceptance), compositing (gripper layer, drone in the external view), export (LeRobot),
-pipeline (end-to-end runs, batch, resume, report). Conventions live in `geometry`.
+Library packages: scene (spec, cameras, solids), splats (Gaussians, PLY, procedural room, drone),
+render (the forward model and its backends), reconstruct (capture, COLMAP, splat training),
+dynamics (quadrotor model, references, MPC, closed loop), randomize (episode plans, attempts,
+acceptance, trajectory files), compositing (gripper layer, drone in the external view), export
+(LeRobot), episode (one episode's frames and views), batch (attempt executors). Above them: stages
+(one module per stage), commands and cli. Conventions live in `geometry`; see docs/architecture.md.
 """
 
 __version__ = "0.1.0"

@@ -4,7 +4,8 @@ simulated walk-through, its rotation error against the true camera poses (deg, m
 Cases (all measured in this run; ratios are against the first row, the baseline):
 - ci_tiny walk-through (simulated with the ci_tiny config), sequential matching (the CI default);
 - the same capture with exhaustive matching;
-- with ``--fox``: the first ``--fox-images`` frames of ../shared/data/fox at ``--fox-size`` px (no mocap).
+- with ``--fox``: the first ``--fox-images`` frames of the shared test data's fox capture (``FOX``) at
+  ``--fox-size`` px (no mocap).
 
     .venv/bin/python bench/colmap.py [--fox] [--fox-images 20] [--fox-size 640]
 """

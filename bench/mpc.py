@@ -11,7 +11,7 @@ the whole trajectory (MPC + simulation) are printed with the ratio IPOPT / RTI m
 and the closed-loop position RMSE of both against the resynchronised reference (to show the cheap
 solver is not less accurate). One thread: OPENBLAS_NUM_THREADS / OMP_NUM_THREADS are set to 1 before
 anything imports numpy or casadi.
-Targets (issue 3): >= 6x faster than IPOPT and <= 1.0 ms median per step at N = 20 on one core.
+Targets: >= 6x faster than IPOPT and <= 1.0 ms median per step at N = 20 on one core.
 
     .venv/bin/python bench/mpc.py --disturbances 20
 

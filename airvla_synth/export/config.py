@@ -17,7 +17,7 @@ CANONICAL_KEYS = ("observation.images.external", "observation.images.forward", "
 class ExportConfig:
     """How episodes become a LeRobot dataset.
 
-    ``layout``: "airvla" (DESIGN.md's keys) or "openpi" (cameras ``image`` = forward,
+    ``layout``: "airvla" (the keys of docs/dataset.md) or "openpi" (cameras ``image`` = forward,
     ``wrist_image`` = downward, ``3pov_1`` = external). ``keys`` renames dataset keys after
     the layout (canonical airvla key -> dataset key). Video: ``vcodec`` (PyAV encoder name,
     libsvtav1 works on CPU), ``crf`` quality, ``gop`` keyframe interval (frames),

@@ -1,6 +1,6 @@
 """The dataset schema: keys, LeRobot features, and the state / action definition.
 
-State and action (DESIGN.md, the 4-DoF-plus-gripper space of the real teleoperation data):
+State and action (docs/dataset.md; the 4-DoF-plus-gripper space of the real teleoperation data):
 
 - ``state[k]`` float32 [7] = x, y, z (world metres), yaw (rad, (-pi, pi]) of the flown state
   at the frame instant ``t_k = k / fps``, 0, 0, gripper aperture in [0, 1] (1 = open);

@@ -18,7 +18,7 @@ The recipe is the 3DGS one, one view per iteration:
   d loss / d (2D mean) in NDC units, averaged over the iterations where the Gaussian was in the
   view frustum (the pixel gradient scaled by W / 2, H / 2, as 3DGS and gsplat). It is the exact
   gradient of the projected means: with gsplat ``meta["means2d"].grad``; with the torch backend
-  the steps of `render_torch.rasterize` are run here (`project`, `pixel_pairs`, `composite_pairs`)
+  the steps of `torch_raster.rasterize` are run here (`project`, `pixel_pairs`, `composite_pairs`)
   so that ``Projected.mean2d`` can keep its gradient.
 
 Backends: "torch" = `airvla_synth.render.torch_raster.rasterize` (CPU or CUDA), "gsplat" =
@@ -232,7 +232,7 @@ def _rasterize(backend: str, means, quats, scales, opacities, sh, sh_degree: int
             means2d.retain_grad()
         return colors[0], alphas[0, ..., 0], (means2d, meta["radii"])
 
-    # render_torch.rasterize, unrolled to keep the projected means' gradient (depth not needed)
+    # torch_raster.rasterize, unrolled to keep the projected means' gradient (depth not needed)
     p = rt.project(means, quats, scales, opacities, sh, v.viewmat, v.K, v.width, v.height, sh_degree)
     if p.mean2d.requires_grad:
         p.mean2d.retain_grad()

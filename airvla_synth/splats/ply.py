@@ -18,7 +18,7 @@
 `save_ply` writes the standard binary little-endian float32 layout
 (x y z nx ny nz f_dc_0..2 f_rest_* opacity scale_0..2 rot_0..3).
 
-All values come back as a `Gaussians` in activated units (see `scene.gaussians`). Every
+All values come back as a `Gaussians` in activated units (see `airvla_synth.splats.gaussians`). Every
 malformed file raises `InputError` naming the file and, where it applies, the property.
 """
 

@@ -1,4 +1,4 @@
-"""Gripper segmentation, library, compositing and the drone in the external view (issue 6)."""
+"""Gripper segmentation, library, compositing and the drone in the external view."""
 
 from __future__ import annotations
 

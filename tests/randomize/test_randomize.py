@@ -1,4 +1,4 @@
-"""Randomized trajectory synthesis (issue 4): draw distributions, gate geometry, acceptance, the stage."""
+"""Randomized trajectory synthesis: draw distributions, gate geometry, acceptance, the stage."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """Slow COLMAP checks: the real fox capture against its reference poses, the simulated gate_left
 walk-through against its true poses, and the pipeline's accuracy on a view-consistent splat.
 
-Run with ``pytest -m slow tests/test_colmap_fox.py`` (several CPU-minutes each).
+Run with ``pytest -m slow tests/reconstruct/test_colmap_fox.py`` (several CPU-minutes each).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Splat PLY I/O: round trips, the real files in ../shared/data/splats, every bad-file case."""
+"""Splat PLY I/O: round trips, the real files of the shared test data (`shared_data`), every bad-file case."""
 
 from __future__ import annotations
 

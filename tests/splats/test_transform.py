@@ -178,7 +178,7 @@ def _world_camera(rng, centre_W: np.ndarray, radius_W: float, width: int = 128, 
 
 @pytest.mark.parametrize("seed", range(3))
 def test_degree3_splat_through_random_similarity_renders_the_same(seed):
-    """Issue 12's Must-show: a degree-3 splat (realistic SH) imported through a random similarity renders,
+    """A degree-3 splat (realistic SH) imported through a random similarity renders,
     from a world camera, the image of the original from that camera mapped into the splat frame (>= 40 dB),
     alpha equal, depth x s; with its SH left unrotated it does not."""
     rng = np.random.default_rng(100 + seed)
