@@ -24,7 +24,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "colmap": ("colmap", "COLMAP pose recovery of the capture and metric Sim3 alignment to mocap"),
     "train": ("train", "train (or import) the scene's Gaussian splat"),
     "trajectories": ("trajectories", "randomized episode plans flown by the MPC; accepted/rejected rollouts"),
-    "render": ("render", "render the cameras along flown trajectories (filmstrip.png without them)"),
+    "render": ("render", "render the three cameras along the scene's nominal course -> filmstrip.png"),
     "gripper-library": ("gripper_library", "segment the gripper in downward frames and build its library"),
     "export": ("export", "write the rendered episodes as a LeRobot dataset"),
     "run": ("run", "all stages end to end (batch over processes or Ray, resumable)"),

@@ -76,7 +76,8 @@ def disturbance_table(draws: int) -> None:
     from airvla_synth.dynamics.reference import plan_reference
     from airvla_synth.dynamics.simulate import fly, mpc_for
     from airvla_synth.randomize.acceptance import check_rollout
-    from airvla_synth.randomize.plans import draw_plan, episode_rng
+    from airvla_synth.randomize.plans import draw_plan
+    from airvla_synth.randomness import episode_rng
     from airvla_synth.scene.spec import load_scene
 
     spec = load_scene("gate_left")

@@ -21,8 +21,9 @@ from airvla_synth.dynamics.reference import plan_reference
 from airvla_synth.dynamics.simulate import fly
 from airvla_synth.dynamics.state import POSITION
 from airvla_synth.randomize.acceptance import Acceptance, RejectReason, check_goal, check_path, check_rollout
-from airvla_synth.randomize.plans import EpisodePlan, check_course, draw_plan, episode_rng
+from airvla_synth.randomize.plans import EpisodePlan, check_course, draw_plan
 from airvla_synth.randomize.recovery import recovery_metrics
+from airvla_synth.randomness import episode_rng
 from airvla_synth.scene.spec import SceneSpec
 
 

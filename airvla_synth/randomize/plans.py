@@ -26,13 +26,9 @@ import numpy as np
 from airvla_synth import geometry as geo
 from airvla_synth.errors import InputError
 from airvla_synth.randomize.config import RandomizeConfig
+from airvla_synth.randomness import episode_rng
 from airvla_synth.scene.obstacles import clearances
 from airvla_synth.scene.spec import GATE_SIDES, Gate, SceneSpec
-
-
-def episode_rng(seed: int, index: int) -> np.random.Generator:
-    """The one generator of episode attempt ``index`` of a run with ``seed``."""
-    return np.random.default_rng([int(seed), int(index)])
 
 
 def crossing_half_extent(gate: Gate, radius: float, margin: float) -> tuple[float, float]:

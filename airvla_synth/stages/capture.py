@@ -9,9 +9,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
 from airvla_synth.artifacts import StageInputs, StageResult, run_stage
+from airvla_synth.randomness import CAPTURE_NOISE, stream_rng
 from airvla_synth.reconstruct.capture import copy_capture, load_capture, walkthrough_body_poses, write_simulated_capture
 from airvla_synth.render.api import render_batch
 from airvla_synth.scene.cameras import CameraRig
@@ -20,8 +19,6 @@ from airvla_synth.splats.ply import load_ply
 from airvla_synth.stages.procedural import SPLAT_NAME, procedural_stage
 
 CAPTURE_DIR = "capture"
-RNG_STREAM = 0xCA
-"""Second seed word of the mocap-noise generator of a simulated capture: (run seed, RNG_STREAM)."""
 
 
 def capture_source(config, spec: SceneSpec) -> Path | None:
@@ -74,7 +71,7 @@ def capture_stage(config, progress: bool = True) -> StageResult:
             return [r.rgb for r in render_batch(gaussians, cameras, config.render.backend, config.render.background)]
 
         write_simulated_capture(tmp, T_WB, rig.T_BC["forward"], camera, render_rgb, config.walkthrough,
-                                np.random.default_rng([config.seed, RNG_STREAM]), frame_dt=1.0 / config.fps,
+                                stream_rng(config.seed, CAPTURE_NOISE), frame_dt=1.0 / config.fps,
                                 progress=progress)
         return {"images": len(T_WB), "simulated": True, "mocap": True, "resolution": [width, height]}
 

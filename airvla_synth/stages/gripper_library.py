@@ -25,6 +25,7 @@ from airvla_synth.compositing.library import LIBRARY_FILE, bin_apertures, build_
 from airvla_synth.compositing.preview import write_segmentation_preview
 from airvla_synth.compositing.segment import box_pixels, mask_iou, sam_predictor, segment_frames
 from airvla_synth.errors import InputError
+from airvla_synth.randomness import GRIPPER_FRAMES, stream_rng
 from airvla_synth.render.api import resolve_backend, set_threads
 from airvla_synth.scene.spec import load_scene
 from airvla_synth.splats.ply import load_ply
@@ -33,8 +34,6 @@ from airvla_synth.stages.procedural import SPLAT_NAME, procedural_stage
 STAGE_DIR = "gripper_library"
 COMPOSITING_TIME_KEYS = ("feather_px", "lookup")
 """Keys of the compositing section used when compositing, not when building the library."""
-RNG_STREAM = 6_000_001
-"""Second seed word of the generator of the library frames' poses: (run seed, RNG_STREAM)."""
 CODE = ("airvla_synth.compositing.frames", "airvla_synth.compositing.library", "airvla_synth.compositing.segment",
         "airvla_synth.compositing.preview", "airvla_synth.splats.drone_asset", "airvla_synth.render.api")
 
@@ -73,7 +72,7 @@ def gripper_library_stage(config, force: bool = False, progress: bool = True) ->
         else:
             if resolve_backend(config.render.backend) == "cpu":
                 set_threads(config.render.threads)
-            rng = np.random.default_rng([config.seed, RNG_STREAM])
+            rng = stream_rng(config.seed, GRIPPER_FRAMES)
             frames = generate_downward_frames(spec, load_ply(room), cc.frames, cc.apertures, res, rng,
                                               config.render.backend, background=tuple(config.render.background),
                                               progress=progress)

@@ -1,6 +1,7 @@
 """``run``: every stage end to end, each skipped when its inputs are unchanged.
 
-1. ``capture``, ``colmap`` (a capture scene without a ``splat`` override) and ``splat``
+1. ``capture``, ``colmap`` (a capture scene, or any scene given ``capture=``, without a ``splat``
+   override) and ``splat``
    (`airvla_synth.stages.splat`: procedural, a PLY, or training from the COLMAP model);
 2. ``gripper_library`` (`airvla_synth.stages.gripper_library`);
 3. ``episodes`` (`airvla_synth.stages.episodes`: trajectories, renders, compositing and one shard
@@ -36,7 +37,7 @@ def run_pipeline(config, workers: int | None = None, ray_address: str | None = N
         seconds[name] = time.perf_counter() - start
         return out
 
-    if not config.splat and load_scene(config.scene).splat.kind == "capture":
+    if not config.splat and (config.capture or load_scene(config.scene).splat.kind == "capture"):
         timed("capture", lambda: capture_stage(config, progress))
         timed("colmap", lambda: colmap_stage(config, progress))
     splat = timed("splat", lambda: splat_stage(config, progress)).path / SPLAT_NAME

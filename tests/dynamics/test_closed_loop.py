@@ -13,7 +13,8 @@ from airvla_synth.dynamics.mpc import TrackingMPC
 from airvla_synth.dynamics.reference import plan_reference
 from airvla_synth.dynamics.simulate import fly
 from airvla_synth.dynamics.state import ATTITUDE
-from airvla_synth.randomize.plans import draw_plan, episode_rng
+from airvla_synth.randomize.plans import draw_plan
+from airvla_synth.randomness import episode_rng
 from airvla_synth.scene.spec import load_scene
 
 

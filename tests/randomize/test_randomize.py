@@ -17,7 +17,8 @@ from airvla_synth.dynamics.simulate import fly
 from airvla_synth.errors import InputError
 from airvla_synth.randomize.acceptance import check_hover, check_inputs, check_path, check_rollout, gate_crossings
 from airvla_synth.randomize.attempt import evaluate_plan, fly_attempt
-from airvla_synth.randomize.plans import check_course, draw_plan, episode_rng, recovery_waypoint
+from airvla_synth.randomize.plans import check_course, draw_plan, recovery_waypoint
+from airvla_synth.randomness import episode_rng
 from airvla_synth.scene.obstacles import clearances, densify, gate_obstacles
 from airvla_synth.scene.spec import GATE_SIDES, load_scene
 from airvla_synth.stages.trajectories import trajectories_stage

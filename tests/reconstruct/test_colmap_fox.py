@@ -106,7 +106,7 @@ def test_view_consistent_splat_accuracy(tmp_path):
     Isolates COLMAP + alignment accuracy from the splat's view consistency."""
     from airvla_synth.config import load_config
     from airvla_synth.reconstruct import capture as cap
-    from airvla_synth.reconstruct.colmap import make_colmap
+    from airvla_synth.stages.colmap import colmap_stage
     from airvla_synth.render.api import render_batch
     from airvla_synth.scene.cameras import CameraRig
     from airvla_synth.scene.spec import load_scene
@@ -125,7 +125,7 @@ def test_view_consistent_splat_accuracy(tmp_path):
     cap.write_simulated_capture(tmp_path / "cap", T_WB, rig.T_BC["forward"], camera,
                                 lambda cams: [r.rgb for r in render_batch(g, cams, "cpu")], config.walkthrough,
                                 np.random.default_rng(0), progress=False)
-    make_colmap(config, progress=False)
+    colmap_stage(config, progress=False)
     n, pos, rot = _vs_truth(tmp_path / "work")
     assert len(pos) >= 0.95 * n
     assert np.sqrt(np.mean(pos ** 2)) < 0.01
