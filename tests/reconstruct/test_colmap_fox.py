@@ -106,12 +106,12 @@ def test_view_consistent_splat_accuracy(tmp_path):
     Isolates COLMAP + alignment accuracy from the splat's view consistency."""
     from airvla_synth.config import load_config
     from airvla_synth.reconstruct import capture as cap
-    from airvla_synth.stages.colmap import colmap_stage
     from airvla_synth.render.api import render_batch
     from airvla_synth.scene.cameras import CameraRig
     from airvla_synth.scene.spec import load_scene
     from airvla_synth.splats.gaussians import Gaussians
     from airvla_synth.splats.procedural import build_room_splat
+    from airvla_synth.stages.colmap import colmap_stage
 
     spec = load_scene("ci_tiny")
     g = build_room_splat(spec)
