@@ -160,10 +160,12 @@ class AirvlaEnv(gym.Env):
         return self._disturbances
 
     def planned_reference(self):
-        """The randomizer's reference for this episode from its start (`dynamics.reference.Reference`): what the
-        data generator would track from here. Computed on first use."""
+        """The randomizer's reference for this episode (`dynamics.reference.Reference`, planned from the plan's
+        `reference_start`: the unperturbed start in track mode): what the data generator tracks. Computed on
+        first use."""
         if self._reference is None:
-            self._reference = plan_reference(self._plan.waypoints, self._plan.yaws, self.config, x0=self._x0)
+            self._reference = plan_reference(self._plan.waypoints, self._plan.yaws, self.config,
+                                             x0=self._plan.reference_start)
         return self._reference
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):

@@ -19,6 +19,7 @@ import numpy as np
 
 from airvla_synth.dynamics.state import POSITION, VELOCITY
 from airvla_synth.randomize.acceptance import gate_passage
+from airvla_synth.randomize.plans import goal_point
 from airvla_synth.scene.obstacles import clearances, densify, first_collision
 from airvla_synth.scene.spec import SceneSpec
 
@@ -44,15 +45,15 @@ class GoalRegion:
 
 def goal_region(spec: SceneSpec, goal_height: tuple[float, float] | list[float], drawn_goal: np.ndarray,
                 mode: str) -> GoalRegion:
-    """"region": the object's top + (0, 0, h) for h over ``goal_height`` [lo, hi]; "drawn": the episode's goal."""
+    """"region": the randomizer's goal point (`randomize.plans.goal_point`) for h over ``goal_height`` [lo, hi];
+    "drawn": the episode's goal."""
     if mode == "drawn":
         g = np.asarray(drawn_goal, dtype=float)
         return GoalRegion(g.copy(), g.copy())
     if mode != "region":
         raise ValueError(f"unknown goal mode {mode!r} (region | drawn)")
-    top = np.asarray(spec.object.top, dtype=float)
     lo, hi = goal_height
-    return GoalRegion(top + np.array([0.0, 0.0, lo]), top + np.array([0.0, 0.0, hi]))
+    return GoalRegion(goal_point(spec, lo), goal_point(spec, hi))
 
 
 class FlightMonitor:
