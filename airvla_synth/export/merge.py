@@ -36,8 +36,12 @@ def merge_datasets(sources: list[str | Path], out: str | Path, repo_id: str) -> 
     for s in sources:
         if not is_complete_dataset(s):
             raise InputError("not a complete LeRobot dataset (meta/info.json, episodes and data)", s)
+    import av.logging  # lazy: PyAV loads FFmpeg; only video code needs it
+
     out = Path(out)
     logging.getLogger("lerobot").setLevel(logging.WARNING)
+    # LeRobot restores FFmpeg's own log callback, whose mp4 muxer says "Starting second pass" for every remuxed file
+    av.logging.set_libav_level(av.logging.ERROR)
     aggregate_datasets([dataset_repo_id(s) for s in sources], repo_id, roots=sources, aggr_root=out)
     rows, offset = [], 0
     for s in sources:
