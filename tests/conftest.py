@@ -80,6 +80,14 @@ def ci_tiny_run(ci_tiny_splat, ci_tiny_trajectories) -> Path:
 
 
 @pytest.fixture(scope="session")
+def ci_tiny_config(ci_tiny_run):
+    """The config of the session's ci_tiny run (its work folder)."""
+    from airvla_synth.config import load_config
+
+    return load_config("ci_tiny", [f"work_dir={ci_tiny_run}"])
+
+
+@pytest.fixture(scope="session")
 def seed_work_dir():
     """``seed_work_dir(src, dst) -> overrides``: a fresh work dir that reuses ``src``'s splat, gripper
     library and trajectories (stage outputs with matching stamps) so that only the episodes stage runs."""

@@ -25,29 +25,19 @@ from airvla_synth.stages.sim_assets import load_run_assets
 
 
 @pytest.fixture(scope="module")
-def run_dir(ci_tiny_run):
-    return ci_tiny_run
+def assets(ci_tiny_config):
+    return load_run_assets(ci_tiny_config)
 
 
 @pytest.fixture(scope="module")
-def config(run_dir):
-    return load_config("ci_tiny", [f"work_dir={run_dir}"])
-
-
-@pytest.fixture(scope="module")
-def assets(config):
-    return load_run_assets(config)
-
-
-@pytest.fixture(scope="module")
-def exported(run_dir, config):
+def exported(ci_tiny_run, ci_tiny_config):
     """Dataset episode 0: its attempt index, control-rate trajectory, frame states and dataset rows."""
-    table = read_synthesis_table(run_dir / "dataset")
+    table = read_synthesis_table(ci_tiny_run / "dataset")
     attempt = int(table.loc[table["episode_index"] == 0, "attempt_index"].iloc[0])
-    flown = read_attempt(BatchPaths.of(config).trajectories, attempt)
+    flown = read_attempt(BatchPaths.of(ci_tiny_config).trajectories, attempt)
     traj = {"x": flown.x, "gripper_aperture": flown.gripper_aperture}
-    frames = ep.sample_frames(flown.t, flown.x, flown.gripper_aperture, flown.gripper_command, config.fps)
-    dataset = open_dataset(run_dir / "dataset")
+    frames = ep.sample_frames(flown.t, flown.x, flown.gripper_aperture, flown.gripper_command, ci_tiny_config.fps)
+    dataset = open_dataset(ci_tiny_run / "dataset")
     hf = dataset.hf_dataset.with_format("numpy")
     rows = np.asarray(hf["episode_index"]) == 0
     return {"attempt": attempt, "traj": traj, "frames": frames, "dataset": dataset,
@@ -79,13 +69,14 @@ def fly_policy(env: AirvlaEnv, policy, seed: int, max_steps: int = 1000):
 
 
 # ----------------------------------------------------------------------------- observation = dataset frame
-def test_observation_is_the_dataset_frame_of_the_same_state(config, assets, exported):
+def test_observation_is_the_dataset_frame_of_the_same_state(ci_tiny_config, assets, exported):
     frames = exported["frames"]
-    renders = ep.render_views(config, assets.spec, assets.gaussians, frames, assets.library).images  # the export's
-    env = AirvlaEnv(config, assets)
-    keys = schema.DatasetKeys.from_config(config.export)
+    # the export's own renders
+    renders = ep.render_views(ci_tiny_config, assets.spec, assets.gaussians, frames, assets.library).images
+    env = AirvlaEnv(ci_tiny_config, assets)
+    keys = schema.DatasetKeys.from_config(ci_tiny_config.export)
     features = exported["dataset"].meta.features
-    steps = config.control_hz // config.fps
+    steps = ci_tiny_config.control_hz // ci_tiny_config.fps
     for k in (0, len(frames) // 2, len(frames) - 1):
         x = exported["traj"]["x"][k * steps]
         obs, info = env.reset(options={"attempt": exported["attempt"], "x0": x,
@@ -98,13 +89,13 @@ def test_observation_is_the_dataset_frame_of_the_same_state(config, assets, expo
         np.testing.assert_array_equal(obs[STATE], exported["state"][k])  # the dataset's own row, bit for bit
         for cam in schema.CAMERAS:
             image = obs[PIXELS][cam]
-            assert image.dtype == np.uint8 and image.shape == (config.resolution, config.resolution, 3)
+            assert image.dtype == np.uint8 and image.shape == (ci_tiny_config.resolution, ci_tiny_config.resolution, 3)
             np.testing.assert_array_equal(image, renders[cam][k], err_msg=f"{cam} frame {k}")
         assert info["attempt"] == exported["attempt"] and not info["collision"]
 
 
-def test_replaying_the_dataset_actions_follows_the_dataset(config, exported):
-    env = AirvlaEnv(config, load_run_assets(config, images=False), observe_images=False)
+def test_replaying_the_dataset_actions_follows_the_dataset(ci_tiny_config, exported):
+    env = AirvlaEnv(ci_tiny_config, load_run_assets(ci_tiny_config, images=False), observe_images=False)
     obs, _ = env.reset(seed=exported["attempt"])
     np.testing.assert_array_equal(obs[STATE], exported["state"][0])  # the same start as the randomizer's
     errors = []
@@ -118,8 +109,8 @@ def test_replaying_the_dataset_actions_follows_the_dataset(config, exported):
 
 
 # ----------------------------------------------------------------------------- determinism
-def test_deterministic_for_a_seed_and_an_action_sequence(config, assets):
-    cfg = config  # disturbances on (configs/default.yaml): the plant, wind, gusts, noise and delay are drawn
+def test_deterministic_for_a_seed_and_an_action_sequence(ci_tiny_config, assets):
+    cfg = ci_tiny_config  # disturbances on (configs/default.yaml): the plant, wind, gusts, noise and delay are drawn
     rng = np.random.default_rng(5)
     actions = rng.uniform(-1.0, 1.0, (8, 7)).astype(np.float32) * np.array([0.08, 0.08, 0.04, 0.1, 0, 0, 1], np.float32)
 
@@ -152,8 +143,8 @@ def _reused(cfg, assets) -> AirvlaEnv:
 
 
 # ----------------------------------------------------------------------------- outcomes
-def test_flying_straight_into_the_gate_frame_is_a_collision(config):
-    env = AirvlaEnv(config, load_run_assets(config, images=False), observe_images=False)
+def test_flying_straight_into_the_gate_frame_is_a_collision(ci_tiny_config):
+    env = AirvlaEnv(ci_tiny_config, load_run_assets(ci_tiny_config, images=False), observe_images=False)
     gate = env.scene.gate
     bar = np.asarray(gate.center) + gate.lateral * (0.5 * gate.opening[0] + 0.5 * gate.frame_width)  # left bar
 
@@ -168,19 +159,19 @@ def test_flying_straight_into_the_gate_frame_is_a_collision(config):
     assert terminated and not truncated and reward == 0.0
     assert info["collision"] and info["collided_with"] == "gate" and info["reason"] == "collision:gate"
     assert not info["is_success"] and not info["gate_passed"] and info["min_frame_clearance"] < 0.0
-    assert np.linalg.norm(env.path[-1] - bar) < 0.5 * gate.frame_width + config.vehicle.radius + 0.05
+    assert np.linalg.norm(env.path[-1] - bar) < 0.5 * gate.frame_width + ci_tiny_config.vehicle.radius + 0.05
 
 
-def test_tracking_the_plan_succeeds_and_hovering_does_not(config, exported):
-    env = AirvlaEnv(config, load_run_assets(config, images=False), observe_images=False)
+def test_tracking_the_plan_succeeds_and_hovering_does_not(ci_tiny_config, exported):
+    env = AirvlaEnv(ci_tiny_config, load_run_assets(ci_tiny_config, images=False), observe_images=False)
     steps, reward, terminated, truncated, info = fly_policy(env, tracking_action, seed=exported["attempt"])
     assert terminated and reward == 1.0 and info["reason"] == "success"
     assert info["is_success"] and info["gate_passed"] and info["reached_goal"] and not info["collision"]
     assert info["min_frame_clearance"] > 0.0 and info["path_length"] > 2.0
-    assert info["goal_distance"] <= config.randomize.hover_position_tol
-    assert info["time"] == pytest.approx(steps / config.fps, abs=1.0 / config.fps)
+    assert info["goal_distance"] <= ci_tiny_config.randomize.hover_position_tol
+    assert info["time"] == pytest.approx(steps / ci_tiny_config.fps, abs=1.0 / ci_tiny_config.fps)
 
-    short = load_config("ci_tiny", [f"work_dir={config.work_path}", "sim.max_episode_s=3"])
+    short = load_config("ci_tiny", [f"work_dir={ci_tiny_config.work_path}", "sim.max_episode_s=3"])
     hover = AirvlaEnv(short, load_run_assets(short, images=False), observe_images=False)
     still = np.array([0, 0, 0, 0, 0, 0, -1], np.float32)
     steps, reward, terminated, truncated, info = fly_policy(hover, lambda env, obs, k: still, seed=exported["attempt"])
@@ -189,17 +180,17 @@ def test_tracking_the_plan_succeeds_and_hovering_does_not(config, exported):
     assert np.linalg.norm(hover.state[3:6]) < 0.05  # it stopped where it was
 
 
-def test_gymnasium_env_checker_passes(config, assets):
+def test_gymnasium_env_checker_passes(ci_tiny_config, assets):
     from gymnasium.utils.env_checker import check_env
 
-    env = gym.make(ENV_ID, config=config, assets=assets)
+    env = gym.make(ENV_ID, config=ci_tiny_config, assets=assets)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         check_env(env.unwrapped)
     assert not [w for w in caught if "not within" in str(w.message) or "deterministic" in str(w.message)]
     env.reset(seed=1)
     frame = env.render()
-    assert frame.shape == (config.resolution, 3 * config.resolution, 3) and frame.dtype == np.uint8
+    assert frame.shape == (ci_tiny_config.resolution, 3 * ci_tiny_config.resolution, 3) and frame.dtype == np.uint8
     env.close()
 
 

@@ -10,7 +10,6 @@ import json
 import numpy as np
 import pytest
 
-from airvla_synth.config import load_config
 from airvla_synth.export import schema
 from airvla_synth.export.lerobot import open_dataset, read_synthesis_table, video_frame_counts
 from airvla_synth.scene.spec import load_scene
@@ -19,18 +18,8 @@ CHUNK = 50
 
 
 @pytest.fixture(scope="module")
-def run_dir(ci_tiny_run):
-    return ci_tiny_run
-
-
-@pytest.fixture(scope="module")
-def config(run_dir):
-    return load_config("ci_tiny", [f"work_dir={run_dir}"])
-
-
-@pytest.fixture(scope="module")
-def dataset(run_dir):
-    return open_dataset(run_dir / "dataset")
+def dataset(ci_tiny_run):
+    return open_dataset(ci_tiny_run / "dataset")
 
 
 @pytest.fixture(scope="module")
@@ -40,10 +29,10 @@ def columns(dataset):
                                            "timestamp", "task_index")}
 
 
-def test_features_counts_and_dtypes(dataset, config, run_dir):
-    report = json.loads((run_dir / "report.json").read_text())
-    assert dataset.num_episodes == config.episodes == report["episodes"] == 3
-    assert dataset.fps == config.fps == 10
+def test_features_counts_and_dtypes(dataset, ci_tiny_config, ci_tiny_run):
+    report = json.loads((ci_tiny_run / "report.json").read_text())
+    assert dataset.num_episodes == ci_tiny_config.episodes == report["episodes"] == 3
+    assert dataset.fps == ci_tiny_config.fps == 10
     assert len(dataset) == report["frames"]
     f = dataset.features
     for cam in schema.CAMERAS:
@@ -57,13 +46,13 @@ def test_features_counts_and_dtypes(dataset, config, run_dir):
     assert min(lengths) >= CHUNK  # pi0 reads 50-step action chunks
     item = dataset[len(dataset) - 1]
     assert item["observation.state"].dtype.is_floating_point and item["observation.images.forward"].shape == (3, 64, 64)
-    assert item["task"] in load_scene(config.scene_dir).tasks
+    assert item["task"] in load_scene(ci_tiny_config.scene_dir).tasks
 
 
-def test_ranges_and_actions_equal_state_differences(columns, config):
+def test_ranges_and_actions_equal_state_differences(columns, ci_tiny_config):
     s, a, ep = columns["observation.state"], columns["action"], columns["episode_index"]
     assert s.dtype == np.float32 and a.dtype == np.float32
-    room = load_scene(config.scene_dir).room
+    room = load_scene(ci_tiny_config.scene_dir).room
     assert np.all(s[:, :3] > np.asarray(room.min)) and np.all(s[:, :3] < np.asarray(room.max))
     assert np.all(np.abs(s[:, 3]) <= np.pi + 1e-6)
     np.testing.assert_array_equal(s[:, 4:6], 0.0)
@@ -73,7 +62,7 @@ def test_ranges_and_actions_equal_state_differences(columns, config):
     for e in np.unique(ep):
         idx = np.flatnonzero(ep == e)
         np.testing.assert_array_equal(columns["frame_index"][idx], np.arange(len(idx)))
-        np.testing.assert_allclose(columns["timestamp"][idx], np.arange(len(idx)) / config.fps, atol=1e-4)
+        np.testing.assert_allclose(columns["timestamp"][idx], np.arange(len(idx)) / ci_tiny_config.fps, atol=1e-4)
         se, ae = s[idx].astype(np.float64), a[idx].astype(np.float64)
         np.testing.assert_allclose(ae[:-1, :3], se[1:, :3] - se[:-1, :3], atol=2e-6)
         dyaw = (se[1:, 3] - se[:-1, 3] + np.pi) % (2 * np.pi) - np.pi
@@ -84,8 +73,8 @@ def test_ranges_and_actions_equal_state_differences(columns, config):
         assert step.max() > 0.01 and step.max() < 0.5
 
 
-def test_every_video_frame_decodes(dataset, run_dir):
-    counts = video_frame_counts(run_dir / "dataset")
+def test_every_video_frame_decodes(dataset, ci_tiny_run):
+    counts = video_frame_counts(ci_tiny_run / "dataset")
     per_cam: dict[str, int] = {}
     for rel, n in counts.items():
         per_cam[rel.split("/")[1]] = per_cam.get(rel.split("/")[1], 0) + n
@@ -99,9 +88,9 @@ def test_every_video_frame_decodes(dataset, run_dir):
                 assert img.shape == (3, 64, 64) and 0.0 <= img.min() and img.max() <= 1.0 and img.std() > 0.01
 
 
-def test_synthesis_table_and_report(run_dir, dataset):
-    table = read_synthesis_table(run_dir / "dataset")
-    report = json.loads((run_dir / "report.json").read_text())
+def test_synthesis_table_and_report(ci_tiny_run, dataset):
+    table = read_synthesis_table(ci_tiny_run / "dataset")
+    report = json.loads((ci_tiny_run / "report.json").read_text())
     assert table["episode_index"].tolist() == list(range(dataset.num_episodes))
     assert table["attempt_index"].tolist() == report["episode_attempts"]
     assert (table["seed"] == 0).all()
@@ -117,14 +106,14 @@ def test_synthesis_table_and_report(run_dir, dataset):
     assert set(report["episode_step_seconds"]) == {"trajectory", "render", "composite", "encode"}
 
 
-def test_rerun_with_unchanged_inputs_skips(run_cli, run_dir):
-    stamp = run_dir / "dataset" / "stage.json"
+def test_rerun_with_unchanged_inputs_skips(run_cli, ci_tiny_run):
+    stamp = ci_tiny_run / "dataset" / "stage.json"
     before = stamp.stat().st_mtime_ns
-    assert run_cli("run", "--config", "ci_tiny", f"work_dir={run_dir}", "--no-report") == 0
+    assert run_cli("run", "--ci_tiny_config", "ci_tiny", f"work_dir={ci_tiny_run}", "--no-report") == 0
     assert stamp.stat().st_mtime_ns == before
 
 
-def test_tiny_act_policy_trains_on_the_dataset(run_dir, dataset):
+def test_tiny_act_policy_trains_on_the_dataset(ci_tiny_run, dataset):
     import torch
     from lerobot.configs.types import FeatureType
     from lerobot.policies.act.configuration_act import ACTConfig
@@ -143,7 +132,8 @@ def test_tiny_act_policy_trains_on_the_dataset(run_dir, dataset):
                     n_encoder_layers=1, n_decoder_layers=1, latent_dim=8, device="cpu")
     policy = ACTPolicy(cfg)
     pre, _ = make_pre_post_processors(cfg, dataset_stats=dataset.meta.stats)
-    chunked = open_dataset(run_dir / "dataset", delta_timestamps={"action": [i / dataset.fps for i in range(CHUNK)]})
+    chunked = open_dataset(ci_tiny_run / "dataset",
+                           delta_timestamps={"action": [i / dataset.fps for i in range(CHUNK)]})
     loader = torch.utils.data.DataLoader(chunked, batch_size=4, shuffle=True, num_workers=0)
     batch = next(iter(loader))
     assert batch["action"].shape == (4, CHUNK, 7) and batch["action_is_pad"].shape == (4, CHUNK)
