@@ -105,7 +105,7 @@ def main() -> None:
     for name, r in rows.items():
         print(f"{name:>7} {r['seconds']:>7.1f} {r['accepted']:>8d} {r['per_min']:>8.1f} {r['per_min'] / base:>6.2f} "
               f"{r['std_lateral']:>8.3f} {r['std_vertical']:>8.3f} {r['recovery_near_frame']:>8.0%} "
-              f"{r['min_clearance']:>8.3f} {r['deviate_and_back']:>8.0%} {r['max_deviation_median']:>8.3f} "
+              f"{r['min_clearance']:>8.4f} {r['deviate_and_back']:>8.0%} {r['max_deviation_median']:>8.3f} "
               f"{r['tracking_rmse_median']:>9.4f}")
     print("std lat / ver: crossing offsets in the gate plane (m); rec<0.15: recovery rollouts within 0.15 m of the "
           "frame; min clr: smallest frame clearance of an accepted rollout (m); dev&back: left the nominal path by "

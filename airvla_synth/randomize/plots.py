@@ -141,7 +141,7 @@ def plot_recovery(rows: list[dict], spec: SceneSpec, radius: float, path: str | 
         if v:
             ax[0].hist(v, bins=bins, alpha=0.6, color=COLORS[kind], label=f"{kind} ({len(v)})")
     ax[0].axvline(0.15, color="k", ls=":", lw=1)
-    ax[0].set_title("min clearance to the gate frame (m, minus radius)")
+    ax[0].set_title("min clearance to the frame (m)")
     ax[0].legend(fontsize=8)
     hw, hh = spec.gate.half_width, spec.gate.half_height
     ax[1].add_patch(Rectangle((-hw, -hh), 2 * hw, 2 * hh, fill=False, ec="k", lw=1.5))
@@ -154,7 +154,7 @@ def plot_recovery(rows: list[dict], spec: SceneSpec, radius: float, path: str | 
             a = np.asarray(pts)
             ax[1].plot(a[:, 0], a[:, 1], "o", ms=3, color=COLORS[kind], alpha=0.7, label=kind)
     ax[1].set_aspect("equal")
-    ax[1].set_title("gate-plane crossings (lateral, vertical; m): opening, radius inset")
+    ax[1].set_title("crossings in the gate plane (m)")
     ax[2].hist([r["max_deviation"] for r in rows], bins=bins, color="tab:red")
     ax[2].axvline(0.10, color="k", ls=":", lw=1)
     ax[2].set_title("largest deviation from the nominal path (m)")
