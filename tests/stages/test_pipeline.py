@@ -109,7 +109,7 @@ def test_synthesis_table_and_report(ci_tiny_run, dataset):
 def test_rerun_with_unchanged_inputs_skips(run_cli, ci_tiny_run):
     stamp = ci_tiny_run / "dataset" / "stage.json"
     before = stamp.stat().st_mtime_ns
-    assert run_cli("run", "--ci_tiny_config", "ci_tiny", f"work_dir={ci_tiny_run}", "--no-report") == 0
+    assert run_cli("run", "--config", "ci_tiny", f"work_dir={ci_tiny_run}", "--no-report") == 0
     assert stamp.stat().st_mtime_ns == before
 
 
