@@ -4,7 +4,8 @@ A capture folder holds::
 
     images/NNNN.png|jpg     the walk-through frames; their sorted file-name order is the capture order
     mocap.csv               optional; header ``t,x,y,z,qw,qx,qy,qz``: time (s), BODY position (m) and
-                            attitude q_WB (w, x, y, z) in the world = mocap frame
+                            attitude q_WB (w, x, y, z) in the world = mocap frame (read and written by
+                            `airvla_synth.mocap`, the one mocap CSV reader)
     images.csv              optional; header ``image,t``: the time stamp of each image (s)
     camera.json             optional; known pinhole intrinsics ``fx, fy, cx, cy, width, height`` (px)
     ground_truth.json       simulated captures only: the noise-free body and camera poses (for tests)
@@ -25,9 +26,7 @@ Anything malformed raises `InputError` naming the file, the line and the column.
 
 from __future__ import annotations
 
-import csv
 import json
-import math
 import shutil
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -40,6 +39,7 @@ from tqdm import tqdm
 
 from airvla_synth import geometry as geo
 from airvla_synth.errors import InputError
+from airvla_synth.mocap import parse_number, read_csv_rows, read_mocap_csv, write_mocap_csv
 from airvla_synth.pixels import to_uint8
 from airvla_synth.reconstruct.config import WalkthroughConfig
 from airvla_synth.scene.cameras import Camera
@@ -47,7 +47,6 @@ from airvla_synth.scene.obstacles import box_distance, footprint_boxes
 from airvla_synth.scene.spec import SceneSpec
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
-MOCAP_COLUMNS = ("t", "x", "y", "z", "qw", "qx", "qy", "qz")
 IMAGE_TIMES_COLUMNS = ("image", "t")
 
 
@@ -84,73 +83,16 @@ def list_images(image_dir: Path) -> list[str]:
     return sorted(p.name for p in image_dir.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
 
 
-def _read_csv(path: Path, columns: tuple[str, ...]) -> list[tuple[int, list[str]]]:
-    """Rows (1-based line number, cells) of a CSV whose header must be ``columns``."""
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"cannot read: {exc}", path) from exc
-    rows = [(i + 1, row) for i, row in enumerate(csv.reader(text.splitlines())) if any(c.strip() for c in row)]
-    if not rows:
-        raise InputError(f"empty file; expected the header {','.join(columns)}", path)
-    line, header = rows[0]
-    header = [h.strip().lower() for h in header]
-    if tuple(header) != columns:
-        raise InputError(f"header must be {','.join(columns)}, got {','.join(header)}", path, f"line {line}")
-    out = []
-    for line, row in rows[1:]:
-        if len(row) != len(columns):
-            raise InputError(f"expected {len(columns)} columns, got {len(row)}", path, f"line {line}")
-        out.append((line, [c.strip() for c in row]))
-    if not out:
-        raise InputError("no data rows after the header", path)
-    return out
-
-
-def _number(cell: str, path: Path, line: int, column: str) -> float:
-    try:
-        value = float(cell)
-    except ValueError:
-        raise InputError(f"not a number: {cell!r}", path, f"line {line}, column {column}") from None
-    if not math.isfinite(value):
-        raise InputError(f"not a finite number: {cell!r}", path, f"line {line}, column {column}")
-    return value
-
-
-def read_mocap_csv(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``mocap.csv`` -> (t [M] s, p_WB [M, 3] m, q_WB [M, 4] unit (w, x, y, z)).
-
-    Times must increase strictly; quaternions must be non-degenerate (they are normalised).
-    """
-    path = Path(path)
-    rows = _read_csv(path, MOCAP_COLUMNS)
-    data = np.array([[_number(c, path, line, col) for c, col in zip(cells, MOCAP_COLUMNS, strict=True)]
-                     for line, cells in rows])
-    lines = [line for line, _ in rows]
-    for k in range(1, len(data)):
-        if data[k, 0] <= data[k - 1, 0]:
-            raise InputError(f"time {data[k, 0]} does not increase (previous row {data[k - 1, 0]})",
-                             path, f"line {lines[k]}, column t")
-    q = data[:, 4:8]
-    norms = np.linalg.norm(q, axis=1)
-    bad = np.flatnonzero(np.abs(norms - 1.0) > 0.1)
-    if len(bad):
-        k = int(bad[0])
-        raise InputError(f"quaternion (qw, qx, qy, qz) has norm {norms[k]:.3f}; expected a unit quaternion",
-                         path, f"line {lines[k]}, column qw")
-    return data[:, 0], data[:, 1:4], q / norms[:, None]
-
-
 def read_image_times(path: str | Path, names: list[str]) -> np.ndarray:
     """``images.csv`` (image,t) -> time stamp [N] of each of ``names`` (every image listed once)."""
     path = Path(path)
     times: dict[str, float] = {}
-    for line, (image, t) in _read_csv(path, IMAGE_TIMES_COLUMNS):
+    for line, (image, t) in read_csv_rows(path, IMAGE_TIMES_COLUMNS):
         if image in times:
             raise InputError(f"image {image!r} listed twice", path, f"line {line}, column image")
         if image not in names:
             raise InputError(f"no such image in images/: {image!r}", path, f"line {line}, column image")
-        times[image] = _number(t, path, line, "t")
+        times[image] = parse_number(t, path, line, "t")
     missing = [n for n in names if n not in times]
     if missing:
         raise InputError(f"{len(missing)} images have no time stamp (first: {missing[0]})", path)
@@ -278,13 +220,6 @@ def mocap_noise(T_WB: np.ndarray, position_noise_m: float, rotation_noise_deg: f
     dq = geo.quat_from_axis_angle(axis, angle)
     q = geo.quat_multiply(geo.rotmat_to_quat(T_WB[:, :3, :3]), dq)
     return p, geo.quat_normalize(q)
-
-
-def write_mocap_csv(path: Path, t: np.ndarray, p: np.ndarray, q: np.ndarray) -> None:
-    """Write ``mocap.csv`` (header t,x,y,z,qw,qx,qy,qz)."""
-    lines = [",".join(MOCAP_COLUMNS)]
-    lines += [",".join(f"{v:.9g}" for v in (ti, *pi, *qi)) for ti, pi, qi in zip(t, p, q, strict=True)]
-    path.write_text("\n".join(lines) + "\n")
 
 
 def write_simulated_capture(out_dir: Path, T_WB: np.ndarray, T_BC: np.ndarray, camera: Camera,
