@@ -82,6 +82,9 @@ class Config:
     the imported PLY from its trainer's frame into the mocap frame (`airvla_synth.splats.transform`)."""
     capture: str | None
     """A folder with ``images/`` (+ optional ``mocap.csv``) that replaces the scene's capture."""
+    seeds: str | list[str] | None
+    """Seed flights that replace the scene's ``seeds:``: mocap CSV files, folders of them, LeRobot dataset
+    roots (a list, or one string of comma-separated paths; relative to the working directory)."""
     fps: int = bounded(ge=1, le=120)
     """Dataset frame rate, Hz."""
     control_hz: int = bounded(ge=1, le=1000)

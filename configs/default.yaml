@@ -11,6 +11,8 @@ splat: null               # a PLY path replacing the scene's splat source
 splat_transform: null     # with splat (or a ply scene): nerfstudio dataparser_transforms.json or a 4x4 similarity JSON
                           # (T_mocap_splat / T_splat_mocap) that brings that PLY into the mocap frame
 capture: null             # a folder with images/ (+ mocap.csv) replacing the scene's capture
+seeds: null               # seed flights replacing the scene's seeds: (and course): a mocap CSV, a folder of CSVs or a
+                          # LeRobot dataset root; several comma-separated (seeds=a.csv,b.csv) or a YAML list
 fps: 10                   # dataset frame rate, Hz
 control_hz: 50            # simulation / MPC rate, Hz (a multiple of fps)
 
@@ -191,6 +193,24 @@ randomize:                # airvla_synth.randomize.config.RandomizeConfig (airvl
   collision_substeps: 4     # collision checks per control interval
   max_attempts_factor: 4.0  # give up after ceil(episodes * factor) attempts
   write_rejected: true      # also write rejected/attempt_NNNNNN.json with the draws and reason
+  # seed flights (seeds=<path> or the scene's seeds:, airvla_synth/randomize/seeds.py): real flights that replace the
+  # scene's course as the nominal; each is cleaned, cut to start -> hover and fitted with a min-snap reference
+  rollouts_per_seed: 10     # N_s: attempt k flies around seed flight (k // N_s) mod n_seeds (blocks of N_s, then again)
+  seed_columns: {}          # canonical -> name in the file: time (default t), x, y, z, qw, qx, qy, qz (CSV); x, y, z, yaw (dataset state names)
+  seed_max_gap_s: 0.2       # a longer time between samples is an error (shorter ones are interpolated, reported), s:
+                            # 0.2 m unobserved at 1 m/s, a chord error of ~1 cm at 2 m/s^2
+  seed_max_speed: 5.0       # m/s between consecutive median-filtered samples = a jump (error): above an indoor pilot's
+                            # 1-2 m/s, below a 5 cm marker swap in one 100 Hz frame
+  seed_outlier_m: 0.05      # a sample this far from its running median is an outlier: dropped and reported, m
+  seed_outlier_deg: 20.0    # ... or its yaw this far, deg
+  seed_outlier_window_s: 0.1  # running-median window, s (at least 5 samples)
+  seed_smoothing_s: 0.05    # Gaussian smoothing std of the path resampled at control_hz, s (a 2 m/s^2 turn moves ~2.5 mm)
+  seed_rest_speed: 0.15     # at rest: slower than this (randomize.hover_speed_tol) ...
+  seed_rest_s: 0.5          # ... for this long, s; kept: the last rest before the gate -> the first rest after it
+  seed_waypoint_spacing: 0.5  # initial fit waypoints every this much arc length (plus gate entry, crossing, exit), m
+  seed_fit_tolerance: 0.02  # waypoints are added at the worst seed sample until the reference stays this close, m
+                            # (2 cm: half the MPC's tracking RMSE under the default disturbances)
+  seed_max_waypoints: 60    # error when the fit needs more
 
 compositing:              # airvla_synth.compositing.config.CompositingConfig
   backend: grabcut          # grabcut | sam (needs the sam extra and sam_checkpoint)

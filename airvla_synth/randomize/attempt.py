@@ -1,11 +1,13 @@
 """One episode attempt, with no file writes: plan -> reference -> flight -> verdict.
 
 `fly_attempt(config, spec, attempt_index)`: the plan's draws come from `episode_rng(seed,
-attempt_index)`, then the plant and disturbance draw (`dynamics.disturbances.Disturbances.draw`) from
-the same generator, then the goal check, the reference (`dynamics.reference.plan_reference`), a
-geometric pre-check of the reference, the closed-loop flight (`dynamics.simulate.fly`) and the
-acceptance of the flown rollout. Attempt k is the same wherever and whenever it runs, so the
-accepted episodes of a run are the first ``episodes`` accepted attempts in attempt order.
+attempt_index)` (around the scene's course, or around seed flight (k // rollouts_per_seed) mod n when
+the run has seed flights: `randomize.seeds`), then the plant and disturbance draw
+(`dynamics.disturbances.Disturbances.draw`) from the same generator, then the goal check, the
+reference (`dynamics.reference.plan_reference`), a geometric pre-check of the reference, the
+closed-loop flight (`dynamics.simulate.fly`) and the acceptance of the flown rollout. Attempt k is the
+same wherever and whenever it runs, so the accepted episodes of a run are the first ``episodes``
+accepted attempts in attempt order.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from airvla_synth.dynamics.state import POSITION
 from airvla_synth.randomize.acceptance import Acceptance, RejectReason, check_goal, check_path, check_rollout
 from airvla_synth.randomize.plans import EpisodePlan, check_course, draw_plan
 from airvla_synth.randomize.recovery import recovery_metrics
+from airvla_synth.randomize.seeds import load_seed_flights, seed_for_attempt
 from airvla_synth.randomness import episode_rng
 from airvla_synth.scene.spec import SceneSpec
 
@@ -62,11 +65,16 @@ class Attempt:
 
 def draw_attempt(config, spec: SceneSpec, attempt_index: int) -> tuple[EpisodePlan, Disturbances, np.random.Generator]:
     """The draws of attempt ``attempt_index``, in their fixed order from `episode_rng(seed, attempt_index)`:
-    the plan, then the plant and disturbance draw; and the generator, which goes on to drive the
-    rollout's gusts and noise. Raises InputError when the scene makes every attempt impossible."""
-    check_course(spec, config.randomize, config.vehicle.radius)
+    the plan (around its seed flight when the run has seed flights), then the plant and disturbance draw;
+    and the generator, which goes on to drive the rollout's gusts and noise. Raises InputError when the
+    scene or a seed flight makes every attempt impossible."""
+    flights = load_seed_flights(config, spec)
+    if not flights:
+        check_course(spec, config.randomize, config.vehicle.radius)
+    flight = seed_for_attempt(flights, attempt_index, config.randomize.rollouts_per_seed)
     rng = episode_rng(config.seed, attempt_index)
-    plan = draw_plan(spec, config.randomize, config.seed, attempt_index, config.vehicle.radius, rng=rng)
+    plan = draw_plan(spec, config.randomize, config.seed, attempt_index, config.vehicle.radius, rng=rng,
+                     seed_flight=flight)
     return plan, Disturbances.draw(rng, config.disturbances), rng
 
 
@@ -87,7 +95,8 @@ def fly_attempt(config, spec: SceneSpec, attempt_index: int, preflight: bool = T
 
 def evaluate_plan(config, spec: SceneSpec, plan: EpisodePlan, rng: np.random.Generator | None = None,
                   preflight: bool = True, mpc=None, disturbances: Disturbances | None = None) -> Attempt:
-    """Judge a given plan: goal check -> reference (from ``plan.reference_start``) -> (pre-flight path
+    """Judge a given plan: goal check -> reference (from ``plan.reference_start``, with the plan's
+    ``waypoint_times`` as its initial timing when it has them) -> (pre-flight path
     check) -> flight from ``plan.x0`` under ``disturbances`` -> acceptance, with the rollout's recovery
     content in the metrics.
 
@@ -102,7 +111,7 @@ def evaluate_plan(config, spec: SceneSpec, plan: EpisodePlan, rng: np.random.Gen
     verdict = check_goal(spec, plan.goal, config.vehicle.radius)
     if not verdict.accepted:
         return done(verdict, "plan")
-    reference = plan_reference(plan.waypoints, plan.yaws, config, x0=plan.reference_start)
+    reference = plan_reference(plan.waypoints, plan.yaws, config, x0=plan.reference_start, times=plan.waypoint_times)
     if not reference.feasible:
         return done(Acceptance(False, RejectReason.INFEASIBLE_REFERENCE, {"reference_reason": reference.reason}),
                     "reference", reference)

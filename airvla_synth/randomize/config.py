@@ -8,6 +8,11 @@ from typing import Literal
 from airvla_synth.errors import InputError
 from airvla_synth.typed_yaml import bounded
 
+SEED_COLUMNS = ("time", "x", "y", "z", "qw", "qx", "qy", "qz", "yaw")
+"""Canonical columns of a seed flight that ``randomize.seed_columns`` may rename: a mocap CSV's time, position
+and quaternion columns (default names t, x, y, z, qw, qx, qy, qz), a LeRobot dataset's state dimensions
+x, y, z, yaw (the time is its ``timestamp`` column)."""
+
 
 @dataclass(frozen=True)
 class RandomizeConfig:
@@ -59,9 +64,42 @@ class RandomizeConfig:
     """A run gives up after ceil(episodes * factor) attempts (acceptance rate collapsed)."""
     write_rejected: bool
     """Also write ``rejected/attempt_NNNNNN.json`` (draws and reason) for rejected attempts."""
+    rollouts_per_seed: int = bounded(ge=1)
+    """N_s: attempt k flies around seed flight (k // rollouts_per_seed) mod (number of seed flights)."""
+    seed_columns: dict[str, str]
+    """Seed-flight column names: canonical name (`SEED_COLUMNS`) -> the name in the file / dataset."""
+    seed_max_gap_s: float = bounded(gt=0)
+    """A seed log with a longer time between two samples (outliers removed) is an error, s; shorter gaps
+    are interpolated and reported."""
+    seed_max_speed: float = bounded(gt=0)
+    """A seed log faster than this between two consecutive (median-filtered) samples jumped: an error, m/s."""
+    seed_outlier_m: float = bounded(gt=0)
+    """A seed sample this far from the running median of its neighbours is an outlier (dropped), m."""
+    seed_outlier_deg: float = bounded(gt=0, le=180)
+    """A seed sample whose yaw is this far from the running median is an outlier (dropped), deg."""
+    seed_outlier_window_s: float = bounded(gt=0)
+    """Length of the running-median window of the outlier and jump checks, s (at least 5 samples)."""
+    seed_smoothing_s: float = bounded(ge=0)
+    """Standard deviation of the Gaussian smoothing of the resampled seed path, s (0: none)."""
+    seed_rest_speed: float = bounded(gt=0)
+    """A seed flight is at rest while slower than this ... m/s"""
+    seed_rest_s: float = bounded(gt=0)
+    """... for at least this long, s: the kept segment runs from its last rest before the gate to its first
+    rest after it (the hover)."""
+    seed_waypoint_spacing: float = bounded(gt=0)
+    """Initial fit waypoints along the seed path every this much arc length, m."""
+    seed_fit_tolerance: float = bounded(gt=0)
+    """The fitted reference must stay within this of the seed path: waypoints are added at the worst seed
+    sample until it does, m."""
+    seed_max_waypoints: int = bounded(ge=3)
+    """A seed flight needing more fit waypoints than this is an error."""
 
     def validate(self, where) -> None:
         lo, hi = self.goal_height
         if lo > hi:
             raise InputError(f"goal_height must be [lo, hi] with lo <= hi, got {self.goal_height}",
                              *where("goal_height"))
+        unknown = sorted(set(self.seed_columns) - set(SEED_COLUMNS))
+        if unknown:
+            raise InputError(f"unknown seed column {', '.join(unknown)} (known: {', '.join(SEED_COLUMNS)})",
+                             *where("seed_columns"))

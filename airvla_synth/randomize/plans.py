@@ -13,6 +13,15 @@ Rollout modes (``randomize.rollout``): ``track`` (FiGS; the default) plans the r
 feedback recovery onto the course; ``replan`` plans the reference from the perturbed x0 itself.
 Both carry the crossing point and the recovery waypoint.
 
+Around a seed flight (`randomize.seeds.SeedFlight`, a real flight fitted with a reference) the nominal is
+the seed's own: x0 is perturbed around the seed's start state (its position and velocity, level, its yaw)
+by the same draws; a nominal rollout keeps the seed's waypoints and re-timed times, so its reference is the
+seed's fitted reference (track) and it crosses the gate where the seed did; a recovery rollout replaces the
+seed's waypoints between ``crossing_lead`` before the recovery waypoint and the gate entry by the recovery
+waypoint (timed where the seed was as far from the gate plane) and keeps the seed's entry, crossing, exit
+and what follows. The goal is the seed's hover point (``goal_height`` records its height over p_obj; the
+drawn h, after-gate delta, crossing offset and tilt are drawn but unused, so the stream never shifts).
+
 Every draw of attempt k comes from `episode_rng(seed, k)` in a fixed order, so attempt k
 regenerated alone equals attempt k of a full run.
 """
@@ -26,6 +35,7 @@ import numpy as np
 from airvla_synth import geometry as geo
 from airvla_synth.errors import InputError
 from airvla_synth.randomize.config import RandomizeConfig
+from airvla_synth.randomize.seeds import SeedFlight
 from airvla_synth.randomness import episode_rng
 from airvla_synth.scene.obstacles import clearances
 from airvla_synth.scene.spec import GATE_SIDES, Gate, SceneSpec
@@ -156,6 +166,12 @@ class EpisodePlan:
     yaws: np.ndarray
     """[M] rad, unwrapped: start yaw, facing the crossing, along the crossing, then facing the goal."""
     waypoint_names: tuple[str, ...]
+    waypoint_times: np.ndarray | None = None
+    """[M] s from the start: the initial timing of the reference (a seed flight's re-timed times), or None
+    (the reference allocates its own)."""
+    seed_flight: dict | None = None
+    """The seed flight the plan is drawn around (`SeedFlight.label`: name, file, episode, index), or None
+    (the scene's course)."""
 
     @property
     def kind(self) -> str:
@@ -194,13 +210,15 @@ class EpisodePlan:
             "waypoints": self.waypoints.tolist(),
             "waypoint_names": list(self.waypoint_names),
             "yaws": self.yaws.tolist(),
+            "planned_waypoint_times": None if self.waypoint_times is None else self.waypoint_times.tolist(),
+            "seed_flight": self.seed_flight,
         }
 
 
 def draw_plan(spec: SceneSpec, cfg: RandomizeConfig, seed: int, attempt_index: int, radius: float,
-              rng: np.random.Generator | None = None) -> EpisodePlan:
+              rng: np.random.Generator | None = None, seed_flight: SeedFlight | None = None) -> EpisodePlan:
     """Draw the plan of attempt ``attempt_index`` (from `episode_rng(seed, attempt_index)` unless ``rng``)
-    for a vehicle of ``radius`` (m).
+    for a vehicle of ``radius`` (m), around the scene's course or ``seed_flight`` (module docstring).
 
     Draw order (fixed; every draw is made even when unused so the stream never shifts):
     x0 position delta [3], velocity delta [3], yaw delta, h, delta direction [3] (normal), delta
@@ -223,6 +241,9 @@ def draw_plan(spec: SceneSpec, cfg: RandomizeConfig, seed: int, attempt_index: i
     half = np.asarray(crossing_half_extent(spec.gate, radius, cfg.crossing_margin))
     offset = rng.uniform(-1.0, 1.0, 2) * np.maximum(half, 0.0)
     cross_tilt_deg = rng.uniform(-1.0, 1.0, 2) * cfg.crossing_tilt_deg
+    if seed_flight is not None:
+        return seed_plan(spec, cfg, seed, attempt_index, seed_flight, dp, dv, dyaw_deg, tilt_deg, recovery,
+                         GATE_SIDES[side_index], task_index)
 
     gate = spec.gate
     start = np.asarray(spec.course.start_position, dtype=float)
@@ -259,4 +280,53 @@ def draw_plan(spec: SceneSpec, cfg: RandomizeConfig, seed: int, attempt_index: i
         crossing_direction=u, after_gate_delta=delta, after_gate=after, recovery=recovery, side=side,
         recovery_point=p_wp, task=spec.tasks[task_index], task_index=task_index, waypoints=np.asarray(points),
         yaws=unwrap_near(yaws), waypoint_names=tuple(names),
+    )
+
+
+def seed_plan(spec: SceneSpec, cfg: RandomizeConfig, seed: int, attempt_index: int, flight: SeedFlight,
+              dp: np.ndarray, dv: np.ndarray, dyaw_deg: float, tilt_deg: np.ndarray, recovery: bool, side: str,
+              task_index: int) -> EpisodePlan:
+    """The plan of an attempt around ``flight`` from its draws (x0 deltas, recovery coin and side, task):
+    the seed's waypoints and times, with a recovery waypoint in place of its approach (module docstring)."""
+    gate = spec.gate
+    x0_nominal = flight.x0_nominal.copy()
+    yaw_nominal = flight.start_yaw
+    yaw0 = yaw_nominal + float(np.deg2rad(dyaw_deg))
+    roll0, pitch0 = np.deg2rad(tilt_deg)
+    x0 = np.concatenate([x0_nominal[:3] + dp, x0_nominal[3:6] + dv, geo.quat_from_euler_zyx(roll0, pitch0, yaw0)])
+    cross, u = flight.segment.crossing_point, flight.segment.crossing_direction
+    offset = gate.to_gate(cross)[1:]
+    cross_tilt_deg = np.rad2deg([np.arctan2(u @ gate.lateral, u @ gate.normal), np.arcsin(np.clip(u @ gate.up, -1, 1))])
+    goal = flight.goal.copy()
+    names = list(flight.names)
+    points, yaws, times = flight.waypoints.copy(), flight.yaws.copy(), flight.times.copy()
+    exit_index = names.index("gate_exit") if "gate_exit" in names else names.index("gate_crossing")
+    after = points[min(exit_index + 1, len(points) - 1)].copy()
+    p_wp = None
+    if recovery:
+        p_wp, _, _ = recovery_waypoint(gate, side, cfg)
+        s_wp = -cfg.recovery_approach
+        entry = names.index("gate_entry")
+        along = gate.to_gate(points)[:, 0]
+        t_wp = flight.retimed(flight.time_before_gate(s_wp))
+        keep = [i for i in range(entry) if i == 0 or (along[i] < s_wp - cfg.crossing_lead and times[i] < t_wp)]
+        lo, hi = times[keep[-1]], times[entry]
+        t_wp = float(np.clip(t_wp, lo + 0.25 * (hi - lo), hi - 0.25 * (hi - lo)))
+        cross_yaw = float(np.arctan2(u[1], u[0]))
+        yaw_wp = yaws[keep[-1]] + float(geo.wrap_angle(heading(p_wp, cross, cross_yaw) - yaws[keep[-1]]))
+        points = np.concatenate([points[keep], p_wp[None], points[entry:]])
+        yaws = np.concatenate([yaws[keep], [yaw_wp], yaws[entry:]])
+        times = np.concatenate([times[keep], [t_wp], times[entry:]])
+        names = [names[i] for i in keep] + [f"recovery_{side}"] + names[entry:]
+    mode = cfg.rollout
+    if mode == "replan":
+        points[0], yaws[0] = x0[:3], yaw0
+    return EpisodePlan(
+        seed=int(seed), attempt_index=int(attempt_index), mode=mode, x0=x0, x0_nominal=x0_nominal,
+        x0_position_delta=dp, x0_velocity_delta=dv, x0_yaw_delta_deg=dyaw_deg, x0_tilt_delta_deg=tilt_deg,
+        goal_height=float(goal[2] - spec.object.reference_point[2]), goal=goal, crossing_offset=offset,
+        crossing_point=cross.copy(), crossing_tilt_deg=cross_tilt_deg, crossing_direction=u.copy(),
+        after_gate_delta=np.zeros(3), after_gate=after, recovery=recovery, side=side if recovery else None,
+        recovery_point=p_wp, task=spec.tasks[task_index], task_index=task_index, waypoints=points,
+        yaws=unwrap_near(list(yaws)), waypoint_names=tuple(names), waypoint_times=times, seed_flight=flight.label(),
     )

@@ -3,7 +3,9 @@
 `plot_trajectories` draws the room, table, bin, gate frame and object of a scene spec with
 flown paths over them: accepted nominal episodes in blue, accepted recovery episodes in
 orange, rejected attempts faint grey dashed, ending in a cross (like the paper's figure of synthetic trajectories).
-`plot_draws` shows histograms of the per-episode draws. Both write PNGs (matplotlib Agg).
+`plot_draws` shows histograms of the per-episode draws. `plot_seed_flights` draws seed flights (raw
+samples, dropped outliers, the kept cleaned segment) and their fitted references. All write PNGs
+(matplotlib Agg).
 """
 
 from __future__ import annotations
@@ -14,7 +16,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import ConvexHull
 
+from airvla_synth.dynamics.state import POSITION
 from airvla_synth.figures import save_figure, subplots
+from airvla_synth.randomize.seeds import SeedFlight
 from airvla_synth.scene.obstacles import scene_obstacles
 from airvla_synth.scene.spec import GATE_SIDES, SceneSpec
 
@@ -94,6 +98,46 @@ def plot_trajectories(spec: SceneSpec, tracks: list[Track], path: str | Path, ti
                Line2D([], [], color=COLORS["rejected"], ls="--", label=f"rejected ({n_rej})")]
     axes[0].legend(handles=handles, loc="upper left", fontsize=8, framealpha=0.8)
     fig.suptitle(title or f"{spec.name}: flown trajectories")
+    fig.tight_layout()
+    return save_figure(fig, path, dpi=110)
+
+
+def plot_seed_flights(spec: SceneSpec, flights: list[SeedFlight], path: str | Path, title: str = "") -> Path:
+    """Top (x-y) and side (x-z) views of the scene with each seed flight: its raw samples (faint dots),
+    dropped outliers (red crosses), the kept segment of its cleaned path (solid, its colour), the fitted
+    reference (black dashed), the fit waypoints (black dots) and its gate crossing (star) -> PNG."""
+    from matplotlib.lines import Line2D  # lazy: matplotlib is slow to import and only pictures need it
+
+    lo, hi = np.asarray(spec.room.min), np.asarray(spec.room.max)
+    ratio_top = (hi[1] - lo[1]) / (hi[0] - lo[0])
+    ratio_side = (hi[2] - lo[2]) / (hi[0] - lo[0])
+    fig, axes = subplots(2, 1, figsize=(8, 8 * (ratio_top + ratio_side) + 1.4),
+                         gridspec_kw={"height_ratios": [ratio_top, ratio_side]})
+    handles = []
+    for ax, view, name in ((axes[0], (0, 1), "top view"), (axes[1], (0, 2), "side view")):
+        draw_scene(ax, spec, view)
+        a, b = view
+        for i, f in enumerate(flights):
+            color = f"C{i % 10}"
+            raw, seg = f.path.kept, f.path.p[f.segment.start:f.segment.hover + 1]
+            ax.plot(raw[:, a], raw[:, b], ".", color=color, ms=1.0, alpha=0.25)
+            if len(f.path.outliers):
+                ax.plot(f.path.outliers[:, a], f.path.outliers[:, b], "x", color="red", ms=4)
+            ax.plot(seg[:, a], seg[:, b], "-", color=color, lw=2.2, alpha=0.8)
+            ref = f.reference.x[:, POSITION]
+            ax.plot(ref[:, a], ref[:, b], "--", color="k", lw=0.9)
+            ax.plot(f.waypoints[:, a], f.waypoints[:, b], "o", color="k", ms=2.5)
+            c = f.segment.crossing_point
+            ax.plot(c[a], c[b], "*", color=color, ms=11, mec="k", mew=0.6)
+            if ax is axes[0]:
+                handles.append(Line2D([], [], color=color, lw=2.2,
+                                      label=f"{f.name}: kept {f.report['segment_duration_s']:.1f} s, max dev "
+                                            f"{f.report['max_deviation_m'] * 100:.1f} cm"))
+        ax.set_title(name)
+    handles += [Line2D([], [], color="k", ls="--", marker="o", ms=2.5, label="fitted reference, waypoints"),
+                Line2D([], [], color="red", ls="", marker="x", label="outliers dropped")]
+    axes[0].legend(handles=handles, loc="upper left", fontsize=7, framealpha=0.8)
+    fig.suptitle(title or f"{spec.name}: {len(flights)} seed flights")
     fig.tight_layout()
     return save_figure(fig, path, dpi=110)
 

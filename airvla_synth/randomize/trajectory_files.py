@@ -98,7 +98,8 @@ class FlownTrajectory:
     gripper_command: np.ndarray | None = None
     """[T] in [-1, 1], +1 = close."""
     synthesis: dict[str, Any] = field(default_factory=dict)
-    """The per-episode metadata kept in the dataset: kind, draws, metrics, vehicle."""
+    """The per-episode metadata kept in the dataset: kind, draws, metrics, vehicle, the recovery columns and
+    ``seed_flight`` (the name of the seed flight it was drawn around, None for the scene's course)."""
 
     @property
     def accepted(self) -> bool:
@@ -119,6 +120,7 @@ def _from_files(attempt_index: int, npz: Path | None, meta: dict) -> FlownTrajec
         "metrics": {**(meta.get("metrics") or {}), **(meta.get("acceptance") or {})},
         "vehicle": meta.get("vehicle", {}),
         **{k: recovery.get(k) for k in RECOVERY_COLUMNS},
+        "seed_flight": (meta.get("draws", {}).get("seed_flight") or {}).get("name"),
     }
     traj = FlownTrajectory(attempt_index, meta.get("status", AttemptStatus.REJECTED), meta.get("reason"),
                            meta.get("task", ""), synthesis=synthesis)

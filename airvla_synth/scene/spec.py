@@ -2,7 +2,8 @@
 
 All positions are world-frame metres (z up, the mocap frame); angles in degrees in the
 file. A scene fixes the room, the furniture, the gate, the course (start, gate, after-gate
-point, object to hover over), the task prompts, the camera rig and the splat source.
+point, object to hover over), the task prompts, the camera rig, the splat source and optionally
+seed flights (real flights that replace the course as the nominal).
 """
 
 from __future__ import annotations
@@ -233,6 +234,10 @@ class SceneSpec:
     tasks: list[str]
     cameras: CameraRigSpec
     splat: SplatSource
+    seeds: list[str] = dataclasses.field(default_factory=list)
+    """Seed flights (paths relative to the scene folder: mocap CSVs, folders of CSVs, LeRobot dataset roots)
+    that replace the course as the nominal of the rollouts (`airvla_synth.randomize.seeds`); empty: the
+    course. ``seeds=`` on the command line replaces this list."""
     directory: str = ""
     """Folder the spec was read from (filled in by `load_scene`)."""
 

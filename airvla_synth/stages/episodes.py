@@ -48,6 +48,7 @@ from airvla_synth.errors import InputError
 from airvla_synth.export.lerobot import write_shard
 from airvla_synth.randomize.acceptance import AttemptStatus, RejectReason, reason_key
 from airvla_synth.randomize.attempt import fly_attempt
+from airvla_synth.randomize.seeds import load_seed_flights
 from airvla_synth.randomize.trajectory_files import (
     FlownTrajectory,
     episode_stem,
@@ -158,14 +159,15 @@ def rejected_reasons(outcomes: dict[int, AttemptOutcome]) -> dict[str, int]:
 
 # ----------------------------------------------------------------------------- inputs
 def episode_inputs(config, spec: SceneSpec, splat_path: Path, library_path: Path) -> StageInputs:
-    """Everything one episode's bytes depend on: what its flight depends on, plus resolution, fps,
-    rendering (not the thread count), compositing and export sections, the splat and gripper library
-    files and the code that renders and writes it (not the episode count, workers or threads)."""
+    """Everything one episode's bytes depend on: what its flight depends on (seed flight files included),
+    plus resolution, fps, rendering (not the thread count), compositing and export sections, the splat and
+    gripper library files and the code that renders and writes it (not the episode count, workers or
+    threads)."""
     render = dataclasses.asdict(config.render)
     render.pop("threads", None)
     flight = trajectory_inputs(config, spec)
     return StageInputs(values=(*flight.values, config.resolution, config.fps, render, config.compositing,
-                               config.export), files=(Path(splat_path), Path(library_path)),
+                               config.export), files=(*flight.files, Path(splat_path), Path(library_path)),
                        code=flight.code + CODE)
 
 
@@ -275,6 +277,7 @@ def episodes_stage(config, splat_path: Path, library_path: Path, workers: int | 
     ``workers`` / ``ray_address`` override ``config.batch``. The summary holds the chosen attempts
     (``chosen``, in episode order), the executor, and how many attempts this call ran."""
     spec = load_scene(config.scene)
+    load_seed_flights(config, spec)  # bad seed flights fail here, before any worker starts
     paths = BatchPaths.of(config)
     workers = workers or config.batch.workers
     ray_address = ray_address if ray_address is not None else config.batch.ray_address

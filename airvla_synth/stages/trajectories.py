@@ -1,6 +1,7 @@
 """The trajectories stage: attempts flown until ``episodes`` are accepted -> ``<work>/trajectories/``.
 
-Attempts 0, 1, 2, ... (`airvla_synth.randomize.attempt.fly_attempt`) run over the attempt executor
+Attempts 0, 1, 2, ... (`airvla_synth.randomize.attempt.fly_attempt`, around the scene's course or the
+run's seed flights, `airvla_synth.randomize.seeds`) run over the attempt executor
 (`airvla_synth.batch`, in the driver or ``--workers`` processes; the same files for any count);
 the folder holds the files of every attempt up to the last accepted one that is needed
 (`airvla_synth.randomize.trajectory_files`: ``episode_<attempt>.npz/json``, ``rejected/``),
@@ -26,6 +27,7 @@ from airvla_synth.randomize.attempt import Attempt, fly_attempt
 from airvla_synth.randomize.plans import check_course
 from airvla_synth.randomize.plots import Track, plot_draws, plot_recovery, plot_trajectories
 from airvla_synth.randomize.recovery import recovery_summary
+from airvla_synth.randomize.seeds import load_seed_flights, seed_sources
 from airvla_synth.randomize.trajectory_files import write_attempt
 from airvla_synth.scene.spec import SceneSpec, load_scene
 
@@ -38,15 +40,18 @@ WORKER_PRELOAD = ("airvla_synth.randomize.attempt",)
 
 def trajectory_inputs(config, spec: SceneSpec) -> StageInputs:
     """Everything a flown attempt depends on: seed, rates, the dynamics and randomization sections,
-    the scene spec and the code."""
+    the scene spec, the seed flights (their names, and their files by content) and the code."""
+    sources = seed_sources(config, spec)
     return StageInputs(values=(config.seed, config.control_hz, config.vehicle, config.reference, config.mpc,
-                               config.simulation, config.disturbances, config.randomize, spec.values()), code=CODE)
+                               config.simulation, config.disturbances, config.randomize, spec.values(),
+                               [s.path.name for s in sources]),
+                       files=tuple(f for s in sources for f in s.files()), code=CODE)
 
 
 def trajectories_stage_inputs(config, spec: SceneSpec) -> StageInputs:
     """The stage's inputs: a flown attempt's (`trajectory_inputs`) and the episode count."""
     inputs = trajectory_inputs(config, spec)
-    return StageInputs(inputs.values + (config.episodes,), code=inputs.code)
+    return StageInputs(inputs.values + (config.episodes,), files=inputs.files, code=inputs.code)
 
 
 def trajectories_stage_digest(config, spec: SceneSpec) -> str:
@@ -92,6 +97,8 @@ def _summary(config, spec: SceneSpec, results: list[Attempt], chosen: list[int],
         "rejected_at": dict(collections.Counter(r.stage for r in results if not r.accepted)),
         "accepted_by_kind": dict(collections.Counter(r.plan.kind for r in accepted)),
         "accepted_by_side": dict(collections.Counter(r.plan.side for r in accepted if r.plan.side)),
+        "accepted_by_seed": dict(collections.Counter(r.plan.seed_flight["name"] for r in accepted
+                                                     if r.plan.seed_flight)),
         "gate_clearance_m": _stats([r.acceptance.metrics["gate_clearance"] for r in accepted]),
         "tracking_rmse_m": _stats([r.acceptance.metrics["tracking_rmse"] for r in accepted]),
         "recovery": recovery_summary([{**r.acceptance.metrics["recovery"], "kind": r.plan.kind} for r in accepted]),
@@ -107,7 +114,8 @@ def _summary(config, spec: SceneSpec, results: list[Attempt], chosen: list[int],
 def trajectories_stage(config, workers: int = 1, force: bool = False, progress: bool = True) -> StageResult:
     """Run the stage into ``<work>/trajectories/`` (skipped when its inputs are unchanged)."""
     spec = load_scene(config.scene)
-    check_course(spec, config.randomize, config.vehicle.radius)
+    if not load_seed_flights(config, spec):  # seed flights are read and fitted here, so bad ones fail first
+        check_course(spec, config.randomize, config.vehicle.radius)
     cap = max_attempts(config)
 
     def build(out: Path) -> dict:

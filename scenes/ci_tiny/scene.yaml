@@ -36,3 +36,4 @@ splat:                       # CI covers the capture path: capture -> COLMAP -> 
   path: null                 # null: render the walk-through from the procedural splat
   gaussians: 12000
   texture_seed: 2
+seeds: []                    # seed flights (mocap CSVs, CSV folders, LeRobot datasets) relative to this folder; empty: the course

@@ -37,3 +37,4 @@ splat:
   path: null
   gaussians: 50000
   texture_seed: 1
+seeds: []                    # seed flights (mocap CSVs, CSV folders, LeRobot datasets) relative to this folder; empty: the course
