@@ -23,6 +23,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "capture": ("capture", "render a simulated walk-through capture (images + mocap.csv) of the scene"),
     "colmap": ("colmap", "COLMAP pose recovery of the capture and metric Sim3 alignment to mocap"),
     "train": ("train", "train (or import) the scene's Gaussian splat"),
+    "seeds": ("seeds", "seed flights (mocap CSVs, LeRobot episodes) cleaned and fitted -> seeds.png, seeds.json"),
     "trajectories": ("trajectories", "randomized episode plans flown by the MPC; accepted/rejected rollouts"),
     "render": ("render", "render the three cameras along the scene's nominal course -> filmstrip.png"),
     "gripper-library": ("gripper_library", "segment the gripper in downward frames and build its library"),

@@ -4,6 +4,8 @@
    override) and ``splat``
    (`airvla_synth.stages.splat`: procedural, a PLY, or training from the COLMAP model);
 2. ``gripper_library`` (`airvla_synth.stages.gripper_library`);
+   ``seeds`` when the run has seed flights (`airvla_synth.stages.seeds`: their fits and ``seeds.png``; a bad
+   seed flight stops the run here);
 3. ``episodes`` (`airvla_synth.stages.episodes`: trajectories, renders, compositing and one shard
    dataset per accepted attempt, over the driver / processes / Ray, resumable);
 4. ``merge``: the chosen shards merged into ``<work>/dataset`` (`airvla_synth.stages.merge`);
@@ -15,6 +17,7 @@ from __future__ import annotations
 import time
 
 from airvla_synth.artifacts import StageResult
+from airvla_synth.randomize.seeds import seed_sources
 from airvla_synth.scene.spec import load_scene
 from airvla_synth.stages.capture import capture_stage
 from airvla_synth.stages.colmap import colmap_stage
@@ -22,6 +25,7 @@ from airvla_synth.stages.episodes import BatchPaths, episodes_stage, read_journa
 from airvla_synth.stages.gripper_library import gripper_library_stage, library_path
 from airvla_synth.stages.merge import merge_stage
 from airvla_synth.stages.report import REPORT_NAME, RunResult, report_stage
+from airvla_synth.stages.seeds import seeds_stage
 from airvla_synth.stages.splat import SPLAT_NAME, splat_stage
 
 
@@ -42,6 +46,8 @@ def run_pipeline(config, workers: int | None = None, ray_address: str | None = N
         timed("colmap", lambda: colmap_stage(config, progress))
     splat = timed("splat", lambda: splat_stage(config, progress)).path / SPLAT_NAME
     library = library_path(timed("gripper_library", lambda: gripper_library_stage(config, progress=progress)))
+    if seed_sources(config, load_scene(config.scene)):
+        timed("seeds", lambda: seeds_stage(config))
     episodes = timed("episodes", lambda: episodes_stage(config, splat, library, workers, ray_address, progress))
     dataset = timed("merge", lambda: merge_stage(config, shard_paths(config, episodes))).path
 
