@@ -78,6 +78,13 @@ def draw_attempt(config, spec: SceneSpec, attempt_index: int) -> tuple[EpisodePl
     return plan, Disturbances.draw(rng, config.disturbances), rng
 
 
+def reference_for(plan: EpisodePlan, config):
+    """The reference of ``plan`` (`dynamics.reference.plan_reference`): through its waypoints and yaws, from
+    ``plan.reference_start``, with ``plan.waypoint_times`` as the initial timing when it has them (a seed
+    flight's). The one definition, for the randomizer and the evaluation env."""
+    return plan_reference(plan.waypoints, plan.yaws, config, x0=plan.reference_start, times=plan.waypoint_times)
+
+
 def fly_attempt(config, spec: SceneSpec, attempt_index: int, preflight: bool = True, mpc=None) -> Attempt:
     """Plan, fly and judge attempt ``attempt_index`` of the run (no file writes).
 
@@ -111,7 +118,7 @@ def evaluate_plan(config, spec: SceneSpec, plan: EpisodePlan, rng: np.random.Gen
     verdict = check_goal(spec, plan.goal, config.vehicle.radius)
     if not verdict.accepted:
         return done(verdict, "plan")
-    reference = plan_reference(plan.waypoints, plan.yaws, config, x0=plan.reference_start, times=plan.waypoint_times)
+    reference = reference_for(plan, config)
     if not reference.feasible:
         return done(Acceptance(False, RejectReason.INFEASIBLE_REFERENCE, {"reference_reason": reference.reason}),
                     "reference", reference)

@@ -45,11 +45,10 @@ from airvla_synth import geometry as geo
 from airvla_synth.dynamics.closed_loop import ClosedLoopPlant
 from airvla_synth.dynamics.disturbances import Disturbances
 from airvla_synth.dynamics.mpc import TrackingMPC
-from airvla_synth.dynamics.reference import plan_reference
 from airvla_synth.dynamics.state import ATTITUDE, NX, POSITION
 from airvla_synth.episode import FrameStates, render_views
 from airvla_synth.export import schema
-from airvla_synth.randomize.attempt import draw_attempt
+from airvla_synth.randomize.attempt import draw_attempt, reference_for
 from airvla_synth.randomize.plans import EpisodePlan, check_course
 from airvla_synth.randomize.trajectory_files import GRIPPER_COMMAND_OPEN, GRIPPER_OPEN
 from airvla_synth.sim.assets import SimAssets
@@ -161,11 +160,10 @@ class AirvlaEnv(gym.Env):
 
     def planned_reference(self):
         """The randomizer's reference for this episode (`dynamics.reference.Reference`, planned from the plan's
-        `reference_start`: the unperturbed start in track mode): what the data generator tracks. Computed on
-        first use."""
+        `reference_start`: the unperturbed start in track mode; with a seed flight's timing): what the data
+        generator tracks. Computed on first use."""
         if self._reference is None:
-            self._reference = plan_reference(self._plan.waypoints, self._plan.yaws, self.config,
-                                             x0=self._plan.reference_start)
+            self._reference = reference_for(self._plan, self.config)
         return self._reference
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
