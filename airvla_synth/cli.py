@@ -28,6 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "gripper-library": ("gripper_library", "segment the gripper in downward frames and build its library"),
     "export": ("export", "write the rendered episodes as a LeRobot dataset"),
     "run": ("run", "all stages end to end (batch over processes or Ray, resumable)"),
+    "merge": ("merge", "merge a (real) LeRobot dataset and a synthetic one into one training set"),
 }
 
 
@@ -50,12 +51,12 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
         p = sub.add_parser(name, help=help_text, description=help_text)
         p.add_argument("--config", default=None,
                        help="config file or name under configs/ (default: configs/default.yaml only)")
-        p.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides")
-        p.set_defaults(_module=module)
-        if name == chosen:
+        if name == chosen:  # before the overrides, so that a command's positional arguments come first
             mod = importlib.import_module(f"airvla_synth.commands.{module}")
             if hasattr(mod, "add_arguments"):
                 mod.add_arguments(p)
+        p.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides")
+        p.set_defaults(_module=module)
     return parser
 
 

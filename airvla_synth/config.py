@@ -28,10 +28,13 @@ from airvla_synth.dynamics.config import (
     VehicleConfig,
 )
 from airvla_synth.errors import InputError
+from airvla_synth.export import schema
 from airvla_synth.export.config import ExportConfig
+from airvla_synth.export.dataset_info import encoder_for_codec
 from airvla_synth.randomize.config import RandomizeConfig
 from airvla_synth.reconstruct.config import ColmapConfig, TrainConfig, WalkthroughConfig
 from airvla_synth.render.config import RenderConfig
+from airvla_synth.scene.cameras import ImageSize
 from airvla_synth.scene.spec import SCENES_DIR
 from airvla_synth.sim.config import SimConfig
 from airvla_synth.typed_yaml import (
@@ -61,6 +64,12 @@ def resolve_config_path(config: str | Path | None) -> Path | None:
     raise InputError("config file not found", path)
 
 
+def _resolution_value(value: Any) -> int | str:
+    """``resolution`` checked (ValueError saying what is wrong): an int N, or "WxH" (N when square)."""
+    size = ImageSize.parse(value)
+    return size.width if size.width == size.height else str(size)
+
+
 @dataclass(frozen=True)
 class Config:
     """Everything a run needs. Defaults: ``configs/default.yaml``."""
@@ -73,8 +82,8 @@ class Config:
     """Number of accepted episodes to produce."""
     work_dir: str | None
     """Output folder; null -> ``outputs/<scene>``."""
-    resolution: int = bounded(ge=16, le=4096)
-    """Square render and dataset image size, px."""
+    resolution: int | str = bounded(ge=16, le=4096, convert=_resolution_value)
+    """Render and dataset image size, px: ``N`` (N x N) or ``"W x H"`` (`image_size`)."""
     splat: str | None
     """A PLY path that replaces the scene's splat source."""
     splat_transform: str | None
@@ -107,6 +116,11 @@ class Config:
         if self.control_hz % self.fps:
             raise InputError(f"control_hz ({self.control_hz}) must be a multiple of fps ({self.fps})",
                              *where("fps"))
+
+    @property
+    def image_size(self) -> ImageSize:
+        """``resolution`` as width x height."""
+        return ImageSize.parse(self.resolution)
 
     @property
     def work_path(self) -> Path:
@@ -145,4 +159,32 @@ def load_config(config: str | Path | None = None, overrides: typing.Sequence[str
         known = ", ".join(sorted(p.name for p in SCENES_DIR.iterdir() if (p / "scene.yaml").is_file()))
         raise InputError(f"unknown scene {cfg.scene!r} (scenes: {known})", origins.get("scene", str(DEFAULT_CONFIG)),
                          "scene")
+    if cfg.export.match:
+        cfg = take_matched_schema(cfg, origins)
     return dataclasses.replace(cfg, sources=tuple(sources))
+
+
+def take_matched_schema(cfg: Config, origins: dict[str, str]) -> Config:
+    """``cfg`` with what ``export.match``'s dataset fixes: ``resolution`` (its downward camera's, else its
+    first camera's W x H), ``fps``, ``export.robot_type``, ``export.vcodec`` (an encoder of its codec) and
+    ``export.pix_fmt``. Values from config files give way; a different value given on the command line
+    is an InputError, as is anything of the dataset that cannot be mapped (`schema.matched_layout`)."""
+    layout = schema.matched_layout(cfg.export)
+    info = layout.info
+    key = layout.keys.images.get("downward") or next(iter(layout.keys.images.values()))
+    video = info.video_info(key)
+    where = (info.info_path, f"features.{key}.info")
+    vcodec = encoder_for_codec(video.get("video.codec", "av1"), cfg.export.vcodec, where)
+    taken = {"resolution": _resolution_value(layout.image_size), "fps": info.fps}
+    for name, value in taken.items():
+        mine = getattr(cfg, name)
+        if origins.get(name) == COMMAND_LINE and mine != value:
+            raise InputError(f"{name}={mine} contradicts export.match, whose dataset has {name} {value} "
+                             f"({info.info_path})", COMMAND_LINE, name)
+    export = dataclasses.replace(cfg.export, robot_type=info.robot_type, vcodec=vcodec,
+                                 pix_fmt=str(video.get("video.pix_fmt") or cfg.export.pix_fmt))
+    out = dataclasses.replace(cfg, export=export, **taken)
+    if out.control_hz % out.fps:
+        raise InputError(f"the matched dataset's fps {out.fps} does not divide control_hz {out.control_hz}: set "
+                         f"control_hz to a multiple of it", info.info_path, "fps")
+    return out

@@ -29,7 +29,7 @@ from airvla_synth.export import schema
 from airvla_synth.export.lerobot import EpisodeData
 from airvla_synth.pixels import to_uint8
 from airvla_synth.render.api import render_batch
-from airvla_synth.scene.cameras import CameraRig
+from airvla_synth.scene.cameras import CAMERA_NAMES, CameraRig, ImageSize
 
 
 @dataclass(frozen=True)
@@ -91,10 +91,14 @@ def sample_frames(t: np.ndarray, x: np.ndarray, aperture: np.ndarray, command: n
 
 
 def dataset_episode(frames: FrameStates, images: dict[str, np.ndarray], task: str,
-                    synthesis: dict | None = None) -> EpisodeData:
-    """The dataset episode: state at each frame, action = next state - state (schema.py)."""
-    state = schema.state_from_flown(frames.p, frames.yaw, frames.aperture)
-    action = schema.actions_from_states(state, frames.command)
+                    synthesis: dict | None = None, layout: schema.DatasetSchema | None = None) -> EpisodeData:
+    """The dataset episode: state at each frame and the action to the next frame's setpoint, as
+    ``layout`` defines them (`schema.DatasetSchema.state_and_action`; None: the default layout, whose
+    action is next state - state)."""
+    if layout is None:
+        state, action = schema.state_and_action(frames.p, frames.q, frames.aperture, frames.command)
+    else:
+        state, action = layout.state_and_action(frames.p, frames.q, frames.aperture, frames.command)
     return EpisodeData(images=images, state=state, action=action, task=task, synthesis=dict(synthesis or {}))
 
 
@@ -106,13 +110,17 @@ class Views:
     timings: dict[str, float] = field(default_factory=dict)
 
 
-def render_views(config, spec, gaussians, frames: FrameStates, library, resolution: int | None = None) -> Views:
+def render_views(config, spec, gaussians, frames: FrameStates, library,
+                 sizes: dict[str, ImageSize] | None = None) -> Views:
     """Render external (drone drawn in), forward and downward (gripper composited) at every frame.
 
     ``config``: the run `Config` (render backend, compositing); ``spec``: the `SceneSpec`
-    (camera rig); ``gaussians``: the scene splat; ``library``: the gripper `GripperLibrary`.
+    (camera rig); ``gaussians``: the scene splat; ``library``: the gripper `GripperLibrary`;
+    ``sizes``: the cameras to render and the image size of each (None: all three at
+    ``config.image_size``; a dataset schema's ``image_sizes``).
     """
-    res = resolution or config.resolution
+    if sizes is None:
+        sizes = {cam: config.image_size for cam in CAMERA_NAMES}
     rig = CameraRig.from_spec(spec.cameras)
     T_WB = frames.T_WB
     timings: dict[str, float] = {}
@@ -120,21 +128,23 @@ def render_views(config, spec, gaussians, frames: FrameStates, library, resoluti
 
     background = tuple(config.render.background)
     start = time.perf_counter()
-    for cam in ("forward", "downward"):
-        cams = rig.cameras_along(cam, T_WB, res)
+    for cam in (c for c in ("forward", "downward") if c in sizes):
+        cams = rig.cameras_along(cam, T_WB, sizes[cam])
         renders = render_batch(gaussians, cams, backend=config.render.backend, background=background)
         images[cam] = np.stack([r.rgb for r in renders]).astype(np.float32)
     external_start = time.perf_counter()
-    external = rig.camera("external", None, res)
-    renders = render_external_episode(gaussians, T_WB, frames.aperture, external, backend=config.render.backend,
-                                      background=background)
-    images["external"] = np.stack([r.rgb for r in renders]).astype(np.float32)
+    if "external" in sizes:
+        external = rig.camera("external", None, sizes["external"])
+        renders = render_external_episode(gaussians, T_WB, frames.aperture, external, backend=config.render.backend,
+                                          background=background)
+        images["external"] = np.stack([r.rgb for r in renders]).astype(np.float32)
     timings["render"] = time.perf_counter() - start
     timings["render_external"] = time.perf_counter() - external_start  # part of "render"
 
     start = time.perf_counter()
-    images["downward"] = composite_episode(images["downward"], frames.aperture, library,
-                                           config.compositing.feather_px, mode=config.compositing.lookup)
+    if "downward" in images:
+        images["downward"] = composite_episode(images["downward"], frames.aperture, library,
+                                               config.compositing.feather_px, mode=config.compositing.lookup)
     timings["composite"] = time.perf_counter() - start
     out = {cam: (img if img.dtype == np.uint8 else to_uint8(img)) for cam, img in images.items()}
     return Views(images=out, timings=timings)

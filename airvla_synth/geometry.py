@@ -126,6 +126,17 @@ def yaw_from_quat(q: np.ndarray) -> np.ndarray:
     return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
+def euler_zyx_from_quat(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(roll, pitch, yaw) in rad of attitude(s) ``q`` (w, x, y, z): the inverse of `quat_from_euler_zyx`,
+    q = Rz(yaw) Ry(pitch) Rx(roll); roll and yaw in (-pi, pi], pitch in [-pi/2, pi/2]. Yaw equals
+    `yaw_from_quat`."""
+    q = quat_normalize(np.asarray(q, dtype=float))
+    w, x, y, z = np.moveaxis(q, -1, 0)
+    roll = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2.0 * (w * y - x * z), -1.0, 1.0))
+    return roll, pitch, yaw_from_quat(q)
+
+
 def wrap_angle(a: np.ndarray | float) -> np.ndarray:
     """Angle(s) wrapped into [-pi, pi)."""
     return (np.asarray(a, dtype=float) + np.pi) % (2.0 * np.pi) - np.pi

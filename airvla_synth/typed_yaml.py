@@ -25,12 +25,15 @@ COMMAND_LINE = "command line"
 
 
 def bounded(*, ge: float | None = None, gt: float | None = None, le: float | None = None,
-            lt: float | None = None, length: int | None = None) -> Any:
+            lt: float | None = None, length: int | None = None,
+            convert: typing.Callable[[Any], Any] | None = None) -> Any:
     """A dataclass field (no default) with a numeric range and/or a fixed sequence length.
 
-    Ranges apply to a number, or to every element of a list of numbers.
+    Ranges apply to a number, or to every element of a list of numbers. ``convert(value) -> value``
+    checks (and may normalize) the YAML value first; its ValueError becomes an InputError naming the
+    file and field.
     """
-    return field(metadata={"ge": ge, "gt": gt, "le": le, "lt": lt, "length": length})
+    return field(metadata={"ge": ge, "gt": gt, "le": le, "lt": lt, "length": length, "convert": convert})
 
 
 # ----------------------------------------------------------------------------- parsing
@@ -159,6 +162,12 @@ def build_checked(cls: type, data: dict, origins: dict[str, str], prefix: str, d
         if dataclasses.is_dataclass(tp) and isinstance(value, dict):
             kwargs[name] = build_checked(tp, value, origins, dotted, src)
             continue
+        convert = f.metadata.get("convert")
+        if convert is not None:
+            try:
+                value = convert(value)
+            except ValueError as exc:
+                raise InputError(str(exc), src, dotted) from None
         converted = _convert(value, tp, dotted, src)
         _check_range(converted, f.metadata, dotted, src)
         kwargs[name] = converted

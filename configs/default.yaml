@@ -6,7 +6,7 @@ scene: gate_left          # folder under scenes/
 seed: 0                   # episode k draws from numpy Generator seeded by (seed, k)
 episodes: 50              # accepted episodes to produce (the paper's count)
 work_dir: null            # null -> outputs/<scene>
-resolution: 256           # square image size of renders and dataset videos, px
+resolution: 256           # image size of renders and dataset videos, px: N (N x N) or W x H (96x72); match: the dataset's
 splat: null               # a PLY path replacing the scene's splat source
 splat_transform: null     # with splat (or a ply scene): nerfstudio dataparser_transforms.json or a 4x4 similarity JSON
                           # (T_mocap_splat / T_splat_mocap) that brings that PLY into the mocap frame
@@ -214,7 +214,16 @@ export:                   # airvla_synth.export.config.ExportConfig
   repo_id: airvla_synth/synthetic
   robot_type: airvla_quadrotor_gripper
   keys: {}                # renames after the layout: {observation.state: state, action: actions}
-  vcodec: libsvtav1       # PyAV encoder (bundled SVT-AV1 runs on CPU)
+  match: null             # a LeRobot dataset root whose schema the export takes: fps, image keys and H x W,
+                          # state / action names (mapped by name), dtypes, codec, pixel format, robot_type
+  cameras: {}             # rig camera -> dataset image key, after layout and keys: {forward: observation.images.cam_high}
+                          # (null: leave that camera out); with match every dataset image key must be mapped
+  names: {}               # dataset dimension name -> quantity (x y z roll pitch yaw gripper pad): {my_yaw: yaw}
+  action: auto            # delta (setpoint_t+1 - state_t) | absolute (setpoint_t+1) | auto (match: the dataset's data decide; else delta)
+  action_ratio: 2.0       # auto: the other meaning's RMS residual must be this many times the chosen one's
+  merge_with: null        # run: merge this (real) dataset with the synthetic one into <work>/training_set
+  vcodec: libsvtav1       # PyAV encoder (bundled SVT-AV1 runs on CPU); match: one that writes the dataset's codec
+  pix_fmt: yuv420p        # encoder pixel format; match: the dataset's
   crf: 30                 # video quality (lower = better, bigger)
   gop: 2                  # keyframe interval, frames (small = fast random access for training)
   streaming_encoding: true  # encode while frames are added (~2.5x faster than PNGs then encode)

@@ -100,3 +100,54 @@ def seed_work_dir():
         return [f"work_dir={dst}", f"splat={src / 'splat' / 'splat.ply'}"]
 
     return seed
+
+
+TELEOP_NAMES = ("x", "y", "z", "roll", "pitch", "yaw", "gripper")
+TELEOP_CAMERAS = ("observation.images.cam_front", "observation.images.cam_wrist", "observation.images.cam_room")
+
+
+def write_teleop_dataset(root: Path, meaning: str, height: int = 24, width: int = 32, episodes: int = 2,
+                         frames: int = 30, names=TELEOP_NAMES, cameras=TELEOP_CAMERAS, fps: int = 10,
+                         robot_type: str = "starling_gripper", noise: float = 0.01) -> Path:
+    """A "real" teleoperation dataset written with LeRobot's own ``LeRobotDataset.create`` (not the package's
+    writer), in a layout unlike the package's: state = x, y, z, roll, pitch, yaw, gripper of a smooth flight,
+    action = the next state (``meaning`` "absolute") or the next state minus the state ("delta"), plus
+    Gaussian noise of ``noise`` on the motion dimensions (a setpoint is not where the vehicle got to); the
+    gripper action is the next gripper state (absolute) or a +-1 command (delta)."""
+    import numpy as np
+    from lerobot.configs.video import RGBEncoderConfig
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    video = {"dtype": "video", "shape": (height, width, 3), "names": ["height", "width", "channels"]}
+    features = {**{k: dict(video) for k in cameras},
+                "observation.state": {"dtype": "float32", "shape": (len(names),), "names": list(names)},
+                "action": {"dtype": "float32", "shape": (len(names),), "names": list(names)}}
+    ds = LeRobotDataset.create(repo_id="lab/teleop", fps=fps, features=features, root=root, robot_type=robot_type,
+                               use_videos=True, rgb_encoder=RGBEncoderConfig(vcodec="libsvtav1", crf=40, g=2))
+    rng = np.random.default_rng(0)
+    yy, xx = np.mgrid[0:height, 0:width]
+    for e in range(episodes):
+        t = np.arange(frames + 1) / fps
+        s = np.stack([np.cos(0.5 * t) + e, np.sin(0.5 * t), 1 + 0.1 * t, 0.05 * np.sin(t), 0.04 * np.cos(t),
+                      np.mod(0.8 * t + 2.5 + np.pi, 2 * np.pi) - np.pi, np.where(t < 1.5, 1.0, 0.0)], axis=1)
+        for k in range(frames):
+            a = s[k + 1].copy() if meaning == "absolute" else s[k + 1] - s[k]
+            a[:6] += rng.normal(0.0, noise, 6)
+            if meaning == "absolute":
+                a[5] = np.mod(a[5] + np.pi, 2 * np.pi) - np.pi
+            else:
+                a[6] = 1.0 if s[k + 1, 6] < 0.5 else -1.0
+            img = np.stack([(xx * 255 // width), (yy * 255 // height), np.full_like(xx, 20 * k % 255)], -1)
+            frame = {key: img.astype(np.uint8) for key in cameras}
+            frame.update({"observation.state": s[k].astype(np.float32), "action": a.astype(np.float32),
+                          "task": "pick up the penguin"})
+            ds.add_frame(frame)
+        ds.save_episode()
+    ds.finalize()
+    return root
+
+
+@pytest.fixture(scope="session")
+def teleop_dataset():
+    """``teleop_dataset(root, meaning, **options) -> root``: `write_teleop_dataset`."""
+    return write_teleop_dataset

@@ -20,8 +20,11 @@ def add_arguments(parser) -> None:
 def summary_line(result) -> str:
     rejected = ", ".join(f"{k} {v}" for k, v in sorted(result.rejected.items())) or "none"
     skipped = f"; unchanged: {', '.join(result.skipped)}" if result.skipped else ""
+    matched = f"; {result.schema}" if result.schema.startswith("schema of") else ""
+    merged = f"; training set (real + synthetic) -> {result.training_set}" if result.training_set else ""
     return (f"{result.episodes} episodes ({result.frames} frames) -> {result.dataset}; {result.attempts} attempts, "
-            f"rejected: {rejected}; {result.executor} x {result.workers}{skipped}; report {result.report}")
+            f"rejected: {rejected}; {result.executor} x {result.workers}{skipped}{matched}{merged}; "
+            f"report {result.report}")
 
 
 def main(config, args) -> str:

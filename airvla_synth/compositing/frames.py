@@ -23,7 +23,7 @@ from tqdm import tqdm
 from airvla_synth import geometry as geo
 from airvla_synth.errors import InputError
 from airvla_synth.render.api import render
-from airvla_synth.scene.cameras import CameraRig
+from airvla_synth.scene.cameras import CameraRig, ImageSize
 from airvla_synth.scene.spec import SceneSpec
 from airvla_synth.splats.drone_asset import drone_splat
 from airvla_synth.splats.gaussians import Gaussians
@@ -104,7 +104,7 @@ def near_gate(spec: SceneSpec, xy: np.ndarray, margin: float) -> bool:
     return along < 0.5 * g.frame_depth + margin and across < 0.5 * g.opening[0] + g.frame_width + margin
 
 
-def gripper_layer(aperture: float, rig: CameraRig, resolution: int, backend: str = "auto"):
+def gripper_layer(aperture: float, rig: CameraRig, resolution: int | ImageSize, backend: str = "auto"):
     """Render of the gripper alone (body frame) from the downward camera at ``aperture``.
 
     Camera and gripper are both fixed to the body, so this render is the same at every pose. It is
@@ -112,7 +112,7 @@ def gripper_layer(aperture: float, rig: CameraRig, resolution: int, backend: str
     """
 
     gripper = drone_splat(float(aperture), parts=("gripper",))
-    return render(gripper, rig.camera("downward", np.eye(4), resolution), backend=backend)
+    return render(gripper, rig.camera("downward", np.eye(4), ImageSize.parse(resolution)), backend=backend)
 
 
 OCCLUSION_TOL = 0.05
@@ -134,10 +134,12 @@ def gripper_mask_from_layers(gripper, scene, joint) -> np.ndarray:
 
 
 def render_downward_frames(scene: Gaussians, rig: CameraRig, T_WB: np.ndarray, apertures: np.ndarray,
-                           resolution: int, backend: str = "auto", targets: Sequence[str] | None = None,
+                           resolution: int | ImageSize, backend: str = "auto", targets: Sequence[str] | None = None,
                            background=None, progress: bool = False) -> DownwardFrames:
     """Downward frames of ``scene`` + the gripper at ``apertures`` [N] for body poses ``T_WB`` [N, 4, 4]
-    at ``resolution`` px square (``background`` rgb behind the splat), with ground-truth masks."""
+    at ``resolution`` (N px square or an `ImageSize`; ``background`` rgb behind the splat), with
+    ground-truth masks."""
+    resolution = ImageSize.parse(resolution)
 
     T_WB = np.asarray(T_WB, float).reshape(-1, 4, 4)
     apertures = np.asarray(apertures, float).reshape(-1)
@@ -168,7 +170,7 @@ def render_downward_frames(scene: Gaussians, rig: CameraRig, T_WB: np.ndarray, a
 
 
 def generate_downward_frames(spec: SceneSpec, scene: Gaussians, n: int, apertures: Sequence[float],
-                             resolution: int, rng: np.random.Generator, backend: str = "auto",
+                             resolution: int | ImageSize, rng: np.random.Generator, backend: str = "auto",
                              background=None, progress: bool = False, max_redraws: int = 5) -> DownwardFrames:
     """``n`` downward frames over the scene's varied backgrounds; frame k has aperture
     ``apertures[k % len(apertures)]`` and target ``TARGETS[k % 4]``. A frame whose gripper is
@@ -189,11 +191,12 @@ def generate_downward_frames(spec: SceneSpec, scene: Gaussians, n: int, aperture
     return frames
 
 
-def read_frames_dir(folder: str | Path, resolution: int) -> tuple[np.ndarray, np.ndarray, list[str]]:
-    """Real downward frames of ``folder``/apertures.csv (``file,aperture``) -> (images [N, R, R, 3]
-    uint8 RGB resized to ``resolution``, apertures [N], file names). Bad input raises InputError
-    naming the file and field."""
+def read_frames_dir(folder: str | Path, resolution: int | ImageSize) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """Real downward frames of ``folder``/apertures.csv (``file,aperture``) -> (images [N, H, W, 3]
+    uint8 RGB resized to ``resolution`` (N px square or an `ImageSize`), apertures [N], file names).
+    Bad input raises InputError naming the file and field."""
     folder = Path(folder)
+    size = ImageSize.parse(resolution)
     table = folder / APERTURES_CSV
     if not folder.is_dir():
         raise InputError("frames folder not found", folder, "compositing.frames_dir")
@@ -215,7 +218,7 @@ def read_frames_dir(folder: str | Path, resolution: int) -> tuple[np.ndarray, np
         img = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if img is None:
             raise InputError(f"line {i}: cannot read image", path, "file")
-        img = cv2.resize(img, (resolution, resolution), interpolation=cv2.INTER_AREA)
+        img = cv2.resize(img, (size.width, size.height), interpolation=cv2.INTER_AREA)
         images.append(img[..., ::-1])
         apertures.append(a)
         names.append(row["file"])

@@ -25,7 +25,8 @@ def write_compositing_preview(path: str | Path, downward_before: np.ndarray, dow
     if external is not None:
         rows.append(("external + drone", to_uint8(np.asarray(external))))
     cols = evenly_spaced(len(before), max_frames)
-    fig, axes = subplots(len(rows), len(cols), figsize=(1.9 * len(cols), 2.0 * len(rows)), dpi=110,
+    aspect = before.shape[1] / max(before.shape[2], 1)  # height / width
+    fig, axes = subplots(len(rows), len(cols), figsize=(1.9 * len(cols), (1.9 * aspect + 0.1) * len(rows)), dpi=110,
                              squeeze=False)
     for r, (name, imgs) in enumerate(rows):
         for c, t in enumerate(cols):

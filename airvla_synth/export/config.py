@@ -6,11 +6,14 @@ from dataclasses import dataclass
 from typing import Literal
 
 from airvla_synth.errors import InputError
+from airvla_synth.export.names import QUANTITIES
 from airvla_synth.typed_yaml import bounded
 
 CANONICAL_KEYS = ("observation.images.external", "observation.images.forward", "observation.images.downward",
                   "observation.state", "action")
 """The dataset keys of the "airvla" layout; ``export.keys`` may rename any of them."""
+CAMERA_NAMES = ("external", "forward", "downward")
+"""The rig's cameras (`airvla_synth.scene.cameras.CAMERA_NAMES`), the keys of ``export.cameras``."""
 
 
 @dataclass(frozen=True)
@@ -24,13 +27,29 @@ class ExportConfig:
     ``streaming_encoding`` encodes while frames are added. ``min_frames``: shorter episodes
     are rejected (pi0 reads 50-step action chunks). ``decode_backend``: LeRobot video
     backend when reading back ("pyav" needs no system ffmpeg).
+
+    Matching another dataset (`airvla_synth.export.schema`): ``match`` is a LeRobot dataset root
+    whose schema the export takes (fps, image keys and sizes, state / action names and dtypes,
+    codec, pixel format, robot type); ``cameras`` maps a rig camera to a dataset image key (null:
+    not written; applied after ``layout`` and ``keys``); ``names`` maps a dataset's dimension names
+    to the vocabulary (`airvla_synth.export.names`); ``action`` is the action meaning ("auto": the
+    matched dataset's data decide, "delta" without one); ``action_ratio`` how much better one
+    meaning must fit for "auto" to pick it; ``merge_with`` a (real) dataset that ``run`` merges
+    with the synthetic one into ``<work>/training_set``.
     """
 
     layout: Literal["airvla", "openpi"]
     repo_id: str
-    robot_type: str
+    robot_type: str | None
     keys: dict[str, str]
+    match: str | None
+    cameras: dict[str, str | None]
+    names: dict[str, str]
+    action: Literal["delta", "absolute", "auto"]
+    action_ratio: float = bounded(gt=1)
+    merge_with: str | None
     vcodec: str
+    pix_fmt: str
     crf: int = bounded(ge=0, le=63)
     gop: int = bounded(ge=1)
     streaming_encoding: bool
@@ -43,5 +62,15 @@ class ExportConfig:
                 raise InputError(f"unknown dataset key {key!r} (keys: {', '.join(CANONICAL_KEYS)})", *where("keys"))
         if len(set(self.keys.values())) != len(self.keys):
             raise InputError("two keys are renamed to the same name", *where("keys"))
+        for cam in self.cameras:
+            if cam not in CAMERA_NAMES:
+                raise InputError(f"unknown camera {cam!r} (cameras: {', '.join(CAMERA_NAMES)})", *where("cameras"))
+        named = [k for k in self.cameras.values() if k is not None]
+        if len(set(named)) != len(named):
+            raise InputError(f"two cameras are mapped to the same key: {self.cameras}", *where("cameras"))
+        for name, quantity in self.names.items():
+            if quantity not in QUANTITIES:
+                raise InputError(f"{name!r}: unknown quantity {quantity!r} (quantities: {', '.join(QUANTITIES)})",
+                                 *where(f"names.{name}"))
         if "/" not in self.repo_id:
             raise InputError(f"expected 'owner/name', got {self.repo_id!r}", *where("repo_id"))

@@ -74,15 +74,16 @@ def encoder_config(export: ExportConfig):
     """LeRobot's RGB encoder settings from the export section."""
     from lerobot.configs.video import RGBEncoderConfig  # lazy: lerobot (with torch and datasets) is slow to import
 
-    return RGBEncoderConfig(vcodec=export.vcodec, crf=export.crf, g=export.gop)
+    return RGBEncoderConfig(vcodec=export.vcodec, pix_fmt=export.pix_fmt, crf=export.crf, g=export.gop)
 
 
-def create_dataset(root: str | Path, export: ExportConfig, resolution: int, fps: int,
+def create_dataset(root: str | Path, export: ExportConfig, resolution: int | str, fps: int,
                    encoder_threads: int | None = None, max_episode_frames: int = 1000):
     """A new, empty LeRobot dataset in write mode at ``root`` (which must not exist).
 
     ``max_episode_frames`` sizes the streaming encoder's frame queue: LeRobot *drops* a frame
     whose queue stays full for 0.1 s, so the queue holds a whole episode and never fills.
+    Features: `schema.dataset_schema` (``export.match``'s, or the layout's at ``resolution``, N or W x H).
     """
     return _lerobot().create(
         repo_id=export.repo_id, fps=fps, features=schema.features(export, resolution), root=Path(root),
@@ -93,16 +94,17 @@ def create_dataset(root: str | Path, export: ExportConfig, resolution: int, fps:
 
 
 def add_episode(dataset, episode: EpisodeData, keys: schema.DatasetKeys) -> None:
-    """Append ``episode`` frame by frame and save it (encodes its videos)."""
+    """Append ``episode`` frame by frame and save it (encodes its videos); the cameras of ``keys``."""
     n = episode.num_frames
-    for cam in schema.CAMERAS:
+    for cam in keys.images:
         frames = episode.images[cam]
         if frames.dtype != np.uint8 or frames.ndim != 4 or len(frames) != n:
             raise ValueError(f"camera {cam!r}: expected uint8 [{n}, H, W, 3], got {frames.dtype} {frames.shape}")
+    state_dtype, action_dtype = dataset.features[keys.state]["dtype"], dataset.features[keys.action]["dtype"]
     for k in range(n):
-        frame = {keys.images[cam]: episode.images[cam][k] for cam in schema.CAMERAS}
-        frame[keys.state] = np.asarray(episode.state[k], dtype=np.float32)
-        frame[keys.action] = np.asarray(episode.action[k], dtype=np.float32)
+        frame = {key: episode.images[cam][k] for cam, key in keys.images.items()}
+        frame[keys.state] = np.asarray(episode.state[k], dtype=state_dtype)
+        frame[keys.action] = np.asarray(episode.action[k], dtype=action_dtype)
         frame["task"] = episode.task
         dataset.add_frame(frame)
     dataset.save_episode()
@@ -178,14 +180,14 @@ def read_synthesis_table(root: str | Path):
     return pd.read_parquet(path)
 
 
-def write_shard(root: str | Path, episodes: list[EpisodeData], export: ExportConfig, resolution: int, fps: int,
+def write_shard(root: str | Path, episodes: list[EpisodeData], export: ExportConfig, resolution: int | str, fps: int,
                 encoder_threads: int | None = None) -> Path:
     """Write ``episodes`` as one finalized dataset at ``root``, atomically.
 
     The dataset is built in a hidden sibling folder and renamed to ``root`` only after
     ``finalize``, the synthesis table and the permission fix; an existing ``root`` is replaced.
     """
-    keys = schema.DatasetKeys.from_config(export)
+    keys = schema.dataset_schema(export, resolution).keys
     with staged_directory(root, create=False) as tmp:
         dataset = create_dataset(tmp, export, resolution, fps, encoder_threads,
                                  max_episode_frames=max(ep.num_frames for ep in episodes))
@@ -232,9 +234,9 @@ def decode_episode_frames(root: str | Path, export: ExportConfig, episode: int =
     ds = open_dataset(root, decode_backend=export.decode_backend, episodes=[episode])
     keys = schema.DatasetKeys.from_config(export)
     idx = evenly_spaced(len(ds), max_frames)
-    out: dict[str, list] = {c: [] for c in schema.CAMERAS}
+    out: dict[str, list] = {c: [] for c in keys.images}
     for i in idx:
         item = ds[int(i)]
-        for c in schema.CAMERAS:
-            out[c].append(to_uint8(np.transpose(item[keys.images[c]].numpy(), (1, 2, 0))))
+        for c, key in keys.images.items():
+            out[c].append(to_uint8(np.transpose(item[key].numpy(), (1, 2, 0))))
     return {c: np.stack(v) for c, v in out.items()}, [int(i) for i in idx]

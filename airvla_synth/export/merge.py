@@ -2,8 +2,10 @@
 
 `merge_datasets` calls ``lerobot.datasets.aggregate.aggregate_datasets`` (videos are remuxed,
 not re-encoded) into a new folder and carries the synthesis tables over with episode indices
-renumbered. Episodes keep the order of ``sources``. The merge stage builds it in a hidden
-staging folder renamed into place, so a killed merge leaves the previous output or none.
+renumbered. Episodes keep the order of ``sources``. Datasets whose schemas differ are refused
+first, with every difference listed (`airvla_synth.export.dataset_info.schema_differences`). The
+merge stage builds it in a hidden staging folder renamed into place, so a killed merge leaves
+the previous output or none.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import logging
 from pathlib import Path
 
 from airvla_synth.errors import InputError
+from airvla_synth.export.dataset_info import DatasetInfo, schema_differences
 from airvla_synth.export.lerobot import (
     dataset_repo_id,
     is_complete_dataset,
@@ -36,6 +39,7 @@ def merge_datasets(sources: list[str | Path], out: str | Path, repo_id: str) -> 
     for s in sources:
         if not is_complete_dataset(s):
             raise InputError("not a complete LeRobot dataset (meta/info.json, episodes and data)", s)
+    check_same_schema(sources)
     import av.logging  # lazy: PyAV loads FFmpeg; only video code needs it
 
     out = Path(out)
@@ -55,6 +59,16 @@ def merge_datasets(sources: list[str | Path], out: str | Path, repo_id: str) -> 
         write_synthesis_table(out, rows)
     make_group_readable(out)
     return out
+
+
+def check_same_schema(sources: list[Path]) -> None:
+    """InputError listing every difference between the first dataset's schema and each other's."""
+    infos = [DatasetInfo.read(s, "meta/info.json") for s in sources]
+    problems = [f"{info.root}: {d}" for info in infos[1:] for d in schema_differences(infos[0], info)]
+    if problems:
+        raise InputError(f"the datasets' schemas differ from {infos[0].root}'s, so they cannot be merged "
+                         f"({len(problems)} difference{'s' if len(problems) > 1 else ''}):\n  " + "\n  ".join(problems),
+                         infos[0].info_path)
 
 
 def _total_episodes(root: Path) -> int:

@@ -1,6 +1,6 @@
 """The dataset schema: keys, LeRobot features, and the state / action definition.
 
-State and action (docs/dataset.md; the 4-DoF-plus-gripper space of the real teleoperation data):
+Default layout (docs/dataset.md; the 4-DoF-plus-gripper space of the real teleoperation data):
 
 - ``state[k]`` float32 [7] = x, y, z (world metres), yaw (rad, (-pi, pi]) of the flown state
   at the frame instant ``t_k = k / fps``, 0, 0, gripper aperture in [0, 1] (1 = open);
@@ -8,33 +8,75 @@ State and action (docs/dataset.md; the 4-DoF-plus-gripper space of the real tele
   [-pi, pi)), 0, 0, gripper command in [-1, 1] (+1 = close) at index 6. The setpoint of
   frame k+1 is the flown state at the next frame instant, so the motion part of the
   action equals the state difference exactly; the last frame's motion action is 0.
+
+In general a `DatasetSchema` says, per dimension, which quantity of the vocabulary
+(`airvla_synth.export.names`: x, y, z, roll, pitch, yaw, gripper, pad) it holds, and what the
+action means:
+
+- ``delta``: motion dimensions ``setpoint_{k+1} - state_k`` (angles wrapped), 0 for the last
+  frame; the gripper dimension is the gripper command;
+- ``absolute``: motion dimensions ``setpoint_{k+1}`` itself (angles in (-pi, pi]), the last
+  frame's own state for the last frame; the gripper dimension is the next frame's aperture.
+
+Roll, pitch and yaw are the ZYX Euler angles of the flown attitude. Gripper values are mapped
+linearly into the dimension's range (aperture 0..1 -> lo..hi; command -1..+1 -> lo..hi): the
+native ranges by default, a matched dataset's observed ranges (``meta/stats.json``) otherwise.
+
+``export.match=<root>`` (`dataset_schema`) takes a LeRobot dataset's schema: its fps, features
+(keys, dtypes, shapes, names, in its order), codec and pixel format and robot type; state and action
+dimensions are mapped by name, cameras by ``export.cameras`` (every image key of the dataset must be
+written, and nothing else), the action meaning is ``export.action`` or, with "auto", what the
+dataset's own data fit (`airvla_synth.export.action_meaning`).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import dataclasses
+import functools
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from airvla_synth import geometry as geo
+from airvla_synth.errors import InputError
+from airvla_synth.export.action_meaning import ActionInference, infer_action_meaning
 from airvla_synth.export.config import ExportConfig
+from airvla_synth.export.dataset_info import DatasetInfo, feature_range, read_columns
+from airvla_synth.export.names import ANGLES, MOTION, map_names
+from airvla_synth.scene.cameras import ImageSize
 
 CAMERAS = ("external", "forward", "downward")
 """The dataset's cameras, in the order their features are declared."""
 
 STATE_NAMES = ("x", "y", "z", "yaw", "pad_0", "pad_1", "gripper_aperture")
 ACTION_NAMES = ("dx", "dy", "dz", "dyaw", "pad_0", "pad_1", "gripper_command")
+ABSOLUTE_ACTION_NAMES = ("x", "y", "z", "yaw", "pad_0", "pad_1", "gripper_aperture")
+"""Action names of the default layout with ``export.action=absolute``."""
 STATE_DIM = len(STATE_NAMES)
+DEFAULT_QUANTITIES = ("x", "y", "z", "yaw", "pad", "pad", "gripper")
+
+APERTURE_RANGE = (0.0, 1.0)
+"""Native gripper aperture (0 closed, 1 open)."""
+COMMAND_RANGE = (-1.0, 1.0)
+"""Native gripper command (+1 = close)."""
+VIDEO_NAMES = ["height", "width", "channels"]
+VECTOR_DTYPES = ("float32", "float64")
 
 OPENPI_CAMERA_KEYS = {"forward": "image", "downward": "wrist_image", "external": "3pov_1"}
 """Layout "openpi": pi0's LeRobot recipes call the main view ``image`` (here the forward
 camera the drone flies by), the manipulator view ``wrist_image`` (the downward camera that
 sees the gripper) and a third-person view ``3pov_1`` (the fixed external camera)."""
 
+STATE_KEYS = ("observation.state", "state")
+ACTION_KEYS = ("action", "actions")
+"""Keys a matched dataset's state / action may have (unless ``export.keys`` renames them)."""
+
 
 @dataclass(frozen=True)
 class DatasetKeys:
-    """The dataset key of each camera and of the state and action."""
+    """The dataset key of each written camera and of the state and action."""
 
     images: dict[str, str]
     state: str
@@ -42,55 +84,348 @@ class DatasetKeys:
 
     @staticmethod
     def from_config(export: ExportConfig) -> DatasetKeys:
-        """Keys of ``export.layout`` with ``export.keys`` renames (canonical airvla key -> name)."""
+        """Keys of ``export.layout`` with ``export.keys`` renames (canonical airvla key -> name), then
+        ``export.cameras`` (camera -> key; null leaves the camera out)."""
         if export.layout == "openpi":
             images = dict(OPENPI_CAMERA_KEYS)
         else:
             images = {c: f"observation.images.{c}" for c in CAMERAS}
         rename = export.keys
         images = {c: rename.get(f"observation.images.{c}", k) for c, k in images.items()}
-        return DatasetKeys(images=images, state=rename.get("observation.state", "observation.state"),
+        images = {c: export.cameras.get(c, k) for c, k in images.items()}
+        return DatasetKeys(images={c: images[c] for c in CAMERAS if images[c] is not None},
+                           state=rename.get("observation.state", "observation.state"),
                            action=rename.get("action", "action"))
 
 
-def features(export: ExportConfig, resolution: int) -> dict[str, dict]:
-    """LeRobot ``features`` of the dataset: three uint8 video cameras (H = W = ``resolution``),
-    state and action float32 [7] with per-dimension names."""
-    keys = DatasetKeys.from_config(export)
-    out: dict[str, dict] = {}
-    for cam in CAMERAS:
-        out[keys.images[cam]] = {"dtype": "video", "shape": (resolution, resolution, 3),
-                                 "names": ["height", "width", "channels"]}
-    out[keys.state] = {"dtype": "float32", "shape": (STATE_DIM,), "names": list(STATE_NAMES)}
-    out[keys.action] = {"dtype": "float32", "shape": (STATE_DIM,), "names": list(ACTION_NAMES)}
+@dataclass(frozen=True)
+class VectorLayout:
+    """A state or action vector: per dimension its name and quantity; its dtype; the range the
+    gripper dimension's values span (``gripper_range``: what aperture 0..1, or command -1..1, maps to)."""
+
+    names: tuple[str, ...]
+    quantities: tuple[str, ...]
+    dtype: str = "float32"
+    gripper_range: tuple[float, float] = APERTURE_RANGE
+
+    def feature(self) -> dict:
+        return {"dtype": self.dtype, "shape": (len(self.names),), "names": list(self.names)}
+
+
+@dataclass(frozen=True)
+class DatasetSchema:
+    """What the export writes: keys, image sizes, the state and action vectors and the action meaning.
+
+    ``video_features``: image key -> LeRobot feature (dtype, shape, names); ``source``: the matched
+    dataset root (None: the default layout); ``inference``: what the matched data say of the action
+    meaning; ``meaning_note``: how ``action_meaning`` was chosen.
+    """
+
+    keys: DatasetKeys
+    image_sizes: dict[str, ImageSize]
+    video_features: dict[str, dict]
+    state: VectorLayout
+    action: VectorLayout
+    action_meaning: str
+    meaning_note: str = ""
+    source: str | None = None
+    inference: ActionInference | None = None
+    order: tuple[str, ...] = field(default=())
+    """Feature keys in the order they are declared."""
+
+    @property
+    def cameras(self) -> tuple[str, ...]:
+        """The written cameras."""
+        return tuple(self.keys.images)
+
+    def features(self) -> dict[str, dict]:
+        """LeRobot ``features`` (without the bookkeeping columns LeRobot adds)."""
+        out = dict(self.video_features)
+        out[self.keys.state] = self.state.feature()
+        out[self.keys.action] = self.action.feature()
+        return {k: out[k] for k in self.order} if self.order else out
+
+    def state_and_action(self, p: np.ndarray, q: np.ndarray, aperture: np.ndarray,
+                         command: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """State [F, Ds] and action [F, Da] (the schema's dtypes) of the flown frames: positions ``p``
+        [F, 3] (world, m), attitudes ``q`` [F, 4] (unit q_WB, w x y z), gripper aperture [F] in
+        [0, 1] and command [F] in [-1, 1]."""
+        return state_and_action(p, q, aperture, command, self.state, self.action, self.action_meaning)
+
+    def summary(self) -> dict:
+        """JSON values for reports and stage digests."""
+        return {"source": self.source, "action": self.action_meaning, "action_note": self.meaning_note,
+                "state": {"key": self.keys.state, "names": list(self.state.names),
+                          "quantities": list(self.state.quantities), "dtype": self.state.dtype,
+                          "gripper_range": list(self.state.gripper_range)},
+                "action_vector": {"key": self.keys.action, "names": list(self.action.names),
+                                  "quantities": list(self.action.quantities), "dtype": self.action.dtype,
+                                  "gripper_range": list(self.action.gripper_range)},
+                "cameras": dict(self.keys.images), "image_sizes": {c: str(s) for c, s in self.image_sizes.items()},
+                "inference": dataclasses.asdict(self.inference) if self.inference else None}
+
+    def describe(self) -> str:
+        """One line: where the schema comes from and the action meaning."""
+        head = f"schema of {self.source}" if self.source else "default schema"
+        return f"{head}; action {self.action_meaning} ({self.meaning_note})"
+
+
+# ----------------------------------------------------------------------------- state and action
+def _heading(angle: np.ndarray) -> np.ndarray:
+    """Angles in (-pi, pi] (wrap_angle maps to [-pi, pi))."""
+    a = geo.wrap_angle(angle)
+    a[a <= -np.pi + 1e-12] = np.pi
+    return a
+
+
+def flown_quantities(p: np.ndarray, q: np.ndarray, needed: tuple[str, ...] = MOTION) -> dict[str, np.ndarray]:
+    """The motion quantities [F] (float64) of frames at positions ``p`` [F, 3] and attitudes ``q`` [F, 4];
+    angles in (-pi, pi]. Only the ``needed`` ones are computed (roll / pitch only when asked for)."""
+    p = np.asarray(p, dtype=float).reshape(-1, 3)
+    out = {"x": p[:, 0], "y": p[:, 1], "z": p[:, 2]}
+    q = np.asarray(q, dtype=float).reshape(len(p), 4)
+    out["yaw"] = _heading(geo.yaw_from_quat(q))
+    if "roll" in needed or "pitch" in needed:
+        roll, pitch, _ = geo.euler_zyx_from_quat(q)
+        out["roll"], out["pitch"] = _heading(roll), pitch
     return out
 
 
-def state_from_flown(positions: np.ndarray, yaws: np.ndarray, apertures: np.ndarray) -> np.ndarray:
-    """State [F, 7] float32 from world positions [F, 3] (m), yaws [F] (rad) and apertures [F] in [0, 1]."""
-    positions = np.asarray(positions, dtype=float).reshape(-1, 3)
-    n = len(positions)
-    state = np.zeros((n, STATE_DIM), dtype=np.float64)
-    state[:, :3] = positions
-    state[:, 3] = geo.wrap_angle(np.asarray(yaws, dtype=float).reshape(n))
-    # wrap_angle maps to [-pi, pi); the heading convention is (-pi, pi]
-    state[state[:, 3] <= -np.pi + 1e-12, 3] = np.pi
-    state[:, 6] = np.clip(np.asarray(apertures, dtype=float).reshape(n), 0.0, 1.0)
-    return state.astype(np.float32)
+def _rescale(values: np.ndarray, src: tuple[float, float], dst: tuple[float, float]) -> np.ndarray:
+    """Linear map of ``values`` from range ``src`` onto ``dst`` (unchanged when they are equal)."""
+    if tuple(src) == tuple(dst):
+        return values
+    return dst[0] + (values - src[0]) * (dst[1] - dst[0]) / (src[1] - src[0])
 
 
-def actions_from_states(state: np.ndarray, gripper_command: np.ndarray) -> np.ndarray:
-    """Action [F, 7] float32: next frame's state minus this frame's for x, y, z, yaw (wrapped),
-    0 for the last frame; the gripper command [F] (clipped to [-1, 1]) at index 6.
+def state_from_flown(flown: dict[str, np.ndarray], aperture: np.ndarray, layout: VectorLayout) -> np.ndarray:
+    """State [F, D] of ``layout`` from `flown_quantities` and the gripper aperture [F] in [0, 1]."""
+    n = len(flown["x"])
+    state = np.zeros((n, len(layout.quantities)), dtype=np.float64)
+    gripper = _rescale(np.clip(np.asarray(aperture, dtype=float).reshape(n), 0.0, 1.0), APERTURE_RANGE,
+                       layout.gripper_range)
+    for j, quantity in enumerate(layout.quantities):
+        if quantity in MOTION:
+            state[:, j] = flown[quantity]
+        elif quantity == "gripper":
+            state[:, j] = gripper
+    return state.astype(layout.dtype)
 
-    Differences are taken in float64 of the float32 states, so ``state[k] + action[k]`` gives
-    ``state[k+1]`` to float32 rounding.
+
+def actions_from_flown(flown: dict[str, np.ndarray], aperture: np.ndarray, command: np.ndarray,
+                       layout: VectorLayout, meaning: str, state_dtype: str = "float32") -> np.ndarray:
+    """Action [F, D] of ``layout`` with ``meaning`` ("delta" | "absolute", module docstring).
+
+    Motion values are taken from the flown quantities rounded to ``state_dtype`` (what the state
+    holds), differences in float64, so ``state[k] + action[k]`` gives ``state[k+1]`` (delta) and
+    ``action[k]`` equals ``state[k+1]`` (absolute) to the dtype's rounding.
     """
-    s = np.asarray(state, dtype=np.float32).astype(np.float64)
-    n = len(s)
-    action = np.zeros((n, STATE_DIM), dtype=np.float64)
-    if n > 1:
-        action[:-1, :3] = s[1:, :3] - s[:-1, :3]
-        action[:-1, 3] = geo.wrap_angle(s[1:, 3] - s[:-1, 3])
-    action[:, 6] = np.clip(np.asarray(gripper_command, dtype=float).reshape(n), -1.0, 1.0)
-    return action.astype(np.float32)
+    n = len(flown["x"])
+    action = np.zeros((n, len(layout.quantities)), dtype=np.float64)
+    for j, quantity in enumerate(layout.quantities):
+        if quantity in MOTION:
+            s = flown[quantity].astype(state_dtype).astype(np.float64)
+            if meaning == "delta":
+                if n > 1:
+                    d = s[1:] - s[:-1]
+                    action[:-1, j] = geo.wrap_angle(d) if quantity in ANGLES else d
+            else:
+                action[:, j] = np.concatenate([s[1:], s[-1:]])
+        elif quantity == "gripper":
+            if meaning == "delta":
+                action[:, j] = _rescale(np.clip(np.asarray(command, dtype=float).reshape(n), -1.0, 1.0),
+                                        COMMAND_RANGE, layout.gripper_range)
+            else:
+                a = np.clip(np.asarray(aperture, dtype=float).reshape(n), 0.0, 1.0)
+                action[:, j] = _rescale(np.concatenate([a[1:], a[-1:]]), APERTURE_RANGE, layout.gripper_range)
+    return action.astype(layout.dtype)
+
+
+DEFAULT_STATE = VectorLayout(STATE_NAMES, DEFAULT_QUANTITIES)
+DEFAULT_ACTION = VectorLayout(ACTION_NAMES, DEFAULT_QUANTITIES, gripper_range=COMMAND_RANGE)
+"""The default layout's vectors (delta actions)."""
+
+
+def state_and_action(p: np.ndarray, q: np.ndarray, aperture: np.ndarray, command: np.ndarray,
+                     state: VectorLayout = DEFAULT_STATE, action: VectorLayout = DEFAULT_ACTION,
+                     meaning: str = "delta") -> tuple[np.ndarray, np.ndarray]:
+    """State [F, Ds] and action [F, Da] (the layouts' dtypes) of the flown frames: positions ``p``
+    [F, 3] (world, m), attitudes ``q`` [F, 4] (unit q_WB, w x y z), gripper aperture [F] in [0, 1]
+    and command [F] in [-1, 1]; ``meaning`` "delta" or "absolute"."""
+    flown = flown_quantities(p, q, state.quantities + action.quantities)
+    return (state_from_flown(flown, aperture, state),
+            actions_from_flown(flown, aperture, command, action, meaning, state.dtype))
+
+
+# ----------------------------------------------------------------------------- the schema
+def default_schema(export: ExportConfig, size: ImageSize) -> DatasetSchema:
+    """The ``export.layout`` schema: three cameras at ``size``, state / action of the module docstring."""
+    keys = DatasetKeys.from_config(export)
+    meaning = "absolute" if export.action == "absolute" else "delta"
+    video = {keys.images[c]: {"dtype": "video", "shape": size.shape, "names": list(VIDEO_NAMES)}
+             for c in keys.images}
+    note = "export.action" if export.action != "auto" else "export.action=auto without export.match: delta"
+    action = DEFAULT_ACTION if meaning == "delta" else VectorLayout(ABSOLUTE_ACTION_NAMES, DEFAULT_QUANTITIES)
+    return DatasetSchema(keys=keys, image_sizes={c: size for c in keys.images}, video_features=video,
+                         state=DEFAULT_STATE, action=action, action_meaning=meaning, meaning_note=note)
+
+
+@dataclass(frozen=True)
+class MatchedLayout:
+    """What a matched dataset's info.json fixes (read without its data): keys, image sizes and
+    features, the state / action names mapped to quantities, dtypes, feature order."""
+
+    info: DatasetInfo
+    keys: DatasetKeys
+    image_sizes: dict[str, ImageSize]
+    video_features: dict[str, dict]
+    state: VectorLayout
+    action: VectorLayout
+
+    @property
+    def image_size(self) -> ImageSize:
+        """The size the run renders at: the downward camera's (the gripper library's), else the first's."""
+        return self.image_sizes.get("downward") or next(iter(self.image_sizes.values()))
+
+
+def _vector_key(info: DatasetInfo, export: ExportConfig, canonical: str, candidates: tuple[str, ...]) -> str:
+    if canonical in export.keys:
+        key = export.keys[canonical]
+        if key not in info.features:
+            raise InputError(f"export.keys renames {canonical} to {key!r}, which the dataset does not have "
+                             f"(features: {', '.join(info.features)})", info.info_path, f"export.keys.{canonical}")
+        return key
+    for key in candidates:
+        if key in info.features:
+            return key
+    raise InputError(f"no {' / '.join(candidates)} feature (features: {', '.join(info.features)}); name it with "
+                     f"export.keys.{canonical}=<key>", info.info_path, "features")
+
+
+def _vector(info: DatasetInfo, key: str, export: ExportConfig) -> VectorLayout:
+    dtype = info.features[key].get("dtype")
+    if dtype not in VECTOR_DTYPES:
+        raise InputError(f"{key}: dtype {dtype!r} cannot be written (dtypes: {', '.join(VECTOR_DTYPES)})",
+                         info.info_path, f"features.{key}.dtype")
+    names = info.vector_names(key)
+    quantities = map_names(names, export.names, key, info.info_path, f"features.{key}.names")
+    return VectorLayout(tuple(names), quantities, dtype)
+
+
+@functools.lru_cache(maxsize=16)
+def _read_info(root: str, mtime_ns: int) -> DatasetInfo:
+    return DatasetInfo.read(root)
+
+
+def read_matched_info(root: str | Path) -> DatasetInfo:
+    """`DatasetInfo.read`, cached while ``meta/info.json`` is unchanged."""
+    path = Path(root) / "meta" / "info.json"
+    try:
+        mtime = path.stat().st_mtime_ns
+    except OSError:
+        mtime = -1
+    return _read_info(str(Path(root).resolve()), mtime)
+
+
+def matched_layout(export: ExportConfig) -> MatchedLayout:
+    """Read ``export.match``'s info.json and map it (InputError naming the file and what does not map):
+    every image key to a camera, state and action names to quantities; features the synthesis cannot
+    write are an error."""
+    info = read_matched_info(export.match)
+    state_key = _vector_key(info, export, "observation.state", STATE_KEYS)
+    action_key = _vector_key(info, export, "action", ACTION_KEYS)
+    stored = [k for k, f in info.features.items() if f.get("dtype") == "image"]
+    if stored:
+        raise InputError(f"image features stored as images, not video: {stored}; only video features can be "
+                         f"written", info.info_path, "features")
+    other = [k for k in info.features if k not in info.video_keys and k not in (state_key, action_key)]
+    if other:
+        raise InputError(f"features the synthesis cannot produce: {other} (it writes video cameras, "
+                         f"{state_key} and {action_key})", info.info_path, "features")
+    wanted = DatasetKeys.from_config(export).images
+    unmapped = [k for k in info.video_keys if k not in wanted.values()]
+    extra = {c: k for c, k in wanted.items() if k not in info.video_keys}
+    if unmapped or extra:
+        parts = []
+        if unmapped:
+            parts.append(f"dataset image keys no camera is mapped to: {unmapped}")
+        if extra:
+            parts.append("cameras mapped to keys the dataset does not have: "
+                         + ", ".join(f"{c} -> {k}" for c, k in extra.items()))
+        raise InputError("; ".join(parts) + f" (the dataset's image keys: {info.video_keys}); set "
+                         f"export.cameras.<forward|downward|external>=<key>, null to leave a camera out",
+                         info.info_path, "export.cameras")
+    keys = DatasetKeys(images=wanted, state=state_key, action=action_key)
+    sizes, video = {}, {}
+    for cam, key in wanted.items():
+        f = info.features[key]
+        sizes[cam] = info.image_size(key)
+        video[key] = {"dtype": "video", "shape": tuple(int(s) for s in f["shape"]),
+                      "names": list(f.get("names") or VIDEO_NAMES)}
+    return MatchedLayout(info, keys, sizes, video, _vector(info, state_key, export), _vector(info, action_key, export))
+
+
+def _gripper_range(info: DatasetInfo, key: str, layout: VectorLayout, columns: dict | None,
+                   native: tuple[float, float]) -> tuple[float, float]:
+    """The observed range of the gripper dimension (stats.json, else the data); ``native`` when none
+    or when it is degenerate (the gripper never moved)."""
+    if "gripper" not in layout.quantities:
+        return native
+    j = layout.quantities.index("gripper")
+    lo_hi = feature_range(info.root, key, j)
+    if lo_hi is None and columns is not None and len(columns[key]):
+        lo_hi = float(columns[key][:, j].min()), float(columns[key][:, j].max())
+    if lo_hi is None or not np.isfinite(lo_hi).all() or lo_hi[1] - lo_hi[0] < 1e-6:
+        return native
+    return lo_hi
+
+
+@functools.lru_cache(maxsize=16)
+def _matched_schema(export_json: str, info_mtime: int) -> DatasetSchema:
+    export = ExportConfig(**json.loads(export_json))
+    m = matched_layout(export)
+    info = m.info
+    columns = None
+    if info.total_episodes > 0:
+        columns = read_columns(info.root, (m.keys.state, m.keys.action))
+    inference = None
+    if columns is not None and len(columns["episode_index"]):
+        inference = infer_action_meaning(columns[m.keys.state], columns[m.keys.action], columns["episode_index"],
+                                         m.state.quantities, m.action.quantities, export.action_ratio)
+    if export.action != "auto":
+        meaning = export.action
+        note = "export.action" + (f"; {inference.describe()}" if inference else "; no episodes to check it against")
+    elif inference is None:
+        raise InputError("export.action=auto: the dataset has no episodes to infer the action meaning from; set "
+                         "export.action=delta|absolute", info.info_path, "export.action")
+    elif inference.meaning is None:
+        raise InputError(f"export.action=auto: {inference.describe()}; set export.action=delta|absolute",
+                         info.info_path, "export.action")
+    else:
+        meaning = inference.meaning
+        note = f"inferred: {inference.describe()}"
+    native_action = APERTURE_RANGE if meaning == "absolute" else COMMAND_RANGE
+    state = dataclasses.replace(m.state, gripper_range=_gripper_range(info, m.keys.state, m.state, columns,
+                                                                      APERTURE_RANGE))
+    action = dataclasses.replace(m.action, gripper_range=_gripper_range(info, m.keys.action, m.action, columns,
+                                                                        native_action))
+    return DatasetSchema(keys=m.keys, image_sizes=m.image_sizes, video_features=m.video_features, state=state,
+                         action=action, action_meaning=meaning, meaning_note=note, source=str(info.root),
+                         inference=inference, order=tuple(info.features))
+
+
+def dataset_schema(export: ExportConfig, size: ImageSize | int | str | None = None) -> DatasetSchema:
+    """The schema the export writes: ``export.match``'s (cached while its info.json is unchanged), or the
+    default layout at ``size`` (`ImageSize.parse` forms)."""
+    if export.match:
+        path = Path(export.match) / "meta" / "info.json"
+        mtime = path.stat().st_mtime_ns if path.is_file() else -1
+        return _matched_schema(json.dumps(dataclasses.asdict(export), sort_keys=True), mtime)
+    if size is None:
+        raise ValueError("the default schema needs an image size")
+    return default_schema(export, ImageSize.parse(size))
+
+
+def features(export: ExportConfig, resolution: ImageSize | int | str) -> dict[str, dict]:
+    """LeRobot ``features`` of the dataset (`dataset_schema`)."""
+    return dataset_schema(export, resolution).features()

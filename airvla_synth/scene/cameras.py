@@ -11,6 +11,7 @@ asks the rig for its cameras.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,6 +22,48 @@ from airvla_synth.scene.spec import BodyCamera, CameraRigSpec, SceneCamera
 BODY_CAMERAS = ("forward", "downward")
 SCENE_CAMERAS = ("external",)
 CAMERA_NAMES = ("external", "forward", "downward")
+
+
+MIN_SIDE, MAX_SIDE = 16, 4096
+"""Range of an image side, px."""
+_SIZE = re.compile(r"^\s*(\d+)\s*[xX]\s*(\d+)\s*$")
+
+
+@dataclass(frozen=True)
+class ImageSize:
+    """An image size in pixels: ``width`` x ``height`` (arrays are [height, width, 3])."""
+
+    width: int
+    height: int
+
+    @staticmethod
+    def parse(value: int | str | tuple[int, int] | ImageSize) -> ImageSize:
+        """``N`` (square), ``"W x H"`` / ``"WxH"`` (e.g. ``"96x72"``: 96 wide, 72 high), (W, H) or an ImageSize.
+        Raises ValueError with a message saying what was expected."""
+        if isinstance(value, ImageSize):
+            return value
+        if isinstance(value, (tuple, list)) and len(value) == 2:
+            w, h = value
+        elif isinstance(value, int) and not isinstance(value, bool):
+            w = h = value
+        elif isinstance(value, str) and value.strip().isdigit():
+            w = h = int(value)
+        elif isinstance(value, str) and _SIZE.match(value):
+            w, h = (int(g) for g in _SIZE.match(value).groups())
+        else:
+            raise ValueError(f"expected an integer N (N x N px) or a size W x H such as 96x72, got {value!r}")
+        for side, name in ((w, "width "), (h, "height ")) if w != h else ((w, ""),):
+            if not isinstance(side, (int, np.integer)) or not MIN_SIDE <= side <= MAX_SIDE:
+                raise ValueError(f"{name}must be >= {MIN_SIDE} and <= {MAX_SIDE} px, got {side!r}")
+        return ImageSize(int(w), int(h))
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """(height, width, 3) of an RGB image of this size."""
+        return (self.height, self.width, 3)
+
+    def __str__(self) -> str:
+        return f"{self.width}x{self.height}"
 
 
 @dataclass(frozen=True)
@@ -141,8 +184,12 @@ class CameraRig:
     def names(self) -> tuple[str, ...]:
         return tuple(self.T_WC_scene) + tuple(self.T_BC)
 
-    def camera(self, name: str, T_WB: np.ndarray | None, width: int, height: int | None = None) -> Camera:
-        """Camera ``name`` for body pose ``T_WB`` (ignored for scene cameras) at ``width`` x ``height``."""
+    def camera(self, name: str, T_WB: np.ndarray | None, width: int | ImageSize, height: int | None = None) -> Camera:
+        """Camera ``name`` for body pose ``T_WB`` (ignored for scene cameras) at ``width`` x ``height``
+        (``height`` None: square, or ``width`` is an `ImageSize`). Square pixels: the rig's horizontal
+        field of view spans the width, the vertical one follows from the aspect."""
+        if isinstance(width, ImageSize):
+            width, height = width.width, width.height
         height = width if height is None else height
         if name in self.T_WC_scene:
             T_WC = self.T_WC_scene[name]
@@ -154,6 +201,7 @@ class CameraRig:
             raise KeyError(f"unknown camera {name!r}; rig has {self.names}")
         return Camera.from_fov(T_WC, self.hfov_deg[name], width, height)
 
-    def cameras_along(self, name: str, T_WB: np.ndarray, width: int, height: int | None = None) -> list[Camera]:
+    def cameras_along(self, name: str, T_WB: np.ndarray, width: int | ImageSize,
+                      height: int | None = None) -> list[Camera]:
         """Camera ``name`` for each body pose in ``T_WB`` [T, 4, 4]."""
         return [self.camera(name, T, width, height) for T in np.asarray(T_WB)]

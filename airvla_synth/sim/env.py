@@ -13,7 +13,7 @@ Observation = one dataset frame at the current instant, made by the export's own
 ``{"pixels": {"external", "forward", "downward": uint8 [H, W, 3]}, "agent_pos": float32 [7]}``,
 images from `airvla_synth.episode.render_views` (body cameras at ``T_WB @ T_BC``, the drone drawn
 into the external view, the gripper composited on the downward one), state from
-`schema.state_from_flown` (x, y, z, yaw, 0, 0, aperture). The key names are LeRobot's env
+`schema.state_and_action` (the default layout: x, y, z, yaw, 0, 0, aperture). The key names are LeRobot's env
 convention (``preprocess_observation`` maps ``pixels/<cam>`` to ``observation.images.<cam>`` and
 ``agent_pos`` to ``observation.state``); `dataset_frame` maps them to the dataset's own keys.
 
@@ -104,7 +104,7 @@ class AirvlaEnv(gym.Env):
 
     # ----------------------------------------------------------------------------- spaces
     def _observation_space(self) -> spaces.Dict:
-        res = self.config.resolution
+        shape = self.config.image_size.shape  # (H, W, 3)
         room_lo = np.asarray(self.scene.room.min, dtype=np.float32) - ROOM_MARGIN_M
         room_hi = np.asarray(self.scene.room.max, dtype=np.float32) + ROOM_MARGIN_M
         # the pads are always 0; their bounds are [-1, 1] so that no dimension of the box is degenerate
@@ -112,7 +112,7 @@ class AirvlaEnv(gym.Env):
         high = np.concatenate([room_hi, [np.pi, 1.0, 1.0, 1.0]]).astype(np.float32)
         parts: dict[str, spaces.Space] = {STATE: spaces.Box(low, high, (schema.STATE_DIM,), np.float32)}
         if self.observe_images:
-            parts[PIXELS] = spaces.Dict({cam: spaces.Box(0, 255, (res, res, 3), np.uint8) for cam in schema.CAMERAS})
+            parts[PIXELS] = spaces.Dict({cam: spaces.Box(0, 255, shape, np.uint8) for cam in schema.CAMERAS})
         return spaces.Dict(parts)
 
     def _action_space(self) -> spaces.Box:
@@ -261,8 +261,9 @@ class AirvlaEnv(gym.Env):
     # ----------------------------------------------------------------------------- observations
     def _dataset_state(self) -> np.ndarray:
         """The dataset state [7] float32 now (x, y, z, yaw, 0, 0, aperture)."""
-        yaw = geo.yaw_from_quat(self._x[ATTITUDE])
-        return schema.state_from_flown(self._x[None, POSITION], np.array([yaw]), np.array([self._aperture]))[0]
+        state, _ = schema.state_and_action(self._x[None, POSITION], self._x[None, ATTITUDE], np.array([self._aperture]),
+                                           np.array([self._command]))
+        return state[0]
 
     def frame_states(self) -> FrameStates:
         """The current instant as the one-frame `FrameStates` the export renders."""

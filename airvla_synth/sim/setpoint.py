@@ -3,7 +3,8 @@
 A dataset action (`airvla_synth.export.schema`) names the setpoint of the next frame: with the
 "delta" meaning ``setpoint_{k+1} = state_k + action_k`` for x, y, z and yaw, with "absolute"
 ``setpoint_{k+1} = action_k``; index 6 is the gripper command in [-1, 1] (+1 = close), the pads
-(4, 5) are ignored. This module is the inverse of `schema.actions_from_states`.
+(4, 5) are ignored. This module is the inverse of the default layout's actions
+(`schema.state_and_action`).
 
 Over the frame [t_k, t_k + T] (T = 1 / fps) the MPC tracks a straight ramp from the measured
 position and yaw at t_k to the setpoint at t_k + T, at the constant velocity v (and yaw rate) that

@@ -46,6 +46,7 @@ from airvla_synth.batch.ordered import run_in_order
 from airvla_synth.compositing.library import load_library
 from airvla_synth.errors import InputError
 from airvla_synth.export.lerobot import write_shard
+from airvla_synth.export.schema import dataset_schema
 from airvla_synth.randomize.acceptance import AttemptStatus, RejectReason, reason_key
 from airvla_synth.randomize.attempt import fly_attempt
 from airvla_synth.randomize.trajectory_files import (
@@ -159,13 +160,17 @@ def rejected_reasons(outcomes: dict[int, AttemptOutcome]) -> dict[str, int]:
 # ----------------------------------------------------------------------------- inputs
 def episode_inputs(config, spec: SceneSpec, splat_path: Path, library_path: Path) -> StageInputs:
     """Everything one episode's bytes depend on: what its flight depends on, plus resolution, fps,
-    rendering (not the thread count), compositing and export sections, the splat and gripper library
-    files and the code that renders and writes it (not the episode count, workers or threads)."""
+    rendering (not the thread count), compositing and export sections (and a matched dataset's schema),
+    the splat and gripper library files and the code that renders and writes it (not the episode count,
+    workers, threads or ``export.merge_with``)."""
     render = dataclasses.asdict(config.render)
     render.pop("threads", None)
     flight = trajectory_inputs(config, spec)
+    export = dataclasses.asdict(config.export)
+    export.pop("merge_with")  # what a later stage merges the dataset with, not the episodes
+    matched = (dataset_schema(config.export).summary(),) if config.export.match else ()
     return StageInputs(values=(*flight.values, config.resolution, config.fps, render, config.compositing,
-                               config.export), files=(Path(splat_path), Path(library_path)),
+                               export, *matched), files=(Path(splat_path), Path(library_path)),
                        code=flight.code + CODE)
 
 
@@ -254,12 +259,13 @@ def produce_attempt(config, attempt_index: int, context: WorkerContext) -> Attem
 
     gaussians = _cached(f"splat:{context.splat_path}", lambda: load_ply(context.splat_path))
     library = _cached(f"library:{context.library_path}", lambda: load_library(context.library_path))
-    views = ep.render_views(config, spec, gaussians, frames, library)
+    layout = dataset_schema(config.export, config.image_size)
+    views = ep.render_views(config, spec, gaussians, frames, library, layout.image_sizes)
     timings.update(views.timings)
 
     start = time.perf_counter()
     synthesis = {"attempt_index": attempt_index, "seed": config.seed, **traj.synthesis}
-    episode = ep.dataset_episode(frames, views.images, traj.task, synthesis)
+    episode = ep.dataset_episode(frames, views.images, traj.task, synthesis, layout)
     shard = paths.shard(attempt_index)
     write_shard(shard, [episode], config.export, config.resolution, config.fps,
                 encoder_threads=context.threads or None)

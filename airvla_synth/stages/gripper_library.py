@@ -5,7 +5,7 @@ folder with ``apertures.csv``, columns ``file,aperture``), otherwise they are ge
 (`airvla_synth.compositing.frames.generate_downward_frames`) over the scene's procedural room (cheap
 for every scene kind, and the room whose floor / table / bin / object the spec describes exactly),
 which also gives ground-truth masks. Only the gripper's pixels enter the library, so the
-backgrounds need only vary. Frames are used at ``resolution`` px (real frames are resized).
+backgrounds need only vary. Frames are used at ``resolution`` (N or W x H px; real frames are resized).
 
 The folder holds ``library.npz``, a PNG preview per aperture, ``segmentation.png`` and
 ``report.json`` (per-frame IoU against ground truth when known, consistency outliers).
@@ -46,7 +46,8 @@ def library_path(result: StageResult) -> Path:
 def gripper_library_stage(config, force: bool = False, progress: bool = True) -> StageResult:
     """Build (or find up to date) the run's gripper library; the summary is the stage's report."""
     cc = config.compositing
-    res = config.resolution
+    res = config.resolution  # as configured (N or "WxH"), for the digest and the report
+    size = config.image_size
     spec = load_scene(config.scene)
     library_inputs = {k: v for k, v in asdict(cc).items() if k not in COMPOSITING_TIME_KEYS}
     if cc.backend == "sam":  # fail on a missing checkpoint / package before any frame is made
@@ -65,7 +66,7 @@ def gripper_library_stage(config, force: bool = False, progress: bool = True) ->
     def build(out: Path) -> dict:
         start = time.perf_counter()
         if room is None:
-            images, apertures, names = read_frames_dir(cc.frames_dir, res)
+            images, apertures, names = read_frames_dir(cc.frames_dir, size)
             truth, targets, occluded = None, names, 0
             distinct = np.unique(apertures)  # logged apertures: their own bins if few, else the config's
             bins = distinct.tolist() if len(distinct) <= 32 else list(cc.apertures)
@@ -73,7 +74,7 @@ def gripper_library_stage(config, force: bool = False, progress: bool = True) ->
             if resolve_backend(config.render.backend) == "cpu":
                 set_threads(config.render.threads)
             rng = stream_rng(config.seed, GRIPPER_FRAMES)
-            frames = generate_downward_frames(spec, load_ply(room), cc.frames, cc.apertures, res, rng,
+            frames = generate_downward_frames(spec, load_ply(room), cc.frames, cc.apertures, size, rng,
                                               config.render.backend, background=tuple(config.render.background),
                                               progress=progress)
             images, apertures, truth, targets = frames.images, frames.apertures, frames.masks, frames.targets
@@ -102,8 +103,8 @@ def gripper_library_stage(config, force: bool = False, progress: bool = True) ->
             "config": asdict(cc), "per_frame": per_frame,
         }
         if truth is not None:
-            x0, y0, x1, y1 = box_pixels(cc.box, res, res)
-            inside = np.zeros((res, res), bool)
+            x0, y0, x1, y1 = box_pixels(cc.box, size.width, size.height)
+            inside = np.zeros((size.height, size.width), bool)
             inside[y0:y1, x0:x1] = True
             ious = np.array([r["iou"] for r in per_frame])
             raw = np.array([r["iou_raw"] for r in per_frame])

@@ -17,7 +17,7 @@ from airvla_synth import geometry as geo
 from airvla_synth.compositing.external import render_external_episode
 from airvla_synth.figures import write_filmstrip
 from airvla_synth.render.api import render_batch, resolve_backend, set_threads
-from airvla_synth.scene.cameras import CameraRig
+from airvla_synth.scene.cameras import CameraRig, ImageSize
 from airvla_synth.scene.spec import SceneSpec, load_scene
 from airvla_synth.splats.gaussians import Gaussians
 from airvla_synth.stages.splat import load_scene_splat
@@ -41,9 +41,11 @@ def course_poses(spec: SceneSpec, n: int) -> np.ndarray:
     return out
 
 
-def render_course_views(gaussians: Gaussians, spec: SceneSpec, T_WB: np.ndarray, resolution: int, backend: str,
-                        background, aperture: float = 1.0) -> dict[str, list[np.ndarray]]:
-    """RGB images {external, forward, downward: [len(T_WB) x (res, res, 3)]} at body poses ``T_WB``."""
+def render_course_views(gaussians: Gaussians, spec: SceneSpec, T_WB: np.ndarray, resolution: int | ImageSize,
+                        backend: str, background, aperture: float = 1.0) -> dict[str, list[np.ndarray]]:
+    """RGB images {external, forward, downward: [len(T_WB) x (H, W, 3)]} at body poses ``T_WB``
+    (``resolution``: N px square or an `ImageSize`)."""
+    resolution = ImageSize.parse(resolution)
     rig = CameraRig.from_spec(spec.cameras)
     ext = rig.camera("external", None, resolution)
     out = {"external": [r.rgb for r in render_external_episode(gaussians, T_WB, np.full(len(T_WB), aperture), ext,
@@ -64,7 +66,7 @@ def preview_stage(config, poses: int) -> tuple[Path, str]:
         set_threads(config.render.threads)
     T_WB = course_poses(spec, poses)
     start = time.perf_counter()
-    images = render_course_views(gaussians, spec, T_WB, config.resolution, backend, config.render.background)
+    images = render_course_views(gaussians, spec, T_WB, config.image_size, backend, config.render.background)
     elapsed = time.perf_counter() - start
     frames = sum(len(v) for v in images.values())
     titles = [f"({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f})" for p in T_WB[:, :3, 3]]

@@ -35,6 +35,7 @@ from airvla_synth.compositing.preview import write_compositing_preview
 from airvla_synth.dynamics.state import POSITION
 from airvla_synth.episode import sample_frames
 from airvla_synth.export.lerobot import decode_episode_frames
+from airvla_synth.export.schema import dataset_schema
 from airvla_synth.figures import save_figure, subplots, write_filmstrip
 from airvla_synth.randomize.plots import Track, plot_draws, plot_recovery, plot_trajectories
 from airvla_synth.randomize.recovery import recovery_summary
@@ -66,6 +67,10 @@ class RunResult:
     workers: int = 1
     accepted_now: int = 0
     """Episodes this run produced (not read from the journal)."""
+    schema: str = ""
+    """Where the dataset's schema came from and the action meaning (`DatasetSchema.describe`)."""
+    training_set: Path | None = None
+    """``<work>/training_set`` when ``export.merge_with`` merged a real dataset with the synthetic one."""
 
 
 def episode_step_seconds(outcomes) -> dict[str, float]:
@@ -116,7 +121,7 @@ def _compositing_preview(config, paths: BatchPaths, attempt: int, splat: Path, l
     frames = sample_frames(traj.t, traj.x, traj.gripper_aperture, traj.gripper_command, config.fps)
     idx = np.asarray(frame_idx, dtype=int)
     rig = CameraRig.from_spec(load_scene(config.scene).cameras)
-    cams = [rig.camera("downward", frames.T_WB[i], config.resolution) for i in idx]
+    cams = [rig.camera("downward", frames.T_WB[i], config.image_size) for i in idx]
     raw = np.stack([r.rgb for r in render_batch(load_ply(splat), cams, backend=config.render.backend,
                                                  background=tuple(config.render.background))])
     after = composite_episode(raw, frames.aperture[idx], load_library(library), config.compositing.feather_px,
@@ -167,7 +172,7 @@ def report_stage(config, result: RunResult, chosen: list[int], splat: Path, libr
             attempt("filmstrip", filmstrip)
             if film:
                 attempt("compositing", lambda: _compositing_preview(config, paths, chosen[0], splat, library,
-                                                                    film["external"], film_idx,
+                                                                    film.get("external"), film_idx,
                                                                     png_dir / "compositing.png"))
         recovery_rows = [{**(m.get("recovery") or {}), "kind": t.synthesis.get("kind")}
                          for k in chosen if (t := read_attempt(paths.trajectories, k)) is not None
@@ -195,6 +200,8 @@ def report_stage(config, result: RunResult, chosen: list[int], splat: Path, libr
             "frames": result.frames,
             "dataset": str(result.dataset),
             "dataset_layout": config.export.layout,
+            "dataset_schema": dataset_schema(config.export, config.image_size).summary(),
+            "training_set": str(result.training_set) if result.training_set else None,
             "episode_attempts": chosen,
             "attempts_flown": flown,
             "attempts_accepted": accepted,

@@ -6,7 +6,8 @@
 2. ``gripper_library`` (`airvla_synth.stages.gripper_library`);
 3. ``episodes`` (`airvla_synth.stages.episodes`: trajectories, renders, compositing and one shard
    dataset per accepted attempt, over the driver / processes / Ray, resumable);
-4. ``merge``: the chosen shards merged into ``<work>/dataset`` (`airvla_synth.stages.merge`);
+4. ``merge``: the chosen shards merged into ``<work>/dataset`` (`airvla_synth.stages.merge`), and
+   with ``export.merge_with`` ``training_set``: the real dataset and it merged into ``<work>/training_set``;
 5. ``report``: ``<work>/report.json`` and PNGs (`airvla_synth.stages.report`).
 """
 
@@ -15,12 +16,13 @@ from __future__ import annotations
 import time
 
 from airvla_synth.artifacts import StageResult
+from airvla_synth.export.schema import dataset_schema
 from airvla_synth.scene.spec import load_scene
 from airvla_synth.stages.capture import capture_stage
 from airvla_synth.stages.colmap import colmap_stage
 from airvla_synth.stages.episodes import BatchPaths, episodes_stage, read_journal, rejected_reasons, shard_paths
 from airvla_synth.stages.gripper_library import gripper_library_stage, library_path
-from airvla_synth.stages.merge import merge_stage
+from airvla_synth.stages.merge import merge_stage, training_set_stage
 from airvla_synth.stages.report import REPORT_NAME, RunResult, report_stage
 from airvla_synth.stages.splat import SPLAT_NAME, splat_stage
 
@@ -44,6 +46,9 @@ def run_pipeline(config, workers: int | None = None, ray_address: str | None = N
     library = library_path(timed("gripper_library", lambda: gripper_library_stage(config, progress=progress)))
     episodes = timed("episodes", lambda: episodes_stage(config, splat, library, workers, ray_address, progress))
     dataset = timed("merge", lambda: merge_stage(config, shard_paths(config, episodes))).path
+    training_set = None
+    if config.export.merge_with:
+        training_set = timed("training_set", lambda: training_set_stage(config, dataset)).path
 
     ran_episodes = episodes.ran and episodes.summary.get("ran", 0) > 0
     skipped = [name for name, r in results.items() if not (ran_episodes if name == "episodes" else r.ran)]
@@ -55,7 +60,9 @@ def run_pipeline(config, workers: int | None = None, ray_address: str | None = N
                        stage_seconds=seconds, skipped=skipped,
                        executor=str(episodes.summary.get("executor", "")) if ran_episodes else "none (all journaled)",
                        workers=int(episodes.summary.get("workers", 1)),
-                       accepted_now=int(episodes.summary.get("accepted_now", 0)) if ran_episodes else 0)
+                       accepted_now=int(episodes.summary.get("accepted_now", 0)) if ran_episodes else 0,
+                       schema=dataset_schema(config.export, config.image_size).describe(),
+                       training_set=training_set)
     if report:
         depends = tuple(results[k] for k in ("splat", "gripper_library", "episodes", "merge"))
         timed("report", lambda: report_stage(config, result, chosen, splat, library, depends))
