@@ -267,3 +267,21 @@ def test_merge_refuses_different_schemas_listing_each(teleop, tmp_path, run_cli,
                   "'yaw', 'pad_0', 'pad_1', 'gripper_aperture']", "action names"):
         assert words in err, err
     assert not out.exists() and not list(tmp_path.glob(".merged*"))
+
+
+def test_a_camera_left_out_is_not_written(tmp_path):
+    from airvla_synth.export.lerobot import decode_episode_frames, open_dataset
+
+    cfg = load_config("ci_tiny", ["export.cameras.external=null", "export.cameras.forward=front", "resolution=48x32"])
+    layout = schema.dataset_schema(cfg.export, cfg.image_size)
+    assert layout.keys.images == {"forward": "front", "downward": "observation.images.downward"}
+    n = 50
+    images = {c: np.full((n, 32, 48, 3), 40 * i, np.uint8) for i, c in enumerate(schema.CAMERAS)}
+    p, q, _, _, _, aperture, command = _flight(n)
+    s, a = layout.state_and_action(p, q, aperture, command)
+    root = write_shard(tmp_path / "two", [EpisodeData(images, s, a, "fly")], cfg.export, cfg.resolution, cfg.fps)
+    ds = open_dataset(root)
+    assert ds.meta.video_keys == ["front", "observation.images.downward"]
+    assert tuple(ds[0]["front"].shape) == (3, 32, 48)
+    decoded, _ = decode_episode_frames(root, cfg.export, 0, max_frames=2)
+    assert set(decoded) == {"forward", "downward"} and decoded["forward"].shape[1:] == (32, 48, 3)
