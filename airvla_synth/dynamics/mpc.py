@@ -34,6 +34,7 @@ import numpy as np
 
 from airvla_synth.dynamics.config import MPCConfig, MPCWeights, VehicleConfig
 from airvla_synth.dynamics.quadrotor import Quadrotor, rk4_expr
+from airvla_synth.dynamics.reference import ReferenceClock
 from airvla_synth.dynamics.state import ATTITUDE, NP, NU, NX, POSITION, VELOCITY, DecisionLayout
 
 NR = 13
@@ -247,9 +248,8 @@ class TrackingMPC:
         self.qp_iter_max = options.qp_iter_max
         self.sqp_iterations = options.sqp_iterations
         self.initial_iterations = options.initial_iterations
-        self.resync_search_s = float(options.resync_search_s)
-        self.resync_min_rate = float(options.resync_min_rate)
-        self.resync_tolerance_m = float(options.resync_tolerance_m)
+        self.clock = ReferenceClock.from_config(options)
+        """The reference clock `track` resynchronises (`dynamics.reference.ReferenceClock`)."""
         codegen = bool(options.codegen)
         self._prepare = (compiled_prepare_function if codegen else _prepare_function)(
             self.horizon, self.dt, self.substeps)
@@ -306,8 +306,7 @@ class TrackingMPC:
     def reset(self) -> None:
         """Forget the warm start and the reference clock (call before a new rollout)."""
         self._z: np.ndarray | None = None
-        self._tau: float | None = None
-        self._t_last: float | None = None
+        self.clock.reset()
         self.last_status = "not solved"
         self.last_qp_iterations = 0
         self.fallbacks = 0
@@ -391,41 +390,12 @@ class TrackingMPC:
         return np.clip(u, self.quadrotor.u_min, self.quadrotor.u_max)
 
     def resync(self, x: np.ndarray, reference, t: float) -> float:
-        """The reference time (s) for state x at clock time t.
-
-        A running reference clock tau advances with t. The reference sample nearest x within
-        +-``resync_search_s`` of the clock says where the drone is along the course; when it is closer to x
-        than the clock's sample by more than ``resync_tolerance_m``, the clock moves to it, forward at once
-        (a drone ahead), backward no faster than the clock slowed to ``resync_min_rate`` x real time (a drone
-        behind: a perturbed start, a gust). So the drone is not made to chase the clock, small tracking
-        errors leave the clock alone, and a persistent offset (an unknown payload, a steady wind) cannot
-        stall it.
-        """
-        dt_ref = reference.dt
-        last = len(reference.t) - 1
-        end = float(reference.t[last])
-        if self._tau is None:
-            guess = lower = float(np.clip(t, 0.0, end))
-        else:
-            elapsed = max(t - self._t_last, 0.0)
-            guess = min(self._tau + elapsed, end)
-            lower = min(self._tau + self.resync_min_rate * elapsed, end)
-        span = self.resync_search_s
-        i_lo = int(np.clip(np.floor((guess - span) / dt_ref + 1e-9), 0, last))
-        i_hi = int(np.clip(np.floor((guess + span) / dt_ref + 1e-9), i_lo, last))
-        d = np.linalg.norm(reference.x[i_lo:i_hi + 1, POSITION] - x[POSITION], axis=1)
-        i_near = i_lo + int(np.argmin(d))
-        i_clock = int(np.clip(round(guess / dt_ref), i_lo, i_hi))
-        if d[i_clock - i_lo] - d[i_near - i_lo] > self.resync_tolerance_m:
-            tau = float(np.clip(reference.t[i_near], lower, end))
-        else:
-            tau = guess
-        self._tau, self._t_last = tau, t
-        return tau
+        """The reference time (s) for state x at clock time t: `ReferenceClock` (``self.clock``) at x's position."""
+        return self.clock(np.asarray(x, float)[POSITION], reference, t)
 
     def track(self, x: np.ndarray, reference, t: float) -> tuple[np.ndarray, float]:
         """u [4] tracking ``reference`` (a `Reference`) at clock time t (s); also the resynced time (s)."""
-        elapsed = None if self._t_last is None else t - self._t_last
+        elapsed = None if self.clock.t_last is None else t - self.clock.t_last
         tau = self.resync(x, reference, t)
         window = reference.window(tau, self.horizon, self.dt)
         return self.solve(x, window, elapsed=elapsed), tau

@@ -177,6 +177,61 @@ class Reference:
         return xs, us[:steps]
 
 
+@dataclass
+class ReferenceClock:
+    """Where along a `Reference` a vehicle is: the reference time the tracking MPC (and the evaluation's
+    oracle) tracks from, resynchronised to the vehicle.
+
+    A running clock tau advances with the time t. The reference sample nearest the vehicle within
+    +-``search_s`` of the clock says where it is along the course; when that sample is closer to it than
+    the clock's by more than ``tolerance_m``, the clock moves to it, forward at once (a vehicle ahead),
+    backward no faster than the clock slowed to ``min_rate`` x real time (a vehicle behind: a perturbed
+    start, a gust). So the vehicle is not made to chase the clock, small tracking errors leave the clock
+    alone, and a persistent offset (an unknown payload, a steady wind) cannot stall it. Seconds, metres.
+    """
+
+    search_s: float
+    min_rate: float
+    tolerance_m: float
+    tau: float | None = None
+    """The reference time of the last call (None before the first)."""
+    t_last: float | None = None
+    """The time of the last call."""
+
+    @classmethod
+    def from_config(cls, mpc) -> ReferenceClock:
+        """The clock of an `MPCConfig` (``resync_search_s``, ``resync_min_rate``, ``resync_tolerance_m``)."""
+        return cls(float(mpc.resync_search_s), float(mpc.resync_min_rate), float(mpc.resync_tolerance_m))
+
+    def reset(self) -> None:
+        """Forget the clock (a new flight starts at reference time min(t, end) on the next call)."""
+        self.tau = self.t_last = None
+
+    def __call__(self, position: np.ndarray, reference: Reference, t: float) -> float:
+        """The reference time (s) for a vehicle at ``position`` [3] (world m) at time t (s)."""
+        dt_ref = reference.dt
+        last = len(reference.t) - 1
+        end = float(reference.t[last])
+        if self.tau is None:
+            guess = lower = float(np.clip(t, 0.0, end))
+        else:
+            elapsed = max(t - self.t_last, 0.0)
+            guess = min(self.tau + elapsed, end)
+            lower = min(self.tau + self.min_rate * elapsed, end)
+        span = self.search_s
+        i_lo = int(np.clip(np.floor((guess - span) / dt_ref + 1e-9), 0, last))
+        i_hi = int(np.clip(np.floor((guess + span) / dt_ref + 1e-9), i_lo, last))
+        d = np.linalg.norm(reference.x[i_lo:i_hi + 1, POSITION] - position, axis=1)
+        i_near = i_lo + int(np.argmin(d))
+        i_clock = int(np.clip(round(guess / dt_ref), i_lo, i_hi))
+        if d[i_clock - i_lo] - d[i_near - i_lo] > self.tolerance_m:
+            tau = float(np.clip(reference.t[i_near], lower, end))
+        else:
+            tau = guess
+        self.tau, self.t_last = tau, t
+        return tau
+
+
 def allocate_times(points: np.ndarray, v_max: float, a_max: float, min_segment_s: float) -> np.ndarray:
     """Segment durations [M - 1] (s) from a rest-to-rest trapezoidal speed profile per segment."""
     d = np.linalg.norm(np.diff(points, axis=0), axis=1)
