@@ -100,6 +100,22 @@ def fly_attempt(config, spec: SceneSpec, attempt_index: int, preflight: bool = T
     return result
 
 
+def check_plan(config, spec: SceneSpec, plan: EpisodePlan, path: bool = True) -> tuple[Acceptance, str, Any]:
+    """The verdict on a plan before anything is flown: the goal inside the room (stage "plan"), a feasible
+    reference (`reference_for`) ("reference") and, with ``path``, that reference's path clear of the scene and
+    through the gate (`check_path`, "reference"). Returns (verdict, stage, reference or None)."""
+    verdict = check_goal(spec, plan.goal, config.vehicle.radius)
+    if not verdict.accepted:
+        return verdict, "plan", None
+    reference = reference_for(plan, config)
+    if not reference.feasible:
+        return (Acceptance(False, RejectReason.INFEASIBLE_REFERENCE, {"reference_reason": reference.reason}),
+                "reference", reference)
+    if path:
+        verdict = check_path(spec, reference.x[:, POSITION], config.vehicle, config.randomize)
+    return verdict, "reference", reference
+
+
 def evaluate_plan(config, spec: SceneSpec, plan: EpisodePlan, rng: np.random.Generator | None = None,
                   preflight: bool = True, mpc=None, disturbances: Disturbances | None = None) -> Attempt:
     """Judge a given plan: goal check -> reference (from ``plan.reference_start``, with the plan's
@@ -115,17 +131,9 @@ def evaluate_plan(config, spec: SceneSpec, plan: EpisodePlan, rng: np.random.Gen
     def done(verdict: Acceptance, stage: str, reference=None, rollout=None) -> Attempt:
         return Attempt(plan, reference, rollout, verdict, stage, time.perf_counter() - start, disturbances)
 
-    verdict = check_goal(spec, plan.goal, config.vehicle.radius)
+    verdict, stage, reference = check_plan(config, spec, plan, path=preflight)
     if not verdict.accepted:
-        return done(verdict, "plan")
-    reference = reference_for(plan, config)
-    if not reference.feasible:
-        return done(Acceptance(False, RejectReason.INFEASIBLE_REFERENCE, {"reference_reason": reference.reason}),
-                    "reference", reference)
-    if preflight:
-        verdict = check_path(spec, reference.x[:, POSITION], config.vehicle, config.randomize)
-        if not verdict.accepted:
-            return done(verdict, "reference", reference)
+        return done(verdict, stage, reference)
     rollout = fly(plan.x0, reference, config, mpc=mpc, rng=rng, disturbances=disturbances)
     verdict = check_rollout(spec, rollout.t, rollout.x, rollout.u, plan.goal, config.vehicle, config.randomize,
                             status=rollout.status)
