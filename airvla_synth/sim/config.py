@@ -31,4 +31,5 @@ class SimConfig:
     """Gripper aperture change per second towards the commanded aperture (1 - command) / 2, 1/s."""
     goal: Literal["region", "drawn"]
     """Where the vehicle must hover: anywhere on the goal segment the randomizer draws from (the object's
-    top + (0, 0, h), h in ``randomize.goal_height``: the prompt does not say h) or at the episode's drawn goal."""
+    reference point + (0, 0, h), `randomize.plans.goal_point`, h in ``randomize.goal_height``: the prompt does
+    not say h) or at the episode's drawn goal."""

@@ -56,6 +56,24 @@ def setpoint_from_action(state: np.ndarray, action: np.ndarray, meaning: str = "
                     gripper_command=float(np.clip(a[GRIPPER_INDEX], -1.0, 1.0)))
 
 
+def action_for_setpoint(state: np.ndarray, position: np.ndarray, yaw: float, gripper_command: float,
+                        meaning: str = "delta") -> np.ndarray:
+    """The dataset action [7] float32 that names the setpoint (``position`` [3] world m, ``yaw`` rad) from dataset
+    ``state`` [7], with ``gripper_command`` at index 6: the forward direction of `setpoint_from_action`."""
+    if meaning not in ACTION_MEANINGS:
+        raise ValueError(f"unknown action meaning {meaning!r} (meanings: {', '.join(ACTION_MEANINGS)})")
+    s = np.asarray(state, dtype=np.float32).astype(np.float64)
+    action = np.zeros(7, dtype=np.float64)
+    if meaning == "delta":
+        action[:3] = np.asarray(position, dtype=float) - s[:3]
+        action[3] = geo.wrap_angle(float(yaw) - s[3])
+    else:
+        action[:3] = position
+        action[3] = geo.wrap_angle(float(yaw))
+    action[GRIPPER_INDEX] = np.clip(gripper_command, -1.0, 1.0)
+    return action.astype(np.float32)
+
+
 @dataclass(frozen=True)
 class SetpointRamp:
     """The reference of one frame: from ``start_position`` / ``start_yaw`` (at tau = 0) to the setpoint

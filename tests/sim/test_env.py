@@ -227,3 +227,23 @@ def test_setpoint_ramp_reaches_the_setpoint_then_coasts():
         x_ref, u_ref = ramp.window(0.0, 20, 0.05, hover_thrust=0.4)
         assert x_ref.shape == (21, 10) and u_ref.shape == (20, 4) and np.all(u_ref[:, 0] == 0.4)
         np.testing.assert_allclose(np.linalg.norm(x_ref[:, 6:10], axis=1), 1.0)
+
+
+# ----------------------------------------------------------------------------- the episode's goal and plan
+def test_every_drawn_goal_is_in_the_goal_region_and_the_plan_starts_where_the_randomizer_plans_it(tmp_path):
+    from airvla_synth.randomize.attempt import draw_attempt
+    from airvla_synth.scene.spec import load_scene
+    from airvla_synth.sim.outcome import goal_region
+
+    config = load_config("ci_tiny", [f"work_dir={tmp_path}"])
+    spec = load_scene(config.scene)
+    region = goal_region(spec, config.randomize.goal_height, np.zeros(3), "region")
+    env = AirvlaEnv(config, load_run_assets(config, images=False), observe_images=False)
+    for k in range(12):
+        plan, _, _ = draw_attempt(config, spec, k)
+        assert region.distance(plan.goal) < 1e-9, k  # the region is the segment the randomizer draws goals on
+        env.reset(seed=k)
+        ref = env.planned_reference()  # "track": planned from the unperturbed start, flown from the perturbed x0
+        np.testing.assert_allclose(ref.x[0, :3], plan.x0_nominal[:3], atol=1e-9)
+        np.testing.assert_allclose(ref.x[-1, :3], plan.goal, atol=1e-6)
+        assert np.linalg.norm(env.state[:3] - plan.x0_nominal[:3]) > 1e-3
