@@ -18,7 +18,8 @@ from airvla_synth.config import load_config
 from airvla_synth.errors import InputError
 
 # name -> (module under airvla_synth.commands, one-line help). Each module defines
-# ``main(config, args) -> str`` (the summary line) and optionally ``add_arguments(parser)``.
+# ``main(config, args) -> str`` (the summary line), optionally ``add_arguments(parser)`` and
+# ``OVERRIDE_ALIASES`` ({"policy": "evaluate.policy"}: short override keys of that command).
 COMMANDS: dict[str, tuple[str, str]] = {
     "capture": ("capture", "render a simulated walk-through capture (images + mocap.csv) of the scene"),
     "colmap": ("colmap", "COLMAP pose recovery of the capture and metric Sim3 alignment to mocap"),
@@ -29,6 +30,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "gripper-library": ("gripper_library", "segment the gripper in downward frames and build its library"),
     "export": ("export", "write the rendered episodes as a LeRobot dataset"),
     "run": ("run", "all stages end to end (batch over processes or Ray, resumable)"),
+    "evaluate": ("evaluate", "fly a policy (oracle | hover | LeRobot checkpoint) closed loop in the splat"),
 }
 
 
@@ -36,6 +38,15 @@ def _limit_thread_spin() -> None:
     # torch's and numba's OpenMP pools spin against each other unless told to sleep.
     os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     os.environ.setdefault("KMP_BLOCKTIME", "0")
+
+
+def expand_aliases(overrides: list[str], aliases: dict[str, str]) -> list[str]:
+    """``key=value`` overrides with a command's short keys replaced by the dotted keys they stand for."""
+    out = []
+    for text in overrides:
+        key, sep, value = text.partition("=")
+        out.append(f"{aliases[key.strip()]}={value}" if sep and key.strip() in aliases else text)
+    return out
 
 
 def build_parser(argv: list[str]) -> argparse.ArgumentParser:
@@ -68,8 +79,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     start = time.perf_counter()
     try:
-        config = load_config(args.config, args.overrides)
         mod = importlib.import_module(f"airvla_synth.commands.{args._module}")
+        config = load_config(args.config, expand_aliases(args.overrides, getattr(mod, "OVERRIDE_ALIASES", {})))
         summary = mod.main(config, args)
     except InputError as exc:
         print(f"airvla-synth {args.command}: error: {exc}", file=sys.stderr)

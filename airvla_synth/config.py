@@ -28,6 +28,7 @@ from airvla_synth.dynamics.config import (
     VehicleConfig,
 )
 from airvla_synth.errors import InputError
+from airvla_synth.evaluation.config import EvaluateConfig
 from airvla_synth.export.config import ExportConfig
 from airvla_synth.randomize.config import RandomizeConfig
 from airvla_synth.reconstruct.config import ColmapConfig, TrainConfig, WalkthroughConfig
@@ -103,6 +104,7 @@ class Config:
     export: ExportConfig
     batch: BatchConfig
     sim: SimConfig
+    evaluate: EvaluateConfig
     sources: tuple[str, ...] = ()
     """Files the config was layered from (for the report)."""
 

@@ -255,3 +255,14 @@ sim:                      # airvla_synth.sim.config.SimConfig (the closed-loop e
   max_step_yaw_deg: 30.0    # yaw action bound per frame, deg (300 deg/s at 10 fps, above vehicle.rate_max[2])
   gripper_rate: 2.0         # aperture change per s towards (1 - command) / 2 (a full stroke in 0.5 s)
   goal: region              # hover anywhere over the object within randomize.goal_height (| drawn: the episode's own goal)
+
+evaluate:                 # airvla_synth.evaluation.config.EvaluateConfig (airvla-synth evaluate; policy= episodes= name= are short for evaluate.*)
+  policy: oracle            # oracle (tracks the episode's plan: the upper bound) | hover (holds the start: the lower bound)
+                            # | a LeRobot checkpoint folder (pretrained_model, or a lerobot-train output: its last checkpoint)
+  episodes: 20              # starts flown: randomizer attempts first_attempt, first_attempt + 1, ... of the run's seed
+  first_attempt: 1000000    # far from the attempts 0, 1, ... datasets are made of (a run of N episodes uses ~N x randomize.max_attempts_factor)
+  starts: flyable           # flyable: skip attempts whose plan the randomizer rejects before flying (| all)
+  name: null                # output folder <work>/eval/<name>; null: oracle, hover, <train dir>_<step>, ...
+  video: true               # an MP4 per episode (external | forward | downward); renders every frame
+  device: cpu               # torch device of a checkpoint policy
+  oracle_horizon_s: 1.0     # the oracle fits each frame's setpoint ramp to the plan over this look-ahead, s (the MPC's mpc.horizon x mpc.dt)

@@ -1,7 +1,7 @@
 """The LeRobot env plugin ``lerobot_env_airvla`` (installed by ``make install``): LeRobot discovers it
 the way ``lerobot-eval`` does, its features are the exported dataset's, its vector env reports
 success through LeRobot's ``final_info``, and (slow) ``lerobot-train`` with ``--env.type=airvla``
-evaluates while training and ``lerobot-eval`` evaluates the checkpoint it wrote."""
+evaluates while training, and ``lerobot-eval`` and ``airvla-synth evaluate`` evaluate the checkpoint it wrote."""
 
 from __future__ import annotations
 
@@ -120,3 +120,10 @@ def test_lerobot_train_evaluates_in_the_env_and_lerobot_eval_runs_its_checkpoint
     info = json.loads((out / "eval_info.json").read_text())
     assert info["overall"]["n_episodes"] == 2 and len(info["per_task"][0]["metrics"]["successes"]) == 2
     assert len(info["overall"]["video_paths"]) == 2 and all(Path(p).is_file() for p in info["overall"]["video_paths"])
+    # airvla-synth evaluate flies the same checkpoint (the training folder names its last checkpoint)
+    subprocess.run([sys.executable, "-m", "airvla_synth.cli", "evaluate", "--config", "ci_tiny", f"work_dir={run_dir}",
+                    f"policy={train}", "episodes=2", "name=trained", "sim.max_episode_s=2", "--force", "--no-progress"],
+                   check=True, env=env, timeout=900)
+    doc = json.loads((run_dir / "eval" / "trained" / "eval.json").read_text())
+    assert doc["policy_kind"] == "checkpoint" and doc["episodes_flown"] == 2 and 0.0 <= doc["success_rate"] <= 1.0
+    assert all((run_dir / "eval" / "trained" / e["video"]).is_file() for e in doc["episodes"])

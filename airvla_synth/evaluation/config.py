@@ -1,0 +1,52 @@
+"""Config section of ``airvla-synth evaluate`` (types and ranges; defaults in configs/default.yaml)."""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import Literal
+
+from airvla_synth.errors import InputError
+from airvla_synth.typed_yaml import bounded
+
+NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
+
+
+@dataclass(frozen=True)
+class EvaluateConfig:
+    """Which policy is flown closed loop in the splat, from which starts, and what is written.
+
+    The starts are attempts ``first_attempt``, ``first_attempt + 1``, ... of the run's randomizer
+    (`airvla_synth.sim.AirvlaEnv.reset(seed=k)`: the perturbed x0, the plant and the disturbances of
+    attempt k under the root ``seed``), far from the attempts 0, 1, ... a dataset is made of.
+    """
+
+    policy: str
+    """``oracle`` (tracks the episode's planned reference: the upper bound), ``hover`` (holds the start: the
+    lower bound), a LeRobot checkpoint folder (``pretrained_model``, a ``checkpoints/<step>`` folder or a
+    ``lerobot-train`` output folder: its last checkpoint)."""
+    episodes: int = bounded(ge=1)
+    """How many starts are flown."""
+    first_attempt: int = bounded(ge=0)
+    """The first randomizer attempt index flown."""
+    starts: Literal["flyable", "all"]
+    """``flyable``: skip attempts whose plan the randomizer rejects before flying it (goal outside the room,
+    infeasible reference, a reference path that touches the scene or misses the gate: nothing can track such a
+    plan, and the draws that decide it are independent of the start state and the disturbances); ``all``: every
+    attempt from ``first_attempt``."""
+    name: str | None
+    """Output folder ``<work>/eval/<name>``; null: named after the policy."""
+    video: bool
+    """Write an MP4 per episode (the three cameras side by side; renders every frame)."""
+    device: str
+    """Torch device of a checkpoint policy (``cpu``, ``cuda``, ...)."""
+    oracle_horizon_s: float = bounded(gt=0)
+    """The oracle's look-ahead, s: each frame's setpoint is the one whose setpoint ramp (`sim.setpoint`) best
+    fits the planned reference over this long (the MPC's horizon, ``mpc.horizon x mpc.dt``, by default)."""
+
+    def validate(self, where) -> None:
+        if self.name is not None and not NAME_PATTERN.match(self.name):
+            raise InputError(f"expected a folder name (letters, digits, '_', '-', '.'), got {self.name!r}",
+                             *where("name"))
+        if not self.policy.strip():
+            raise InputError("empty policy (oracle | hover | <checkpoint folder>)", *where("policy"))

@@ -1,0 +1,123 @@
+"""A LeRobot checkpoint as an evaluation policy: loaded from a local folder with LeRobot's own
+``from_pretrained`` (policy and its saved pre/post-processor pipelines; nothing from a hub), run the way
+``lerobot-eval`` runs it.
+
+Each frame, the env observation goes through LeRobot's `preprocess_observation` (``pixels/<cam>`` ->
+``observation.images.<cam>`` float [1, 3, H, W] in [0, 1], ``agent_pos`` -> ``observation.state``), is renamed
+to the dataset's keys (`schema.DatasetKeys` of ``export``: the layout the policy was trained on), gets the
+episode's ``task``, then the checkpoint's preprocessor (normalisation, device), ``select_action`` and its
+postprocessor (unnormalisation) give the dataset action [7]. `policy_features_mismatch` compares the
+checkpoint's input and output features with the env's (the export's own features through LeRobot's
+`dataset_to_policy_features`: keys, types and channel-first shapes).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from airvla_synth.errors import InputError
+from airvla_synth.export import schema
+from airvla_synth.sim.env import AirvlaEnv
+
+CONFIG_FILE = "config.json"
+"""The file that marks a LeRobot ``pretrained_model`` folder."""
+
+
+def checkpoint_folder(path: str | Path) -> Path | None:
+    """The ``pretrained_model`` folder that ``path`` names: the folder itself, its ``pretrained_model`` (a
+    ``checkpoints/<step>`` folder) or ``checkpoints/last/pretrained_model`` (a ``lerobot-train`` output); None
+    when none of them holds a ``config.json``."""
+    path = Path(path)
+    for candidate in (path, path / "pretrained_model", path / "checkpoints" / "last" / "pretrained_model"):
+        if (candidate / CONFIG_FILE).is_file():
+            return candidate
+    return None
+
+
+def env_policy_features(config) -> dict[str, Any]:
+    """The env's LeRobot `PolicyFeature`s under the dataset's keys (what a policy trained on the export sees)."""
+    from lerobot.utils.feature_utils import dataset_to_policy_features  # lazy: LeRobot is heavy and optional
+
+    return dataset_to_policy_features(schema.features(config.export, config.resolution))
+
+
+def policy_features_mismatch(policy_features: dict[str, Any], env_features: dict[str, Any]) -> list[str]:
+    """Why a policy's features (``input_features`` and ``output_features`` merged) do not fit the env's: one
+    line per key the env lacks or has with another type or shape; [] when they fit. Env features a policy
+    does not use (a camera it was not trained on) are fine."""
+    problems = []
+    for key, feature in policy_features.items():
+        mine = env_features.get(key)
+        if mine is None:
+            problems.append(f"{key} {tuple(feature.shape)}: not in the env")
+        elif mine.type != feature.type or tuple(mine.shape) != tuple(feature.shape):
+            problems.append(f"{key}: policy {feature.type.name} {tuple(feature.shape)}, env {mine.type.name} "
+                            f"{tuple(mine.shape)}")
+    return problems
+
+
+def describe_features(features: dict[str, Any]) -> str:
+    return ", ".join(f"{k} {tuple(f.shape)}" for k, f in features.items())
+
+
+class LeRobotPolicy:
+    """The LeRobot policy saved in ``folder`` (a ``pretrained_model`` folder), on ``device``, for ``config``'s env.
+
+    Raises InputError (naming the checkpoint's ``config.json`` and ``field``) when its features do not match
+    the env's, listing both sides' keys.
+    """
+
+    def __init__(self, folder: str | Path, config, device: str = "cpu", field: str = "evaluate.policy"):
+        from lerobot.configs.policies import PreTrainedConfig  # lazy: LeRobot is heavy and optional
+        from lerobot.policies.factory import get_policy_class, make_pre_post_processors  # lazy: as above
+
+        self.folder = Path(folder)
+        self.keys = schema.DatasetKeys.from_config(config.export)
+        cfg = PreTrainedConfig.from_pretrained(self.folder, local_files_only=True)
+        cfg.pretrained_path = self.folder
+        cfg.device = device
+        if hasattr(cfg, "pretrained_backbone_weights"):
+            cfg.pretrained_backbone_weights = None  # every weight comes from the checkpoint: nothing to download
+        features = {**cfg.input_features, **cfg.output_features}
+        env_features = env_policy_features(config)
+        problems = policy_features_mismatch(features, env_features)
+        if problems:
+            raise InputError(f"the policy's features do not match the env's: {'; '.join(problems)} (policy: "
+                             f"{describe_features(features)}; env: {describe_features(env_features)})",
+                             self.folder / CONFIG_FILE, field)
+        self.config = cfg
+        self.policy = get_policy_class(cfg.type).from_pretrained(self.folder, config=cfg, local_files_only=True)
+        self.policy.eval()
+        overrides = {"device_processor": {"device": device}}
+        self.preprocessor, self.postprocessor = make_pre_post_processors(
+            cfg, pretrained_path=str(self.folder), preprocessor_overrides=overrides)
+        self.name = f"{cfg.type}:{self.folder}"
+        self.needs_images = any(k in self.keys.images.values() for k in cfg.input_features)
+
+    def reset(self, env: AirvlaEnv) -> None:
+        self.policy.reset()
+        self.preprocessor.reset()
+        self.postprocessor.reset()
+
+    def batch(self, observation: dict[str, Any], task: str) -> dict[str, Any]:
+        """The policy's input batch (before its preprocessor) for one env observation."""
+        from lerobot.envs.utils import preprocess_observation  # lazy: LeRobot is heavy and optional
+
+        lerobot_batch = preprocess_observation(observation)
+        rename = {f"observation.images.{cam}": key for cam, key in self.keys.images.items()}
+        rename["observation.state"] = self.keys.state
+        out = {rename.get(k, k): v for k, v in lerobot_batch.items()}
+        out["task"] = [task]
+        return out
+
+    def act(self, observation: dict[str, Any], env: AirvlaEnv) -> np.ndarray:
+        import torch  # lazy: torch is heavy and only checkpoint policies need it
+
+        batch = self.preprocessor(self.batch(observation, env.task_description))
+        with torch.inference_mode():
+            action = self.policy.select_action(batch)
+        action = self.postprocessor(action)
+        return np.asarray(action.to("cpu").numpy(), dtype=np.float32).reshape(-1)

@@ -1,0 +1,67 @@
+"""Which policy ``evaluate.policy`` names, and the policy itself.
+
+``oracle`` and ``hover`` are the scripted bounds (`policies`); anything else a local LeRobot checkpoint folder
+(`lerobot_policy.checkpoint_folder`). ``ws://host:port`` (an openpi policy server) is recognised and refused:
+no openpi websocket peer can be installed next to LeRobot here (openpi-client and openpi-server pin numpy < 2).
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from airvla_synth.errors import InputError
+from airvla_synth.evaluation.lerobot_policy import LeRobotPolicy, checkpoint_folder
+from airvla_synth.evaluation.policies import HoverPolicy, OraclePolicy, Policy
+
+SCRIPTED = ("oracle", "hover")
+SERVER_PREFIX = "ws://"
+FIELD = "evaluate.policy"
+
+
+def policy_kind(policy: str) -> str:
+    """"oracle", "hover", "server" (``ws://...``) or "checkpoint"."""
+    if policy in SCRIPTED:
+        return policy
+    if policy.startswith(SERVER_PREFIX):
+        return "server"
+    return "checkpoint"
+
+
+def resolve_checkpoint(policy: str) -> Path:
+    """The ``pretrained_model`` folder of checkpoint ``policy``; InputError naming ``evaluate.policy`` if none."""
+    folder = checkpoint_folder(policy)
+    if folder is None:
+        raise InputError(f"not a LeRobot checkpoint: no config.json in {policy!r}, its pretrained_model/ or its "
+                         "checkpoints/last/pretrained_model/ (policies: oracle | hover | <LeRobot checkpoint folder>)",
+                         policy, FIELD)
+    return folder
+
+
+def default_name(policy: str) -> str:
+    """The output folder name of ``policy`` when ``evaluate.name`` is null: oracle, hover, ``<train dir>_<step>``
+    for ``<train dir>/checkpoints/<step>/pretrained_model``, else the checkpoint folder's name."""
+    kind = policy_kind(policy)
+    if kind in SCRIPTED:
+        return kind
+    folder = resolve_checkpoint(policy).resolve()
+    parts = folder.parts
+    if len(parts) >= 4 and parts[-1] == "pretrained_model" and parts[-3] == "checkpoints":
+        name = f"{parts[-4]}_{parts[-2]}"
+    else:
+        name = folder.name
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
+
+
+def load_policy(config) -> Policy:
+    """The policy ``config.evaluate.policy`` names, for ``config``'s env."""
+    policy = config.evaluate.policy
+    kind = policy_kind(policy)
+    if kind == "oracle":
+        return OraclePolicy(config)
+    if kind == "hover":
+        return HoverPolicy()
+    if kind == "server":
+        raise InputError("openpi policy servers (ws://host:port) are not supported: the openpi websocket client and "
+                         "server packages pin numpy < 2, which LeRobot's environment cannot hold", None, FIELD)
+    return LeRobotPolicy(resolve_checkpoint(policy), config, device=config.evaluate.device, field=FIELD)

@@ -1,0 +1,74 @@
+"""The numbers of an evaluation: rates with their Wilson 95 % intervals, a mean with its t interval.
+
+`wilson_interval(k, n)` is the score interval of a binomial proportion (Wilson 1927): it stays inside
+[0, 1] and is not degenerate at 0 / n or n / n, where the normal interval is. `mean_interval(values)` is
+the Student-t interval of a mean. `summarize(records)` gives the top-level numbers of ``eval.json`` from
+its per-episode records (`rollout.EpisodeResult.record`).
+"""
+
+from __future__ import annotations
+
+import collections
+import math
+
+import numpy as np
+from scipy import stats
+
+CONFIDENCE = 0.95
+
+
+def wilson_interval(successes: int, trials: int, confidence: float = CONFIDENCE) -> tuple[float, float]:
+    """(low, high) of the Wilson score interval for ``successes`` of ``trials``; (0, 1) for no trials."""
+    if trials <= 0:
+        return 0.0, 1.0
+    z = float(stats.norm.ppf(0.5 + 0.5 * confidence))
+    p = successes / trials
+    denom = 1.0 + z * z / trials
+    center = (p + z * z / (2 * trials)) / denom
+    half = z / denom * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials))
+    return max(0.0, center - half), min(1.0, center + half)
+
+
+def mean_interval(values, confidence: float = CONFIDENCE) -> tuple[float, float, float]:
+    """(mean, low, high): the mean of ``values`` and its Student-t interval (nan bounds for fewer than 2)."""
+    v = np.asarray(list(values), dtype=float)
+    if v.size == 0:
+        return math.nan, math.nan, math.nan
+    mean = float(v.mean())
+    if v.size < 2:
+        return mean, math.nan, math.nan
+    half = float(stats.t.ppf(0.5 + 0.5 * confidence, v.size - 1) * v.std(ddof=1) / math.sqrt(v.size))
+    return mean, mean - half, mean + half
+
+
+def finite_or_none(value: float) -> float | None:
+    """``value``, or None (JSON null) when it is not finite."""
+    return float(value) if math.isfinite(value) else None
+
+
+def rate(records: list[dict], field: str) -> dict:
+    """{"rate", "ci95", "count", "n"} of the boolean ``field`` over ``records``."""
+    k = sum(bool(r[field]) for r in records)
+    n = len(records)
+    return {"rate": k / n if n else None, "ci95": list(wilson_interval(k, n)), "count": k, "n": n}
+
+
+def summarize(records: list[dict]) -> dict:
+    """Top-level numbers of an evaluation from its per-episode ``records``: ``success_rate`` and
+    ``success_rate_ci95`` (Wilson), the same for ``gate_passed``, ``collision`` and ``reached_goal``, the mean
+    minimum frame clearance (m, t interval), mean path length and time of the successes, and the end reasons."""
+    out: dict = {}
+    for field, name in (("success", "success_rate"), ("gate_passed", "gate_passed_rate"),
+                        ("collision", "collision_rate"), ("reached_goal", "reached_goal_rate")):
+        r = rate(records, field)
+        out[name] = r["rate"]
+        out[f"{name}_ci95"] = r["ci95"]
+        out[f"{field}_count"] = r["count"]
+    mean, lo, hi = mean_interval(r["min_frame_clearance"] for r in records)
+    out["mean_min_frame_clearance_m"] = finite_or_none(mean)
+    out["mean_min_frame_clearance_ci95"] = [finite_or_none(lo), finite_or_none(hi)]
+    successes = [r for r in records if r["success"]]
+    out["mean_success_time_s"] = finite_or_none(mean_interval(r["time"] for r in successes)[0])
+    out["mean_success_path_length_m"] = finite_or_none(mean_interval(r["path_length"] for r in successes)[0])
+    out["reasons"] = dict(collections.Counter(r["reason"] for r in records).most_common())
+    return out

@@ -1,0 +1,128 @@
+"""The evaluation stage: a policy flown closed loop in the run's splat from held-out starts ->
+``<work>/eval/<name>/``.
+
+The starts are randomizer attempts ``evaluate.first_attempt``, ... (`evaluation.rollout.evaluation_starts`),
+each flown in `airvla_synth.sim.AirvlaEnv` (state-only when neither the policy nor the video needs the
+cameras) by the policy ``evaluate.policy`` names (`evaluation.load`). The folder holds ``eval.json``
+(``success_rate`` and its Wilson 95 % interval, the same for gate passage, collisions and goal holds, the
+mean minimum frame clearance with its t interval, the end reasons, the skipped attempts, and ``episodes``:
+one record per start), ``paths.png`` (the flown paths over the scene by outcome) and, with
+``evaluate.video``, ``videos/attempt_<k>.mp4`` (external | forward | downward). The stage is skipped when
+nothing it depends on changed (the checkpoint's bytes included).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+
+from tqdm import tqdm
+
+from airvla_synth.artifacts import StageInputs, StageResult, atomic_write_json, run_stage
+from airvla_synth.evaluation.load import default_name, load_policy, policy_kind, resolve_checkpoint
+from airvla_synth.evaluation.plots import VideoWriter, plot_paths
+from airvla_synth.evaluation.rollout import evaluation_starts, fly_episode
+from airvla_synth.evaluation.summary import summarize
+from airvla_synth.scene.spec import SceneSpec, load_scene
+from airvla_synth.sim.env import AirvlaEnv
+from airvla_synth.stages.sim_assets import load_run_assets, run_artifact_paths
+
+STAGE_NAME = "evaluate"
+EVAL_DIR = "eval"
+EVAL_FILE = "eval.json"
+PATHS_FILE = "paths.png"
+VIDEOS_DIR = "videos"
+CODE = ("airvla_synth.evaluation.load", "airvla_synth.evaluation.rollout", "airvla_synth.evaluation.summary",
+        "airvla_synth.evaluation.plots")
+"""The library the stage runs: its import closure is part of the stage's inputs."""
+
+
+def evaluation_name(config) -> str:
+    """``evaluate.name``, or the policy's default name."""
+    return config.evaluate.name or default_name(config.evaluate.policy)
+
+
+def evaluation_dir(config) -> Path:
+    """``<work>/eval/<name>``."""
+    return config.work_path / EVAL_DIR / evaluation_name(config)
+
+
+def evaluate_inputs(config, spec: SceneSpec, images: bool) -> StageInputs:
+    """What an evaluation depends on: the seed, rates and every section the env, the plant and the renders
+    read, the ``evaluate`` section (not ``name``), the scene spec, the splat and gripper library (when it
+    renders) and the checkpoint's files (a checkpoint policy), and the code."""
+    render = dataclasses.asdict(config.render)
+    render.pop("threads", None)
+    evaluate = dataclasses.asdict(config.evaluate)
+    evaluate.pop("name", None)
+    files: list[Path] = list(run_artifact_paths(config)) if images else []
+    if policy_kind(config.evaluate.policy) == "checkpoint":
+        files.append(resolve_checkpoint(config.evaluate.policy))
+    values = (config.seed, config.fps, config.control_hz, config.resolution, config.vehicle, config.reference,
+              config.mpc, config.simulation, config.disturbances, config.randomize, config.sim, render,
+              config.compositing, config.export, evaluate, images, spec.values())
+    return StageInputs(values=values, files=tuple(files), code=CODE)
+
+
+def evaluate_stage(config, force: bool = False, progress: bool = True) -> StageResult:
+    """Run the evaluation into ``<work>/eval/<name>/`` (skipped when its inputs are unchanged)."""
+    cfg = config.evaluate
+    spec = load_scene(config.scene_dir)
+    policy = load_policy(config)  # a checkpoint whose features do not fit the env fails here
+    name = evaluation_name(config)
+    kind = policy_kind(cfg.policy)
+    images = bool(policy.needs_images or cfg.video)
+    assets = load_run_assets(config, images=images)
+
+    def build(out: Path) -> dict:
+        start = time.perf_counter()
+        starts = evaluation_starts(config, spec, cfg.episodes, cfg.first_attempt, cfg.starts == "flyable")
+        env = AirvlaEnv(config, assets, observe_images=images)
+        records, paths = [], []
+        bar = tqdm(starts.attempts, desc=f"evaluate {name}", unit="episode", disable=not progress)
+        for attempt in bar:
+            if cfg.video:
+                video = Path(VIDEOS_DIR) / f"attempt_{attempt:07d}.mp4"
+                with VideoWriter(out / video, config.fps) as writer:
+                    result = fly_episode(env, policy, attempt, on_frame=writer.add)
+            else:
+                result = fly_episode(env, policy, attempt)
+            record = result.record()
+            if cfg.video:
+                record["video"] = str(video)
+            records.append(record)
+            paths.append(result.path)
+            bar.set_postfix(success=f"{sum(r['success'] for r in records)}/{len(records)}")
+        bar.close()
+        seconds = time.perf_counter() - start
+        frames = sum(r["steps"] for r in records)
+        summary = summarize(records)
+        doc = {"policy": cfg.policy, "policy_kind": kind, "name": name, "scene": spec.name, "seed": config.seed,
+               "first_attempt": cfg.first_attempt, "starts": cfg.starts, "episodes_flown": len(records),
+               "resolution": config.resolution, "max_episode_s": config.sim.max_episode_s,
+               "disturbances": config.disturbances.enabled, **summary,
+               "skipped": [{"attempt": k, "reason": r} for k, r in starts.skipped.items()],
+               "seconds": round(seconds, 2), "frames": frames,
+               "seconds_per_frame": round(seconds / max(frames, 1), 5), "episodes": records}
+        atomic_write_json(out / EVAL_FILE, doc)
+        lo, hi = summary["success_rate_ci95"]
+        plot_paths(spec, records, paths, out / PATHS_FILE,
+                   title=f"{spec.name}: {name}, success {summary['success_count']}/{len(records)} "
+                         f"(95 % CI {lo:.2f}-{hi:.2f}), seed {config.seed}, attempts from {cfg.first_attempt}")
+        return {key: doc[key] for key in ("name", "policy", "episodes_flown", "success_rate", "success_rate_ci95",
+                                          "gate_passed_rate", "collision_rate", "mean_min_frame_clearance_m",
+                                          "reasons", "seconds")}
+
+    return run_stage(STAGE_NAME, evaluation_dir(config), evaluate_inputs(config, spec, images), build, force=force)
+
+
+def one_line(result: StageResult) -> str:
+    """The command's one-line summary."""
+    s = result.summary
+    lo, hi = s["success_rate_ci95"]
+    skipped = "" if result.ran else " (unchanged, skipped)"
+    reasons = ", ".join(f"{k} {v}" for k, v in s["reasons"].items())
+    return (f"{s['name']}: success {s['success_rate']:.2f} (95 % CI {lo:.2f}-{hi:.2f}) over {s['episodes_flown']} "
+            f"starts, gate passed {s['gate_passed_rate']:.2f}, collisions {s['collision_rate']:.2f}; {reasons} -> "
+            f"{result.path / EVAL_FILE}{skipped}")

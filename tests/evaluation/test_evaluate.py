@@ -1,0 +1,222 @@
+"""``airvla-synth evaluate`` (`airvla_synth.stages.evaluate`) and its library (`airvla_synth.evaluation`): the
+oracle flies >= 95 % of 20 seeded ci_tiny starts with the disturbances on, hovering passes none, flying into
+the gate frame counts as a collision, an evaluation is deterministic, a LeRobot checkpoint is flown through
+its own processors (with a video per episode) and one whose features do not fit the env is refused naming
+the keys, and the Wilson interval matches its published values."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from airvla_synth.config import load_config
+from airvla_synth.errors import InputError
+from airvla_synth.evaluation.load import load_policy
+from airvla_synth.evaluation.policies import HoverPolicy, OraclePolicy
+from airvla_synth.evaluation.rollout import evaluation_starts, fly_episode
+from airvla_synth.evaluation.summary import mean_interval, summarize, wilson_interval
+from airvla_synth.export.lerobot import open_dataset
+from airvla_synth.randomize.attempt import fly_attempt
+from airvla_synth.scene.spec import load_scene
+from airvla_synth.sim.env import STATE, AirvlaEnv
+from airvla_synth.stages.sim_assets import load_run_assets
+
+
+def state_env(config) -> AirvlaEnv:
+    return AirvlaEnv(config, load_run_assets(config, images=False), observe_images=False)
+
+
+def evaluate(run_cli, work, *overrides) -> dict:
+    rc = run_cli("evaluate", "--config", "ci_tiny", f"work_dir={work}", "evaluate.video=false", *overrides,
+                 "--no-progress")
+    assert rc == 0
+    name = next(o.split("=", 1)[1] for o in overrides if o.startswith("name="))
+    return json.loads((work / "eval" / name / "eval.json").read_text())
+
+
+# ----------------------------------------------------------------------------- the bounds
+def test_oracle_passes_95_percent_of_20_disturbed_starts(run_cli, tmp_path):
+    doc = evaluate(run_cli, tmp_path, "policy=oracle", "episodes=20", "name=oracle")  # state only: no run needed
+    assert doc["disturbances"] is True and doc["episodes_flown"] == 20 and doc["policy_kind"] == "oracle"
+    episodes = doc["episodes"]
+    assert len(episodes) == 20 and len({e["attempt"] for e in episodes}) == 20
+    assert min(e["attempt"] for e in episodes) >= doc["first_attempt"] == 1_000_000  # held out
+    assert doc["success_rate"] >= 0.95
+    k = doc["success_count"]
+    assert doc["success_rate"] == k / 20 and doc["success_rate_ci95"] == pytest.approx(list(wilson_interval(k, 20)))
+    for e in episodes:
+        assert set(e) >= {"success", "gate_passed", "collision", "reason", "min_frame_clearance", "path_length",
+                          "time"}
+        if e["success"]:
+            assert e["gate_passed"] and e["reached_goal"] and not e["collision"] and e["min_frame_clearance"] > 0
+    assert any(e["plan_kind"] == "recovery" for e in episodes)  # recovery plans are flown too
+    # the skipped starts are exactly those whose plan the randomizer itself rejects before flying
+    config = load_config("ci_tiny", [f"work_dir={tmp_path}"])
+    spec = load_scene(config.scene)
+    for s in doc["skipped"]:
+        attempt = fly_attempt(config, spec, s["attempt"])
+        assert not attempt.accepted and attempt.stage in ("plan", "reference") and attempt.reason == s["reason"]
+    assert (tmp_path / "eval" / "oracle" / "paths.png").stat().st_size > 10_000
+
+
+def test_hover_passes_none(run_cli, tmp_path):
+    doc = evaluate(run_cli, tmp_path, "policy=hover", "episodes=20", "name=hover", "sim.max_episode_s=6")
+    assert doc["episodes_flown"] == 20 and doc["success_rate"] == 0.0 and doc["gate_passed_rate"] == 0.0
+    assert doc["success_rate_ci95"][0] == 0.0 and doc["success_rate_ci95"][1] == pytest.approx(0.1611, abs=1e-4)
+    assert doc["reasons"] == {"timeout": 20} and doc["collision_rate"] == 0.0
+
+
+def test_hover_holds_the_start(tmp_path):
+    config = load_config("ci_tiny", [f"work_dir={tmp_path}", "sim.max_episode_s=4"])
+    env = state_env(config)
+    result = fly_episode(env, HoverPolicy(), 1_000_003)
+    start = env.plan.x0[:3]
+    assert result.info["reason"] == "timeout" and result.steps == 40
+    hover_speed = config.randomize.hover_speed_tol  # what the data calls hovering (the gusts still push it)
+    assert np.linalg.norm(env.state[:3] - start) < 0.05 and np.linalg.norm(env.state[3:6]) < hover_speed
+    assert np.linalg.norm(result.path - start, axis=1).max() < 0.4  # the start's velocity is braked, then held
+
+
+def test_flying_into_the_gate_frame_counts_as_a_collision(tmp_path):
+    config = load_config("ci_tiny", [f"work_dir={tmp_path}"])
+    env = state_env(config)
+    gate = env.scene.gate
+    bar = np.asarray(gate.center) + gate.lateral * (0.5 * gate.opening[0] + 0.5 * gate.frame_width)  # left bar
+
+    class IntoTheBar:
+        name, needs_images = "into the bar", False
+
+        def reset(self, env):
+            pass
+
+        def act(self, observation, env):
+            d = bar - observation[STATE][:3].astype(float)
+            action = np.zeros(7, np.float32)
+            action[:3] = 0.06 * d / np.linalg.norm(d)  # 0.6 m/s straight at it
+            action[6] = -1.0
+            return action
+
+    records = [fly_episode(env, IntoTheBar(), k).record() for k in (1_000_000, 1_000_001)]
+    for r in records:
+        assert r["collision"] and r["collided_with"] == "gate" and r["reason"] == "collision:gate"
+        assert not r["success"] and not r["gate_passed"] and r["min_frame_clearance"] < 0
+    summary = summarize(records)
+    assert summary["collision_rate"] == 1.0 and summary["success_rate"] == 0.0
+    assert summary["reasons"] == {"collision:gate": 2} and summary["mean_min_frame_clearance_m"] < 0
+
+
+def test_an_evaluation_episode_is_deterministic(tmp_path):
+    config = load_config("ci_tiny", [f"work_dir={tmp_path}"])
+    oracle = OraclePolicy(config)
+    first = fly_episode(state_env(config), oracle, 1_000_002)
+    reused = state_env(config)
+    fly_episode(reused, oracle, 1_000_005)  # another episode first: nothing may leak into the next
+    again = fly_episode(reused, oracle, 1_000_002)
+    assert first.info == again.info and first.steps == again.steps
+    np.testing.assert_array_equal(first.path, again.path)
+
+
+def test_flyable_starts_skip_only_plans_the_randomizer_rejects_before_flying(tmp_path):
+    config = load_config("ci_tiny", [f"work_dir={tmp_path}"])
+    spec = load_scene(config.scene)
+    every = evaluation_starts(config, spec, 12, 500, flyable=False)
+    assert every.attempts == list(range(500, 512)) and not every.skipped
+    flyable = evaluation_starts(config, spec, 12, 500, flyable=True)
+    assert len(flyable.attempts) == 12 and flyable.attempts[0] >= 500
+    assert sorted(flyable.attempts + list(flyable.skipped)) == list(range(500, flyable.attempts[-1] + 1))
+    for k in list(flyable.skipped)[:2] + flyable.attempts[:2]:
+        attempt = fly_attempt(config, spec, k)
+        assert (attempt.stage == "rollout") == (k in flyable.attempts)
+
+
+def test_a_missing_checkpoint_is_a_clear_error(run_cli, tmp_path, capsys):
+    rc = run_cli("evaluate", "--config", "ci_tiny", f"work_dir={tmp_path}", f"policy={tmp_path / 'nothing'}")
+    assert rc == 2
+    err = capsys.readouterr().err
+    assert "evaluate.policy" in err and "not a LeRobot checkpoint" in err and "oracle | hover" in err
+
+
+# ----------------------------------------------------------------------------- statistics
+def test_wilson_interval_matches_published_values():
+    # Newcombe (1998), Table I (95 %): 81/263 -> 0.2553-0.3662; 15/148 -> 0.0624-0.1605; 0/20 -> 0-0.1611; 1/29
+    assert wilson_interval(81, 263) == pytest.approx((0.2553, 0.3662), abs=1e-4)
+    assert wilson_interval(15, 148) == pytest.approx((0.0624, 0.1605), abs=1e-4)
+    assert wilson_interval(0, 20) == pytest.approx((0.0, 0.1611), abs=1e-4)
+    assert wilson_interval(1, 29) == pytest.approx((0.0061, 0.1718), abs=1e-4)
+    assert wilson_interval(20, 20) == pytest.approx((0.8389, 1.0), abs=1e-4)
+    mean, lo, hi = mean_interval([1.0, 2.0, 3.0, 4.0])  # t(0.975, 3) = 3.1824, sd = 1.2910
+    assert mean == 2.5 and (lo, hi) == pytest.approx((2.5 - 2.0542, 2.5 + 2.0542), abs=1e-4)
+
+
+# ----------------------------------------------------------------------------- LeRobot checkpoints
+@pytest.fixture(scope="module")
+def act_checkpoint(ci_tiny_run, tmp_path_factory):
+    """An ACT policy (random weights, no pretrained backbone) for the ci_tiny dataset's features and stats,
+    saved by LeRobot as ``lerobot-train`` saves a checkpoint: ``pretrained_model/`` with config, weights and
+    the pre/post-processor pipelines."""
+    import torch
+    from lerobot.configs.types import FeatureType
+    from lerobot.policies.act.configuration_act import ACTConfig
+    from lerobot.policies.act.modeling_act import ACTPolicy
+    from lerobot.policies.factory import make_pre_post_processors
+    from lerobot.utils.feature_utils import dataset_to_policy_features
+
+    meta = open_dataset(ci_tiny_run / "dataset").meta
+    features = dataset_to_policy_features(meta.features)
+    cfg = ACTConfig(device="cpu", pretrained_backbone_weights=None, dim_model=32, dim_feedforward=64, n_heads=2,
+                    n_encoder_layers=1, n_decoder_layers=1, chunk_size=5, n_action_steps=5, use_vae=False,
+                    input_features={k: f for k, f in features.items() if f.type is not FeatureType.ACTION},
+                    output_features={k: f for k, f in features.items() if f.type is FeatureType.ACTION})
+    torch.manual_seed(0)
+    policy = ACTPolicy(cfg)
+    pre, post = make_pre_post_processors(cfg, dataset_stats=meta.stats)
+    folder = tmp_path_factory.mktemp("act") / "checkpoints" / "000000" / "pretrained_model"
+    for part in (policy, pre, post):
+        part.save_pretrained(folder)
+    (folder.parents[1] / "last").symlink_to("000000")  # as lerobot-train links its last checkpoint
+    return folder
+
+
+def test_a_lerobot_checkpoint_is_flown_with_a_video_per_episode(run_cli, ci_tiny_run, act_checkpoint, tmp_path):
+    import av
+
+    work = tmp_path / "work"
+    for name in ("splat", "gripper_library"):  # what the env renders with: the run's splat and gripper
+        shutil.copytree(ci_tiny_run / name, work / name)
+    rc = run_cli("evaluate", "--config", "ci_tiny", f"work_dir={work}", f"policy={act_checkpoint.parents[2]}",
+                 "episodes=2", "sim.max_episode_s=1", "evaluate.starts=all", "--no-progress")
+    assert rc == 0
+    out = work / "eval" / f"{act_checkpoint.parents[2].name}_000000"  # <train dir>_<step>
+    doc = json.loads((out / "eval.json").read_text())
+    assert doc["policy_kind"] == "checkpoint" and doc["episodes_flown"] == 2
+    for e in doc["episodes"]:
+        assert 1 <= e["steps"] <= 10 and e["reason"] and isinstance(e["success"], bool)
+        with av.open(str(out / e["video"])) as container:
+            frames = [f.to_ndarray(format="rgb24") for f in container.decode(video=0)]
+        assert len(frames) == e["steps"] + 1 and frames[0].shape == (64, 192, 3)
+    assert (out / "paths.png").is_file()
+    # the policy saw the dataset's keys, and its actions are the network's, unnormalised (not zeros)
+    config = load_config("ci_tiny", [f"work_dir={work}", f"evaluate.policy={act_checkpoint}"])
+    policy = load_policy(config)
+    env = AirvlaEnv(config, load_run_assets(config))
+    obs, _ = env.reset(seed=1_000_000)
+    policy.reset(env)
+    batch = policy.batch(obs, env.task_description)
+    assert set(policy.config.input_features) <= set(batch) and batch["task"] == [env.task_description]
+    assert batch["observation.images.forward"].shape == (1, 3, 64, 64)
+    action = policy.act(obs, env)
+    assert action.shape == (7,) and action.dtype == np.float32 and np.abs(action).max() > 0
+
+
+def test_a_checkpoint_whose_features_do_not_fit_the_env_is_refused(act_checkpoint, tmp_path):
+    config = load_config("ci_tiny", [f"work_dir={tmp_path}", f"evaluate.policy={act_checkpoint}", "resolution=48",
+                                     "export.layout=openpi"])
+    with pytest.raises(InputError) as caught:
+        load_policy(config)
+    message = str(caught.value)
+    assert "evaluate.policy" in message and "config.json" in message
+    assert "observation.images.forward (3, 64, 64): not in the env" in message  # openpi names it "image"
+    assert "image (3, 48, 48)" in message  # the env's keys are listed
