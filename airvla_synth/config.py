@@ -28,6 +28,7 @@ from airvla_synth.dynamics.config import (
     VehicleConfig,
 )
 from airvla_synth.errors import InputError
+from airvla_synth.evaluation.config import EvaluateConfig
 from airvla_synth.export import schema
 from airvla_synth.export.config import ExportConfig
 from airvla_synth.export.dataset_info import encoder_for_codec
@@ -112,6 +113,7 @@ class Config:
     export: ExportConfig
     batch: BatchConfig
     sim: SimConfig
+    evaluate: EvaluateConfig
     sources: tuple[str, ...] = ()
     """Files the config was layered from (for the report)."""
 
