@@ -267,13 +267,33 @@ class SceneSpec:
         return p if p.is_absolute() else self.path / p
 
 
+UNFILLED = "TODO"
+"""The value `airvla-synth scene init` writes for a field the author must fill in."""
+
+
+def unfilled_fields(data, prefix: str = "") -> list[str]:
+    """Dotted names of the fields of a raw scene mapping whose value is still `UNFILLED`."""
+    if isinstance(data, str):
+        return [prefix] if data.strip() == UNFILLED else []
+    if isinstance(data, dict):
+        return [f for k, v in data.items() for f in unfilled_fields(v, f"{prefix}.{k}" if prefix else str(k))]
+    if isinstance(data, list):
+        return [f for i, v in enumerate(data) for f in unfilled_fields(v, f"{prefix}[{i}]")]
+    return []
+
+
 def load_scene(name_or_path: str | Path) -> SceneSpec:
-    """Read ``scenes/<name>/scene.yaml`` (or a scene.yaml / scene folder path)."""
+    """Read ``scenes/<name>/scene.yaml`` (or a scene.yaml / scene folder path). A spec with fields left
+    ``TODO`` (as `airvla-synth scene init` writes them) is refused, naming them."""
     p = Path(name_or_path)
     if p.is_dir():
         p = p / "scene.yaml"
     elif not p.suffix:
         p = SCENES_DIR / str(name_or_path) / "scene.yaml"
     data = read_yaml(p)
+    todo = unfilled_fields(data)
+    if todo:
+        raise InputError(f"{len(todo)} field(s) not filled in yet: {', '.join(todo)} (replace each {UNFILLED} "
+                         "with its value, see the comment beside it)", p, todo[0])
     data.setdefault("directory", str(p.parent))
     return build_dataclass(SceneSpec, data, p)
