@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from airvla_synth.authoring.config import SceneCheckConfig
 from airvla_synth.batch.config import BatchConfig
 from airvla_synth.compositing.config import CompositingConfig
 from airvla_synth.dynamics.config import (
@@ -66,7 +67,7 @@ class Config:
     """Everything a run needs. Defaults: ``configs/default.yaml``."""
 
     scene: str
-    """Folder name under ``scenes/``."""
+    """Folder name under ``scenes/`` (or the path of a scene folder)."""
     seed: int = bounded(ge=0)
     """Run seed; episode k draws from numpy Generator seeded by (seed, k)."""
     episodes: int = bounded(ge=1)
@@ -100,6 +101,7 @@ class Config:
     export: ExportConfig
     batch: BatchConfig
     sim: SimConfig
+    scene_check: SceneCheckConfig
     sources: tuple[str, ...] = ()
     """Files the config was layered from (for the report)."""
 
@@ -111,7 +113,7 @@ class Config:
     @property
     def work_path(self) -> Path:
         """The run's output folder."""
-        return Path(self.work_dir) if self.work_dir else Path("outputs") / self.scene
+        return Path(self.work_dir) if self.work_dir else Path("outputs") / Path(self.scene).name
 
     @property
     def scene_dir(self) -> Path:

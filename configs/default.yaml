@@ -235,3 +235,29 @@ sim:                      # airvla_synth.sim.config.SimConfig (the closed-loop e
   max_step_yaw_deg: 30.0    # yaw action bound per frame, deg (300 deg/s at 10 fps, above vehicle.rate_max[2])
   gripper_rate: 2.0         # aperture change per s towards (1 - command) / 2 (a full stroke in 0.5 s)
   goal: region              # hover anywhere over the object within randomize.goal_height (| drawn: the episode's own goal)
+
+scene_check:              # airvla_synth.authoring.config.SceneCheckConfig (airvla-synth scene check / scene init; run checks first)
+  enabled: true             # run checks the scene spec against the splat before anything else (false: skip)
+  views: 6                  # viewpoints in a ring around each object (gate, table, object, bin)
+  resolution: 128           # check views, px (square)
+  hfov_deg: 60.0
+  elevation_deg: 25.0       # the views look down at the object from this elevation, deg
+  view_margin: 1.15         # view distance x the distance at which the object's bounding sphere fills the view
+  wall_clearance_m: 0.5     # check cameras stay this far from the walls (a splat is poor where the capture never looked from), m
+  min_alpha: 0.5            # splat opacity below this at a pixel = nothing there
+  depth_tolerance_m: 0.05   # a pixel agrees when |splat depth - declared depth| <= this, m
+  min_within_fraction: 0.6  # an object passes with at least this fraction of its pixels agreeing (the gate: each bar and post too)
+  min_part_pixels: 50       # a gate bar or post is judged alone when it covers at least this many pixels in all views
+  open_faces: {bin: ["+z"]} # faces not compared (rays through them see inside): the bin's open top; a table with open sides: [+x, -x, +y, -y]
+  search_m: 0.4             # the offset fit moves a position by up to this per axis, m
+  search_yaw_deg: 20.0      # ... the gate's yaw by up to this, deg
+  search_size: 0.4          # ... a size by up to this fraction of it
+  max_offset_m: 0.06        # fail when the best-fitting position is further than this from the spec's, m
+  max_yaw_deg: 4.0          # ... the best-fitting gate yaw, deg
+  max_size_m: 0.06          # ... a best-fitting size, m
+  min_fit_gain: 0.05        # ... and that fit raises the agreeing fraction by at least this (and halves the disagreeing one)
+  fit_cap_m: 0.3            # the fit minimises the mean of min(|depth error|, this), m
+  floor_inlier_m: 0.03      # floor-plane fit: RANSAC inlier distance, m
+  floor_warn_deg: 2.0       # floor normal this far from +z: a warning (scene init), a failure (scene check)
+  floor_error_deg: 10.0     # scene init refuses a floor this far from level (a wrong mocap axis convention, e.g. y up)
+  floor_height_tolerance_m: 0.05  # scene check: the splat's floor within this of room.min[2], m
