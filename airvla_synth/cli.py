@@ -18,7 +18,9 @@ from airvla_synth.config import load_config
 from airvla_synth.errors import InputError
 
 # name -> (module under airvla_synth.commands, one-line help). Each module defines
-# ``main(config, args) -> str`` (the summary line) and optionally ``add_arguments(parser)``.
+# ``main(config, args) -> str`` (the summary line) and optionally ``add_arguments(parser)``, or, for a
+# command with sub-commands, ``add_subcommands(parser, add_common)`` (``add_common(p)`` gives a
+# sub-command parser ``--config`` and the ``key=value`` overrides).
 COMMANDS: dict[str, tuple[str, str]] = {
     "capture": ("capture", "render a simulated walk-through capture (images + mocap.csv) of the scene"),
     "colmap": ("colmap", "COLMAP pose recovery of the capture and metric Sim3 alignment to mocap"),
@@ -28,6 +30,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "gripper-library": ("gripper_library", "segment the gripper in downward frames and build its library"),
     "export": ("export", "write the rendered episodes as a LeRobot dataset"),
     "run": ("run", "all stages end to end (batch over processes or Ray, resumable)"),
+    "scene": ("scene", "author a scene from your room: scene init (write scene.yaml), scene check (against the splat)"),
 }
 
 
@@ -48,15 +51,21 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, (module, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
-        p.add_argument("--config", default=None,
-                       help="config file or name under configs/ (default: configs/default.yaml only)")
-        p.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides")
         p.set_defaults(_module=module)
-        if name == chosen:
-            mod = importlib.import_module(f"airvla_synth.commands.{module}")
-            if hasattr(mod, "add_arguments"):
-                mod.add_arguments(p)
+        mod = importlib.import_module(f"airvla_synth.commands.{module}") if name == chosen else None
+        if mod is not None and hasattr(mod, "add_subcommands"):
+            mod.add_subcommands(p, _add_common)
+            continue
+        _add_common(p)
+        if mod is not None and hasattr(mod, "add_arguments"):
+            mod.add_arguments(p)
     return parser
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", default=None,
+                   help="config file or name under configs/ (default: configs/default.yaml only)")
+    p.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -64,23 +73,29 @@ def main(argv: list[str] | None = None) -> int:
 
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser(argv)
-    args = parser.parse_args(argv)
+    # key=value overrides may also follow the options (argparse takes positionals in one run only)
+    args, extra = parser.parse_known_args(argv)
+    unknown = [a for a in extra if a.startswith("-") or "=" not in a]
+    if unknown:
+        parser.error(f"unrecognized arguments: {' '.join(unknown)}")
+    args.overrides = [*getattr(args, "overrides", []), *extra]
     start = time.perf_counter()
+    label = " ".join([args.command, *([args.action] if getattr(args, "action", None) else [])])
     try:
         config = load_config(args.config, args.overrides)
         mod = importlib.import_module(f"airvla_synth.commands.{args._module}")
         summary = mod.main(config, args)
     except InputError as exc:
-        print(f"airvla-synth {args.command}: error: {exc}", file=sys.stderr)
+        print(f"airvla-synth {label}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"airvla-synth {args.command}: interrupted", file=sys.stderr)
+        print(f"airvla-synth {label}: interrupted", file=sys.stderr)
         return 130
     except Exception:  # noqa: BLE001 - the CLI's last line of defence: report and exit 1
         traceback.print_exc()
-        print(f"airvla-synth {args.command}: internal error (see traceback above)", file=sys.stderr)
+        print(f"airvla-synth {label}: internal error (see traceback above)", file=sys.stderr)
         return 1
-    print(f"{args.command}: {summary} ({time.perf_counter() - start:.1f} s)")
+    print(f"{label}: {summary} ({time.perf_counter() - start:.1f} s)")
     return 0
 
 

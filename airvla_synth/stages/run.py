@@ -3,6 +3,9 @@
 1. ``capture``, ``colmap`` (a capture scene, or any scene given ``capture=``, without a ``splat``
    override) and ``splat``
    (`airvla_synth.stages.splat`: procedural, a PLY, or training from the COLMAP model);
+   then ``scene_check`` (`airvla_synth.stages.scene_check`: the scene spec against that splat; a
+   disagreeing spec stops the run with exit status 2 naming the field; ``scene_check.enabled: false``
+   skips it);
 2. ``gripper_library`` (`airvla_synth.stages.gripper_library`);
 3. ``episodes`` (`airvla_synth.stages.episodes`: trajectories, renders, compositing and one shard
    dataset per accepted attempt, over the driver / processes / Ray, resumable);
@@ -22,6 +25,7 @@ from airvla_synth.stages.episodes import BatchPaths, episodes_stage, read_journa
 from airvla_synth.stages.gripper_library import gripper_library_stage, library_path
 from airvla_synth.stages.merge import merge_stage
 from airvla_synth.stages.report import REPORT_NAME, RunResult, report_stage
+from airvla_synth.stages.scene_check import require_agreement, scene_check_stage
 from airvla_synth.stages.splat import SPLAT_NAME, splat_stage
 
 
@@ -41,6 +45,8 @@ def run_pipeline(config, workers: int | None = None, ray_address: str | None = N
         timed("capture", lambda: capture_stage(config, progress))
         timed("colmap", lambda: colmap_stage(config, progress))
     splat = timed("splat", lambda: splat_stage(config, progress)).path / SPLAT_NAME
+    if config.scene_check.enabled:  # a wrong scene.yaml stops here, not after hours of rendering
+        require_agreement(config, timed("scene_check", lambda: scene_check_stage(config, progress, splat)))
     library = library_path(timed("gripper_library", lambda: gripper_library_stage(config, progress=progress)))
     episodes = timed("episodes", lambda: episodes_stage(config, splat, library, workers, ray_address, progress))
     dataset = timed("merge", lambda: merge_stage(config, shard_paths(config, episodes))).path

@@ -1,5 +1,6 @@
 """What a run redoes: nothing when nothing changed; the episodes (and what follows them) when a
-file of the code an episode runs changed; the stages before them stay as they were.
+file of the code an episode runs changed; the stages before them (the splat, the scene check, the gripper
+library) stay as they were.
 
 The run is made from a copy of the package, so that a source file can really be edited between
 two runs (the stages digest the source of the modules they run)."""
@@ -43,12 +44,12 @@ def test_a_changed_episode_module_redoes_the_episodes_and_nothing_else(ci_tiny_r
     before = {p.name: p.stat().st_mtime_ns for p in journal}
 
     again = _run(tree, work, splat)
-    assert _unchanged(again) == {"splat", "gripper_library", "episodes", "merge", "report"}, again
+    assert _unchanged(again) == {"splat", "scene_check", "gripper_library", "episodes", "merge", "report"}, again
     assert {p.name: p.stat().st_mtime_ns for p in (work / "batch" / "journal").glob("attempt_*.json")} == before
 
     schema = tree / "airvla_synth" / "export" / "schema.py"
     schema.write_text(schema.read_text() + "\n# an edit: the dataset schema module changed\n")
     edited = _run(tree, work, splat)
-    assert _unchanged(edited) == {"splat", "gripper_library"}, edited
+    assert _unchanged(edited) == {"splat", "scene_check", "gripper_library"}, edited
     after = {p.name: p.stat().st_mtime_ns for p in (work / "batch" / "journal").glob("attempt_*.json")}
     assert after.keys() == before.keys() and all(after[k] > before[k] for k in before)  # every episode redone
