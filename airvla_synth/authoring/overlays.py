@@ -20,7 +20,7 @@ from airvla_synth.authoring.check import Comparison, SceneCheck, ViewData, bound
 from airvla_synth.authoring.config import CHECKED_OBJECTS
 from airvla_synth.figures import save_figure, subplots, write_filmstrip
 from airvla_synth.pixels import to_uint8
-from airvla_synth.randomize.plots import draw_scene
+from airvla_synth.scene.drawing import draw_scene
 from airvla_synth.scene.spec import SceneSpec
 from airvla_synth.splats.gaussians import Gaussians, sh_dc_to_rgb
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from airvla_synth.figures import save_figure, subplots
-from airvla_synth.randomize.plots import draw_scene
+from airvla_synth.scene.drawing import draw_scene
 from airvla_synth.scene.spec import SceneSpec
 
 OUTCOME_COLORS = {"success": "tab:green", "collision": "tab:red", "failure": "tab:orange"}

@@ -14,12 +14,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import ConvexHull
 
 from airvla_synth.dynamics.state import POSITION
 from airvla_synth.figures import save_figure, subplots
 from airvla_synth.randomize.seeds import SeedFlight
-from airvla_synth.scene.obstacles import scene_obstacles
+from airvla_synth.scene.drawing import draw_scene
 from airvla_synth.scene.spec import GATE_SIDES, SceneSpec
 
 COLORS = {"nominal": "tab:blue", "recovery": "tab:orange", "rejected": "0.45"}
@@ -32,42 +31,6 @@ class Track:
     positions: np.ndarray
     kind: str
     accepted: bool
-
-
-def _box_outline(center: np.ndarray, axes: np.ndarray, half: np.ndarray, view: tuple[int, int]) -> np.ndarray:
-    """Convex outline [K, 2] of a box's corners projected on world axes ``view``."""
-
-    signs = np.array([[a, b, c] for a in (-1, 1) for b in (-1, 1) for c in (-1, 1)], dtype=float)
-    corners = center + (signs * half) @ axes.T
-    pts = corners[:, list(view)]
-    hull = ConvexHull(pts, qhull_options="QJ")
-    return pts[hull.vertices]
-
-
-def draw_scene(ax, spec: SceneSpec, view: tuple[int, int]) -> None:
-    """Room outline and every obstacle of ``spec`` projected on world axes ``view`` ((0, 1) top, (0, 2) side)."""
-    from matplotlib.patches import (  # lazy: matplotlib is slow to import and only pictures need it
-        Circle,
-        Polygon,
-        Rectangle,
-    )
-
-    lo, hi = np.asarray(spec.room.min), np.asarray(spec.room.max)
-    a, b = view
-    ax.add_patch(Rectangle((lo[a], lo[b]), hi[a] - lo[a], hi[b] - lo[b], fill=False, lw=1.5, ec="k"))
-    colors = {"table": spec.table.color, "bin": spec.bin.color, "gate": spec.gate.color}
-    for ob in scene_obstacles(spec):
-        color = colors.get(ob.name, (0.1, 0.1, 0.1))
-        if ob.shape == "cylinder" and view == (0, 1):
-            ax.add_patch(Circle((ob.center[0], ob.center[1]), ob.half[0], color=color, alpha=0.8))
-            continue
-        outline = _box_outline(ob.center, ob.axes, ob.half, view)
-        ax.add_patch(Polygon(outline, closed=True, color=color, alpha=0.55 if ob.name != "gate" else 0.9))
-    ax.set_xlim(lo[a] - 0.1, hi[a] + 0.1)
-    ax.set_ylim(lo[b] - 0.1, hi[b] + 0.1)
-    ax.set_aspect("equal")
-    ax.set_xlabel("xyz"[a] + " (m)")
-    ax.set_ylabel("xyz"[b] + " (m)")
 
 
 def plot_trajectories(spec: SceneSpec, tracks: list[Track], path: str | Path, title: str = "") -> Path:

@@ -82,8 +82,9 @@ def test_init_from_a_capture_through_colmap(capture_folder, tmp_path, run_cli, c
     assert np.allclose(spec["room"]["max"], [3.0, 2.5, 3.0], atol=0.3)
     tilt = float(re.search(r"floor plane fitted at z = \S+ m \(normal \(.*?\), ([0-9.]+) deg from \+z", text).group(1))
     assert "COLMAP points" in text and tilt < 2.0
-    # the seed flight is listed, commented while SceneSpec has no seeds field
-    assert f'#   - "{capture_folder / "flights" / "pilot_01.csv"}"' in text
+    # the seed flight is listed as a live seeds: entry (SceneSpec has the field)
+    assert f'  - "{capture_folder / "flights" / "pilot_01.csv"}"' in text
+    assert f'#   - "{capture_folder / "flights" / "pilot_01.csv"}"' not in text
     assert "mocap.csv" not in text.split("seeds")[-1]
     assert (tmp_path / "work" / "colmap" / "points3D.ply").is_file()
 
