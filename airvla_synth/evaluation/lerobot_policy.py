@@ -4,9 +4,9 @@
 
 Each frame, the env observation goes through LeRobot's `preprocess_observation` (``pixels/<cam>`` ->
 ``observation.images.<cam>`` float [1, 3, H, W] in [0, 1], ``agent_pos`` -> ``observation.state``), is renamed
-to the dataset's keys (`schema.DatasetKeys` of ``export``: the layout the policy was trained on), gets the
-episode's ``task``, then the checkpoint's preprocessor (normalisation, device), ``select_action`` and its
-postprocessor (unnormalisation) give the dataset action [7]. `policy_features_mismatch` compares the
+to the dataset's keys (the keys of the env's schema, `schema.dataset_schema` of ``export``: the layout the policy
+was trained on, default or matched), gets the episode's ``task``, then the checkpoint's preprocessor
+(normalisation, device), ``select_action`` and its postprocessor (unnormalisation) give the dataset action [Da]. `policy_features_mismatch` compares the
 checkpoint's input and output features with the env's (the export's own features through LeRobot's
 `dataset_to_policy_features`: keys, types and channel-first shapes).
 """
@@ -75,7 +75,7 @@ class LeRobotPolicy:
         from lerobot.policies.factory import get_policy_class, make_pre_post_processors  # lazy: as above
 
         self.folder = Path(folder)
-        self.keys = schema.DatasetKeys.from_config(config.export)
+        self.keys = schema.dataset_schema(config.export, config.image_size).keys
         cfg = PreTrainedConfig.from_pretrained(self.folder, local_files_only=True)
         cfg.pretrained_path = self.folder
         cfg.device = device

@@ -1,9 +1,11 @@
 """The scripted policies of the evaluation, over `airvla_synth.sim.AirvlaEnv`: the upper and the lower bound.
 
 A policy is anything with ``name``, ``needs_images`` (whether it reads the cameras), ``reset(env)`` (a new
-episode has started in ``env``) and ``act(observation, env) -> action`` (a dataset action [7] float32 for the
-env's ``action_meaning``). The scripted ones read the episode's plan from the env (privileged information a
-learned policy does not get); `airvla_synth.evaluation.lerobot_policy.LeRobotPolicy` reads only the observation.
+episode has started in ``env``) and ``act(observation, env) -> action`` (a dataset action [Da] in the env's
+schema: `AirvlaEnv.schema`, the default layout or a matched dataset's). The scripted ones read the episode's
+plan and the pose from the env (privileged information a learned policy does not get) and name their setpoint
+through `AirvlaEnv.action_for` (the export's setpoint -> action mapping, whatever the schema);
+`airvla_synth.evaluation.lerobot_policy.LeRobotPolicy` reads only the observation.
 
 `OraclePolicy` tracks the episode's planned reference (`AirvlaEnv.planned_reference`, what the randomizer's
 MPC tracks when it makes the data): the reference time is the MPC's own resynchronised clock
@@ -29,8 +31,8 @@ import numpy as np
 from airvla_synth import geometry as geo
 from airvla_synth.dynamics.reference import ReferenceClock
 from airvla_synth.randomize.trajectory_files import GRIPPER_COMMAND_OPEN
-from airvla_synth.sim.env import STATE, AirvlaEnv
-from airvla_synth.sim.setpoint import SetpointRamp, action_for_setpoint
+from airvla_synth.sim.env import AirvlaEnv
+from airvla_synth.sim.setpoint import Setpoint, SetpointRamp
 
 
 class Policy(Protocol):
@@ -79,20 +81,19 @@ class OraclePolicy:
         return self.clock.tau
 
     def act(self, observation: dict[str, Any], env: AirvlaEnv) -> np.ndarray:
-        state = np.asarray(observation[STATE], dtype=np.float32).astype(np.float64)
+        now = env.current_setpoint()  # the pose as the dataset state holds it
         ref = self._reference
-        tau = self.clock(state[:3], ref, self._t)
+        tau = self.clock(now.position, ref, self._t)
         self._t += self.frame_dt
         x_ref, _ = ref.window(tau, self.samples, self.sample_dt)
         targets = x_ref[1:]
-        yaw_now = float(state[3])
+        yaw_now = now.yaw
         ref_yaw = np.array([geo.yaw_from_quat(q) for q in targets[:, 6:10]])
         yaw_err = geo.wrap_angle(ref_yaw - yaw_now)
         g = self.gain
-        step = (g[:, None] * (targets[:, :3] - state[:3])).sum(axis=0) / float(g @ g)
+        step = (g[:, None] * (targets[:, :3] - now.position)).sum(axis=0) / float(g @ g)
         yaw_step = float(g @ yaw_err) / float(g @ g)
-        return action_for_setpoint(state, state[:3] + step, yaw_now + yaw_step, GRIPPER_COMMAND_OPEN,
-                                   env.action_meaning)
+        return env.action_for(Setpoint(now.position + step, yaw_now + yaw_step, GRIPPER_COMMAND_OPEN))
 
 
 class HoverPolicy:
@@ -102,14 +103,13 @@ class HoverPolicy:
     needs_images = False
 
     def __init__(self):
-        self._start: np.ndarray | None = None
+        self._start: Setpoint | None = None
 
     def reset(self, env: AirvlaEnv) -> None:
         self._start = None
 
     def act(self, observation: dict[str, Any], env: AirvlaEnv) -> np.ndarray:
-        state = np.asarray(observation[STATE], dtype=np.float32).astype(np.float64)
         if self._start is None:
-            self._start = state.copy()
-        return action_for_setpoint(state, self._start[:3], float(self._start[3]), GRIPPER_COMMAND_OPEN,
-                                   env.action_meaning)
+            now = env.current_setpoint()
+            self._start = Setpoint(now.position.copy(), now.yaw, GRIPPER_COMMAND_OPEN)
+        return env.action_for(self._start)

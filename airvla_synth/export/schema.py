@@ -41,7 +41,7 @@ import numpy as np
 
 from airvla_synth import geometry as geo
 from airvla_synth.errors import InputError
-from airvla_synth.export.action_meaning import ActionInference, infer_action_meaning
+from airvla_synth.export.action_meaning import MEANINGS, ActionInference, infer_action_meaning
 from airvla_synth.export.config import ExportConfig
 from airvla_synth.export.dataset_info import DatasetInfo, feature_range, read_columns
 from airvla_synth.export.names import ANGLES, MOTION, map_names
@@ -152,6 +152,25 @@ class DatasetSchema:
         [0, 1] and command [F] in [-1, 1]."""
         return state_and_action(p, q, aperture, command, self.state, self.action, self.action_meaning)
 
+    def state_at(self, p: np.ndarray, q: np.ndarray, aperture: np.ndarray) -> np.ndarray:
+        """State [F, Ds] (the state's dtype) of frames at ``p`` [F, 3], ``q`` [F, 4] with gripper ``aperture`` [F]
+        (the state half of `state_and_action`)."""
+        return state_from_flown(flown_quantities(p, q, self.state.quantities), aperture, self.state)
+
+    def pose_at(self, p: np.ndarray, q: np.ndarray) -> dict[str, np.ndarray]:
+        """The motion quantities [F] of frames at ``p`` / ``q`` as this schema's state holds them
+        (`pose_quantities`): what its actions are relative to."""
+        return pose_quantities(p, q, self.state.dtype)
+
+    def actions_for_setpoints(self, now: dict[str, np.ndarray], setpoint: dict[str, np.ndarray]) -> np.ndarray:
+        """Actions [F, Da] naming ``setpoint`` from ``now`` (`actions_for_setpoints` with this schema's action
+        vector and meaning)."""
+        return actions_for_setpoints(now, setpoint, self.action, self.action_meaning)
+
+    def setpoints_from_actions(self, now: dict[str, np.ndarray], action: np.ndarray) -> dict[str, np.ndarray]:
+        """The setpoints that actions [F, Da] name from ``now`` (`setpoints_from_actions`: the inverse)."""
+        return setpoints_from_actions(now, action, self.action, self.action_meaning)
+
     def summary(self) -> dict:
         """JSON values for reports and stage digests."""
         return {"source": self.source, "action": self.action_meaning, "action_note": self.meaning_note,
@@ -212,33 +231,89 @@ def state_from_flown(flown: dict[str, np.ndarray], aperture: np.ndarray, layout:
     return state.astype(layout.dtype)
 
 
+def pose_quantities(p: np.ndarray, q: np.ndarray, state_dtype: str = "float32",
+                    needed: tuple[str, ...] = MOTION) -> dict[str, np.ndarray]:
+    """The motion quantities [F] (float64) of frames at ``p`` [F, 3] / ``q`` [F, 4] as a state of
+    ``state_dtype`` holds them (`flown_quantities` rounded to that dtype): what an action is relative to."""
+    flown = flown_quantities(p, q, needed)
+    return {k: v.astype(state_dtype).astype(np.float64) for k, v in flown.items()}
+
+
+def actions_for_setpoints(now: dict[str, np.ndarray], setpoint: dict[str, np.ndarray], layout: VectorLayout,
+                          meaning: str) -> np.ndarray:
+    """Action [F, D] of ``layout`` naming ``setpoint`` from ``now`` (the forward mapping, one row per frame).
+
+    ``now``: the motion quantities [F] of the frames as the state holds them (`pose_quantities`);
+    ``setpoint``: the commanded motion quantities [F] and ``"gripper"`` [F] in the meaning's native
+    range (delta: the command in [-1, 1], +1 = close; absolute: the aperture in [0, 1], 1 = open).
+    Motion dimensions: ``setpoint - now`` in float64 (angles wrapped into [-pi, pi)) for "delta",
+    ``setpoint`` for "absolute"; the gripper dimension is mapped linearly onto ``layout.gripper_range``;
+    pads are 0. `setpoints_from_actions` inverts it.
+    """
+    if meaning not in MEANINGS:
+        raise ValueError(f"unknown action meaning {meaning!r} (meanings: {', '.join(MEANINGS)})")
+    n = len(next(iter(setpoint.values())))
+    action = np.zeros((n, len(layout.quantities)), dtype=np.float64)
+    for j, quantity in enumerate(layout.quantities):
+        if quantity in MOTION:
+            target = np.asarray(setpoint[quantity], dtype=np.float64).reshape(n)
+            if meaning == "delta":
+                d = target - np.asarray(now[quantity], dtype=np.float64).reshape(n)
+                action[:, j] = geo.wrap_angle(d) if quantity in ANGLES else d
+            else:
+                action[:, j] = target
+        elif quantity == "gripper":
+            native = COMMAND_RANGE if meaning == "delta" else APERTURE_RANGE
+            value = np.clip(np.asarray(setpoint["gripper"], dtype=float).reshape(n), *native)
+            action[:, j] = _rescale(value, native, layout.gripper_range)
+    return action.astype(layout.dtype)
+
+
+def setpoints_from_actions(now: dict[str, np.ndarray], action: np.ndarray, layout: VectorLayout,
+                           meaning: str) -> dict[str, np.ndarray]:
+    """The setpoints [F] that actions [F, D] of ``layout`` name from ``now`` (the inverse of
+    `actions_for_setpoints`): every motion quantity of ``now`` (the ones the action does not hold stay where
+    they are), angles within pi of ``now`` (no spins), and ``"gripper"`` in the meaning's native range,
+    clipped to it (absent when the action has no gripper dimension). Pads are ignored."""
+    if meaning not in MEANINGS:
+        raise ValueError(f"unknown action meaning {meaning!r} (meanings: {', '.join(MEANINGS)})")
+    a = np.asarray(action).astype(np.float64)
+    a = a.reshape(-1, len(layout.quantities))
+    out = {k: np.asarray(v, dtype=np.float64).reshape(len(a)).copy() for k, v in now.items()}
+    for j, quantity in enumerate(layout.quantities):
+        if quantity in MOTION:
+            base = out[quantity]
+            if meaning == "delta":
+                out[quantity] = base + a[:, j]
+            elif quantity in ANGLES:
+                out[quantity] = base + geo.wrap_angle(a[:, j] - base)
+            else:
+                out[quantity] = a[:, j].copy()
+        elif quantity == "gripper":
+            native = COMMAND_RANGE if meaning == "delta" else APERTURE_RANGE
+            out["gripper"] = np.clip(_rescale(a[:, j], layout.gripper_range, native), *native)
+    return out
+
+
 def actions_from_flown(flown: dict[str, np.ndarray], aperture: np.ndarray, command: np.ndarray,
                        layout: VectorLayout, meaning: str, state_dtype: str = "float32") -> np.ndarray:
     """Action [F, D] of ``layout`` with ``meaning`` ("delta" | "absolute", module docstring).
 
+    The setpoint of frame k is the flown state of frame k+1 (the last frame's its own), the gripper the
+    command of frame k (delta) or the aperture of frame k+1 (absolute), through `actions_for_setpoints`.
     Motion values are taken from the flown quantities rounded to ``state_dtype`` (what the state
     holds), differences in float64, so ``state[k] + action[k]`` gives ``state[k+1]`` (delta) and
     ``action[k]`` equals ``state[k+1]`` (absolute) to the dtype's rounding.
     """
     n = len(flown["x"])
-    action = np.zeros((n, len(layout.quantities)), dtype=np.float64)
-    for j, quantity in enumerate(layout.quantities):
-        if quantity in MOTION:
-            s = flown[quantity].astype(state_dtype).astype(np.float64)
-            if meaning == "delta":
-                if n > 1:
-                    d = s[1:] - s[:-1]
-                    action[:-1, j] = geo.wrap_angle(d) if quantity in ANGLES else d
-            else:
-                action[:, j] = np.concatenate([s[1:], s[-1:]])
-        elif quantity == "gripper":
-            if meaning == "delta":
-                action[:, j] = _rescale(np.clip(np.asarray(command, dtype=float).reshape(n), -1.0, 1.0),
-                                        COMMAND_RANGE, layout.gripper_range)
-            else:
-                a = np.clip(np.asarray(aperture, dtype=float).reshape(n), 0.0, 1.0)
-                action[:, j] = _rescale(np.concatenate([a[1:], a[-1:]]), APERTURE_RANGE, layout.gripper_range)
-    return action.astype(layout.dtype)
+    now = {q: flown[q].astype(state_dtype).astype(np.float64) for q in MOTION if q in flown}
+    setpoint = {q: np.concatenate([v[1:], v[-1:]]) for q, v in now.items()}
+    if meaning == "delta":
+        setpoint["gripper"] = np.asarray(command, dtype=float).reshape(n)
+    else:
+        a = np.clip(np.asarray(aperture, dtype=float).reshape(n), 0.0, 1.0)
+        setpoint["gripper"] = np.concatenate([a[1:], a[-1:]])
+    return actions_for_setpoints(now, setpoint, layout, meaning)
 
 
 DEFAULT_STATE = VectorLayout(STATE_NAMES, DEFAULT_QUANTITIES)

@@ -9,19 +9,26 @@ without a seed takes the next attempt (k + 1; 0 first), so a sequence of resets 
 too. ``options``: ``{"attempt": k}`` (same as seed k), ``{"x0": [10]}`` to start from another state,
 ``{"aperture": a}``.
 
-Observation = one dataset frame at the current instant, made by the export's own code:
-``{"pixels": {"external", "forward", "downward": uint8 [H, W, 3]}, "agent_pos": float32 [7]}``,
-images from `airvla_synth.episode.render_views` (body cameras at ``T_WB @ T_BC``, the drone drawn
-into the external view, the gripper composited on the downward one), state from
-`schema.state_and_action` (the default layout: x, y, z, yaw, 0, 0, aperture). The key names are LeRobot's env
-convention (``preprocess_observation`` maps ``pixels/<cam>`` to ``observation.images.<cam>`` and
-``agent_pos`` to ``observation.state``); `dataset_frame` maps them to the dataset's own keys.
+The env speaks the dataset schema the export writes (`AirvlaEnv.schema` =
+`export.schema.dataset_schema(config.export, config.image_size)`: the default layout, or with
+``export.match`` the matched dataset's names, order, dtypes, image keys and sizes and action meaning).
 
-Action = one dataset action [7] (`airvla_synth.sim.setpoint`: delta or absolute setpoint of the
-next frame, gripper command at index 6), clipped to the action space (``sim.max_step_m``,
-``sim.max_step_yaw_deg``) and executed for 1 / ``fps`` s: at every control step (``control_hz``)
-the tracking MPC solves towards the frame's setpoint ramp and its command goes through
-`dynamics.closed_loop.ClosedLoopPlant` (delay, noise, input bounds, wind and gusts, the drawn plant).
+Observation = one dataset frame at the current instant, made by the export's own code:
+``{"pixels": {<camera>: uint8 [H, W, 3]}, "agent_pos": [Ds]}``, one image per camera the schema writes (a
+camera mapped to null is absent) at that camera's size, from `airvla_synth.episode.render_views` (body
+cameras at ``T_WB @ T_BC``, the drone drawn into the external view, the gripper composited on the downward
+one); the state from `DatasetSchema.state_at` (default: x, y, z, yaw, 0, 0, aperture, float32; matched: the
+dataset's quantities in its order and dtype, its gripper range). The key names are LeRobot's env convention
+(``preprocess_observation`` maps ``pixels/<cam>`` to ``observation.images.<cam>`` and ``agent_pos`` to
+``observation.state``); `dataset_frame` maps them to the dataset's own keys.
+
+Action = one dataset action [Da] of the schema, turned into the next frame's setpoint by the inverse of the
+export's mapping (`sim.setpoint.setpoint_from_action` over `schema.setpoints_from_actions`: delta or
+absolute, the gripper command or aperture), clipped to the action space (``sim.max_step_m``,
+``sim.max_step_yaw_deg`` for delta motion; the room and +-pi for absolute; the gripper's range) and executed
+for 1 / ``fps`` s: at every control step (``control_hz``) the tracking MPC solves towards the frame's
+setpoint ramp and its command goes through `dynamics.closed_loop.ClosedLoopPlant` (delay, noise, input
+bounds, wind and gusts, the drawn plant).
 
 The episode ends (terminated) on success (gate passed, then the goal held: `sim.outcome`), a
 contact with the room or its solids, divergence (non-finite state, tilt beyond
@@ -48,12 +55,13 @@ from airvla_synth.dynamics.mpc import TrackingMPC
 from airvla_synth.dynamics.state import ATTITUDE, NX, POSITION
 from airvla_synth.episode import FrameStates, render_views
 from airvla_synth.export import schema
+from airvla_synth.export.names import ANGLES
 from airvla_synth.randomize.attempt import draw_attempt, reference_for
 from airvla_synth.randomize.plans import EpisodePlan, check_course
 from airvla_synth.randomize.trajectory_files import GRIPPER_COMMAND_OPEN, GRIPPER_OPEN
 from airvla_synth.sim.assets import SimAssets
 from airvla_synth.sim.outcome import FlightMonitor, goal_region
-from airvla_synth.sim.setpoint import GRIPPER_INDEX, SetpointRamp, setpoint_from_action
+from airvla_synth.sim.setpoint import Setpoint, SetpointRamp, action_for_setpoint, setpoint_from_action
 
 PIXELS = "pixels"
 STATE = "agent_pos"
@@ -67,12 +75,12 @@ REASONS = ("success", "collision", "diverged", "solver_failure", "invalid_action
 class AirvlaEnv(gym.Env):
     """The closed-loop evaluation env of ``config`` (a run `Config`; the ``sim`` section) in ``assets``.
 
-    ``action_meaning``: "delta" or "absolute" (the dataset's); ``observe_images``: False leaves the
-    cameras out of the observation (state-only flights, e.g. for scripted policies); ``task``:
-    a prompt replacing the episode's drawn one.
+    It observes and acts in the dataset schema of ``config`` (`schema.dataset_schema`; module docstring).
+    ``observe_images``: False leaves the cameras out of the observation (state-only flights, e.g. for
+    scripted policies); ``task``: a prompt replacing the episode's drawn one.
     """
 
-    def __init__(self, config, assets: SimAssets, action_meaning: str = "delta", observe_images: bool = True,
+    def __init__(self, config, assets: SimAssets, observe_images: bool = True,
                  render_mode: str | None = "rgb_array", task: str | None = None):
         if config.control_hz % config.fps:
             raise ValueError(f"control_hz ({config.control_hz}) must be a multiple of fps ({config.fps})")
@@ -82,7 +90,7 @@ class AirvlaEnv(gym.Env):
         self.assets = assets
         self.scene = assets.spec
         check_course(self.scene, config.randomize, config.vehicle.radius)
-        self.action_meaning = action_meaning
+        self.schema = schema.dataset_schema(config.export, config.image_size)
         self.observe_images = observe_images
         self.render_mode = render_mode
         self.task_override = task
@@ -101,30 +109,55 @@ class AirvlaEnv(gym.Env):
         self._done = True
         self._frame_images: dict[str, np.ndarray] | None = None
 
+    @property
+    def action_meaning(self) -> str:
+        """The schema's action meaning: "delta" or "absolute"."""
+        return self.schema.action_meaning
+
+    @property
+    def cameras(self) -> tuple[str, ...]:
+        """The cameras the schema writes (and the observation holds), in its order."""
+        return self.schema.cameras
+
     # ----------------------------------------------------------------------------- spaces
+    def _vector_bounds(self, layout: schema.VectorLayout, motion: dict[str, tuple[float, float]]) -> spaces.Box:
+        """A Box over ``layout``'s dimensions: ``motion`` bounds per motion quantity, the gripper's range, [-1, 1]
+        for pads (always 0; not degenerate)."""
+        low, high = [], []
+        for quantity in layout.quantities:
+            if quantity == "gripper":
+                lo, hi = sorted(layout.gripper_range)
+            elif quantity == "pad":
+                lo, hi = -1.0, 1.0
+            else:
+                lo, hi = motion[quantity]
+            low.append(lo)
+            high.append(hi)
+        dtype = np.dtype(layout.dtype)
+        return spaces.Box(np.array(low, dtype), np.array(high, dtype), (len(low),), dtype)
+
     def _observation_space(self) -> spaces.Dict:
-        shape = self.config.image_size.shape  # (H, W, 3)
-        room_lo = np.asarray(self.scene.room.min, dtype=np.float32) - ROOM_MARGIN_M
-        room_hi = np.asarray(self.scene.room.max, dtype=np.float32) + ROOM_MARGIN_M
-        # the pads are always 0; their bounds are [-1, 1] so that no dimension of the box is degenerate
-        low = np.concatenate([room_lo, [-np.pi, -1.0, -1.0, 0.0]]).astype(np.float32)
-        high = np.concatenate([room_hi, [np.pi, 1.0, 1.0, 1.0]]).astype(np.float32)
-        parts: dict[str, spaces.Space] = {STATE: spaces.Box(low, high, (schema.STATE_DIM,), np.float32)}
+        room_lo = np.asarray(self.scene.room.min, dtype=float) - ROOM_MARGIN_M
+        room_hi = np.asarray(self.scene.room.max, dtype=float) + ROOM_MARGIN_M
+        motion = {q: (room_lo[i], room_hi[i]) for i, q in enumerate(("x", "y", "z"))}
+        motion.update({"roll": (-np.pi, np.pi), "pitch": (-np.pi / 2, np.pi / 2), "yaw": (-np.pi, np.pi)})
+        parts: dict[str, spaces.Space] = {STATE: self._vector_bounds(self.schema.state, motion)}
         if self.observe_images:
-            parts[PIXELS] = spaces.Dict({cam: spaces.Box(0, 255, shape, np.uint8) for cam in schema.CAMERAS})
+            parts[PIXELS] = spaces.Dict({cam: spaces.Box(0, 255, self.schema.image_sizes[cam].shape, np.uint8)
+                                         for cam in self.cameras})
         return spaces.Dict(parts)
 
     def _action_space(self) -> spaces.Box:
         sim = self.config.sim
         if self.action_meaning == "absolute":
             lo, hi = np.asarray(self.scene.room.min, float), np.asarray(self.scene.room.max, float)
-            yaw = np.pi
+            angle = {q: (-np.pi, np.pi) for q in ANGLES}
         else:
             lo, hi = -np.full(3, sim.max_step_m), np.full(3, sim.max_step_m)
-            yaw = np.deg2rad(sim.max_step_yaw_deg)
-        low = np.concatenate([lo, [-yaw, -1.0, -1.0, -1.0]]).astype(np.float32)
-        high = np.concatenate([hi, [yaw, 1.0, 1.0, 1.0]]).astype(np.float32)
-        return spaces.Box(low, high, (schema.STATE_DIM,), np.float32)
+            step = float(np.deg2rad(sim.max_step_yaw_deg))
+            angle = {q: (-step, step) for q in ANGLES}
+        motion = {q: (lo[i], hi[i]) for i, q in enumerate(("x", "y", "z"))}
+        return self._vector_bounds(self.schema.action, {**motion, **angle})
 
     # ----------------------------------------------------------------------------- episode
     @property
@@ -202,16 +235,16 @@ class AirvlaEnv(gym.Env):
     def step(self, action):
         if self._done:
             raise RuntimeError("the episode has ended: call reset()")
-        a = np.asarray(action, dtype=np.float32).reshape(-1)
-        if a.shape != (schema.STATE_DIM,):
-            raise ValueError(f"expected an action [{schema.STATE_DIM}], got shape {np.shape(action)}")
+        a = np.asarray(action, dtype=self.action_space.dtype).reshape(-1)
+        if a.shape != self.action_space.shape:
+            raise ValueError(f"expected an action {list(self.action_space.shape)} ({', '.join(self.schema.action.names)}),"
+                             f" got shape {np.shape(action)}")
         if not np.all(np.isfinite(a)):
             self._reason = "invalid_action"
             return self._finish(terminated=True, truncated=False, clipped=False)
         clipped_action = np.clip(a, self.action_space.low, self.action_space.high)
         clipped = bool(np.any(clipped_action != a))
-        state = self._dataset_state()
-        setpoint = setpoint_from_action(state, clipped_action, self.action_meaning)
+        setpoint = self.setpoint_for(clipped_action)
         ramp = SetpointRamp.between(self._x, setpoint, self.frame_dt, self.config.sim.setpoint_coast_s)
         self._command = setpoint.gripper_command
         target_aperture = 0.5 * (1.0 - setpoint.gripper_command)
@@ -258,10 +291,26 @@ class AirvlaEnv(gym.Env):
 
     # ----------------------------------------------------------------------------- observations
     def _dataset_state(self) -> np.ndarray:
-        """The dataset state [7] float32 now (x, y, z, yaw, 0, 0, aperture)."""
-        state, _ = schema.state_and_action(self._x[None, POSITION], self._x[None, ATTITUDE], np.array([self._aperture]),
-                                           np.array([self._command]))
-        return state[0]
+        """The dataset state [Ds] now (the schema's quantities and dtype)."""
+        return self.schema.state_at(self._x[None, POSITION], self._x[None, ATTITUDE], np.array([self._aperture]))[0]
+
+    def pose(self) -> dict[str, np.ndarray]:
+        """The motion quantities [1] (x, y, z, roll, pitch, yaw) now as the dataset state holds them (rounded to
+        its dtype): what an action is relative to (`DatasetSchema.pose_at`)."""
+        return self.schema.pose_at(self._x[None, POSITION], self._x[None, ATTITUDE])
+
+    def current_setpoint(self) -> Setpoint:
+        """The pose now (as the dataset state holds it) and the gripper command now, as a `Setpoint`."""
+        now = self.pose()
+        return Setpoint(np.array([now[q][0] for q in ("x", "y", "z")]), float(now["yaw"][0]), float(self._command))
+
+    def setpoint_for(self, action: np.ndarray) -> Setpoint:
+        """The setpoint a dataset action [Da] names from the current state (the inverse of the export's mapping)."""
+        return setpoint_from_action(self.schema, self.pose(), action, self._command)
+
+    def action_for(self, setpoint: Setpoint) -> np.ndarray:
+        """The dataset action [Da] that names ``setpoint`` from the current state (the export's mapping)."""
+        return action_for_setpoint(self.schema, self.pose(), setpoint)
 
     def frame_states(self) -> FrameStates:
         """The current instant as the one-frame `FrameStates` the export renders."""
@@ -270,8 +319,9 @@ class AirvlaEnv(gym.Env):
                            aperture=np.array([self._aperture]), command=np.array([self._command]))
 
     def _render_frame(self) -> dict[str, np.ndarray]:
-        views = render_views(self.config, self.scene, self.assets.gaussians, self.frame_states(), self.assets.library)
-        return {cam: views.images[cam][0] for cam in schema.CAMERAS}
+        views = render_views(self.config, self.scene, self.assets.gaussians, self.frame_states(), self.assets.library,
+                             self.schema.image_sizes)
+        return {cam: views.images[cam][0] for cam in self.cameras}
 
     def _observe(self) -> dict[str, Any]:
         obs: dict[str, Any] = {STATE: self._dataset_state()}
@@ -299,11 +349,15 @@ class AirvlaEnv(gym.Env):
         }
 
     def render(self) -> np.ndarray | None:
-        """The three views of the current frame side by side (external | forward | downward), uint8 [H, 3W, 3]."""
+        """The schema's views of the current frame side by side in its camera order (default: external | forward |
+        downward), uint8 [H, sum W, 3]; a view lower than the highest is padded with black below."""
         if self.render_mode != "rgb_array":
             return None
         images = self._frame_images if self._frame_images is not None else self._render_frame()
-        return np.concatenate([images[cam] for cam in schema.CAMERAS], axis=1)
+        views = [images[cam] for cam in self.cameras]
+        height = max(v.shape[0] for v in views)
+        views = [np.pad(v, ((0, height - v.shape[0]), (0, 0), (0, 0))) for v in views]
+        return np.concatenate(views, axis=1)
 
     @property
     def path(self) -> np.ndarray:
@@ -312,7 +366,7 @@ class AirvlaEnv(gym.Env):
 
 
 def dataset_frame(observation: dict[str, Any], keys: schema.DatasetKeys) -> dict[str, np.ndarray]:
-    """An env observation under the dataset's keys (``keys``: `schema.DatasetKeys` of the export config)."""
+    """An env observation under the dataset's keys (``keys``: the schema's, `AirvlaEnv.schema.keys`)."""
     frame = {keys.state: observation[STATE]}
     for cam, image in observation.get(PIXELS, {}).items():
         frame[keys.images[cam]] = image
@@ -324,4 +378,4 @@ ENV_ID = "airvla_synth/Airvla-v0"
 if ENV_ID not in gym.registry:
     gym.register(ENV_ID, entry_point="airvla_synth.sim.env:AirvlaEnv", disable_env_checker=True)
 
-__all__ = ["ENV_ID", "AirvlaEnv", "GRIPPER_INDEX", "PIXELS", "REASONS", "STATE", "dataset_frame"]
+__all__ = ["ENV_ID", "AirvlaEnv", "PIXELS", "REASONS", "STATE", "dataset_frame"]

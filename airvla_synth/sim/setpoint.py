@@ -1,10 +1,15 @@
 """From a dataset action to what the low-level MPC tracks during one frame.
 
-A dataset action (`airvla_synth.export.schema`) names the setpoint of the next frame: with the
-"delta" meaning ``setpoint_{k+1} = state_k + action_k`` for x, y, z and yaw, with "absolute"
-``setpoint_{k+1} = action_k``; index 6 is the gripper command in [-1, 1] (+1 = close), the pads
-(4, 5) are ignored. This module is the inverse of the default layout's actions
-(`schema.state_and_action`).
+A dataset action names the setpoint of the next frame in the dataset's schema
+(`airvla_synth.export.schema.DatasetSchema`: the default layout or a matched dataset's names, order,
+dtype, gripper range and meaning). The mapping both ways is the export's own
+(`schema.actions_for_setpoints`, the forward direction the export writes its actions with, and its
+inverse `schema.setpoints_from_actions`); this module only turns its result into a `Setpoint`: with the
+"delta" meaning ``setpoint_{k+1} = state_k + action_k`` for each motion quantity the action holds, with
+"absolute" ``setpoint_{k+1} = action_k``; quantities the action does not hold stay where they are; the
+gripper dimension is the command (delta) or the next aperture (absolute), as a command here (aperture
+a <-> command 1 - 2 a); pads are ignored. Roll and pitch dimensions are read but not tracked: the
+reference attitude of a frame is level at the setpoint's yaw.
 
 Over the frame [t_k, t_k + T] (T = 1 / fps) the MPC tracks a straight ramp from the measured
 position and yaw at t_k to the setpoint at t_k + T, at the constant velocity v (and yaw rate) that
@@ -24,9 +29,9 @@ import numpy as np
 
 from airvla_synth import geometry as geo
 from airvla_synth.dynamics.state import ATTITUDE, POSITION
+from airvla_synth.export.schema import DatasetSchema
 
-ACTION_MEANINGS = ("delta", "absolute")
-GRIPPER_INDEX = 6
+POSITION_QUANTITIES = ("x", "y", "z")
 
 
 @dataclass(frozen=True)
@@ -41,38 +46,42 @@ class Setpoint:
     """in [-1, 1], +1 = close."""
 
 
-def setpoint_from_action(state: np.ndarray, action: np.ndarray, meaning: str = "delta") -> Setpoint:
-    """The setpoint that dataset ``action`` [7] names from dataset ``state`` [7] (x, y, z, yaw, 0, 0, aperture)."""
-    if meaning not in ACTION_MEANINGS:
-        raise ValueError(f"unknown action meaning {meaning!r} (meanings: {', '.join(ACTION_MEANINGS)})")
-    s = np.asarray(state, dtype=np.float32).astype(np.float64)
-    a = np.asarray(action, dtype=np.float32).astype(np.float64)
-    if meaning == "delta":
-        position = s[:3] + a[:3]
-        yaw = s[3] + a[3]
-    else:
-        position = a[:3].copy()
-        yaw = s[3] + float(geo.wrap_angle(a[3] - s[3]))
-    return Setpoint(position=position, yaw=float(yaw),
-                    gripper_command=float(np.clip(a[GRIPPER_INDEX], -1.0, 1.0)))
+def command_from_gripper(value: float, meaning: str) -> float:
+    """The gripper command in [-1, 1] of an action's native gripper value: the command itself ("delta") or the
+    commanded aperture a in [0, 1] ("absolute": command 1 - 2 a, whose target aperture (1 - command) / 2 is a)."""
+    return float(value) if meaning == "delta" else float(1.0 - 2.0 * value)
 
 
-def action_for_setpoint(state: np.ndarray, position: np.ndarray, yaw: float, gripper_command: float,
-                        meaning: str = "delta") -> np.ndarray:
-    """The dataset action [7] float32 that names the setpoint (``position`` [3] world m, ``yaw`` rad) from dataset
-    ``state`` [7], with ``gripper_command`` at index 6: the forward direction of `setpoint_from_action`."""
-    if meaning not in ACTION_MEANINGS:
-        raise ValueError(f"unknown action meaning {meaning!r} (meanings: {', '.join(ACTION_MEANINGS)})")
-    s = np.asarray(state, dtype=np.float32).astype(np.float64)
-    action = np.zeros(7, dtype=np.float64)
-    if meaning == "delta":
-        action[:3] = np.asarray(position, dtype=float) - s[:3]
-        action[3] = geo.wrap_angle(float(yaw) - s[3])
-    else:
-        action[:3] = position
-        action[3] = geo.wrap_angle(float(yaw))
-    action[GRIPPER_INDEX] = np.clip(gripper_command, -1.0, 1.0)
-    return action.astype(np.float32)
+def gripper_from_command(command: float, meaning: str) -> float:
+    """The inverse of `command_from_gripper`: the command ("delta") or the aperture (1 - command) / 2 ("absolute")."""
+    command = float(np.clip(command, -1.0, 1.0))
+    return command if meaning == "delta" else 0.5 * (1.0 - command)
+
+
+def setpoint_from_action(layout: DatasetSchema, now: dict[str, np.ndarray], action: np.ndarray,
+                         gripper_command: float) -> Setpoint:
+    """The setpoint that one dataset ``action`` [Da] of ``layout`` names from ``now`` (the motion quantities [1] of
+    the current instant as the state holds them: `DatasetSchema.pose_at`); ``gripper_command``: the command kept
+    when the action has no gripper dimension."""
+    sp = layout.setpoints_from_actions(now, np.asarray(action).reshape(1, -1))
+    command = gripper_command
+    if "gripper" in sp:
+        command = command_from_gripper(float(sp["gripper"][0]), layout.action_meaning)
+    return Setpoint(position=np.array([sp[q][0] for q in POSITION_QUANTITIES]), yaw=float(sp["yaw"][0]),
+                    gripper_command=float(np.clip(command, -1.0, 1.0)))
+
+
+def action_for_setpoint(layout: DatasetSchema, now: dict[str, np.ndarray], setpoint: Setpoint) -> np.ndarray:
+    """The dataset action [Da] (``layout``'s dtype) that names ``setpoint`` from ``now`` (as in
+    `setpoint_from_action`, whose inverse it is); roll and pitch are held (delta 0, absolute the current angles).
+    With the "absolute" meaning the yaw is wrapped into [-pi, pi)."""
+    target = {k: np.asarray(v, dtype=np.float64).reshape(1).copy() for k, v in now.items()}
+    for j, q in enumerate(POSITION_QUANTITIES):
+        target[q] = np.array([float(setpoint.position[j])])
+    yaw = float(setpoint.yaw)
+    target["yaw"] = np.array([yaw if layout.action_meaning == "delta" else float(geo.wrap_angle(yaw))])
+    target["gripper"] = np.array([gripper_from_command(setpoint.gripper_command, layout.action_meaning)])
+    return layout.actions_for_setpoints(now, target)[0]
 
 
 @dataclass(frozen=True)
