@@ -44,6 +44,10 @@ class Setpoint:
     """rad, within pi of the state's yaw (no spins)."""
     gripper_command: float
     """in [-1, 1], +1 = close."""
+    roll: float | None = None
+    pitch: float | None = None
+    """rad, what an action with roll / pitch dimensions names (not tracked: the reference attitude is level);
+    None: the current angles."""
 
 
 def command_from_gripper(value: float, meaning: str) -> float:
@@ -68,18 +72,20 @@ def setpoint_from_action(layout: DatasetSchema, now: dict[str, np.ndarray], acti
     if "gripper" in sp:
         command = command_from_gripper(float(sp["gripper"][0]), layout.action_meaning)
     return Setpoint(position=np.array([sp[q][0] for q in POSITION_QUANTITIES]), yaw=float(sp["yaw"][0]),
-                    gripper_command=float(np.clip(command, -1.0, 1.0)))
+                    gripper_command=float(np.clip(command, -1.0, 1.0)), roll=float(sp["roll"][0]),
+                    pitch=float(sp["pitch"][0]))
 
 
 def action_for_setpoint(layout: DatasetSchema, now: dict[str, np.ndarray], setpoint: Setpoint) -> np.ndarray:
     """The dataset action [Da] (``layout``'s dtype) that names ``setpoint`` from ``now`` (as in
-    `setpoint_from_action`, whose inverse it is); roll and pitch are held (delta 0, absolute the current angles).
-    With the "absolute" meaning the yaw is wrapped into [-pi, pi)."""
+    `setpoint_from_action`, whose inverse it is); a roll or pitch of None is held (delta 0, absolute the current
+    angle). With the "absolute" meaning the angles are wrapped into [-pi, pi)."""
     target = {k: np.asarray(v, dtype=np.float64).reshape(1).copy() for k, v in now.items()}
     for j, q in enumerate(POSITION_QUANTITIES):
         target[q] = np.array([float(setpoint.position[j])])
-    yaw = float(setpoint.yaw)
-    target["yaw"] = np.array([yaw if layout.action_meaning == "delta" else float(geo.wrap_angle(yaw))])
+    for q, angle in (("roll", setpoint.roll), ("pitch", setpoint.pitch), ("yaw", setpoint.yaw)):
+        if angle is not None:
+            target[q] = np.array([float(angle) if layout.action_meaning == "delta" else float(geo.wrap_angle(angle))])
     target["gripper"] = np.array([gripper_from_command(setpoint.gripper_command, layout.action_meaning)])
     return layout.actions_for_setpoints(now, target)[0]
 

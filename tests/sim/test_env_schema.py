@@ -1,0 +1,213 @@
+"""`AirvlaEnv` speaks the dataset schema the export writes, for the default layout and for a schema matched to
+another dataset (``export.match``): an observation is the dataset frame of the same state (keys, shapes, dtypes,
+state values in the matched order, units and gripper range; a camera mapped to null is absent; per-camera,
+non-square image sizes), and the dataset's actions name the dataset's next setpoints through the env (the
+inverse of the export's mapping), delta and absolute. No run needed: the procedural room and a drawn gripper
+library stand in for the run's splat and library, and the recorded episode is one flown attempt."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from airvla_synth import episode as ep
+from airvla_synth import geometry as geo
+from airvla_synth.compositing.library import GripperLibrary
+from airvla_synth.config import load_config
+from airvla_synth.export import schema
+from airvla_synth.randomize.attempt import fly_attempt
+from airvla_synth.scene.cameras import ImageSize
+from airvla_synth.scene.spec import load_scene
+from airvla_synth.sim.assets import SimAssets
+from airvla_synth.sim.env import PIXELS, STATE, AirvlaEnv, dataset_frame
+from airvla_synth.sim.setpoint import Setpoint
+from airvla_synth.splats.procedural import build_room_splat
+
+FRONT, WRIST = "observation.images.cam_front", "observation.images.cam_wrist"
+MATCH_CAMERAS = ["export.cameras.forward=" + FRONT, "export.cameras.downward=" + WRIST, "export.cameras.external=null"]
+
+
+def drawn_library(res: int = 32) -> GripperLibrary:
+    """Three gripper appearances with distinct masks and colours (wider with the aperture)."""
+    aps = np.array([0.0, 0.5, 1.0])
+    patches = np.zeros((3, res, res, 3), np.uint8)
+    masks = np.zeros((3, res, res), np.float32)
+    for k, a in enumerate(aps):
+        patches[k] = (40 + 80 * k, 200 - 60 * k, 90)
+        half = 3 + int(6 * a)
+        masks[k, res // 2:, res // 2 - half:res // 2 + half] = 1.0
+    return GripperLibrary(aps, patches, masks)
+
+
+@pytest.fixture(scope="module")
+def assets():
+    spec = load_scene("ci_tiny")
+    return SimAssets(spec, build_room_splat(spec), drawn_library())
+
+
+@pytest.fixture(scope="module")
+def matched(tmp_path_factory, teleop_dataset):
+    """Two "real" datasets (LeRobot's own writer) with state / action x, y, z, roll, pitch, yaw, gripper, two
+    cameras of different non-square sizes (front 40 x 24, wrist 32 x 20) and no external one; the absolute one's
+    gripper reads 0.2 (closed) .. 0.8 (open) in the state and 0 .. 100 in the action (its stats)."""
+    root = tmp_path_factory.mktemp("matched")
+    out = {}
+    for meaning in ("absolute", "delta"):
+        path = teleop_dataset(root / meaning, meaning, height=24, width=40, episodes=1, frames=12,
+                              cameras=(FRONT, WRIST))
+        info_path = path / "meta" / "info.json"
+        info = json.loads(info_path.read_text())
+        info["features"][WRIST]["shape"] = [20, 32, 3]  # the wrist camera is smaller than the front one
+        info_path.write_text(json.dumps(info))
+        if meaning == "absolute":
+            stats_path = path / "meta" / "stats.json"
+            stats = json.loads(stats_path.read_text())
+            stats["observation.state"]["min"][6], stats["observation.state"]["max"][6] = 0.2, 0.8
+            stats["action"]["min"][6], stats["action"]["max"][6] = 0.0, 100.0
+            stats_path.write_text(json.dumps(stats))
+        out[meaning] = path
+    return out
+
+
+def configs(matched) -> dict:
+    return {
+        "default": load_config("ci_tiny"),
+        "default-absolute-40x24-no-external": load_config("ci_tiny", [
+            "export.action=absolute", "resolution=40x24", "export.cameras.external=null",
+            "export.cameras.forward=front"]),
+        "openpi": load_config("ci_tiny", ["export.layout=openpi", "resolution=24x40"]),
+        "matched-absolute": load_config("ci_tiny", [f"export.match={matched['absolute']}", *MATCH_CAMERAS]),
+        "matched-delta": load_config("ci_tiny", [f"export.match={matched['delta']}", *MATCH_CAMERAS]),
+    }
+
+
+def tilted_state(yaw: float = 2.9) -> np.ndarray:
+    """A state [10] with roll, pitch and a yaw near the +-pi cut, inside the ci_tiny room."""
+    x = np.zeros(10)
+    x[:3] = [-1.2, 0.3, 1.1]
+    x[3:6] = [0.2, -0.1, 0.05]
+    x[6:10] = geo.quat_from_euler_zyx(0.12, -0.08, yaw)
+    return x
+
+
+def test_an_observation_is_the_dataset_frame_of_the_same_state(assets, matched):
+    seen = {}
+    for name, cfg in configs(matched).items():
+        layout = schema.dataset_schema(cfg.export, cfg.image_size)
+        env = AirvlaEnv(cfg, assets)
+        assert env.schema == layout and env.action_meaning == layout.action_meaning
+        x, aperture = tilted_state(), 0.3
+        obs, _ = env.reset(seed=0, options={"x0": x, "aperture": aperture})
+        assert env.observation_space.contains(obs), name
+        # what the export writes for a frame at this state: its renders and its state row
+        frames = ep.FrameStates(t=np.zeros(1), p=x[None, :3], q=x[None, 6:10] / np.linalg.norm(x[6:10]),
+                                aperture=np.array([aperture]), command=np.array([-1.0]))
+        views = ep.render_views(cfg, assets.spec, assets.gaussians, frames, assets.library, layout.image_sizes)
+        row = ep.dataset_episode(frames, views.images, "fly", layout=layout)
+        frame = dataset_frame(obs, layout.keys)
+        features = layout.features()
+        assert set(frame) == set(features) - {layout.keys.action}, name  # every key the dataset has, no other
+        for key, value in frame.items():
+            assert tuple(value.shape) == tuple(features[key]["shape"]), (name, key)
+            assert value.dtype == (np.uint8 if features[key]["dtype"] == "video" else np.dtype(features[key]["dtype"]))
+        np.testing.assert_array_equal(obs[STATE], row.state[0], err_msg=name)
+        for cam in layout.cameras:
+            np.testing.assert_array_equal(obs[PIXELS][cam], row.images[cam][0], err_msg=f"{name} {cam}")
+        seen[name] = (layout, obs)
+        strip = env.render()  # the views side by side, the lower one padded
+        sizes = [layout.image_sizes[c] for c in layout.cameras]
+        assert strip.shape == (max(s.height for s in sizes), sum(s.width for s in sizes), 3)
+
+    layout, obs = seen["default-absolute-40x24-no-external"]
+    assert set(obs[PIXELS]) == {"forward", "downward"} and obs[PIXELS]["forward"].shape == (24, 40, 3)
+    assert layout.keys.images["forward"] == "front"
+    assert seen["openpi"][1][PIXELS]["downward"].shape == (40, 24, 3)
+    # matched: the dataset's quantities in its order (roll, pitch of the attitude), its cameras at their sizes
+    layout, obs = seen["matched-absolute"]
+    assert layout.state.names == ("x", "y", "z", "roll", "pitch", "yaw", "gripper") and layout.action_meaning == "absolute"
+    assert layout.image_sizes == {"forward": ImageSize(40, 24), "downward": ImageSize(32, 20)}
+    assert set(obs[PIXELS]) == {"forward", "downward"} and obs[PIXELS]["downward"].shape == (20, 32, 3)
+    state = obs[STATE].astype(float)
+    np.testing.assert_allclose(state[:3], tilted_state()[:3], atol=1e-6)
+    np.testing.assert_allclose(state[3:6], [0.12, -0.08, 2.9], atol=1e-6)
+    assert state[6] == pytest.approx(0.2 + 0.6 * 0.3, abs=1e-6)  # aperture 0.3 in the dataset's 0.2 .. 0.8
+    assert seen["matched-delta"][1][STATE][6] == pytest.approx(0.3, abs=1e-6)  # its stats span 0 .. 1
+
+
+@pytest.fixture(scope="module")
+def recorded():
+    """A flown ci_tiny attempt at the frame instants, with a gripper that closes on the way (aperture ramp, command
+    +1 from 1 s): the frames the export makes an episode of, and the control-rate states they were taken at."""
+    cfg = load_config("ci_tiny")
+    attempt = fly_attempt(cfg, load_scene(cfg.scene), 0)
+    assert attempt.accepted
+    r = attempt.rollout
+    t = r.t - r.t[0]
+    aperture = np.clip(1.5 - t / 2, 0.0, 1.0)
+    command = np.where(t >= 1.0, 1.0, -1.0)
+    frames = ep.sample_frames(r.t, r.x, aperture, command, cfg.fps)
+    steps = cfg.control_hz // cfg.fps
+    return {"frames": frames, "x": r.x[::steps][:len(frames)], "aperture": aperture[::steps][:len(frames)]}
+
+
+def test_the_dataset_actions_name_the_next_setpoints(matched, recorded):
+    frames, xs = recorded["frames"], recorded["x"]
+    spec = load_scene("ci_tiny")
+    n = 30  # frames checked (the episode's first 3 s: the gripper closes in them)
+    for name, cfg in configs(matched).items():
+        env = AirvlaEnv(cfg, SimAssets(spec), observe_images=False)
+        layout = env.schema
+        row = ep.dataset_episode(frames, {}, "fly", layout=layout)  # the export's state and action
+        q = layout.state.quantities
+        for k in range(n):
+            obs, _ = env.reset(seed=0, options={"x0": xs[k], "aperture": float(frames.aperture[k])})
+            np.testing.assert_array_equal(obs[STATE], row.state[k], err_msg=f"{name} frame {k}")
+            sp = env.setpoint_for(row.action[k])
+            nxt = row.state[k + 1].astype(float)
+            np.testing.assert_allclose(sp.position, nxt[[q.index(a) for a in "xyz"]], atol=2e-6, err_msg=name)
+            assert abs(geo.wrap_angle(sp.yaw - nxt[q.index("yaw")])) < 2e-6, (name, k)
+            assert abs(sp.yaw - float(obs[STATE][q.index("yaw")])) <= np.pi  # no spin
+            if layout.action_meaning == "delta":
+                assert sp.gripper_command == frames.command[k], (name, k)
+            else:  # the next aperture, whatever range the dataset's gripper action has
+                assert 0.5 * (1.0 - sp.gripper_command) == pytest.approx(frames.aperture[k + 1], abs=1e-5)
+            # and back: the setpoint of the next frame is the dataset's action
+            back = env.action_for(Setpoint(sp.position, sp.yaw, sp.gripper_command, sp.roll, sp.pitch))
+            assert back.dtype == row.action.dtype
+            np.testing.assert_allclose(back, row.action[k], atol=1e-4 if layout.action.gripper_range[1] > 1 else 2e-6,
+                                       err_msg=f"{name} frame {k}")
+
+
+def test_replaying_the_dataset_actions_follows_the_recorded_flight(matched, recorded):
+    """Open loop through the closed-loop env (the attempt's own start, plant and disturbances)."""
+    frames = recorded["frames"]
+    spec = load_scene("ci_tiny")
+    cfgs = configs(matched)
+    errors = {}
+    for name in ("default", "matched-absolute", "matched-delta"):
+        env = AirvlaEnv(cfgs[name], SimAssets(spec), observe_images=False)
+        row = ep.dataset_episode(frames, {}, "fly", layout=env.schema)
+        obs, _ = env.reset(seed=0)
+        np.testing.assert_array_equal(obs[STATE], row.state[0])  # the randomizer's start of attempt 0
+        q = env.schema.state.quantities
+        xyz = [q.index(a) for a in "xyz"]
+        err = []
+        for k in range(20):
+            obs, _, terminated, truncated, info = env.step(row.action[k])
+            assert not (terminated or truncated), (name, info["reason"])
+            err.append(float(np.linalg.norm(obs[STATE][xyz].astype(float) - row.state[k + 1][xyz])))
+        errors[name] = max(err)
+    # delta actions accumulate each frame's lag (measured 0.39 m at most), absolute ones name where to be (0.10 m);
+    # the matched delta schema names the same setpoints as the default one, so it flies the same flight
+    assert errors["default"] < 0.5 and errors["matched-absolute"] < 0.15, errors
+    assert errors["matched-absolute"] < 0.5 * errors["default"] and errors["matched-delta"] == errors["default"]
+
+
+def test_a_wrong_action_shape_names_the_schema(matched):
+    cfg = configs(matched)["matched-absolute"]
+    env = AirvlaEnv(cfg, SimAssets(load_scene("ci_tiny")), observe_images=False)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"expected an action \[7\] \(x, y, z, roll, pitch, yaw, gripper\)"):
+        env.step(np.zeros(4, np.float32))
