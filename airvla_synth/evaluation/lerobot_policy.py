@@ -6,7 +6,8 @@ Each frame, the env observation goes through LeRobot's `preprocess_observation` 
 ``observation.images.<cam>`` float [1, 3, H, W] in [0, 1], ``agent_pos`` -> ``observation.state``), is renamed
 to the dataset's keys (the keys of the env's schema, `schema.dataset_schema` of ``export``: the layout the policy
 was trained on, default or matched), gets the episode's ``task``, then the checkpoint's preprocessor
-(normalisation, device), ``select_action`` and its postprocessor (unnormalisation) give the dataset action [Da]. `policy_features_mismatch` compares the
+(normalisation, device), ``select_action`` and its postprocessor (unnormalisation) give the dataset action [Da].
+`policy_features_mismatch` compares the
 checkpoint's input and output features with the env's (the export's own features through LeRobot's
 `dataset_to_policy_features`: keys, types and channel-first shapes).
 """

@@ -237,8 +237,9 @@ class AirvlaEnv(gym.Env):
             raise RuntimeError("the episode has ended: call reset()")
         a = np.asarray(action, dtype=self.action_space.dtype).reshape(-1)
         if a.shape != self.action_space.shape:
-            raise ValueError(f"expected an action {list(self.action_space.shape)} ({', '.join(self.schema.action.names)}),"
-                             f" got shape {np.shape(action)}")
+            names = ", ".join(self.schema.action.names)
+            raise ValueError(f"expected an action {list(self.action_space.shape)} ({names}), "
+                             f"got shape {np.shape(action)}")
         if not np.all(np.isfinite(a)):
             self._reason = "invalid_action"
             return self._finish(terminated=True, truncated=False, clipped=False)

@@ -7,14 +7,11 @@ library stand in for the run's splat and library, and the recorded episode is on
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 
 from airvla_synth import episode as ep
 from airvla_synth import geometry as geo
-from airvla_synth.compositing.library import GripperLibrary
 from airvla_synth.config import load_config
 from airvla_synth.export import schema
 from airvla_synth.randomize.attempt import fly_attempt
@@ -23,52 +20,16 @@ from airvla_synth.scene.spec import load_scene
 from airvla_synth.sim.assets import SimAssets
 from airvla_synth.sim.env import PIXELS, STATE, AirvlaEnv, dataset_frame
 from airvla_synth.sim.setpoint import Setpoint
-from airvla_synth.splats.procedural import build_room_splat
-
-FRONT, WRIST = "observation.images.cam_front", "observation.images.cam_wrist"
-MATCH_CAMERAS = ["export.cameras.forward=" + FRONT, "export.cameras.downward=" + WRIST, "export.cameras.external=null"]
-
-
-def drawn_library(res: int = 32) -> GripperLibrary:
-    """Three gripper appearances with distinct masks and colours (wider with the aperture)."""
-    aps = np.array([0.0, 0.5, 1.0])
-    patches = np.zeros((3, res, res, 3), np.uint8)
-    masks = np.zeros((3, res, res), np.float32)
-    for k, a in enumerate(aps):
-        patches[k] = (40 + 80 * k, 200 - 60 * k, 90)
-        half = 3 + int(6 * a)
-        masks[k, res // 2:, res // 2 - half:res // 2 + half] = 1.0
-    return GripperLibrary(aps, patches, masks)
 
 
 @pytest.fixture(scope="module")
-def assets():
-    spec = load_scene("ci_tiny")
-    return SimAssets(spec, build_room_splat(spec), drawn_library())
+def assets(room_assets):
+    return room_assets
 
 
 @pytest.fixture(scope="module")
-def matched(tmp_path_factory, teleop_dataset):
-    """Two "real" datasets (LeRobot's own writer) with state / action x, y, z, roll, pitch, yaw, gripper, two
-    cameras of different non-square sizes (front 40 x 24, wrist 32 x 20) and no external one; the absolute one's
-    gripper reads 0.2 (closed) .. 0.8 (open) in the state and 0 .. 100 in the action (its stats)."""
-    root = tmp_path_factory.mktemp("matched")
-    out = {}
-    for meaning in ("absolute", "delta"):
-        path = teleop_dataset(root / meaning, meaning, height=24, width=40, episodes=1, frames=12,
-                              cameras=(FRONT, WRIST))
-        info_path = path / "meta" / "info.json"
-        info = json.loads(info_path.read_text())
-        info["features"][WRIST]["shape"] = [20, 32, 3]  # the wrist camera is smaller than the front one
-        info_path.write_text(json.dumps(info))
-        if meaning == "absolute":
-            stats_path = path / "meta" / "stats.json"
-            stats = json.loads(stats_path.read_text())
-            stats["observation.state"]["min"][6], stats["observation.state"]["max"][6] = 0.2, 0.8
-            stats["action"]["min"][6], stats["action"]["max"][6] = 0.0, 100.0
-            stats_path.write_text(json.dumps(stats))
-        out[meaning] = path
-    return out
+def matched(match_overrides):
+    return match_overrides
 
 
 def configs(matched) -> dict:
@@ -78,8 +39,8 @@ def configs(matched) -> dict:
             "export.action=absolute", "resolution=40x24", "export.cameras.external=null",
             "export.cameras.forward=front"]),
         "openpi": load_config("ci_tiny", ["export.layout=openpi", "resolution=24x40"]),
-        "matched-absolute": load_config("ci_tiny", [f"export.match={matched['absolute']}", *MATCH_CAMERAS]),
-        "matched-delta": load_config("ci_tiny", [f"export.match={matched['delta']}", *MATCH_CAMERAS]),
+        "matched-absolute": load_config("ci_tiny", matched("absolute")),
+        "matched-delta": load_config("ci_tiny", matched("delta")),
     }
 
 
@@ -126,7 +87,8 @@ def test_an_observation_is_the_dataset_frame_of_the_same_state(assets, matched):
     assert seen["openpi"][1][PIXELS]["downward"].shape == (40, 24, 3)
     # matched: the dataset's quantities in its order (roll, pitch of the attitude), its cameras at their sizes
     layout, obs = seen["matched-absolute"]
-    assert layout.state.names == ("x", "y", "z", "roll", "pitch", "yaw", "gripper") and layout.action_meaning == "absolute"
+    assert layout.state.names == ("x", "y", "z", "roll", "pitch", "yaw", "gripper")
+    assert layout.action_meaning == "absolute"
     assert layout.image_sizes == {"forward": ImageSize(40, 24), "downward": ImageSize(32, 20)}
     assert set(obs[PIXELS]) == {"forward", "downward"} and obs[PIXELS]["downward"].shape == (20, 32, 3)
     state = obs[STATE].astype(float)

@@ -11,8 +11,10 @@ this one registers `AirvlaEnvConfig` under ``--env.type=airvla``::
 The env is `airvla_synth.sim.AirvlaEnv` of the airvla_synth config ``--env.config`` (a name under
 ``configs/`` or a path; default ``configs/<scene>.yaml`` when it exists) with ``--env.overrides``
 (``key=value`` strings) layered on top, rendering from the splat and gripper library that
-``airvla-synth run`` left in ``--env.work_dir`` (default ``outputs/<scene>``). Its features match
-the dataset that run exported (same keys, image size, state and action). Episode seeds are attempt
+``airvla-synth run`` left in ``--env.work_dir`` (default ``outputs/<scene>``). It speaks the dataset schema
+that run's export writes (`airvla_synth.export.schema.dataset_schema`: the default layout, or with
+``export.match`` the matched dataset's): its features are that dataset's (same keys, per-camera image sizes,
+state and action sizes; a camera mapped to null is absent). Episode seeds are attempt
 indices of the config's randomizer (``lerobot-eval`` seeds episode i with ``--seed`` + i, 1000 by
 default, so the starts are not the training episodes' attempts 0, 1, ...). Only module-level
 imports of LeRobot and gymnasium here (LeRobot imports plugins in every script): airvla_synth is
@@ -35,31 +37,49 @@ from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 PIXELS = "pixels"
 STATE = "agent_pos"
 """The env's observation keys (LeRobot's convention: `lerobot.envs.utils.preprocess_observation`)."""
+CAMERAS = ("external", "forward", "downward")
+"""The rig's cameras (``pixels/<camera>``; a schema may write fewer)."""
 
 
-def airvla_config(scene: str, config: str | None, work_dir: str | None, resolution: int | None,
-                  overrides: list[str] | tuple[str, ...] = ()):
+OPTION_OF_KEY = {"scene": "scene", "work_dir": "work_dir", "resolution": "resolution",
+                 "export.action": "action_meaning"}
+"""The airvla_synth config keys the env options set (``--env.<option>``); every other key is ``--env.overrides``'."""
+
+
+def airvla_config(scene: str | None, config: str | None, work_dir: str | None, resolution: int | str | None,
+                  overrides: list[str] | tuple[str, ...] = (), action_meaning: str | None = None):
     """The airvla_synth `Config` of the env: ``config`` (default ``configs/<scene>.yaml`` if it exists) with
-    ``scene``, ``work_dir``, ``resolution`` and ``overrides`` (``key=value``) on top."""
+    ``scene`` (None: the config's), ``work_dir``, ``resolution`` (N or "WxH", the config's own parser),
+    ``action_meaning`` (``export.action``) and ``overrides`` (``key=value``) on top. A bad value or an unknown
+    key is a ValueError naming the ``--env.<option>`` it came from and the key."""
     from airvla_synth.config import CONFIG_DIR, load_config  # lazy: only when an airvla env is configured
+    from airvla_synth.errors import InputError  # lazy: as above
 
-    name = config if config is not None else (scene if (CONFIG_DIR / f"{scene}.yaml").is_file() else None)
-    args = [f"scene={scene}"]
-    if work_dir is not None:
-        args.append(f"work_dir={work_dir}")
-    if resolution is not None:
-        args.append(f"resolution={resolution}")
-    return load_config(name, [*args, *overrides])
+    if config is not None:
+        name = config
+    else:
+        name = scene if scene is not None and (CONFIG_DIR / f"{scene}.yaml").is_file() else None
+    settings = {"scene": scene, "work_dir": work_dir, "resolution": resolution, "export.action": action_meaning}
+    args = [f"{key}={value}" for key, value in settings.items() if value is not None]
+    try:
+        return load_config(name, [*args, *overrides])
+    except InputError as err:
+        field = err.field or ""
+        option = OPTION_OF_KEY.get(field, "overrides") if str(err.path) == "command line" else "config"
+        message = str(err).removeprefix(f"{err.path}: ").removeprefix(f"{field}: ")
+        where = f"{field}: " if field else ""
+        source = "" if option != "config" else f" ({err.path})"
+        raise ValueError(f"--env.type=airvla: --env.{option}: {where}{message}{source}") from err
 
 
-def make_airvla_env(scene: str, config: str | None, work_dir: str | None, resolution: int | None,
-                    overrides: tuple[str, ...], action_meaning: str, task: str | None, render_mode: str):
+def make_airvla_env(scene: str | None, config: str | None, work_dir: str | None, resolution: int | str | None,
+                    overrides: tuple[str, ...], action_meaning: str | None, task: str | None, render_mode: str):
     """One `AirvlaEnv` (a top-level function so that AsyncVectorEnv workers can rebuild it)."""
     from airvla_synth.sim.env import AirvlaEnv  # lazy: the simulator, renderer and splat I/O
     from airvla_synth.stages.sim_assets import load_run_assets  # lazy: as above
 
-    cfg = airvla_config(scene, config, work_dir, resolution, overrides)
-    return AirvlaEnv(cfg, load_run_assets(cfg), action_meaning=action_meaning, render_mode=render_mode, task=task)
+    cfg = airvla_config(scene, config, work_dir, resolution, overrides, action_meaning)
+    return AirvlaEnv(cfg, load_run_assets(cfg), render_mode=render_mode, task=task)
 
 
 @EnvConfig.register_subclass("airvla")
@@ -67,20 +87,22 @@ def make_airvla_env(scene: str, config: str | None, work_dir: str | None, resolu
 class AirvlaEnvConfig(EnvConfig):
     """``--env.type=airvla``: fly in the splat of an airvla_synth run.
 
-    ``scene``: a folder under ``scenes/``; ``config``: the airvla_synth config (None: ``configs/<scene>.yaml``
-    when it exists, else the defaults); ``work_dir``: the run's work folder (None: ``outputs/<scene>``);
-    ``resolution``: image size (None: the config's); ``overrides``: more ``key=value`` settings
-    (e.g. ``sim.max_episode_s=20``); ``action_meaning``: "delta" or "absolute", as the dataset's;
-    ``task``: a prompt replacing each episode's drawn one. ``fps``, ``features`` and ``features_map``
-    are set from the config.
+    ``scene``: a folder under ``scenes/`` (None: the config's scene); ``config``: the airvla_synth config (None:
+    ``configs/<scene>.yaml`` when it exists, else the defaults); ``work_dir``: the run's work folder (None:
+    ``outputs/<scene>``); ``resolution``: image size, N or "WxH" (None: the config's; with ``export.match`` the
+    matched dataset's); ``overrides``: more ``key=value`` settings (e.g. ``sim.max_episode_s=20``,
+    ``export.match=<dataset>``); ``action_meaning``: "delta" or "absolute" (``export.action``; None: the
+    config's, or what a matched dataset's data fit); ``task``: a prompt replacing each episode's drawn one.
+    ``fps``, ``features`` and ``features_map`` are set from the config's dataset schema
+    (`airvla_synth.export.schema.dataset_schema`: keys, per-camera image shapes, state and action sizes).
     """
 
-    scene: str = "gate_left"
+    scene: str | None = None
     config: str | None = None
     work_dir: str | None = None
-    resolution: int | None = None
+    resolution: int | str | None = None
     overrides: list[str] = field(default_factory=list)
-    action_meaning: str = "delta"
+    action_meaning: str | None = None
     task: str | None = None
     fps: int = 10
     render_mode: str = "rgb_array"
@@ -88,18 +110,19 @@ class AirvlaEnvConfig(EnvConfig):
     features_map: dict[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        from airvla_synth.export.schema import CAMERAS, STATE_DIM, DatasetKeys  # lazy: only when configured
+        from airvla_synth.export.schema import dataset_schema  # lazy: only when configured
 
-        cfg = airvla_config(self.scene, self.config, self.work_dir, self.resolution, self.overrides)
+        cfg = airvla_config(self.scene, self.config, self.work_dir, self.resolution, self.overrides,
+                            self.action_meaning)
+        layout = dataset_schema(cfg.export, cfg.image_size)
         self.fps = cfg.fps
-        keys = DatasetKeys.from_config(cfg.export)
-        res = cfg.resolution
-        self.features = {ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(STATE_DIM,)),
-                         STATE: PolicyFeature(type=FeatureType.STATE, shape=(STATE_DIM,))}
-        self.features_map = {ACTION: keys.action, STATE: keys.state}
-        for cam in CAMERAS:
-            self.features[f"{PIXELS}/{cam}"] = PolicyFeature(type=FeatureType.VISUAL, shape=(res, res, 3))
-            self.features_map[f"{PIXELS}/{cam}"] = keys.images[cam]
+        self.features = {ACTION: PolicyFeature(type=FeatureType.ACTION, shape=(len(layout.action.names),)),
+                         STATE: PolicyFeature(type=FeatureType.STATE, shape=(len(layout.state.names),))}
+        self.features_map = {ACTION: layout.keys.action, STATE: layout.keys.state}
+        for cam in layout.cameras:
+            self.features[f"{PIXELS}/{cam}"] = PolicyFeature(type=FeatureType.VISUAL,
+                                                              shape=layout.image_sizes[cam].shape)
+            self.features_map[f"{PIXELS}/{cam}"] = layout.keys.images[cam]
 
     @property
     def gym_kwargs(self) -> dict[str, Any]:
@@ -122,7 +145,7 @@ class AirvlaEnvConfig(EnvConfig):
     def get_env_processors(self):
         """Rename LeRobot's default observation keys (``observation.images.<cam>``, ``observation.state``) to the
         dataset's where its layout names them otherwise (e.g. the "openpi" layout)."""
-        default = {f"{PIXELS}/{cam}": f"{OBS_IMAGES}.{cam}" for cam in ("external", "forward", "downward")}
+        default = {f"{PIXELS}/{cam}": f"{OBS_IMAGES}.{cam}" for cam in CAMERAS}
         default[STATE] = OBS_STATE
         rename = {default[k]: v for k, v in self.features_map.items() if k in default and default[k] != v}
         steps = [RenameObservationsProcessorStep(rename_map=rename)] if rename else []
