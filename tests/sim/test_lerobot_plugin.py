@@ -1,7 +1,9 @@
 """The LeRobot env plugin ``lerobot_env_airvla`` (installed by ``make install``): LeRobot discovers it
-the way ``lerobot-eval`` does, its features are the exported dataset's, its vector env reports
-success through LeRobot's ``final_info``, and (slow) ``lerobot-train`` with ``--env.type=airvla``
-evaluates while training, and ``lerobot-eval`` and ``airvla-synth evaluate`` evaluate the checkpoint it wrote."""
+the way ``lerobot-eval`` does, its features are the exported dataset's (the default layout, a "WxH" resolution,
+a camera left out, a matched dataset's schema: in the procedural room, no run needed), ``scene`` defaults to the
+config's, a wrong option or key is named, its vector env reports success through LeRobot's ``final_info``, and
+(slow) ``lerobot-train`` with ``--env.type=airvla`` evaluates while training, and ``lerobot-eval`` and
+``airvla-synth evaluate`` evaluate the checkpoint it wrote."""
 
 from __future__ import annotations
 
@@ -90,6 +92,112 @@ def test_vector_env_reports_success_in_final_info(env_config, run_dir):
         assert frame.dtype == np.uint8 and frame.shape == (64, 192, 3)
     finally:
         vec.close()
+
+
+# ----------------------------------------------------------------------------- the schema, without a run
+@pytest.fixture(scope="module")
+def plugin():
+    from lerobot.envs.factory import make_env_config
+    from lerobot.utils.import_utils import register_third_party_plugins
+
+    register_third_party_plugins()
+    return make_env_config
+
+
+def _policy_features(features: dict) -> dict:
+    """LeRobot's policy features of dataset ``features``: key -> (type, channel-first shape)."""
+    from lerobot.utils.feature_utils import dataset_to_policy_features
+
+    return _typed_shapes(dataset_to_policy_features(features))
+
+
+def _typed_shapes(features: dict) -> dict:
+    return {k: (f.type, tuple(f.shape)) for k, f in features.items()}
+
+
+def _fly_a_few_frames(env_config) -> tuple[dict, np.ndarray]:
+    """Reset the config's vector env (one env), step twice with zero actions; the first observation batch and a
+    rendered frame."""
+    from lerobot.envs.utils import NEW_ROLLOUT_OPTION, preprocess_observation
+
+    vec = env_config.create_envs(n_envs=1)["airvla"][0]
+    try:
+        obs, _ = vec.reset(seed=[3], options={NEW_ROLLOUT_OPTION: True})
+        batch = preprocess_observation(obs)
+        action = np.zeros((1, env_config.features["action"].shape[0]), np.float32)
+        for _ in range(2):
+            vec.step(action)
+        return batch, vec.envs[0].render()
+    finally:
+        vec.close()
+
+
+def test_features_follow_the_schema_for_a_non_square_resolution(plugin, room_work_dir):
+    from lerobot.envs.utils import env_to_policy_features
+
+    from airvla_synth.config import load_config
+    from airvla_synth.export.schema import features
+
+    cfg = plugin("airvla", scene="ci_tiny", work_dir=str(room_work_dir), resolution="40x24",
+                 overrides=["export.cameras.external=null", "sim.max_episode_s=1"])
+    config = load_config("ci_tiny", ["resolution=40x24", "export.cameras.external=null"])
+    assert _typed_shapes(env_to_policy_features(cfg)) == _policy_features(features(config.export, config.resolution))
+    assert cfg.features["pixels/forward"].shape == (24, 40, 3) and "pixels/external" not in cfg.features
+    batch, frame = _fly_a_few_frames(cfg)
+    assert tuple(batch["observation.images.forward"].shape) == (1, 3, 24, 40)
+    assert "observation.images.external" not in batch and tuple(batch["observation.state"].shape) == (1, 7)
+    assert frame.shape == (24, 80, 3)  # forward | downward
+    # the command line's form: draccus parses --env.resolution=40x24 into the "WxH" string
+    import draccus
+
+    parsed = draccus.parse(type(cfg), args=["--scene=ci_tiny", "--resolution=40x24"])
+    assert parsed.resolution == "40x24" and parsed.features["pixels/downward"].shape == (24, 40, 3)
+    assert draccus.parse(type(cfg), args=["--scene=ci_tiny", "--resolution=48"]).features[
+        "pixels/external"].shape == (48, 48, 3)
+
+
+def test_features_follow_a_matched_dataset(plugin, room_work_dir, matched_datasets, match_overrides):
+    from lerobot.envs.utils import env_to_policy_features
+
+    from airvla_synth.export.dataset_info import DatasetInfo
+
+    cfg = plugin("airvla", scene="ci_tiny", work_dir=str(room_work_dir),
+                 overrides=[*match_overrides("absolute"), "sim.max_episode_s=1"])
+    info = DatasetInfo.read(matched_datasets["absolute"])
+    # keys, types and channel-first shapes
+    assert _typed_shapes(env_to_policy_features(cfg)) == _policy_features(info.features)
+    assert cfg.features_map == {"action": "action", "agent_pos": "observation.state",
+                                "pixels/forward": "observation.images.cam_front",
+                                "pixels/downward": "observation.images.cam_wrist"}
+    batch, frame = _fly_a_few_frames(cfg)
+    preprocessor, _ = cfg.get_env_processors()
+    renamed = preprocessor(batch)  # LeRobot's default keys -> the dataset's
+    assert tuple(renamed["observation.images.cam_front"].shape) == (1, 3, 24, 40)
+    assert tuple(renamed["observation.images.cam_wrist"].shape) == (1, 3, 20, 32)
+    assert frame.shape == (24, 72, 3)  # front 40 x 24 | wrist 32 x 20 padded to 24 high
+
+
+def test_scene_defaults_to_the_configured_one(plugin, room_work_dir, tmp_path):
+    config = tmp_path / "mine.yaml"
+    config.write_text(f"scene: ci_tiny\nresolution: 48x32\nwork_dir: {room_work_dir}\n")
+    cfg = plugin("airvla", config=str(config))
+    assert cfg.scene is None and cfg.features["pixels/external"].shape == (32, 48, 3)
+    vec = cfg.create_envs(n_envs=1)["airvla"][0]
+    try:
+        assert vec.envs[0].unwrapped.scene.name == "ci_tiny"
+    finally:
+        vec.close()
+
+
+def test_a_wrong_option_or_key_is_named(plugin):
+    cases = {"overrides": ({"scene": "ci_tiny", "overrides": ["sim.max_episod_s=3"]}, "sim.max_episod_s: unknown key"),
+             "scene": ({"scene": "nowhere"}, "unknown scene 'nowhere'"),
+             "resolution": ({"scene": "ci_tiny", "resolution": "40x8"}, "height must be >= 16"),
+             "action_meaning": ({"scene": "ci_tiny", "action_meaning": "relative"}, "relative")}
+    for option, (kwargs, words) in cases.items():
+        with pytest.raises(ValueError, match=f"--env.{option}: ") as exc:
+            plugin("airvla", **kwargs)
+        assert words in str(exc.value), (option, str(exc.value))
 
 
 def _script(name: str) -> str:
