@@ -3,12 +3,14 @@
 
 The starts are randomizer attempts ``evaluate.first_attempt``, ... (`evaluation.rollout.evaluation_starts`),
 each flown in `airvla_synth.sim.AirvlaEnv` (state-only when neither the policy nor the video needs the
-cameras) by the policy ``evaluate.policy`` names (`evaluation.load`). The folder holds ``eval.json``
-(``success_rate`` and its Wilson 95 % interval, the same for gate passage, collisions and goal holds, the
-mean minimum frame clearance with its t interval, the end reasons, the skipped attempts, and ``episodes``:
-one record per start), ``paths.png`` (the flown paths over the scene by outcome) and, with
-``evaluate.video``, ``videos/attempt_<k>.mp4`` (external | forward | downward). The stage is skipped when
-nothing it depends on changed (the checkpoint's bytes included).
+cameras) by the policy ``evaluate.policy`` names (`evaluation.load`), in the dataset schema the export writes
+(the default layout, or with ``export.match`` the matched dataset's: the policy sees its state and cameras and
+answers with its actions). The folder holds ``eval.json`` (``schema``: which one, and its ``image_sizes``;
+``success_rate`` and its Wilson 95 % interval, the same for gate passage, collisions and goal holds, the mean
+minimum frame clearance with its t interval, the end reasons, the skipped attempts, and ``episodes``: one record
+per start), ``paths.png`` (the flown paths over the scene by outcome) and, with ``evaluate.video``,
+``videos/attempt_<k>.mp4`` (the schema's cameras side by side; default external | forward | downward). The
+stage is skipped when nothing it depends on changed (the checkpoint's bytes included).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from airvla_synth.evaluation.load import default_name, load_policy, policy_kind,
 from airvla_synth.evaluation.plots import VideoWriter, plot_paths
 from airvla_synth.evaluation.rollout import evaluation_starts, fly_episode
 from airvla_synth.evaluation.summary import summarize
+from airvla_synth.export.schema import dataset_schema
 from airvla_synth.scene.spec import SceneSpec, load_scene
 from airvla_synth.sim.env import AirvlaEnv
 from airvla_synth.stages.sim_assets import load_run_assets, run_artifact_paths
@@ -50,7 +53,8 @@ def evaluation_dir(config) -> Path:
 
 def evaluate_inputs(config, spec: SceneSpec, images: bool) -> StageInputs:
     """What an evaluation depends on: the seed, rates and every section the env, the plant and the renders
-    read, the ``evaluate`` section (not ``name``), the scene spec, the splat and gripper library (when it
+    read, the dataset schema the env speaks (`dataset_schema`: with ``export.match`` what the matched dataset
+    fixes), the ``evaluate`` section (not ``name``), the scene spec, the splat and gripper library (when it
     renders) and the checkpoint's files (a checkpoint policy), and the code."""
     render = dataclasses.asdict(config.render)
     render.pop("threads", None)
@@ -59,9 +63,10 @@ def evaluate_inputs(config, spec: SceneSpec, images: bool) -> StageInputs:
     files: list[Path] = list(run_artifact_paths(config)) if images else []
     if policy_kind(config.evaluate.policy) == "checkpoint":
         files.append(resolve_checkpoint(config.evaluate.policy))
+    layout = dataset_schema(config.export, config.image_size).summary()  # a matched dataset's schema included
     values = (config.seed, config.fps, config.control_hz, config.resolution, config.vehicle, config.reference,
               config.mpc, config.simulation, config.disturbances, config.randomize, config.sim, render,
-              config.compositing, config.export, evaluate, images, spec.values())
+              config.compositing, config.export, layout, evaluate, images, spec.values())
     return StageInputs(values=values, files=tuple(files), code=CODE)
 
 
@@ -100,7 +105,8 @@ def evaluate_stage(config, force: bool = False, progress: bool = True) -> StageR
         summary = summarize(records)
         doc = {"policy": cfg.policy, "policy_kind": kind, "name": name, "scene": spec.name, "seed": config.seed,
                "first_attempt": cfg.first_attempt, "starts": cfg.starts, "episodes_flown": len(records),
-               "resolution": config.resolution, "max_episode_s": config.sim.max_episode_s,
+               "resolution": config.resolution, "schema": env.schema.describe(),
+               "image_sizes": {c: str(s) for c, s in env.schema.image_sizes.items()}, "max_episode_s": config.sim.max_episode_s,
                "disturbances": config.disturbances.enabled, **summary,
                "skipped": [{"attempt": k, "reason": r} for k, r in starts.skipped.items()],
                "seconds": round(seconds, 2), "frames": frames,

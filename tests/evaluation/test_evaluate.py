@@ -139,6 +139,39 @@ def test_a_missing_checkpoint_is_a_clear_error(run_cli, tmp_path, capsys):
     assert "evaluate.policy" in err and "not a LeRobot checkpoint" in err and "oracle | hover" in err
 
 
+# ----------------------------------------------------------------------------- the dataset schema
+def test_the_oracle_flies_in_a_matched_schema(run_cli, tmp_path, match_overrides):
+    """The evaluation speaks the matched dataset's schema: with delta actions over the same quantities the
+    oracle names the same setpoints as in the default layout, so it flies the same episodes; with absolute ones
+    (and a 0 .. 100 gripper) it still flies the course."""
+    docs = {}
+    for name, overrides in (("default", []), ("delta", match_overrides("delta")),
+                            ("absolute", match_overrides("absolute"))):
+        docs[name] = evaluate(run_cli, tmp_path, "policy=oracle", "episodes=2", f"name={name}", *overrides)
+    assert "default schema" in docs["default"]["schema"]
+    for meaning in ("delta", "absolute"):
+        assert f"action {meaning}" in docs[meaning]["schema"] and "schema of" in docs[meaning]["schema"]
+        assert docs[meaning]["image_sizes"] == {"forward": "40x24", "downward": "32x20"}
+    assert docs["delta"]["episodes"] == [{**e, "seconds": d["seconds"]} for e, d in
+                                         zip(docs["default"]["episodes"], docs["delta"]["episodes"], strict=True)]
+    assert docs["absolute"]["success_rate"] == docs["default"]["success_rate"] == 1.0
+
+
+def test_a_video_shows_the_schemas_cameras_at_their_sizes(run_cli, room_work_dir, match_overrides):
+    import av
+
+    rc = run_cli("evaluate", "--config", "ci_tiny", f"work_dir={room_work_dir}", "policy=hover", "episodes=1",
+                 "name=matched_video", "sim.max_episode_s=0.3", "evaluate.video=true", *match_overrides("absolute"),
+                 "--no-progress")
+    assert rc == 0
+    doc = json.loads((room_work_dir / "eval" / "matched_video" / "eval.json").read_text())
+    (episode,) = doc["episodes"]
+    with av.open(str(room_work_dir / "eval" / "matched_video" / episode["video"])) as container:
+        frames = [f.to_ndarray(format="rgb24") for f in container.decode(video=0)]
+    assert len(frames) == episode["steps"] + 1 == 4
+    assert frames[0].shape == (24, 72, 3)  # front 40 x 24 | wrist 32 x 20 (padded below)
+
+
 # ----------------------------------------------------------------------------- statistics
 def test_wilson_interval_matches_published_values():
     # Newcombe (1998), Table I (95 %): 81/263 -> 0.2553-0.3662; 15/148 -> 0.0624-0.1605; 0/20 -> 0-0.1611; 1/29

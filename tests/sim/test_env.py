@@ -6,6 +6,7 @@ setpoints invert the dataset's actions."""
 
 from __future__ import annotations
 
+import dataclasses
 import warnings
 
 import gymnasium as gym
@@ -74,7 +75,7 @@ def test_observation_is_the_dataset_frame_of_the_same_state(ci_tiny_config, asse
     # the export's own renders
     renders = ep.render_views(ci_tiny_config, assets.spec, assets.gaussians, frames, assets.library).images
     env = AirvlaEnv(ci_tiny_config, assets)
-    keys = schema.DatasetKeys.from_config(ci_tiny_config.export)
+    keys = env.schema.keys
     features = exported["dataset"].meta.features
     steps = ci_tiny_config.control_hz // ci_tiny_config.fps
     for k in (0, len(frames) // 2, len(frames) - 1):
@@ -195,16 +196,22 @@ def test_gymnasium_env_checker_passes(ci_tiny_config, assets):
 
 
 # ----------------------------------------------------------------------------- setpoints
-def test_setpoints_invert_the_dataset_actions(exported):
+def test_setpoints_invert_the_dataset_actions(ci_tiny_config, exported):
     state, action = exported["state"], exported["action"]
+    delta = schema.dataset_schema(ci_tiny_config.export, ci_tiny_config.image_size)
+    absolute = schema.dataset_schema(dataclasses.replace(ci_tiny_config.export, action="absolute"),
+                                     ci_tiny_config.image_size)
     for k in range(len(state) - 1):
-        sp = setpoint_from_action(state[k], action[k], "delta")
+        now = {"x": state[k][:1], "y": state[k][1:2], "z": state[k][2:3], "yaw": state[k][3:4],
+               "roll": np.zeros(1), "pitch": np.zeros(1)}
+        sp = setpoint_from_action(delta, now, action[k], gripper_command=0.0)
         np.testing.assert_allclose(sp.position, state[k + 1][:3], atol=1e-6)
         assert abs(geo.wrap_angle(sp.yaw - state[k + 1][3])) < 1e-6 and sp.gripper_command == action[k][6]
-        absolute = np.concatenate([state[k + 1][:4], [0, 0], action[k][6:]])
-        sp_abs = setpoint_from_action(state[k], absolute, "absolute")
+        next_aperture = np.concatenate([state[k + 1][:4], [0, 0], state[k + 1][6:]])  # absolute: the next aperture
+        sp_abs = setpoint_from_action(absolute, now, next_aperture, gripper_command=0.0)
         np.testing.assert_allclose(sp_abs.position, state[k + 1][:3], atol=0)
         assert abs(sp_abs.yaw - sp.yaw) < 1e-6
+        assert sp_abs.gripper_command == pytest.approx(1.0 - 2.0 * state[k + 1][6])
 
 
 def test_setpoint_ramp_reaches_the_setpoint_then_coasts():
