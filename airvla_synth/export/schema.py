@@ -18,6 +18,10 @@ action means:
 - ``absolute``: motion dimensions ``setpoint_{k+1}`` itself (angles in (-pi, pi]), the last
   frame's own state for the last frame; the gripper dimension is the next frame's aperture.
 
+One step of that mapping, setpoint -> action, is `actions_for_setpoints` (the export's actions are
+it applied to the flown frames); its inverse, action -> setpoint, is `setpoints_from_actions`, what the
+closed-loop env (`airvla_synth.sim`) executes a policy's action with.
+
 Roll, pitch and yaw are the ZYX Euler angles of the flown attitude. Gripper values are mapped
 linearly into the dimension's range (aperture 0..1 -> lo..hi; command -1..+1 -> lo..hi): the
 native ranges by default, a matched dataset's observed ranges (``meta/stats.json``) otherwise.
