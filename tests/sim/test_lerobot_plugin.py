@@ -189,13 +189,17 @@ def test_scene_defaults_to_the_configured_one(plugin, room_work_dir, tmp_path):
         vec.close()
 
 
-def test_a_wrong_option_or_key_is_named(plugin):
-    cases = {"overrides": ({"scene": "ci_tiny", "overrides": ["sim.max_episod_s=3"]}, "sim.max_episod_s: unknown key"),
-             "scene": ({"scene": "nowhere"}, "unknown scene 'nowhere'"),
-             "resolution": ({"scene": "ci_tiny", "resolution": "40x8"}, "height must be >= 16"),
-             "action_meaning": ({"scene": "ci_tiny", "action_meaning": "relative"}, "relative")}
-    for option, (kwargs, words) in cases.items():
-        with pytest.raises(ValueError, match=f"--env.{option}: ") as exc:
+def test_a_wrong_option_or_key_is_named(plugin, tmp_path):
+    cases = [("overrides", {"scene": "ci_tiny", "overrides": ["sim.max_episod_s=3"]}, "sim.max_episod_s: unknown key"),
+             ("overrides", {"scene": "ci_tiny", "overrides": ["sim.max_episode_s"]}, "expected key=value"),
+             ("overrides", {"scene": "ci_tiny", "overrides": [f"export.match={tmp_path}"]},
+              "export.match: not a LeRobot dataset"),
+             ("scene", {"scene": "nowhere"}, "unknown scene 'nowhere'"),
+             ("resolution", {"scene": "ci_tiny", "resolution": "40x8"}, "height must be >= 16"),
+             ("action_meaning", {"scene": "ci_tiny", "action_meaning": "relative"}, "export.action: must be one of"),
+             ("config", {"config": str(tmp_path / "none.yaml")}, "none.yaml: config file not found")]
+    for option, kwargs, words in cases:
+        with pytest.raises(ValueError, match=f"^--env.type=airvla: --env.{option}: ") as exc:
             plugin("airvla", **kwargs)
         assert words in str(exc.value), (option, str(exc.value))
 

@@ -64,12 +64,23 @@ def airvla_config(scene: str | None, config: str | None, work_dir: str | None, r
     try:
         return load_config(name, [*args, *overrides])
     except InputError as err:
-        field = err.field or ""
-        option = OPTION_OF_KEY.get(field, "overrides") if str(err.path) == "command line" else "config"
-        message = str(err).removeprefix(f"{err.path}: ").removeprefix(f"{field}: ")
-        where = f"{field}: " if field else ""
-        source = "" if option != "config" else f" ({err.path})"
-        raise ValueError(f"--env.type=airvla: --env.{option}: {where}{message}{source}") from err
+        raise ValueError(f"--env.type=airvla: {_where(err, settings, overrides)}") from err
+
+
+def _where(err, settings: dict, overrides) -> str:
+    """``--env.<option>: <what is wrong>``: the option that set the offending key (an env option, or
+    ``overrides``), else ``config`` (a key from the config file, whose message names the file)."""
+    field = err.field or ""
+    given = {key: OPTION_OF_KEY[key] for key, value in settings.items() if value is not None}
+    given.update({str(text).split("=", 1)[0].strip(): "overrides" for text in overrides if "=" in str(text)})
+    option = next((o for key, o in given.items()
+                   if field and (field == key or field.startswith(key + ".") or key.startswith(field + "."))), None)
+    if option is None:
+        option = "overrides" if str(err.path) == "command line" else "config"
+    message = str(err)
+    if str(err.path) == "command line":
+        message = message.removeprefix("command line: ")
+    return f"--env.{option}: {message}"
 
 
 def make_airvla_env(scene: str | None, config: str | None, work_dir: str | None, resolution: int | str | None,
