@@ -7,6 +7,8 @@ library stand in for the run's splat and library, and the recorded episode is on
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -19,7 +21,7 @@ from airvla_synth.scene.cameras import ImageSize
 from airvla_synth.scene.spec import load_scene
 from airvla_synth.sim.assets import SimAssets
 from airvla_synth.sim.env import PIXELS, STATE, AirvlaEnv, dataset_frame
-from airvla_synth.sim.setpoint import Setpoint
+from airvla_synth.sim.setpoint import Setpoint, action_for_setpoint, setpoint_from_action
 
 
 @pytest.fixture(scope="module")
@@ -173,3 +175,21 @@ def test_a_wrong_action_shape_names_the_schema(matched):
     env.reset(seed=0)
     with pytest.raises(ValueError, match=r"expected an action \[7\] \(x, y, z, roll, pitch, yaw, gripper\)"):
         env.step(np.zeros(4, np.float32))
+
+
+def test_what_an_action_does_not_hold_stays_where_it_is():
+    """An action vector without yaw or gripper (x, y, z, pad, float64): the setpoint keeps the yaw and the
+    gripper command of now, both ways."""
+    base = schema.dataset_schema(load_config("ci_tiny").export, 64)
+    layout = schema.VectorLayout(("px", "py", "pz", "unused"), ("x", "y", "z", "pad"), "float64")
+    now = {"x": np.array([1.0]), "y": np.array([-0.5]), "z": np.array([1.2]), "roll": np.array([0.1]),
+           "pitch": np.array([0.0]), "yaw": np.array([2.0])}
+    for meaning, action, position in (("delta", [0.1, 0.0, -0.2, 0.0], [1.1, -0.5, 1.0]),
+                                      ("absolute", [0.3, 0.4, 1.5, 0.0], [0.3, 0.4, 1.5])):
+        s = dataclasses.replace(base, action=layout, action_meaning=meaning)
+        sp = setpoint_from_action(s, now, np.array(action), gripper_command=0.25)
+        np.testing.assert_allclose(sp.position, position, atol=1e-15)
+        assert sp.yaw == 2.0 and sp.gripper_command == 0.25 and sp.roll == 0.1
+        back = action_for_setpoint(s, now, sp)
+        assert back.dtype == np.float64
+        np.testing.assert_allclose(back, action, atol=1e-15)
