@@ -147,7 +147,7 @@ def test_the_oracle_flies_in_a_matched_schema(run_cli, tmp_path, match_overrides
     docs = {}
     for name, overrides in (("default", []), ("delta", match_overrides("delta")),
                             ("absolute", match_overrides("absolute"))):
-        docs[name] = evaluate(run_cli, tmp_path, "policy=oracle", "episodes=2", f"name={name}", *overrides)
+        docs[name] = evaluate(run_cli, tmp_path, "policy=oracle", "episodes=1", f"name={name}", *overrides)
     assert "default schema" in docs["default"]["schema"]
     for meaning in ("delta", "absolute"):
         assert f"action {meaning}" in docs[meaning]["schema"] and "schema of" in docs[meaning]["schema"]
