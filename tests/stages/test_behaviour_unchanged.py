@@ -1,11 +1,13 @@
-"""The ci_tiny run keeps giving the dataset recorded before the package was restructured.
+"""The ci_tiny run keeps giving the recorded dataset: behaviour changes only when someone means it.
 
 ``tests/data/ci_tiny_behaviour.{npz,json}`` hold, for every episode of ``airvla-synth run --config
 ci_tiny`` (the config's fixed seed), the state and action arrays and the decoded first and last
-frame of every camera, with their sha256 digests (the json), as the code made them before the
-redesign. The arrays must agree to 1e-6 and the frames to 40 dB: on the machine that recorded them
-they are bit-identical (the digests match), and the tolerance only lets another CPU's SIMD paths
-round differently.
+frame of every camera, with their sha256 digests (the json, whose ``made_from`` names the commit
+and the reason). They were first recorded before the package was restructured (commit 5585f1d)
+and the restructured code reproduced them bit for bit; they are re-recorded only for an intended
+change of behaviour, with `tests/data/record_ci_tiny_behaviour.py` and the reason. The arrays must
+agree to 1e-6 and the frames to 40 dB: on the recording machine they are bit-identical, and the
+tolerance only lets another CPU's SIMD paths round differently.
 """
 
 from __future__ import annotations
