@@ -127,6 +127,38 @@ def staged_directory(final: str | Path, create: bool = True) -> Iterator[Path]:
         shutil.rmtree(old, ignore_errors=True)
 
 
+def read_tree(folder: str | Path) -> dict[str, bytes]:
+    """Every file under ``folder``: its POSIX path relative to ``folder`` -> its bytes (a folder sent as a
+    value, e.g. through Ray's object store; `write_tree` writes it back)."""
+    folder = Path(folder)
+    return {p.relative_to(folder).as_posix(): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def _tree_path(root: Path, relative: str) -> Path:
+    """``root / relative``; ValueError for a path that is absolute or climbs out of ``root``."""
+    parts = Path(relative).parts
+    if not parts or Path(relative).is_absolute() or ".." in parts:
+        raise ValueError(f"not a path inside the folder: {relative!r}")
+    return root.joinpath(*parts)
+
+
+def write_tree(folder: str | Path, files: dict[str, bytes]) -> Path:
+    """Write ``files`` (relative path -> bytes, as `read_tree` returns them) as the folder ``folder``,
+    atomically (`staged_directory`: an existing folder is replaced whole)."""
+    with staged_directory(folder) as tmp:
+        for relative, data in files.items():
+            path = _tree_path(tmp, relative)
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(data)
+    return Path(folder)
+
+
+def write_files(folder: str | Path, files: dict[str, bytes]) -> None:
+    """Write each of ``files`` (relative path -> bytes) under ``folder`` atomically, one by one."""
+    for relative, data in files.items():
+        atomic_write_bytes(_tree_path(Path(folder), relative), data)
+
+
 # ----------------------------------------------------------------------------- digests
 def file_digest(path: str | Path) -> str:
     """sha256 of a file's bytes (or, for a folder, of its files' names and bytes in order)."""

@@ -12,7 +12,13 @@ attempt is; an executor only runs it.
   pool: it is restarted (``on_restart`` runs first, e.g. to remove partial output) and the tasks
   that were in flight are submitted again.
 - `RayExecutor`: Ray tasks (one CPU each) on a cluster address or a Ray started here (``"local"``);
-  Ray re-runs a task whose worker died.
+  Ray re-runs a task whose worker died. Nothing goes through a shared filesystem: an argument object
+  passed to consecutive ``submit`` calls (the config, the inputs every attempt reads) is put into Ray's
+  object store once and each task gets its reference; results come back through the object store too.
+
+``receive`` (every executor): a function the driver applies to each result as it arrives; what it
+returns is the result ``wait_any`` hands out (the episodes stage writes the files a Ray worker sent back
+and keeps only the small outcome).
 """
 
 from __future__ import annotations
@@ -31,18 +37,22 @@ def _init_worker(env: dict[str, str]) -> None:
     os.environ.update(env)
 
 
+def _same(result: Any) -> Any:
+    return result
+
+
 class InlineExecutor:
     """Runs tasks one at a time in the driver process."""
 
     name = "inline"
 
-    def __init__(self, fn: Callable) -> None:
-        self.fn = fn
+    def __init__(self, fn: Callable, receive: Callable[[Any], Any] | None = None) -> None:
+        self.fn, self.receive = fn, receive or _same
         self.workers = 1
         self._ready: list[tuple[int, Any]] = []
 
     def submit(self, attempt: int, *args) -> None:
-        self._ready.append((attempt, self.fn(*args)))
+        self._ready.append((attempt, self.receive(self.fn(*args))))
 
     def wait_any(self) -> list[tuple[int, Any]]:
         ready, self._ready = self._ready, []
@@ -58,8 +68,9 @@ class ProcessExecutor:
     name = "processes"
 
     def __init__(self, fn: Callable, workers: int, env: dict[str, str] | None = None,
-                 preload: Sequence[str] = (), on_restart: Callable[[], None] | None = None, max_restarts: int = 3):
-        self.fn, self.workers, self.env = fn, workers, dict(env or {})
+                 preload: Sequence[str] = (), on_restart: Callable[[], None] | None = None, max_restarts: int = 3,
+                 receive: Callable[[Any], Any] | None = None):
+        self.fn, self.workers, self.env, self.receive = fn, workers, dict(env or {}), receive or _same
         self.preload, self.on_restart = list(preload), on_restart
         self.max_restarts, self.restarts = max_restarts, 0
         self._pending: dict[Future, tuple[int, tuple]] = {}
@@ -80,10 +91,12 @@ class ProcessExecutor:
         for fut in done:
             attempt, args = self._pending.pop(fut)
             try:
-                out.append((attempt, fut.result()))
+                result = fut.result()
             except BrokenProcessPool:
                 broken = True
                 self._pending[fut] = (attempt, args)
+            else:
+                out.append((attempt, self.receive(result)))
         if broken:
             self._restart()
         return out
@@ -109,11 +122,13 @@ class RayExecutor:
     """Ray tasks on a cluster (``address``) or a local instance (``"local"``); one CPU per task.
 
     ``workers`` tasks run at once (0 = every CPU of the cluster). Every node needs the package
-    installed."""
+    installed; no folder needs to be shared: an argument object given to consecutive ``submit`` calls
+    is put into the object store once (kept there until ``close``)."""
 
     name = "ray"
 
-    def __init__(self, fn: Callable, workers: int, address: str, env: dict[str, str] | None = None):
+    def __init__(self, fn: Callable, workers: int, address: str, env: dict[str, str] | None = None,
+                 receive: Callable[[Any], Any] | None = None):
         try:
             import ray  # lazy: ray is optional (the [ray] extra) and slow to import
         except ImportError as exc:
@@ -132,25 +147,45 @@ class RayExecutor:
         cluster = max(1, int(ray.cluster_resources().get("CPU", 1)))
         self.workers = min(workers, cluster) if workers else cluster
         self._remote = ray.remote(num_cpus=1, max_retries=3)(fn)
+        self.receive = receive or _same
         self._pending: dict[Any, int] = {}
+        self._put: dict[int, tuple[Any, Any]] = {}
+        self._last: dict[int, Any] = {}
+
+    def _shared(self, arg: Any) -> Any:
+        """``arg``'s object-store reference when the same object was an argument of the previous submit
+        too (put once, kept for the run), else ``arg`` (sent with its task)."""
+        if isinstance(arg, (bool, int, float, str, bytes, type(None))):
+            return arg
+        put = self._put.get(id(arg))
+        if put is not None and put[0] is arg:
+            return put[1]
+        if self._last.get(id(arg)) is arg:
+            self._put[id(arg)] = (arg, self._ray.put(arg))
+            return self._put[id(arg)][1]
+        return arg
 
     def submit(self, attempt: int, *args) -> None:
-        self._pending[self._remote.remote(*args)] = attempt
+        self._pending[self._remote.remote(*(self._shared(a) for a in args))] = attempt
+        self._last = {id(a): a for a in args}
 
     def wait_any(self) -> list[tuple[int, Any]]:
         ready, _ = self._ray.wait(list(self._pending), num_returns=1)
-        return [(self._pending.pop(ref), self._ray.get(ref)) for ref in ready]
+        return [(self._pending.pop(ref), self.receive(self._ray.get(ref))) for ref in ready]
 
     def close(self) -> None:
+        self._put.clear()
+        self._last.clear()
         if self._owns:
             self._ray.shutdown()
 
 
 def make_executor(fn: Callable, workers: int, ray_address: str | None, env: dict[str, str],
-                  preload: Sequence[str] = (), on_restart: Callable[[], None] | None = None):
+                  preload: Sequence[str] = (), on_restart: Callable[[], None] | None = None,
+                  receive: Callable[[Any], Any] | None = None):
     """Ray when ``ray_address`` is set, else a process pool for ``workers`` > 1, else inline."""
     if ray_address:
-        return RayExecutor(fn, workers, ray_address, env)
+        return RayExecutor(fn, workers, ray_address, env, receive=receive)
     if workers > 1:
-        return ProcessExecutor(fn, workers, env, preload=preload, on_restart=on_restart)
-    return InlineExecutor(fn)
+        return ProcessExecutor(fn, workers, env, preload=preload, on_restart=on_restart, receive=receive)
+    return InlineExecutor(fn, receive=receive)

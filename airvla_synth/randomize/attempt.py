@@ -25,7 +25,7 @@ from airvla_synth.dynamics.state import POSITION
 from airvla_synth.randomize.acceptance import Acceptance, RejectReason, check_goal, check_path, check_rollout
 from airvla_synth.randomize.plans import EpisodePlan, check_course, draw_plan
 from airvla_synth.randomize.recovery import recovery_metrics
-from airvla_synth.randomize.seeds import load_seed_flights, seed_for_attempt
+from airvla_synth.randomize.seeds import SeedFlight, load_seed_flights, seed_for_attempt
 from airvla_synth.randomness import episode_rng
 from airvla_synth.scene.spec import SceneSpec
 
@@ -63,12 +63,15 @@ class Attempt:
         return None
 
 
-def draw_attempt(config, spec: SceneSpec, attempt_index: int) -> tuple[EpisodePlan, Disturbances, np.random.Generator]:
+def draw_attempt(config, spec: SceneSpec, attempt_index: int, flights: tuple[SeedFlight, ...] | None = None,
+                 ) -> tuple[EpisodePlan, Disturbances, np.random.Generator]:
     """The draws of attempt ``attempt_index``, in their fixed order from `episode_rng(seed, attempt_index)`:
     the plan (around its seed flight when the run has seed flights), then the plant and disturbance draw;
     and the generator, which goes on to drive the rollout's gusts and noise. Raises InputError when the
-    scene or a seed flight makes every attempt impossible."""
-    flights = load_seed_flights(config, spec)
+    scene or a seed flight makes every attempt impossible. ``flights``: the run's seed flights as
+    `load_seed_flights` returns them, loaded elsewhere (None: loaded here, from their files)."""
+    if flights is None:
+        flights = load_seed_flights(config, spec)
     if not flights:
         check_course(spec, config.randomize, config.vehicle.radius)
     flight = seed_for_attempt(flights, attempt_index, config.randomize.rollouts_per_seed)
@@ -85,16 +88,18 @@ def reference_for(plan: EpisodePlan, config):
     return plan_reference(plan.waypoints, plan.yaws, config, x0=plan.reference_start, times=plan.waypoint_times)
 
 
-def fly_attempt(config, spec: SceneSpec, attempt_index: int, preflight: bool = True, mpc=None) -> Attempt:
+def fly_attempt(config, spec: SceneSpec, attempt_index: int, preflight: bool = True, mpc=None,
+                flights: tuple[SeedFlight, ...] | None = None) -> Attempt:
     """Plan, fly and judge attempt ``attempt_index`` of the run (no file writes).
 
     ``preflight``: reject a reference whose path already collides or misses the gate without
     flying it (the flown rollout is judged by the same checks either way). ``mpc``: a
-    `TrackingMPC` to reuse (default: the simulator's own cache). Raises InputError when the scene's
-    course does not run through its gate (`check_course`).
+    `TrackingMPC` to reuse (default: the simulator's own cache). ``flights``: the run's seed flights when
+    they were loaded elsewhere (`draw_attempt`; a worker without the driver's files). Raises InputError
+    when the scene's course does not run through its gate (`check_course`).
     """
     start = time.perf_counter()
-    plan, disturbances, rng = draw_attempt(config, spec, attempt_index)
+    plan, disturbances, rng = draw_attempt(config, spec, attempt_index, flights)
     result = evaluate_plan(config, spec, plan, rng, preflight=preflight, mpc=mpc, disturbances=disturbances)
     result.seconds = time.perf_counter() - start
     return result

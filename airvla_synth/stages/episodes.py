@@ -11,6 +11,15 @@ entry exists; a process killed at any moment leaves at most a hidden partial fol
 run removes and redoes. The attempts are issued in order (`airvla_synth.batch.ordered`) and the
 dataset holds the first ``episodes`` accepted ones, whatever the number of workers.
 
+**Ray** (``batch.ray_address``): no folder is shared with the workers, so a cluster of machines with
+local disks works. The driver puts what every attempt reads into Ray's object store once per run
+(`ShippedInputs`: the scene spec, the seed flights, the splat and gripper library files' bytes) and
+sends each attempt the trajectory files it already has for it (from the trajectories stage or an
+interrupted run); the worker (`produce_shipped_attempt`) builds the attempt in a temporary folder of its
+own and returns the files it made (`ShippedAttempt`: relative path -> bytes, the shard's and the
+trajectory's); the driver (`receive_attempt`) writes them into ``<work>/batch`` and then the journal
+entry, so the journal and resume work as above (a driver killed mid-run loses only the attempts in flight).
+
 ``<work>/batch/`` is a resumable stage folder (`airvla_synth.artifacts.run_stage`): its stamp holds
 the digest of everything an episode depends on (config sections, scene spec, splat and gripper
 library bytes, and the code that flies, renders, composites and writes an episode); when it changes
@@ -22,6 +31,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+import tempfile
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -38,8 +48,13 @@ from airvla_synth.artifacts import (
     atomic_write_bytes,
     atomic_write_json,
     clean_partials,
+    file_digest,
+    inputs_digest,
     read_stamp,
+    read_tree,
     run_stage,
+    write_files,
+    write_tree,
 )
 from airvla_synth.batch.executors import ProcessExecutor, make_executor
 from airvla_synth.batch.ordered import run_in_order
@@ -49,7 +64,7 @@ from airvla_synth.export.lerobot import write_shard
 from airvla_synth.export.schema import dataset_schema
 from airvla_synth.randomize.acceptance import AttemptStatus, RejectReason, reason_key
 from airvla_synth.randomize.attempt import fly_attempt
-from airvla_synth.randomize.seeds import load_seed_flights
+from airvla_synth.randomize.seeds import SeedFlight, load_seed_flights
 from airvla_synth.randomize.trajectory_files import (
     FlownTrajectory,
     episode_stem,
@@ -204,9 +219,11 @@ def _limit_threads(threads: int) -> None:
     torch.set_num_threads(threads)
 
 
-def flown_trajectory(config, spec: SceneSpec, attempt_index: int, folder: Path, reuse: Path | None) -> FlownTrajectory:
+def flown_trajectory(config, spec: SceneSpec, attempt_index: int, folder: Path, reuse: Path | None,
+                     flights: tuple[SeedFlight, ...] | None = None) -> FlownTrajectory:
     """Attempt ``attempt_index`` from ``folder``, else copied from the trajectories stage's ``reuse``
-    folder, else flown and written into ``folder``; read back."""
+    folder, else flown (around ``flights``, None: the config's seed flights read here) and written into
+    ``folder``; read back."""
     done = read_attempt(folder, attempt_index)
     if done is not None:
         return done
@@ -220,7 +237,7 @@ def flown_trajectory(config, spec: SceneSpec, attempt_index: int, folder: Path, 
                 atomic_write_bytes(dst, src.read_bytes())
                 copied = True
     if not copied:
-        write_attempt(folder, fly_attempt(config, spec, attempt_index), config, spec)
+        write_attempt(folder, fly_attempt(config, spec, attempt_index, flights=flights), config, spec)
     traj = read_attempt(folder, attempt_index)
     if traj is None:
         raise RuntimeError(f"attempt {attempt_index}: trajectory files missing under {folder} after writing them")
@@ -230,20 +247,30 @@ def flown_trajectory(config, spec: SceneSpec, attempt_index: int, folder: Path, 
 def produce_attempt(config, attempt_index: int, context: WorkerContext) -> AttemptOutcome:
     """Fly attempt ``attempt_index``; when accepted, render, export its shard; journal it.
 
-    Idempotent: a journaled attempt is returned as it is. The one code path of every executor.
+    Idempotent: a journaled attempt is returned as it is. The one code path of every executor (a Ray
+    worker runs it in a folder of its own, `produce_shipped_attempt`).
     """
-    paths = BatchPaths.of(config)
+    spec = _cached(f"scene:{config.scene_dir}", lambda: load_scene(config.scene_dir))
+    return _produce(config, attempt_index, context, BatchPaths.of(config), spec, None,
+                    gaussians=lambda: _cached(f"splat:{context.splat_path}", lambda: load_ply(context.splat_path)),
+                    library=lambda: _cached(f"library:{context.library_path}",
+                                            lambda: load_library(context.library_path)))
+
+
+def _produce(config, attempt_index: int, context: WorkerContext, paths: BatchPaths, spec: SceneSpec,
+             flights: tuple[SeedFlight, ...] | None, gaussians: Callable, library: Callable) -> AttemptOutcome:
+    """`produce_attempt` into ``paths`` with the scene, seed flights (None: read from the config's files)
+    and the splat and gripper library (loaded when first called) given."""
     done = AttemptOutcome.read(paths.entry(attempt_index))
     if done is not None and (not done.accepted or (paths.shards / str(done.shard)).is_dir()):
         return done
     _limit_threads(context.threads)
     worker = f"{os.uname().nodename}:{os.getpid()}"
-    spec = _cached(f"scene:{config.scene_dir}", lambda: load_scene(config.scene_dir))
     timings: dict[str, float] = {}
 
     start = time.perf_counter()
     reuse = Path(context.trajectories) if context.trajectories else None
-    traj = flown_trajectory(config, spec, attempt_index, paths.trajectories, reuse)
+    traj = flown_trajectory(config, spec, attempt_index, paths.trajectories, reuse, flights)
     timings["trajectory"] = time.perf_counter() - start
 
     def finish(status: str, reason: str | None, n: int, shard: str | None) -> AttemptOutcome:
@@ -258,10 +285,8 @@ def produce_attempt(config, attempt_index: int, context: WorkerContext) -> Attem
         return finish(AttemptStatus.REJECTED, f"{RejectReason.TOO_SHORT} ({len(frames)} frames < export.min_frames "
                       f"{config.export.min_frames})", len(frames), None)
 
-    gaussians = _cached(f"splat:{context.splat_path}", lambda: load_ply(context.splat_path))
-    library = _cached(f"library:{context.library_path}", lambda: load_library(context.library_path))
     layout = dataset_schema(config.export, config.image_size)
-    views = ep.render_views(config, spec, gaussians, frames, library, layout.image_sizes)
+    views = ep.render_views(config, spec, gaussians(), frames, library(), layout.image_sizes)
     timings.update(views.timings)
 
     start = time.perf_counter()
@@ -272,6 +297,98 @@ def produce_attempt(config, attempt_index: int, context: WorkerContext) -> Attem
                 encoder_threads=context.threads or None)
     timings["encode"] = time.perf_counter() - start
     return finish(AttemptStatus.ACCEPTED, None, len(frames), shard.name)
+
+
+# ----------------------------------------------------------------------------- Ray: no shared folder
+@dataclass(frozen=True)
+class ShippedInputs:
+    """What every attempt of a Ray run reads, sent through the object store once per run (the worker
+    never opens a path of the driver's): the scene spec, the seed flights (loaded by the driver), the
+    splat and gripper library files' bytes and a digest of both (the worker's cache key)."""
+
+    spec: SceneSpec
+    flights: tuple[SeedFlight, ...]
+    splat_name: str
+    splat: bytes
+    library_name: str
+    library: bytes
+    digest: str
+
+    @staticmethod
+    def of(config, spec: SceneSpec, splat_path: Path, library_path: Path) -> ShippedInputs:
+        splat, library = Path(splat_path), Path(library_path)
+        if library.is_dir():
+            library = library / "library.npz"
+        for path, field_name in ((splat, "splat"), (library, "gripper library")):
+            if not path.is_file():
+                raise InputError(f"{field_name} file not found", path)
+        return ShippedInputs(spec, load_seed_flights(config, spec), splat.name, splat.read_bytes(), library.name,
+                             library.read_bytes(), inputs_digest(file_digest(splat), file_digest(library)))
+
+
+@dataclass(frozen=True)
+class ShippedAttempt:
+    """What a Ray worker sends back: the outcome and the files it wrote (POSIX path relative to the batch
+    folder -> bytes: ``shards/episode_<k>/...`` of an accepted attempt, ``trajectories/...`` of a newly
+    flown one). The journal entry is the driver's to write (`receive_attempt`)."""
+
+    outcome: AttemptOutcome
+    files: dict[str, bytes]
+
+
+def attempt_files(paths: BatchPaths, reuse: Path | None, attempt_index: int) -> dict[str, bytes]:
+    """The trajectory files of attempt ``attempt_index`` the driver already has (from an interrupted run's
+    ``batch/trajectories``, else the trajectories stage's ``reuse`` folder), relative to the batch folder."""
+    for folder in (paths.trajectories, reuse):
+        if folder is None:
+            continue
+        stem = episode_stem(folder, attempt_index)
+        found = [p for p in (stem.with_suffix(".npz"), stem.with_suffix(".json"), rejected_path(folder, attempt_index))
+                 if p.is_file()]
+        if found:
+            return {f"trajectories/{p.relative_to(folder).as_posix()}": p.read_bytes() for p in found}
+    return {}
+
+
+def _from_bytes(loader: Callable[[Path], Any], name: str, data: bytes) -> Any:
+    with tempfile.TemporaryDirectory(prefix="airvla_synth_input_") as tmp:
+        path = Path(tmp) / name
+        path.write_bytes(data)
+        return loader(path)
+
+
+def produce_shipped_attempt(config, attempt_index: int, context: WorkerContext, inputs: ShippedInputs,
+                            given: dict[str, bytes]) -> ShippedAttempt:
+    """`produce_attempt` on a Ray worker that shares no folder with the driver: the attempt is built in a
+    temporary folder of the worker's own (seeded with the ``given`` trajectory files), from ``inputs``
+    (splat and library parsed once per worker process); its new files are returned as bytes."""
+    with tempfile.TemporaryDirectory(prefix="airvla_synth_attempt_") as tmp:
+        paths = BatchPaths(Path(tmp) / BATCH_DIR)
+        write_files(paths.root, given)
+        outcome = _produce(config, attempt_index, dataclasses.replace(context, trajectories=None), paths,
+                           inputs.spec, inputs.flights,
+                           gaussians=lambda: _cached(f"splat:{inputs.digest}",
+                                                     lambda: _from_bytes(load_ply, inputs.splat_name, inputs.splat)),
+                           library=lambda: _cached(f"library:{inputs.digest}", lambda: _from_bytes(
+                               load_library, inputs.library_name, inputs.library)))
+        files = {k: v for k, v in read_tree(paths.root).items()
+                 if not k.startswith("journal/") and given.get(k) != v}
+    return ShippedAttempt(outcome, files)
+
+
+def receive_attempt(paths: BatchPaths, shipped: ShippedAttempt) -> AttemptOutcome:
+    """Write what a Ray worker sent back into ``paths`` (trajectory files, then the shard folder, atomically),
+    then its journal entry, last (as `produce_attempt` does); returns the outcome."""
+    outcome = shipped.outcome
+    write_files(paths.root, {k: v for k, v in shipped.files.items() if k.startswith("trajectories/")})
+    if outcome.accepted:
+        prefix = f"shards/{outcome.shard}/"
+        shard = {k[len(prefix):]: v for k, v in shipped.files.items() if k.startswith(prefix)}
+        if not shard:
+            raise RuntimeError(f"attempt {outcome.attempt_index}: accepted but its worker sent no shard files")
+        write_tree(paths.shards / str(outcome.shard), shard)
+    atomic_write_json(paths.entry(outcome.attempt_index), dataclasses.asdict(outcome))
+    return outcome
 
 
 # ----------------------------------------------------------------------------- the stage
@@ -303,10 +420,18 @@ def episodes_stage(config, splat_path: Path, library_path: Path, workers: int | 
         # NUMBA_NUM_THREADS, which numba refuses to see change in a process whose threads are running
         env = {"OMP_WAIT_POLICY": "PASSIVE", "HF_HUB_OFFLINE": "1", "SVT_LOG": "1",
                "OMP_NUM_THREADS": str(threads), "OPENBLAS_NUM_THREADS": str(threads)}
-        executor = make_executor(produce_attempt, n_local if not ray_address else workers, ray_address, env,
-                                 preload=WORKER_PRELOAD, on_restart=paths.clean)
+        if ray_address:  # nothing shared but the object store (module docstring)
+            inputs = ShippedInputs.of(config, spec, splat_path, library_path)
+            reuse_path = Path(reuse) if reuse else None
+            executor = make_executor(produce_shipped_attempt, workers, ray_address, env,
+                                     receive=lambda shipped: receive_attempt(paths, shipped))
+            task_args = lambda k: (config, k, context, inputs, attempt_files(paths, reuse_path, k))  # noqa: E731
+        else:
+            executor = make_executor(produce_attempt, n_local, None, env, preload=WORKER_PRELOAD,
+                                     on_restart=paths.clean)
+            task_args = lambda k: (config, k, context)  # noqa: E731
         try:
-            run = run_in_order(executor, lambda k: (config, k, context), config.episodes, cap,
+            run = run_in_order(executor, task_args, config.episodes, cap,
                                accepted=lambda o: o.accepted, done=done,
                                in_flight_per_worker=config.batch.in_flight_per_worker, progress=progress)
         finally:
