@@ -5,9 +5,15 @@ mirror the package (tests/render for airvla_synth/render, ...); helpers they sha
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 
@@ -151,3 +157,61 @@ def write_teleop_dataset(root: Path, meaning: str, height: int = 24, width: int 
 def teleop_dataset():
     """``teleop_dataset(root, meaning, **options) -> root``: `write_teleop_dataset`."""
     return write_teleop_dataset
+
+
+BATCH_RUN_TIMEOUT_S = 400
+
+
+def _start_run(overrides: list[str], log: Path, *flags: str) -> subprocess.Popen:
+    """``airvla-synth run --config ci_tiny`` in a process (and session) of its own, output appended to ``log``."""
+    env = dict(os.environ, OMP_WAIT_POLICY="PASSIVE", HF_HUB_OFFLINE="1")
+    cmd = [sys.executable, "-m", "airvla_synth.cli", "run", "--config", "ci_tiny", *overrides, "--no-report", *flags]
+    return subprocess.Popen(cmd, stdout=open(log, "ab"), stderr=subprocess.STDOUT, env=env, start_new_session=True)
+
+
+def _wait_for(proc: subprocess.Popen, cond, what: str, log: Path):
+    """``cond()``'s first truthy value, polled while ``proc`` runs (a failure if it ends or time runs out first)."""
+    deadline = time.monotonic() + BATCH_RUN_TIMEOUT_S
+    while time.monotonic() < deadline:
+        found = cond()
+        if found:
+            return found
+        if proc.poll() is not None:
+            pytest.fail(f"run ended (rc {proc.returncode}) before {what}:\n{log.read_text()[-3000:]}")
+        time.sleep(0.02)
+    proc.kill()
+    pytest.fail(f"timed out waiting for {what}")
+
+
+def _kill_all(proc: subprocess.Popen) -> None:
+    """SIGKILL the driver and its workers (its whole session), as a crash or an OOM kill would."""
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+
+
+def _journal(work: Path) -> dict[int, dict]:
+    out = {}
+    for p in (work / "batch" / "journal").glob("attempt_*.json"):
+        entry = json.loads(p.read_text())
+        out[entry["attempt_index"]] = entry
+    return out
+
+
+def _check_consistent(work: Path) -> None:
+    """What a killed run may leave: journal entries only for complete shards, no half dataset."""
+    from airvla_synth.export.lerobot import is_complete_dataset
+
+    for k, entry in _journal(work).items():
+        if entry["status"] == "accepted":
+            assert is_complete_dataset(work / "batch" / "shards" / entry["shard"]), f"attempt {k}"
+    if (work / "dataset").exists():
+        assert is_complete_dataset(work / "dataset")
+
+
+@pytest.fixture(scope="session")
+def batch_runs():
+    """Helpers of the kill-and-resume tests: ``start_run(overrides, log, *flags) -> Popen``,
+    ``wait_for(proc, cond, what, log)``, ``kill_all(proc)``, ``journal(work) -> {attempt: entry}``,
+    ``check_consistent(work)``, ``timeout_s``."""
+    return SimpleNamespace(start_run=_start_run, wait_for=_wait_for, kill_all=_kill_all, journal=_journal,
+                           check_consistent=_check_consistent, timeout_s=BATCH_RUN_TIMEOUT_S)

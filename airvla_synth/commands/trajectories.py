@@ -11,10 +11,15 @@ from airvla_synth.stages.trajectories import one_line, trajectories_stage
 
 def add_arguments(parser) -> None:
     parser.add_argument("--workers", type=int, default=1, help="processes flying attempts (same result for any count)")
+    parser.add_argument("--ray", default=None, metavar="ADDRESS",
+                        help='fly the attempts as tasks on this Ray cluster ("local": ray.init() here); no folder '
+                             "is shared with its workers (default: local processes)")
     parser.add_argument("--force", action="store_true", help="rerun even when the inputs are unchanged")
 
 
 def main(config, args) -> str:
-    result = trajectories_stage(config, workers=max(1, getattr(args, "workers", 1)),
-                                force=getattr(args, "force", False))
+    ray_address = getattr(args, "ray", None)
+    workers = getattr(args, "workers", 1)
+    result = trajectories_stage(config, workers=workers if ray_address else max(1, workers),
+                                force=getattr(args, "force", False), ray_address=ray_address)
     return f"{one_line(result)} -> {result.path}"

@@ -361,12 +361,12 @@ def produce_shipped_attempt(config, attempt_index: int, context: WorkerContext, 
                             given: dict[str, bytes]) -> ShippedAttempt:
     """`produce_attempt` on a Ray worker that shares no folder with the driver: the attempt is built in a
     temporary folder of the worker's own (seeded with the ``given`` trajectory files), from ``inputs``
-    (splat and library parsed once per worker process); its new files are returned as bytes."""
+    (splat and library parsed once per worker process; ``context`` names no path); its new files are
+    returned as bytes."""
     with tempfile.TemporaryDirectory(prefix="airvla_synth_attempt_") as tmp:
         paths = BatchPaths(Path(tmp) / BATCH_DIR)
         write_files(paths.root, given)
-        outcome = _produce(config, attempt_index, dataclasses.replace(context, trajectories=None), paths,
-                           inputs.spec, inputs.flights,
+        outcome = _produce(config, attempt_index, context, paths, inputs.spec, inputs.flights,
                            gaussians=lambda: _cached(f"splat:{inputs.digest}",
                                                      lambda: _from_bytes(load_ply, inputs.splat_name, inputs.splat)),
                            library=lambda: _cached(f"library:{inputs.digest}", lambda: _from_bytes(
@@ -423,6 +423,7 @@ def episodes_stage(config, splat_path: Path, library_path: Path, workers: int | 
         if ray_address:  # nothing shared but the object store (module docstring)
             inputs = ShippedInputs.of(config, spec, splat_path, library_path)
             reuse_path = Path(reuse) if reuse else None
+            context = WorkerContext("", "", threads)  # the worker opens none of the driver's paths
             executor = make_executor(produce_shipped_attempt, workers, ray_address, env,
                                      receive=lambda shipped: receive_attempt(paths, shipped))
             task_args = lambda k: (config, k, context, inputs, attempt_files(paths, reuse_path, k))  # noqa: E731

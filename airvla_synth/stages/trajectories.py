@@ -2,7 +2,9 @@
 
 Attempts 0, 1, 2, ... (`airvla_synth.randomize.attempt.fly_attempt`, around the scene's course or the
 run's seed flights, `airvla_synth.randomize.seeds`) run over the attempt executor
-(`airvla_synth.batch`, in the driver or ``--workers`` processes; the same files for any count);
+(`airvla_synth.batch`, in the driver, ``--workers`` processes or Ray tasks, ``--ray ADDRESS``; the same
+files for any count). A worker returns the flown attempt as a value and the driver writes every file, so
+Ray workers need no folder of the driver's (the seed flights, loaded here, go with the tasks);
 the folder holds the files of every attempt up to the last accepted one that is needed
 (`airvla_synth.randomize.trajectory_files`: ``episode_<attempt>.npz/json``, ``rejected/``),
 ``summary.json`` (acceptance, rejection reasons, clearances, tracking error, the chosen attempts),
@@ -27,7 +29,7 @@ from airvla_synth.randomize.attempt import Attempt, fly_attempt
 from airvla_synth.randomize.plans import check_course
 from airvla_synth.randomize.plots import Track, plot_draws, plot_recovery, plot_trajectories
 from airvla_synth.randomize.recovery import recovery_summary
-from airvla_synth.randomize.seeds import load_seed_flights, seed_sources
+from airvla_synth.randomize.seeds import SeedFlight, load_seed_flights, seed_sources
 from airvla_synth.randomize.trajectory_files import write_attempt
 from airvla_synth.scene.spec import SceneSpec, load_scene
 
@@ -74,9 +76,9 @@ def collapse_error(config, reasons: collections.Counter, accepted: int, attempts
         f"{dict(reasons.most_common())}; config: {layers}", None, "randomize.max_attempts_factor")
 
 
-def _fly(config, spec: SceneSpec, attempt_index: int) -> Attempt:
+def _fly(config, spec: SceneSpec, attempt_index: int, flights: tuple[SeedFlight, ...] | None = None) -> Attempt:
     mpc_for(config)  # built once per worker process, before the first flight
-    return fly_attempt(config, spec, attempt_index)
+    return fly_attempt(config, spec, attempt_index, flights=flights)
 
 
 def _stats(values: list[float]) -> dict | None:
@@ -111,18 +113,22 @@ def _summary(config, spec: SceneSpec, results: list[Attempt], chosen: list[int],
     }
 
 
-def trajectories_stage(config, workers: int = 1, force: bool = False, progress: bool = True) -> StageResult:
-    """Run the stage into ``<work>/trajectories/`` (skipped when its inputs are unchanged)."""
+def trajectories_stage(config, workers: int = 1, force: bool = False, progress: bool = True,
+                       ray_address: str | None = None) -> StageResult:
+    """Run the stage into ``<work>/trajectories/`` (skipped when its inputs are unchanged); ``ray_address``:
+    fly the attempts as Ray tasks (``workers`` at once, 0 = every CPU of the cluster) instead of locally."""
     spec = load_scene(config.scene)
-    if not load_seed_flights(config, spec):  # seed flights are read and fitted here, so bad ones fail first
+    flights = load_seed_flights(config, spec)  # seed flights are read and fitted here, so bad ones fail first
+    if not flights:
         check_course(spec, config.randomize, config.vehicle.radius)
     cap = max_attempts(config)
 
     def build(out: Path) -> dict:
         env = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
-        executor = make_executor(_fly, workers, None, env, preload=WORKER_PRELOAD)
+        executor = make_executor(_fly, workers, ray_address, env, preload=WORKER_PRELOAD)
+        task_args = (lambda k: (config, spec, k, flights)) if ray_address else (lambda k: (config, spec, k))
         try:
-            run = run_in_order(executor, lambda k: (config, spec, k), config.episodes, cap,
+            run = run_in_order(executor, task_args, config.episodes, cap,
                                accepted=lambda r: r.accepted, progress=progress, desc="trajectories")
         finally:
             executor.close()

@@ -5,69 +5,22 @@ in-process run, and a valid dataset; a half-written shard or dataset is never tr
 
 from __future__ import annotations
 
-import json
 import os
 import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 
-from airvla_synth.export.lerobot import is_complete_dataset, open_dataset, read_synthesis_table
-
-TIMEOUT_S = 400
-
-
-def start_run(overrides: list[str], log: Path, *flags: str) -> subprocess.Popen:
-    env = dict(os.environ, OMP_WAIT_POLICY="PASSIVE", HF_HUB_OFFLINE="1")
-    cmd = [sys.executable, "-m", "airvla_synth.cli", "run", "--config", "ci_tiny", *overrides, "--no-report", *flags]
-    return subprocess.Popen(cmd, stdout=open(log, "ab"), stderr=subprocess.STDOUT, env=env, start_new_session=True)
-
-
-def wait_for(proc: subprocess.Popen, cond, what: str, log: Path):
-    deadline = time.monotonic() + TIMEOUT_S
-    while time.monotonic() < deadline:
-        found = cond()
-        if found:
-            return found
-        if proc.poll() is not None:
-            pytest.fail(f"run ended (rc {proc.returncode}) before {what}:\n{log.read_text()[-3000:]}")
-        time.sleep(0.02)
-    proc.kill()
-    pytest.fail(f"timed out waiting for {what}")
-
-
-def kill_all(proc: subprocess.Popen) -> None:
-    """SIGKILL the driver and its workers (its whole session), as a crash or an OOM kill would."""
-    os.killpg(proc.pid, signal.SIGKILL)
-    proc.wait()
+from airvla_synth.export.lerobot import open_dataset, read_synthesis_table
 
 
 def partial_shards(work: Path) -> list[Path]:
     return sorted((work / "batch" / "shards").glob(".episode_*.partial-*"))
 
 
-def journal(work: Path) -> dict[int, dict]:
-    out = {}
-    for p in (work / "batch" / "journal").glob("attempt_*.json"):
-        entry = json.loads(p.read_text())
-        out[entry["attempt_index"]] = entry
-    return out
-
-
-def check_consistent(work: Path) -> None:
-    """What a killed run may leave: journal entries only for complete shards, no half dataset."""
-    for k, entry in journal(work).items():
-        if entry["status"] == "accepted":
-            assert is_complete_dataset(work / "batch" / "shards" / entry["shard"]), f"attempt {k}"
-    if (work / "dataset").exists():
-        assert is_complete_dataset(work / "dataset")
-
-
-def test_sigkill_at_several_points_then_resume(ci_tiny_run, seed_work_dir, tmp_path):
+def test_sigkill_at_several_points_then_resume(ci_tiny_run, seed_work_dir, batch_runs, tmp_path):
+    start_run, wait_for, kill_all = batch_runs.start_run, batch_runs.wait_for, batch_runs.kill_all
+    journal, check_consistent = batch_runs.journal, batch_runs.check_consistent
     work = tmp_path / "resume"
     overrides = seed_work_dir(ci_tiny_run, work)
     log = tmp_path / "run.log"
@@ -94,7 +47,7 @@ def test_sigkill_at_several_points_then_resume(ci_tiny_run, seed_work_dir, tmp_p
 
     # 4. rerun to the end
     proc = start_run(overrides, log, "--workers", "2")
-    assert proc.wait(timeout=TIMEOUT_S) == 0, log.read_text()[-3000:]
+    assert proc.wait(timeout=batch_runs.timeout_s) == 0, log.read_text()[-3000:]
     check_consistent(work)
     assert not partial_shards(work) and not list(work.glob(".dataset.*"))
 

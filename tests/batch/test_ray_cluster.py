@@ -1,0 +1,145 @@
+"""Ray on a cluster that shares no folder with the driver: a head node (no CPUs for work, so every task
+runs on a worker node) and two worker nodes of 1 CPU each, every node with its own Ray temp folder, the
+worker nodes in mount namespaces of their own where the test's whole temp tree (the driver's work
+folder, splat, gripper library, trajectories) is an empty tmpfs: a worker that opened a driver path
+would find nothing there and write into a folder the driver never sees. Shown on the cluster first
+(a task pinned to each worker node sees the folder empty, in another mount namespace); then
+``airvla-synth run --ray <cluster>`` of ci_tiny, SIGKILLed once an episode is journaled and run
+again, ends with the same episodes as the in-process run, each exactly once, in a dataset
+LeRobotDataset loads, and the episodes journaled before the kill untouched."""
+
+from __future__ import annotations
+
+import os
+import shlex
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from airvla_synth.export.lerobot import open_dataset, read_synthesis_table
+
+NODE_START_S = 180
+
+
+def unshare_prefix() -> list[str] | None:
+    """The command prefix that runs a command in a mount namespace of its own (root, else a user
+    namespace mapped to root), or None where this machine allows neither."""
+    for prefix in (["unshare", "-m"], ["unshare", "-r", "-m"]):
+        if shutil.which(prefix[0]) and subprocess.run([*prefix, "sh", "-c", "mount -t tmpfs tmpfs /mnt"],
+                                                      capture_output=True).returncode == 0:
+            return prefix
+    return None
+
+
+def start_isolated_node(prefix: list[str], address: str, temp_dir: str, hidden: Path, log: Path) -> subprocess.Popen:
+    """``ray start`` of a 1-CPU worker node in its own mount namespace, ``hidden`` covered by an empty tmpfs."""
+    ray_cli = Path(sys.executable).parent / "ray"
+    script = (f"mount --make-rprivate / && mount -t tmpfs tmpfs {shlex.quote(str(hidden))} && exec "
+              f"{shlex.quote(str(ray_cli))} start --address={address} --num-cpus=1 --temp-dir={temp_dir} "
+              "--disable-usage-stats --block")
+    return subprocess.Popen([*prefix, "sh", "-c", script], stdout=open(log, "ab"), stderr=subprocess.STDOUT,
+                            start_new_session=True)
+
+
+def stop_node(proc: subprocess.Popen) -> None:
+    """SIGTERM the ``ray start --block`` we started (it stops its node's processes), then SIGKILL its group."""
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            pass
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except ProcessLookupError:
+        pass
+    proc.wait()
+
+
+@pytest.mark.slow
+def test_ray_cluster_without_shared_folder_survives_a_driver_sigkill(ci_tiny_run, seed_work_dir, batch_runs,
+                                                                      tmp_path, tmp_path_factory, monkeypatch):
+    ray = pytest.importorskip("ray")
+    from ray.cluster_utils import Cluster
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+    prefix = unshare_prefix()
+    if prefix is None:
+        pytest.skip("needs mount namespaces (unshare -m) to hide the driver's folders from the worker nodes")
+    hidden = tmp_path_factory.getbasetemp()  # every folder of this test session, ci_tiny_run's included
+    work = tmp_path / "driver" / "work"
+    overrides = seed_work_dir(ci_tiny_run, work)
+    shutil.copy(ci_tiny_run / "splat" / "splat.ply", tmp_path / "driver" / "splat.ply")
+    overrides = [o for o in overrides if not o.startswith("splat=")] + [f"splat={tmp_path / 'driver' / 'splat.ply'}"]
+
+    ray_temp = Path(tempfile.mkdtemp(prefix="airvla_ray_", dir="/tmp"))  # outside ``hidden``; short socket paths
+    assert not ray_temp.is_relative_to(hidden)
+    (ray_temp / "ray").mkdir()
+    monkeypatch.setenv("RAY_TMPDIR", str(ray_temp))  # Ray's default folder (the cluster's address file) too
+    cluster = Cluster(initialize_head=True, enable_token_auth=False,
+                      head_node_args={"num_cpus": 0, "temp_dir": str(ray_temp / "head"), "include_dashboard": False})
+    nodes: list[subprocess.Popen] = []
+    try:
+        for i in range(2):
+            nodes.append(start_isolated_node(prefix, cluster.address, str(ray_temp / f"worker{i}"), hidden,
+                                             tmp_path / f"node{i}.log"))
+        ray.init(address=cluster.address, include_dashboard=False, log_to_driver=False)
+        deadline = time.monotonic() + NODE_START_S
+        while len(workers := [n for n in ray.nodes() if n["Alive"] and n["Resources"].get("CPU")]) < 2:
+            assert time.monotonic() < deadline, [p.read_text()[-2000:] for p in tmp_path.glob("node*.log")]
+            assert all(p.poll() is None for p in nodes), [p.read_text()[-2000:] for p in tmp_path.glob("node*.log")]
+            time.sleep(1)
+        def mount_namespace_and_listing(folder: str) -> tuple[str, list[str]]:  # pickled by value (nested)
+            return os.readlink("/proc/self/ns/mnt"), sorted(os.listdir(folder)) if os.path.isdir(folder) else [
+                "<missing>"]
+
+        look = ray.remote(num_cpus=1)(mount_namespace_and_listing)
+        seen = ray.get([look.options(scheduling_strategy=NodeAffinitySchedulingStrategy(n["NodeID"], soft=False))
+                        .remote(str(work)) for n in workers])
+        ours = os.readlink("/proc/self/ns/mnt")
+        assert [listing for _, listing in seen] == [["<missing>"], ["<missing>"]]  # the driver's folder is not there
+        assert all(ns != ours for ns, _ in seen) and work.is_dir()
+        ray.shutdown()
+
+        log = tmp_path / "run.log"
+        ray_flags = ("--ray", cluster.address, "--workers", "2")
+        proc = batch_runs.start_run(overrides, log, *ray_flags)
+        batch_runs.wait_for(proc, lambda: batch_runs.journal(work), "a journaled episode", log)
+        batch_runs.kill_all(proc)
+        batch_runs.check_consistent(work)
+        before = batch_runs.journal(work)
+        assert 1 <= len(before)
+
+        proc = batch_runs.start_run(overrides, log, *ray_flags)
+        assert proc.wait(timeout=batch_runs.timeout_s) == 0, log.read_text()[-3000:]
+    finally:
+        if ray.is_initialized():
+            ray.shutdown()
+        for proc in nodes:
+            stop_node(proc)
+        cluster.shutdown()
+        shutil.rmtree(ray_temp, ignore_errors=True)
+
+    batch_runs.check_consistent(work)
+    after = batch_runs.journal(work)
+    for k, entry in before.items():  # journaled work is never redone
+        assert after[k] == entry
+    assert all(not entry["worker"].endswith((f":{os.getpid()}",)) for entry in after.values())
+    ds, ref = open_dataset(work / "dataset"), open_dataset(ci_tiny_run / "dataset")
+    assert ds.num_episodes == ref.num_episodes == 3
+    table, ref_table = read_synthesis_table(work / "dataset"), read_synthesis_table(ci_tiny_run / "dataset")
+    assert table["attempt_index"].tolist() == ref_table["attempt_index"].tolist()
+    assert len(set(table["attempt_index"])) == 3  # each episode exactly once
+    assert len(ds) == len(ref)
+    for c in ("observation.state", "action", "episode_index", "frame_index"):
+        np.testing.assert_allclose(np.asarray(ds.hf_dataset.with_format("numpy")[c]),
+                                   np.asarray(ref.hf_dataset.with_format("numpy")[c]), atol=1e-6, err_msg=c)
+    last = ds[len(ds) - 1]  # the videos decode to the end
+    assert last["observation.images.downward"].shape == (3, 64, 64)

@@ -1,0 +1,77 @@
+"""Ray without a shared folder, without Ray: a folder sent as bytes comes back byte for byte; a worker
+building an attempt from `ShippedInputs` opens none of the driver's paths (its config names a work
+folder that does not exist, and it still does not after), and the files it returns, written by the
+driver (`receive_attempt`), are the shard the in-process run wrote (same frames, a complete
+dataset) with its journal entry; an executor puts an argument of consecutive submits once."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from airvla_synth.artifacts import read_tree, write_tree
+from airvla_synth.export.lerobot import is_complete_dataset, open_dataset
+
+
+def test_tree_bytes_round_trip_and_refuse_paths_outside(tmp_path):
+    src = tmp_path / "src"
+    files = {"meta/info.json": b'{"total_episodes": 1}', "data/chunk-000/file-000.parquet": bytes(range(256)) * 40,
+             "videos/a b/x.mp4": b"\x00" * 3 + b"\xff", "empty.bin": b""}
+    for rel, data in files.items():
+        (src / rel).parent.mkdir(parents=True, exist_ok=True)
+        (src / rel).write_bytes(data)
+    sent = read_tree(src)
+    assert sent == files
+
+    dst = tmp_path / "dst"
+    (dst / "stale").mkdir(parents=True)  # an existing folder is replaced whole
+    write_tree(dst, sent)
+    assert read_tree(dst) == files
+    assert not (dst / "stale").exists() and not list(tmp_path.glob(".dst.*"))
+
+    for bad in ("../escape.txt", "/etc/x", "a/../../b"):
+        with pytest.raises(ValueError, match="inside the folder"):
+            write_tree(tmp_path / "bad", {bad: b"x"})
+        assert not (tmp_path / "bad").exists() and not (tmp_path / "escape.txt").exists()
+
+
+def test_shipped_attempt_opens_no_driver_path_and_lands_as_the_same_shard(ci_tiny_run, tmp_path):
+    from airvla_synth.config import load_config
+    from airvla_synth.scene.spec import load_scene
+    from airvla_synth.stages.episodes import (
+        BatchPaths,
+        ShippedInputs,
+        WorkerContext,
+        attempt_files,
+        produce_shipped_attempt,
+        read_journal,
+        receive_attempt,
+    )
+
+    ref = BatchPaths(ci_tiny_run / "batch")
+    journal = read_journal(ref)
+    k = min(i for i, o in journal.items() if o.accepted)
+    config = load_config("ci_tiny", [f"work_dir={ci_tiny_run}"])
+    spec = load_scene(config.scene)
+    inputs = ShippedInputs.of(config, spec, ci_tiny_run / "splat" / "splat.ply", ci_tiny_run / "gripper_library")
+    given = attempt_files(ref, None, k)  # the driver's copy of the flown attempt
+    assert given and all(name.startswith("trajectories/") for name in given)
+
+    absent = tmp_path / "driver_work_not_on_this_node"
+    worker_config = load_config("ci_tiny", [f"work_dir={absent}", f"splat={absent / 'splat.ply'}"])
+    shipped = produce_shipped_attempt(worker_config, k, WorkerContext("", "", 1), inputs, given)
+    assert not absent.exists()
+    assert shipped.outcome.accepted and shipped.outcome.attempt_index == k
+    assert shipped.outcome.num_frames == journal[k].num_frames
+    assert not any(name.startswith(("journal/", "trajectories/")) for name in shipped.files)  # given files stay home
+    assert any(name.startswith(f"shards/{shipped.outcome.shard}/meta/") for name in shipped.files)
+
+    driver = BatchPaths(tmp_path / "driver" / "batch")
+    outcome = receive_attempt(driver, shipped)
+    assert read_journal(driver) == {k: outcome}
+    assert is_complete_dataset(driver.shard(k))
+    got, want = open_dataset(driver.shard(k)), open_dataset(ref.shard(k))
+    assert len(got) == len(want) == journal[k].num_frames
+    for c in ("observation.state", "action"):
+        np.testing.assert_allclose(np.asarray(got.hf_dataset.with_format("numpy")[c]),
+                                   np.asarray(want.hf_dataset.with_format("numpy")[c]), atol=1e-6, err_msg=c)
