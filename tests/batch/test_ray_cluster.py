@@ -4,12 +4,14 @@ worker nodes in mount namespaces of their own where the test's whole temp tree (
 folder, splat, gripper library, trajectories) is an empty tmpfs: a worker that opened a driver path
 would find nothing there and write into a folder the driver never sees. Shown on the cluster first
 (a task pinned to each worker node sees the folder empty, in another mount namespace); then
-``airvla-synth run --ray <cluster>`` of ci_tiny, SIGKILLed once an episode is journaled and run
+``airvla-synth trajectories --ray <cluster>`` flies the in-process stage's attempts into the same files,
+and ``airvla-synth run --ray <cluster>`` of ci_tiny, SIGKILLed once an episode is journaled and run
 again, ends with the same episodes as the in-process run, each exactly once, in a dataset
 LeRobotDataset loads, and the episodes journaled before the kill untouched."""
 
 from __future__ import annotations
 
+import json
 import os
 import shlex
 import shutil
@@ -108,7 +110,21 @@ def test_ray_cluster_without_shared_folder_survives_a_driver_sigkill(ci_tiny_run
         assert all(ns != ours for ns, _ in seen) and work.is_dir()
         ray.shutdown()
 
+        # the trajectories stage on the cluster: the same attempts and files as the in-process stage
         log = tmp_path / "run.log"
+        flown = tmp_path / "driver" / "flown"
+        cmd = [sys.executable, "-m", "airvla_synth.cli", "trajectories", "--config", "ci_tiny", f"work_dir={flown}",
+               "--ray", cluster.address, "--workers", "2"]
+        done = subprocess.run(cmd, stdout=open(log, "ab"), stderr=subprocess.STDOUT, timeout=batch_runs.timeout_s)
+        assert done.returncode == 0, log.read_text()[-3000:]
+        summary = json.loads((flown / "trajectories" / "summary.json").read_text())
+        ref_summary = json.loads((ci_tiny_run / "trajectories" / "summary.json").read_text())
+        assert summary["episode_attempts"] == ref_summary["episode_attempts"] and summary["workers"] == 2
+        for ref_file in sorted((ci_tiny_run / "trajectories").glob("episode_*.npz")):
+            with np.load(ref_file) as want, np.load(flown / "trajectories" / ref_file.name) as got:
+                for name in want.files:
+                    np.testing.assert_array_equal(got[name], want[name], err_msg=f"{ref_file.name}: {name}")
+
         ray_flags = ("--ray", cluster.address, "--workers", "2")
         proc = batch_runs.start_run(overrides, log, *ray_flags)
         batch_runs.wait_for(proc, lambda: batch_runs.journal(work), "a journaled episode", log)
@@ -131,6 +147,8 @@ def test_ray_cluster_without_shared_folder_survives_a_driver_sigkill(ci_tiny_run
     after = batch_runs.journal(work)
     for k, entry in before.items():  # journaled work is never redone
         assert after[k] == entry
+    accepted_before = sum(e["status"] == "accepted" for e in before.values())
+    assert accepted_before < sum(e["status"] == "accepted" for e in after.values()) == 3  # the rerun did the rest
     assert all(not entry["worker"].endswith((f":{os.getpid()}",)) for entry in after.values())
     ds, ref = open_dataset(work / "dataset"), open_dataset(ci_tiny_run / "dataset")
     assert ds.num_episodes == ref.num_episodes == 3
