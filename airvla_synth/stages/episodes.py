@@ -219,6 +219,20 @@ def _limit_threads(threads: int) -> None:
     torch.set_num_threads(threads)
 
 
+def copy_reused_attempt(reuse: Path, folder: Path, attempt_index: int) -> bool:
+    """Copy attempt ``attempt_index``'s files from the trajectories stage's folder ``reuse`` into ``folder``;
+    False when it has none."""
+    copied = False
+    stem = episode_stem(reuse, attempt_index)
+    for src, dst in ((stem.with_suffix(".npz"), episode_stem(folder, attempt_index).with_suffix(".npz")),
+                     (stem.with_suffix(".json"), episode_stem(folder, attempt_index).with_suffix(".json")),
+                     (rejected_path(reuse, attempt_index), rejected_path(folder, attempt_index))):
+        if src.is_file():
+            atomic_write_bytes(dst, src.read_bytes())
+            copied = True
+    return copied
+
+
 def flown_trajectory(config, spec: SceneSpec, attempt_index: int, folder: Path, reuse: Path | None,
                      flights: tuple[SeedFlight, ...] | None = None) -> FlownTrajectory:
     """Attempt ``attempt_index`` from ``folder``, else copied from the trajectories stage's ``reuse``
@@ -227,16 +241,7 @@ def flown_trajectory(config, spec: SceneSpec, attempt_index: int, folder: Path, 
     done = read_attempt(folder, attempt_index)
     if done is not None:
         return done
-    copied = False
-    if reuse is not None:
-        stem = episode_stem(reuse, attempt_index)
-        for src, dst in ((stem.with_suffix(".npz"), episode_stem(folder, attempt_index).with_suffix(".npz")),
-                         (stem.with_suffix(".json"), episode_stem(folder, attempt_index).with_suffix(".json")),
-                         (rejected_path(reuse, attempt_index), rejected_path(folder, attempt_index))):
-            if src.is_file():
-                atomic_write_bytes(dst, src.read_bytes())
-                copied = True
-    if not copied:
+    if reuse is None or not copy_reused_attempt(reuse, folder, attempt_index):
         write_attempt(folder, fly_attempt(config, spec, attempt_index, flights=flights), config, spec)
     traj = read_attempt(folder, attempt_index)
     if traj is None:
@@ -337,17 +342,15 @@ class ShippedAttempt:
 
 
 def attempt_files(paths: BatchPaths, reuse: Path | None, attempt_index: int) -> dict[str, bytes]:
-    """The trajectory files of attempt ``attempt_index`` the driver already has (from an interrupted run's
-    ``batch/trajectories``, else the trajectories stage's ``reuse`` folder), relative to the batch folder."""
-    for folder in (paths.trajectories, reuse):
-        if folder is None:
-            continue
-        stem = episode_stem(folder, attempt_index)
-        found = [p for p in (stem.with_suffix(".npz"), stem.with_suffix(".json"), rejected_path(folder, attempt_index))
-                 if p.is_file()]
-        if found:
-            return {f"trajectories/{p.relative_to(folder).as_posix()}": p.read_bytes() for p in found}
-    return {}
+    """The trajectory files of attempt ``attempt_index`` the driver already has, relative to the batch folder:
+    ``batch/trajectories``' (an interrupted run's), after copying in the trajectories stage's from ``reuse``
+    when it has none (what `flown_trajectory` does on a local worker); {} when the attempt is still to fly."""
+    folder = paths.trajectories
+    if read_attempt(folder, attempt_index) is None and reuse is not None:
+        copy_reused_attempt(reuse, folder, attempt_index)
+    stem = episode_stem(folder, attempt_index)
+    found = (stem.with_suffix(".npz"), stem.with_suffix(".json"), rejected_path(folder, attempt_index))
+    return {f"trajectories/{p.relative_to(folder).as_posix()}": p.read_bytes() for p in found if p.is_file()}
 
 
 def _from_bytes(loader: Callable[[Path], Any], name: str, data: bytes) -> Any:
