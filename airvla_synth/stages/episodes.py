@@ -58,7 +58,7 @@ from airvla_synth.artifacts import (
 )
 from airvla_synth.batch.executors import ProcessExecutor, make_executor
 from airvla_synth.batch.ordered import run_in_order
-from airvla_synth.compositing.library import load_library
+from airvla_synth.compositing.library import LIBRARY_FILE, load_library
 from airvla_synth.errors import InputError
 from airvla_synth.export.lerobot import write_shard
 from airvla_synth.export.schema import dataset_schema
@@ -323,7 +323,7 @@ class ShippedInputs:
     def of(config, spec: SceneSpec, splat_path: Path, library_path: Path) -> ShippedInputs:
         splat, library = Path(splat_path), Path(library_path)
         if library.is_dir():
-            library = library / "library.npz"
+            library = library / LIBRARY_FILE
         for path, field_name in ((splat, "splat"), (library, "gripper library")):
             if not path.is_file():
                 raise InputError(f"{field_name} file not found", path)
