@@ -13,9 +13,9 @@ dataset holds the first ``episodes`` accepted ones, whatever the number of worke
 
 **Ray** (``batch.ray_address``): no folder is shared with the workers, so a cluster of machines with
 local disks works. The driver puts what every attempt reads into Ray's object store once per run
-(`ShippedInputs`: the scene spec, the seed flights, the splat and gripper library files' bytes) and
-sends each attempt the trajectory files it already has for it (from the trajectories stage or an
-interrupted run); the worker (`produce_shipped_attempt`) builds the attempt in a temporary folder of its
+(`ShippedInputs`: the scene spec, the seed flights, the splat and gripper library files' bytes, the
+``export.match`` dataset's meta and data) and sends each attempt the trajectory files it already has
+for it (from the trajectories stage or an interrupted run); the worker (`produce_shipped_attempt`) builds the attempt in a temporary folder of its
 own and returns the files it made (`ShippedAttempt`: relative path -> bytes, the shard's and the
 trajectory's); the driver (`receive_attempt`) writes them into ``<work>/batch`` and then the journal
 entry, so the journal and resume work as above (a driver killed mid-run loses only the attempts in flight).
@@ -29,6 +29,7 @@ the folder is emptied and every episode redone.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import tempfile
@@ -309,7 +310,9 @@ def _produce(config, attempt_index: int, context: WorkerContext, paths: BatchPat
 class ShippedInputs:
     """What every attempt of a Ray run reads, sent through the object store once per run (the worker
     never opens a path of the driver's): the scene spec, the seed flights (loaded by the driver), the
-    splat and gripper library files' bytes and a digest of both (the worker's cache key)."""
+    splat and gripper library files' bytes, ``export.match``'s dataset without its videos (``meta/`` and
+    ``data/``, relative path -> bytes; {} without a match: what its schema is read from) and a digest of
+    them all (the worker's cache key)."""
 
     spec: SceneSpec
     flights: tuple[SeedFlight, ...]
@@ -317,6 +320,7 @@ class ShippedInputs:
     splat: bytes
     library_name: str
     library: bytes
+    matched: dict[str, bytes]
     digest: str
 
     @staticmethod
@@ -327,8 +331,29 @@ class ShippedInputs:
         for path, field_name in ((splat, "splat"), (library, "gripper library")):
             if not path.is_file():
                 raise InputError(f"{field_name} file not found", path)
+        matched: dict[str, bytes] = {}
+        if config.export.match:
+            root = Path(config.export.match)
+            matched = {f"{part}/{name}": data for part in ("meta", "data")
+                       for name, data in read_tree(root / part).items()}
+        digest = inputs_digest(file_digest(splat), file_digest(library), sorted(matched),
+                               [hashlib.sha256(data).hexdigest() for _, data in sorted(matched.items())])
         return ShippedInputs(spec, load_seed_flights(config, spec), splat.name, splat.read_bytes(), library.name,
-                             library.read_bytes(), inputs_digest(file_digest(splat), file_digest(library)))
+                             library.read_bytes(), matched, digest)
+
+    def config_here(self, config):
+        """``config`` with ``export.match`` pointing at this process's copy of the matched dataset (kept for
+        the process's life), or as it is without a match."""
+        if not self.matched:
+            return config
+
+        def unpack() -> tempfile.TemporaryDirectory:
+            folder = tempfile.TemporaryDirectory(prefix="airvla_synth_match_")
+            write_files(folder.name, self.matched)
+            return folder
+
+        local = _cached(f"match:{self.digest}", unpack).name
+        return dataclasses.replace(config, export=dataclasses.replace(config.export, match=local))
 
 
 @dataclass(frozen=True)
@@ -364,8 +389,9 @@ def produce_shipped_attempt(config, attempt_index: int, context: WorkerContext, 
                             given: dict[str, bytes]) -> ShippedAttempt:
     """`produce_attempt` on a Ray worker that shares no folder with the driver: the attempt is built in a
     temporary folder of the worker's own (seeded with the ``given`` trajectory files), from ``inputs``
-    (splat and library parsed once per worker process; ``context`` names no path); its new files are
-    returned as bytes."""
+    (splat and library parsed once per worker process, ``export.match`` read from the copy sent;
+    ``context`` names no path); its new files are returned as bytes."""
+    config = inputs.config_here(config)
     with tempfile.TemporaryDirectory(prefix="airvla_synth_attempt_") as tmp:
         paths = BatchPaths(Path(tmp) / BATCH_DIR)
         write_files(paths.root, given)

@@ -75,3 +75,43 @@ def test_shipped_attempt_opens_no_driver_path_and_lands_as_the_same_shard(ci_tin
     for c in ("observation.state", "action"):
         np.testing.assert_allclose(np.asarray(got.hf_dataset.with_format("numpy")[c]),
                                    np.asarray(want.hf_dataset.with_format("numpy")[c]), atol=1e-6, err_msg=c)
+
+
+def test_shipped_attempt_reads_export_match_from_the_copy_sent(ci_tiny_run, teleop_dataset, tmp_path):
+    """``export.match``'s schema reaches a worker with the inputs (its meta/ and data/, no videos): the worker's
+    config names a matched dataset that is not on its node, and the shard has the real dataset's features."""
+    import dataclasses
+
+    from airvla_synth.config import load_config
+    from airvla_synth.export.dataset_info import DatasetInfo, schema_differences
+    from airvla_synth.scene.spec import load_scene
+    from airvla_synth.stages.episodes import (
+        BatchPaths,
+        ShippedInputs,
+        WorkerContext,
+        attempt_files,
+        produce_shipped_attempt,
+        read_journal,
+        receive_attempt,
+    )
+
+    real = teleop_dataset(tmp_path / "real", "absolute", height=64, width=64)
+    cameras = {"forward": "observation.images.cam_front", "downward": "observation.images.cam_wrist",
+               "external": "observation.images.cam_room"}
+    config = load_config("ci_tiny", [f"work_dir={ci_tiny_run}", f"export.match={real}",
+                                     *[f"export.cameras.{c}={k}" for c, k in cameras.items()]])
+    inputs = ShippedInputs.of(config, load_scene(config.scene), ci_tiny_run / "splat" / "splat.ply",
+                              ci_tiny_run / "gripper_library")
+    assert "meta/info.json" in inputs.matched and any(name.startswith("data/") for name in inputs.matched)
+    assert not any(name.startswith("videos/") for name in inputs.matched)
+
+    ref = BatchPaths(ci_tiny_run / "batch")
+    k = min(i for i, o in read_journal(ref).items() if o.accepted)
+    absent = tmp_path / "not_on_this_node"
+    worker_config = dataclasses.replace(config, work_dir=str(absent / "work"),
+                                        export=dataclasses.replace(config.export, match=str(absent / "real")))
+    shipped = produce_shipped_attempt(worker_config, k, WorkerContext("", "", 1), inputs, attempt_files(ref, None, k))
+    assert not absent.exists()
+    driver = BatchPaths(tmp_path / "driver" / "batch")
+    receive_attempt(driver, shipped)
+    assert schema_differences(DatasetInfo.read(real), DatasetInfo.read(driver.shard(k))) == []
