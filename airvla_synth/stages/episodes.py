@@ -14,11 +14,12 @@ dataset holds the first ``episodes`` accepted ones, whatever the number of worke
 **Ray** (``batch.ray_address``): no folder is shared with the workers, so a cluster of machines with
 local disks works. The driver puts what every attempt reads into Ray's object store once per run
 (`ShippedInputs`: the scene spec, the seed flights, the splat and gripper library files' bytes, the
-``export.match`` dataset's meta and data) and sends each attempt the trajectory files it already has
-for it (from the trajectories stage or an interrupted run); the worker (`produce_shipped_attempt`) builds the attempt in a temporary folder of its
-own and returns the files it made (`ShippedAttempt`: relative path -> bytes, the shard's and the
-trajectory's); the driver (`receive_attempt`) writes them into ``<work>/batch`` and then the journal
-entry, so the journal and resume work as above (a driver killed mid-run loses only the attempts in flight).
+``export.match`` dataset's meta and data) and sends each attempt the trajectory files it already has for
+it (from the trajectories stage or an interrupted run); the worker (`produce_shipped_attempt`) builds the
+attempt in a temporary folder of its own and returns the files it made (`ShippedAttempt`: relative path
+-> bytes, the shard's and the trajectory's); the driver (`receive_attempt`) writes them into
+``<work>/batch`` and then the journal entry, so the journal and resume work as above (a driver killed
+mid-run loses only the attempts in flight).
 
 ``<work>/batch/`` is a resumable stage folder (`airvla_synth.artifacts.run_stage`): its stamp holds
 the digest of everything an episode depends on (config sections, scene spec, splat and gripper
