@@ -242,11 +242,12 @@ export:                   # airvla_synth.export.config.ExportConfig
   action: auto            # delta (setpoint_t+1 - state_t) | absolute (setpoint_t+1) | auto (match: the dataset's data decide; else delta)
   action_ratio: 2.0       # auto: the other meaning's RMS residual must be this many times the chosen one's
   merge_with: null        # run: merge this (real) dataset with the synthetic one into <work>/training_set
-  vcodec: libsvtav1       # PyAV encoder (bundled SVT-AV1 runs on CPU); match: one that writes the dataset's codec
+  vcodec: libsvtav1       # PyAV encoder: libsvtav1 (AV1) | h264 (both CPU, both decode with pyav and torchcodec); match: one that writes the dataset's codec
   pix_fmt: yuv420p        # encoder pixel format; match: the dataset's
   crf: 30                 # video quality (lower = better, bigger)
   gop: 2                  # keyframe interval, frames (small = fast random access for training)
-  streaming_encoding: true  # encode while frames are added (~2.5x faster than PNGs then encode)
+  preset: null            # encoder speed preset, null = LeRobot's (SVT-AV1 12; h264: x264 medium, try veryfast)
+  streaming_encoding: true  # create_dataset / add_episode only (frame-by-frame writing); shards always take the lean path
   min_frames: 50          # shorter episodes are rejected: pi0 reads 50-step action chunks
   decode_backend: pyav    # reading back: pyav needs no system ffmpeg
 

@@ -18,6 +18,7 @@ import io
 import json
 import os
 import stat
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -25,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from airvla_synth.artifacts import atomic_write_bytes, staged_directory, to_jsonable
-from airvla_synth.export import schema
+from airvla_synth.export import schema, video
 from airvla_synth.export.config import ExportConfig
 from airvla_synth.figures import evenly_spaced
 from airvla_synth.pixels import to_uint8
@@ -74,7 +75,8 @@ def encoder_config(export: ExportConfig):
     """LeRobot's RGB encoder settings from the export section."""
     from lerobot.configs.video import RGBEncoderConfig  # lazy: lerobot (with torch and datasets) is slow to import
 
-    return RGBEncoderConfig(vcodec=export.vcodec, pix_fmt=export.pix_fmt, crf=export.crf, g=export.gop)
+    return RGBEncoderConfig(vcodec=export.vcodec, pix_fmt=export.pix_fmt, crf=export.crf, g=export.gop,
+                            preset=export.preset)
 
 
 def create_dataset(root: str | Path, export: ExportConfig, resolution: int | str, fps: int,
@@ -122,10 +124,16 @@ def video_frame_counts(root: str | Path) -> dict[str, int]:
     return counts
 
 
+def video_index_frame_counts(root: str | Path) -> dict[str, int]:
+    """Frame count of every mp4 under dataset ``root`` from its index, without decoding (relative path -> frames)."""
+    root = Path(root)
+    return {str(path.relative_to(root)): video.mp4_frame_count(path) for path in sorted(root.rglob("*.mp4"))}
+
+
 def check_video_frames(root: str | Path, frames: int) -> None:
-    """Raise unless every camera's videos under ``root`` hold exactly ``frames`` frames in all."""
+    """Raise unless every camera's videos under ``root`` hold exactly ``frames`` frames in all (by their index)."""
     per_camera: dict[str, int] = {}
-    for rel, n in video_frame_counts(root).items():
+    for rel, n in video_index_frame_counts(root).items():
         cam = Path(rel).parts[1]
         per_camera[cam] = per_camera.get(cam, 0) + n
     bad = {cam: n for cam, n in per_camera.items() if n != frames}
@@ -182,24 +190,153 @@ def read_synthesis_table(root: str | Path):
 
 def write_shard(root: str | Path, episodes: list[EpisodeData], export: ExportConfig, resolution: int | str, fps: int,
                 encoder_threads: int | None = None) -> Path:
-    """Write ``episodes`` as one finalized dataset at ``root``, atomically.
+    """Write ``episodes`` as one finalized dataset at ``root``, atomically (the lean write path).
 
-    The dataset is built in a hidden sibling folder and renamed to ``root`` only after
-    ``finalize``, the synthesis table and the permission fix; an existing ``root`` is replaced.
+    Every camera of every episode is encoded straight to mp4 by its own `video.EpisodeEncoder` thread
+    (the cameras concurrently; ``encoder_threads`` codec threads each), its frame count read from the
+    mp4 index and checked against the episode's rows; LeRobot then takes the finished files
+    (`_FinishedVideos`) and writes data parquet, episode metadata, stats and info through
+    ``save_episode`` / ``finalize``, encoding nothing again (it writes the episode's parquet while the
+    encoders still run, and takes the videos when they are done). The dataset is built in a hidden sibling
+    folder and renamed to ``root`` only after ``finalize``, the synthesis table and the permission
+    fix; an existing ``root`` is replaced.
     """
-    keys = schema.dataset_schema(export, resolution).keys
+    layout = schema.dataset_schema(export, resolution)
+    features = layout.features()
+    for ep in episodes:
+        check_episode(ep, layout.keys, features)
     with staged_directory(root, create=False) as tmp:
-        dataset = create_dataset(tmp, export, resolution, fps, encoder_threads,
-                                 max_episode_frames=max(ep.num_frames for ep in episodes))
+        dataset = _lean_dataset_class().create(
+            repo_id=export.repo_id, fps=fps, features=features, root=tmp, robot_type=export.robot_type,
+            use_videos=True, video_backend=export.decode_backend, rgb_encoder=encoder_config(export),
+            streaming_encoding=True, encoder_threads=encoder_threads)
+        videos = dataset.writer._streaming_encoder
+        if not isinstance(videos, _FinishedVideos):
+            raise RuntimeError(f"lerobot's writer has no finished-videos slot (got {type(videos).__name__})")
+        settings = video.VideoSettings.from_encoder(encoder_config(export), fps, encoder_threads)
+        encoders = [{key: video.EpisodeEncoder(ep.images[cam], _video_temp_path(tmp, key), settings)
+                     for cam, key in layout.keys.images.items()} for ep in episodes]
         try:
-            for ep in episodes:
-                add_episode(dataset, ep, keys)
+            for ep, ep_encoders in zip(episodes, encoders, strict=True):
+                videos.hand_over(ep_encoders, ep.num_frames)
+                dataset.save_episode(episode_data=_episode_buffer(dataset, ep, layout.keys))
         finally:
+            for enc in (e for ep_encoders in encoders for e in ep_encoders.values()):
+                enc.wait()  # no encoder still writes into the folder when it is kept or removed
             dataset.finalize()
         check_video_frames(tmp, sum(ep.num_frames for ep in episodes))
         write_synthesis_table(tmp, synthesis_rows(episodes))
         make_group_readable(tmp)
     return Path(root)
+
+
+def check_episode(episode: EpisodeData, keys: schema.DatasetKeys, features: dict[str, dict]) -> None:
+    """ValueError naming the camera or key unless every camera of ``keys`` holds uint8 [F, H, W, 3] frames
+    of its feature's size and state / action are [F, D] of the features' widths (F = the episode's frames)."""
+    n = episode.num_frames
+    for cam, key in keys.images.items():
+        frames = episode.images.get(cam)
+        shape = (n, *features[key]["shape"])
+        if frames is None or frames.dtype != np.uint8 or frames.shape != shape:
+            got = "nothing" if frames is None else f"{frames.dtype} {frames.shape}"
+            raise ValueError(f"camera {cam!r} ({key}): expected uint8 {list(shape)}, got {got}")
+    for key, values in ((keys.state, episode.state), (keys.action, episode.action)):
+        shape = (n, *features[key]["shape"])
+        if np.shape(values) != shape:
+            raise ValueError(f"{key}: expected {list(shape)}, got {list(np.shape(values))}")
+
+
+def _episode_buffer(dataset, episode: EpisodeData, keys: schema.DatasetKeys) -> dict[str, Any]:
+    """The episode as LeRobot's writer buffers it frame by frame (``add_frame``), built at once: its
+    ``episode_index``, ``frame_index`` and ``timestamp`` (k / fps), the task per frame, state and action in
+    the features' dtypes, and a None per frame for each video (whose mp4 is handed over finished);
+    ``index`` and ``task_index`` are placeholders ``save_episode`` overwrites."""
+    n = episode.num_frames
+    features = dataset.features
+    buffer: dict[str, Any] = {"size": n, "task": [episode.task] * n}
+    frame_index = np.arange(n)
+    for key in features:
+        buffer[key] = [None] * n if features[key]["dtype"] == "video" else frame_index
+    buffer["episode_index"] = dataset.meta.total_episodes
+    buffer["timestamp"] = (frame_index / dataset.fps).astype(np.float32)
+    buffer[keys.state] = np.asarray(episode.state, dtype=features[keys.state]["dtype"])
+    buffer[keys.action] = np.asarray(episode.action, dtype=features[keys.action]["dtype"])
+    return buffer
+
+
+def _video_temp_path(root: Path, key: str) -> Path:
+    """A fresh mp4 path in its own temporary folder under ``root`` (LeRobot moves the file and removes the folder)."""
+    return Path(tempfile.mkdtemp(dir=root)) / f"{key.replace('/', '_')}.mp4"
+
+
+class _FinishedVideos:
+    """Stands where LeRobot's streaming encoder stands in its writer (``StreamingVideoEncoder``'s
+    ``finish_episode`` / ``cancel_episode`` / ``close``), holding videos encoded by our own encoders:
+    `hand_over` gives it an episode's `video.EpisodeEncoder`s (running), and ``save_episode``, after
+    writing the episode's parquet, takes their finished files and per-channel stats from
+    `finish_episode`. Frames are never fed to it (``add_frame`` is not used)."""
+
+    def __init__(self):
+        self._pending: dict[str, video.EpisodeEncoder] = {}
+        self._num_frames = 0
+
+    def hand_over(self, encoders: dict[str, video.EpisodeEncoder], num_frames: int) -> None:
+        """Hold ``encoders`` (dataset key -> encoder of an episode of ``num_frames`` frames) for the next
+        ``save_episode``."""
+        self._pending, self._num_frames = dict(encoders), num_frames
+
+    def finish_episode(self) -> dict[str, tuple[Path, dict[str, np.ndarray] | None]]:
+        """Wait for the held encoders: dataset key -> (mp4 path, stats); RuntimeError unless each mp4's
+        index holds the episode's frames."""
+        videos = {key: enc.result() for key, enc in self._pending.items()}
+        self._pending = {}
+        bad = {key: v.frames for key, v in videos.items() if v.frames != self._num_frames}
+        if bad:
+            raise RuntimeError(f"encoded videos hold {bad} frames, expected {self._num_frames}")
+        return {key: (v.path, v.stats) for key, v in videos.items()}
+
+    def start_episode(self, *args, **kwargs) -> None:
+        raise RuntimeError("the lean writer takes finished videos: write episodes with write_shard, not add_frame")
+
+    def feed_frame(self, *args, **kwargs) -> None:
+        raise RuntimeError("the lean writer takes finished videos: write episodes with write_shard, not add_frame")
+
+    def cancel_episode(self) -> None:
+        self._pending = {}
+
+    def close(self) -> None:
+        self._pending = {}
+
+
+_LEAN_DATASET: list = []
+
+
+def _lean_dataset_class():
+    """``LeRobotDataset`` whose writer's streaming encoder is a `_FinishedVideos` (made once).
+
+    Also makes LeRobot's writer skip ``embed_images`` (a per-row ``datasets.map`` of
+    ``embed_table_storage``, ~1 ms a row) for a table without a column that needs embedding, where
+    that map returns the table unchanged; tables with image columns are embedded as before."""
+    if not _LEAN_DATASET:
+        from datasets.features.features import require_storage_embed  # lazy: HF datasets is slow to import
+        from lerobot.datasets import dataset_writer  # lazy: lerobot is slow to import
+
+        embed_images = dataset_writer.embed_images
+
+        def embed_images_when_needed(dataset):
+            if any(require_storage_embed(f) for f in dataset.features.values()):
+                return embed_images(dataset)
+            return dataset
+
+        dataset_writer.embed_images = embed_images_when_needed
+
+        class LeanLeRobotDataset(_lerobot()):
+            @staticmethod
+            def _build_streaming_encoder(fps, rgb_encoder, depth_encoder, encoder_queue_maxsize, encoder_threads):
+                return _FinishedVideos()
+
+        _LEAN_DATASET.append(LeanLeRobotDataset)
+    return _LEAN_DATASET[0]
 
 
 def open_dataset(root: str | Path, repo_id: str | None = None, decode_backend: str = "pyav", **kwargs):
