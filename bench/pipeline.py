@@ -1,13 +1,22 @@
 """Pipeline throughput: accepted episodes per hour for gate_left at 256 x 256 with 1 and 2 worker
-processes, and where the time goes (trajectory, render, composite, encode, merge).
+processes, and where the time goes (trajectory, render, composite, encode + write, merge).
 
 Each worker count runs the batch + merge stages in a fresh work folder (trajectories are flown,
 nothing reused) on the same splat and gripper library, built once beforehand and not timed.
-Ratios are against the 1-worker run of the same invocation. Target: >= 100 episodes/hour on
-2 cores (10 s episodes, 3 cameras).
+Ratios are against the 1-worker run of the same invocation. Target: >= 1000 episodes/hour on
+2 cores (3 cameras, the procedural room).
+
+The encode step (`write_shard`: the cameras' encoders, parquet, meta, stats, finalize) per frame is
+printed next to the raw codec per frame measured in the same run: PyAV alone encoding the first
+chosen episode's frames (decoded back from its shard) camera after camera, with the codec options
+and thread count the workers used. A frame is a dataset row (one image per camera).
+
+``--tile PLY --gaussians N``: the scene splat is copies of PLY (e.g. a real capture) scaled into a
+grid across the room until about N Gaussians (the render cost of a large real splat).
 
     .venv/bin/python bench/pipeline.py            # 6 episodes per worker count
     .venv/bin/python bench/pipeline.py --quick    # 2 episodes, 1 and 2 workers
+    .venv/bin/python bench/pipeline.py --quick --workers 2 --tile capture.ply --gaussians 1000000
 """
 
 from __future__ import annotations
@@ -20,8 +29,64 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+
+def tiled_splat(source, count: int, lo: np.ndarray, hi: np.ndarray):
+    """About ``count`` Gaussians: copies of ``source`` (its 2-98 % extent scaled to 80 % of a cell) on a
+    grid of cells filling the room box [lo, hi] (world, m), one copy per cell."""
+    from airvla_synth.splats.gaussians import Gaussians
+
+    copies = max(1, int(round(count / len(source))))
+    nz = 2 if copies >= 8 else 1
+    nx = int(np.ceil(np.sqrt(copies / nz * (hi[0] - lo[0]) / (hi[1] - lo[1]))))
+    ny = int(np.ceil(copies / nz / nx))
+    cell = (hi - lo) / np.array([nx, ny, nz])
+    a, b = np.percentile(source.means, [2, 98], axis=0)
+    scale = 0.8 * float(np.min(cell / np.maximum(b - a, 1e-9)))
+    centre = 0.5 * (a + b)
+    parts = []
+    for k in range(copies):
+        i, j, m = k % nx, (k // nx) % ny, k // (nx * ny)
+        offset = lo + (np.array([i, j, m]) + 0.5) * cell
+        parts.append(((source.means - centre) * scale + offset, source.scales * scale))
+    return Gaussians(np.concatenate([p[0] for p in parts]), np.tile(source.quats, (copies, 1)),
+                     np.concatenate([p[1] for p in parts]), np.tile(source.opacities, copies),
+                     np.tile(source.sh, (copies, 1, 1)))
+
+
+def raw_codec_ms_per_frame(shard: Path, config, threads: int) -> float:
+    """ms per frame PyAV alone takes to encode ``shard``'s first episode (decoded back), camera after camera,
+    with the export's codec options and ``threads`` threads."""
+    from fractions import Fraction
+
+    import av
+
+    from airvla_synth.export.lerobot import encoder_config
+
+    encoder = encoder_config(config.export)
+    options = encoder.get_codec_options(threads, as_strings=True)
+    seconds, frames = 0.0, 0
+    for path in sorted(shard.rglob("*.mp4")):
+        with av.open(str(path)) as container:
+            images = [f.to_ndarray(format="rgb24") for f in container.decode(video=0)]
+        start = time.perf_counter()
+        with av.open(str(path.with_name("raw.mp4")), "w") as out:
+            stream = out.add_stream(encoder.vcodec, config.fps, options=options)
+            stream.pix_fmt, stream.height, stream.width = encoder.pix_fmt, *images[0].shape[:2]
+            stream.time_base = Fraction(1, config.fps)
+            for k, image in enumerate(images):
+                frame = av.VideoFrame.from_ndarray(image, format="rgb24")
+                frame.pts, frame.time_base = k, Fraction(1, config.fps)
+                out.mux(stream.encode(frame))
+            out.mux(stream.encode())
+        seconds += time.perf_counter() - start
+        path.with_name("raw.mp4").unlink()
+        frames = len(images)
+    return 1000.0 * seconds / max(frames, 1)
 
 
 def main() -> None:
@@ -32,6 +97,8 @@ def main() -> None:
     parser.add_argument("--resolution", type=int, default=256)
     parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--keep", action="store_true", help="keep the work folders")
+    parser.add_argument("--tile", type=Path, default=None, help="a PLY whose copies make the scene splat")
+    parser.add_argument("--gaussians", type=int, default=1_000_000, help="with --tile: about this many Gaussians")
     args = parser.parse_args()
     episodes = args.episodes or (2 if args.quick else 6)
 
@@ -49,6 +116,14 @@ def main() -> None:
     setup = load_config(args.scene, [*base, f"work_dir={root / 'setup'}"])
     t0 = time.perf_counter()
     splat = Path(scene_splat_path(setup))
+    if args.tile is not None:
+        from airvla_synth.scene.spec import load_scene
+        from airvla_synth.splats.ply import load_ply, save_ply
+
+        room = load_scene(setup.scene).room
+        tiled = tiled_splat(load_ply(args.tile), args.gaussians, np.asarray(room.min), np.asarray(room.max))
+        splat = save_ply(tiled, root / "tiled.ply")
+        print(f"scene splat: {len(tiled)} Gaussians, copies of {args.tile.name} across the room")
     library_dir = gripper_library_stage(setup, progress=False).path
     print(f"setup (splat + gripper library, not timed below): {time.perf_counter() - t0:.1f} s")
 
@@ -69,9 +144,14 @@ def main() -> None:
         chosen = batch.summary["chosen"]
         steps = episode_step_seconds(outcomes)
         steps["(external view)"] = sum(float(o.timings.get("render_external", 0.0)) for o in outcomes.values())
+        frames = sum(outcomes[k].num_frames for k in chosen)
+        encode_s = sum(float(outcomes[k].timings.get("encode", 0.0)) for k in chosen)
+        threads = config.batch.worker_threads or max(1, (os.cpu_count() or 1) // workers)
+        raw_ms = raw_codec_ms_per_frame(shard_paths(config, batch)[0], config, threads)
         rows.append({"workers": workers, "episodes": len(chosen), "attempts": len(outcomes),
                      "batch_s": t_batch, "merge_s": t_merge, "steps": steps,
-                     "eph": 3600.0 * len(chosen) / (t_batch + t_merge)})
+                     "eph": 3600.0 * len(chosen) / (t_batch + t_merge), "frames": frames, "threads": threads,
+                     "write_ms": 1000.0 * encode_s / max(frames, 1), "raw_ms": raw_ms})
 
     base_eph = rows[0]["eph"]
     steps = [*EPISODE_STEPS, "(external view)"]
@@ -85,8 +165,14 @@ def main() -> None:
                  f"{r['eph'] / base_eph:.2f}x", *[f"{r['steps'][s] / n:.2f}" for s in steps],
                  f"{r['merge_s']:.1f}"]
         print(" | ".join(f"{c!s:>14}" for c in cells))
+    print("\nencode + write per frame (chosen episodes, in the workers) vs raw codec per frame (PyAV alone, "
+          "first chosen episode's frames, same options and threads, nothing else running)")
+    for r in rows:
+        print(f"  {r['workers']} worker(s), {r['threads']} encoder thread(s): write {r['write_ms']:.2f} ms/frame, "
+              f"raw codec {r['raw_ms']:.2f} ms/frame, ratio {r['write_ms'] / r['raw_ms']:.2f}x "
+              f"({r['frames']} frames)")
     best = max(r["eph"] for r in rows)
-    print(f"\nbest: {best:.0f} episodes/hour (target >= 100 on 2 cores): {'MET' if best >= 100 else 'NOT MET'}")
+    print(f"\nbest: {best:.0f} episodes/hour (target >= 1000 on 2 cores): {'MET' if best >= 1000 else 'NOT MET'}")
     print(json.dumps({"rows": rows}, default=float))
     if not args.keep:
         shutil.rmtree(root, ignore_errors=True)

@@ -30,8 +30,10 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("SVT_LOG", "1")
 
-CODECS = (("libsvtav1", None), ("h264", None), ("h264", "veryfast"))
-"""(vcodec, preset) measured; None = LeRobot's preset (SVT-AV1 12, x264 medium)."""
+CODECS = (("libsvtav1", None, 30), ("h264", None, 30), ("h264", "veryfast", 30), ("h264", None, 23),
+          ("h264", "veryfast", 23))
+"""(vcodec, preset, crf) measured; preset None = LeRobot's (SVT-AV1 12, x264 medium). x264's crf scale is not
+SVT-AV1's: crf 23 is about the same error as SVT-AV1's 30 (see the error column)."""
 
 
 def rendered_episode(scene: str, resolution: int, root: Path):
@@ -132,12 +134,12 @@ def main() -> None:
     print(f"episode: {n} frames ({sizes}), rendered in {time.perf_counter() - t0:.0f} s (not timed below)")
 
     rows = []
-    for vcodec, preset in CODECS:
-        export = dataclasses.replace(config.export, vcodec=vcodec, preset=preset)
+    for vcodec, preset, crf in CODECS:
+        export = dataclasses.replace(config.export, vcodec=vcodec, preset=preset, crf=crf)
         encoder = encoder_config(export)
         raw, write = [], []
         for rep in range(args.reps):
-            folder = root / f"{vcodec}_{preset}_{rep}"
+            folder = root / f"{vcodec}_{preset}_{crf}_{rep}"
             folder.mkdir()
             raw.append(raw_encode(images, folder, encoder, config.fps, args.threads))
             start = time.perf_counter()
@@ -146,24 +148,22 @@ def main() -> None:
             write.append(time.perf_counter() - start)
         size = sum(p.stat().st_size for p in shard.rglob("*.mp4"))
         ds = open_dataset(shard, decode_backend="pyav")
-        k = n // 2
-        item = ds[k]
-        err = np.mean([np.abs(np.transpose(item[key].numpy(), (1, 2, 0)) * 255 - images[cam][k]).mean()
-                       for cam, key in layout.keys.images.items()])
-        rows.append({"codec": vcodec, "preset": str(encoder.preset), "raw": min(raw) / n, "write": min(write) / n,
+        err = np.mean([np.abs(np.transpose(ds[int(k)][key].numpy(), (1, 2, 0)) * 255 - images[cam][k]).mean()
+                       for k in np.linspace(0, n - 1, 8).astype(int) for cam, key in layout.keys.images.items()])
+        rows.append({"codec": vcodec, "preset": str(encoder.preset), "crf": crf, "raw": min(raw) / n, "write": min(write) / n,
                      "kb": size / n / 1e3, "pyav": decode_ms_per_frame(shard, "pyav"),
                      "torchcodec": decode_ms_per_frame(shard, "torchcodec"), "err": err})
 
     print(f"\n{args.scene} at {args.resolution} px, {os.cpu_count()} cores, {args.threads} encoder thread(s) per "
           f"camera, best of {args.reps}; per frame = one image of each of {len(images)} cameras")
-    head = ["codec", "preset", "raw ms/frame", "write ms/frame", "write/raw", "kB/frame", "dec pyav ms",
-            "dec torchcodec ms", "|err| /255"]
-    print(" | ".join(f"{h:>17}" for h in head))
+    head = ["codec", "preset", "crf", "raw ms/frame", "write ms/frame", "write/raw", "kB/frame", "dec pyav ms",
+            "dec torchc. ms", "|err| /255"]
+    print(" | ".join(f"{h:>14}" for h in head))
     for r in rows:
-        cells = [r["codec"], r["preset"], f"{1000 * r['raw']:.2f}", f"{1000 * r['write']:.2f}",
+        cells = [r["codec"], r["preset"], r["crf"], f"{1000 * r['raw']:.2f}", f"{1000 * r['write']:.2f}",
                  f"{r['write'] / r['raw']:.2f}x", f"{r['kb']:.1f}", f"{r['pyav']:.2f}", f"{r['torchcodec']:.2f}",
                  f"{r['err']:.2f}"]
-        print(" | ".join(f"{c:>17}" for c in cells))
+        print(" | ".join(f"{c!s:>14}" for c in cells))
     worst = max(r["write"] / r["raw"] for r in rows)
     print(f"\nworst write/raw: {worst:.2f}x (target <= 1.5): {'MET' if worst <= 1.5 else 'NOT MET'}")
     if not args.keep:
