@@ -150,7 +150,8 @@ def main() -> None:
         ds = open_dataset(shard, decode_backend="pyav")
         err = np.mean([np.abs(np.transpose(ds[int(k)][key].numpy(), (1, 2, 0)) * 255 - images[cam][k]).mean()
                        for k in np.linspace(0, n - 1, 8).astype(int) for cam, key in layout.keys.images.items()])
-        rows.append({"codec": vcodec, "preset": str(encoder.preset), "crf": crf, "raw": min(raw) / n, "write": min(write) / n,
+        rows.append({"codec": vcodec, "preset": str(encoder.preset), "crf": crf,
+                     "raw": min(raw) / n, "write": min(write) / n,
                      "kb": size / n / 1e3, "pyav": decode_ms_per_frame(shard, "pyav"),
                      "torchcodec": decode_ms_per_frame(shard, "torchcodec"), "err": err})
 
