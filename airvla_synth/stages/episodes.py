@@ -72,7 +72,7 @@ from airvla_synth.stages.trajectories import (
 
 BATCH_DIR = "batch"
 CODE = ("airvla_synth.episode", "airvla_synth.export.lerobot", "airvla_synth.randomize.attempt",
-        "airvla_synth.randomize.trajectory_files")
+        "airvla_synth.randomize.trajectory_files", "airvla_synth.export.video")
 """The library an episode runs through (flight, frames, renders, compositing, schema, writer)."""
 WORKER_PRELOAD = ("airvla_synth.stages.episodes", "lerobot.datasets.lerobot_dataset")
 """Modules the fork server imports once, so each worker starts with them loaded."""
