@@ -17,6 +17,7 @@ gets the gripper composited for the frame's aperture.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -111,13 +112,16 @@ class Views:
 
 
 def render_views(config, spec, gaussians, frames: FrameStates, library,
-                 sizes: dict[str, ImageSize] | None = None) -> Views:
+                 sizes: dict[str, ImageSize] | None = None,
+                 on_view: Callable[[str, np.ndarray], None] | None = None) -> Views:
     """Render external (drone drawn in), forward and downward (gripper composited) at every frame.
 
     ``config``: the run `Config` (render backend, compositing); ``spec``: the `SceneSpec`
     (camera rig); ``gaussians``: the scene splat; ``library``: the gripper `GripperLibrary`;
     ``sizes``: the cameras to render and the image size of each (None: all three at
-    ``config.image_size``; a dataset schema's ``image_sizes``).
+    ``config.image_size``; a dataset schema's ``image_sizes``). ``on_view(camera, uint8 [F, H, W, 3])``
+    is called as soon as a camera's images are final (forward, external, then downward after
+    compositing), e.g. to start encoding it while the others render.
     """
     if sizes is None:
         sizes = {cam: config.image_size for cam in CAMERA_NAMES}
@@ -126,25 +130,31 @@ def render_views(config, spec, gaussians, frames: FrameStates, library,
     timings: dict[str, float] = {}
     images: dict[str, np.ndarray] = {}
 
+    def final(cam: str, img: np.ndarray) -> None:
+        images[cam] = img if img.dtype == np.uint8 else to_uint8(img)
+        if on_view is not None:
+            on_view(cam, images[cam])
+
     background = tuple(config.render.background)
     start = time.perf_counter()
     for cam in (c for c in ("forward", "downward") if c in sizes):
         cams = rig.cameras_along(cam, T_WB, sizes[cam])
         renders = render_batch(gaussians, cams, backend=config.render.backend, background=background)
         images[cam] = np.stack([r.rgb for r in renders]).astype(np.float32)
+        if cam == "forward":
+            final(cam, images[cam])
     external_start = time.perf_counter()
     if "external" in sizes:
         external = rig.camera("external", None, sizes["external"])
         renders = render_external_episode(gaussians, T_WB, frames.aperture, external, backend=config.render.backend,
                                           background=background)
-        images["external"] = np.stack([r.rgb for r in renders]).astype(np.float32)
+        final("external", np.stack([r.rgb for r in renders]).astype(np.float32))
     timings["render"] = time.perf_counter() - start
     timings["render_external"] = time.perf_counter() - external_start  # part of "render"
 
     start = time.perf_counter()
     if "downward" in images:
-        images["downward"] = composite_episode(images["downward"], frames.aperture, library,
-                                               config.compositing.feather_px, mode=config.compositing.lookup)
+        final("downward", composite_episode(images["downward"], frames.aperture, library,
+                                            config.compositing.feather_px, mode=config.compositing.lookup))
     timings["composite"] = time.perf_counter() - start
-    out = {cam: (img if img.dtype == np.uint8 else to_uint8(img)) for cam, img in images.items()}
-    return Views(images=out, timings=timings)
+    return Views(images=images, timings=timings)

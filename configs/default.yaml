@@ -256,6 +256,7 @@ batch:                    # airvla_synth.batch.config.BatchConfig
   ray_address: null       # Ray cluster address, "local" = ray.init(); --ray ADDRESS
   in_flight_per_worker: 2 # attempts queued ahead per worker
   worker_threads: 0       # render/encode threads per worker, 0 = cores / workers
+  encode_during_render: true  # a camera's encoder starts when its images are final, while the others render
 
 sim:                      # airvla_synth.sim.config.SimConfig (the closed-loop evaluation env, airvla_synth.sim)
   max_episode_s: 30.0       # truncate ("timeout") after this long, s; data episodes last ~8 s (ci_tiny) to ~15 s

@@ -17,6 +17,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import shutil
 import stat
 import tempfile
 from dataclasses import dataclass, field
@@ -188,10 +189,43 @@ def read_synthesis_table(root: str | Path):
     return pd.read_parquet(path)
 
 
+class EpisodeVideos:
+    """One episode's camera encoders, each started by `start` as soon as that camera's frames are final
+    (``episode.render_views``'s ``on_view``), so encoding overlaps what comes next (rendering the other
+    cameras); `write_shard` takes them (``started=``) and closes them. The mp4s are written in a hidden
+    folder beside ``root`` (``.<name>.videos.partial-<pid>``), which `close` removes (and
+    ``artifacts.clean_partials`` after a killed process)."""
+
+    def __init__(self, root: str | Path, export: ExportConfig, resolution: int | str, fps: int,
+                 encoder_threads: int | None = None):
+        root = Path(root)
+        self.keys = schema.dataset_schema(export, resolution).keys
+        self.settings = video.VideoSettings.from_encoder(encoder_config(export), fps, encoder_threads)
+        self.folder = root.with_name(f".{root.name}.videos.partial-{os.getpid()}")
+        self.encoders: dict[str, video.EpisodeEncoder] = {}
+        """camera -> its running (or finished) encoder"""
+
+    def start(self, camera: str, frames: np.ndarray) -> None:
+        """Start encoding ``camera``'s uint8 [F, H, W, 3] frames (a camera the dataset does not hold is ignored)."""
+        key = self.keys.images.get(camera)
+        if key is None or camera in self.encoders:
+            return
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.encoders[camera] = video.EpisodeEncoder(frames, _video_temp_path(self.folder, key), self.settings)
+
+    def close(self) -> None:
+        """Wait for every encoder and remove the folder (what LeRobot took has been moved out of it)."""
+        for enc in self.encoders.values():
+            enc.wait()
+        shutil.rmtree(self.folder, ignore_errors=True)
+
+
 def write_shard(root: str | Path, episodes: list[EpisodeData], export: ExportConfig, resolution: int | str, fps: int,
-                encoder_threads: int | None = None) -> Path:
+                encoder_threads: int | None = None, started: list[EpisodeVideos | None] | None = None) -> Path:
     """Write ``episodes`` as one finalized dataset at ``root``, atomically (the lean write path).
 
+    ``started``: per episode, encoders already running (`EpisodeVideos`, closed here), or None; a camera
+    whose encoder was not started on that very frames array (with these settings) is encoded here.
     Every camera of every episode is encoded straight to mp4 by its own `video.EpisodeEncoder` thread
     (the cameras concurrently; ``encoder_threads`` codec threads each), its frame count read from the
     mp4 index and checked against the episode's rows; LeRobot then takes the finished files
@@ -203,8 +237,20 @@ def write_shard(root: str | Path, episodes: list[EpisodeData], export: ExportCon
     """
     layout = schema.dataset_schema(export, resolution)
     features = layout.features()
-    for ep in episodes:
-        check_episode(ep, layout.keys, features)
+    started = list(started or [None] * len(episodes))
+    try:
+        for ep in episodes:
+            check_episode(ep, layout.keys, features)
+        return _write_lean_shard(Path(root), episodes, export, layout, fps, encoder_threads, started)
+    finally:
+        for videos in started:
+            if videos is not None:
+                videos.close()
+
+
+def _write_lean_shard(root: Path, episodes: list[EpisodeData], export: ExportConfig, layout: schema.DatasetSchema,
+                      fps: int, encoder_threads: int | None, started: list[EpisodeVideos | None]) -> Path:
+    features = layout.features()
     with staged_directory(root, create=False) as tmp:
         dataset = _lean_dataset_class().create(
             repo_id=export.repo_id, fps=fps, features=features, root=tmp, robot_type=export.robot_type,
@@ -214,8 +260,15 @@ def write_shard(root: str | Path, episodes: list[EpisodeData], export: ExportCon
         if not isinstance(videos, _FinishedVideos):
             raise RuntimeError(f"lerobot's writer has no finished-videos slot (got {type(videos).__name__})")
         settings = video.VideoSettings.from_encoder(encoder_config(export), fps, encoder_threads)
-        encoders = [{key: video.EpisodeEncoder(ep.images[cam], _video_temp_path(tmp, key), settings)
-                     for cam, key in layout.keys.images.items()} for ep in episodes]
+
+        def encoder(ep: EpisodeData, videos: EpisodeVideos | None, cam: str, key: str) -> video.EpisodeEncoder:
+            running = videos.encoders.get(cam) if videos is not None and videos.settings == settings else None
+            if running is not None and running.frames is ep.images[cam]:
+                return running
+            return video.EpisodeEncoder(ep.images[cam], _video_temp_path(tmp, key), settings)
+
+        encoders = [{key: encoder(ep, videos, cam, key) for cam, key in layout.keys.images.items()}
+                    for ep, videos in zip(episodes, started, strict=True)]
         try:
             for ep, ep_encoders in zip(episodes, encoders, strict=True):
                 videos.hand_over(ep_encoders, ep.num_frames)
@@ -227,7 +280,7 @@ def write_shard(root: str | Path, episodes: list[EpisodeData], export: ExportCon
         check_video_frames(tmp, sum(ep.num_frames for ep in episodes))
         write_synthesis_table(tmp, synthesis_rows(episodes))
         make_group_readable(tmp)
-    return Path(root)
+    return root
 
 
 def check_episode(episode: EpisodeData, keys: schema.DatasetKeys, features: dict[str, dict]) -> None:

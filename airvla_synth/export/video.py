@@ -134,6 +134,11 @@ class EpisodeEncoder:
         except BaseException as exc:  # handed to the caller by result()
             self._error = exc
 
+    @property
+    def frames(self) -> np.ndarray:
+        """The frames it encodes (the array it was given)."""
+        return self._frames
+
     def wait(self) -> None:
         """Wait until the encoder has stopped (finished or failed)."""
         self._thread.join()

@@ -45,7 +45,7 @@ from airvla_synth.batch.executors import ProcessExecutor, make_executor
 from airvla_synth.batch.ordered import run_in_order
 from airvla_synth.compositing.library import load_library
 from airvla_synth.errors import InputError
-from airvla_synth.export.lerobot import write_shard
+from airvla_synth.export.lerobot import EpisodeVideos, write_shard
 from airvla_synth.export.schema import dataset_schema
 from airvla_synth.randomize.acceptance import AttemptStatus, RejectReason, reason_key
 from airvla_synth.randomize.attempt import fly_attempt
@@ -261,15 +261,18 @@ def produce_attempt(config, attempt_index: int, context: WorkerContext) -> Attem
     gaussians = _cached(f"splat:{context.splat_path}", lambda: load_ply(context.splat_path))
     library = _cached(f"library:{context.library_path}", lambda: load_library(context.library_path))
     layout = dataset_schema(config.export, config.image_size)
-    views = ep.render_views(config, spec, gaussians, frames, library, layout.image_sizes)
+    shard = paths.shard(attempt_index)
+    videos = EpisodeVideos(shard, config.export, config.resolution, config.fps, context.threads or None) \
+        if config.batch.encode_during_render else None
+    views = ep.render_views(config, spec, gaussians, frames, library, layout.image_sizes,
+                            on_view=videos.start if videos is not None else None)
     timings.update(views.timings)
 
     start = time.perf_counter()
     synthesis = {"attempt_index": attempt_index, "seed": config.seed, **traj.synthesis}
     episode = ep.dataset_episode(frames, views.images, traj.task, synthesis, layout)
-    shard = paths.shard(attempt_index)
     write_shard(shard, [episode], config.export, config.resolution, config.fps,
-                encoder_threads=context.threads or None)
+                encoder_threads=context.threads or None, started=[videos])
     timings["encode"] = time.perf_counter() - start
     return finish(AttemptStatus.ACCEPTED, None, len(frames), shard.name)
 

@@ -12,7 +12,14 @@ import pytest
 
 from airvla_synth.config import load_config
 from airvla_synth.export import schema
-from airvla_synth.export.lerobot import EpisodeData, encoder_config, open_dataset, video_frame_counts, write_shard
+from airvla_synth.export.lerobot import (
+    EpisodeData,
+    EpisodeVideos,
+    encoder_config,
+    open_dataset,
+    video_frame_counts,
+    write_shard,
+)
 from airvla_synth.export.video import VideoSettings, encode_frames, image_stats, mp4_frame_count, stats_sample
 
 RES = 64
@@ -145,3 +152,19 @@ def test_index_frame_count_is_the_decoded_count(tmp_path, vcodec):
     with av.open(str(path)) as container:
         decoded = sum(1 for _ in container.decode(video=0))
     assert mp4_frame_count(path) == decoded == 23
+
+
+def test_encoders_started_early_are_taken_and_their_folder_removed(tmp_path):
+    cfg = load_config("ci_tiny")
+    ep = _episode(52, 3)
+    videos = EpisodeVideos(tmp_path / "early", cfg.export, RES, cfg.fps)
+    videos.start("forward", ep.images["forward"])
+    videos.start("external", ep.images["external"][::-1].copy())  # not the episode's frames: encoded again
+    assert videos.folder.is_dir() and videos.folder.name.startswith(".early.videos.partial-")
+    root = write_shard(tmp_path / "early", [ep], cfg.export, RES, cfg.fps, started=[videos])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["early"]
+    ds = open_dataset(root)
+    assert len(ds) == 52
+    for cam in ("forward", "external", "downward"):
+        got = np.transpose(ds[40][f"observation.images.{cam}"].numpy(), (1, 2, 0)) * 255
+        assert np.abs(got - ep.images[cam][40]).mean() < 4.0, cam
