@@ -3,8 +3,9 @@ processes, and where the time goes (trajectory, render, composite, encode + writ
 
 Each worker count runs the batch + merge stages in a fresh work folder (trajectories are flown,
 nothing reused) on the same splat and gripper library, built once beforehand and not timed.
-Ratios are against the 1-worker run of the same invocation. Target: >= 1000 episodes/hour on
-2 cores (3 cameras, the procedural room).
+Ratios are against the first run of the same invocation (``--compare-overlap``: each worker count
+without, then with ``batch.encode_during_render``, the encoders started while the other cameras
+render). Target: >= 1000 episodes/hour on 2 cores (3 cameras, the procedural room).
 
 The encode step (`write_shard`: the cameras' encoders, parquet, meta, stats, finalize) per frame is
 printed next to the raw codec per frame measured in the same run: PyAV alone encoding the first
@@ -99,6 +100,8 @@ def main() -> None:
     parser.add_argument("--keep", action="store_true", help="keep the work folders")
     parser.add_argument("--tile", type=Path, default=None, help="a PLY whose copies make the scene splat")
     parser.add_argument("--gaussians", type=int, default=1_000_000, help="with --tile: about this many Gaussians")
+    parser.add_argument("--compare-overlap", action="store_true",
+                        help="each worker count also with batch.encode_during_render=false (run first)")
     args = parser.parse_args()
     episodes = args.episodes or (2 if args.quick else 6)
 
@@ -128,11 +131,13 @@ def main() -> None:
     print(f"setup (splat + gripper library, not timed below): {time.perf_counter() - t0:.1f} s")
 
     rows = []
-    for workers in args.workers:
-        work = root / f"workers_{workers}"
+    runs = [(w, o) for w in args.workers for o in ((False, True) if args.compare_overlap else (True,))]
+    for workers, overlap in runs:
+        work = root / f"workers_{workers}_{'overlap' if overlap else 'after'}"
         work.mkdir()
         shutil.copytree(library_dir, work / "gripper_library")
-        config = load_config(args.scene, [*base, f"work_dir={work}", f"splat={splat}", f"batch.workers={workers}"])
+        config = load_config(args.scene, [*base, f"work_dir={work}", f"splat={splat}", f"batch.workers={workers}",
+                                          f"batch.encode_during_render={str(overlap).lower()}"])
         start = time.perf_counter()
         batch = episodes_stage(config, splat, library_path(gripper_library_stage(config, progress=False)),
                                workers=workers, progress=False)
@@ -148,20 +153,22 @@ def main() -> None:
         encode_s = sum(float(outcomes[k].timings.get("encode", 0.0)) for k in chosen)
         threads = config.batch.worker_threads or max(1, (os.cpu_count() or 1) // workers)
         raw_ms = raw_codec_ms_per_frame(shard_paths(config, batch)[0], config, threads)
-        rows.append({"workers": workers, "episodes": len(chosen), "attempts": len(outcomes),
+        rows.append({"workers": workers, "overlap": overlap, "episodes": len(chosen), "attempts": len(outcomes),
                      "batch_s": t_batch, "merge_s": t_merge, "steps": steps,
                      "eph": 3600.0 * len(chosen) / (t_batch + t_merge), "frames": frames, "threads": threads,
                      "write_ms": 1000.0 * encode_s / max(frames, 1), "raw_ms": raw_ms})
 
     base_eph = rows[0]["eph"]
     steps = [*EPISODE_STEPS, "(external view)"]
-    head = ["workers", "episodes", "attempts", "wall s", "ep/hour", "ratio", *[f"{s} s/ep" for s in steps], "merge s"]
+    head = ["workers", "enc. overlap", "episodes", "attempts", "wall s", "ep/hour", "ratio",
+            *[f"{s} s/ep" for s in steps], "merge s"]
     print(f"\n{args.scene} at {args.resolution} x {args.resolution}, {os.cpu_count()} cores "
           f"(per-episode steps: CPU-seconds per accepted episode, summed over workers)")
     print(" | ".join(f"{h:>14}" for h in head))
     for r in rows:
         n = max(r["episodes"], 1)
-        cells = [r["workers"], r["episodes"], r["attempts"], f"{r['batch_s'] + r['merge_s']:.1f}", f"{r['eph']:.0f}",
+        cells = [r["workers"], "yes" if r["overlap"] else "no", r["episodes"], r["attempts"],
+                 f"{r['batch_s'] + r['merge_s']:.1f}", f"{r['eph']:.0f}",
                  f"{r['eph'] / base_eph:.2f}x", *[f"{r['steps'][s] / n:.2f}" for s in steps],
                  f"{r['merge_s']:.1f}"]
         print(" | ".join(f"{c!s:>14}" for c in cells))
