@@ -65,7 +65,7 @@ def encode_frames(frames: np.ndarray, path: str | Path, settings: VideoSettings)
         stream.height, stream.width = frames.shape[1:3]
         stream.time_base = time_base
         for k, image in enumerate(frames):
-            frame = av.VideoFrame.from_ndarray(image, format="rgb24")
+            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(image), format="rgb24")
             frame.pts = k
             frame.time_base = time_base
             container.mux(stream.encode(frame))
