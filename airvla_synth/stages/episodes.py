@@ -62,7 +62,7 @@ from airvla_synth.batch.executors import ProcessExecutor, make_executor
 from airvla_synth.batch.ordered import run_in_order
 from airvla_synth.compositing.library import LIBRARY_FILE, load_library
 from airvla_synth.errors import InputError
-from airvla_synth.export.lerobot import write_shard
+from airvla_synth.export.lerobot import EpisodeVideos, write_shard
 from airvla_synth.export.schema import dataset_schema
 from airvla_synth.randomize.acceptance import AttemptStatus, RejectReason, reason_key
 from airvla_synth.randomize.attempt import fly_attempt
@@ -89,7 +89,7 @@ from airvla_synth.stages.trajectories import (
 
 BATCH_DIR = "batch"
 CODE = ("airvla_synth.episode", "airvla_synth.export.lerobot", "airvla_synth.randomize.attempt",
-        "airvla_synth.randomize.trajectory_files")
+        "airvla_synth.randomize.trajectory_files", "airvla_synth.export.video")
 """The library an episode runs through (flight, frames, renders, compositing, schema, writer)."""
 WORKER_PRELOAD = ("airvla_synth.stages.episodes", "lerobot.datasets.lerobot_dataset")
 """Modules the fork server imports once, so each worker starts with them loaded."""
@@ -293,15 +293,18 @@ def _produce(config, attempt_index: int, context: WorkerContext, paths: BatchPat
                       f"{config.export.min_frames})", len(frames), None)
 
     layout = dataset_schema(config.export, config.image_size)
-    views = ep.render_views(config, spec, gaussians(), frames, library(), layout.image_sizes)
+    shard = paths.shard(attempt_index)
+    videos = EpisodeVideos(shard, config.export, config.resolution, config.fps, context.threads or None) \
+        if config.batch.encode_during_render else None
+    views = ep.render_views(config, spec, gaussians(), frames, library(), layout.image_sizes,
+                            on_view=videos.start if videos is not None else None)
     timings.update(views.timings)
 
     start = time.perf_counter()
     synthesis = {"attempt_index": attempt_index, "seed": config.seed, **traj.synthesis}
     episode = ep.dataset_episode(frames, views.images, traj.task, synthesis, layout)
-    shard = paths.shard(attempt_index)
     write_shard(shard, [episode], config.export, config.resolution, config.fps,
-                encoder_threads=context.threads or None)
+                encoder_threads=context.threads or None, started=[videos])
     timings["encode"] = time.perf_counter() - start
     return finish(AttemptStatus.ACCEPTED, None, len(frames), shard.name)
 
