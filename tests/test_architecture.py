@@ -15,7 +15,7 @@ from pathlib import Path
 
 PACKAGE_DIR = Path(__file__).resolve().parents[1] / "airvla_synth"
 HEAVY = {"torch", "gsplat", "ray", "segment_anything", "lerobot", "matplotlib", "av", "datasets", "pandas",
-         "pycolmap", "torchvision", "gymnasium"}
+         "pycolmap", "torchvision", "gymnasium", "numba"}
 """Third-party packages slow to import or optional: the only ones a function may import."""
 TOP_LAYERS = ("airvla_synth.stages", "airvla_synth.commands", "airvla_synth.cli", "airvla_synth.config")
 """What library code must not import: orchestration and the root config sit above it."""

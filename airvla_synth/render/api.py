@@ -59,7 +59,7 @@ def gsplat_available() -> bool:
     """True when gsplat is installed and torch sees a CUDA device."""
     if importlib.util.find_spec("gsplat") is None:
         return False
-    import torch
+    import torch  # lazy: torch is heavy and only needed to ask for CUDA
 
     return bool(torch.cuda.is_available())
 
@@ -78,7 +78,7 @@ def resolve_backend(backend: str) -> str:
 
 def set_threads(threads: int) -> int:
     """CPU threads for the cpu backend (0 = all cores); returns the number in use."""
-    from airvla_synth.render import cpu as render_cpu
+    from airvla_synth.render import cpu as render_cpu  # lazy: numba compiles on import
 
     return render_cpu.set_threads(threads)
 
@@ -115,15 +115,15 @@ def render_batch(gaussians: Gaussians, cameras: list[Camera], backend: str = "au
     if not cameras:
         return []
     if backend == "cpu":
-        from airvla_synth.render import cpu as render_cpu
+        from airvla_synth.render import cpu as render_cpu  # lazy: numba compiles on import
 
         prep = render_cpu.prepare(gaussians)
         return [_finish(*render_cpu.render_prepared(prep, c.T_CW, c.fx, c.fy, c.cx, c.cy, c.width, c.height, bg,
                                                      sh_degree)) for c in cameras]
     if backend == "torch":
-        import torch
+        import torch  # lazy: the torch backend is optional at run time
 
-        from airvla_synth.render import torch_raster as render_torch
+        from airvla_synth.render import torch_raster as render_torch  # lazy: imports torch
 
         dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
         t = [torch.as_tensor(a, device=dev) for a in (gaussians.means, gaussians.quats, gaussians.scales,
@@ -136,6 +136,38 @@ def render_batch(gaussians: Gaussians, cameras: list[Camera], backend: str = "au
                 rgb, depth, alpha = render_torch.rasterize(*t, viewmat, K, c.width, c.height, bg, sh_degree)
                 out.append(_finish(rgb.cpu().numpy(), depth.cpu().numpy(), alpha.cpu().numpy()))
         return out
-    from airvla_synth.render import gsplat_backend as render_gsplat
+    from airvla_synth.render import gsplat_backend as render_gsplat  # lazy: gsplat needs CUDA
 
     return [_finish(*r) for r in render_gsplat.render_batch(gaussians, cameras, bg, sh_degree)]
+
+
+class StaticScene:
+    """A static splat prepared once, rendered with a moving part (e.g. the drone) added per frame.
+
+    ``StaticScene(scene, backend).render(part, cameras)`` gives the images of
+    ``render_batch(Gaussians.concatenate([scene, part]), cameras)``; on the cpu backend the scene's
+    camera-independent data (3D covariances, contiguous copies) are prepared once, only the part's per
+    call. Other backends concatenate (their per-splat work is on the device).
+    """
+
+    def __init__(self, scene: Gaussians, backend: str = "auto") -> None:
+        self.scene = scene
+        self.backend = resolve_backend(backend)
+        self._cpu = None
+        if self.backend == "cpu":
+            from airvla_synth.render import cpu as render_cpu  # lazy: numba compiles on import
+
+            self._cpu = render_cpu.StaticPrepared(render_cpu.prepare(scene))
+
+    def render(self, part: Gaussians | None, cameras: list[Camera], background=None,
+               sh_degree: int | None = None) -> list[Render]:
+        """Render ``cameras`` of the scene plus ``part`` (world frame; None = the scene alone)."""
+        if self._cpu is None:
+            g = self.scene if part is None else Gaussians.concatenate([self.scene, part])
+            return render_batch(g, cameras, self.backend, background, sh_degree)
+        from airvla_synth.render import cpu as render_cpu  # lazy: numba compiles on import
+
+        prep = self._cpu.scene if part is None else self._cpu.with_part(render_cpu.prepare(part))
+        bg = _background(background)
+        return [_finish(*render_cpu.render_prepared(prep, c.T_CW, c.fx, c.fy, c.cx, c.cy, c.width, c.height, bg,
+                                                     sh_degree)) for c in cameras]

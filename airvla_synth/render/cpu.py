@@ -290,6 +290,36 @@ def _rasterize(offsets, ids, uv, conic, steps, opac, rgb, depth, rect, W, H, ntx
                 out_depth[i, j] = acc[p, 3] / a if a >= _DMIN else 0.0
 
 
+class StaticPrepared:
+    """A static scene's `Prepared` data joined with a moving part per frame, in one reused buffer.
+
+    `with_part(part)` equals ``prepare(Gaussians.concatenate([scene, part]))`` (same order, SH padded
+    the same way) but prepares only the part: the scene's covariances are computed once.
+    """
+
+    def __init__(self, scene: Prepared) -> None:
+        self.scene = scene
+        self._buffer: Prepared | None = None
+
+    def with_part(self, part: Prepared) -> Prepared:
+        """The scene followed by ``part``; the returned arrays are overwritten by the next call."""
+        s, d = self.scene, part
+        n, m = len(s.means), len(d.means)
+        k = max(s.sh.shape[1], d.sh.shape[1])
+        buf = self._buffer
+        if buf is None or len(buf.means) != n + m or buf.sh.shape[1] != k:
+            sh = np.zeros((n + m, k, 3), np.float32)
+            sh[:n, :s.sh.shape[1]] = s.sh
+            buf = Prepared(np.concatenate([s.means, d.means]), np.concatenate([s.cov3d, d.cov3d]),
+                           np.concatenate([s.opacities, d.opacities]), sh, max(s.sh_degree, d.sh_degree))
+            self._buffer = buf
+        buf.means[n:], buf.cov3d[n:], buf.opacities[n:] = d.means, d.cov3d, d.opacities
+        buf.sh[n:] = 0.0
+        buf.sh[n:, :d.sh.shape[1]] = d.sh
+        buf.sh_degree = max(s.sh_degree, d.sh_degree)
+        return buf
+
+
 def set_threads(threads: int) -> int:
     """Use ``threads`` numba threads (0 = all available); returns the number in use."""
     n = numba.config.NUMBA_NUM_THREADS if threads <= 0 else min(int(threads), numba.config.NUMBA_NUM_THREADS)

@@ -30,8 +30,8 @@ def render_batch(gaussians: Gaussians, cameras: list[Camera], background: np.nda
                  device: str = "cuda") -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """(rgb [H, W, 3], depth [H, W], alpha [H, W]) numpy float32 per camera; all cameras must share
     one image size (batches of different sizes are split by the caller)."""
-    import torch
-    from gsplat import rasterization
+    import torch  # lazy: the gsplat backend is optional (CUDA only)
+    from gsplat import rasterization  # lazy: optional extra, CUDA only
 
     sizes = {(c.width, c.height) for c in cameras}
     if len(sizes) > 1:
