@@ -1,14 +1,19 @@
-"""Renderer throughput: frames/s of the cpu (numba) and torch backends, gsplat when CUDA exists.
+"""Renderer throughput: the cpu (numba) kernel before and after issue 13, on real-scale splats.
 
-Scenes are room-like: the procedural room splat of a scene (when `airvla_synth.splats.procedural`
-is available) built with the requested count, else a synthetic surface cloud (flat
-Gaussians on the walls, floor and a few boxes of a 6 x 5 x 3 m room). Cameras look around the room
-from inside it, as the drone does.
+Rows (256 px unless --size): the procedural gate_left room (the scene the pipeline renders), the real
+guitar (90,854 Gaussians) and donut (45,624) splats, and the guitar tiled into a room of ~0.5M and
+~1M Gaussians (rotated copies on a floor grid; the cameras stand inside that room and look round it
+horizontally, as the drone's forward camera does). Each row times the frozen old kernel
+(`bench/render_baseline_kernel.py`) and the current one (`airvla_synth/render/cpu.py`) on the same
+cameras with 1 and 2 numba threads, and checks the two images agree (PSNR, dB). The torch backend is
+timed on the procedural room only (a ratio), gsplat (single camera and batched) when CUDA exists.
 
-    .venv/bin/python bench/render.py            # full table
-    .venv/bin/python bench/render.py --quick    # 64/256 px, 10k/50k, fewer frames
+    .venv/bin/python bench/render.py              # full table (< 5 min on 2 cores)
+    .venv/bin/python bench/render.py --quick      # fewer frames, no 1M row
+    .venv/bin/python bench/render.py --splats DIR # where guitar.compressed.ply / donut.ply are
 
-Ratios are against the torch backend measured in the same run (same scene, same cameras).
+Real splats are looked for in ``--splats`` (default: ``../shared/data/splats`` next to the
+repository); missing ones are reported and their rows skipped.
 """
 
 from __future__ import annotations
@@ -21,6 +26,8 @@ os.environ.setdefault("KMP_BLOCKTIME", "0")
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402
 import time  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
@@ -28,166 +35,205 @@ from airvla_synth import geometry as geo  # noqa: E402
 from airvla_synth.scene.cameras import Camera  # noqa: E402
 from airvla_synth.splats.gaussians import Gaussians  # noqa: E402
 
-ROOM_MIN = np.array([0.0, 0.0, 0.0])
-ROOM_MAX = np.array([6.0, 5.0, 3.0])
+DEFAULT_SPLATS = Path(__file__).resolve().parents[2] / "shared" / "data" / "splats"
 
 
-def surface_cloud(n: int, seed: int = 0) -> Gaussians:
-    """``n`` flat Gaussians on the inside of a room box and on three furniture boxes (world, metres)."""
-    rng = np.random.default_rng(seed)
-    boxes = [(ROOM_MIN, ROOM_MAX, True), (np.array([3.5, 2.0, 0.0]), np.array([4.7, 2.8, 0.75]), False),
-             (np.array([2.0, 1.2, 0.0]), np.array([2.1, 3.8, 2.0]), False),
-             (np.array([4.8, 3.4, 0.0]), np.array([5.2, 3.8, 0.4]), False)]
-    faces = []
-    for lo, hi, _inside in boxes:
-        size = hi - lo
-        for axis in range(3):
-            for side in (0, 1):
-                a, b = [k for k in range(3) if k != axis]
-                faces.append((lo, hi, axis, side, size[a] * size[b]))
-    areas = np.array([f[4] for f in faces])
-    pick = rng.choice(len(faces), size=n, p=areas / areas.sum())
-    means = np.empty((n, 3))
-    normals = np.zeros((n, 3))
-    for k, (lo, hi, axis, side, _) in enumerate(faces):
-        sel = pick == k
-        m = rng.uniform(lo, hi, size=(sel.sum(), 3))
-        m[:, axis] = hi[axis] if side else lo[axis]
-        means[sel] = m
-        normals[sel, axis] = 1.0
-    spacing = np.sqrt(areas.sum() / n)
-    scales = np.stack([rng.uniform(0.6, 1.4, n) * spacing, rng.uniform(0.6, 1.4, n) * spacing,
-                       np.full(n, 0.05 * spacing)], axis=1)
-    # local z along the face normal, random spin about it
-    z = normals
-    x = np.cross(z, rng.normal(size=(n, 3)))
-    x /= np.linalg.norm(x, axis=1, keepdims=True)
-    y = np.cross(z, x)
-    quats = geo.rotmat_to_quat(np.stack([x, y, z], axis=2))
-    tex = 0.5 + 0.35 * np.sin(means @ rng.normal(size=(3, 3)) * 3.0)
-    colors = np.clip(tex + rng.normal(scale=0.08, size=(n, 3)), 0.02, 0.98)
-    opac = rng.uniform(0.5, 0.99, n)
-    return Gaussians.from_colors(means, quats, scales, opac, colors)
+@dataclasses.dataclass
+class BenchScene:
+    """A splat and the cameras it is timed from (world frame)."""
+
+    name: str
+    gaussians: Gaussians
+    cameras: list[Camera]
 
 
-def room_scene(n: int, seed: int = 0) -> tuple[Gaussians, np.ndarray, np.ndarray, str]:
-    """The procedural gate_left room built with ``n`` Gaussians (or, without H1's procedural
-    module, a surface cloud), its room bounds (min, max) and a description."""
-    try:
-        from airvla_synth.scene.spec import load_scene
-        from airvla_synth.splats.procedural import build_room_splat
-    except ImportError:
-        return surface_cloud(n, seed), ROOM_MIN, ROOM_MAX, "synthetic surface cloud"
+def procedural_room(n: int, size: int, count: int) -> BenchScene:
+    """The procedural gate_left room with ``n`` Gaussians; ``count`` 90 deg HFOV cameras at 1.2 m
+    height on an ellipse round the room centre, looking ahead and slightly down."""
+    from airvla_synth.scene.spec import load_scene
+    from airvla_synth.splats.procedural import build_room_splat
+
     spec = load_scene("gate_left")
     spec = dataclasses.replace(spec, splat=dataclasses.replace(spec.splat, gaussians=max(n, 1000)))
-    return build_room_splat(spec), np.asarray(spec.room.min), np.asarray(spec.room.max), "procedural gate_left"
-
-
-def cameras(size: int, count: int, lo: np.ndarray, hi: np.ndarray) -> list[Camera]:
-    """``count`` 90 deg HFOV cameras at 1.2 m height on an ellipse round the room centre, looking
-    ahead and slightly down, as the drone's forward camera does."""
-    c = 0.5 * (lo + hi)
-    r = 0.25 * (hi - lo)
-    out = []
+    g = build_room_splat(spec)
+    lo, hi = np.asarray(spec.room.min, float), np.asarray(spec.room.max, float)
+    c, r = 0.5 * (lo + hi), 0.25 * (hi - lo)
+    cams = []
     for k in range(count):
         a = 2 * np.pi * k / count
         eye = np.array([c[0] + r[0] * np.cos(a), c[1] + r[1] * np.sin(a), lo[2] + 1.2])
         target = eye + np.array([np.cos(a + 1.2), np.sin(a + 1.2), -0.25])
-        out.append(Camera.from_fov(geo.look_at(eye, target), 90.0, size, size))
-    return out
+        cams.append(Camera.from_fov(geo.look_at(eye, target), 90.0, size, size))
+    return BenchScene(f"procedural gate_left {len(g) // 1000}k", g, cams)
 
 
-def fps(fn, cams: list[Camera], frames: int) -> float:
+def object_scene(name: str, g: Gaussians, size: int, count: int) -> BenchScene:
+    """A real object splat seen from ``count`` 60 deg HFOV cameras orbiting it at 2.2x the radius
+    holding 90 % of its means, 20 deg above its centre, looking at it."""
+    c = np.median(g.means, axis=0)
+    radius = float(np.percentile(np.linalg.norm(g.means - c, axis=1), 90))
+    cams = []
+    for k in range(count):
+        a = 2 * np.pi * k / count
+        d = np.array([np.cos(a) * np.cos(0.35), np.sin(a) * np.cos(0.35), np.sin(0.35)])
+        cams.append(Camera.from_fov(geo.look_at(c + 2.2 * radius * d, c), 60.0, size, size))
+    return BenchScene(f"{name} {len(g) // 1000}k", g, cams)
+
+
+def tiled_room(name: str, g: Gaussians, copies: int, size: int, count: int, seed: int = 0) -> BenchScene:
+    """``copies`` of ``g``, each turned by a random yaw about its centre, on a floor grid spaced by the
+    splat's extent (a room full of objects); ``count`` 90 deg HFOV cameras at the grid centre, at the
+    objects' height, looking round it horizontally (slightly down)."""
+    rng = np.random.default_rng(seed)
+    c = np.median(g.means, axis=0)
+    span = np.percentile(g.means, 95, axis=0) - np.percentile(g.means, 5, axis=0)
+    pitch = 1.3 * max(span[0], span[1])
+    side = int(np.ceil(np.sqrt(copies)))
+    parts = []
+    for k in range(copies):
+        yaw = rng.uniform(0, 2 * np.pi)
+        place = np.array([(k % side) * pitch, (k // side) * pitch, 0.0])
+        R = geo.quat_to_rotmat(geo.quat_from_axis_angle([0.0, 0.0, 1.0], yaw))
+        T = geo.make_transform(R, place + c - R @ c)
+        parts.append(g.transformed(T))
+    room = Gaussians.concatenate(parts)
+    centre = c + np.array([0.5 * (side - 1) * pitch, 0.5 * (np.ceil(copies / side) - 1) * pitch, 0.0])
+    cams = []
+    for k in range(count):
+        a = 2 * np.pi * k / count + 0.3
+        eye = centre + np.array([0.25 * pitch * np.cos(a), 0.25 * pitch * np.sin(a), 0.0])
+        target = eye + np.array([np.cos(a + 1.0), np.sin(a + 1.0), -0.15])
+        cams.append(Camera.from_fov(geo.look_at(eye, target), 90.0, size, size))
+    return BenchScene(f"{name} x{copies} {len(room) / 1e6:.2f}M", room, cams)
+
+
+def fps(fn: Callable[[Camera], object], cams: list[Camera], frames: int) -> float:
     """Frames/s of ``fn(camera)`` over ``frames`` calls cycling through ``cams`` (after one warm-up)."""
-    fn(cams[0])  # warm-up (compile / allocate)
+    fn(cams[0])
     t0 = time.perf_counter()
     for k in range(frames):
         fn(cams[k % len(cams)])
     return frames / (time.perf_counter() - t0)
 
 
-def cpu_renderer(prep, size: int):
-    """One-camera cpu-backend frame from prepared splat data (what `render_batch` does per camera)."""
-    from airvla_synth.render import cpu as render_cpu
-
+def kernel_renderer(kernel, prep, size: int) -> Callable[[Camera], tuple]:
+    """One-camera frame of ``kernel`` (the cpu module or the frozen baseline) from its prepared data."""
     bg = np.zeros(3)
-    return lambda c: render_cpu.render_prepared(prep, c.T_CW, c.fx, c.fy, c.cx, c.cy, size, size, bg)
+    return lambda c: kernel.render_prepared(prep, c.T_CW, c.fx, c.fy, c.cx, c.cy, size, size, bg)
 
 
-def torch_renderer(tensors, size: int):
-    """One-camera torch-backend frame (no autograd) from tensors uploaded once."""
-    import torch
+def psnr(a: np.ndarray, b: np.ndarray) -> float:
+    """PSNR (dB) of two [0, 1] images (inf when equal)."""
+    mse = float(np.mean((np.clip(np.asarray(a, float), 0, 1) - np.clip(np.asarray(b, float), 0, 1)) ** 2))
+    return float("inf") if mse == 0 else 10.0 * np.log10(1.0 / mse)
 
-    from airvla_synth.render import torch_raster as render_torch
 
-    def frame(c: Camera):
-        with torch.no_grad():
-            return render_torch.rasterize(*tensors, torch.as_tensor(c.T_CW, dtype=torch.float32),
-                                          torch.as_tensor(c.K, dtype=torch.float32), size, size)
-    return frame
+def bench_scenes(size: int, count: int, splats: Path, quick: bool) -> list[BenchScene]:
+    """The table's scenes (real splats only when present in ``splats``)."""
+    from airvla_synth.splats.ply import load_ply
+
+    scenes = [procedural_room(50_000, size, count)]
+    guitar, donut = splats / "guitar.compressed.ply", splats / "donut.ply"
+    if guitar.exists():
+        g = load_ply(guitar)
+        scenes.append(object_scene("guitar", g, size, count))
+        scenes.append(tiled_room("guitar", g, 5, size, count))
+        if not quick:
+            scenes.append(tiled_room("guitar", g, 11, size, count))
+    else:
+        print(f"(no {guitar}: guitar rows skipped)")
+    if donut.exists():
+        scenes.insert(2, object_scene("donut", load_ply(donut), size, count))
+    else:
+        print(f"(no {donut}: donut row skipped)")
+    return scenes
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="short run: fewer sizes, counts and frames")
-    ap.add_argument("--frames", type=int, default=None, help="frames per measurement")
-    ap.add_argument("--no-torch", action="store_true", help="skip the torch backend (no ratio)")
+    ap.add_argument("--quick", action="store_true", help="fewer frames, no 1M row")
+    ap.add_argument("--frames", type=int, default=None, help="frames per measurement (default 8, quick 3)")
+    ap.add_argument("--size", type=int, default=256, help="image width and height, px")
+    ap.add_argument("--splats", type=Path, default=DEFAULT_SPLATS, help="folder of the real splats")
+    ap.add_argument("--no-torch", action="store_true", help="skip the torch backend")
     args = ap.parse_args()
 
     import numba
-    import torch
+    import render_baseline_kernel as old  # bench/render_baseline_kernel.py (frozen)
 
-    from airvla_synth.render import cpu as render_cpu
+    from airvla_synth.render import cpu as new
     from airvla_synth.render.api import gsplat_available, render_batch
 
-    sizes = (64, 256) if args.quick else (64, 128, 256)
-    counts = (10_000, 50_000) if args.quick else (10_000, 50_000, 200_000)
     frames = args.frames or (3 if args.quick else 8)
-    max_threads = numba.config.NUMBA_NUM_THREADS
-    threads = sorted({1, min(2, max_threads)})
+    threads = sorted({1, min(2, numba.config.NUMBA_NUM_THREADS)})
     has_gsplat = gsplat_available()
-
-    print(f"numba threads available: {max_threads}; torch threads: {torch.get_num_threads()}")
-    header = f"{'N':>8} {'px':>5} " + " ".join(f"{f'cpu {t}t fps':>12}" for t in threads)
-    header += f" {'torch fps':>10} {'cpu/torch':>10}" + (f" {'gsplat fps':>11}" if has_gsplat else "")
+    print(f"numba threads available: {numba.config.NUMBA_NUM_THREADS}; {args.size} px; {frames} frames per cell; "
+          f"old = bench/render_baseline_kernel.py (frozen), new = airvla_synth/render/cpu.py")
+    cols = [f"{k} {t}t" for t in threads for k in ("old", "new")]
+    header = f"{'scene':<28} {'N':>8} " + " ".join(f"{c:>8}" for c in cols)
+    header += f" {'new/old 1t':>10} {'new/old 2t':>10} {'2t/1t old':>9} {'2t/1t new':>9} {'PSNR dB':>8}"
+    if has_gsplat:
+        header += f" {'gsplat 1':>9} {'gsplat b':>9}"
+    print("fps; ratios of fps; PSNR of new vs old image")
     print(header)
-    results: dict = {}
-    for n in counts:
-        g, lo, hi, source = room_scene(n)
-        prep = render_cpu.prepare(g)
+    rows = {}
+    torch_scene = None
+    for scene in bench_scenes(args.size, frames, args.splats, args.quick):
+        g, cams = scene.gaussians, scene.cameras
+        preps = {"old": old.prepare(g), "new": new.prepare(g)}
+        f = {}
+        for t in threads:
+            new.set_threads(t)
+            for name, kernel in (("old", old), ("new", new)):
+                f[name, t] = fps(kernel_renderer(kernel, preps[name], args.size), cams, frames)
+        new.set_threads(0)
+        t1, t2 = threads[0], threads[-1]
+        img_old = old.render_prepared(preps["old"], cams[0].T_CW, cams[0].fx, cams[0].fy, cams[0].cx, cams[0].cy,
+                                      args.size, args.size, np.zeros(3))[0]
+        img_new = new.render_prepared(preps["new"], cams[0].T_CW, cams[0].fx, cams[0].fy, cams[0].cx, cams[0].cy,
+                                      args.size, args.size, np.zeros(3))[0]
+        row = f"{scene.name:<28} {len(g):>8} " + " ".join(f"{f[k, t]:>8.1f}" for t in threads for k in ("old", "new"))
+        row += (f" {f['new', t1] / f['old', t1]:>9.2f}x {f['new', t2] / f['old', t2]:>9.2f}x"
+                f" {f['old', t2] / f['old', t1]:>8.2f}x {f['new', t2] / f['new', t1]:>8.2f}x"
+                f" {psnr(img_new, img_old):>8.1f}")
+        if has_gsplat:
+            one = fps(lambda c, g=g: render_batch(g, [c], backend="gsplat"), cams, frames)
+            batched = len(cams) * fps(lambda c, g=g, cs=cams: render_batch(g, cs, backend="gsplat"), cams, frames)
+            row += f" {one:>9.1f} {batched:>9.1f}"
+        print(row, flush=True)
+        rows[scene.name] = (len(g), f)
+        if torch_scene is None:
+            torch_scene = scene
+    print("scenes: procedural = the gate_left room as the pipeline builds it; guitar / donut = real trained "
+          "splats seen from orbiting cameras; guitar xK = K rotated copies on a floor grid, cameras inside "
+          f"looking round; numba threading layer: {numba.threading_layer()}")
+    big = [(n, f) for n, f in rows.values() if n >= 900_000]
+    if big:
+        n, f = big[0]
+        r = f["new", threads[-1]] / f["old", threads[-1]]
+        print(f"target >= 4x at ~1M Gaussians ({threads[-1]} threads): {r:.2f}x {'PASS' if r >= 4 else 'FAIL'}")
+    if len(threads) > 1:
+        worst = min(f["new", 2] / f["new", 1] for _, f in rows.values())
+        print(f"target two-thread scaling >= 1.6x (worst row, new kernel): {worst:.2f}x "
+              f"{'PASS' if worst >= 1.6 else 'FAIL'}")
+    proc = next(f for name, (_, f) in rows.items() if name.startswith("procedural"))
+    r = min(proc["new", t] / proc["old", t] for t in threads)
+    print(f"target no slower on the procedural room: {r:.2f}x {'PASS' if r >= 1.0 else 'FAIL'}")
+    if not args.no_torch and torch_scene is not None:
+        import torch
+
+        from airvla_synth.render import torch_raster as render_torch
+
+        g, cams = torch_scene.gaussians, torch_scene.cameras
         tg = [torch.as_tensor(a) for a in (g.means, g.quats, g.scales, g.opacities, g.sh)]
-        for size in sizes:
-            cams = cameras(size, frames, lo, hi)
-            row = f"{n:>8} {size:>5} "
-            best_cpu, tf = 0.0, None
-            for t in threads:
-                render_cpu.set_threads(t)
-                f = fps(cpu_renderer(prep, size), cams, frames)
-                best_cpu = max(best_cpu, f)
-                results[(n, size, t)] = f
-                row += f"{f:>12.1f} "
-            render_cpu.set_threads(0)
-            if args.no_torch:
-                row += f"{'-':>10} {'-':>10}"
-            else:
-                tf = fps(torch_renderer(tg, size), cams, max(1, frames // 2))
-                row += f"{tf:>10.2f} {best_cpu / tf:>9.1f}x"
-            if has_gsplat:
-                gf = len(cams) * fps(lambda c, cs=cams, g=g: render_batch(g, cs, backend="gsplat"), cams, frames)
-                row += f" {gf:>11.1f}"
-            results[(n, size, "torch")] = tf
-            print(row, flush=True)
-    print(f"scene: {source} (N = Gaussians built); cameras: 90 deg HFOV inside the room; "
-          "cpu/torch uses the best cpu column; gsplat: batched render_batch over all cameras; "
-          f"numba threading layer: {numba.threading_layer()}")
-    key = (50_000, 256)
-    if (*key, max(threads)) in results:
-        f = results[(*key, max(threads))]
-        print(f"target >= 10 fps at 256 px, 50k Gaussians, {max(threads)} threads: {f:.1f} fps "
-              f"{'PASS' if f >= 10 else 'FAIL'}")
-        if results.get((*key, "torch")):
-            r = max(results[(*key, t)] for t in threads) / results[(*key, "torch")]
-            print(f"target >= 8x the torch backend there: {r:.1f}x {'PASS' if r >= 8 else 'FAIL'}")
+
+        def torch_frame(c: Camera):
+            with torch.no_grad():
+                return render_torch.rasterize(*tg, torch.as_tensor(c.T_CW, dtype=torch.float32),
+                                              torch.as_tensor(c.K, dtype=torch.float32), args.size, args.size)
+        tf = fps(torch_frame, cams, max(1, frames // 4))
+        best = max(proc["new", t] for t in threads)
+        print(f"torch backend on {torch_scene.name}: {tf:.2f} fps; new cpu kernel {best:.1f} fps = {best / tf:.0f}x")
 
 
 if __name__ == "__main__":

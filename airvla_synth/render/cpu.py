@@ -1,28 +1,40 @@
-"""Fast CPU 3DGS renderer: numba kernels, tiles rendered in parallel.
+"""Fast CPU 3DGS renderer: numba kernels, every phase parallel over the cores.
 
-Pipeline per camera (all in numba, ``cache=True`` so only the very first run compiles):
+`prepare(g)` does the camera-independent work once per splat (`Prepared`): 3D covariances, the
+1/255-ellipse size ``qmax = 2 ln(255 o)`` (sigma^2 units), a world-space reach of that ellipsoid
+(``sqrt(qmax) * max scale``, for the cheap frustum cull) and the degree-0 colours
+``max(SH_C0 sh_0 + 0.5, 0)`` (view independent). `render_prepared` then runs per camera:
 
-1. `_preprocess` (prange over Gaussians): world->camera, near-plane cull, EWA 2D covariance
-   with the clamped perspective Jacobian and the 0.3 px low-pass, conic, SH colour of the view
-   direction, and the pixel rectangle of the exact 1/255 ellipse (``q <= 2 ln(255 o)``).
-2. `_bin` : Gaussians in depth order (stable argsort) are appended to the 16x16 tiles their
-   rectangle overlaps (a counting sort, so each tile's list is already front to back).
-3. `_rasterize` (prange over tiles): per Gaussian, only the pixels of the tile inside its
-   1/255 ellipse box are visited; exp(-q/2) over that box is advanced by exact multiplicative
-   recurrences (q is quadratic in row and column), so a Gaussian-tile pair costs three exp calls
-   and no per-pixel transcendental; per-pixel early stop at T < 1e-4; a tile stops when all its
-   pixels have stopped.
+1. `_project` (chunks of Gaussians in parallel; 1024-Gaussian blocks dealt round-robin to the
+   chunks so a spatially clustered splat still splits evenly): world->camera, near-plane cull, a
+   cheap conservative cull of everything whose 1/255 ellipse cannot reach the image (bounded with
+   the reach, before any EWA work), then for the survivors the EWA 2D covariance with the clamped
+   perspective Jacobian and the 0.3 px low-pass, conic, the pixel box of the exact 1/255 ellipse,
+   the SH colour of the view direction (degree >= 1; degree 0 copies the prepared colour), one
+   packed 14-double record per Gaussian, and the count of the 16 px tiles each chunk's boxes touch.
+2. `_tile_starts` + `_fill` (chunks in parallel): a prefix sum over (tile, chunk) counts gives
+   each chunk its own write range in each tile's list; the chunks write the sort keys
+   ``(float32 bits of camera z) << 32 | index`` there in parallel.
+3. `_sort_tiles` (tiles in parallel): each tile's keys sorted in place. Keys are unique, and
+   ordering them is exactly a stable sort by camera z (ties by index), the front-to-back order of
+   the forward model; no global sort.
+4. `_rasterize` (tiles in parallel, dealt to the threads by their pair counts, largest first, to
+   the least loaded thread): per Gaussian only the rows of the tile that cross its 1/255 ellipse
+   and, in each row, only the columns inside it (one sqrt per row) are visited; exp(-q/2) is
+   advanced by exact multiplicative recurrences (q is quadratic in row and column), so a
+   Gaussian-tile pair costs three exp calls and no per-pixel transcendental; per-pixel early stop
+   at T < 1e-4; a tile stops when all its pixels have stopped.
 
-The forward model and constants are those of `airvla_synth.render.api` (see
-`render_model`); the numba code reads them as compile-time constants.
-`prepare` computes the per-splat data that does not depend on the camera (3D covariances,
-contiguous float32 arrays) once, so `render_prepared` over many cameras reuses it.
+Scratch arrays are kept per image size on the `Prepared` (``workspace``) and reused by the next
+render of the same splat, so a render allocates only its output images. The forward model and
+constants are those of `airvla_synth.render.api` (see `airvla_synth.render.model`); the numba code
+reads them as compile-time constants. Measured numbers: `airvla_synth/render/README.md`.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numba
 import numpy as np
@@ -47,16 +59,35 @@ _C2 = SH_C2
 _C3 = SH_C3
 
 
-@dataclass
+_BLOCK = 1024
+"""Gaussians per block of `_project` / `_fill`; blocks are dealt round-robin to the chunks."""
+_CHUNKS_PER_THREAD = 4
+_REACH_PAD = 1.0 + 1e-4
+"""Relative slack of the cheap cull's bound (float32 covariances; the exact test follows)."""
+
+
+@dataclass(eq=False)
 class Prepared:
-    """Camera-independent per-splat arrays: means [N, 3], cov3d [N, 6] (xx xy xz yy yz zz,
-    world, m^2), opacities [N], sh [N, K, 3] (float32, contiguous) and the SH degree."""
+    """Camera-independent per-splat arrays (float32 unless noted, contiguous): means [N, 3],
+    cov3d [N, 6] (xx xy xz yy yz zz, world, m^2), opacities [N], sh [N, K, 3], the SH degree,
+    qmax [N] float64 (2 ln(255 o), the squared Mahalanobis radius of the 1/255 ellipse; -1 where
+    o < 1/255), reach [N] (sqrt(qmax) * largest scale, m: no part of the Gaussian with alpha >= 1/255
+    is farther than this from its mean) and colors0 [N, 3] (the degree-0 colour
+    max(SH_C0 sh_0 + 0.5, 0)). ``workspace`` holds the renderer's scratch arrays (reused)."""
 
     means: np.ndarray
     cov3d: np.ndarray
     opacities: np.ndarray
     sh: np.ndarray
     sh_degree: int
+    qmax: np.ndarray
+    reach: np.ndarray
+    colors0: np.ndarray
+    workspace: dict = field(default_factory=dict, repr=False)
+
+
+PER_SPLAT_ARRAYS = ("means", "cov3d", "opacities", "qmax", "reach", "colors0")
+"""The `Prepared` arrays with one row per Gaussian besides ``sh`` (joined by `StaticPrepared`)."""
 
 
 @njit(parallel=True, cache=True)
@@ -80,15 +111,35 @@ def _cov3d(quats, scales, out):
         out[n, 5] = r20 * r20 * sx + r21 * r21 * sy + r22 * r22 * sz
 
 
+@njit(parallel=True, cache=True)
+def _per_splat(scales, opac, sh, qmax, reach, colors0):
+    """qmax, reach and colors0 of `Prepared` (same float64 arithmetic as the per-camera kernel)."""
+    for n in prange(opac.shape[0]):
+        o = opac[n]
+        if o >= _AMIN:
+            qm = 2.0 * (math.log(o) - _LOG_AMIN)
+            qmax[n] = qm
+            s = max(abs(scales[n, 0]), abs(scales[n, 1]), abs(scales[n, 2]))
+            reach[n] = math.sqrt(max(qm, 0.0)) * s * _REACH_PAD
+        else:
+            qmax[n] = -1.0
+            reach[n] = 0.0
+        for ch in range(3):
+            colors0[n, ch] = max(_C0 * sh[n, 0, ch] + 0.5, 0.0)
+
+
 def prepare(g: Gaussians) -> Prepared:
-    """3D covariances Sigma = R S S^T R^T (world) and contiguous float32 copies, done once per splat."""
+    """The camera-independent data of ``g`` (see `Prepared`), computed once per splat."""
     quats = np.ascontiguousarray(g.quats, np.float64)
     scales = np.ascontiguousarray(g.scales, np.float64)
-    cov = np.empty((len(g), 6), np.float32)
+    n = len(g)
+    cov = np.empty((n, 6), np.float32)
     _cov3d(quats, scales, cov)
-    return Prepared(np.ascontiguousarray(g.means, np.float32), cov,
-                    np.ascontiguousarray(g.opacities, np.float32), np.ascontiguousarray(g.sh, np.float32),
-                    g.sh_degree)
+    opac = np.ascontiguousarray(g.opacities, np.float32)
+    sh = np.ascontiguousarray(g.sh, np.float32)
+    qmax, reach, colors0 = np.empty(n), np.empty(n, np.float32), np.empty((n, 3), np.float32)
+    _per_splat(scales, opac, sh, qmax, reach, colors0)
+    return Prepared(np.ascontiguousarray(g.means, np.float32), cov, opac, sh, g.sh_degree, qmax, reach, colors0)
 
 
 @njit(cache=True, inline="always")
@@ -111,190 +162,318 @@ def _sh_channel(sh, g, ch, deg, x, y, z):
 
 
 @njit(parallel=True, cache=True)
-def _preprocess(means, cov3d, opac, sh, deg, R, t, campos, fx, fy, cx, cy, W, H,
-                uv, conic, steps, depth, rgb, rect, valid):
-    """Per-Gaussian screen quantities; ``rect`` = inclusive pixel box (j0, j1, i0, i1); ``steps`` =
-    exp(-conic) (the recurrence factors of `_rasterize`)."""
+def _project(means, cov3d, opac, qmax, reach, colors0, sh, deg, R, t, campos, fx, fy, cx, cy, W, H, nchunks,
+             rec, zkey, trange, vcount):
+    """Screen records of the Gaussians that reach the image, compacted per block: the k-th such
+    Gaussian of block b is written at slot ``b * _BLOCK + k`` (so slots increase with the Gaussian's
+    index) and ``vcount[b]`` counts them. ``rec`` [N, 16] float32, one 64-byte line per Gaussian:
+    u, v (px), conic A B C (1/px^2), opacity, r g b, camera z (m), the inclusive pixel box j0 j1 i0 i1
+    (the float32 values are those the previous kernel stored, so the images match it); ``zkey``:
+    camera z as float32, the sort key; ``trange``: the box's
+    tile range packed as tx0 | tx1 << 16 | ty0 << 32 | ty1 << 48."""
     n = means.shape[0]
+    nblocks = (n + _BLOCK - 1) // _BLOCK
     tan_x = 0.5 * W / fx
     tan_y = 0.5 * H / fy
     lxp = (W - cx) / fx + _MARGIN * tan_x
     lxn = cx / fx + _MARGIN * tan_x
     lyp = (H - cy) / fy + _MARGIN * tan_y
     lyn = cy / fy + _MARGIN * tan_y
-    for g in prange(n):
-        valid[g] = False
-        o = opac[g]
-        if not (o >= _AMIN):
-            continue
-        mx, my, mz = means[g, 0], means[g, 1], means[g, 2]
-        x = R[0, 0] * mx + R[0, 1] * my + R[0, 2] * mz + t[0]
-        y = R[1, 0] * mx + R[1, 1] * my + R[1, 2] * mz + t[1]
-        z = R[2, 0] * mx + R[2, 1] * my + R[2, 2] * mz + t[2]
-        if not (z > _NEAR):
-            continue
-        tx = z * min(max(x / z, -lxn), lxp)
-        ty = z * min(max(y / z, -lyn), lyp)
-        j00, j02 = fx / z, -fx * tx / (z * z)
-        j11, j12 = fy / z, -fy * ty / (z * z)
-        # T = J W (2x3)
-        a0 = j00 * R[0, 0] + j02 * R[2, 0]
-        a1 = j00 * R[0, 1] + j02 * R[2, 1]
-        a2 = j00 * R[0, 2] + j02 * R[2, 2]
-        b0 = j11 * R[1, 0] + j12 * R[2, 0]
-        b1 = j11 * R[1, 1] + j12 * R[2, 1]
-        b2 = j11 * R[1, 2] + j12 * R[2, 2]
-        sxx, sxy, sxz = cov3d[g, 0], cov3d[g, 1], cov3d[g, 2]
-        syy, syz, szz = cov3d[g, 3], cov3d[g, 4], cov3d[g, 5]
-        # Sigma * a, Sigma * b
-        pa0 = sxx * a0 + sxy * a1 + sxz * a2
-        pa1 = sxy * a0 + syy * a1 + syz * a2
-        pa2 = sxz * a0 + syz * a1 + szz * a2
-        pb0 = sxx * b0 + sxy * b1 + sxz * b2
-        pb1 = sxy * b0 + syy * b1 + syz * b2
-        pb2 = sxz * b0 + syz * b1 + szz * b2
-        ca = a0 * pa0 + a1 * pa1 + a2 * pa2 + _EPS2D
-        cb = a0 * pb0 + a1 * pb1 + a2 * pb2
-        cc = b0 * pb0 + b1 * pb1 + b2 * pb2 + _EPS2D
-        det = ca * cc - cb * cb
-        if not (det > 0.0):
-            continue
-        u = fx * x / z + cx
-        v = fy * y / z + cy
-        qm = 2.0 * (math.log(o) - _LOG_AMIN)
-        r = math.sqrt(max(qm, 0.0))
-        ex = r * math.sqrt(ca)
-        ey = r * math.sqrt(cc)
-        j0 = max(math.ceil(u - ex - 0.5), 0)
-        j1 = min(math.floor(u + ex - 0.5), W - 1)
-        i0 = max(math.ceil(v - ey - 0.5), 0)
-        i1 = min(math.floor(v + ey - 0.5), H - 1)
-        if j0 > j1 or i0 > i1:
-            continue
-        uv[g, 0] = u
-        uv[g, 1] = v
-        conic[g, 0] = cc / det
-        conic[g, 1] = -cb / det
-        conic[g, 2] = ca / det
-        steps[g, 0] = math.exp(-conic[g, 0])   # from the stored (float32) conic the kernel uses
-        steps[g, 1] = math.exp(-conic[g, 1])
-        steps[g, 2] = math.exp(-conic[g, 2])
-        depth[g] = z
-        rect[g, 0] = j0
-        rect[g, 1] = j1
-        rect[g, 2] = i0
-        rect[g, 3] = i1
-        dx, dy, dz = mx - campos[0], my - campos[1], mz - campos[2]
-        nrm = math.sqrt(dx * dx + dy * dy + dz * dz)
-        if nrm > 0.0:
-            dx, dy, dz = dx / nrm, dy / nrm, dz / nrm
-        for ch in range(3):
-            rgb[g, ch] = _sh_channel(sh, g, ch, deg, dx, dy, dz)
-        valid[g] = True
+    for c in prange(nchunks):
+        for b in range(c, nblocks, nchunks):
+            s = b * _BLOCK
+            for g in range(b * _BLOCK, min(n, (b + 1) * _BLOCK)):
+                qm = qmax[g]
+                if not (qm >= 0.0):
+                    continue
+                mx, my, mz = means[g, 0], means[g, 1], means[g, 2]
+                z = R[2, 0] * mx + R[2, 1] * my + R[2, 2] * mz + t[2]
+                if not (z > _NEAR):
+                    continue
+                x = R[0, 0] * mx + R[0, 1] * my + R[0, 2] * mz + t[0]
+                y = R[1, 0] * mx + R[1, 1] * my + R[1, 2] * mz + t[1]
+                tx = z * min(max(x / z, -lxn), lxp)
+                ty = z * min(max(y / z, -lyn), lyp)
+                u = fx * x / z + cx
+                v = fy * y / z + cy
+                # cheap cull: the box half-width r sqrt(a^T Sigma a + eps) <= sqrt(reach^2 |a|^2 + qm eps)
+                # with |a|^2 = (fx/z)^2 (1 + (tx/z)^2) (a = row of J W, W a rotation)
+                rho = reach[g]
+                qe = qm * _EPS2D
+                kx = rho * fx / z
+                bx = math.sqrt(kx * kx * (1.0 + (tx / z) ** 2) + qe) * _REACH_PAD + 1e-3
+                if u + bx < 0.5 or u - bx > W - 0.5:
+                    continue
+                ky = rho * fy / z
+                by = math.sqrt(ky * ky * (1.0 + (ty / z) ** 2) + qe) * _REACH_PAD + 1e-3
+                if v + by < 0.5 or v - by > H - 0.5:
+                    continue
+                j00, j02 = fx / z, -fx * tx / (z * z)
+                j11, j12 = fy / z, -fy * ty / (z * z)
+                # T = J W (2x3)
+                a0 = j00 * R[0, 0] + j02 * R[2, 0]
+                a1 = j00 * R[0, 1] + j02 * R[2, 1]
+                a2 = j00 * R[0, 2] + j02 * R[2, 2]
+                b0 = j11 * R[1, 0] + j12 * R[2, 0]
+                b1 = j11 * R[1, 1] + j12 * R[2, 1]
+                b2 = j11 * R[1, 2] + j12 * R[2, 2]
+                sxx, sxy, sxz = cov3d[g, 0], cov3d[g, 1], cov3d[g, 2]
+                syy, syz, szz = cov3d[g, 3], cov3d[g, 4], cov3d[g, 5]
+                pa0 = sxx * a0 + sxy * a1 + sxz * a2
+                pa1 = sxy * a0 + syy * a1 + syz * a2
+                pa2 = sxz * a0 + syz * a1 + szz * a2
+                pb0 = sxx * b0 + sxy * b1 + sxz * b2
+                pb1 = sxy * b0 + syy * b1 + syz * b2
+                pb2 = sxz * b0 + syz * b1 + szz * b2
+                ca = a0 * pa0 + a1 * pa1 + a2 * pa2 + _EPS2D
+                cb = a0 * pb0 + a1 * pb1 + a2 * pb2
+                cc = b0 * pb0 + b1 * pb1 + b2 * pb2 + _EPS2D
+                det = ca * cc - cb * cb
+                if not (det > 0.0):
+                    continue
+                r = math.sqrt(max(qm, 0.0))
+                ex = r * math.sqrt(ca)
+                ey = r * math.sqrt(cc)
+                j0 = max(math.ceil(u - ex - 0.5), 0)
+                j1 = min(math.floor(u + ex - 0.5), W - 1)
+                i0 = max(math.ceil(v - ey - 0.5), 0)
+                i1 = min(math.floor(v + ey - 0.5), H - 1)
+                if j0 > j1 or i0 > i1:
+                    continue
+                A, B, C = cc / det, -cb / det, ca / det
+                rec[s, 0] = u
+                rec[s, 1] = v
+                rec[s, 2] = A
+                rec[s, 3] = B
+                rec[s, 4] = C
+                rec[s, 5] = opac[g]
+                rec[s, 9] = z
+                rec[s, 10] = j0
+                rec[s, 11] = j1
+                rec[s, 12] = i0
+                rec[s, 13] = i1
+                zkey[s] = z
+                trange[s] = ((j0 // _TILE) | ((j1 // _TILE) << 16) | ((i0 // _TILE) << 32)
+                             | ((i1 // _TILE) << 48))
+                if deg == 0:
+                    rec[s, 6] = colors0[g, 0]
+                    rec[s, 7] = colors0[g, 1]
+                    rec[s, 8] = colors0[g, 2]
+                else:
+                    dx, dy, dz = mx - campos[0], my - campos[1], mz - campos[2]
+                    nrm = math.sqrt(dx * dx + dy * dy + dz * dz)
+                    if nrm > 0.0:
+                        dx, dy, dz = dx / nrm, dy / nrm, dz / nrm
+                    for ch in range(3):
+                        rec[s, 6 + ch] = _sh_channel(sh, g, ch, deg, dx, dy, dz)
+                s += 1
+            vcount[b] = s - b * _BLOCK
 
 
 @njit(cache=True)
-def _bin(valid, depth, rect, ntx, nty):
-    """Tile lists (``offsets`` [n_tiles + 1], ``ids``), each sorted front to back."""
-    idx = np.nonzero(valid)[0]
-    order = idx[np.argsort(depth[idx], kind="mergesort")]
-    counts = np.zeros(ntx * nty + 1, np.int64)
-    for g in order:
-        for ty in range(rect[g, 2] // _TILE, rect[g, 3] // _TILE + 1):
-            for tx in range(rect[g, 0] // _TILE, rect[g, 1] // _TILE + 1):
-                counts[ty * ntx + tx + 1] += 1
-    offsets = np.cumsum(counts)
-    fill = offsets[:-1].copy()
-    ids = np.empty(offsets[-1], np.int32)
-    for g in order:
-        for ty in range(rect[g, 2] // _TILE, rect[g, 3] // _TILE + 1):
-            for tx in range(rect[g, 0] // _TILE, rect[g, 1] // _TILE + 1):
-                k = ty * ntx + tx
-                ids[fill[k]] = g
-                fill[k] += 1
-    return offsets, ids
+def _sort_front_to_back(vcount, zkey, trange, items, tiles, tmp_items, tmp_tiles, keys, tmp_keys):
+    """``items[:n]`` = the valid slots (see `_project`) sorted by camera z, ties by slot (= by Gaussian
+    index), and ``tiles[:n]`` their packed tile ranges: a stable LSD radix sort in three 11-bit passes
+    over the float32 bits of z (z > 0, so the bits order as the values), moving the slot and tile
+    range with the key so that every later pass reads sequentially. Returns n."""
+    zbits = zkey.view(np.int32)
+    n = 0
+    for b in range(vcount.shape[0]):
+        for k in range(vcount[b]):
+            slot = b * _BLOCK + k
+            items[n] = slot
+            tiles[n] = trange[slot]
+            keys[n] = zbits[slot]
+            n += 1
+    hist = np.empty(2049, np.int64)
+    si, st, sk = items, tiles, keys
+    di, dt, dk = tmp_items, tmp_tiles, tmp_keys
+    for shift in (0, 11, 22):
+        hist[:] = 0
+        for k in range(n):
+            hist[((sk[k] >> shift) & 0x7FF) + 1] += 1
+        for d in range(2048):
+            hist[d + 1] += hist[d]
+        for k in range(n):
+            key = sk[k]
+            d = (key >> shift) & 0x7FF
+            j = hist[d]
+            di[j] = si[k]
+            dt[j] = st[k]
+            dk[j] = key
+            hist[d] = j + 1
+        si, di = di, si
+        st, dt = dt, st
+        sk, dk = dk, sk
+    # three passes: the result is in the tmp arrays; copy back
+    for k in range(n):
+        items[k] = si[k]
+        tiles[k] = st[k]
+    return n
+
+
+@njit(parallel=True, cache=True)
+def _count_tiles(tiles, n, ntx, counts):
+    """``counts[c, tile]``: boxes touching the tile among the c-th contiguous chunk of the sorted list."""
+    nchunks = counts.shape[0]
+    for c in prange(nchunks):
+        cnt = counts[c]
+        cnt[:] = 0
+        for k in range(c * n // nchunks, (c + 1) * n // nchunks):
+            tr = tiles[k]
+            tx0, tx1, ty0, ty1 = tr & 0xFFFF, (tr >> 16) & 0xFFFF, (tr >> 32) & 0xFFFF, (tr >> 48) & 0xFFFF
+            for tyy in range(ty0, ty1 + 1):
+                for txx in range(tx0, tx1 + 1):
+                    cnt[tyy * ntx + txx] += 1
+
+
+@njit(cache=True)
+def _tile_starts(counts, starts, offsets):
+    """``offsets`` [n_tiles + 1]: tile lists' bounds; ``starts[c, tile]``: where chunk c writes in it
+    (chunks in order, so each list keeps the sorted order)."""
+    nchunks, n_tiles = counts.shape
+    total = 0
+    for tile in range(n_tiles):
+        offsets[tile] = total
+        for c in range(nchunks):
+            starts[c, tile] = total
+            total += counts[c, tile]
+    offsets[n_tiles] = total
+    return total
+
+
+@njit(parallel=True, cache=True)
+def _fill_tiles(items, tiles, n, ntx, starts, rec, prec):
+    """Copy each Gaussian of the sorted list (front to back) into the lists of the tiles its box
+    touches (``prec``: the records of `_project`, one row per Gaussian-tile pair), each
+    chunk in its own ranges (``starts`` is advanced). One scattered read per Gaussian here makes the
+    rasterizer's reads sequential: a tile's pairs are contiguous and in the order they are drawn."""
+    nchunks = starts.shape[0]
+    for c in prange(nchunks):
+        pos = starts[c]
+        for k in range(c * n // nchunks, (c + 1) * n // nchunks):
+            s = items[k]
+            tr = tiles[k]
+            tx0, tx1, ty0, ty1 = tr & 0xFFFF, (tr >> 16) & 0xFFFF, (tr >> 32) & 0xFFFF, (tr >> 48) & 0xFFFF
+            for tyy in range(ty0, ty1 + 1):
+                for txx in range(tx0, tx1 + 1):
+                    t = tyy * ntx + txx
+                    q = pos[t]
+                    pos[t] = q + 1
+                    for f in range(16):
+                        prec[q, f] = rec[s, f]
+
+
+@njit(cache=True)
+def _deal(offsets, nworkers, worker_start, worker_tiles):
+    """Tiles dealt to ``nworkers`` threads: largest pair count first, each to the least loaded thread
+    (a prange is split statically, so the balance is decided here)."""
+    n_tiles = offsets.shape[0] - 1
+    cost = offsets[1:] - offsets[:-1] + 8
+    order = np.argsort(-cost, kind="mergesort")
+    load = np.zeros(nworkers, np.int64)
+    owner = np.empty(n_tiles, np.int64)
+    for k in range(n_tiles):
+        tile = order[k]
+        w = np.argmin(load)
+        owner[tile] = w
+        load[w] += cost[tile]
+    worker_start[0] = 0
+    for w in range(nworkers):
+        worker_start[w + 1] = worker_start[w] + np.sum(owner == w)
+    fill = worker_start[:-1].copy()
+    for k in range(n_tiles):
+        tile = order[k]
+        w = owner[tile]
+        worker_tiles[fill[w]] = tile
+        fill[w] += 1
 
 
 @njit(parallel=True, cache=True, fastmath=True)
-def _rasterize(offsets, ids, uv, conic, steps, opac, rgb, depth, rect, W, H, ntx, bg,
+def _rasterize(offsets, prec, W, H, ntx, bg, worker_start, worker_tiles,
                out_rgb, out_depth, out_alpha):
-    n_tiles = offsets.shape[0] - 1
-    for tile in prange(n_tiles):
-        ty = tile // ntx
-        tx = tile - ty * ntx
-        x0 = tx * _TILE
-        y0 = ty * _TILE
-        x1 = min(x0 + _TILE, W)
-        y1 = min(y0 + _TILE, H)
-        npix = (x1 - x0) * (y1 - y0)
-        T = np.ones(_TILE * _TILE)
-        acc = np.zeros((_TILE * _TILE, 4))
-        done = np.zeros(_TILE * _TILE, np.bool_)
-        ndone = 0
-        for k in range(offsets[tile], offsets[tile + 1]):
-            if ndone >= npix:
-                break
-            g = ids[k]
-            gi0 = max(rect[g, 2], y0)
-            gi1 = min(rect[g, 3], y1 - 1)
-            gj0 = max(rect[g, 0], x0)
-            gj1 = min(rect[g, 1], x1 - 1)
-            u, v = uv[g, 0], uv[g, 1]
-            A, B, C = conic[g, 0], conic[g, 1], conic[g, 2]
-            o = opac[g]
-            cr, cg, cb, cz = rgb[g, 0], rgb[g, 1], rgb[g, 2], depth[g]
-            # exp(-q/2) over the Gaussian's box by exact multiplicative recurrences: q is
-            # quadratic in the column and in the row, so stepping one pixel multiplies by a
-            # factor that itself changes by a constant exp(-A), exp(-B), exp(-C) (precomputed per Gaussian):
-            # 3 exp per Gaussian-tile pair, none per pixel
-            ea, eb, ec = steps[g, 0], steps[g, 1], steps[g, 2]
-            dx0 = gj0 + 0.5 - u
-            dy = gi0 + 0.5 - v
-            e_row = math.exp(-0.5 * (A * dx0 * dx0 + 2.0 * B * dx0 * dy + C * dy * dy))
-            s_row = math.exp(-0.5 * (C * (2.0 * dy + 1.0) + 2.0 * B * dx0))
-            r_row = math.exp(-0.5 * (A * (2.0 * dx0 + 1.0) + 2.0 * B * dy))
-            for i in range(gi0, gi1 + 1):
-                e = e_row
-                r = r_row
-                e_row *= s_row
-                s_row *= ec
-                r_row *= eb
-                row = (i - y0) * _TILE - x0
-                for j in range(gj0, gj1 + 1):
-                    p = row + j
-                    alpha = min(_AMAX, o * e)
-                    e *= r
-                    r *= ea
-                    if done[p] or alpha < _AMIN:
-                        continue
-                    tp = T[p]
-                    nt = tp * (1.0 - alpha)
-                    if nt < _TMIN:
-                        done[p] = True
-                        ndone += 1
-                        continue
-                    w = alpha * tp
-                    acc[p, 0] += w * cr
-                    acc[p, 1] += w * cg
-                    acc[p, 2] += w * cb
-                    acc[p, 3] += w * cz
-                    T[p] = nt
-        for i in range(y0, y1):
-            for j in range(x0, x1):
-                p = (i - y0) * _TILE + (j - x0)
-                a = 1.0 - T[p]
-                out_rgb[i, j, 0] = acc[p, 0] + T[p] * bg[0]
-                out_rgb[i, j, 1] = acc[p, 1] + T[p] * bg[1]
-                out_rgb[i, j, 2] = acc[p, 2] + T[p] * bg[2]
-                out_alpha[i, j] = a
-                out_depth[i, j] = acc[p, 3] / a if a >= _DMIN else 0.0
+    for w in prange(worker_start.shape[0] - 1):
+        for kt in range(worker_start[w], worker_start[w + 1]):
+            tile = worker_tiles[kt]
+            ty = tile // ntx
+            tx = tile - ty * ntx
+            x0 = tx * _TILE
+            y0 = ty * _TILE
+            x1 = min(x0 + _TILE, W)
+            y1 = min(y0 + _TILE, H)
+            npix = (x1 - x0) * (y1 - y0)
+            T = np.ones(_TILE * _TILE)      # transmittance; 0 once the pixel has stopped
+            T_end = np.ones(_TILE * _TILE)  # the transmittance a stopped pixel ended with
+            acc = np.zeros((_TILE * _TILE, 4))
+            ndone = 0
+            for k in range(offsets[tile], offsets[tile + 1]):
+                if ndone >= npix:
+                    break
+                gi0 = max(int(prec[k, 12]), y0)
+                gi1 = min(int(prec[k, 13]), y1 - 1)
+                gj0 = max(int(prec[k, 10]), x0)
+                gj1 = min(int(prec[k, 11]), x1 - 1)
+                u, v = np.float64(prec[k, 0]), np.float64(prec[k, 1])
+                A, B, C = np.float64(prec[k, 2]), np.float64(prec[k, 3]), np.float64(prec[k, 4])
+                ea, eb, ec = math.exp(-A), math.exp(-B), math.exp(-C)
+                o = np.float64(prec[k, 5])
+                cr, cg, cb, cz = prec[k, 6], prec[k, 7], prec[k, 8], prec[k, 9]
+                # exp(-q/2) over the Gaussian's box by exact multiplicative recurrences: q is
+                # quadratic in the column and in the row, so stepping one pixel multiplies by a
+                # factor that itself changes by a constant exp(-A), exp(-B), exp(-C): 6 exp per
+                # Gaussian-tile pair, none per pixel
+                dx0 = gj0 + 0.5 - u
+                dy = gi0 + 0.5 - v
+                e_row = math.exp(-0.5 * (A * dx0 * dx0 + 2.0 * B * dx0 * dy + C * dy * dy))
+                s_row = math.exp(-0.5 * (C * (2.0 * dy + 1.0) + 2.0 * B * dx0))
+                r_row = math.exp(-0.5 * (A * (2.0 * dx0 + 1.0) + 2.0 * B * dy))
+                for i in range(gi0, gi1 + 1):
+                    e = e_row
+                    r = r_row
+                    e_row *= s_row
+                    s_row *= ec
+                    r_row *= eb
+                    row = (i - y0) * _TILE - x0
+                    for j in range(gj0, gj1 + 1):
+                        p = row + j
+                        alpha = min(_AMAX, o * e)
+                        e *= r
+                        r *= ea
+                        # branch-free skip: alpha < 1/255 adds exactly 0 and leaves T as it is (the
+                        # ellipse edge inside the box is unpredictable; a branch there mispredicts)
+                        alpha = alpha if alpha >= _AMIN else 0.0
+                        tp = T[p]
+                        nt = tp * (1.0 - alpha)
+                        if nt < _TMIN:   # stopped before (T = 0), or this Gaussian stops it
+                            if tp > 0.0:
+                                T_end[p] = tp
+                                T[p] = 0.0
+                                ndone += 1
+                            continue
+                        wgt = alpha * tp
+                        acc[p, 0] += wgt * cr
+                        acc[p, 1] += wgt * cg
+                        acc[p, 2] += wgt * cb
+                        acc[p, 3] += wgt * cz
+                        T[p] = nt
+            for i in range(y0, y1):
+                for j in range(x0, x1):
+                    p = (i - y0) * _TILE + (j - x0)
+                    tf = T[p] if T[p] > 0.0 else T_end[p]
+                    a = 1.0 - tf
+                    out_rgb[i, j, 0] = acc[p, 0] + tf * bg[0]
+                    out_rgb[i, j, 1] = acc[p, 1] + tf * bg[1]
+                    out_rgb[i, j, 2] = acc[p, 2] + tf * bg[2]
+                    out_alpha[i, j] = a
+                    out_depth[i, j] = acc[p, 3] / a if a >= _DMIN else 0.0
 
 
 class StaticPrepared:
     """A static scene's `Prepared` data joined with a moving part per frame, in one reused buffer.
 
     `with_part(part)` equals ``prepare(Gaussians.concatenate([scene, part]))`` (same order, SH padded
-    the same way) but prepares only the part: the scene's covariances are computed once.
+    the same way) but prepares only the part: the scene's per-splat data (covariances, degree-0
+    colours, cull reach) are computed once.
     """
 
     def __init__(self, scene: Prepared) -> None:
@@ -310,10 +489,11 @@ class StaticPrepared:
         if buf is None or len(buf.means) != n + m or buf.sh.shape[1] != k:
             sh = np.zeros((n + m, k, 3), np.float32)
             sh[:n, :s.sh.shape[1]] = s.sh
-            buf = Prepared(np.concatenate([s.means, d.means]), np.concatenate([s.cov3d, d.cov3d]),
-                           np.concatenate([s.opacities, d.opacities]), sh, max(s.sh_degree, d.sh_degree))
+            joined = {name: np.concatenate([getattr(s, name), getattr(d, name)]) for name in PER_SPLAT_ARRAYS}
+            buf = Prepared(sh=sh, sh_degree=max(s.sh_degree, d.sh_degree), **joined)
             self._buffer = buf
-        buf.means[n:], buf.cov3d[n:], buf.opacities[n:] = d.means, d.cov3d, d.opacities
+        for name in PER_SPLAT_ARRAYS:
+            getattr(buf, name)[n:] = getattr(d, name)
         buf.sh[n:] = 0.0
         buf.sh[n:, :d.sh.shape[1]] = d.sh
         buf.sh_degree = max(s.sh_degree, d.sh_degree)
@@ -327,33 +507,59 @@ def set_threads(threads: int) -> int:
     return n
 
 
+def _scratch(prep: Prepared, W: int, H: int, nworkers: int) -> dict:
+    """The per-Gaussian and per-tile scratch arrays of a render, reused while N, the image size and
+    the thread count stay the same (so a long episode of renders allocates nothing but its images)."""
+    n = len(prep.means)
+    key = (n, W, H, nworkers)
+    ws = prep.workspace
+    if ws.get("key") != key:
+        ntx, nty = -(-W // rm.TILE), -(-H // rm.TILE)
+        nchunks = nworkers * _CHUNKS_PER_THREAD
+        nblocks = -(-n // _BLOCK)
+        ws.clear()
+        ws.update(key=key, ntx=ntx, nchunks=nchunks, rec=np.empty((n, 16), np.float32), zkey=np.empty(n, np.float32),
+                  vcount=np.empty(nblocks, np.int64),
+                  trange=np.empty(n, np.int64), items=np.empty(n, np.int32), tiles=np.empty(n, np.int64),
+                  tmp_items=np.empty(n, np.int32), tmp_tiles=np.empty(n, np.int64), keys=np.empty(n, np.int32),
+                  tmp_keys=np.empty(n, np.int32),
+                  counts=np.empty((nchunks, ntx * nty), np.int64), starts=np.empty((nchunks, ntx * nty), np.int64),
+                  offsets=np.empty(ntx * nty + 1, np.int64), pairs=0,
+                  worker_start=np.empty(nworkers + 1, np.int64), worker_tiles=np.empty(ntx * nty, np.int64))
+    return ws
+
+
 def render_prepared(prep: Prepared, T_CW: np.ndarray, fx: float, fy: float, cx: float, cy: float,
                     width: int, height: int, background: np.ndarray, sh_degree: int | None = None):
     """Render one camera from prepared splat data. ``T_CW`` 4x4 world->camera (OpenCV).
 
-    Returns (rgb [H, W, 3], depth [H, W], alpha [H, W]) float32 numpy arrays."""
-    n = len(prep.means)
+    Returns (rgb [H, W, 3], depth [H, W], alpha [H, W]) float32 numpy arrays (new arrays; the
+    scratch arrays in ``prep.workspace`` are reused, so one `Prepared` renders one camera at a time)."""
     T_CW = np.asarray(T_CW, dtype=np.float64)
     R = np.ascontiguousarray(T_CW[:3, :3])
     t = np.ascontiguousarray(T_CW[:3, 3])
     campos = -R.T @ t
     deg = prep.sh_degree if sh_degree is None else min(int(sh_degree), prep.sh_degree)
     W, H = int(width), int(height)
-    uv = np.empty((n, 2), np.float32)
-    conic = np.empty((n, 3), np.float32)
-    steps = np.empty((n, 3), np.float64)
-    depth = np.empty(n, np.float32)
-    rgb = np.empty((n, 3), np.float32)
-    rect = np.empty((n, 4), np.int32)
-    valid = np.empty(n, np.bool_)
-    _preprocess(prep.means, prep.cov3d, prep.opacities, prep.sh, deg, R, t, campos, float(fx), float(fy),
-                float(cx), float(cy), W, H, uv, conic, steps, depth, rgb, rect, valid)
-    ntx, nty = -(-W // rm.TILE), -(-H // rm.TILE)
-    offsets, ids = _bin(valid, depth, rect, ntx, nty)
+    nworkers = numba.get_num_threads()
+    ws = _scratch(prep, W, H, nworkers)
+    ntx = ws["ntx"]
+    _project(prep.means, prep.cov3d, prep.opacities, prep.qmax, prep.reach, prep.colors0, prep.sh, deg, R, t, campos,
+             float(fx), float(fy), float(cx), float(cy), W, H, ws["nchunks"], ws["rec"], ws["zkey"], ws["trange"],
+             ws["vcount"])
+    n = _sort_front_to_back(ws["vcount"], ws["zkey"], ws["trange"], ws["items"], ws["tiles"], ws["tmp_items"],
+                            ws["tmp_tiles"], ws["keys"], ws["tmp_keys"])
+    _count_tiles(ws["tiles"], n, ntx, ws["counts"])
+    total = _tile_starts(ws["counts"], ws["starts"], ws["offsets"])
+    if ws["pairs"] < total:   # pair records, grown by 25 % steps
+        cap = int(total * 1.25) + 1024
+        ws.update(pairs=cap, prec=np.empty((cap, 16), np.float32))
+    _fill_tiles(ws["items"], ws["tiles"], n, ntx, ws["starts"], ws["rec"], ws["prec"])
+    _deal(ws["offsets"], nworkers, ws["worker_start"], ws["worker_tiles"])
     out_rgb = np.empty((H, W, 3), np.float32)
     out_depth = np.empty((H, W), np.float32)
     out_alpha = np.empty((H, W), np.float32)
     bg = np.ascontiguousarray(background, dtype=np.float64).reshape(3)
-    _rasterize(offsets, ids, uv, conic, steps, prep.opacities, rgb, depth, rect, W, H, ntx, bg,
-               out_rgb, out_depth, out_alpha)
+    _rasterize(ws["offsets"], ws["prec"], W, H, ntx, bg, ws["worker_start"],
+               ws["worker_tiles"], out_rgb, out_depth, out_alpha)
     return out_rgb, out_depth, out_alpha
