@@ -524,7 +524,7 @@ def _scratch(prep: Prepared, W: int, H: int, nworkers: int) -> dict:
                   tmp_items=np.empty(n, np.int32), tmp_tiles=np.empty(n, np.int64), keys=np.empty(n, np.int32),
                   tmp_keys=np.empty(n, np.int32),
                   counts=np.empty((nchunks, ntx * nty), np.int64), starts=np.empty((nchunks, ntx * nty), np.int64),
-                  offsets=np.empty(ntx * nty + 1, np.int64), pairs=0,
+                  offsets=np.empty(ntx * nty + 1, np.int64), pairs=0, prec=np.empty((0, 16), np.float32),
                   worker_start=np.empty(nworkers + 1, np.int64), worker_tiles=np.empty(ntx * nty, np.int64))
     return ws
 
