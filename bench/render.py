@@ -116,6 +116,22 @@ def fps(fn: Callable[[Camera], object], cams: list[Camera], frames: int) -> floa
     return frames / (time.perf_counter() - t0)
 
 
+def paired_fps(fns: dict[str, Callable[[Camera], object]], cams: list[Camera], rounds: int) -> dict[str, float]:
+    """Frames/s of each renderer in ``fns`` over ``cams``: every camera is rendered by each renderer in
+    turn, ``rounds`` times, and each (renderer, camera) keeps its fastest wall time, so a load spike
+    on a shared machine hits the renderers alike and a spike in one round is discarded."""
+    for fn in fns.values():
+        fn(cams[0])  # warm-up (compile, scratch arrays)
+    best = {name: [float("inf")] * len(cams) for name in fns}
+    for _ in range(rounds):
+        for k, cam in enumerate(cams):
+            for name, fn in fns.items():
+                t0 = time.perf_counter()
+                fn(cam)
+                best[name][k] = min(best[name][k], time.perf_counter() - t0)
+    return {name: len(cams) / sum(times) for name, times in best.items()}
+
+
 def kernel_renderer(kernel, prep, size: int) -> Callable[[Camera], tuple]:
     """One-camera frame of ``kernel`` (the cpu module or the frozen baseline) from its prepared data."""
     bg = np.zeros(3)
@@ -152,7 +168,8 @@ def bench_scenes(size: int, count: int, splats: Path, quick: bool) -> list[Bench
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="fewer frames, no 1M row")
-    ap.add_argument("--frames", type=int, default=None, help="frames per measurement (default 8, quick 3)")
+    ap.add_argument("--frames", type=int, default=None, help="cameras per scene (default 8, quick 4)")
+    ap.add_argument("--rounds", type=int, default=None, help="renders per camera, fastest kept (default 3, quick 2)")
     ap.add_argument("--size", type=int, default=256, help="image width and height, px")
     ap.add_argument("--splats", type=Path, default=DEFAULT_SPLATS, help="folder of the real splats")
     ap.add_argument("--no-torch", action="store_true", help="skip the torch backend")
@@ -164,10 +181,12 @@ def main() -> None:
     from airvla_synth.render import cpu as new
     from airvla_synth.render.api import gsplat_available, render_batch
 
-    frames = args.frames or (3 if args.quick else 8)
+    frames = args.frames or (4 if args.quick else 8)
+    rounds = args.rounds or (2 if args.quick else 3)
     threads = sorted({1, min(2, numba.config.NUMBA_NUM_THREADS)})
     has_gsplat = gsplat_available()
-    print(f"numba threads available: {numba.config.NUMBA_NUM_THREADS}; {args.size} px; {frames} frames per cell; "
+    print(f"numba threads available: {numba.config.NUMBA_NUM_THREADS}; {args.size} px; {frames} cameras per scene, "
+          f"each rendered {rounds} times by old and new in turn, fastest kept; "
           f"old = bench/render_baseline_kernel.py (frozen), new = airvla_synth/render/cpu.py")
     cols = [f"{k} {t}t" for t in threads for k in ("old", "new")]
     header = f"{'scene':<28} {'N':>8} " + " ".join(f"{c:>8}" for c in cols)
@@ -184,8 +203,9 @@ def main() -> None:
         f = {}
         for t in threads:
             new.set_threads(t)
-            for name, kernel in (("old", old), ("new", new)):
-                f[name, t] = fps(kernel_renderer(kernel, preps[name], args.size), cams, frames)
+            got = paired_fps({name: kernel_renderer(kernel, preps[name], args.size)
+                              for name, kernel in (("old", old), ("new", new))}, cams, rounds)
+            f.update({(name, t): v for name, v in got.items()})
         new.set_threads(0)
         t1, t2 = threads[0], threads[-1]
         img_old = old.render_prepared(preps["old"], cams[0].T_CW, cams[0].fx, cams[0].fy, cams[0].cx, cams[0].cy,

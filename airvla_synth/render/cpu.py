@@ -59,8 +59,13 @@ _C2 = SH_C2
 _C3 = SH_C3
 
 
-_BLOCK = 1024
-"""Gaussians per block of `_project` / `_fill`; blocks are dealt round-robin to the chunks."""
+_BLOCK = 256
+"""Gaussians per block: the unit of the block cull (a bounding sphere per block, tested against the
+frustum before any of its Gaussians is read) and of the compact slots of `_project`; blocks are
+dealt round-robin to the chunks."""
+_EDGE_PX = 3.0
+"""Pixels added to each image edge by the block cull: covers the 0.3 px^2 low-pass (at most
+sqrt(2 ln 255 * 0.3) = 1.83 px of box growth) and the pixel-centre rounding of the box."""
 _CHUNKS_PER_THREAD = 4
 _REACH_PAD = 1.0 + 1e-4
 """Relative slack of the cheap cull's bound (float32 covariances; the exact test follows)."""
@@ -73,7 +78,9 @@ class Prepared:
     qmax [N] float64 (2 ln(255 o), the squared Mahalanobis radius of the 1/255 ellipse; -1 where
     o < 1/255), reach [N] (sqrt(qmax) * largest scale, m: no part of the Gaussian with alpha >= 1/255
     is farther than this from its mean) and colors0 [N, 3] (the degree-0 colour
-    max(SH_C0 sh_0 + 0.5, 0)). ``workspace`` holds the renderer's scratch arrays (reused)."""
+    max(SH_C0 sh_0 + 0.5, 0)); per block of `_BLOCK` consecutive Gaussians a bounding sphere of the
+    means (block_centre [B, 3], block_radius [B], m) and the largest reach (block_reach [B], m), for
+    the block cull. ``workspace`` holds the renderer's scratch arrays (reused)."""
 
     means: np.ndarray
     cov3d: np.ndarray
@@ -83,7 +90,16 @@ class Prepared:
     qmax: np.ndarray
     reach: np.ndarray
     colors0: np.ndarray
+    block_centre: np.ndarray = None
+    block_radius: np.ndarray = None
+    block_reach: np.ndarray = None
     workspace: dict = field(default_factory=dict, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.block_centre is None:
+            nb = -(-len(self.means) // _BLOCK)
+            self.block_centre, self.block_radius, self.block_reach = np.empty((nb, 3)), np.empty(nb), np.empty(nb)
+            _block_bounds(self.means, self.reach, 0, self.block_centre, self.block_radius, self.block_reach)
 
 
 PER_SPLAT_ARRAYS = ("means", "cov3d", "opacities", "qmax", "reach", "colors0")
@@ -128,6 +144,29 @@ def _per_splat(scales, opac, sh, qmax, reach, colors0):
             colors0[n, ch] = max(_C0 * sh[n, 0, ch] + 0.5, 0.0)
 
 
+@njit(cache=True)
+def _block_bounds(means, reach, b0, centre, radius, block_reach):
+    """Bounding spheres (centre, radius, m) and largest reach of blocks b0.. of ``means``."""
+    n = means.shape[0]
+    for b in range(b0, centre.shape[0]):
+        lo, hi = b * _BLOCK, min(n, (b + 1) * _BLOCK)
+        cx = cy = cz = 0.0
+        for g in range(lo, hi):
+            cx += means[g, 0]
+            cy += means[g, 1]
+            cz += means[g, 2]
+        cx, cy, cz = cx / (hi - lo), cy / (hi - lo), cz / (hi - lo)
+        r2 = 0.0
+        rho = 0.0
+        for g in range(lo, hi):
+            dx, dy, dz = means[g, 0] - cx, means[g, 1] - cy, means[g, 2] - cz
+            r2 = max(r2, dx * dx + dy * dy + dz * dz)
+            rho = max(rho, reach[g])
+        centre[b, 0], centre[b, 1], centre[b, 2] = cx, cy, cz
+        radius[b] = math.sqrt(r2) * (1.0 + 1e-6) + 1e-6
+        block_reach[b] = rho
+
+
 def prepare(g: Gaussians) -> Prepared:
     """The camera-independent data of ``g`` (see `Prepared`), computed once per splat."""
     quats = np.ascontiguousarray(g.quats, np.float64)
@@ -163,7 +202,7 @@ def _sh_channel(sh, g, ch, deg, x, y, z):
 
 @njit(parallel=True, cache=True)
 def _project(means, cov3d, opac, qmax, reach, colors0, sh, deg, R, t, campos, fx, fy, cx, cy, W, H, nchunks,
-             rec, zkey, trange, vcount):
+             block_centre, block_radius, block_reach, rec, zkey, trange, vcount):
     """Screen records of the Gaussians that reach the image, compacted per block: the k-th such
     Gaussian of block b is written at slot ``b * _BLOCK + k`` (so slots increase with the Gaussian's
     index) and ``vcount[b]`` counts them. ``rec`` [N, 16] float32, one 64-byte line per Gaussian:
@@ -179,9 +218,30 @@ def _project(means, cov3d, opac, qmax, reach, colors0, sh, deg, R, t, campos, fx
     lxn = cx / fx + _MARGIN * tan_x
     lyp = (H - cy) / fy + _MARGIN * tan_y
     lyn = cy / fy + _MARGIN * tan_y
+    # block cull: a Gaussian at camera (x, y, z), z > 0, with reach rho can reach the image only if
+    # x + kxn z + rho sx >= 0 (left edge; kxn = (cx + edge) / fx, sx = sqrt(1 + clamp^2) bounds the
+    # Jacobian's row norm z |a| / fx), and likewise for the other three edges; over a block's sphere
+    # (centre c, radius r) the left side is at most its value at c + r sqrt(1 + kxn^2)
+    kxn, kxp = (cx + _EDGE_PX) / fx, (W - cx + _EDGE_PX) / fx
+    kyn, kyp = (cy + _EDGE_PX) / fy, (H - cy + _EDGE_PX) / fy
+    sx = math.sqrt(1.0 + max(lxn, lxp) ** 2) * _REACH_PAD
+    sy = math.sqrt(1.0 + max(lyn, lyp) ** 2) * _REACH_PAD
+    nxn, nxp = math.sqrt(1.0 + kxn * kxn), math.sqrt(1.0 + kxp * kxp)
+    nyn, nyp = math.sqrt(1.0 + kyn * kyn), math.sqrt(1.0 + kyp * kyp)
     for c in prange(nchunks):
         for b in range(c, nblocks, nchunks):
             s = b * _BLOCK
+            bx, by, bz = block_centre[b, 0], block_centre[b, 1], block_centre[b, 2]
+            zc = R[2, 0] * bx + R[2, 1] * by + R[2, 2] * bz + t[2]
+            xc = R[0, 0] * bx + R[0, 1] * by + R[0, 2] * bz + t[0]
+            yc = R[1, 0] * bx + R[1, 1] * by + R[1, 2] * bz + t[1]
+            rb, rr = block_radius[b], block_reach[b]
+            if (zc + rb <= _NEAR or xc + kxn * zc + rb * nxn + rr * sx < 0.0
+                    or -xc + kxp * zc + rb * nxp + rr * sx < 0.0
+                    or yc + kyn * zc + rb * nyn + rr * sy < 0.0
+                    or -yc + kyp * zc + rb * nyp + rr * sy < 0.0):
+                vcount[b] = 0
+                continue
             for g in range(b * _BLOCK, min(n, (b + 1) * _BLOCK)):
                 qm = qmax[g]
                 if not (qm >= 0.0):
@@ -494,6 +554,8 @@ class StaticPrepared:
             self._buffer = buf
         for name in PER_SPLAT_ARRAYS:
             getattr(buf, name)[n:] = getattr(d, name)
+        # the scene's whole blocks keep their bounds; the blocks holding the part are recomputed
+        _block_bounds(buf.means, buf.reach, n // _BLOCK, buf.block_centre, buf.block_radius, buf.block_reach)
         buf.sh[n:] = 0.0
         buf.sh[n:, :d.sh.shape[1]] = d.sh
         buf.sh_degree = max(s.sh_degree, d.sh_degree)
@@ -545,8 +607,8 @@ def render_prepared(prep: Prepared, T_CW: np.ndarray, fx: float, fy: float, cx: 
     ws = _scratch(prep, W, H, nworkers)
     ntx = ws["ntx"]
     _project(prep.means, prep.cov3d, prep.opacities, prep.qmax, prep.reach, prep.colors0, prep.sh, deg, R, t, campos,
-             float(fx), float(fy), float(cx), float(cy), W, H, ws["nchunks"], ws["rec"], ws["zkey"], ws["trange"],
-             ws["vcount"])
+             float(fx), float(fy), float(cx), float(cy), W, H, ws["nchunks"], prep.block_centre, prep.block_radius,
+             prep.block_reach, ws["rec"], ws["zkey"], ws["trange"], ws["vcount"])
     n = _sort_front_to_back(ws["vcount"], ws["zkey"], ws["trange"], ws["items"], ws["tiles"], ws["tmp_items"],
                             ws["tmp_tiles"], ws["keys"], ws["tmp_keys"])
     _count_tiles(ws["tiles"], n, ntx, ws["counts"])
