@@ -48,23 +48,28 @@ class BenchScene:
 
 
 def procedural_room(n: int, size: int, count: int) -> BenchScene:
-    """The procedural gate_left room with ``n`` Gaussians; ``count`` 90 deg HFOV cameras at 1.2 m
-    height on an ellipse round the room centre, looking ahead and slightly down."""
+    """The procedural gate_left room with ``n`` Gaussians seen from `room_cameras`."""
     from airvla_synth.scene.spec import load_scene
     from airvla_synth.splats.procedural import build_room_splat
 
     spec = load_scene("gate_left")
     spec = dataclasses.replace(spec, splat=dataclasses.replace(spec.splat, gaussians=max(n, 1000)))
     g = build_room_splat(spec)
-    lo, hi = np.asarray(spec.room.min, float), np.asarray(spec.room.max, float)
+    cams = room_cameras(np.asarray(spec.room.min, float), np.asarray(spec.room.max, float), size, count)
+    return BenchScene(f"procedural gate_left {len(g) // 1000}k", g, cams)
+
+
+def room_cameras(lo: np.ndarray, hi: np.ndarray, size: int, count: int) -> list[Camera]:
+    """``count`` 90 deg HFOV cameras in the room box (lo, hi) (world, m) at 1.2 m height (at most
+    the box's middle) on an ellipse round its centre, looking ahead and slightly down."""
     c, r = 0.5 * (lo + hi), 0.25 * (hi - lo)
     cams = []
     for k in range(count):
         a = 2 * np.pi * k / count
-        eye = np.array([c[0] + r[0] * np.cos(a), c[1] + r[1] * np.sin(a), lo[2] + 1.2])
+        eye = np.array([c[0] + r[0] * np.cos(a), c[1] + r[1] * np.sin(a), min(lo[2] + 1.2, c[2])])
         target = eye + np.array([np.cos(a + 1.2), np.sin(a + 1.2), -0.25])
         cams.append(Camera.from_fov(geo.look_at(eye, target), 90.0, size, size))
-    return BenchScene(f"procedural gate_left {len(g) // 1000}k", g, cams)
+    return cams
 
 
 def object_scene(name: str, g: Gaussians, size: int, count: int) -> BenchScene:
@@ -139,7 +144,9 @@ def kernel_renderer(kernel, prep, size: int) -> Callable[[Camera], tuple]:
 
 
 def psnr(a: np.ndarray, b: np.ndarray) -> float:
-    """PSNR (dB) of two [0, 1] images (inf when equal)."""
+    """PSNR (dB) of two images with values in [0, 1] (clipped to it; inf when equal)."""
+    if np.shape(a) != np.shape(b):
+        raise ValueError(f"images of different shapes {np.shape(a)} and {np.shape(b)}")
     mse = float(np.mean((np.clip(np.asarray(a, float), 0, 1) - np.clip(np.asarray(b, float), 0, 1)) ** 2))
     return float("inf") if mse == 0 else 10.0 * np.log10(1.0 / mse)
 
