@@ -330,45 +330,71 @@ def _project(means, cov3d, opac, qmax, reach, colors0, sh, deg, R, t, campos, fx
             vcount[b] = s - b * _BLOCK
 
 
-@njit(cache=True)
-def _sort_front_to_back(vcount, zkey, trange, items, tiles, tmp_items, tmp_tiles, keys, tmp_keys):
-    """``items[:n]`` = the valid slots (see `_project`) sorted by camera z, ties by slot (= by Gaussian
-    index), and ``tiles[:n]`` their packed tile ranges: a stable LSD radix sort in three 11-bit passes
-    over the float32 bits of z (z > 0, so the bits order as the values), moving the slot and tile
-    range with the key so that every later pass reads sequentially. Returns n."""
-    zbits = zkey.view(np.int32)
-    n = 0
-    for b in range(vcount.shape[0]):
-        for k in range(vcount[b]):
-            slot = b * _BLOCK + k
-            items[n] = slot
-            tiles[n] = trange[slot]
-            keys[n] = zbits[slot]
-            n += 1
-    hist = np.empty(2049, np.int64)
-    si, st, sk = items, tiles, keys
-    di, dt, dk = tmp_items, tmp_tiles, tmp_keys
-    for shift in (0, 11, 22):
-        hist[:] = 0
-        for k in range(n):
-            hist[((sk[k] >> shift) & 0x7FF) + 1] += 1
-        for d in range(2048):
-            hist[d + 1] += hist[d]
-        for k in range(n):
+@njit(parallel=True, cache=True)
+def _radix_pass(sk, si, st, dk, di, dt, n, shift, hist):
+    """One stable counting-sort pass of (key, slot, tile range) by the 11-bit digit of the key at
+    ``shift``: chunks of the list histogram their digits in parallel, a prefix sum over (digit,
+    chunk) gives each chunk its write position per digit, and the chunks scatter in parallel (chunk
+    order is kept, so the pass is stable)."""
+    nchunks = hist.shape[0]
+    for c in prange(nchunks):
+        h = hist[c]
+        h[:] = 0
+        for k in range(c * n // nchunks, (c + 1) * n // nchunks):
+            h[(sk[k] >> shift) & 0x7FF] += 1
+    total = 0
+    for d in range(2048):
+        for c in range(nchunks):
+            v = hist[c, d]
+            hist[c, d] = total
+            total += v
+    for c in prange(nchunks):
+        h = hist[c]
+        for k in range(c * n // nchunks, (c + 1) * n // nchunks):
             key = sk[k]
             d = (key >> shift) & 0x7FF
-            j = hist[d]
+            j = h[d]
             di[j] = si[k]
             dt[j] = st[k]
             dk[j] = key
-            hist[d] = j + 1
-        si, di = di, si
-        st, dt = dt, st
-        sk, dk = dk, sk
-    # three passes: the result is in the tmp arrays; copy back
-    for k in range(n):
-        items[k] = si[k]
-        tiles[k] = st[k]
+            h[d] = j + 1
+
+
+@njit(parallel=True, cache=True)
+def _gather_valid(vcount, zkey, trange, items, tiles, keys):
+    """The valid slots in slot order (= Gaussian index order) with their tile ranges and z bits;
+    returns their count."""
+    nb = vcount.shape[0]
+    base = np.empty(nb + 1, np.int64)
+    base[0] = 0
+    for b in range(nb):
+        base[b + 1] = base[b] + vcount[b]
+    zbits = zkey.view(np.int32)
+    for b in prange(nb):
+        for k in range(vcount[b]):
+            slot = b * _BLOCK + k
+            q = base[b] + k
+            items[q] = slot
+            tiles[q] = trange[slot]
+            keys[q] = zbits[slot]
+    return base[nb]
+
+
+def _sort_front_to_back(ws: dict) -> int:
+    """``ws["items"][:n]`` = the valid slots (see `_project`) sorted by camera z, ties by slot (= by
+    Gaussian index), and ``ws["tiles"][:n]`` their packed tile ranges: a stable LSD radix sort in
+    three parallel 11-bit passes over the float32 bits of z (z > 0, so the bits order as the values;
+    31 bits), moving the slot and tile range with the key so that every later phase reads
+    sequentially. Returns n."""
+    n = _gather_valid(ws["vcount"], ws["zkey"], ws["trange"], ws["items"], ws["tiles"], ws["keys"])
+    src = (ws["keys"], ws["items"], ws["tiles"])
+    dst = (ws["tmp_keys"], ws["tmp_items"], ws["tmp_tiles"])
+    for shift in (0, 11, 22):
+        _radix_pass(*src, *dst, n, shift, ws["hist"])
+        src, dst = dst, src
+    ws["items"], ws["tmp_items"] = src[1], dst[1]    # three passes: the result is in the other buffers
+    ws["tiles"], ws["tmp_tiles"] = src[2], dst[2]
+    ws["keys"], ws["tmp_keys"] = src[0], dst[0]
     return n
 
 
@@ -584,7 +610,7 @@ def _scratch(prep: Prepared, W: int, H: int, nworkers: int) -> dict:
                   vcount=np.empty(nblocks, np.int64),
                   trange=np.empty(n, np.int64), items=np.empty(n, np.int32), tiles=np.empty(n, np.int64),
                   tmp_items=np.empty(n, np.int32), tmp_tiles=np.empty(n, np.int64), keys=np.empty(n, np.int32),
-                  tmp_keys=np.empty(n, np.int32),
+                  tmp_keys=np.empty(n, np.int32), hist=np.empty((nchunks, 2048), np.int64),
                   counts=np.empty((nchunks, ntx * nty), np.int64), starts=np.empty((nchunks, ntx * nty), np.int64),
                   offsets=np.empty(ntx * nty + 1, np.int64), pairs=0, prec=np.empty((0, 16), np.float32),
                   worker_start=np.empty(nworkers + 1, np.int64), worker_tiles=np.empty(ntx * nty, np.int64))
@@ -609,8 +635,7 @@ def render_prepared(prep: Prepared, T_CW: np.ndarray, fx: float, fy: float, cx: 
     _project(prep.means, prep.cov3d, prep.opacities, prep.qmax, prep.reach, prep.colors0, prep.sh, deg, R, t, campos,
              float(fx), float(fy), float(cx), float(cy), W, H, ws["nchunks"], prep.block_centre, prep.block_radius,
              prep.block_reach, ws["rec"], ws["zkey"], ws["trange"], ws["vcount"])
-    n = _sort_front_to_back(ws["vcount"], ws["zkey"], ws["trange"], ws["items"], ws["tiles"], ws["tmp_items"],
-                            ws["tmp_tiles"], ws["keys"], ws["tmp_keys"])
+    n = _sort_front_to_back(ws)
     _count_tiles(ws["tiles"], n, ntx, ws["counts"])
     total = _tile_starts(ws["counts"], ws["starts"], ws["offsets"])
     if ws["pairs"] < total:   # pair records, grown by 25 % steps
