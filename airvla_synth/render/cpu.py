@@ -231,10 +231,10 @@ def _project(means, cov3d, opac, qmax, reach, colors0, sh, deg, R, t, campos, fx
     for c in prange(nchunks):
         for b in range(c, nblocks, nchunks):
             s = b * _BLOCK
-            bx, by, bz = block_centre[b, 0], block_centre[b, 1], block_centre[b, 2]
-            zc = R[2, 0] * bx + R[2, 1] * by + R[2, 2] * bz + t[2]
-            xc = R[0, 0] * bx + R[0, 1] * by + R[0, 2] * bz + t[0]
-            yc = R[1, 0] * bx + R[1, 1] * by + R[1, 2] * bz + t[1]
+            ox, oy, oz = block_centre[b, 0], block_centre[b, 1], block_centre[b, 2]
+            zc = R[2, 0] * ox + R[2, 1] * oy + R[2, 2] * oz + t[2]
+            xc = R[0, 0] * ox + R[0, 1] * oy + R[0, 2] * oz + t[0]
+            yc = R[1, 0] * ox + R[1, 1] * oy + R[1, 2] * oz + t[1]
             rb, rr = block_radius[b], block_reach[b]
             if (zc + rb <= _NEAR or xc + kxn * zc + rb * nxn + rr * sx < 0.0
                     or -xc + kxp * zc + rb * nxp + rr * sx < 0.0

@@ -380,3 +380,64 @@ def test_real_splat_renders_the_same_on_cpu_and_torch(shared_data):
     assert 0.2 < a.alpha.mean() < 0.95 and a.rgb.std() > 0.1
     assert psnr(a.rgb, b.rgb) >= 40.0
     assert np.abs(a.alpha - b.alpha).max() < 1e-3
+
+
+def test_cpu_culls_nothing_visible_near_the_image_edges():
+    """Round Gaussians centred outside the image whose 1/255 ellipses reach a few pixels into it, in
+    clusters of one 256-Gaussian block each (the block cull's unit): neither the block cull nor the
+    per-Gaussian cheap cull may drop them (their bounds are tight for round Gaussians)."""
+    rng = np.random.default_rng(21)
+    cam = look_camera(48, 40, hfov=70.0)
+    means = []
+    for k, slope in enumerate(np.linspace(0.72, 1.05, 13)):      # x/z or y/z beyond the half-FOV (0.70 / 0.58)
+        for axis, sign in ((0, -1), (0, 1), (1, -1), (1, 1)):
+            c = np.array([0.0, 0.0, 2.0])
+            c[1 - axis] = (k / 12 - 0.5) * (1.0 if axis == 0 else 1.2)   # spread along the edge
+            c[axis] = sign * (slope if axis == 0 else slope * 40 / 48) * c[2]
+            means.append(c + rng.normal(scale=1e-4, size=(256, 3)))
+    m = np.concatenate(means)
+    n = len(m)
+    g = Gaussians(m, np.tile([1.0, 0, 0, 0], (n, 1)), np.full((n, 3), 0.12), np.full(n, 0.05),
+                  rng.normal(scale=0.5, size=(n, 1, 3)))
+    ref_rgb, _, ref_alpha, _ = reference_render(g, cam)
+    r = render(g, cam, backend="cpu")
+    edges = np.concatenate([ref_alpha[:, 0], ref_alpha[:, -1], ref_alpha[0], ref_alpha[-1]])
+    assert (edges > 0.01).mean() > 0.15 and ref_alpha[15:25, 18:30].max() == 0  # reach the edges only
+    assert psnr(r.rgb, ref_rgb) >= 40.0
+    assert np.abs(r.alpha - ref_alpha).max() < 1e-3
+
+
+def test_equal_depths_composite_in_index_order():
+    """Two overlapping Gaussians at the same camera z: the one listed first is in front (stable order)."""
+    m = [[-0.02, 0.0, 2.0], [0.02, 0.0, 2.0]]
+    red_first = Gaussians.from_colors(m, [[1, 0, 0, 0]] * 2, [[0.1] * 3] * 2, [0.9, 0.9], [[1, 0, 0], [0, 0, 1]])
+    blue_first = Gaussians.from_colors(m[::-1], [[1, 0, 0, 0]] * 2, [[0.1] * 3] * 2, [0.9, 0.9],
+                                       [[0, 0, 1], [1, 0, 0]])
+    cam = look_camera(32, 32)
+    a, b = render(red_first, cam, backend="cpu"), render(blue_first, cam, backend="cpu")
+    centre = a.rgb[16, 16]
+    assert centre[0] > centre[2] + 0.3                                        # red drawn in front
+    assert b.rgb[16, 16][2] > b.rgb[16, 16][0] + 0.3
+    for g, r in ((red_first, a), (blue_first, b)):
+        assert psnr(r.rgb, reference_render(g, cam)[0]) >= 40.0
+
+
+@pytest.mark.parametrize("n_scene", [256 * 3, 1000])
+def test_static_scene_renders_equal_the_concatenated_splat(n_scene):
+    """`StaticScene` (the room prepared once, the moving part per call) gives the images of rendering
+    the concatenated splat, for a part starting on a block boundary and inside a block, as it moves."""
+    from airvla_synth.render.api import StaticScene
+
+    rng = np.random.default_rng(n_scene)
+    scene = random_scene(rng, n_scene, degree=1)
+    static = StaticScene(scene, "cpu")
+    cams = [look_camera(T_WC=geo.make_transform(np.eye(3), [x, 0, 0])) for x in (-0.2, 0.2)]
+    for step in range(3):
+        part = random_scene(np.random.default_rng(100 + step), 40, degree=0, depth=(1.0 + step, 2.0 + step))
+        got = static.render(part, cams)
+        want = render_batch(Gaussians.concatenate([scene, part]), cams, backend="cpu")
+        for a, b in zip(got, want, strict=True):
+            np.testing.assert_array_equal(a.rgb, b.rgb)
+            np.testing.assert_array_equal(a.depth, b.depth)
+    alone = static.render(None, cams[:1])[0]
+    np.testing.assert_array_equal(alone.rgb, render(scene, cams[0], backend="cpu").rgb)
