@@ -38,7 +38,9 @@ from dataclasses import dataclass, field
 
 import numba
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from airvla_synth.render import model as rm
 from airvla_synth.render.sh import SH_C0, SH_C1, SH_C2, SH_C3
@@ -66,9 +68,26 @@ dealt round-robin to the chunks."""
 _EDGE_PX = 3.0
 """Pixels added to each image edge by the block cull: covers the 0.3 px^2 low-pass (at most
 sqrt(2 ln 255 * 0.3) = 1.83 px of box growth) and the pixel-centre rounding of the box."""
-_CHUNKS_PER_THREAD = 4
+_CHUNKS_PER_THREAD = 8
 _REACH_PAD = 1.0 + 1e-4
 """Relative slack of the cheap cull's bound (float32 covariances; the exact test follows)."""
+
+
+@intrinsic
+def _fetch_add(typingctx, counter, index, value):
+    """Atomically ``counter[index] += value`` (int64 array); returns the value before. The work queue
+    of the parallel phases: each thread takes the next piece when it is free, so a thread that the OS
+    deschedules (a shared machine) or that drew costly pieces does not hold the others up, as a
+    static split of a prange would."""
+    sig = types.int64(counter, index, value)
+
+    def codegen(context, builder, signature, args):
+        aryty = signature.args[0]
+        ary = context.make_array(aryty)(context, builder, args[0])
+        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1]])
+        return builder.atomic_rmw("add", ptr, args[2], "monotonic")
+
+    return sig, codegen
 
 
 @dataclass(eq=False)
@@ -201,7 +220,7 @@ def _sh_channel(sh, g, ch, deg, x, y, z):
 
 
 @njit(parallel=True, cache=True)
-def _project(means, cov3d, opac, qmax, reach, colors0, sh, deg, R, t, campos, fx, fy, cx, cy, W, H, nchunks,
+def _project(means, cov3d, opac, qmax, reach, colors0, sh, deg, R, t, campos, fx, fy, cx, cy, W, H, nthreads,
              block_centre, block_radius, block_reach, rec, zkey, trange, vcount):
     """Screen records of the Gaussians that reach the image, compacted per block: the k-th such
     Gaussian of block b is written at slot ``b * _BLOCK + k`` (so slots increase with the Gaussian's
@@ -228,8 +247,12 @@ def _project(means, cov3d, opac, qmax, reach, colors0, sh, deg, R, t, campos, fx
     sy = math.sqrt(1.0 + max(lyn, lyp) ** 2) * _REACH_PAD
     nxn, nxp = math.sqrt(1.0 + kxn * kxn), math.sqrt(1.0 + kxp * kxp)
     nyn, nyp = math.sqrt(1.0 + kyn * kyn), math.sqrt(1.0 + kyp * kyp)
-    for c in prange(nchunks):
-        for b in range(c, nblocks, nchunks):
+    queue = np.zeros(1, np.int64)
+    for _w in prange(nthreads):
+        while True:
+            b = _fetch_add(queue, 0, 1)
+            if b >= nblocks:
+                break
             s = b * _BLOCK
             ox, oy, oz = block_centre[b, 0], block_centre[b, 1], block_centre[b, 2]
             zc = R[2, 0] * ox + R[2, 1] * oy + R[2, 2] * oz + t[2]
@@ -331,33 +354,43 @@ def _project(means, cov3d, opac, qmax, reach, colors0, sh, deg, R, t, campos, fx
 
 
 @njit(parallel=True, cache=True)
-def _radix_pass(sk, si, st, dk, di, dt, n, shift, hist):
+def _radix_pass(sk, si, st, dk, di, dt, n, shift, hist, nthreads):
     """One stable counting-sort pass of (key, slot, tile range) by the 11-bit digit of the key at
     ``shift``: chunks of the list histogram their digits in parallel, a prefix sum over (digit,
     chunk) gives each chunk its write position per digit, and the chunks scatter in parallel (chunk
     order is kept, so the pass is stable)."""
     nchunks = hist.shape[0]
-    for c in prange(nchunks):
-        h = hist[c]
-        h[:] = 0
-        for k in range(c * n // nchunks, (c + 1) * n // nchunks):
-            h[(sk[k] >> shift) & 0x7FF] += 1
+    queue = np.zeros(1, np.int64)
+    for _w in prange(nthreads):
+        while True:
+            c = _fetch_add(queue, 0, 1)
+            if c >= nchunks:
+                break
+            h = hist[c]
+            h[:] = 0
+            for k in range(c * n // nchunks, (c + 1) * n // nchunks):
+                h[(sk[k] >> shift) & 0x7FF] += 1
     total = 0
     for d in range(2048):
-        for c in range(nchunks):
-            v = hist[c, d]
-            hist[c, d] = total
+        for cc in range(nchunks):
+            v = hist[cc, d]
+            hist[cc, d] = total
             total += v
-    for c in prange(nchunks):
-        h = hist[c]
-        for k in range(c * n // nchunks, (c + 1) * n // nchunks):
-            key = sk[k]
-            d = (key >> shift) & 0x7FF
-            j = h[d]
-            di[j] = si[k]
-            dt[j] = st[k]
-            dk[j] = key
-            h[d] = j + 1
+    queue2 = np.zeros(1, np.int64)
+    for _w in prange(nthreads):
+        while True:
+            c2 = _fetch_add(queue2, 0, 1)
+            if c2 >= nchunks:
+                break
+            h = hist[c2]
+            for k in range(c2 * n // nchunks, (c2 + 1) * n // nchunks):
+                key = sk[k]
+                d = (key >> shift) & 0x7FF
+                j = h[d]
+                di[j] = si[k]
+                dt[j] = st[k]
+                dk[j] = key
+                h[d] = j + 1
 
 
 @njit(parallel=True, cache=True)
@@ -390,7 +423,7 @@ def _sort_front_to_back(ws: dict) -> int:
     src = (ws["keys"], ws["items"], ws["tiles"])
     dst = (ws["tmp_keys"], ws["tmp_items"], ws["tmp_tiles"])
     for shift in (0, 11, 22):
-        _radix_pass(*src, *dst, n, shift, ws["hist"])
+        _radix_pass(*src, *dst, n, shift, ws["hist"], ws["nthreads"])
         src, dst = dst, src
     ws["items"], ws["tmp_items"] = src[1], dst[1]    # three passes: the result is in the other buffers
     ws["tiles"], ws["tmp_tiles"] = src[2], dst[2]
@@ -399,18 +432,23 @@ def _sort_front_to_back(ws: dict) -> int:
 
 
 @njit(parallel=True, cache=True)
-def _count_tiles(tiles, n, ntx, counts):
+def _count_tiles(tiles, n, ntx, counts, nthreads):
     """``counts[c, tile]``: boxes touching the tile among the c-th contiguous chunk of the sorted list."""
     nchunks = counts.shape[0]
-    for c in prange(nchunks):
-        cnt = counts[c]
-        cnt[:] = 0
-        for k in range(c * n // nchunks, (c + 1) * n // nchunks):
-            tr = tiles[k]
-            tx0, tx1, ty0, ty1 = tr & 0xFFFF, (tr >> 16) & 0xFFFF, (tr >> 32) & 0xFFFF, (tr >> 48) & 0xFFFF
-            for tyy in range(ty0, ty1 + 1):
-                for txx in range(tx0, tx1 + 1):
-                    cnt[tyy * ntx + txx] += 1
+    queue = np.zeros(1, np.int64)
+    for _w in prange(nthreads):
+        while True:
+            c = _fetch_add(queue, 0, 1)
+            if c >= nchunks:
+                break
+            cnt = counts[c]
+            cnt[:] = 0
+            for k in range(c * n // nchunks, (c + 1) * n // nchunks):
+                tr = tiles[k]
+                tx0, tx1, ty0, ty1 = tr & 0xFFFF, (tr >> 16) & 0xFFFF, (tr >> 32) & 0xFFFF, (tr >> 48) & 0xFFFF
+                for tyy in range(ty0, ty1 + 1):
+                    for txx in range(tx0, tx1 + 1):
+                        cnt[tyy * ntx + txx] += 1
 
 
 @njit(cache=True)
@@ -429,58 +467,50 @@ def _tile_starts(counts, starts, offsets):
 
 
 @njit(parallel=True, cache=True)
-def _fill_tiles(items, tiles, n, ntx, starts, rec, prec):
+def _fill_tiles(items, tiles, n, ntx, starts, rec, prec, nthreads):
     """Copy each Gaussian of the sorted list (front to back) into the lists of the tiles its box
     touches (``prec``: the records of `_project`, one row per Gaussian-tile pair), each
     chunk in its own ranges (``starts`` is advanced). One scattered read per Gaussian here makes the
     rasterizer's reads sequential: a tile's pairs are contiguous and in the order they are drawn."""
     nchunks = starts.shape[0]
-    for c in prange(nchunks):
-        pos = starts[c]
-        for k in range(c * n // nchunks, (c + 1) * n // nchunks):
-            s = items[k]
-            tr = tiles[k]
-            tx0, tx1, ty0, ty1 = tr & 0xFFFF, (tr >> 16) & 0xFFFF, (tr >> 32) & 0xFFFF, (tr >> 48) & 0xFFFF
-            for tyy in range(ty0, ty1 + 1):
-                for txx in range(tx0, tx1 + 1):
-                    t = tyy * ntx + txx
-                    q = pos[t]
-                    pos[t] = q + 1
-                    for f in range(16):
-                        prec[q, f] = rec[s, f]
+    queue = np.zeros(1, np.int64)
+    for _w in prange(nthreads):
+        while True:
+            c = _fetch_add(queue, 0, 1)
+            if c >= nchunks:
+                break
+            pos = starts[c]
+            for k in range(c * n // nchunks, (c + 1) * n // nchunks):
+                s = items[k]
+                tr = tiles[k]
+                tx0, tx1, ty0, ty1 = tr & 0xFFFF, (tr >> 16) & 0xFFFF, (tr >> 32) & 0xFFFF, (tr >> 48) & 0xFFFF
+                for tyy in range(ty0, ty1 + 1):
+                    for txx in range(tx0, tx1 + 1):
+                        t = tyy * ntx + txx
+                        q = pos[t]
+                        pos[t] = q + 1
+                        for f in range(16):
+                            prec[q, f] = rec[s, f]
 
 
 @njit(cache=True)
-def _deal(offsets, nworkers, worker_start, worker_tiles):
-    """Tiles dealt to ``nworkers`` threads: largest pair count first, each to the least loaded thread
-    (a prange is split statically, so the balance is decided here)."""
-    n_tiles = offsets.shape[0] - 1
-    cost = offsets[1:] - offsets[:-1] + 8
-    order = np.argsort(-cost, kind="mergesort")
-    load = np.zeros(nworkers, np.int64)
-    owner = np.empty(n_tiles, np.int64)
-    for k in range(n_tiles):
-        tile = order[k]
-        w = np.argmin(load)
-        owner[tile] = w
-        load[w] += cost[tile]
-    worker_start[0] = 0
-    for w in range(nworkers):
-        worker_start[w + 1] = worker_start[w] + np.sum(owner == w)
-    fill = worker_start[:-1].copy()
-    for k in range(n_tiles):
-        tile = order[k]
-        w = owner[tile]
-        worker_tiles[fill[w]] = tile
-        fill[w] += 1
+def _tile_order(offsets, order):
+    """Tiles by decreasing pair count: the order the threads take them in, so the costly tiles start
+    first and the cheap ones fill the gaps at the end."""
+    cost = offsets[1:] - offsets[:-1]
+    order[:] = np.argsort(-cost, kind="mergesort")
 
 
 @njit(parallel=True, cache=True, fastmath=True)
-def _rasterize(offsets, prec, W, H, ntx, bg, worker_start, worker_tiles,
-               out_rgb, out_depth, out_alpha):
-    for w in prange(worker_start.shape[0] - 1):
-        for kt in range(worker_start[w], worker_start[w + 1]):
-            tile = worker_tiles[kt]
+def _rasterize(offsets, prec, W, H, ntx, bg, order, out_rgb, out_depth, out_alpha, nthreads):
+    queue = np.zeros(1, np.int64)
+    n_tiles = order.shape[0]
+    for _w in prange(nthreads):
+        while True:
+            kt = _fetch_add(queue, 0, 1)
+            if kt >= n_tiles:
+                break
+            tile = order[kt]
             ty = tile // ntx
             tx = tile - ty * ntx
             x0 = tx * _TILE
@@ -606,14 +636,15 @@ def _scratch(prep: Prepared, W: int, H: int, nworkers: int) -> dict:
         nchunks = nworkers * _CHUNKS_PER_THREAD
         nblocks = -(-n // _BLOCK)
         ws.clear()
-        ws.update(key=key, ntx=ntx, nchunks=nchunks, rec=np.empty((n, 16), np.float32), zkey=np.empty(n, np.float32),
+        ws.update(key=key, nthreads=nworkers, ntx=ntx, nchunks=nchunks, rec=np.empty((n, 16), np.float32),
+                  zkey=np.empty(n, np.float32),
                   vcount=np.empty(nblocks, np.int64),
                   trange=np.empty(n, np.int64), items=np.empty(n, np.int32), tiles=np.empty(n, np.int64),
                   tmp_items=np.empty(n, np.int32), tmp_tiles=np.empty(n, np.int64), keys=np.empty(n, np.int32),
                   tmp_keys=np.empty(n, np.int32), hist=np.empty((nchunks, 2048), np.int64),
                   counts=np.empty((nchunks, ntx * nty), np.int64), starts=np.empty((nchunks, ntx * nty), np.int64),
                   offsets=np.empty(ntx * nty + 1, np.int64), pairs=0, prec=np.empty((0, 16), np.float32),
-                  worker_start=np.empty(nworkers + 1, np.int64), worker_tiles=np.empty(ntx * nty, np.int64))
+                  order=np.empty(ntx * nty, np.int64))
     return ws
 
 
@@ -633,20 +664,19 @@ def render_prepared(prep: Prepared, T_CW: np.ndarray, fx: float, fy: float, cx: 
     ws = _scratch(prep, W, H, nworkers)
     ntx = ws["ntx"]
     _project(prep.means, prep.cov3d, prep.opacities, prep.qmax, prep.reach, prep.colors0, prep.sh, deg, R, t, campos,
-             float(fx), float(fy), float(cx), float(cy), W, H, ws["nchunks"], prep.block_centre, prep.block_radius,
+             float(fx), float(fy), float(cx), float(cy), W, H, nworkers, prep.block_centre, prep.block_radius,
              prep.block_reach, ws["rec"], ws["zkey"], ws["trange"], ws["vcount"])
     n = _sort_front_to_back(ws)
-    _count_tiles(ws["tiles"], n, ntx, ws["counts"])
+    _count_tiles(ws["tiles"], n, ntx, ws["counts"], nworkers)
     total = _tile_starts(ws["counts"], ws["starts"], ws["offsets"])
     if ws["pairs"] < total:   # pair records, grown by 25 % steps
         cap = int(total * 1.25) + 1024
         ws.update(pairs=cap, prec=np.empty((cap, 16), np.float32))
-    _fill_tiles(ws["items"], ws["tiles"], n, ntx, ws["starts"], ws["rec"], ws["prec"])
-    _deal(ws["offsets"], nworkers, ws["worker_start"], ws["worker_tiles"])
+    _fill_tiles(ws["items"], ws["tiles"], n, ntx, ws["starts"], ws["rec"], ws["prec"], nworkers)
+    _tile_order(ws["offsets"], ws["order"])
     out_rgb = np.empty((H, W, 3), np.float32)
     out_depth = np.empty((H, W), np.float32)
     out_alpha = np.empty((H, W), np.float32)
     bg = np.ascontiguousarray(background, dtype=np.float64).reshape(3)
-    _rasterize(ws["offsets"], ws["prec"], W, H, ntx, bg, ws["worker_start"],
-               ws["worker_tiles"], out_rgb, out_depth, out_alpha)
+    _rasterize(ws["offsets"], ws["prec"], W, H, ntx, bg, ws["order"], out_rgb, out_depth, out_alpha, nworkers)
     return out_rgb, out_depth, out_alpha
