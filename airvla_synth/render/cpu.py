@@ -1,34 +1,30 @@
-"""Fast CPU 3DGS renderer: numba kernels, every phase parallel over the cores.
+"""Fast CPU 3DGS renderer: numba kernels, every phase but a short prefix sum parallel.
 
 `prepare(g)` does the camera-independent work once per splat (`Prepared`): 3D covariances, the
-1/255-ellipse size ``qmax = 2 ln(255 o)`` (sigma^2 units), a world-space reach of that ellipsoid
-(``sqrt(qmax) * max scale``, for the cheap frustum cull) and the degree-0 colours
-``max(SH_C0 sh_0 + 0.5, 0)`` (view independent). `render_prepared` then runs per camera:
+1/255-ellipse size ``qmax = 2 ln(255 o)``, a world-space reach of that ellipsoid (``sqrt(qmax) *
+max scale``), the degree-0 colours ``max(SH_C0 sh_0 + 0.5, 0)`` (view independent) and a bounding
+sphere per block of 256 Gaussians. `render_prepared` then runs per camera:
 
-1. `_project` (chunks of Gaussians in parallel; 1024-Gaussian blocks dealt round-robin to the
-   chunks so a spatially clustered splat still splits evenly): world->camera, near-plane cull, a
-   cheap conservative cull of everything whose 1/255 ellipse cannot reach the image (bounded with
-   the reach, before any EWA work), then for the survivors the EWA 2D covariance with the clamped
-   perspective Jacobian and the 0.3 px low-pass, conic, the pixel box of the exact 1/255 ellipse,
-   the SH colour of the view direction (degree >= 1; degree 0 copies the prepared colour), one
-   packed 14-double record per Gaussian, and the count of the 16 px tiles each chunk's boxes touch.
-2. `_tile_starts` + `_fill` (chunks in parallel): a prefix sum over (tile, chunk) counts gives
-   each chunk its own write range in each tile's list; the chunks write the sort keys
-   ``(float32 bits of camera z) << 32 | index`` there in parallel.
-3. `_sort_tiles` (tiles in parallel): each tile's keys sorted in place. Keys are unique, and
-   ordering them is exactly a stable sort by camera z (ties by index), the front-to-back order of
-   the forward model; no global sort.
-4. `_rasterize` (tiles in parallel, dealt to the threads by their pair counts, largest first, to
-   the least loaded thread): per Gaussian only the rows of the tile that cross its 1/255 ellipse
-   and, in each row, only the columns inside it (one sqrt per row) are visited; exp(-q/2) is
-   advanced by exact multiplicative recurrences (q is quadratic in row and column), so a
-   Gaussian-tile pair costs three exp calls and no per-pixel transcendental; per-pixel early stop
-   at T < 1e-4; a tile stops when all its pixels have stopped.
+1. `_project`: blocks whose sphere (grown by their reach) cannot reach the image are skipped
+   unread; each Gaussian of the others gets the near-plane test and a cheap conservative cull from
+   its reach before any EWA work; survivors get the EWA 2D covariance (clamped perspective
+   Jacobian, 0.3 px low-pass), conic and exact 1/255 box, written compacted per block into one
+   64-byte record; SH colour only for degree >= 1.
+2. `_sort_front_to_back`: a stable parallel LSD radix sort (3 x 11 bits) of the float32 bits of
+   camera z over the survivors in index order: exactly the stable depth sort of the forward model.
+3. `_count_tiles`, `_tile_starts`, `_fill_tiles`: contiguous chunks of the sorted list count the
+   16 px tiles they touch, a prefix sum over (tile, chunk) gives each chunk its ranges, and the
+   chunks copy their records into the tile lists, which are then front to back and contiguous.
+4. `_rasterize`: tiles, costliest first; per Gaussian-tile pair the pixels of the tile inside its
+   box, exp(-q/2) by exact multiplicative recurrences (no per-pixel transcendental), a branch-free
+   skip of alpha < 1/255, per-pixel early stop at T < 1e-4 and a tile stop when all have stopped.
 
-Scratch arrays are kept per image size on the `Prepared` (``workspace``) and reused by the next
-render of the same splat, so a render allocates only its output images. The forward model and
+The parallel phases hand out their pieces (blocks, chunks, tiles) through an atomic work queue
+(`_fetch_add`), so the threads stay busy however the work or the machine's load is spread. Scratch
+arrays are kept per image size on the `Prepared` (``workspace``) and reused. The forward model and
 constants are those of `airvla_synth.render.api` (see `airvla_synth.render.model`); the numba code
-reads them as compile-time constants. Measured numbers: `airvla_synth/render/README.md`.
+reads them as compile-time constants. Phases, reasons and measured numbers:
+`airvla_synth/render/README.md`.
 """
 
 from __future__ import annotations
@@ -63,12 +59,13 @@ _C3 = SH_C3
 
 _BLOCK = 256
 """Gaussians per block: the unit of the block cull (a bounding sphere per block, tested against the
-frustum before any of its Gaussians is read) and of the compact slots of `_project`; blocks are
-dealt round-robin to the chunks."""
+frustum before any of its Gaussians is read), of the compact slots of `_project` and of its work
+queue."""
 _EDGE_PX = 3.0
 """Pixels added to each image edge by the block cull: covers the 0.3 px^2 low-pass (at most
 sqrt(2 ln 255 * 0.3) = 1.83 px of box growth) and the pixel-centre rounding of the box."""
 _CHUNKS_PER_THREAD = 8
+"""Pieces per thread of the sorted list in the sort and binning phases (taken from a work queue)."""
 _REACH_PAD = 1.0 + 1e-4
 """Relative slack of the cheap cull's bound (float32 covariances; the exact test follows)."""
 
