@@ -410,18 +410,49 @@ def _gather_valid(vcount, zkey, trange, items, tiles, keys):
     return base[nb]
 
 
+@njit(cache=True)
+def _radix_serial(sk, si, st, dk, di, dt, n):
+    """The three passes of `_radix_pass` in one thread (short lists: no parallel regions to start)."""
+    hist = np.empty(2049, np.int64)
+    for shift in (0, 11, 22):
+        hist[:] = 0
+        for k in range(n):
+            hist[((sk[k] >> shift) & 0x7FF) + 1] += 1
+        for d in range(2048):
+            hist[d + 1] += hist[d]
+        for k in range(n):
+            key = sk[k]
+            d = (key >> shift) & 0x7FF
+            j = hist[d]
+            di[j] = si[k]
+            dt[j] = st[k]
+            dk[j] = key
+            hist[d] = j + 1
+        sk, dk = dk, sk
+        si, di = di, si
+        st, dt = dt, st
+
+
+_SERIAL_SORT_BELOW = 65536
+"""Lists shorter than this are radix sorted in one thread (starting the parallel passes costs more)."""
+
+
 def _sort_front_to_back(ws: dict) -> int:
     """``ws["items"][:n]`` = the valid slots (see `_project`) sorted by camera z, ties by slot (= by
     Gaussian index), and ``ws["tiles"][:n]`` their packed tile ranges: a stable LSD radix sort in
-    three parallel 11-bit passes over the float32 bits of z (z > 0, so the bits order as the values;
-    31 bits), moving the slot and tile range with the key so that every later phase reads
-    sequentially. Returns n."""
+    three 11-bit passes (parallel from `_SERIAL_SORT_BELOW` entries on) over the float32 bits of z
+    (z > 0, so the bits order as the values; 31 bits), moving the slot and tile range with the key
+    so that every later phase reads sequentially. Returns n."""
     n = _gather_valid(ws["vcount"], ws["zkey"], ws["trange"], ws["items"], ws["tiles"], ws["keys"])
     src = (ws["keys"], ws["items"], ws["tiles"])
     dst = (ws["tmp_keys"], ws["tmp_items"], ws["tmp_tiles"])
-    for shift in (0, 11, 22):
-        _radix_pass(*src, *dst, n, shift, ws["hist"], ws["nthreads"])
+    if n < _SERIAL_SORT_BELOW:
+        _radix_serial(*src, *dst, n)
         src, dst = dst, src
+    else:
+        for shift in (0, 11, 22):
+            _radix_pass(*src, *dst, n, shift, ws["hist"], ws["nthreads"])
+            src, dst = dst, src
     ws["items"], ws["tmp_items"] = src[1], dst[1]    # three passes: the result is in the other buffers
     ws["tiles"], ws["tmp_tiles"] = src[2], dst[2]
     ws["keys"], ws["tmp_keys"] = src[0], dst[0]

@@ -441,3 +441,21 @@ def test_static_scene_renders_equal_the_concatenated_splat(n_scene):
             np.testing.assert_array_equal(a.depth, b.depth)
     alone = static.render(None, cams[:1])[0]
     np.testing.assert_array_equal(alone.rgb, render(scene, cams[0], backend="cpu").rgb)
+
+
+def test_serial_and_parallel_depth_sorts_give_the_same_image(monkeypatch):
+    """The cpu kernel radix sorts short lists in one thread and long ones in parallel passes: both
+    give the same front-to-back order (ties by index included: a tenth of the depths are repeated)."""
+    from airvla_synth.render import cpu as render_cpu
+
+    rng = np.random.default_rng(31)
+    g = random_scene(rng, 3000, degree=0, scale=(0.02, 0.08))
+    g.means[::10, 2] = g.means[1::10, 2]                             # equal camera z, different index
+    cam = look_camera(64, 48)
+    images = []
+    for below in (10**9, 0):
+        monkeypatch.setattr(render_cpu, "_SERIAL_SORT_BELOW", below)
+        images.append(render(g, cam, backend="cpu"))
+    np.testing.assert_array_equal(images[0].rgb, images[1].rgb)
+    np.testing.assert_array_equal(images[0].depth, images[1].depth)
+    assert psnr(images[0].rgb, reference_render(g, cam)[0]) >= 40.0
