@@ -1,32 +1,42 @@
-"""Fast CPU 3DGS renderer: numba kernels, tiles rendered in parallel.
+"""Fast CPU 3DGS renderer: numba kernels, every phase but a short prefix sum parallel.
 
-Pipeline per camera (all in numba, ``cache=True`` so only the very first run compiles):
+`prepare(g)` does the camera-independent work once per splat (`Prepared`): 3D covariances, the
+1/255-ellipse size ``qmax = 2 ln(255 o)``, a world-space reach of that ellipsoid (``sqrt(qmax) *
+max scale``), the degree-0 colours ``max(SH_C0 sh_0 + 0.5, 0)`` (view independent) and a bounding
+sphere per block of 256 Gaussians. `render_prepared` then runs per camera:
 
-1. `_preprocess` (prange over Gaussians): world->camera, near-plane cull, EWA 2D covariance
-   with the clamped perspective Jacobian and the 0.3 px low-pass, conic, SH colour of the view
-   direction, and the pixel rectangle of the exact 1/255 ellipse (``q <= 2 ln(255 o)``).
-2. `_bin` : Gaussians in depth order (stable argsort) are appended to the 16x16 tiles their
-   rectangle overlaps (a counting sort, so each tile's list is already front to back).
-3. `_rasterize` (prange over tiles): per Gaussian, only the pixels of the tile inside its
-   1/255 ellipse box are visited; exp(-q/2) over that box is advanced by exact multiplicative
-   recurrences (q is quadratic in row and column), so a Gaussian-tile pair costs three exp calls
-   and no per-pixel transcendental; per-pixel early stop at T < 1e-4; a tile stops when all its
-   pixels have stopped.
+1. `_project`: blocks whose sphere (grown by their reach) cannot reach the image are skipped
+   unread; each Gaussian of the others gets the near-plane test and a cheap conservative cull from
+   its reach before any EWA work; survivors get the EWA 2D covariance (clamped perspective
+   Jacobian, 0.3 px low-pass), conic and exact 1/255 box, written compacted per block into one
+   64-byte record; SH colour only for degree >= 1.
+2. `_sort_front_to_back`: a stable parallel LSD radix sort (3 x 11 bits) of the float32 bits of
+   camera z over the survivors in index order: exactly the stable depth sort of the forward model.
+3. `_count_tiles`, `_tile_starts`, `_fill_tiles`: contiguous chunks of the sorted list count the
+   16 px tiles they touch, a prefix sum over (tile, chunk) gives each chunk its ranges, and the
+   chunks copy their records into the tile lists, which are then front to back and contiguous.
+4. `_rasterize`: tiles, costliest first; per Gaussian-tile pair the pixels of the tile inside its
+   box, exp(-q/2) by exact multiplicative recurrences (no per-pixel transcendental), a branch-free
+   skip of alpha < 1/255, per-pixel early stop at T < 1e-4 and a tile stop when all have stopped.
 
-The forward model and constants are those of `airvla_synth.render.api` (see
-`render_model`); the numba code reads them as compile-time constants.
-`prepare` computes the per-splat data that does not depend on the camera (3D covariances,
-contiguous float32 arrays) once, so `render_prepared` over many cameras reuses it.
+The parallel phases hand out their pieces (blocks, chunks, tiles) through an atomic work queue
+(`_fetch_add`), so the threads stay busy however the work or the machine's load is spread. Scratch
+arrays are kept per image size on the `Prepared` (``workspace``) and reused. The forward model and
+constants are those of `airvla_synth.render.api` (see `airvla_synth.render.model`); the numba code
+reads them as compile-time constants. Phases, reasons and measured numbers:
+`airvla_synth/render/README.md`.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numba
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, types
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from airvla_synth.render import model as rm
 from airvla_synth.render.sh import SH_C0, SH_C1, SH_C2, SH_C3
@@ -47,16 +57,69 @@ _C2 = SH_C2
 _C3 = SH_C3
 
 
-@dataclass
+_BLOCK = 256
+"""Gaussians per block: the unit of the block cull (a bounding sphere per block, tested against the
+frustum before any of its Gaussians is read), of the compact slots of `_project` and of its work
+queue."""
+_EDGE_PX = 3.0
+"""Pixels added to each image edge by the block cull: covers the 0.3 px^2 low-pass (at most
+sqrt(2 ln 255 * 0.3) = 1.83 px of box growth) and the pixel-centre rounding of the box."""
+_CHUNKS_PER_THREAD = 8
+"""Pieces per thread of the sorted list in the sort and binning phases (taken from a work queue)."""
+_REACH_PAD = 1.0 + 1e-4
+"""Relative slack of the cheap cull's bound (float32 covariances; the exact test follows)."""
+
+
+@intrinsic
+def _fetch_add(typingctx, counter, index, value):
+    """Atomically ``counter[index] += value`` (int64 array); returns the value before. The work queue
+    of the parallel phases: each thread takes the next piece when it is free, so a thread that the OS
+    deschedules (a shared machine) or that drew costly pieces does not hold the others up, as a
+    static split of a prange would."""
+    sig = types.int64(counter, index, value)
+
+    def codegen(context, builder, signature, args):
+        aryty = signature.args[0]
+        ary = context.make_array(aryty)(context, builder, args[0])
+        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1]])
+        return builder.atomic_rmw("add", ptr, args[2], "monotonic")
+
+    return sig, codegen
+
+
+@dataclass(eq=False)
 class Prepared:
-    """Camera-independent per-splat arrays: means [N, 3], cov3d [N, 6] (xx xy xz yy yz zz,
-    world, m^2), opacities [N], sh [N, K, 3] (float32, contiguous) and the SH degree."""
+    """Camera-independent per-splat arrays (float32 unless noted, contiguous): means [N, 3],
+    cov3d [N, 6] (xx xy xz yy yz zz, world, m^2), opacities [N], sh [N, K, 3], the SH degree,
+    qmax [N] float64 (2 ln(255 o), the squared Mahalanobis radius of the 1/255 ellipse; -1 where
+    o < 1/255), reach [N] (sqrt(qmax) * largest scale, m: no part of the Gaussian with alpha >= 1/255
+    is farther than this from its mean) and colors0 [N, 3] (the degree-0 colour
+    max(SH_C0 sh_0 + 0.5, 0)); per block of `_BLOCK` consecutive Gaussians a bounding sphere of the
+    means (block_centre [B, 3], block_radius [B], m) and the largest reach (block_reach [B], m), for
+    the block cull. ``workspace`` holds the renderer's scratch arrays (reused)."""
 
     means: np.ndarray
     cov3d: np.ndarray
     opacities: np.ndarray
     sh: np.ndarray
     sh_degree: int
+    qmax: np.ndarray
+    reach: np.ndarray
+    colors0: np.ndarray
+    block_centre: np.ndarray = None
+    block_radius: np.ndarray = None
+    block_reach: np.ndarray = None
+    workspace: dict = field(default_factory=dict, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.block_centre is None:
+            nb = -(-len(self.means) // _BLOCK)
+            self.block_centre, self.block_radius, self.block_reach = np.empty((nb, 3)), np.empty(nb), np.empty(nb)
+            _block_bounds(self.means, self.reach, 0, self.block_centre, self.block_radius, self.block_reach)
+
+
+PER_SPLAT_ARRAYS = ("means", "cov3d", "opacities", "qmax", "reach", "colors0")
+"""The `Prepared` arrays with one row per Gaussian besides ``sh`` (joined by `StaticPrepared`)."""
 
 
 @njit(parallel=True, cache=True)
@@ -80,15 +143,58 @@ def _cov3d(quats, scales, out):
         out[n, 5] = r20 * r20 * sx + r21 * r21 * sy + r22 * r22 * sz
 
 
+@njit(parallel=True, cache=True)
+def _per_splat(scales, opac, sh, qmax, reach, colors0):
+    """qmax, reach and colors0 of `Prepared` (same float64 arithmetic as the per-camera kernel)."""
+    for n in prange(opac.shape[0]):
+        o = opac[n]
+        if o >= _AMIN:
+            qm = 2.0 * (math.log(o) - _LOG_AMIN)
+            qmax[n] = qm
+            s = max(abs(scales[n, 0]), abs(scales[n, 1]), abs(scales[n, 2]))
+            reach[n] = math.sqrt(max(qm, 0.0)) * s * _REACH_PAD
+        else:
+            qmax[n] = -1.0
+            reach[n] = 0.0
+        for ch in range(3):
+            colors0[n, ch] = max(_C0 * sh[n, 0, ch] + 0.5, 0.0)
+
+
+@njit(cache=True)
+def _block_bounds(means, reach, b0, centre, radius, block_reach):
+    """Bounding spheres (centre, radius, m) and largest reach of blocks b0.. of ``means``."""
+    n = means.shape[0]
+    for b in range(b0, centre.shape[0]):
+        lo, hi = b * _BLOCK, min(n, (b + 1) * _BLOCK)
+        cx = cy = cz = 0.0
+        for g in range(lo, hi):
+            cx += means[g, 0]
+            cy += means[g, 1]
+            cz += means[g, 2]
+        cx, cy, cz = cx / (hi - lo), cy / (hi - lo), cz / (hi - lo)
+        r2 = 0.0
+        rho = 0.0
+        for g in range(lo, hi):
+            dx, dy, dz = means[g, 0] - cx, means[g, 1] - cy, means[g, 2] - cz
+            r2 = max(r2, dx * dx + dy * dy + dz * dz)
+            rho = max(rho, reach[g])
+        centre[b, 0], centre[b, 1], centre[b, 2] = cx, cy, cz
+        radius[b] = math.sqrt(r2) * (1.0 + 1e-6) + 1e-6
+        block_reach[b] = rho
+
+
 def prepare(g: Gaussians) -> Prepared:
-    """3D covariances Sigma = R S S^T R^T (world) and contiguous float32 copies, done once per splat."""
+    """The camera-independent data of ``g`` (see `Prepared`), computed once per splat."""
     quats = np.ascontiguousarray(g.quats, np.float64)
     scales = np.ascontiguousarray(g.scales, np.float64)
-    cov = np.empty((len(g), 6), np.float32)
+    n = len(g)
+    cov = np.empty((n, 6), np.float32)
     _cov3d(quats, scales, cov)
-    return Prepared(np.ascontiguousarray(g.means, np.float32), cov,
-                    np.ascontiguousarray(g.opacities, np.float32), np.ascontiguousarray(g.sh, np.float32),
-                    g.sh_degree)
+    opac = np.ascontiguousarray(g.opacities, np.float32)
+    sh = np.ascontiguousarray(g.sh, np.float32)
+    qmax, reach, colors0 = np.empty(n), np.empty(n, np.float32), np.empty((n, 3), np.float32)
+    _per_splat(scales, opac, sh, qmax, reach, colors0)
+    return Prepared(np.ascontiguousarray(g.means, np.float32), cov, opac, sh, g.sh_degree, qmax, reach, colors0)
 
 
 @njit(cache=True, inline="always")
@@ -111,190 +217,407 @@ def _sh_channel(sh, g, ch, deg, x, y, z):
 
 
 @njit(parallel=True, cache=True)
-def _preprocess(means, cov3d, opac, sh, deg, R, t, campos, fx, fy, cx, cy, W, H,
-                uv, conic, steps, depth, rgb, rect, valid):
-    """Per-Gaussian screen quantities; ``rect`` = inclusive pixel box (j0, j1, i0, i1); ``steps`` =
-    exp(-conic) (the recurrence factors of `_rasterize`)."""
+def _project(means, cov3d, opac, qmax, reach, colors0, sh, deg, R, t, campos, fx, fy, cx, cy, W, H, nthreads,
+             block_centre, block_radius, block_reach, rec, zkey, trange, vcount):
+    """Screen records of the Gaussians that reach the image, compacted per block: the k-th such
+    Gaussian of block b is written at slot ``b * _BLOCK + k`` (so slots increase with the Gaussian's
+    index) and ``vcount[b]`` counts them. ``rec`` [N, 16] float32, one 64-byte line per Gaussian:
+    u, v (px), conic A B C (1/px^2), opacity, r g b, camera z (m), the inclusive pixel box j0 j1 i0 i1
+    (the float32 values are those the previous kernel stored, so the images match it); ``zkey``:
+    camera z as float32, the sort key; ``trange``: the box's
+    tile range packed as tx0 | tx1 << 16 | ty0 << 32 | ty1 << 48."""
     n = means.shape[0]
+    nblocks = (n + _BLOCK - 1) // _BLOCK
     tan_x = 0.5 * W / fx
     tan_y = 0.5 * H / fy
     lxp = (W - cx) / fx + _MARGIN * tan_x
     lxn = cx / fx + _MARGIN * tan_x
     lyp = (H - cy) / fy + _MARGIN * tan_y
     lyn = cy / fy + _MARGIN * tan_y
-    for g in prange(n):
-        valid[g] = False
-        o = opac[g]
-        if not (o >= _AMIN):
-            continue
-        mx, my, mz = means[g, 0], means[g, 1], means[g, 2]
-        x = R[0, 0] * mx + R[0, 1] * my + R[0, 2] * mz + t[0]
-        y = R[1, 0] * mx + R[1, 1] * my + R[1, 2] * mz + t[1]
-        z = R[2, 0] * mx + R[2, 1] * my + R[2, 2] * mz + t[2]
-        if not (z > _NEAR):
-            continue
-        tx = z * min(max(x / z, -lxn), lxp)
-        ty = z * min(max(y / z, -lyn), lyp)
-        j00, j02 = fx / z, -fx * tx / (z * z)
-        j11, j12 = fy / z, -fy * ty / (z * z)
-        # T = J W (2x3)
-        a0 = j00 * R[0, 0] + j02 * R[2, 0]
-        a1 = j00 * R[0, 1] + j02 * R[2, 1]
-        a2 = j00 * R[0, 2] + j02 * R[2, 2]
-        b0 = j11 * R[1, 0] + j12 * R[2, 0]
-        b1 = j11 * R[1, 1] + j12 * R[2, 1]
-        b2 = j11 * R[1, 2] + j12 * R[2, 2]
-        sxx, sxy, sxz = cov3d[g, 0], cov3d[g, 1], cov3d[g, 2]
-        syy, syz, szz = cov3d[g, 3], cov3d[g, 4], cov3d[g, 5]
-        # Sigma * a, Sigma * b
-        pa0 = sxx * a0 + sxy * a1 + sxz * a2
-        pa1 = sxy * a0 + syy * a1 + syz * a2
-        pa2 = sxz * a0 + syz * a1 + szz * a2
-        pb0 = sxx * b0 + sxy * b1 + sxz * b2
-        pb1 = sxy * b0 + syy * b1 + syz * b2
-        pb2 = sxz * b0 + syz * b1 + szz * b2
-        ca = a0 * pa0 + a1 * pa1 + a2 * pa2 + _EPS2D
-        cb = a0 * pb0 + a1 * pb1 + a2 * pb2
-        cc = b0 * pb0 + b1 * pb1 + b2 * pb2 + _EPS2D
-        det = ca * cc - cb * cb
-        if not (det > 0.0):
-            continue
-        u = fx * x / z + cx
-        v = fy * y / z + cy
-        qm = 2.0 * (math.log(o) - _LOG_AMIN)
-        r = math.sqrt(max(qm, 0.0))
-        ex = r * math.sqrt(ca)
-        ey = r * math.sqrt(cc)
-        j0 = max(math.ceil(u - ex - 0.5), 0)
-        j1 = min(math.floor(u + ex - 0.5), W - 1)
-        i0 = max(math.ceil(v - ey - 0.5), 0)
-        i1 = min(math.floor(v + ey - 0.5), H - 1)
-        if j0 > j1 or i0 > i1:
-            continue
-        uv[g, 0] = u
-        uv[g, 1] = v
-        conic[g, 0] = cc / det
-        conic[g, 1] = -cb / det
-        conic[g, 2] = ca / det
-        steps[g, 0] = math.exp(-conic[g, 0])   # from the stored (float32) conic the kernel uses
-        steps[g, 1] = math.exp(-conic[g, 1])
-        steps[g, 2] = math.exp(-conic[g, 2])
-        depth[g] = z
-        rect[g, 0] = j0
-        rect[g, 1] = j1
-        rect[g, 2] = i0
-        rect[g, 3] = i1
-        dx, dy, dz = mx - campos[0], my - campos[1], mz - campos[2]
-        nrm = math.sqrt(dx * dx + dy * dy + dz * dz)
-        if nrm > 0.0:
-            dx, dy, dz = dx / nrm, dy / nrm, dz / nrm
-        for ch in range(3):
-            rgb[g, ch] = _sh_channel(sh, g, ch, deg, dx, dy, dz)
-        valid[g] = True
+    # block cull: a Gaussian at camera (x, y, z), z > 0, with reach rho can reach the image only if
+    # x + kxn z + rho sx >= 0 (left edge; kxn = (cx + edge) / fx, sx = sqrt(1 + clamp^2) bounds the
+    # Jacobian's row norm z |a| / fx), and likewise for the other three edges; over a block's sphere
+    # (centre c, radius r) the left side is at most its value at c + r sqrt(1 + kxn^2)
+    kxn, kxp = (cx + _EDGE_PX) / fx, (W - cx + _EDGE_PX) / fx
+    kyn, kyp = (cy + _EDGE_PX) / fy, (H - cy + _EDGE_PX) / fy
+    sx = math.sqrt(1.0 + max(lxn, lxp) ** 2) * _REACH_PAD
+    sy = math.sqrt(1.0 + max(lyn, lyp) ** 2) * _REACH_PAD
+    nxn, nxp = math.sqrt(1.0 + kxn * kxn), math.sqrt(1.0 + kxp * kxp)
+    nyn, nyp = math.sqrt(1.0 + kyn * kyn), math.sqrt(1.0 + kyp * kyp)
+    queue = np.zeros(1, np.int64)
+    for _w in prange(nthreads):
+        while True:
+            b = _fetch_add(queue, 0, 1)
+            if b >= nblocks:
+                break
+            s = b * _BLOCK
+            ox, oy, oz = block_centre[b, 0], block_centre[b, 1], block_centre[b, 2]
+            zc = R[2, 0] * ox + R[2, 1] * oy + R[2, 2] * oz + t[2]
+            xc = R[0, 0] * ox + R[0, 1] * oy + R[0, 2] * oz + t[0]
+            yc = R[1, 0] * ox + R[1, 1] * oy + R[1, 2] * oz + t[1]
+            rb, rr = block_radius[b], block_reach[b]
+            if (zc + rb <= _NEAR or xc + kxn * zc + rb * nxn + rr * sx < 0.0
+                    or -xc + kxp * zc + rb * nxp + rr * sx < 0.0
+                    or yc + kyn * zc + rb * nyn + rr * sy < 0.0
+                    or -yc + kyp * zc + rb * nyp + rr * sy < 0.0):
+                vcount[b] = 0
+                continue
+            for g in range(b * _BLOCK, min(n, (b + 1) * _BLOCK)):
+                qm = qmax[g]
+                if not (qm >= 0.0):
+                    continue
+                mx, my, mz = means[g, 0], means[g, 1], means[g, 2]
+                z = R[2, 0] * mx + R[2, 1] * my + R[2, 2] * mz + t[2]
+                if not (z > _NEAR):
+                    continue
+                x = R[0, 0] * mx + R[0, 1] * my + R[0, 2] * mz + t[0]
+                y = R[1, 0] * mx + R[1, 1] * my + R[1, 2] * mz + t[1]
+                tx = z * min(max(x / z, -lxn), lxp)
+                ty = z * min(max(y / z, -lyn), lyp)
+                u = fx * x / z + cx
+                v = fy * y / z + cy
+                # cheap cull: the box half-width r sqrt(a^T Sigma a + eps) <= sqrt(reach^2 |a|^2 + qm eps)
+                # with |a|^2 = (fx/z)^2 (1 + (tx/z)^2) (a = row of J W, W a rotation)
+                rho = reach[g]
+                qe = qm * _EPS2D
+                kx = rho * fx / z
+                bx = math.sqrt(kx * kx * (1.0 + (tx / z) ** 2) + qe) * _REACH_PAD + 1e-3
+                if u + bx < 0.5 or u - bx > W - 0.5:
+                    continue
+                ky = rho * fy / z
+                by = math.sqrt(ky * ky * (1.0 + (ty / z) ** 2) + qe) * _REACH_PAD + 1e-3
+                if v + by < 0.5 or v - by > H - 0.5:
+                    continue
+                j00, j02 = fx / z, -fx * tx / (z * z)
+                j11, j12 = fy / z, -fy * ty / (z * z)
+                # T = J W (2x3)
+                a0 = j00 * R[0, 0] + j02 * R[2, 0]
+                a1 = j00 * R[0, 1] + j02 * R[2, 1]
+                a2 = j00 * R[0, 2] + j02 * R[2, 2]
+                b0 = j11 * R[1, 0] + j12 * R[2, 0]
+                b1 = j11 * R[1, 1] + j12 * R[2, 1]
+                b2 = j11 * R[1, 2] + j12 * R[2, 2]
+                sxx, sxy, sxz = cov3d[g, 0], cov3d[g, 1], cov3d[g, 2]
+                syy, syz, szz = cov3d[g, 3], cov3d[g, 4], cov3d[g, 5]
+                pa0 = sxx * a0 + sxy * a1 + sxz * a2
+                pa1 = sxy * a0 + syy * a1 + syz * a2
+                pa2 = sxz * a0 + syz * a1 + szz * a2
+                pb0 = sxx * b0 + sxy * b1 + sxz * b2
+                pb1 = sxy * b0 + syy * b1 + syz * b2
+                pb2 = sxz * b0 + syz * b1 + szz * b2
+                ca = a0 * pa0 + a1 * pa1 + a2 * pa2 + _EPS2D
+                cb = a0 * pb0 + a1 * pb1 + a2 * pb2
+                cc = b0 * pb0 + b1 * pb1 + b2 * pb2 + _EPS2D
+                det = ca * cc - cb * cb
+                if not (det > 0.0):
+                    continue
+                r = math.sqrt(max(qm, 0.0))
+                ex = r * math.sqrt(ca)
+                ey = r * math.sqrt(cc)
+                j0 = max(math.ceil(u - ex - 0.5), 0)
+                j1 = min(math.floor(u + ex - 0.5), W - 1)
+                i0 = max(math.ceil(v - ey - 0.5), 0)
+                i1 = min(math.floor(v + ey - 0.5), H - 1)
+                if j0 > j1 or i0 > i1:
+                    continue
+                A, B, C = cc / det, -cb / det, ca / det
+                rec[s, 0] = u
+                rec[s, 1] = v
+                rec[s, 2] = A
+                rec[s, 3] = B
+                rec[s, 4] = C
+                rec[s, 5] = opac[g]
+                rec[s, 9] = z
+                rec[s, 10] = j0
+                rec[s, 11] = j1
+                rec[s, 12] = i0
+                rec[s, 13] = i1
+                zkey[s] = z
+                trange[s] = ((j0 // _TILE) | ((j1 // _TILE) << 16) | ((i0 // _TILE) << 32)
+                             | ((i1 // _TILE) << 48))
+                if deg == 0:
+                    rec[s, 6] = colors0[g, 0]
+                    rec[s, 7] = colors0[g, 1]
+                    rec[s, 8] = colors0[g, 2]
+                else:
+                    dx, dy, dz = mx - campos[0], my - campos[1], mz - campos[2]
+                    nrm = math.sqrt(dx * dx + dy * dy + dz * dz)
+                    if nrm > 0.0:
+                        dx, dy, dz = dx / nrm, dy / nrm, dz / nrm
+                    for ch in range(3):
+                        rec[s, 6 + ch] = _sh_channel(sh, g, ch, deg, dx, dy, dz)
+                s += 1
+            vcount[b] = s - b * _BLOCK
+
+
+@njit(parallel=True, cache=True)
+def _radix_pass(sk, si, st, dk, di, dt, n, shift, hist, nthreads):
+    """One stable counting-sort pass of (key, slot, tile range) by the 11-bit digit of the key at
+    ``shift``: chunks of the list histogram their digits in parallel, a prefix sum over (digit,
+    chunk) gives each chunk its write position per digit, and the chunks scatter in parallel (chunk
+    order is kept, so the pass is stable)."""
+    nchunks = hist.shape[0]
+    queue = np.zeros(1, np.int64)
+    for _w in prange(nthreads):
+        while True:
+            c = _fetch_add(queue, 0, 1)
+            if c >= nchunks:
+                break
+            h = hist[c]
+            h[:] = 0
+            for k in range(c * n // nchunks, (c + 1) * n // nchunks):
+                h[(sk[k] >> shift) & 0x7FF] += 1
+    total = 0
+    for d in range(2048):
+        for cc in range(nchunks):
+            v = hist[cc, d]
+            hist[cc, d] = total
+            total += v
+    queue2 = np.zeros(1, np.int64)
+    for _w in prange(nthreads):
+        while True:
+            c2 = _fetch_add(queue2, 0, 1)
+            if c2 >= nchunks:
+                break
+            h = hist[c2]
+            for k in range(c2 * n // nchunks, (c2 + 1) * n // nchunks):
+                key = sk[k]
+                d = (key >> shift) & 0x7FF
+                j = h[d]
+                di[j] = si[k]
+                dt[j] = st[k]
+                dk[j] = key
+                h[d] = j + 1
+
+
+@njit(parallel=True, cache=True)
+def _gather_valid(vcount, zkey, trange, items, tiles, keys):
+    """The valid slots in slot order (= Gaussian index order) with their tile ranges and z bits;
+    returns their count."""
+    nb = vcount.shape[0]
+    base = np.empty(nb + 1, np.int64)
+    base[0] = 0
+    for b in range(nb):
+        base[b + 1] = base[b] + vcount[b]
+    zbits = zkey.view(np.int32)
+    for b in prange(nb):
+        for k in range(vcount[b]):
+            slot = b * _BLOCK + k
+            q = base[b] + k
+            items[q] = slot
+            tiles[q] = trange[slot]
+            keys[q] = zbits[slot]
+    return base[nb]
 
 
 @njit(cache=True)
-def _bin(valid, depth, rect, ntx, nty):
-    """Tile lists (``offsets`` [n_tiles + 1], ``ids``), each sorted front to back."""
-    idx = np.nonzero(valid)[0]
-    order = idx[np.argsort(depth[idx], kind="mergesort")]
-    counts = np.zeros(ntx * nty + 1, np.int64)
-    for g in order:
-        for ty in range(rect[g, 2] // _TILE, rect[g, 3] // _TILE + 1):
-            for tx in range(rect[g, 0] // _TILE, rect[g, 1] // _TILE + 1):
-                counts[ty * ntx + tx + 1] += 1
-    offsets = np.cumsum(counts)
-    fill = offsets[:-1].copy()
-    ids = np.empty(offsets[-1], np.int32)
-    for g in order:
-        for ty in range(rect[g, 2] // _TILE, rect[g, 3] // _TILE + 1):
-            for tx in range(rect[g, 0] // _TILE, rect[g, 1] // _TILE + 1):
-                k = ty * ntx + tx
-                ids[fill[k]] = g
-                fill[k] += 1
-    return offsets, ids
+def _radix_serial(sk, si, st, dk, di, dt, n):
+    """The three passes of `_radix_pass` in one thread (short lists: no parallel regions to start)."""
+    hist = np.empty(2049, np.int64)
+    for shift in (0, 11, 22):
+        hist[:] = 0
+        for k in range(n):
+            hist[((sk[k] >> shift) & 0x7FF) + 1] += 1
+        for d in range(2048):
+            hist[d + 1] += hist[d]
+        for k in range(n):
+            key = sk[k]
+            d = (key >> shift) & 0x7FF
+            j = hist[d]
+            di[j] = si[k]
+            dt[j] = st[k]
+            dk[j] = key
+            hist[d] = j + 1
+        sk, dk = dk, sk
+        si, di = di, si
+        st, dt = dt, st
+
+
+_SERIAL_SORT_BELOW = 65536
+"""Lists shorter than this are radix sorted in one thread (starting the parallel passes costs more)."""
+
+
+def _sort_front_to_back(ws: dict) -> int:
+    """``ws["items"][:n]`` = the valid slots (see `_project`) sorted by camera z, ties by slot (= by
+    Gaussian index), and ``ws["tiles"][:n]`` their packed tile ranges: a stable LSD radix sort in
+    three 11-bit passes (parallel from `_SERIAL_SORT_BELOW` entries on) over the float32 bits of z
+    (z > 0, so the bits order as the values; 31 bits), moving the slot and tile range with the key
+    so that every later phase reads sequentially. Returns n."""
+    n = _gather_valid(ws["vcount"], ws["zkey"], ws["trange"], ws["items"], ws["tiles"], ws["keys"])
+    src = (ws["keys"], ws["items"], ws["tiles"])
+    dst = (ws["tmp_keys"], ws["tmp_items"], ws["tmp_tiles"])
+    if n < _SERIAL_SORT_BELOW:
+        _radix_serial(*src, *dst, n)
+        src, dst = dst, src
+    else:
+        for shift in (0, 11, 22):
+            _radix_pass(*src, *dst, n, shift, ws["hist"], ws["nthreads"])
+            src, dst = dst, src
+    ws["items"], ws["tmp_items"] = src[1], dst[1]    # three passes: the result is in the other buffers
+    ws["tiles"], ws["tmp_tiles"] = src[2], dst[2]
+    ws["keys"], ws["tmp_keys"] = src[0], dst[0]
+    return n
+
+
+@njit(parallel=True, cache=True)
+def _count_tiles(tiles, n, ntx, counts, nthreads):
+    """``counts[c, tile]``: boxes touching the tile among the c-th contiguous chunk of the sorted list."""
+    nchunks = counts.shape[0]
+    queue = np.zeros(1, np.int64)
+    for _w in prange(nthreads):
+        while True:
+            c = _fetch_add(queue, 0, 1)
+            if c >= nchunks:
+                break
+            cnt = counts[c]
+            cnt[:] = 0
+            for k in range(c * n // nchunks, (c + 1) * n // nchunks):
+                tr = tiles[k]
+                tx0, tx1, ty0, ty1 = tr & 0xFFFF, (tr >> 16) & 0xFFFF, (tr >> 32) & 0xFFFF, (tr >> 48) & 0xFFFF
+                for tyy in range(ty0, ty1 + 1):
+                    for txx in range(tx0, tx1 + 1):
+                        cnt[tyy * ntx + txx] += 1
+
+
+@njit(cache=True)
+def _tile_starts(counts, starts, offsets):
+    """``offsets`` [n_tiles + 1]: tile lists' bounds; ``starts[c, tile]``: where chunk c writes in it
+    (chunks in order, so each list keeps the sorted order)."""
+    nchunks, n_tiles = counts.shape
+    total = 0
+    for tile in range(n_tiles):
+        offsets[tile] = total
+        for c in range(nchunks):
+            starts[c, tile] = total
+            total += counts[c, tile]
+    offsets[n_tiles] = total
+    return total
+
+
+@njit(parallel=True, cache=True)
+def _fill_tiles(items, tiles, n, ntx, starts, rec, prec, nthreads):
+    """Copy each Gaussian of the sorted list (front to back) into the lists of the tiles its box
+    touches (``prec``: the records of `_project`, one row per Gaussian-tile pair), each
+    chunk in its own ranges (``starts`` is advanced). One scattered read per Gaussian here makes the
+    rasterizer's reads sequential: a tile's pairs are contiguous and in the order they are drawn."""
+    nchunks = starts.shape[0]
+    queue = np.zeros(1, np.int64)
+    for _w in prange(nthreads):
+        while True:
+            c = _fetch_add(queue, 0, 1)
+            if c >= nchunks:
+                break
+            pos = starts[c]
+            for k in range(c * n // nchunks, (c + 1) * n // nchunks):
+                s = items[k]
+                tr = tiles[k]
+                tx0, tx1, ty0, ty1 = tr & 0xFFFF, (tr >> 16) & 0xFFFF, (tr >> 32) & 0xFFFF, (tr >> 48) & 0xFFFF
+                for tyy in range(ty0, ty1 + 1):
+                    for txx in range(tx0, tx1 + 1):
+                        t = tyy * ntx + txx
+                        q = pos[t]
+                        pos[t] = q + 1
+                        for f in range(16):
+                            prec[q, f] = rec[s, f]
+
+
+@njit(cache=True)
+def _tile_order(offsets, order):
+    """Tiles by decreasing pair count: the order the threads take them in, so the costly tiles start
+    first and the cheap ones fill the gaps at the end."""
+    cost = offsets[1:] - offsets[:-1]
+    order[:] = np.argsort(-cost, kind="mergesort")
 
 
 @njit(parallel=True, cache=True, fastmath=True)
-def _rasterize(offsets, ids, uv, conic, steps, opac, rgb, depth, rect, W, H, ntx, bg,
-               out_rgb, out_depth, out_alpha):
-    n_tiles = offsets.shape[0] - 1
-    for tile in prange(n_tiles):
-        ty = tile // ntx
-        tx = tile - ty * ntx
-        x0 = tx * _TILE
-        y0 = ty * _TILE
-        x1 = min(x0 + _TILE, W)
-        y1 = min(y0 + _TILE, H)
-        npix = (x1 - x0) * (y1 - y0)
-        T = np.ones(_TILE * _TILE)
-        acc = np.zeros((_TILE * _TILE, 4))
-        done = np.zeros(_TILE * _TILE, np.bool_)
-        ndone = 0
-        for k in range(offsets[tile], offsets[tile + 1]):
-            if ndone >= npix:
+def _rasterize(offsets, prec, W, H, ntx, bg, order, out_rgb, out_depth, out_alpha, nthreads):
+    queue = np.zeros(1, np.int64)
+    n_tiles = order.shape[0]
+    for _w in prange(nthreads):
+        while True:
+            kt = _fetch_add(queue, 0, 1)
+            if kt >= n_tiles:
                 break
-            g = ids[k]
-            gi0 = max(rect[g, 2], y0)
-            gi1 = min(rect[g, 3], y1 - 1)
-            gj0 = max(rect[g, 0], x0)
-            gj1 = min(rect[g, 1], x1 - 1)
-            u, v = uv[g, 0], uv[g, 1]
-            A, B, C = conic[g, 0], conic[g, 1], conic[g, 2]
-            o = opac[g]
-            cr, cg, cb, cz = rgb[g, 0], rgb[g, 1], rgb[g, 2], depth[g]
-            # exp(-q/2) over the Gaussian's box by exact multiplicative recurrences: q is
-            # quadratic in the column and in the row, so stepping one pixel multiplies by a
-            # factor that itself changes by a constant exp(-A), exp(-B), exp(-C) (precomputed per Gaussian):
-            # 3 exp per Gaussian-tile pair, none per pixel
-            ea, eb, ec = steps[g, 0], steps[g, 1], steps[g, 2]
-            dx0 = gj0 + 0.5 - u
-            dy = gi0 + 0.5 - v
-            e_row = math.exp(-0.5 * (A * dx0 * dx0 + 2.0 * B * dx0 * dy + C * dy * dy))
-            s_row = math.exp(-0.5 * (C * (2.0 * dy + 1.0) + 2.0 * B * dx0))
-            r_row = math.exp(-0.5 * (A * (2.0 * dx0 + 1.0) + 2.0 * B * dy))
-            for i in range(gi0, gi1 + 1):
-                e = e_row
-                r = r_row
-                e_row *= s_row
-                s_row *= ec
-                r_row *= eb
-                row = (i - y0) * _TILE - x0
-                for j in range(gj0, gj1 + 1):
-                    p = row + j
-                    alpha = min(_AMAX, o * e)
-                    e *= r
-                    r *= ea
-                    if done[p] or alpha < _AMIN:
-                        continue
-                    tp = T[p]
-                    nt = tp * (1.0 - alpha)
-                    if nt < _TMIN:
-                        done[p] = True
-                        ndone += 1
-                        continue
-                    w = alpha * tp
-                    acc[p, 0] += w * cr
-                    acc[p, 1] += w * cg
-                    acc[p, 2] += w * cb
-                    acc[p, 3] += w * cz
-                    T[p] = nt
-        for i in range(y0, y1):
-            for j in range(x0, x1):
-                p = (i - y0) * _TILE + (j - x0)
-                a = 1.0 - T[p]
-                out_rgb[i, j, 0] = acc[p, 0] + T[p] * bg[0]
-                out_rgb[i, j, 1] = acc[p, 1] + T[p] * bg[1]
-                out_rgb[i, j, 2] = acc[p, 2] + T[p] * bg[2]
-                out_alpha[i, j] = a
-                out_depth[i, j] = acc[p, 3] / a if a >= _DMIN else 0.0
+            tile = order[kt]
+            ty = tile // ntx
+            tx = tile - ty * ntx
+            x0 = tx * _TILE
+            y0 = ty * _TILE
+            x1 = min(x0 + _TILE, W)
+            y1 = min(y0 + _TILE, H)
+            npix = (x1 - x0) * (y1 - y0)
+            T = np.ones(_TILE * _TILE)      # transmittance; 0 once the pixel has stopped
+            T_end = np.ones(_TILE * _TILE)  # the transmittance a stopped pixel ended with
+            acc = np.zeros((_TILE * _TILE, 4))
+            ndone = 0
+            for k in range(offsets[tile], offsets[tile + 1]):
+                if ndone >= npix:
+                    break
+                gi0 = max(int(prec[k, 12]), y0)
+                gi1 = min(int(prec[k, 13]), y1 - 1)
+                gj0 = max(int(prec[k, 10]), x0)
+                gj1 = min(int(prec[k, 11]), x1 - 1)
+                u, v = np.float64(prec[k, 0]), np.float64(prec[k, 1])
+                A, B, C = np.float64(prec[k, 2]), np.float64(prec[k, 3]), np.float64(prec[k, 4])
+                ea, eb, ec = math.exp(-A), math.exp(-B), math.exp(-C)
+                o = np.float64(prec[k, 5])
+                cr, cg, cb, cz = prec[k, 6], prec[k, 7], prec[k, 8], prec[k, 9]
+                # exp(-q/2) over the Gaussian's box by exact multiplicative recurrences: q is
+                # quadratic in the column and in the row, so stepping one pixel multiplies by a
+                # factor that itself changes by a constant exp(-A), exp(-B), exp(-C): 6 exp per
+                # Gaussian-tile pair, none per pixel
+                dx0 = gj0 + 0.5 - u
+                dy = gi0 + 0.5 - v
+                e_row = math.exp(-0.5 * (A * dx0 * dx0 + 2.0 * B * dx0 * dy + C * dy * dy))
+                s_row = math.exp(-0.5 * (C * (2.0 * dy + 1.0) + 2.0 * B * dx0))
+                r_row = math.exp(-0.5 * (A * (2.0 * dx0 + 1.0) + 2.0 * B * dy))
+                for i in range(gi0, gi1 + 1):
+                    e = e_row
+                    r = r_row
+                    e_row *= s_row
+                    s_row *= ec
+                    r_row *= eb
+                    row = (i - y0) * _TILE - x0
+                    for j in range(gj0, gj1 + 1):
+                        p = row + j
+                        alpha = min(_AMAX, o * e)
+                        e *= r
+                        r *= ea
+                        # branch-free skip: alpha < 1/255 adds exactly 0 and leaves T as it is (the
+                        # ellipse edge inside the box is unpredictable; a branch there mispredicts)
+                        alpha = alpha if alpha >= _AMIN else 0.0
+                        tp = T[p]
+                        nt = tp * (1.0 - alpha)
+                        if nt < _TMIN:   # stopped before (T = 0), or this Gaussian stops it
+                            if tp > 0.0:
+                                T_end[p] = tp
+                                T[p] = 0.0
+                                ndone += 1
+                            continue
+                        wgt = alpha * tp
+                        acc[p, 0] += wgt * cr
+                        acc[p, 1] += wgt * cg
+                        acc[p, 2] += wgt * cb
+                        acc[p, 3] += wgt * cz
+                        T[p] = nt
+            for i in range(y0, y1):
+                for j in range(x0, x1):
+                    p = (i - y0) * _TILE + (j - x0)
+                    tf = T[p] if T[p] > 0.0 else T_end[p]
+                    a = 1.0 - tf
+                    out_rgb[i, j, 0] = acc[p, 0] + tf * bg[0]
+                    out_rgb[i, j, 1] = acc[p, 1] + tf * bg[1]
+                    out_rgb[i, j, 2] = acc[p, 2] + tf * bg[2]
+                    out_alpha[i, j] = a
+                    out_depth[i, j] = acc[p, 3] / a if a >= _DMIN else 0.0
 
 
 class StaticPrepared:
     """A static scene's `Prepared` data joined with a moving part per frame, in one reused buffer.
 
     `with_part(part)` equals ``prepare(Gaussians.concatenate([scene, part]))`` (same order, SH padded
-    the same way) but prepares only the part: the scene's covariances are computed once.
+    the same way) but prepares only the part: the scene's per-splat data (covariances, degree-0
+    colours, cull reach) are computed once.
     """
 
     def __init__(self, scene: Prepared) -> None:
@@ -310,10 +633,13 @@ class StaticPrepared:
         if buf is None or len(buf.means) != n + m or buf.sh.shape[1] != k:
             sh = np.zeros((n + m, k, 3), np.float32)
             sh[:n, :s.sh.shape[1]] = s.sh
-            buf = Prepared(np.concatenate([s.means, d.means]), np.concatenate([s.cov3d, d.cov3d]),
-                           np.concatenate([s.opacities, d.opacities]), sh, max(s.sh_degree, d.sh_degree))
+            joined = {name: np.concatenate([getattr(s, name), getattr(d, name)]) for name in PER_SPLAT_ARRAYS}
+            buf = Prepared(sh=sh, sh_degree=max(s.sh_degree, d.sh_degree), **joined)
             self._buffer = buf
-        buf.means[n:], buf.cov3d[n:], buf.opacities[n:] = d.means, d.cov3d, d.opacities
+        for name in PER_SPLAT_ARRAYS:
+            getattr(buf, name)[n:] = getattr(d, name)
+        # the scene's whole blocks keep their bounds; the blocks holding the part are recomputed
+        _block_bounds(buf.means, buf.reach, n // _BLOCK, buf.block_centre, buf.block_radius, buf.block_reach)
         buf.sh[n:] = 0.0
         buf.sh[n:, :d.sh.shape[1]] = d.sh
         buf.sh_degree = max(s.sh_degree, d.sh_degree)
@@ -327,33 +653,58 @@ def set_threads(threads: int) -> int:
     return n
 
 
+def _scratch(prep: Prepared, W: int, H: int, nworkers: int) -> dict:
+    """The per-Gaussian and per-tile scratch arrays of a render, reused while N, the image size and
+    the thread count stay the same (so a long episode of renders allocates nothing but its images)."""
+    n = len(prep.means)
+    key = (n, W, H, nworkers)
+    ws = prep.workspace
+    if ws.get("key") != key:
+        ntx, nty = -(-W // rm.TILE), -(-H // rm.TILE)
+        nchunks = nworkers * _CHUNKS_PER_THREAD
+        nblocks = -(-n // _BLOCK)
+        ws.clear()
+        ws.update(key=key, nthreads=nworkers, ntx=ntx, nchunks=nchunks, rec=np.empty((n, 16), np.float32),
+                  zkey=np.empty(n, np.float32),
+                  vcount=np.empty(nblocks, np.int64),
+                  trange=np.empty(n, np.int64), items=np.empty(n, np.int32), tiles=np.empty(n, np.int64),
+                  tmp_items=np.empty(n, np.int32), tmp_tiles=np.empty(n, np.int64), keys=np.empty(n, np.int32),
+                  tmp_keys=np.empty(n, np.int32), hist=np.empty((nchunks, 2048), np.int64),
+                  counts=np.empty((nchunks, ntx * nty), np.int64), starts=np.empty((nchunks, ntx * nty), np.int64),
+                  offsets=np.empty(ntx * nty + 1, np.int64), pairs=0, prec=np.empty((0, 16), np.float32),
+                  order=np.empty(ntx * nty, np.int64))
+    return ws
+
+
 def render_prepared(prep: Prepared, T_CW: np.ndarray, fx: float, fy: float, cx: float, cy: float,
                     width: int, height: int, background: np.ndarray, sh_degree: int | None = None):
     """Render one camera from prepared splat data. ``T_CW`` 4x4 world->camera (OpenCV).
 
-    Returns (rgb [H, W, 3], depth [H, W], alpha [H, W]) float32 numpy arrays."""
-    n = len(prep.means)
+    Returns (rgb [H, W, 3], depth [H, W], alpha [H, W]) float32 numpy arrays (new arrays; the
+    scratch arrays in ``prep.workspace`` are reused, so one `Prepared` renders one camera at a time)."""
     T_CW = np.asarray(T_CW, dtype=np.float64)
     R = np.ascontiguousarray(T_CW[:3, :3])
     t = np.ascontiguousarray(T_CW[:3, 3])
     campos = -R.T @ t
     deg = prep.sh_degree if sh_degree is None else min(int(sh_degree), prep.sh_degree)
     W, H = int(width), int(height)
-    uv = np.empty((n, 2), np.float32)
-    conic = np.empty((n, 3), np.float32)
-    steps = np.empty((n, 3), np.float64)
-    depth = np.empty(n, np.float32)
-    rgb = np.empty((n, 3), np.float32)
-    rect = np.empty((n, 4), np.int32)
-    valid = np.empty(n, np.bool_)
-    _preprocess(prep.means, prep.cov3d, prep.opacities, prep.sh, deg, R, t, campos, float(fx), float(fy),
-                float(cx), float(cy), W, H, uv, conic, steps, depth, rgb, rect, valid)
-    ntx, nty = -(-W // rm.TILE), -(-H // rm.TILE)
-    offsets, ids = _bin(valid, depth, rect, ntx, nty)
+    nworkers = numba.get_num_threads()
+    ws = _scratch(prep, W, H, nworkers)
+    ntx = ws["ntx"]
+    _project(prep.means, prep.cov3d, prep.opacities, prep.qmax, prep.reach, prep.colors0, prep.sh, deg, R, t, campos,
+             float(fx), float(fy), float(cx), float(cy), W, H, nworkers, prep.block_centre, prep.block_radius,
+             prep.block_reach, ws["rec"], ws["zkey"], ws["trange"], ws["vcount"])
+    n = _sort_front_to_back(ws)
+    _count_tiles(ws["tiles"], n, ntx, ws["counts"], nworkers)
+    total = _tile_starts(ws["counts"], ws["starts"], ws["offsets"])
+    if ws["pairs"] < total:   # pair records, grown by 25 % steps
+        cap = int(total * 1.25) + 1024
+        ws.update(pairs=cap, prec=np.empty((cap, 16), np.float32))
+    _fill_tiles(ws["items"], ws["tiles"], n, ntx, ws["starts"], ws["rec"], ws["prec"], nworkers)
+    _tile_order(ws["offsets"], ws["order"])
     out_rgb = np.empty((H, W, 3), np.float32)
     out_depth = np.empty((H, W), np.float32)
     out_alpha = np.empty((H, W), np.float32)
     bg = np.ascontiguousarray(background, dtype=np.float64).reshape(3)
-    _rasterize(offsets, ids, uv, conic, steps, prep.opacities, rgb, depth, rect, W, H, ntx, bg,
-               out_rgb, out_depth, out_alpha)
+    _rasterize(ws["offsets"], ws["prec"], W, H, ntx, bg, ws["order"], out_rgb, out_depth, out_alpha, nworkers)
     return out_rgb, out_depth, out_alpha
