@@ -146,7 +146,9 @@ class StaticScene:
     ``StaticScene(scene, backend).render(part, cameras)`` gives the images of
     ``render_batch(Gaussians.concatenate([scene, part]), cameras)``; on the cpu backend the scene's
     camera-independent data (3D covariances, contiguous copies) are prepared once, only the part's per
-    call. Other backends concatenate (their per-splat work is on the device).
+    call, and through a camera seen before (a fixed external view) the scene alone is kept and only the
+    window the part reaches is rendered again (`render_cpu.StaticPrepared.render_with_part`). Other
+    backends concatenate (their per-splat work is on the device).
     """
 
     def __init__(self, scene: Gaussians, backend: str = "auto") -> None:
@@ -166,7 +168,10 @@ class StaticScene:
             return render_batch(g, cameras, self.backend, background, sh_degree)
         from airvla_synth.render import cpu as render_cpu  # lazy: numba compiles on import
 
-        prep = self._cpu.scene if part is None else self._cpu.with_part(render_cpu.prepare(part))
         bg = _background(background)
-        return [_finish(*render_cpu.render_prepared(prep, c.T_CW, c.fx, c.fy, c.cx, c.cy, c.width, c.height, bg,
-                                                     sh_degree)) for c in cameras]
+        if part is None:
+            return [_finish(*render_cpu.render_prepared(self._cpu.scene, c.T_CW, c.fx, c.fy, c.cx, c.cy, c.width,
+                                                         c.height, bg, sh_degree)) for c in cameras]
+        prep = render_cpu.prepare(part)
+        return [_finish(*self._cpu.render_with_part(prep, c.T_CW, c.fx, c.fy, c.cx, c.cy, c.width, c.height, bg,
+                                                    sh_degree)) for c in cameras]

@@ -217,7 +217,7 @@ def _sh_channel(sh, g, ch, deg, x, y, z):
 
 
 @njit(parallel=True, cache=True)
-def _project(means, cov3d, opac, qmax, reach, colors0, sh, deg, R, t, campos, fx, fy, cx, cy, W, H, nthreads,
+def _project(means, cov3d, opac, qmax, reach, colors0, sh, deg, R, t, campos, fx, fy, cx, cy, W, H, window, nthreads,
              block_centre, block_radius, block_reach, rec, zkey, trange, vcount):
     """Screen records of the Gaussians that reach the image, compacted per block: the k-th such
     Gaussian of block b is written at slot ``b * _BLOCK + k`` (so slots increase with the Gaussian's
@@ -225,7 +225,9 @@ def _project(means, cov3d, opac, qmax, reach, colors0, sh, deg, R, t, campos, fx
     u, v (px), conic A B C (1/px^2), opacity, r g b, camera z (m), the inclusive pixel box j0 j1 i0 i1
     (the float32 values are those the previous kernel stored, so the images match it); ``zkey``:
     camera z as float32, the sort key; ``trange``: the box's
-    tile range packed as tx0 | tx1 << 16 | ty0 << 32 | ty1 << 48."""
+    tile range packed as tx0 | tx1 << 16 | ty0 << 32 | ty1 << 48. ``window`` (X0, X1, Y0, Y1): only
+    Gaussians reaching pixel columns [X0, X1) and rows [Y0, Y1) are kept, their boxes clipped to it
+    (the whole image: (0, W, 0, H)); everything else is the whole image's."""
     n = means.shape[0]
     nblocks = (n + _BLOCK - 1) // _BLOCK
     tan_x = 0.5 * W / fx
@@ -234,12 +236,13 @@ def _project(means, cov3d, opac, qmax, reach, colors0, sh, deg, R, t, campos, fx
     lxn = cx / fx + _MARGIN * tan_x
     lyp = (H - cy) / fy + _MARGIN * tan_y
     lyn = cy / fy + _MARGIN * tan_y
+    X0, X1, Y0, Y1 = window[0], window[1], window[2], window[3]
     # block cull: a Gaussian at camera (x, y, z), z > 0, with reach rho can reach the image only if
     # x + kxn z + rho sx >= 0 (left edge; kxn = (cx + edge) / fx, sx = sqrt(1 + clamp^2) bounds the
     # Jacobian's row norm z |a| / fx), and likewise for the other three edges; over a block's sphere
     # (centre c, radius r) the left side is at most its value at c + r sqrt(1 + kxn^2)
-    kxn, kxp = (cx + _EDGE_PX) / fx, (W - cx + _EDGE_PX) / fx
-    kyn, kyp = (cy + _EDGE_PX) / fy, (H - cy + _EDGE_PX) / fy
+    kxn, kxp = (cx - X0 + _EDGE_PX) / fx, (X1 - cx + _EDGE_PX) / fx
+    kyn, kyp = (cy - Y0 + _EDGE_PX) / fy, (Y1 - cy + _EDGE_PX) / fy
     sx = math.sqrt(1.0 + max(lxn, lxp) ** 2) * _REACH_PAD
     sy = math.sqrt(1.0 + max(lyn, lyp) ** 2) * _REACH_PAD
     nxn, nxp = math.sqrt(1.0 + kxn * kxn), math.sqrt(1.0 + kxp * kxp)
@@ -282,11 +285,11 @@ def _project(means, cov3d, opac, qmax, reach, colors0, sh, deg, R, t, campos, fx
                 qe = qm * _EPS2D
                 kx = rho * fx / z
                 bx = math.sqrt(kx * kx * (1.0 + (tx / z) ** 2) + qe) * _REACH_PAD + 1e-3
-                if u + bx < 0.5 or u - bx > W - 0.5:
+                if u + bx < X0 + 0.5 or u - bx > X1 - 0.5:
                     continue
                 ky = rho * fy / z
                 by = math.sqrt(ky * ky * (1.0 + (ty / z) ** 2) + qe) * _REACH_PAD + 1e-3
-                if v + by < 0.5 or v - by > H - 0.5:
+                if v + by < Y0 + 0.5 or v - by > Y1 - 0.5:
                     continue
                 j00, j02 = fx / z, -fx * tx / (z * z)
                 j11, j12 = fy / z, -fy * ty / (z * z)
@@ -314,10 +317,10 @@ def _project(means, cov3d, opac, qmax, reach, colors0, sh, deg, R, t, campos, fx
                 r = math.sqrt(max(qm, 0.0))
                 ex = r * math.sqrt(ca)
                 ey = r * math.sqrt(cc)
-                j0 = max(math.ceil(u - ex - 0.5), 0)
-                j1 = min(math.floor(u + ex - 0.5), W - 1)
-                i0 = max(math.ceil(v - ey - 0.5), 0)
-                i1 = min(math.floor(v + ey - 0.5), H - 1)
+                j0 = max(math.ceil(u - ex - 0.5), X0)
+                j1 = min(math.floor(u + ex - 0.5), X1 - 1)
+                i0 = max(math.ceil(v - ey - 0.5), Y0)
+                i1 = min(math.floor(v + ey - 0.5), Y1 - 1)
                 if j0 > j1 or i0 > i1:
                     continue
                 A, B, C = cc / det, -cb / det, ca / det
@@ -623,6 +626,40 @@ class StaticPrepared:
     def __init__(self, scene: Prepared) -> None:
         self.scene = scene
         self._buffer: Prepared | None = None
+        self._seen: set[tuple] = set()
+        self._alone: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+    def render_with_part(self, part: Prepared, T_CW: np.ndarray, fx: float, fy: float, cx: float, cy: float,
+                         width: int, height: int, background: np.ndarray, sh_degree: int | None = None):
+        """`render_prepared` of `with_part(part)`, faster for a camera that stays put (the external view).
+
+        From the second render through the same camera on, the scene alone is rendered once and kept;
+        each frame then renders the part alone to find the pixels it reaches (alpha > 0: a Gaussian
+        with alpha >= 1/255 somewhere), and the scene plus the part only in that window (with the whole
+        image's forward model: see `render_prepared`), pasted into the kept image. A pixel no Gaussian
+        of the part reaches composites exactly the scene's Gaussians, so the image is bit for bit the
+        whole render's."""
+        T_CW = np.asarray(T_CW, dtype=np.float64)
+        bg = np.ascontiguousarray(background, dtype=np.float64).reshape(3)
+        view = (T_CW.tobytes(), float(fx), float(fy), float(cx), float(cy), int(width), int(height), bg.tobytes(),
+                sh_degree)
+        args = (T_CW, fx, fy, cx, cy, width, height, bg, sh_degree)
+        if view not in self._alone:
+            if view not in self._seen:
+                self._seen.add(view)
+                return render_prepared(self.with_part(part), *args)
+            self._alone[view] = render_prepared(self.scene, *args)
+        rgb, depth, alpha = (a.copy() for a in self._alone[view])
+        _, _, part_alpha = render_prepared(part, *args)
+        rows, cols = np.nonzero(part_alpha > 0.0)
+        if len(rows) == 0:
+            return rgb, depth, alpha
+        T, W, H = rm.TILE, int(width), int(height)   # the window: the tiles holding those pixels
+        i0, j0 = int(rows.min()) // T * T, int(cols.min()) // T * T
+        i1, j1 = min(-(-(int(rows.max()) + 1) // T) * T, H), min(-(-(int(cols.max()) + 1) // T) * T, W)
+        w_rgb, w_depth, w_alpha = render_prepared(self.with_part(part), *args, window=(j0, i0, j1 - j0, i1 - i0))
+        rgb[i0:i1, j0:j1], depth[i0:i1, j0:j1], alpha[i0:i1, j0:j1] = w_rgb, w_depth, w_alpha
+        return rgb, depth, alpha
 
     def with_part(self, part: Prepared) -> Prepared:
         """The scene followed by ``part``; the returned arrays are overwritten by the next call."""
@@ -654,45 +691,58 @@ def set_threads(threads: int) -> int:
 
 
 def _scratch(prep: Prepared, W: int, H: int, nworkers: int) -> dict:
-    """The per-Gaussian and per-tile scratch arrays of a render, reused while N, the image size and
-    the thread count stay the same (so a long episode of renders allocates nothing but its images)."""
+    """The per-Gaussian and per-tile scratch arrays of a render, reused while N and the thread count
+    (per-Gaussian arrays) and the image size (per-tile arrays) stay the same, so a long episode of
+    renders, windows of varying size included, allocates nothing but its images."""
     n = len(prep.means)
-    key = (n, W, H, nworkers)
+    key = (n, nworkers)
     ws = prep.workspace
+    nchunks = nworkers * _CHUNKS_PER_THREAD
     if ws.get("key") != key:
-        ntx, nty = -(-W // rm.TILE), -(-H // rm.TILE)
-        nchunks = nworkers * _CHUNKS_PER_THREAD
         nblocks = -(-n // _BLOCK)
         ws.clear()
-        ws.update(key=key, nthreads=nworkers, ntx=ntx, nchunks=nchunks, rec=np.empty((n, 16), np.float32),
+        ws.update(key=key, nthreads=nworkers, nchunks=nchunks, rec=np.empty((n, 16), np.float32),
                   zkey=np.empty(n, np.float32),
                   vcount=np.empty(nblocks, np.int64),
                   trange=np.empty(n, np.int64), items=np.empty(n, np.int32), tiles=np.empty(n, np.int64),
                   tmp_items=np.empty(n, np.int32), tmp_tiles=np.empty(n, np.int64), keys=np.empty(n, np.int32),
                   tmp_keys=np.empty(n, np.int32), hist=np.empty((nchunks, 2048), np.int64),
-                  counts=np.empty((nchunks, ntx * nty), np.int64), starts=np.empty((nchunks, ntx * nty), np.int64),
-                  offsets=np.empty(ntx * nty + 1, np.int64), pairs=0, prec=np.empty((0, 16), np.float32),
+                  pairs=0, prec=np.empty((0, 16), np.float32))
+    if ws.get("size") != (W, H):
+        ntx, nty = -(-W // rm.TILE), -(-H // rm.TILE)
+        ws.update(size=(W, H), ntx=ntx, counts=np.empty((nchunks, ntx * nty), np.int64),
+                  starts=np.empty((nchunks, ntx * nty), np.int64), offsets=np.empty(ntx * nty + 1, np.int64),
                   order=np.empty(ntx * nty, np.int64))
     return ws
 
 
 def render_prepared(prep: Prepared, T_CW: np.ndarray, fx: float, fy: float, cx: float, cy: float,
-                    width: int, height: int, background: np.ndarray, sh_degree: int | None = None):
+                    width: int, height: int, background: np.ndarray, sh_degree: int | None = None,
+                    window: tuple[int, int, int, int] | None = None):
     """Render one camera from prepared splat data. ``T_CW`` 4x4 world->camera (OpenCV).
 
-    Returns (rgb [H, W, 3], depth [H, W], alpha [H, W]) float32 numpy arrays (new arrays; the
-    scratch arrays in ``prep.workspace`` are reused, so one `Prepared` renders one camera at a time)."""
+    ``window`` = (x0, y0, w, h), a multiple of the 16-px tile (or reaching the image's edge), renders
+    only pixels [y0, y0 + h) x [x0, x0 + w): the tiles inside it, each with the same Gaussians in the
+    same order as in the whole image, so those pixels are bit for bit the whole render's. Returns
+    (rgb [h, w, 3], depth [h, w], alpha [h, w]) float32 numpy arrays (new arrays; the scratch arrays in
+    ``prep.workspace`` are reused, so one `Prepared` renders one camera at a time)."""
     T_CW = np.asarray(T_CW, dtype=np.float64)
     R = np.ascontiguousarray(T_CW[:3, :3])
     t = np.ascontiguousarray(T_CW[:3, 3])
     campos = -R.T @ t
     deg = prep.sh_degree if sh_degree is None else min(int(sh_degree), prep.sh_degree)
     W, H = int(width), int(height)
+    x0, y0, w, h = (0, 0, W, H) if window is None else (int(v) for v in window)
+    T = rm.TILE
+    if not (0 <= x0 and 0 <= y0 and w > 0 and h > 0 and x0 + w <= W and y0 + h <= H and x0 % T == 0
+            and y0 % T == 0 and ((x0 + w) % T == 0 or x0 + w == W) and ((y0 + h) % T == 0 or y0 + h == H)):
+        raise ValueError(f"window {window} is not a whole number of {T}-px tiles inside the {W} x {H} image")
+    bounds = np.array([x0, x0 + w, y0, y0 + h], np.int64)
     nworkers = numba.get_num_threads()
     ws = _scratch(prep, W, H, nworkers)
     ntx = ws["ntx"]
     _project(prep.means, prep.cov3d, prep.opacities, prep.qmax, prep.reach, prep.colors0, prep.sh, deg, R, t, campos,
-             float(fx), float(fy), float(cx), float(cy), W, H, nworkers, prep.block_centre, prep.block_radius,
+             float(fx), float(fy), float(cx), float(cy), W, H, bounds, nworkers, prep.block_centre, prep.block_radius,
              prep.block_reach, ws["rec"], ws["zkey"], ws["trange"], ws["vcount"])
     n = _sort_front_to_back(ws)
     _count_tiles(ws["tiles"], n, ntx, ws["counts"], nworkers)
@@ -702,9 +752,16 @@ def render_prepared(prep: Prepared, T_CW: np.ndarray, fx: float, fy: float, cx: 
         ws.update(pairs=cap, prec=np.empty((cap, 16), np.float32))
     _fill_tiles(ws["items"], ws["tiles"], n, ntx, ws["starts"], ws["rec"], ws["prec"], nworkers)
     _tile_order(ws["offsets"], ws["order"])
+    order = ws["order"]
+    if window is not None:   # the window's tiles only, still costly first
+        ty, tx = np.divmod(order, ntx)
+        order = order[(tx >= x0 // T) & (tx * T < x0 + w) & (ty >= y0 // T) & (ty * T < y0 + h)]
     out_rgb = np.empty((H, W, 3), np.float32)
     out_depth = np.empty((H, W), np.float32)
     out_alpha = np.empty((H, W), np.float32)
     bg = np.ascontiguousarray(background, dtype=np.float64).reshape(3)
-    _rasterize(ws["offsets"], ws["prec"], W, H, ntx, bg, ws["order"], out_rgb, out_depth, out_alpha, nworkers)
+    _rasterize(ws["offsets"], ws["prec"], W, H, ntx, bg, order, out_rgb, out_depth, out_alpha, nworkers)
+    if window is not None:
+        return (out_rgb[y0:y0 + h, x0:x0 + w].copy(), out_depth[y0:y0 + h, x0:x0 + w].copy(),
+                out_alpha[y0:y0 + h, x0:x0 + w].copy())
     return out_rgb, out_depth, out_alpha

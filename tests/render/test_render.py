@@ -459,3 +459,21 @@ def test_serial_and_parallel_depth_sorts_give_the_same_image(monkeypatch):
     np.testing.assert_array_equal(images[0].rgb, images[1].rgb)
     np.testing.assert_array_equal(images[0].depth, images[1].depth)
     assert psnr(images[0].rgb, reference_render(g, cam)[0]) >= 40.0
+
+
+def test_a_window_of_tiles_renders_the_whole_images_pixels():
+    """`render_prepared(window=...)` gives, bit for bit, those pixels of the whole render (what the fixed
+    external view renders again around the drone), and refuses a window that is not whole tiles."""
+    from airvla_synth.render import cpu as render_cpu
+
+    g = random_scene(np.random.default_rng(5), 800, degree=1)
+    c = look_camera(72, 56)
+    prep = render_cpu.prepare(g)
+    args = (c.T_CW, c.fx, c.fy, c.cx, c.cy, c.width, c.height, np.array([0.1, 0.2, 0.3]))
+    whole = render_cpu.render_prepared(prep, *args)
+    for x0, y0, w, h in ((16, 16, 32, 16), (0, 32, 72, 24), (64, 0, 8, 56)):
+        part = render_cpu.render_prepared(prep, *args, window=(x0, y0, w, h))
+        for a, b in zip(part, whole, strict=True):
+            np.testing.assert_array_equal(a, b[y0:y0 + h, x0:x0 + w])
+    with pytest.raises(ValueError, match="tiles"):
+        render_cpu.render_prepared(prep, *args, window=(8, 0, 16, 16))
