@@ -180,6 +180,37 @@ def drawn_library(res: int = 32):
 
 
 @pytest.fixture(scope="session")
+def drawn_gripper_library():
+    """`drawn_library()`: a `GripperLibrary` of three appearances with distinct masks and colours."""
+    return drawn_library()
+
+
+def pattern_frames(n: int, seed: int, res: int = 64) -> dict[str, np.ndarray]:
+    """Smooth, distinct per-camera uint8 images [n, res, res, 3] (a moving gradient and a bright square)
+    that survive lossy video, one array per default camera."""
+    from airvla_synth.export import schema
+
+    yy, xx = np.mgrid[0:res, 0:res] / res
+    out = {}
+    for c_i, cam in enumerate(schema.CAMERAS):
+        frames = np.empty((n, res, res, 3), np.uint8)
+        for k in range(n):
+            img = np.stack([xx, yy, 0.5 + 0.5 * np.sin(2 * np.pi * (xx + k / n + c_i / 3 + seed))], axis=-1)
+            img = img * 0.8 + 0.1
+            s = 8 + (k % 40)
+            img[s:s + 12, s:s + 12] = [0.9, 0.2 * c_i, 0.1]
+            frames[k] = np.clip(img * 255, 0, 255).astype(np.uint8)
+        out[cam] = frames
+    return out
+
+
+@pytest.fixture(scope="session")
+def video_frames():
+    """``video_frames(n, seed, res=64)`` -> `pattern_frames`."""
+    return pattern_frames
+
+
+@pytest.fixture(scope="session")
 def room_assets():
     """`SimAssets` of the ci_tiny spec, its procedural room splat and `drawn_library`: what the env renders from,
     without a run."""

@@ -11,7 +11,7 @@ import pytest
 
 from airvla_synth import geometry as geo
 from airvla_synth.compositing.composite import composite, composite_episode, feather_mask, to_uint8
-from airvla_synth.compositing.library import GripperLibrary, build_library, load_library, save_library
+from airvla_synth.compositing.library import build_library, load_library, save_library
 from airvla_synth.compositing.segment import (
     box_pixels,
     check_consistency,
@@ -60,22 +60,10 @@ def frames(tiny):
                                     np.random.default_rng(0), backend="cpu")
 
 
-def _library(res: int = 32) -> GripperLibrary:
-    """Three entries with distinct hard masks (wider with the aperture) and flat distinct colours."""
-    aps = np.array([0.0, 0.5, 1.0])
-    patches = np.zeros((3, res, res, 3), np.uint8)
-    masks = np.zeros((3, res, res), np.float32)
-    for k, a in enumerate(aps):
-        patches[k] = (40 + 80 * k, 200 - 60 * k, 90)
-        half = 3 + int(6 * a)
-        masks[k, res // 2:, res // 2 - half:res // 2 + half] = 1.0
-    return GripperLibrary(aps, patches, masks)
-
-
 # ----------------------------------------------------------------------------- compositing
-def test_composite_outside_is_render_inside_is_patch():
+def test_composite_outside_is_render_inside_is_patch(drawn_gripper_library):
     rng = np.random.default_rng(0)
-    lib = _library()
+    lib = drawn_gripper_library
     renders = rng.integers(0, 256, (5, 32, 32, 3), dtype=np.uint8)
     apertures = np.array([0.0, 0.2, 0.5, 0.9, 1.0])
     out = composite_episode(renders, apertures, lib, feather=0.0)
@@ -92,8 +80,8 @@ def test_composite_outside_is_render_inside_is_patch():
     np.testing.assert_allclose(outf[2][m == 1], lib.patches[1][m == 1] / 255.0, atol=1e-6)
 
 
-def test_chosen_patch_follows_the_aperture():
-    lib = _library()
+def test_chosen_patch_follows_the_aperture(drawn_gripper_library):
+    lib = drawn_gripper_library
     renders = np.zeros((4, 32, 32, 3), np.uint8)
     out = composite_episode(renders, np.array([1.0, 0.0, 0.6, 0.3]), lib, feather=0.0)
     # mask area of the composite grows with the aperture's entry: 1.0 -> widest, 0.0 -> narrowest
@@ -112,8 +100,8 @@ def test_chosen_patch_follows_the_aperture():
     np.testing.assert_array_equal(blended[0], composite(renders[0], p, m))
 
 
-def test_feathered_edge_keeps_outside_and_ramps_inside():
-    lib = _library()
+def test_feathered_edge_keeps_outside_and_ramps_inside(drawn_gripper_library):
+    lib = drawn_gripper_library
     renders = np.full((1, 32, 32, 3), 10, np.uint8)
     out = composite_episode(renders, np.array([1.0]), lib, feather=3.0)
     m = lib.masks[2]
@@ -129,8 +117,8 @@ def test_feathered_edge_keeps_outside_and_ramps_inside():
     np.testing.assert_array_equal(out[0, 31, col], expect)
 
 
-def test_composite_single_frame_and_resizing():
-    lib = _library(32)
+def test_composite_single_frame_and_resizing(drawn_gripper_library):
+    lib = drawn_gripper_library
     big = lib.resized(64, 64)
     assert big.size == (64, 64) and len(big) == 3
     renders = np.zeros((2, 64, 64, 3), np.float32)

@@ -8,6 +8,7 @@ import stat
 
 import numpy as np
 import pytest
+from conftest import pattern_frames
 
 from airvla_synth import geometry as geo
 from airvla_synth.config import load_config
@@ -105,26 +106,10 @@ def test_layouts_and_key_renames():
         load_config("ci_tiny", ["export.keys={observation.depth: d}"])
 
 
-def _pattern_frames(n: int, seed: int) -> dict[str, np.ndarray]:
-    """Smooth, distinct per-camera images (a moving gradient + a square) that survive lossy video."""
-    yy, xx = np.mgrid[0:RES, 0:RES] / RES
-    out = {}
-    for c_i, cam in enumerate(schema.CAMERAS):
-        frames = np.empty((n, RES, RES, 3), np.uint8)
-        for k in range(n):
-            img = np.stack([xx, yy, 0.5 + 0.5 * np.sin(2 * np.pi * (xx + k / n + c_i / 3 + seed))], axis=-1)
-            img = img * 0.8 + 0.1
-            s = 8 + (k % 40)
-            img[s:s + 12, s:s + 12] = [0.9, 0.2 * c_i, 0.1]
-            frames[k] = np.clip(img * 255, 0, 255).astype(np.uint8)
-        out[cam] = frames
-    return out
-
-
 def _episode(n: int, seed: int, task: str = "fly through the gate") -> EpisodeData:
     t, x, ap, cmd = _control_log((n - 1) / 10, 50)
     frames = sample_frames(t, x, ap, cmd, fps=10)
-    return dataset_episode(frames, _pattern_frames(len(frames), seed), task,
+    return dataset_episode(frames, pattern_frames(len(frames), seed, RES), task,
                            {"attempt_index": seed, "seed": 7, "draws": {"goal_height": 1.2 + seed}})
 
 

@@ -9,6 +9,7 @@ import json
 
 import numpy as np
 import pytest
+from conftest import pattern_frames
 
 from airvla_synth.config import load_config
 from airvla_synth.export import schema
@@ -26,27 +27,11 @@ RES = 64
 STREAM_CODEC = {"libsvtav1": "av1", "h264": "h264"}
 
 
-def _frames(n: int, seed: int) -> dict[str, np.ndarray]:
-    """Smooth, distinct per-camera images (a moving gradient and a bright square) that survive lossy video."""
-    yy, xx = np.mgrid[0:RES, 0:RES] / RES
-    out = {}
-    for c_i, cam in enumerate(schema.CAMERAS):
-        frames = np.empty((n, RES, RES, 3), np.uint8)
-        for k in range(n):
-            img = np.stack([xx, yy, 0.5 + 0.5 * np.sin(2 * np.pi * (xx + k / n + c_i / 3 + seed))], axis=-1)
-            img = img * 0.8 + 0.1
-            s = 8 + (k % 40)
-            img[s:s + 12, s:s + 12] = [0.9, 0.2 * c_i, 0.1]
-            frames[k] = np.clip(img * 255, 0, 255).astype(np.uint8)
-        out[cam] = frames
-    return out
-
-
 def _episode(n: int, seed: int) -> EpisodeData:
     k = np.arange(n, dtype=np.float32)[:, None]
     state = np.concatenate([k * 0.01, np.full((n, 6), seed, np.float32)], axis=1)
     action = np.concatenate([np.full((n, 6), 0.01, np.float32), np.sign(k - n / 2)], axis=1)
-    return EpisodeData(_frames(n, seed), state, action, f"task {seed}", {"attempt_index": seed})
+    return EpisodeData(pattern_frames(n, seed, RES), state, action, f"task {seed}", {"attempt_index": seed})
 
 
 @pytest.fixture(scope="module", params=["libsvtav1", "h264"])
@@ -148,7 +133,8 @@ def test_index_frame_count_is_the_decoded_count(tmp_path, vcodec):
 
     cfg = load_config("ci_tiny", [f"export.vcodec={vcodec}"])
     path = tmp_path / "v.mp4"
-    encode_frames(_frames(23, 0)["forward"], path, VideoSettings.from_encoder(encoder_config(cfg.export), cfg.fps))
+    settings = VideoSettings.from_encoder(encoder_config(cfg.export), cfg.fps)
+    encode_frames(pattern_frames(23, 0, RES)["forward"], path, settings)
     with av.open(str(path)) as container:
         decoded = sum(1 for _ in container.decode(video=0))
     assert mp4_frame_count(path) == decoded == 23
