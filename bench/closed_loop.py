@@ -24,7 +24,9 @@ Not in CI. Sizing on 2 cores (measured by a ``--smoke`` run on a loaded machine)
 episodes per hour per arm with 2 workers (~120 frames each); training ~0.9-1.5 s per step (64 px, batch 8,
 the small ACT) plus ~40 s start-up; evaluation ~0.19 s per frame for a checkpoint (three renders + the
 policy), up to ``--max-episode-s`` x 10 frames per start (~80 for a success), ~25 s start-up per call. The
-defaults (30 episodes, 1500 steps, 30 starts) come to ~1.5-2 h.
+defaults (30 episodes, 1500 steps, 30 starts) come to ~1.5-2 h. Measured (quiet, after the faster renderer):
+``--episodes 20 --steps 400 --eval-episodes 10`` took 13.6 min: data 53 + 57 s, training 250 + 211 s,
+evaluation 11 / 23 / 78 / 79 s (oracle, hover, nominal, full).
 """
 
 from __future__ import annotations
@@ -105,7 +107,8 @@ def plot(results: dict[str, dict], path: Path, title: str) -> None:
         values = np.array([results[r][key] for r in rows])
         lo = np.array([results[r][key + "_ci95"][0] for r in rows])
         hi = np.array([results[r][key + "_ci95"][1] for r in rows])
-        ax.bar(x, values, color=[colors.get(r, "k") for r in rows], yerr=[values - lo, hi - values], capsize=4)
+        ax.bar(x, values, color=[colors.get(r, "k") for r in rows], yerr=np.clip([values - lo, hi - values], 0.0, None),
+               capsize=4)  # clipped: a Wilson bound equal to the rate can round past it
         ax.set_xticks(x, rows)
         ax.set_ylim(0, 1.05)
         ax.set_title(f"{name} (95 % Wilson)")
