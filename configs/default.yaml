@@ -247,7 +247,6 @@ export:                   # airvla_synth.export.config.ExportConfig
   crf: 30                 # video quality (lower = better, bigger)
   gop: 2                  # keyframe interval, frames (small = fast random access for training)
   preset: null            # encoder speed preset, null = LeRobot's (SVT-AV1 12; h264: x264 medium, try veryfast)
-  streaming_encoding: true  # create_dataset / add_episode only (frame-by-frame writing); shards always take the lean path
   min_frames: 50          # shorter episodes are rejected: pi0 reads 50-step action chunks
   decode_backend: pyav    # reading back: pyav needs no system ffmpeg
 

@@ -25,8 +25,7 @@ class ExportConfig:
     the layout (canonical airvla key -> dataset key). Video: ``vcodec`` (PyAV encoder name:
     libsvtav1 or h264, both CPU encoders LeRobot's pyav and torchcodec backends decode), ``crf``
     quality, ``gop`` keyframe interval (frames), ``preset`` the encoder's speed preset (None:
-    LeRobot's default, 12 for SVT-AV1, x264's "medium" for h264),
-    ``streaming_encoding`` encodes while frames are added. ``min_frames``: shorter episodes
+    LeRobot's default, 12 for SVT-AV1, x264's "medium" for h264). ``min_frames``: shorter episodes
     are rejected (pi0 reads 50-step action chunks). ``decode_backend``: LeRobot video
     backend when reading back ("pyav" needs no system ffmpeg).
 
@@ -55,7 +54,6 @@ class ExportConfig:
     crf: int = bounded(ge=0, le=63)
     gop: int = bounded(ge=1)
     preset: int | str | None
-    streaming_encoding: bool
     min_frames: int = bounded(ge=2)
     decode_backend: Literal["pyav", "torchcodec"]
 

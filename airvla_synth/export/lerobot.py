@@ -21,6 +21,7 @@ import shutil
 import stat
 import tempfile
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -78,39 +79,6 @@ def encoder_config(export: ExportConfig):
 
     return RGBEncoderConfig(vcodec=export.vcodec, pix_fmt=export.pix_fmt, crf=export.crf, g=export.gop,
                             preset=export.preset)
-
-
-def create_dataset(root: str | Path, export: ExportConfig, resolution: int | str, fps: int,
-                   encoder_threads: int | None = None, max_episode_frames: int = 1000):
-    """A new, empty LeRobot dataset in write mode at ``root`` (which must not exist).
-
-    ``max_episode_frames`` sizes the streaming encoder's frame queue: LeRobot *drops* a frame
-    whose queue stays full for 0.1 s, so the queue holds a whole episode and never fills.
-    Features: `schema.dataset_schema` (``export.match``'s, or the layout's at ``resolution``, N or W x H).
-    """
-    return _lerobot().create(
-        repo_id=export.repo_id, fps=fps, features=schema.features(export, resolution), root=Path(root),
-        robot_type=export.robot_type, use_videos=True, video_backend=export.decode_backend,
-        rgb_encoder=encoder_config(export), streaming_encoding=export.streaming_encoding,
-        encoder_threads=encoder_threads, encoder_queue_maxsize=max_episode_frames + 1,
-    )
-
-
-def add_episode(dataset, episode: EpisodeData, keys: schema.DatasetKeys) -> None:
-    """Append ``episode`` frame by frame and save it (encodes its videos); the cameras of ``keys``."""
-    n = episode.num_frames
-    for cam in keys.images:
-        frames = episode.images[cam]
-        if frames.dtype != np.uint8 or frames.ndim != 4 or len(frames) != n:
-            raise ValueError(f"camera {cam!r}: expected uint8 [{n}, H, W, 3], got {frames.dtype} {frames.shape}")
-    state_dtype, action_dtype = dataset.features[keys.state]["dtype"], dataset.features[keys.action]["dtype"]
-    for k in range(n):
-        frame = {key: episode.images[cam][k] for cam, key in keys.images.items()}
-        frame[keys.state] = np.asarray(episode.state[k], dtype=state_dtype)
-        frame[keys.action] = np.asarray(episode.action[k], dtype=action_dtype)
-        frame["task"] = episode.task
-        dataset.add_frame(frame)
-    dataset.save_episode()
 
 
 def video_frame_counts(root: str | Path) -> dict[str, int]:
@@ -241,7 +209,7 @@ def write_shard(root: str | Path, episodes: list[EpisodeData], export: ExportCon
     try:
         for ep in episodes:
             check_episode(ep, layout.keys, features)
-        return _write_lean_shard(Path(root), episodes, export, layout, fps, encoder_threads, started)
+        return _write_lean_shard(Path(root), episodes, export, layout, features, fps, encoder_threads, started)
     finally:
         for videos in started:
             if videos is not None:
@@ -249,8 +217,8 @@ def write_shard(root: str | Path, episodes: list[EpisodeData], export: ExportCon
 
 
 def _write_lean_shard(root: Path, episodes: list[EpisodeData], export: ExportConfig, layout: schema.DatasetSchema,
-                      fps: int, encoder_threads: int | None, started: list[EpisodeVideos | None]) -> Path:
-    features = layout.features()
+                      features: dict[str, dict], fps: int, encoder_threads: int | None,
+                      started: list[EpisodeVideos | None]) -> Path:
     with staged_directory(root, create=False) as tmp:
         dataset = _lean_dataset_class().create(
             repo_id=export.repo_id, fps=fps, features=features, root=tmp, robot_type=export.robot_type,
@@ -361,35 +329,31 @@ class _FinishedVideos:
         self._pending = {}
 
 
-_LEAN_DATASET: list = []
-
-
+@lru_cache(maxsize=1)
 def _lean_dataset_class():
     """``LeRobotDataset`` whose writer's streaming encoder is a `_FinishedVideos` (made once).
 
     Also makes LeRobot's writer skip ``embed_images`` (a per-row ``datasets.map`` of
     ``embed_table_storage``, ~1 ms a row) for a table without a column that needs embedding, where
     that map returns the table unchanged; tables with image columns are embedded as before."""
-    if not _LEAN_DATASET:
-        from datasets.features.features import require_storage_embed  # lazy: HF datasets is slow to import
-        from lerobot.datasets import dataset_writer  # lazy: lerobot is slow to import
+    from datasets.features.features import require_storage_embed  # lazy: HF datasets is slow to import
+    from lerobot.datasets import dataset_writer  # lazy: lerobot is slow to import
 
-        embed_images = dataset_writer.embed_images
+    embed_images = dataset_writer.embed_images
 
-        def embed_images_when_needed(dataset):
-            if any(require_storage_embed(f) for f in dataset.features.values()):
-                return embed_images(dataset)
-            return dataset
+    def embed_images_when_needed(dataset):
+        if any(require_storage_embed(f) for f in dataset.features.values()):
+            return embed_images(dataset)
+        return dataset
 
-        dataset_writer.embed_images = embed_images_when_needed
+    dataset_writer.embed_images = embed_images_when_needed
 
-        class LeanLeRobotDataset(_lerobot()):
-            @staticmethod
-            def _build_streaming_encoder(fps, rgb_encoder, depth_encoder, encoder_queue_maxsize, encoder_threads):
-                return _FinishedVideos()
+    class LeanLeRobotDataset(_lerobot()):
+        @staticmethod
+        def _build_streaming_encoder(fps, rgb_encoder, depth_encoder, encoder_queue_maxsize, encoder_threads):
+            return _FinishedVideos()
 
-        _LEAN_DATASET.append(LeanLeRobotDataset)
-    return _LEAN_DATASET[0]
+    return LeanLeRobotDataset
 
 
 def open_dataset(root: str | Path, repo_id: str | None = None, decode_backend: str = "pyav", **kwargs):

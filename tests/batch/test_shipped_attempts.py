@@ -6,11 +6,25 @@ dataset) with its journal entry; an executor puts an argument of consecutive sub
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from airvla_synth.artifacts import read_tree, write_tree
+from airvla_synth.config import load_config
+from airvla_synth.export.dataset_info import DatasetInfo, schema_differences
 from airvla_synth.export.lerobot import is_complete_dataset, open_dataset
+from airvla_synth.scene.spec import load_scene
+from airvla_synth.stages.episodes import (
+    BatchPaths,
+    ShippedInputs,
+    WorkerContext,
+    attempt_files,
+    produce_shipped_attempt,
+    read_journal,
+    receive_attempt,
+)
 
 
 def test_tree_bytes_round_trip_and_refuse_paths_outside(tmp_path):
@@ -36,17 +50,6 @@ def test_tree_bytes_round_trip_and_refuse_paths_outside(tmp_path):
 
 
 def test_shipped_attempt_opens_no_driver_path_and_lands_as_the_same_shard(ci_tiny_run, tmp_path):
-    from airvla_synth.config import load_config
-    from airvla_synth.scene.spec import load_scene
-    from airvla_synth.stages.episodes import (
-        BatchPaths,
-        ShippedInputs,
-        WorkerContext,
-        attempt_files,
-        produce_shipped_attempt,
-        read_journal,
-        receive_attempt,
-    )
 
     ref = BatchPaths(ci_tiny_run / "batch")
     journal = read_journal(ref)
@@ -80,20 +83,6 @@ def test_shipped_attempt_opens_no_driver_path_and_lands_as_the_same_shard(ci_tin
 def test_shipped_attempt_reads_export_match_from_the_copy_sent(ci_tiny_run, teleop_dataset, tmp_path):
     """``export.match``'s schema reaches a worker with the inputs (its meta/ and data/, no videos): the worker's
     config names a matched dataset that is not on its node, and the shard has the real dataset's features."""
-    import dataclasses
-
-    from airvla_synth.config import load_config
-    from airvla_synth.export.dataset_info import DatasetInfo, schema_differences
-    from airvla_synth.scene.spec import load_scene
-    from airvla_synth.stages.episodes import (
-        BatchPaths,
-        ShippedInputs,
-        WorkerContext,
-        attempt_files,
-        produce_shipped_attempt,
-        read_journal,
-        receive_attempt,
-    )
 
     real = teleop_dataset(tmp_path / "real", "absolute", height=64, width=64)
     cameras = {"forward": "observation.images.cam_front", "downward": "observation.images.cam_wrist",

@@ -9,6 +9,7 @@ import stat
 import numpy as np
 import pytest
 from conftest import pattern_frames
+from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from airvla_synth import geometry as geo
 from airvla_synth.config import load_config
@@ -17,7 +18,6 @@ from airvla_synth.errors import InputError
 from airvla_synth.export import schema
 from airvla_synth.export.lerobot import (
     EpisodeData,
-    create_dataset,
     open_dataset,
     read_synthesis_table,
     write_shard,
@@ -155,7 +155,8 @@ def test_merge_with_separately_written_teleop_dataset(two_shards, tmp_path):
     cfg, root, shards, eps = two_shards
     # "real" data: written directly with LeRobot by another program, same schema, its own task, no synthesis table
     teleop_root = tmp_path / "teleop"
-    ds = create_dataset(teleop_root, cfg.export, RES, cfg.fps)
+    ds = LeRobotDataset.create(repo_id=cfg.export.repo_id, fps=cfg.fps, features=schema.features(cfg.export, RES),
+                               root=teleop_root, robot_type=cfg.export.robot_type, use_videos=True)
     rng = np.random.default_rng(3)
     for k in range(50):
         frame = {f"observation.images.{c}": rng.integers(0, 255, (RES, RES, 3), dtype=np.uint8) for c in schema.CAMERAS}
