@@ -140,7 +140,7 @@ def render_views(config, spec, gaussians, frames: FrameStates, library,
     for cam in (c for c in ("forward", "downward") if c in sizes):
         cams = rig.cameras_along(cam, T_WB, sizes[cam])
         renders = render_batch(gaussians, cams, backend=config.render.backend, background=background)
-        images[cam] = np.stack([r.rgb for r in renders]).astype(np.float32)
+        images[cam] = np.stack([r.rgb for r in renders], dtype=np.float32)
         if cam == "forward":
             final(cam, images[cam])
     external_start = time.perf_counter()
@@ -148,7 +148,7 @@ def render_views(config, spec, gaussians, frames: FrameStates, library,
         external = rig.camera("external", None, sizes["external"])
         renders = render_external_episode(gaussians, T_WB, frames.aperture, external, backend=config.render.backend,
                                           background=background)
-        final("external", np.stack([r.rgb for r in renders]).astype(np.float32))
+        final("external", np.stack([r.rgb for r in renders], dtype=np.float32))
     timings["render"] = time.perf_counter() - start
     timings["render_external"] = time.perf_counter() - external_start  # part of "render"
 

@@ -16,12 +16,28 @@ def quantize(values: np.ndarray) -> np.ndarray:
     return np.clip(np.rint(values), 0, 255).astype(np.uint8)
 
 
+_CHUNK = 1 << 18
+"""Values converted at a time by `to_uint8` (1 MiB of float32: the scratch stays in the core's cache)."""
+
+
 def to_uint8(image: np.ndarray) -> np.ndarray:
-    """uint8 image(s) from uint8 (returned as is) or float in [0, 1] (x 255, then `quantize`)."""
+    """uint8 image(s) from uint8 (returned as is) or float in [0, 1] (x 255 in float32, then the
+    rounding and clipping of `quantize`), converted in cache-sized pieces through one scratch buffer
+    (an episode's frames are ~100 MB of float32; whole-array temporaries cost more than the math)."""
     image = np.asarray(image)
     if image.dtype == np.uint8:
         return image
-    return quantize(np.asarray(image, np.float32) * 255.0)
+    src = np.ascontiguousarray(image, np.float32).reshape(-1)
+    out = np.empty(image.shape, np.uint8)
+    flat = out.reshape(-1)
+    scratch = np.empty(min(_CHUNK, src.size), np.float32)
+    for start in range(0, src.size, _CHUNK):
+        piece = scratch[:min(_CHUNK, src.size - start)]
+        np.multiply(src[start:start + len(piece)], np.float32(255.0), out=piece)
+        np.rint(piece, out=piece)
+        np.clip(piece, 0, 255, out=piece)
+        flat[start:start + len(piece)] = piece
+    return out
 
 
 def to_float(image: np.ndarray) -> np.ndarray:

@@ -634,11 +634,11 @@ class StaticPrepared:
         """`render_prepared` of `with_part(part)`, faster for a camera that stays put (the external view).
 
         From the second render through the same camera on, the scene alone is rendered once and kept;
-        each frame then renders the part alone to find the pixels it reaches (alpha > 0: a Gaussian
-        with alpha >= 1/255 somewhere), and the scene plus the part only in that window (with the whole
-        image's forward model: see `render_prepared`), pasted into the kept image. A pixel no Gaussian
-        of the part reaches composites exactly the scene's Gaussians, so the image is bit for bit the
-        whole render's."""
+        each frame then projects the part alone to find the pixels it can reach (`pixel_reach`: the
+        union of its Gaussians' 1/255 boxes), and renders the scene plus the part only in the tiles
+        holding them (with the whole image's forward model: see `render_prepared`), pasted into the
+        kept image. A pixel outside every box of the part composites exactly the scene's Gaussians, so
+        the image is bit for bit the whole render's."""
         T_CW = np.asarray(T_CW, dtype=np.float64)
         bg = np.ascontiguousarray(background, dtype=np.float64).reshape(3)
         view = (T_CW.tobytes(), float(fx), float(fy), float(cx), float(cy), int(width), int(height), bg.tobytes(),
@@ -650,13 +650,12 @@ class StaticPrepared:
                 return render_prepared(self.with_part(part), *args)
             self._alone[view] = render_prepared(self.scene, *args)
         rgb, depth, alpha = (a.copy() for a in self._alone[view])
-        _, _, part_alpha = render_prepared(part, *args)
-        rows, cols = np.nonzero(part_alpha > 0.0)
-        if len(rows) == 0:
+        box = pixel_reach(part, T_CW, fx, fy, cx, cy, width, height)
+        if box is None:
             return rgb, depth, alpha
         T, W, H = rm.TILE, int(width), int(height)   # the window: the tiles holding those pixels
-        i0, j0 = int(rows.min()) // T * T, int(cols.min()) // T * T
-        i1, j1 = min(-(-(int(rows.max()) + 1) // T) * T, H), min(-(-(int(cols.max()) + 1) // T) * T, W)
+        j0, i0 = box[0] // T * T, box[2] // T * T
+        j1, i1 = min(-(-(box[1] + 1) // T) * T, W), min(-(-(box[3] + 1) // T) * T, H)
         w_rgb, w_depth, w_alpha = render_prepared(self.with_part(part), *args, window=(j0, i0, j1 - j0, i1 - i0))
         rgb[i0:i1, j0:j1], depth[i0:i1, j0:j1], alpha[i0:i1, j0:j1] = w_rgb, w_depth, w_alpha
         return rgb, depth, alpha
@@ -681,6 +680,36 @@ class StaticPrepared:
         buf.sh[n:, :d.sh.shape[1]] = d.sh
         buf.sh_degree = max(s.sh_degree, d.sh_degree)
         return buf
+
+
+@njit(cache=True)
+def _box_union(rec, vcount):
+    """(j0, j1, i0, i1): the union of the pixel boxes of `_project`'s valid records (j0 > j1 when
+    there are none)."""
+    j0, j1, i0, i1 = 1 << 30, -1, 1 << 30, -1
+    for b in range(vcount.shape[0]):
+        for s in range(b * _BLOCK, b * _BLOCK + vcount[b]):
+            j0, j1 = min(j0, int(rec[s, 10])), max(j1, int(rec[s, 11]))
+            i0, i1 = min(i0, int(rec[s, 12])), max(i1, int(rec[s, 13]))
+    return j0, j1, i0, i1
+
+
+def pixel_reach(prep: Prepared, T_CW: np.ndarray, fx: float, fy: float, cx: float, cy: float, width: int,
+                height: int) -> tuple[int, int, int, int] | None:
+    """The inclusive pixel box (j0, j1, i0, i1) (columns, rows) holding every pixel a Gaussian of
+    ``prep`` can reach from the camera (``T_CW`` world->camera, OpenCV), i.e. the union of the 1/255
+    boxes `render_prepared` would draw them in; None when none reaches the image. Projection only: no
+    sort, binning or rasterization."""
+    T_CW = np.asarray(T_CW, dtype=np.float64)
+    R, t = np.ascontiguousarray(T_CW[:3, :3]), np.ascontiguousarray(T_CW[:3, 3])
+    W, H = int(width), int(height)
+    nworkers = numba.get_num_threads()
+    ws = _scratch(prep, W, H, nworkers)
+    _project(prep.means, prep.cov3d, prep.opacities, prep.qmax, prep.reach, prep.colors0, prep.sh, 0, R, t, -R.T @ t,
+             float(fx), float(fy), float(cx), float(cy), W, H, np.array([0, W, 0, H], np.int64), nworkers,
+             prep.block_centre, prep.block_radius, prep.block_reach, ws["rec"], ws["zkey"], ws["trange"], ws["vcount"])
+    j0, j1, i0, i1 = _box_union(ws["rec"], ws["vcount"])
+    return None if j0 > j1 else (int(j0), int(j1), int(i0), int(i1))
 
 
 def set_threads(threads: int) -> int:

@@ -477,3 +477,23 @@ def test_a_window_of_tiles_renders_the_whole_images_pixels():
             np.testing.assert_array_equal(a, b[y0:y0 + h, x0:x0 + w])
     with pytest.raises(ValueError, match="tiles"):
         render_cpu.render_prepared(prep, *args, window=(8, 0, 16, 16))
+
+
+def test_pixel_reach_holds_every_pixel_the_part_draws():
+    """`pixel_reach` (projection only) bounds every pixel a part's render reaches (alpha > 0), hugs
+    it to within a few pixels (a box bounds its ellipse, not only the pixel centres inside it), and
+    is None for a part behind the camera."""
+    from airvla_synth.render import cpu as render_cpu
+
+    c = look_camera(96, 64)
+    args = (c.T_CW, c.fx, c.fy, c.cx, c.cy, c.width, c.height)
+    for seed in range(4):
+        part = random_scene(np.random.default_rng(40 + seed), 30, degree=0, scale=(0.01, 0.05), depth=(1.5, 3.0))
+        prep = render_cpu.prepare(part)
+        alpha = render_cpu.render_prepared(prep, *args, np.zeros(3))[2]
+        rows, cols = np.nonzero(alpha > 0.0)
+        j0, j1, i0, i1 = render_cpu.pixel_reach(prep, *args)
+        assert j0 <= cols.min() and cols.max() <= j1 and i0 <= rows.min() and rows.max() <= i1
+        assert cols.min() - j0 <= 4 and j1 - cols.max() <= 4 and rows.min() - i0 <= 4 and i1 - rows.max() <= 4
+    behind = random_scene(np.random.default_rng(9), 30, degree=0, depth=(-3.0, -1.0))
+    assert render_cpu.pixel_reach(render_cpu.prepare(behind), *args) is None
