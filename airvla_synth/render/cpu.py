@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 
 import numba
 import numpy as np
+from llvmlite import ir
 from numba import njit, prange, types
 from numba.core import cgutils
 from numba.extending import intrinsic
@@ -66,6 +67,8 @@ _EDGE_PX = 3.0
 sqrt(2 ln 255 * 0.3) = 1.83 px of box growth) and the pixel-centre rounding of the box."""
 _CHUNKS_PER_THREAD = 8
 """Pieces per thread of the sorted list in the sort and binning phases (taken from a work queue)."""
+_PREFETCH_AHEAD = 16
+"""Gaussians of the depth-sorted list whose records the binning asks the cache for ahead of use."""
 _REACH_PAD = 1.0 + 1e-4
 """Relative slack of the cheap cull's bound (float32 covariances; the exact test follows)."""
 
@@ -83,6 +86,28 @@ def _fetch_add(typingctx, counter, index, value):
         ary = context.make_array(aryty)(context, builder, args[0])
         ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [args[1]])
         return builder.atomic_rmw("add", ptr, args[2], "monotonic")
+
+    return sig, codegen
+
+
+@intrinsic
+def _prefetch_row(typingctx, array, row):
+    """Hint the CPU to fetch row ``row`` of a 2-D C-contiguous ``array`` into the cache (LLVM's
+    ``llvm.prefetch``, read, high locality); no effect on values. The binning reads the projected
+    records in depth order, i.e. at random: fetching a few Gaussians ahead hides that latency."""
+    sig = types.void(array, row)
+
+    def codegen(context, builder, signature, args):
+        aryty = signature.args[0]
+        ary = context.make_array(aryty)(context, builder, args[0])
+        index = context.cast(builder, args[1], signature.args[1], types.intp)
+        ptr = cgutils.get_item_pointer(context, builder, aryty, ary, [index, context.get_constant(types.intp, 0)])
+        i8p = ir.IntType(8).as_pointer()
+        i32 = ir.IntType(32)
+        fn = cgutils.get_or_insert_function(builder.module, ir.FunctionType(ir.VoidType(), [i8p, i32, i32, i32]),
+                                            "llvm.prefetch.p0i8")
+        builder.call(fn, [builder.bitcast(ptr, i8p), ir.Constant(i32, 0), ir.Constant(i32, 3), ir.Constant(i32, 1)])
+        return context.get_dummy_value()
 
     return sig, codegen
 
@@ -511,7 +536,10 @@ def _fill_tiles(items, tiles, n, ntx, starts, rec, prec, nthreads):
             if c >= nchunks:
                 break
             pos = starts[c]
-            for k in range(c * n // nchunks, (c + 1) * n // nchunks):
+            end = (c + 1) * n // nchunks
+            for k in range(c * n // nchunks, end):
+                if k + _PREFETCH_AHEAD < end:
+                    _prefetch_row(rec, items[k + _PREFETCH_AHEAD])
                 s = items[k]
                 tr = tiles[k]
                 tx0, tx1, ty0, ty1 = tr & 0xFFFF, (tr >> 16) & 0xFFFF, (tr >> 32) & 0xFFFF, (tr >> 48) & 0xFFFF
