@@ -91,6 +91,19 @@ def test_wrong_value_in_a_file_names_that_file(tmp_path):
     assert "key=value" in str(err)
 
 
+def test_an_entry_of_a_mapping_set_on_the_command_line_is_named_there(tmp_path):
+    """A bad entry added to a mapping the defaults declare empty (export.cameras, export.keys) is the
+    command line's (or that file's), named by its own dotted key, not the defaults file's."""
+    for override, field in (("export.cameras.bogus=observation.images.x", "export.cameras.bogus"),
+                            ("export.keys.bogus=x", "export.keys.bogus")):
+        err = _error("ci_tiny", [override])
+        assert err.field == field and str(err.path) == COMMAND_LINE, str(err)
+    path = tmp_path / "cams.yaml"
+    path.write_text("export:\n  cameras:\n    sideways: observation.images.x\n")
+    err = _error(path)
+    assert err.path == path and err.field == "export.cameras.sideways", str(err)
+
+
 def test_cross_field_check_names_field():
     err = _error(None, ["fps=7"])  # control_hz 50 is not a multiple of 7
     assert err.field == "fps"

@@ -60,12 +60,14 @@ class ExportConfig:
     def validate(self, where) -> None:
         for key in self.keys:
             if key not in CANONICAL_KEYS:
-                raise InputError(f"unknown dataset key {key!r} (keys: {', '.join(CANONICAL_KEYS)})", *where("keys"))
+                raise InputError(f"unknown dataset key {key!r} (keys: {', '.join(CANONICAL_KEYS)})",
+                                 *where(f"keys.{key}"))
         if len(set(self.keys.values())) != len(self.keys):
             raise InputError("two keys are renamed to the same name", *where("keys"))
         for cam in self.cameras:
             if cam not in CAMERA_NAMES:
-                raise InputError(f"unknown camera {cam!r} (cameras: {', '.join(CAMERA_NAMES)})", *where("cameras"))
+                raise InputError(f"unknown camera {cam!r} (cameras: {', '.join(CAMERA_NAMES)})",
+                                 *where(f"cameras.{cam}"))
         named = [k for k in self.cameras.values() if k is not None]
         if len(set(named)) != len(named):
             raise InputError(f"two cameras are mapped to the same key: {self.cameras}", *where("cameras"))
