@@ -33,6 +33,7 @@ import dataclasses
 import hashlib
 import json
 import os
+import shutil
 import tempfile
 import time
 from collections import Counter
@@ -352,7 +353,7 @@ class ShippedInputs:
             return config
 
         def unpack() -> tempfile.TemporaryDirectory:
-            folder = tempfile.TemporaryDirectory(prefix="airvla_synth_match_")
+            folder = _worker_temp_dir("airvla_synth_match_")
             write_files(folder.name, self.matched)
             return folder
 
@@ -382,8 +383,42 @@ def attempt_files(paths: BatchPaths, reuse: Path | None, attempt_index: int) -> 
     return {f"trajectories/{p.relative_to(folder).as_posix()}": p.read_bytes() for p in found if p.is_file()}
 
 
+WORKER_TEMP_PREFIXES = ("airvla_synth_attempt_", "airvla_synth_input_", "airvla_synth_match_")
+"""Temporary folders a Ray worker builds in, named ``<prefix><pid>_<random>`` in the node's temp dir."""
+
+
+def sweep_dead_workers_folders(temp_dir: str | Path | None = None) -> list[Path]:
+    """Remove the `WORKER_TEMP_PREFIXES` folders in ``temp_dir`` (None: the system's) whose worker
+    process is gone (killed mid-attempt: SIGKILL or a lost node skips the folder's cleanup); a folder
+    of a live process, or of a pid this user may not signal, is kept. Returns the removed folders."""
+    removed = []
+    root = Path(temp_dir or tempfile.gettempdir())
+    for path in root.iterdir() if root.is_dir() else ():
+        prefix = next((p for p in WORKER_TEMP_PREFIXES if path.name.startswith(p)), None)
+        pid = path.name[len(prefix):].partition("_")[0] if prefix else ""
+        if not pid.isdigit() or not path.is_dir():
+            continue
+        try:
+            os.kill(int(pid), 0)
+        except ProcessLookupError:
+            shutil.rmtree(path, ignore_errors=True)
+            removed.append(path)
+        except PermissionError:   # alive, another user's
+            pass
+    return removed
+
+
+def _worker_temp_dir(prefix: str) -> tempfile.TemporaryDirectory:
+    """A temporary folder of this worker process (``<prefix><pid>_...``); the first call of a process
+    also sweeps the folders dead workers left (`sweep_dead_workers_folders`)."""
+    if not _CACHE.get("swept"):
+        _CACHE["swept"] = True
+        sweep_dead_workers_folders()
+    return tempfile.TemporaryDirectory(prefix=f"{prefix}{os.getpid()}_")
+
+
 def _from_bytes(loader: Callable[[Path], Any], name: str, data: bytes) -> Any:
-    with tempfile.TemporaryDirectory(prefix="airvla_synth_input_") as tmp:
+    with _worker_temp_dir("airvla_synth_input_") as tmp:
         path = Path(tmp) / name
         path.write_bytes(data)
         return loader(path)
@@ -396,7 +431,7 @@ def produce_shipped_attempt(config, attempt_index: int, context: WorkerContext, 
     (splat and library parsed once per worker process, ``export.match`` read from the copy sent;
     ``context`` names no path); its new files are returned as bytes."""
     config = inputs.config_here(config)
-    with tempfile.TemporaryDirectory(prefix="airvla_synth_attempt_") as tmp:
+    with _worker_temp_dir("airvla_synth_attempt_") as tmp:
         paths = BatchPaths(Path(tmp) / BATCH_DIR)
         write_files(paths.root, given)
         outcome = _produce(config, attempt_index, context, paths, inputs.spec, inputs.flights,

@@ -2,11 +2,15 @@
 building an attempt from `ShippedInputs` opens none of the driver's paths (its config names a work
 folder that does not exist, and it still does not after), and the files it returns, written by the
 driver (`receive_attempt`), are the shard the in-process run wrote (same frames, a complete
-dataset) with its journal entry; an executor puts an argument of consecutive submits once."""
+dataset) with its journal entry; an executor puts an argument of consecutive submits once; a dead
+worker's temporary folders are swept."""
 
 from __future__ import annotations
 
 import dataclasses
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -24,6 +28,7 @@ from airvla_synth.stages.episodes import (
     produce_shipped_attempt,
     read_journal,
     receive_attempt,
+    sweep_dead_workers_folders,
 )
 
 
@@ -104,3 +109,20 @@ def test_shipped_attempt_reads_export_match_from_the_copy_sent(ci_tiny_run, tele
     driver = BatchPaths(tmp_path / "driver" / "batch")
     receive_attempt(driver, shipped)
     assert schema_differences(DatasetInfo.read(real), DatasetInfo.read(driver.shard(k))) == []
+
+
+def test_a_dead_workers_temporary_folders_are_swept(tmp_path):
+    """Folders a Ray worker builds in carry its pid; those of a process that is gone (killed mid-attempt)
+    are removed, those of a live process and unrelated folders are kept."""
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True,
+                          check=True)
+    dead_pid = int(gone.stdout)
+    dead = [tmp_path / f"airvla_synth_attempt_{dead_pid}_ab12", tmp_path / f"airvla_synth_match_{dead_pid}_cd34"]
+    live = tmp_path / f"airvla_synth_attempt_{os.getpid()}_ef56"
+    other = [tmp_path / "airvla_synth_attempt_q5er39bw", tmp_path / f"someone_else_{dead_pid}_x"]
+    for folder in [*dead, live, *other]:
+        (folder / "batch").mkdir(parents=True)
+        (folder / "batch" / "file").write_bytes(b"x")
+    removed = sweep_dead_workers_folders(tmp_path)
+    assert sorted(removed) == sorted(dead)
+    assert not any(f.exists() for f in dead) and live.is_dir() and all(f.is_dir() for f in other)
