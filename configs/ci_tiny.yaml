@@ -35,5 +35,9 @@ scene_check:                # this splat (6000 Gaussians, 700 iterations at 64 x
                             # 35 of 1.8M uint8 values (1 LSB, a renderer change) gave the penguin 44 % / 373 mm
                             # instead of 63 % / 124 mm (gate 84 %, table 80 %, bin 95 % both times)
   max_yaw_deg: 10.0
+  floor_warn_deg: 8.0       # its floor is ~130 of 2,597 opaque centres within 3 cm: the RANSAC fit's tilt spreads
+                            # over 0.5-7.6 deg with the sampling alone (10 seeds x 3 point orders of one trained
+                            # splat; 2 deg failed 6 in 10), so 2 deg passed or failed by luck; 8 still catches a
+                            # wrong up axis (90 deg)
   min_fit_gain: 0.2         # its fits find spurious 10-15 % gains (the object, the bin); a table 0.3 m off gains 28 %
   fit_cap_m: 0.5

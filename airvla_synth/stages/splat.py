@@ -10,7 +10,13 @@ Where it comes from, first match wins:
 - scene ``splat.kind: ply``: the scene's ``splat.path`` (relative to the scene folder), imported;
 - ``procedural``: the procedural room of the spec.
 
-The procedural room itself is its own artifact (`airvla_synth.stages.procedural`).
+An imported PLY is written with its Gaussians in Morton order of their means
+(`airvla_synth.splats.order`: the cpu renderer's block cull needs neighbours in a block; a splat from
+3DGS or nerfstudio is stored in the order its points were made). The procedural room keeps the order
+it is built in (object by object); the splat trained here keeps its own order too, for now: the scene
+check's floor fit samples points by index, and on ci_tiny's coarse splat a reordering moved that fit
+past its tolerance. The procedural room itself is its own
+artifact (`airvla_synth.stages.procedural`).
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ from airvla_synth.figures import write_filmstrip
 from airvla_synth.reconstruct import train
 from airvla_synth.scene.spec import SceneSpec, load_scene
 from airvla_synth.splats.gaussians import Gaussians
+from airvla_synth.splats.order import in_spatial_order
 from airvla_synth.splats.ply import load_ply, save_ply
 from airvla_synth.splats.transform import read_splat_transform, transform_gaussians
 from airvla_synth.stages.colmap import COLMAP_DIR
@@ -47,14 +54,14 @@ def _import_ply(config, src: Path, named_in: str | Path, field: str) -> StageRes
         gaussians = load_ply(src)
         if similarity is not None:
             gaussians = transform_gaussians(gaussians, similarity)
-        save_ply(gaussians, out / SPLAT_NAME)
+        save_ply(in_spatial_order(gaussians), out / SPLAT_NAME)
         return {"gaussians": len(gaussians), "source": str(src),
                 "transform": None if similarity is None else {"file": str(transform_file),
                                                               "T_mocap_splat": similarity.matrix()}}
 
     files = (src, transform_file) if transform_file else (src,)
     inputs = StageInputs(values=("import", str(src.resolve())), files=files,
-                         code=("airvla_synth.splats.ply", "airvla_synth.splats.transform"))
+                         code=("airvla_synth.splats.ply", "airvla_synth.splats.transform", "airvla_synth.splats.order"))
     return run_stage("splat", config.work_path / SPLAT_DIR, inputs, build)
 
 

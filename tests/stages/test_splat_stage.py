@@ -13,6 +13,7 @@ from airvla_synth.config import load_config
 from airvla_synth.errors import InputError
 from airvla_synth.scene.spec import SCENES_DIR, load_scene
 from airvla_synth.splats.drone_asset import drone_splat
+from airvla_synth.splats.order import spatial_order
 from airvla_synth.splats.ply import load_ply, save_ply
 from airvla_synth.splats.procedural import build_room_splat
 from airvla_synth.stages.procedural import SPLAT_NAME, procedural_stage
@@ -53,7 +54,8 @@ def test_procedural_kind_writes_work_splat(tmp_path):
 
 
 def test_ply_kind_scene_imports_its_file(tmp_path):
-    """A scene with ``splat.kind: ply`` imports the PLY at its (scene-relative) path; a missing one is named."""
+    """A scene with ``splat.kind: ply`` imports the PLY at its (scene-relative) path, its Gaussians in
+    spatial order; a missing one is named."""
     scene_dir = tmp_path / "my_room"
     scene_dir.mkdir()
     data = yaml.safe_load((SCENES_DIR / "ci_tiny" / "scene.yaml").read_text())
@@ -63,7 +65,7 @@ def test_ply_kind_scene_imports_its_file(tmp_path):
     save_ply(g, scene_dir / "room.ply")
     config = load_config("ci_tiny", [f"work_dir={tmp_path / 'work'}"]).replace(scene=str(scene_dir))
     p = scene_splat_path(config)
-    np.testing.assert_allclose(load_ply(p).means, g.means, atol=1e-6)
+    np.testing.assert_allclose(load_ply(p).means, g.means[spatial_order(g.means)], atol=1e-6)
     (scene_dir / "room.ply").unlink()
     with pytest.raises(InputError) as exc:
         scene_splat_path(config)
@@ -85,8 +87,10 @@ def test_splat_transform_brings_an_imported_ply_into_the_mocap_frame(run_cli, tm
     assert run_cli("train", "--config", "ci_tiny", f"work_dir={work}", f"splat={src}",
                    f"splat_transform={transform}") == 0
     out = load_ply(work / "splat" / "splat.ply")
-    np.testing.assert_allclose(out.means, load_ply(src).means @ M[:3, :3].T + M[:3, 3], atol=1e-5)
-    np.testing.assert_allclose(out.scales, 2.0 * load_ply(src).scales, rtol=1e-5)
+    mapped = load_ply(src).means @ M[:3, :3].T + M[:3, 3]
+    order = spatial_order(mapped)   # the import writes the mapped splat in spatial order
+    np.testing.assert_allclose(out.means, mapped[order], atol=1e-5)
+    np.testing.assert_allclose(out.scales, 2.0 * load_ply(src).scales[order], rtol=1e-5)
     capsys.readouterr()
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"T_mocap_splat": [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, -1, 0], [0, 0, 0, 1]]}))
