@@ -1,18 +1,37 @@
 """Merging LeRobot datasets (shards, or synthetic + real teleoperation data) into one.
 
-`merge_datasets` calls ``lerobot.datasets.aggregate.aggregate_datasets`` (videos are remuxed,
-not re-encoded) into a new folder and carries the synthesis tables over with episode indices
-renumbered. Episodes keep the order of ``sources``. Datasets whose schemas differ are refused
-first, with every difference listed (`airvla_synth.export.dataset_info.schema_differences`). The
-merge stage builds it in a hidden staging folder renamed into place, so a killed merge leaves
-the previous output or none.
+`merge_datasets` writes the sources' episodes, in the order of ``sources``, into a new folder
+(`aggregate_in_one_pass`) and carries the synthesis tables over with episode indices renumbered.
+Datasets whose schemas differ are refused first, with every difference listed
+(`airvla_synth.export.dataset_info.schema_differences`). The merge stage builds it in a hidden
+staging folder renamed into place, so a killed merge leaves the previous output or none.
+
+**Why not ``lerobot.datasets.aggregate.aggregate_datasets`` as it is.** It appends source after
+source: every appended source's video is concatenated onto the growing destination mp4 of its
+camera by remuxing the *whole* destination file again (`concatenate_video_files([dst, src], dst)`),
+and the data and episodes parquet files are read back and rewritten the same way, so merging N
+one-episode shards moves O(N^2) bytes (gate_left at 256 px, 2 cores: 20 shards 8.5 s, 50 shards
+32.6 s). `aggregate_in_one_pass` does the same bookkeeping with LeRobot's own pieces
+(`validate_all_metadata`, `merge_video_feature_info_for_aggregate`, `update_data_df`,
+`update_meta_data`, `finalize_aggregation`, the same file-size rotation and the same
+from/to-timestamp offsets: the summed stream durations of the video files before) but first
+*plans* which source files go into which destination file, then writes each destination file
+once: each camera's mp4 by one `concatenate_video_files(all its sources)` (a stream copy, no
+re-encode; the concat demuxer shifts each file by the summed durations of the files before, which
+is the offset written in the episodes table), each data / episodes parquet file by one write. Cost
+linear in the bytes merged. Sources with image (not video) features stored in the parquet files
+go through ``aggregate_datasets`` itself (LeRobot's HF-image handling).
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import shutil
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from airvla_synth.errors import InputError
 from airvla_synth.export.dataset_info import DatasetInfo, schema_differences
@@ -24,6 +43,9 @@ from airvla_synth.export.lerobot import (
     write_synthesis_table,
 )
 
+ChunkFile = tuple[int, int]
+"""A LeRobot v3 file's (chunk index, file index)."""
+
 
 def merge_datasets(sources: list[str | Path], out: str | Path, repo_id: str) -> Path:
     """Merge complete datasets ``sources`` (same fps, robot type and features) into the new folder
@@ -31,8 +53,6 @@ def merge_datasets(sources: list[str | Path], out: str | Path, repo_id: str) -> 
     rows with ``episode_index`` shifted to the merged numbering and a ``source`` column
     (the source folder name); sources without a table (real data) contribute no rows.
     """
-    from lerobot.datasets.aggregate import aggregate_datasets  # lazy: lerobot is slow to import
-
     sources = [Path(s) for s in sources]
     if not sources:
         raise ValueError("nothing to merge")
@@ -40,13 +60,8 @@ def merge_datasets(sources: list[str | Path], out: str | Path, repo_id: str) -> 
         if not is_complete_dataset(s):
             raise InputError("not a complete LeRobot dataset (meta/info.json, episodes and data)", s)
     check_same_schema(sources)
-    import av.logging  # lazy: PyAV loads FFmpeg; only video code needs it
-
     out = Path(out)
-    logging.getLogger("lerobot").setLevel(logging.WARNING)
-    # LeRobot restores FFmpeg's own log callback, whose mp4 muxer says "Starting second pass" for every remuxed file
-    av.logging.set_libav_level(av.logging.ERROR)
-    aggregate_datasets([dataset_repo_id(s) for s in sources], repo_id, roots=sources, aggr_root=out)
+    aggregate_in_one_pass(sources, out, repo_id)
     rows, offset = [], 0
     for s in sources:
         table = read_synthesis_table(s)
@@ -69,6 +84,201 @@ def check_same_schema(sources: list[Path]) -> None:
         raise InputError(f"the datasets' schemas differ from {infos[0].root}'s, so they cannot be merged "
                          f"({len(problems)} difference{'s' if len(problems) > 1 else ''}):\n  " + "\n  ".join(problems),
                          infos[0].info_path)
+
+
+def quiet_lerobot_logs() -> None:
+    """LeRobot's info logs off; FFmpeg's errors only (LeRobot restores FFmpeg's own log callback, whose
+    mp4 muxer says "Starting second pass" for every remuxed file)."""
+    import av.logging  # lazy: PyAV loads FFmpeg; only video code needs it
+
+    logging.getLogger("lerobot").setLevel(logging.WARNING)
+    av.logging.set_libav_level(av.logging.ERROR)
+
+
+@dataclass
+class SourceMetadata:
+    """What LeRobot's aggregation reads of a source dataset (the attributes of ``LeRobotDatasetMetadata`` it
+    uses), read with LeRobot's own loaders, except the episodes table: one pandas read of
+    ``meta/episodes/*.parquet`` instead of ``LeRobotDatasetMetadata``'s Hugging Face ``datasets`` load, which
+    costs about 0.3 s per one-episode shard (its feature bookkeeping over the ~120 stats columns)."""
+
+    root: Path
+    repo_id: str
+    info: Any  # lerobot.datasets.utils.DatasetInfo
+    tasks: Any  # pandas.DataFrame: task -> task_index
+    episodes: Any  # pandas.DataFrame: one row per episode, LeRobot's columns
+    stats: dict | None
+
+    @classmethod
+    def read(cls, root: Path) -> SourceMetadata:
+        import pandas as pd  # lazy: slow to import
+        from lerobot.datasets import dataset_metadata, io_utils, utils  # lazy: lerobot is slow to import
+
+        repo_id = dataset_repo_id(root)
+        info = io_utils.load_info(root)
+        utils.check_version_compatibility(repo_id, info.codebase_version, dataset_metadata.CODEBASE_VERSION)
+        files = sorted((root / utils.EPISODES_DIR).glob("chunk-*/file-*.parquet"))
+        episodes = pd.concat([pd.read_parquet(f) for f in files], ignore_index=True)
+        return cls(root, repo_id, info, io_utils.load_tasks(root), episodes, io_utils.load_stats(root))
+
+    @property
+    def fps(self) -> int:
+        return self.info.fps
+
+    @property
+    def robot_type(self) -> str | None:
+        return self.info.robot_type
+
+    @property
+    def features(self) -> dict[str, dict]:
+        return self.info.features
+
+    @property
+    def image_keys(self) -> list[str]:
+        """Keys of images stored inside the parquet files (not videos)."""
+        return [k for k, f in self.features.items() if f["dtype"] == "image"]
+
+    @property
+    def total_episodes(self) -> int:
+        return self.info.total_episodes
+
+    @property
+    def total_frames(self) -> int:
+        return self.info.total_frames
+
+
+@dataclass
+class DestinationFile:
+    """One file of the merged dataset: the source items that fill it, in order."""
+
+    chunk_file: ChunkFile
+    items: list[Any] = field(default_factory=list)
+    size_mb: float = 0.0
+    duration_s: float = 0.0
+
+
+@dataclass
+class FilePacker:
+    """Assigns source files, in order, to destination files the way LeRobot's aggregation rotates them
+    (a new file when the current one's size plus the source's would reach ``limit_mb``; ``chunk_size``
+    files per chunk), and hands each finished destination file to ``write`` exactly once."""
+
+    limit_mb: float
+    chunk_size: int
+    write: Callable[[DestinationFile], None]
+    current: DestinationFile | None = None
+
+    def add(self, item: Any, size_mb: float, duration_s: float = 0.0) -> tuple[ChunkFile, float]:
+        """Place ``item`` (of ``size_mb`` MB, lasting ``duration_s`` s); -> its destination file and the
+        time at which it starts in that file (s)."""
+        from lerobot.datasets.utils import update_chunk_file_indices  # lazy: lerobot is slow to import
+
+        if self.current is None:
+            self.current = DestinationFile((0, 0))
+        elif self.current.items and self.current.size_mb + size_mb >= self.limit_mb:
+            self.write(self.current)
+            self.current = DestinationFile(update_chunk_file_indices(*self.current.chunk_file, self.chunk_size))
+        start = self.current.duration_s
+        self.current.items.append(item)
+        self.current.size_mb += size_mb
+        self.current.duration_s += duration_s
+        return self.current.chunk_file, start
+
+    def close(self) -> None:
+        if self.current is not None and self.current.items:
+            self.write(self.current)
+        self.current = None
+
+
+def aggregate_in_one_pass(sources: list[Path], out: Path, repo_id: str, data_files_size_in_mb: float | None = None,
+                          video_files_size_in_mb: float | None = None) -> None:
+    """Write the episodes of LeRobot datasets ``sources`` (validated alike: fps, robot type, features)
+    into the new dataset ``out``, in order, as ``aggregate_datasets(..., data_files_size_in_mb,
+    video_files_size_in_mb)`` would (same files, rows, indices, timestamps, tasks and stats; file size
+    limits in MB, LeRobot's defaults 100 and 200 when None) but writing every destination file once
+    (see the module docstring)."""
+    import pandas as pd  # lazy: slow to import
+    from lerobot.datasets import aggregate, dataset_metadata, io_utils, utils, video_utils  # lazy: slow to import
+
+    data_mb = utils.DEFAULT_DATA_FILE_SIZE_IN_MB if data_files_size_in_mb is None else data_files_size_in_mb
+    video_mb = utils.DEFAULT_VIDEO_FILE_SIZE_IN_MB if video_files_size_in_mb is None else video_files_size_in_mb
+    quiet_lerobot_logs()
+    all_meta = [SourceMetadata.read(s) for s in sources]
+    fps, robot_type, _ = aggregate.validate_all_metadata(all_meta)
+    if all_meta[0].image_keys:  # images inside the parquet files: LeRobot's own HF-image path
+        aggregate.aggregate_datasets([m.repo_id for m in all_meta], repo_id, roots=sources, aggr_root=out,
+                                     data_files_size_in_mb=data_mb, video_files_size_in_mb=video_mb)
+        return
+    features = aggregate.merge_video_feature_info_for_aggregate(all_meta)
+    video_keys = [k for k, f in features.items() if f["dtype"] == "video"]
+    dst = dataset_metadata.LeRobotDatasetMetadata.create(
+        repo_id=repo_id, fps=fps, robot_type=robot_type, features=features, root=out, use_videos=bool(video_keys),
+        chunks_size=utils.DEFAULT_CHUNK_SIZE, data_files_size_in_mb=data_mb, video_files_size_in_mb=video_mb)
+    tasks = pd.concat([m.tasks for m in all_meta]).index.unique()
+    dst.tasks = pd.DataFrame({"task_index": range(len(tasks))}, index=pd.Index(tasks, name="task"))
+
+    def destination(template: str, chunk_file: ChunkFile, **keys) -> Path:
+        path = out / template.format(chunk_index=chunk_file[0], file_index=chunk_file[1], **keys)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return path
+
+    def video_writer(key: str) -> Callable[[DestinationFile], None]:
+        def write(f: DestinationFile) -> None:
+            path = destination(utils.DEFAULT_VIDEO_PATH, f.chunk_file, video_key=key)
+            if len(f.items) == 1:
+                shutil.copy(f.items[0], path)
+            else:  # one stream copy of all of them; compatibility: the schema check compared codec, size, rate
+                video_utils.concatenate_video_files(f.items, path)
+        return write
+
+    def write_data(f: DestinationFile) -> None:
+        io_utils.to_parquet_one_row_group_per_episode(pd.concat(f.items, ignore_index=True),
+                                                      destination(utils.DEFAULT_DATA_PATH, f.chunk_file))
+
+    def write_episodes(f: DestinationFile) -> None:
+        table = pd.concat(f.items, ignore_index=True)
+        table["meta/episodes/chunk_index"], table["meta/episodes/file_index"] = f.chunk_file
+        table.to_parquet(destination(utils.DEFAULT_EPISODES_PATH, f.chunk_file))
+
+    videos = {k: FilePacker(video_mb, utils.DEFAULT_CHUNK_SIZE, video_writer(k)) for k in video_keys}
+    data = FilePacker(data_mb, utils.DEFAULT_CHUNK_SIZE, write_data)
+    episodes = FilePacker(utils.DEFAULT_DATA_FILE_SIZE_IN_MB, utils.DEFAULT_CHUNK_SIZE, write_episodes)
+    for src in all_meta:
+        # where each of the source's files goes (LeRobot's `src_to_dst`) and, for videos, at what time (`src_to_offset`)
+        videos_idx = {}
+        for key in video_keys:
+            src_to_dst, src_to_offset = {}, {}
+            for chunk_file in _chunk_files(src.episodes, f"videos/{key}"):
+                path = src.root / utils.DEFAULT_VIDEO_PATH.format(video_key=key, chunk_index=chunk_file[0],
+                                                                  file_index=chunk_file[1])
+                src_to_dst[chunk_file], src_to_offset[chunk_file] = videos[key].add(
+                    path, io_utils.get_file_size_in_mb(path), video_utils.get_video_duration_in_s(path))
+            videos_idx[key] = {"chunk": 0, "file": 0, "latest_duration": 0.0, "episode_duration": 0.0,
+                               "src_to_dst": src_to_dst, "src_to_offset": src_to_offset}
+        data_src_to_dst = {}
+        for chunk_file in _chunk_files(src.episodes, "data"):
+            path = src.root / utils.DEFAULT_DATA_PATH.format(chunk_index=chunk_file[0], file_index=chunk_file[1])
+            frame_rows = aggregate.update_data_df(pd.read_parquet(path), src, dst)
+            data_src_to_dst[chunk_file], _ = data.add(frame_rows, io_utils.get_parquet_file_size_in_mb(path))
+        data_idx = {"chunk": 0, "file": 0, "src_to_dst": data_src_to_dst}
+        for chunk_file in _chunk_files(src.episodes, "meta/episodes"):
+            path = src.root / utils.DEFAULT_EPISODES_PATH.format(chunk_index=chunk_file[0], file_index=chunk_file[1])
+            in_file = ((src.episodes["meta/episodes/chunk_index"] == chunk_file[0])
+                       & (src.episodes["meta/episodes/file_index"] == chunk_file[1]))
+            episode_rows = aggregate.update_meta_data(src.episodes[in_file].copy(), dst, {"chunk": 0, "file": 0},
+                                                      data_idx, videos_idx)
+            episodes.add(episode_rows, io_utils.get_parquet_file_size_in_mb(path))
+        dst.info.total_episodes += src.total_episodes
+        dst.info.total_frames += src.total_frames
+    for packer in (*videos.values(), data, episodes):
+        packer.close()
+    aggregate.finalize_aggregation(dst, all_meta)
+
+
+def _chunk_files(episodes, prefix: str) -> list[ChunkFile]:
+    """The distinct (chunk, file) pairs of a dataset's episodes table under column prefix ``prefix``, sorted."""
+    return sorted({(int(c), int(f)) for c, f in zip(episodes[f"{prefix}/chunk_index"],
+                                                     episodes[f"{prefix}/file_index"], strict=True)})
 
 
 def _total_episodes(root: Path) -> int:
