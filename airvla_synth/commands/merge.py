@@ -1,5 +1,5 @@
 """``airvla-synth merge REAL SYNTH -o OUT``: one training set from a (real) LeRobot dataset and a
-synthetic one, written through LeRobot's own aggregation (`airvla_synth.export.merge.merge_datasets`):
+synthetic one, written as LeRobot's own aggregation writes it (`airvla_synth.export.merge.merge_datasets`):
 REAL's episodes first, then SYNTH's. Datasets whose schemas differ are refused (exit 2) with every
 difference listed (key, dtype, shape, names, fps, codec, robot type); ``meta/synthesis.parquet``
 holds SYNTH's rows renumbered to the merged episode indices (REAL's episodes have none). OUT is
