@@ -227,8 +227,8 @@ def aggregate_in_one_pass(sources: list[Path], out: Path, repo_id: str, data_fil
             path = destination(utils.DEFAULT_VIDEO_PATH, f.chunk_file, video_key=key)
             if len(f.items) == 1:
                 shutil.copy(f.items[0], path)
-            else:  # one stream copy of all of them; compatibility: the schema check compared codec, size, rate
-                video_utils.concatenate_video_files(f.items, path)
+            else:  # one stream copy of all of them, each file's codec, size, rate and pixel format checked first
+                video_utils.concatenate_video_files(f.items, path, compatibility_check=True)
         return write
 
     def write_data(f: DestinationFile) -> None:
