@@ -10,16 +10,18 @@ staging folder renamed into place, so a killed merge leaves the previous output 
 source: every appended source's video is concatenated onto the growing destination mp4 of its
 camera by remuxing the *whole* destination file again (`concatenate_video_files([dst, src], dst)`),
 and the data and episodes parquet files are read back and rewritten the same way, so merging N
-one-episode shards moves O(N^2) bytes (gate_left at 256 px, 2 cores: 20 shards 8.5 s, 50 shards
-32.6 s). `aggregate_in_one_pass` does the same bookkeeping with LeRobot's own pieces
+one-episode shards moves O(N^2) bytes; and it loads each source's ``LeRobotDatasetMetadata``, whose
+Hugging Face ``datasets`` load of the episodes table costs ~0.3 s a shard (gate_left at 256 px, 2 cores:
+50 shards 29 s). `aggregate_in_one_pass` does the same bookkeeping with LeRobot's own pieces
 (`validate_all_metadata`, `merge_video_feature_info_for_aggregate`, `update_data_df`,
 `update_meta_data`, `finalize_aggregation`, the same file-size rotation and the same
 from/to-timestamp offsets: the summed stream durations of the video files before) but first
 *plans* which source files go into which destination file, then writes each destination file
 once: each camera's mp4 by one `concatenate_video_files(all its sources)` (a stream copy, no
 re-encode; the concat demuxer shifts each file by the summed durations of the files before, which
-is the offset written in the episodes table), each data / episodes parquet file by one write. Cost
-linear in the bytes merged. Sources with image (not video) features stored in the parquet files
+is the offset written in the episodes table), each data / episodes parquet file by one write; a
+source's meta is read by `SourceMetadata` (pandas). Cost linear in the shards: 50 in 3.1 s
+(``bench/merge.py``). Sources with image (not video) features stored in the parquet files
 go through ``aggregate_datasets`` itself (LeRobot's HF-image handling).
 """
 
