@@ -8,6 +8,11 @@ horizontally, as the drone's forward camera does). Each row times the frozen old
 cameras with 1 and 2 numba threads, and checks the two images agree (PSNR, dB). The torch backend is
 timed on the procedural room only (a ratio), gsplat (single camera and batched) when CUDA exists.
 
+The "ord" columns time the current kernel on the same splat in the order the splat stage writes an
+imported PLY (`airvla_synth.splats.order`, Morton order of the means): what the pipeline renders. The
+"guitar x11 shuffled" row is the ~1M room with its Gaussians in random order, as a splat trained by
+3DGS / nerfstudio is stored (the order its points were made in), before and after that reordering.
+
     .venv/bin/python bench/render.py              # full table (< 5 min on 2 cores)
     .venv/bin/python bench/render.py --quick      # fewer frames, no 1M row
     .venv/bin/python bench/render.py --splats DIR # where guitar.compressed.ply / donut.ply are
@@ -162,7 +167,10 @@ def bench_scenes(size: int, count: int, splats: Path, quick: bool) -> list[Bench
         scenes.append(object_scene("guitar", g, size, count))
         scenes.append(tiled_room("guitar", g, 5, size, count))
         if not quick:
-            scenes.append(tiled_room("guitar", g, 11, size, count))
+            big = tiled_room("guitar", g, 11, size, count)
+            scenes.append(big)
+            shuffled = big.gaussians.subset(np.random.default_rng(0).permutation(len(big.gaussians)))
+            scenes.append(BenchScene(big.name.replace("x11", "x11 shuffled"), shuffled, big.cameras))
     else:
         print(f"(no {guitar}: guitar rows skipped)")
     if donut.exists():
@@ -187,6 +195,7 @@ def main() -> None:
 
     from airvla_synth.render import cpu as new
     from airvla_synth.render.api import gsplat_available, render_batch
+    from airvla_synth.splats.order import in_spatial_order
 
     frames = args.frames or (4 if args.quick else 8)
     rounds = args.rounds or (2 if args.quick else 3)
@@ -198,11 +207,13 @@ def main() -> None:
     cols = [f"{k} {t}t" for t in threads for k in ("old", "new")]
     header = f"{'scene':<28} {'N':>8} " + " ".join(f"{c:>8}" for c in cols)
     header += f" {'new/old 1t':>10} {'new/old 2t':>10} {'2t/1t old':>9} {'2t/1t new':>9} {'PSNR dB':>8}"
+    header += " " + " ".join(f"{'ord ' + str(t) + 't':>8}" for t in threads) + f" {'ord/old 2t':>10}"
     if has_gsplat:
         header += f" {'gsplat 1':>9} {'gsplat b':>9}"
     print("fps; ratios of fps; PSNR of new vs old image")
     print(header)
     rows = {}
+    ordered_rows = {}
     torch_scene = None
     for scene in bench_scenes(args.size, frames, args.splats, args.quick):
         g, cams = scene.gaussians, scene.cameras
@@ -213,6 +224,12 @@ def main() -> None:
             got = paired_fps({name: kernel_renderer(kernel, preps[name], args.size)
                               for name, kernel in (("old", old), ("new", new))}, cams, rounds)
             f.update({(name, t): v for name, v in got.items()})
+        prep_ord = new.prepare(in_spatial_order(g))
+        f_ord = {}
+        for t in threads:
+            new.set_threads(t)
+            f_ord[t] = paired_fps({"ord": kernel_renderer(new, prep_ord, args.size)}, cams, rounds)["ord"]
+        del prep_ord
         new.set_threads(0)
         t1, t2 = threads[0], threads[-1]
         img_old = old.render_prepared(preps["old"], cams[0].T_CW, cams[0].fx, cams[0].fy, cams[0].cx, cams[0].cy,
@@ -223,22 +240,27 @@ def main() -> None:
         row += (f" {f['new', t1] / f['old', t1]:>9.2f}x {f['new', t2] / f['old', t2]:>9.2f}x"
                 f" {f['old', t2] / f['old', t1]:>8.2f}x {f['new', t2] / f['new', t1]:>8.2f}x"
                 f" {psnr(img_new, img_old):>8.1f}")
+        row += " " + " ".join(f"{f_ord[t]:>8.1f}" for t in threads) + f" {f_ord[t2] / f['old', t2]:>9.2f}x"
         if has_gsplat:
             one = fps(lambda c, g=g: render_batch(g, [c], backend="gsplat"), cams, frames)
             batched = len(cams) * fps(lambda c, g=g, cs=cams: render_batch(g, cs, backend="gsplat"), cams, frames)
             row += f" {one:>9.1f} {batched:>9.1f}"
         print(row, flush=True)
         rows[scene.name] = (len(g), f)
+        ordered_rows[scene.name] = f_ord
         if torch_scene is None:
             torch_scene = scene
     print("scenes: procedural = the gate_left room as the pipeline builds it; guitar / donut = real trained "
           "splats seen from orbiting cameras; guitar xK = K rotated copies on a floor grid, cameras inside "
           f"looking round; numba threading layer: {numba.threading_layer()}")
-    big = [(n, f) for n, f in rows.values() if n >= 900_000]
-    if big:
-        n, f = big[0]
-        r = f["new", threads[-1]] / f["old", threads[-1]]
-        print(f"target >= 4x at ~1M Gaussians ({threads[-1]} threads): {r:.2f}x {'PASS' if r >= 4 else 'FAIL'}")
+    for name, (n, f) in rows.items():
+        if n < 900_000:
+            continue
+        t = threads[-1]
+        r, r_ord = f["new", t] / f["old", t], ordered_rows[name][t] / f["old", t]
+        print(f"target >= 4x at ~1M Gaussians ({t} threads), {name}: kernel alone {r:.2f}x "
+              f"{'PASS' if r >= 4 else 'FAIL'}; in the splat stage's order {r_ord:.2f}x "
+              f"{'PASS' if r_ord >= 4 else 'FAIL'}")
     if len(threads) > 1:
         worst = min(f["new", 2] / f["new", 1] for _, f in rows.values())
         print(f"target two-thread scaling >= 1.6x (worst row, new kernel): {worst:.2f}x "
