@@ -13,7 +13,9 @@ chosen episode's frames (decoded back from its shard) camera after camera, with 
 and thread count the workers used. A frame is a dataset row (one image per camera).
 
 ``--tile PLY --gaussians N``: the scene splat is copies of PLY (e.g. a real capture) scaled into a
-grid across the room until about N Gaussians (the render cost of a large real splat).
+grid across the room until about N Gaussians (the render cost of a large real splat), imported through
+the splat stage as ``run splat=<ply>`` would; ``--tile-order random`` stores it with its Gaussians in
+random order first, as a splat trained by 3DGS / nerfstudio is stored.
 
     .venv/bin/python bench/pipeline.py            # 6 episodes per worker count
     .venv/bin/python bench/pipeline.py --quick    # 2 episodes, 1 and 2 workers
@@ -100,6 +102,9 @@ def main() -> None:
     parser.add_argument("--keep", action="store_true", help="keep the work folders")
     parser.add_argument("--tile", type=Path, default=None, help="a PLY whose copies make the scene splat")
     parser.add_argument("--gaussians", type=int, default=1_000_000, help="with --tile: about this many Gaussians")
+    parser.add_argument("--tile-order", choices=("copies", "random"), default="copies",
+                        help="with --tile: the file holds the copies one after the other, or its Gaussians in random "
+                             "order (as a trained splat is stored)")
     parser.add_argument("--compare-overlap", action="store_true",
                         help="each worker count also with batch.encode_during_render=false (run first)")
     args = parser.parse_args()
@@ -125,8 +130,14 @@ def main() -> None:
 
         room = load_scene(setup.scene).room
         tiled = tiled_splat(load_ply(args.tile), args.gaussians, np.asarray(room.min), np.asarray(room.max))
-        splat = save_ply(tiled, root / "tiled.ply")
-        print(f"scene splat: {len(tiled)} Gaussians, copies of {args.tile.name} across the room")
+        if args.tile_order == "random":   # as a trained 3DGS / nerfstudio file stores its Gaussians
+            tiled = tiled.subset(np.random.default_rng(0).permutation(len(tiled)))
+        ply = save_ply(tiled, root / "tiled.ply")
+        # imported as `run splat=<ply>` imports it (the splat stage: validated, written in spatial order)
+        splat = Path(scene_splat_path(load_config(args.scene, [*base, f"work_dir={root / 'import'}", f"splat={ply}"]),
+                                      progress=False))
+        print(f"scene splat: {len(tiled)} Gaussians, copies of {args.tile.name} across the room "
+              f"({args.tile_order} order in the file), imported by the splat stage")
     library_dir = gripper_library_stage(setup, progress=False).path
     print(f"setup (splat + gripper library, not timed below): {time.perf_counter() - t0:.1f} s")
 
