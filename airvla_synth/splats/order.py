@@ -4,8 +4,10 @@ The cpu renderer culls blocks of 256 consecutive Gaussians by a bounding sphere 
 them (`airvla_synth.render.cpu`); that only pays when consecutive Gaussians lie close together. A splat
 trained by 3DGS, nerfstudio or our own trainer is stored in the order its points were made (SfM points,
 then densification appends clones and splits anywhere), so its blocks span the room. The splat stage
-therefore writes an imported PLY in Morton order of its means. The order is the data's:
-every backend renders the reordered file the same way (depth ties, if any, break by the new index).
+therefore writes an imported PLY in Morton order of its means, and the procedural room is built in
+it (`build_room_splat`: its parts are made surface by surface, so a block of a wall spans the wall).
+The order is the data's: every backend renders the reordered file the same way (depth ties, if any,
+break by the new index).
 """
 
 from __future__ import annotations

@@ -24,6 +24,7 @@ import numpy as np
 from airvla_synth import geometry as geo
 from airvla_synth.scene.spec import SceneSpec
 from airvla_synth.splats.gaussians import Gaussians
+from airvla_synth.splats.order import in_spatial_order
 
 ColorFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 """colour(uv [M, 2] surface coordinates in metres, points [M, 3] world) -> rgb [M, 3]."""
@@ -682,6 +683,9 @@ def build_room_parts(spec: SceneSpec) -> dict[str, Gaussians]:
 
 
 def build_room_splat(spec: SceneSpec) -> Gaussians:
-    """The whole procedural room as one splat (world frame), about ``spec.splat.gaussians`` Gaussians."""
+    """The whole procedural room as one splat (world frame), about ``spec.splat.gaussians`` Gaussians,
+    in spatial (Morton) order of the means (`airvla_synth.splats.order`: the parts are built surface by
+    surface, so 256 consecutive Gaussians of a wall would otherwise span it and defeat the renderer's
+    block cull)."""
     parts = build_room_parts(spec)
-    return Gaussians.concatenate([parts[name] for name in ROOM_PARTS])
+    return in_spatial_order(Gaussians.concatenate([parts[name] for name in ROOM_PARTS]))

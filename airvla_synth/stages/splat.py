@@ -12,11 +12,10 @@ Where it comes from, first match wins:
 
 An imported PLY is written with its Gaussians in Morton order of their means
 (`airvla_synth.splats.order`: the cpu renderer's block cull needs neighbours in a block; a splat from
-3DGS or nerfstudio is stored in the order its points were made). The procedural room keeps the order
-it is built in (object by object); the splat trained here keeps its own order too, for now: the scene
-check's floor fit samples points by index, and on ci_tiny's coarse splat a reordering moved that fit
-past its tolerance. The procedural room itself is its own
-artifact (`airvla_synth.stages.procedural`).
+3DGS or nerfstudio is stored in the order its points were made); the procedural room is built in that
+order. The splat trained here keeps its own order, for now: the scene check's floor fit samples points
+by index, and on ci_tiny's coarse splat a reordering moved that fit past its tolerance. The
+procedural room itself is its own artifact (`airvla_synth.stages.procedural`).
 """
 
 from __future__ import annotations
