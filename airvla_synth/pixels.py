@@ -11,9 +11,10 @@ from __future__ import annotations
 import numpy as np
 
 
-def quantize(values: np.ndarray) -> np.ndarray:
-    """uint8 from values on the 0..255 scale: rounded half to even, clipped."""
-    return np.clip(np.rint(values), 0, 255).astype(np.uint8)
+def quantize(values: np.ndarray, scratch: np.ndarray | None = None) -> np.ndarray:
+    """uint8 from values on the 0..255 scale: rounded half to even, clipped. ``scratch`` (float, the
+    shape of ``values``; may be ``values`` itself) takes the rounded values instead of a new array."""
+    return np.clip(np.rint(values, out=scratch), 0, 255, out=scratch).astype(np.uint8)
 
 
 _CHUNK = 1 << 18
@@ -21,8 +22,8 @@ _CHUNK = 1 << 18
 
 
 def to_uint8(image: np.ndarray) -> np.ndarray:
-    """uint8 image(s) from uint8 (returned as is) or float in [0, 1] (x 255 in float32, then the
-    rounding and clipping of `quantize`), converted in cache-sized pieces through one scratch buffer
+    """uint8 image(s) from uint8 (returned as is) or float in [0, 1] (x 255 in float32, then
+    `quantize`), converted in cache-sized pieces through one scratch buffer
     (an episode's frames are ~100 MB of float32; whole-array temporaries cost more than the math)."""
     image = np.asarray(image)
     if image.dtype == np.uint8:
@@ -34,9 +35,7 @@ def to_uint8(image: np.ndarray) -> np.ndarray:
     for start in range(0, src.size, _CHUNK):
         piece = scratch[:min(_CHUNK, src.size - start)]
         np.multiply(src[start:start + len(piece)], np.float32(255.0), out=piece)
-        np.rint(piece, out=piece)
-        np.clip(piece, 0, 255, out=piece)
-        flat[start:start + len(piece)] = piece
+        flat[start:start + len(piece)] = quantize(piece, scratch=piece)
     return out
 
 

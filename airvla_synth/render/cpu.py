@@ -728,14 +728,8 @@ def pixel_reach(prep: Prepared, T_CW: np.ndarray, fx: float, fy: float, cx: floa
     ``prep`` can reach from the camera (``T_CW`` world->camera, OpenCV), i.e. the union of the 1/255
     boxes `render_prepared` would draw them in; None when none reaches the image. Projection only: no
     sort, binning or rasterization."""
-    T_CW = np.asarray(T_CW, dtype=np.float64)
-    R, t = np.ascontiguousarray(T_CW[:3, :3]), np.ascontiguousarray(T_CW[:3, 3])
     W, H = int(width), int(height)
-    nworkers = numba.get_num_threads()
-    ws = _scratch(prep, W, H, nworkers)
-    _project(prep.means, prep.cov3d, prep.opacities, prep.qmax, prep.reach, prep.colors0, prep.sh, 0, R, t, -R.T @ t,
-             float(fx), float(fy), float(cx), float(cy), W, H, np.array([0, W, 0, H], np.int64), nworkers,
-             prep.block_centre, prep.block_radius, prep.block_reach, ws["rec"], ws["zkey"], ws["trange"], ws["vcount"])
+    ws = _project_view(prep, T_CW, fx, fy, cx, cy, W, H, np.array([0, W, 0, H], np.int64), 0)
     j0, j1, i0, i1 = _box_union(ws["rec"], ws["vcount"])
     return None if j0 > j1 else (int(j0), int(j1), int(i0), int(i1))
 
@@ -773,6 +767,22 @@ def _scratch(prep: Prepared, W: int, H: int, nworkers: int) -> dict:
     return ws
 
 
+def _project_view(prep: Prepared, T_CW: np.ndarray, fx: float, fy: float, cx: float, cy: float, W: int, H: int,
+                  bounds: np.ndarray, deg: int) -> dict:
+    """Run `_project` for one camera (``T_CW`` 4x4 world->camera, OpenCV) into ``prep``'s scratch arrays
+    for a W x H image, keeping Gaussians that reach pixel ``bounds`` (X0, X1, Y0, Y1); returns the
+    scratch dict (records, z keys, tile ranges, per-block counts)."""
+    T_CW = np.asarray(T_CW, dtype=np.float64)
+    R = np.ascontiguousarray(T_CW[:3, :3])
+    t = np.ascontiguousarray(T_CW[:3, 3])
+    nworkers = numba.get_num_threads()
+    ws = _scratch(prep, W, H, nworkers)
+    _project(prep.means, prep.cov3d, prep.opacities, prep.qmax, prep.reach, prep.colors0, prep.sh, deg, R, t, -R.T @ t,
+             float(fx), float(fy), float(cx), float(cy), W, H, bounds, nworkers, prep.block_centre, prep.block_radius,
+             prep.block_reach, ws["rec"], ws["zkey"], ws["trange"], ws["vcount"])
+    return ws
+
+
 def render_prepared(prep: Prepared, T_CW: np.ndarray, fx: float, fy: float, cx: float, cy: float,
                     width: int, height: int, background: np.ndarray, sh_degree: int | None = None,
                     window: tuple[int, int, int, int] | None = None):
@@ -783,10 +793,6 @@ def render_prepared(prep: Prepared, T_CW: np.ndarray, fx: float, fy: float, cx: 
     same order as in the whole image, so those pixels are bit for bit the whole render's. Returns
     (rgb [h, w, 3], depth [h, w], alpha [h, w]) float32 numpy arrays (new arrays; the scratch arrays in
     ``prep.workspace`` are reused, so one `Prepared` renders one camera at a time)."""
-    T_CW = np.asarray(T_CW, dtype=np.float64)
-    R = np.ascontiguousarray(T_CW[:3, :3])
-    t = np.ascontiguousarray(T_CW[:3, 3])
-    campos = -R.T @ t
     deg = prep.sh_degree if sh_degree is None else min(int(sh_degree), prep.sh_degree)
     W, H = int(width), int(height)
     x0, y0, w, h = (0, 0, W, H) if window is None else (int(v) for v in window)
@@ -794,13 +800,8 @@ def render_prepared(prep: Prepared, T_CW: np.ndarray, fx: float, fy: float, cx: 
     if not (0 <= x0 and 0 <= y0 and w > 0 and h > 0 and x0 + w <= W and y0 + h <= H and x0 % T == 0
             and y0 % T == 0 and ((x0 + w) % T == 0 or x0 + w == W) and ((y0 + h) % T == 0 or y0 + h == H)):
         raise ValueError(f"window {window} is not a whole number of {T}-px tiles inside the {W} x {H} image")
-    bounds = np.array([x0, x0 + w, y0, y0 + h], np.int64)
-    nworkers = numba.get_num_threads()
-    ws = _scratch(prep, W, H, nworkers)
-    ntx = ws["ntx"]
-    _project(prep.means, prep.cov3d, prep.opacities, prep.qmax, prep.reach, prep.colors0, prep.sh, deg, R, t, campos,
-             float(fx), float(fy), float(cx), float(cy), W, H, bounds, nworkers, prep.block_centre, prep.block_radius,
-             prep.block_reach, ws["rec"], ws["zkey"], ws["trange"], ws["vcount"])
+    ws = _project_view(prep, T_CW, fx, fy, cx, cy, W, H, np.array([x0, x0 + w, y0, y0 + h], np.int64), deg)
+    ntx, nworkers = ws["ntx"], ws["nthreads"]
     n = _sort_front_to_back(ws)
     _count_tiles(ws["tiles"], n, ntx, ws["counts"], nworkers)
     total = _tile_starts(ws["counts"], ws["starts"], ws["offsets"])
