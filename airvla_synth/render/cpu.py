@@ -18,6 +18,9 @@ sphere per block of 256 Gaussians. `render_prepared` then runs per camera:
 4. `_rasterize`: tiles, costliest first; per Gaussian-tile pair the pixels of the tile inside its
    box, exp(-q/2) by exact multiplicative recurrences (no per-pixel transcendental), a branch-free
    skip of alpha < 1/255, per-pixel early stop at T < 1e-4 and a tile stop when all have stopped.
+   A bit mask per tile row of the pixels still running bounds the work once pixels have stopped: a
+   Gaussian over stopped pixels only is skipped whole, and in each row only the span from the first
+   to the last running pixel of its box is composited (the same values, bit for bit).
 
 The parallel phases hand out their pieces (blocks, chunks, tiles) through an atomic work queue
 (`_fetch_add`), so the threads stay busy however the work or the machine's load is spread. Scratch
@@ -37,6 +40,7 @@ import numpy as np
 from llvmlite import ir
 from numba import njit, prange, types
 from numba.core import cgutils
+from numba.cpython.unsafe.numbers import leading_zeros, trailing_zeros
 from numba.extending import intrinsic
 
 from airvla_synth.render import model as rm
@@ -241,7 +245,7 @@ def _sh_channel(sh, g, ch, deg, x, y, z):
     return max(r + 0.5, 0.0)
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, fastmath={"arcp", "contract"})
 def _project(means, cov3d, opac, qmax, reach, colors0, sh, deg, R, t, campos, fx, fy, cx, cy, W, H, window, nthreads,
              block_centre, block_radius, block_reach, rec, zkey, trange, vcount):
     """Screen records of the Gaussians that reach the image, compacted per block: the k-th such
@@ -252,7 +256,10 @@ def _project(means, cov3d, opac, qmax, reach, colors0, sh, deg, R, t, campos, fx
     camera z as float32, the sort key; ``trange``: the box's
     tile range packed as tx0 | tx1 << 16 | ty0 << 32 | ty1 << 48. ``window`` (X0, X1, Y0, Y1): only
     Gaussians reaching pixel columns [X0, X1) and rows [Y0, Y1) are kept, their boxes clipped to it
-    (the whole image: (0, W, 0, H)); everything else is the whole image's."""
+    (the whole image: (0, W, 0, H)); everything else is the whole image's. Compiled with reciprocal
+    division and fused multiply-add allowed (``arcp``, ``contract``: within an ulp of each step; the
+    culls' bounds carry a relative slack of 1e-4), not with the other fast-math licences (no NaN
+    assumptions: the ``not (x > y)`` tests must see a NaN as failing)."""
     n = means.shape[0]
     nblocks = (n + _BLOCK - 1) // _BLOCK
     tan_x = 0.5 * W / fx
@@ -565,6 +572,7 @@ def _rasterize(offsets, prec, W, H, ntx, bg, order, out_rgb, out_depth, out_alph
     queue = np.zeros(1, np.int64)
     n_tiles = order.shape[0]
     for _w in prange(nthreads):
+        live = np.zeros(_TILE, np.int64)    # per tile row: bit c set while pixel (row, x0 + c) runs
         while True:
             kt = _fetch_add(queue, 0, 1)
             if kt >= n_tiles:
@@ -580,6 +588,8 @@ def _rasterize(offsets, prec, W, H, ntx, bg, order, out_rgb, out_depth, out_alph
             T = np.ones(_TILE * _TILE)      # transmittance; 0 once the pixel has stopped
             T_end = np.ones(_TILE * _TILE)  # the transmittance a stopped pixel ended with
             acc = np.zeros((_TILE * _TILE, 4))
+            for rr in range(y1 - y0):
+                live[rr] = (1 << (x1 - x0)) - 1
             ndone = 0
             for k in range(offsets[tile], offsets[tile + 1]):
                 if ndone >= npix:
@@ -588,6 +598,13 @@ def _rasterize(offsets, prec, W, H, ntx, bg, order, out_rgb, out_depth, out_alph
                 gi1 = min(int(prec[k, 13]), y1 - 1)
                 gj0 = max(int(prec[k, 10]), x0)
                 gj1 = min(int(prec[k, 11]), x1 - 1)
+                box_cols = ((1 << (gj1 - gj0 + 1)) - 1) << (gj0 - x0)
+                if ndone > 0:   # a Gaussian over stopped pixels only adds nothing: skip it whole
+                    running = 0
+                    for i in range(gi0, gi1 + 1):
+                        running |= live[i - y0]
+                    if (running & box_cols) == 0:
+                        continue
                 u, v = np.float64(prec[k, 0]), np.float64(prec[k, 1])
                 A, B, C = np.float64(prec[k, 2]), np.float64(prec[k, 3]), np.float64(prec[k, 4])
                 ea, eb, ec = math.exp(-A), math.exp(-B), math.exp(-C)
@@ -608,8 +625,19 @@ def _rasterize(offsets, prec, W, H, ntx, bg, order, out_rgb, out_depth, out_alph
                     e_row *= s_row
                     s_row *= ec
                     r_row *= eb
+                    # only the row's span from its first to its last running pixel is composited (a
+                    # stopped pixel takes nothing more); the recurrence is stepped through the
+                    # columns before it, so every value is the one of the whole row's loop
+                    cols = live[i - y0] & box_cols
+                    if cols == 0:
+                        continue
+                    ja = x0 + trailing_zeros(cols)
+                    jb = x0 + 63 - leading_zeros(cols)
+                    for _j in range(gj0, ja):
+                        e *= r
+                        r *= ea
                     row = (i - y0) * _TILE - x0
-                    for j in range(gj0, gj1 + 1):
+                    for j in range(ja, jb + 1):
                         p = row + j
                         alpha = min(_AMAX, o * e)
                         e *= r
@@ -624,6 +652,7 @@ def _rasterize(offsets, prec, W, H, ntx, bg, order, out_rgb, out_depth, out_alph
                                 T_end[p] = tp
                                 T[p] = 0.0
                                 ndone += 1
+                                live[i - y0] &= ~(1 << (j - x0))
                             continue
                         wgt = alpha * tp
                         acc[p, 0] += wgt * cr
