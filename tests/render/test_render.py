@@ -497,3 +497,31 @@ def test_pixel_reach_holds_every_pixel_the_part_draws():
         assert cols.min() - j0 <= 4 and j1 - cols.max() <= 4 and rows.min() - i0 <= 4 and i1 - rows.max() <= 4
     behind = random_scene(np.random.default_rng(9), 30, degree=0, depth=(-3.0, -1.0))
     assert render_cpu.pixel_reach(render_cpu.prepare(behind), *args) is None
+
+
+def test_pixels_running_beside_stopped_ones_keep_compositing():
+    """Opaque discs in front (six layers each, so their cores stop at T < 1e-4) over a layer of
+    Gaussians behind: tiles hold stopped pixels, running ones, and rows where running pixels lie
+    between stopped ones. The rasterizer's running-pixel masks must leave every running pixel its
+    contributions from behind: the image equals the per-pixel reference to float precision."""
+    rng = np.random.default_rng(5)
+    cam = look_camera(48, 40)
+    px = np.array([[19, 12], [28, 12], [4, 27], [12, 27], [36, 30], [44, 30], [23, 35]], float)  # (u, v)
+    discs = np.stack([(px[:, 0] - cam.cx) / cam.fx * 1.5, (px[:, 1] - cam.cy) / cam.fy * 1.5, np.full(7, 1.5)], 1)
+    front = np.repeat(discs, 6, axis=0) + rng.normal(scale=1e-4, size=(42, 3))
+    back = np.stack([rng.uniform(-2.2, 2.2, 300), rng.uniform(-1.8, 1.8, 300), rng.uniform(3.0, 5.0, 300)], axis=1)
+    m = np.concatenate([front, back])
+    n = len(m)
+    scales = np.concatenate([np.full((42, 3), 0.12), rng.uniform(0.03, 0.2, (300, 3))])
+    opac = np.concatenate([np.full(42, 0.999), rng.uniform(0.1, 0.6, 300)])
+    g = Gaussians(m, rng.normal(size=(n, 4)), scales, opac, rng.normal(scale=0.5, size=(n, 1, 3)))
+    ref_rgb, ref_depth, ref_alpha, stopped = reference_render(g, cam)
+    tiles = [stopped[y:y + 16, x:x + 16] for y in range(0, 40, 16) for x in range(0, 48, 16)]
+    assert sum(t.any() and not t.all() for t in tiles) >= 3           # tiles with both kinds of pixel
+    between = [row for row in stopped if row.any() and np.flatnonzero(row).size
+               and (~row[np.flatnonzero(row)[0]:np.flatnonzero(row)[-1] + 1]).any()]
+    assert len(between) >= 3                                          # running pixels between stopped ones
+    r = render(g, cam, backend="cpu")
+    assert np.abs(r.rgb - ref_rgb).max() < 1e-4
+    assert np.abs(r.alpha - ref_alpha).max() < 1e-5
+    assert np.abs(r.depth - ref_depth)[ref_alpha > 0.05].max() < 1e-4
