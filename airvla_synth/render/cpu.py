@@ -468,8 +468,14 @@ def _radix_serial(sk, si, st, dk, di, dt, n):
         st, dt = dt, st
 
 
-_SERIAL_SORT_BELOW = 65536
-"""Lists shorter than this are radix sorted in one thread (starting the parallel passes costs more)."""
+_SERIAL_SORT_BELOW = 262_144
+"""Lists shorter than this are radix sorted in one thread: below it the one-thread passes are faster
+than two threads' (measured on 2 cores: 100k keys 1.2 vs 2.3 ms, 200k 3.0 vs 4.3 ms, 400k 10.2 vs
+5.9 ms), the parallel passes' scatters sharing cache lines between threads at every (digit, chunk)
+boundary and paying six parallel-region starts."""
+_SORT_CHUNKS_PER_THREAD = 2
+"""Pieces per thread of the parallel radix passes (fewer, longer runs per digit than the binning's:
+each run boundary is a cache line two threads may write)."""
 
 
 def _sort_front_to_back(ws: dict) -> int:
@@ -481,7 +487,7 @@ def _sort_front_to_back(ws: dict) -> int:
     n = _gather_valid(ws["vcount"], ws["zkey"], ws["trange"], ws["items"], ws["tiles"], ws["keys"])
     src = (ws["keys"], ws["items"], ws["tiles"])
     dst = (ws["tmp_keys"], ws["tmp_items"], ws["tmp_tiles"])
-    if n < _SERIAL_SORT_BELOW:
+    if n < _SERIAL_SORT_BELOW or ws["nthreads"] == 1:
         _radix_serial(*src, *dst, n)
         src, dst = dst, src
     else:
@@ -786,7 +792,7 @@ def _scratch(prep: Prepared, W: int, H: int, nworkers: int) -> dict:
                   vcount=np.empty(nblocks, np.int64),
                   trange=np.empty(n, np.int64), items=np.empty(n, np.int32), tiles=np.empty(n, np.int64),
                   tmp_items=np.empty(n, np.int32), tmp_tiles=np.empty(n, np.int64), keys=np.empty(n, np.int32),
-                  tmp_keys=np.empty(n, np.int32), hist=np.empty((nchunks, 2048), np.int64),
+                  tmp_keys=np.empty(n, np.int32), hist=np.empty((nworkers * _SORT_CHUNKS_PER_THREAD, 2048), np.int64),
                   pairs=0, prec=np.empty((0, 16), np.float32))
     if ws.get("size") != (W, H):
         ntx, nty = -(-W // rm.TILE), -(-H // rm.TILE)

@@ -453,9 +453,14 @@ def test_serial_and_parallel_depth_sorts_give_the_same_image(monkeypatch):
     g.means[::10, 2] = g.means[1::10, 2]                             # equal camera z, different index
     cam = look_camera(64, 48)
     images = []
-    for below in (10**9, 0):
-        monkeypatch.setattr(render_cpu, "_SERIAL_SORT_BELOW", below)
-        images.append(render(g, cam, backend="cpu"))
+    before = render_cpu.numba.get_num_threads()
+    assert render_cpu.set_threads(2) == 2       # the parallel passes run with two threads or more
+    try:
+        for below in (10**9, 0):
+            monkeypatch.setattr(render_cpu, "_SERIAL_SORT_BELOW", below)
+            images.append(render(g, cam, backend="cpu"))
+    finally:
+        render_cpu.set_threads(before)
     np.testing.assert_array_equal(images[0].rgb, images[1].rgb)
     np.testing.assert_array_equal(images[0].depth, images[1].depth)
     assert psnr(images[0].rgb, reference_render(g, cam)[0]) >= 40.0
