@@ -6,12 +6,14 @@ max scale``), the degree-0 colours ``max(SH_C0 sh_0 + 0.5, 0)`` (view independen
 sphere per block of 256 Gaussians. `render_prepared` then runs per camera:
 
 1. `_project`: blocks whose sphere (grown by their reach) cannot reach the image are skipped
-   unread; each Gaussian of the others gets the near-plane test and a cheap conservative cull from
-   its reach before any EWA work; survivors get the EWA 2D covariance (clamped perspective
-   Jacobian, 0.3 px low-pass), conic and exact 1/255 box, written compacted per block into one
-   64-byte record; SH colour only for degree >= 1.
-2. `_sort_front_to_back`: a stable parallel LSD radix sort (3 x 11 bits) of the float32 bits of
-   camera z over the survivors in index order: exactly the stable depth sort of the forward model.
+   unread; the Gaussians of the others are projected in a branch-free (vectorized) loop: the
+   near-plane test, a cheap conservative cull from the reach, the EWA 2D covariance (clamped
+   perspective Jacobian, 0.3 px low-pass), conic and exact 1/255 box, ANDed into a keep flag; the
+   kept ones are then written compacted per block into one 64-byte record; SH colour only for
+   degree >= 1.
+2. `_sort_front_to_back`: a stable LSD radix sort (3 x 11 bits; one thread below 262,144 survivors)
+   of the float32 bits of camera z over the survivors in index order: exactly the stable depth sort
+   of the forward model.
 3. `_count_tiles`, `_tile_starts`, `_fill_tiles`: contiguous chunks of the sorted list count the
    16 px tiles they touch, a prefix sum over (tile, chunk) gives each chunk its ranges, and the
    chunks copy their records into the tile lists, which are then front to back and contiguous.
@@ -256,10 +258,12 @@ def _project(means, cov3d, opac, qmax, reach, colors0, sh, deg, R, t, campos, fx
     camera z as float32, the sort key; ``trange``: the box's
     tile range packed as tx0 | tx1 << 16 | ty0 << 32 | ty1 << 48. ``window`` (X0, X1, Y0, Y1): only
     Gaussians reaching pixel columns [X0, X1) and rows [Y0, Y1) are kept, their boxes clipped to it
-    (the whole image: (0, W, 0, H)); everything else is the whole image's. Compiled with reciprocal
-    division and fused multiply-add allowed (``arcp``, ``contract``: within an ulp of each step; the
-    culls' bounds carry a relative slack of 1e-4), not with the other fast-math licences (no NaN
-    assumptions: the ``not (x > y)`` tests must see a NaN as failing)."""
+    (the whole image: (0, W, 0, H)); everything else is the whole image's. Per block the Gaussians
+    are first all projected in a loop without branches (vectorized; the tests are ANDed into a keep
+    flag), then the kept ones are compacted. Compiled with reciprocal division and fused multiply-add
+    allowed (``arcp``, ``contract``: within an ulp of each step; the culls' bounds carry a relative
+    slack of 1e-4), not with the other fast-math licences (no NaN assumptions: a NaN must fail the
+    comparisons it meets)."""
     n = means.shape[0]
     nblocks = (n + _BLOCK - 1) // _BLOCK
     tan_x = 0.5 * W / fx
@@ -280,7 +284,15 @@ def _project(means, cov3d, opac, qmax, reach, colors0, sh, deg, R, t, campos, fx
     nxn, nxp = math.sqrt(1.0 + kxn * kxn), math.sqrt(1.0 + kxp * kxp)
     nyn, nyp = math.sqrt(1.0 + kyn * kyn), math.sqrt(1.0 + kyp * kyp)
     queue = np.zeros(1, np.int64)
+    X0f, X1f, Y0f, Y1f = float(X0), float(X1 - 1), float(Y0), float(Y1 - 1)
     for _w in prange(nthreads):
+        # one block's values, one array per quantity: the first loop over a block has no branch and
+        # no compaction, so LLVM vectorizes it; the second copies the kept Gaussians' into the records
+        bu, bv = np.empty(_BLOCK), np.empty(_BLOCK)
+        bA, bB, bC = np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK)
+        bz = np.empty(_BLOCK)
+        bj0, bj1, bi0, bi1 = np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK)
+        keep = np.empty(_BLOCK, np.uint8)
         while True:
             b = _fetch_add(queue, 0, 1)
             if b >= nblocks:
@@ -297,35 +309,33 @@ def _project(means, cov3d, opac, qmax, reach, colors0, sh, deg, R, t, campos, fx
                     or -yc + kyp * zc + rb * nyp + rr * sy < 0.0):
                 vcount[b] = 0
                 continue
-            for g in range(b * _BLOCK, min(n, (b + 1) * _BLOCK)):
+            lo = b * _BLOCK
+            m = min(n, lo + _BLOCK) - lo
+            for k in range(m):
+                g = lo + k
                 qm = qmax[g]
-                if not (qm >= 0.0):
-                    continue
                 mx, my, mz = means[g, 0], means[g, 1], means[g, 2]
                 z = R[2, 0] * mx + R[2, 1] * my + R[2, 2] * mz + t[2]
-                if not (z > _NEAR):
-                    continue
+                front = z > _NEAR
+                z = z if front else 1.0     # behind the near plane: dropped below, but no division by <= 0
                 x = R[0, 0] * mx + R[0, 1] * my + R[0, 2] * mz + t[0]
                 y = R[1, 0] * mx + R[1, 1] * my + R[1, 2] * mz + t[1]
                 tx = z * min(max(x / z, -lxn), lxp)
                 ty = z * min(max(y / z, -lyn), lyp)
                 u = fx * x / z + cx
                 v = fy * y / z + cy
-                # cheap cull: the box half-width r sqrt(a^T Sigma a + eps) <= sqrt(reach^2 |a|^2 + qm eps)
-                # with |a|^2 = (fx/z)^2 (1 + (tx/z)^2) (a = row of J W, W a rotation)
                 rho = reach[g]
                 qe = qm * _EPS2D
                 kx = rho * fx / z
-                bx = math.sqrt(kx * kx * (1.0 + (tx / z) ** 2) + qe) * _REACH_PAD + 1e-3
-                if u + bx < X0 + 0.5 or u - bx > X1 - 0.5:
-                    continue
+                wx = tx / z
+                bx = math.sqrt(kx * kx * (1.0 + wx * wx) + qe) * _REACH_PAD + 1e-3
                 ky = rho * fy / z
-                by = math.sqrt(ky * ky * (1.0 + (ty / z) ** 2) + qe) * _REACH_PAD + 1e-3
-                if v + by < Y0 + 0.5 or v - by > Y1 - 0.5:
-                    continue
+                wy = ty / z
+                by = math.sqrt(ky * ky * (1.0 + wy * wy) + qe) * _REACH_PAD + 1e-3
+                near_window = ((u + bx >= X0 + 0.5) & (u - bx <= X1 - 0.5) & (v + by >= Y0 + 0.5)
+                               & (v - by <= Y1 - 0.5))
                 j00, j02 = fx / z, -fx * tx / (z * z)
                 j11, j12 = fy / z, -fy * ty / (z * z)
-                # T = J W (2x3)
                 a0 = j00 * R[0, 0] + j02 * R[2, 0]
                 a1 = j00 * R[0, 1] + j02 * R[2, 1]
                 a2 = j00 * R[0, 2] + j02 * R[2, 2]
@@ -344,30 +354,43 @@ def _project(means, cov3d, opac, qmax, reach, colors0, sh, deg, R, t, campos, fx
                 cb = a0 * pb0 + a1 * pb1 + a2 * pb2
                 cc = b0 * pb0 + b1 * pb1 + b2 * pb2 + _EPS2D
                 det = ca * cc - cb * cb
-                if not (det > 0.0):
-                    continue
                 r = math.sqrt(max(qm, 0.0))
                 ex = r * math.sqrt(ca)
                 ey = r * math.sqrt(cc)
-                j0 = max(math.ceil(u - ex - 0.5), X0)
-                j1 = min(math.floor(u + ex - 0.5), X1 - 1)
-                i0 = max(math.ceil(v - ey - 0.5), Y0)
-                i1 = min(math.floor(v + ey - 0.5), Y1 - 1)
-                if j0 > j1 or i0 > i1:
+                fj0 = max(np.ceil(u - ex - 0.5), X0f)
+                fj1 = min(np.floor(u + ex - 0.5), X1f)
+                fi0 = max(np.ceil(v - ey - 0.5), Y0f)
+                fi1 = min(np.floor(v + ey - 0.5), Y1f)
+                # a NaN anywhere fails one of these comparisons, so such a Gaussian is dropped
+                ok = (qm >= 0.0) & front & near_window & (det > 0.0) & (fj0 <= fj1) & (fi0 <= fi1)
+                keep[k] = 1 if ok else 0
+                bu[k] = u
+                bv[k] = v
+                bA[k] = cc / det
+                bB[k] = -cb / det
+                bC[k] = ca / det
+                bz[k] = z
+                bj0[k] = fj0
+                bj1[k] = fj1
+                bi0[k] = fi0
+                bi1[k] = fi1
+            for k in range(m):
+                if keep[k] == 0:
                     continue
-                A, B, C = cc / det, -cb / det, ca / det
-                rec[s, 0] = u
-                rec[s, 1] = v
-                rec[s, 2] = A
-                rec[s, 3] = B
-                rec[s, 4] = C
+                g = lo + k
+                j0, j1, i0, i1 = int(bj0[k]), int(bj1[k]), int(bi0[k]), int(bi1[k])
+                rec[s, 0] = bu[k]
+                rec[s, 1] = bv[k]
+                rec[s, 2] = bA[k]
+                rec[s, 3] = bB[k]
+                rec[s, 4] = bC[k]
                 rec[s, 5] = opac[g]
-                rec[s, 9] = z
+                rec[s, 9] = bz[k]
                 rec[s, 10] = j0
                 rec[s, 11] = j1
                 rec[s, 12] = i0
                 rec[s, 13] = i1
-                zkey[s] = z
+                zkey[s] = bz[k]
                 trange[s] = ((j0 // _TILE) | ((j1 // _TILE) << 16) | ((i0 // _TILE) << 32)
                              | ((i1 // _TILE) << 48))
                 if deg == 0:
@@ -375,7 +398,7 @@ def _project(means, cov3d, opac, qmax, reach, colors0, sh, deg, R, t, campos, fx
                     rec[s, 7] = colors0[g, 1]
                     rec[s, 8] = colors0[g, 2]
                 else:
-                    dx, dy, dz = mx - campos[0], my - campos[1], mz - campos[2]
+                    dx, dy, dz = means[g, 0] - campos[0], means[g, 1] - campos[1], means[g, 2] - campos[2]
                     nrm = math.sqrt(dx * dx + dy * dy + dz * dz)
                     if nrm > 0.0:
                         dx, dy, dz = dx / nrm, dy / nrm, dz / nrm
