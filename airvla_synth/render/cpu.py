@@ -16,7 +16,8 @@ sphere per block of 256 Gaussians. `render_prepared` then runs per camera:
    of the forward model.
 3. `_count_tiles`, `_tile_starts`, `_fill_tiles`: contiguous chunks of the sorted list count the
    16 px tiles they touch, a prefix sum over (tile, chunk) gives each chunk its ranges, and the
-   chunks copy their records into the tile lists, which are then front to back and contiguous.
+   chunks write their Gaussians' record slots into the tile lists, which are then front to back and
+   contiguous (the rasterizer reads each pair's record through its slot, fetched a few pairs ahead).
 4. `_rasterize`: tiles, costliest first; per Gaussian-tile pair the pixels of the tile inside its
    box, exp(-q/2) by exact multiplicative recurrences (no per-pixel transcendental), a branch-free
    skip of alpha < 1/255, per-pixel early stop at T < 1e-4 and a tile stop when all have stopped.
@@ -73,8 +74,8 @@ _EDGE_PX = 3.0
 sqrt(2 ln 255 * 0.3) = 1.83 px of box growth) and the pixel-centre rounding of the box."""
 _CHUNKS_PER_THREAD = 8
 """Pieces per thread of the sorted list in the sort and binning phases (taken from a work queue)."""
-_PREFETCH_AHEAD = 16
-"""Gaussians of the depth-sorted list whose records the binning asks the cache for ahead of use."""
+_PREFETCH_AHEAD = 8
+"""Pairs of a tile's list whose records the rasterizer asks the cache for ahead of use."""
 _REACH_PAD = 1.0 + 1e-4
 """Relative slack of the cheap cull's bound (float32 covariances; the exact test follows)."""
 
@@ -559,11 +560,11 @@ def _tile_starts(counts, starts, offsets):
 
 
 @njit(parallel=True, cache=True)
-def _fill_tiles(items, tiles, n, ntx, starts, rec, prec, nthreads):
-    """Copy each Gaussian of the sorted list (front to back) into the lists of the tiles its box
-    touches (``prec``: the records of `_project`, one row per Gaussian-tile pair), each
-    chunk in its own ranges (``starts`` is advanced). One scattered read per Gaussian here makes the
-    rasterizer's reads sequential: a tile's pairs are contiguous and in the order they are drawn."""
+def _fill_tiles(items, tiles, n, ntx, starts, pair_slots, nthreads):
+    """Write each Gaussian of the sorted list (front to back) into the lists of the tiles its box
+    touches: ``pair_slots`` (int32, one entry per Gaussian-tile pair) holds its record's slot in
+    `_project`'s records, each chunk in its own ranges (``starts`` is advanced). A tile's pairs are
+    then contiguous and in the order they are drawn."""
     nchunks = starts.shape[0]
     queue = np.zeros(1, np.int64)
     for _w in prange(nthreads):
@@ -572,10 +573,7 @@ def _fill_tiles(items, tiles, n, ntx, starts, rec, prec, nthreads):
             if c >= nchunks:
                 break
             pos = starts[c]
-            end = (c + 1) * n // nchunks
-            for k in range(c * n // nchunks, end):
-                if k + _PREFETCH_AHEAD < end:
-                    _prefetch_row(rec, items[k + _PREFETCH_AHEAD])
+            for k in range(c * n // nchunks, (c + 1) * n // nchunks):
                 s = items[k]
                 tr = tiles[k]
                 tx0, tx1, ty0, ty1 = tr & 0xFFFF, (tr >> 16) & 0xFFFF, (tr >> 32) & 0xFFFF, (tr >> 48) & 0xFFFF
@@ -584,8 +582,7 @@ def _fill_tiles(items, tiles, n, ntx, starts, rec, prec, nthreads):
                         t = tyy * ntx + txx
                         q = pos[t]
                         pos[t] = q + 1
-                        for f in range(16):
-                            prec[q, f] = rec[s, f]
+                        pair_slots[q] = s
 
 
 @njit(cache=True)
@@ -597,7 +594,7 @@ def _tile_order(offsets, order):
 
 
 @njit(parallel=True, cache=True, fastmath=True)
-def _rasterize(offsets, prec, W, H, ntx, bg, order, out_rgb, out_depth, out_alpha, nthreads):
+def _rasterize(offsets, pair_slots, rec, W, H, ntx, bg, order, out_rgb, out_depth, out_alpha, nthreads):
     queue = np.zeros(1, np.int64)
     n_tiles = order.shape[0]
     for _w in prange(nthreads):
@@ -620,13 +617,17 @@ def _rasterize(offsets, prec, W, H, ntx, bg, order, out_rgb, out_depth, out_alph
             for rr in range(y1 - y0):
                 live[rr] = (1 << (x1 - x0)) - 1
             ndone = 0
-            for k in range(offsets[tile], offsets[tile + 1]):
+            k_end = offsets[tile + 1]
+            for k in range(offsets[tile], k_end):
                 if ndone >= npix:
                     break
-                gi0 = max(int(prec[k, 12]), y0)
-                gi1 = min(int(prec[k, 13]), y1 - 1)
-                gj0 = max(int(prec[k, 10]), x0)
-                gj1 = min(int(prec[k, 11]), x1 - 1)
+                if k + _PREFETCH_AHEAD < k_end:   # the records are read in depth order: at random
+                    _prefetch_row(rec, pair_slots[k + _PREFETCH_AHEAD])
+                g = pair_slots[k]
+                gi0 = max(int(rec[g, 12]), y0)
+                gi1 = min(int(rec[g, 13]), y1 - 1)
+                gj0 = max(int(rec[g, 10]), x0)
+                gj1 = min(int(rec[g, 11]), x1 - 1)
                 box_cols = ((1 << (gj1 - gj0 + 1)) - 1) << (gj0 - x0)
                 if ndone > 0:   # a Gaussian over stopped pixels only adds nothing: skip it whole
                     running = 0
@@ -634,11 +635,11 @@ def _rasterize(offsets, prec, W, H, ntx, bg, order, out_rgb, out_depth, out_alph
                         running |= live[i - y0]
                     if (running & box_cols) == 0:
                         continue
-                u, v = np.float64(prec[k, 0]), np.float64(prec[k, 1])
-                A, B, C = np.float64(prec[k, 2]), np.float64(prec[k, 3]), np.float64(prec[k, 4])
+                u, v = np.float64(rec[g, 0]), np.float64(rec[g, 1])
+                A, B, C = np.float64(rec[g, 2]), np.float64(rec[g, 3]), np.float64(rec[g, 4])
                 ea, eb, ec = math.exp(-A), math.exp(-B), math.exp(-C)
-                o = np.float64(prec[k, 5])
-                cr, cg, cb, cz = prec[k, 6], prec[k, 7], prec[k, 8], prec[k, 9]
+                o = np.float64(rec[g, 5])
+                cr, cg, cb, cz = rec[g, 6], rec[g, 7], rec[g, 8], rec[g, 9]
                 # exp(-q/2) over the Gaussian's box by exact multiplicative recurrences: q is
                 # quadratic in the column and in the row, so stepping one pixel multiplies by a
                 # factor that itself changes by a constant exp(-A), exp(-B), exp(-C): 6 exp per
@@ -816,7 +817,7 @@ def _scratch(prep: Prepared, W: int, H: int, nworkers: int) -> dict:
                   trange=np.empty(n, np.int64), items=np.empty(n, np.int32), tiles=np.empty(n, np.int64),
                   tmp_items=np.empty(n, np.int32), tmp_tiles=np.empty(n, np.int64), keys=np.empty(n, np.int32),
                   tmp_keys=np.empty(n, np.int32), hist=np.empty((nworkers * _SORT_CHUNKS_PER_THREAD, 2048), np.int64),
-                  pairs=0, prec=np.empty((0, 16), np.float32))
+                  pairs=0, pair_slots=np.empty(0, np.int32))
     if ws.get("size") != (W, H):
         ntx, nty = -(-W // rm.TILE), -(-H // rm.TILE)
         ws.update(size=(W, H), ntx=ntx, counts=np.empty((nchunks, ntx * nty), np.int64),
@@ -863,10 +864,10 @@ def render_prepared(prep: Prepared, T_CW: np.ndarray, fx: float, fy: float, cx: 
     n = _sort_front_to_back(ws)
     _count_tiles(ws["tiles"], n, ntx, ws["counts"], nworkers)
     total = _tile_starts(ws["counts"], ws["starts"], ws["offsets"])
-    if ws["pairs"] < total:   # pair records, grown by 25 % steps
+    if ws["pairs"] < total:   # the pairs' record slots, grown by 25 % steps
         cap = int(total * 1.25) + 1024
-        ws.update(pairs=cap, prec=np.empty((cap, 16), np.float32))
-    _fill_tiles(ws["items"], ws["tiles"], n, ntx, ws["starts"], ws["rec"], ws["prec"], nworkers)
+        ws.update(pairs=cap, pair_slots=np.empty(cap, np.int32))
+    _fill_tiles(ws["items"], ws["tiles"], n, ntx, ws["starts"], ws["pair_slots"], nworkers)
     _tile_order(ws["offsets"], ws["order"])
     order = ws["order"]
     if window is not None:   # the window's tiles only, still costly first
@@ -876,7 +877,8 @@ def render_prepared(prep: Prepared, T_CW: np.ndarray, fx: float, fy: float, cx: 
     out_depth = np.empty((H, W), np.float32)
     out_alpha = np.empty((H, W), np.float32)
     bg = np.ascontiguousarray(background, dtype=np.float64).reshape(3)
-    _rasterize(ws["offsets"], ws["prec"], W, H, ntx, bg, order, out_rgb, out_depth, out_alpha, nworkers)
+    _rasterize(ws["offsets"], ws["pair_slots"], ws["rec"], W, H, ntx, bg, order, out_rgb, out_depth, out_alpha,
+               nworkers)
     if window is not None:
         return (out_rgb[y0:y0 + h, x0:x0 + w].copy(), out_depth[y0:y0 + h, x0:x0 + w].copy(),
                 out_alpha[y0:y0 + h, x0:x0 + w].copy())
