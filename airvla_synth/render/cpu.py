@@ -668,7 +668,7 @@ def _rasterize(offsets, pair_slots, rec, W, H, ntx, bg, order, out_rgb, out_dept
                         r *= ea
                     row = (i - y0) * _TILE - x0
                     for j in range(ja, jb + 1):
-                        p = row + j
+                        p = np.uint64(row + j)   # unsigned: numba emits no negative-index wraparound
                         alpha = min(_AMAX, o * e)
                         e *= r
                         r *= ea
