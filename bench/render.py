@@ -16,6 +16,7 @@ imported PLY (`airvla_synth.splats.order`, Morton order of the means): what the 
     .venv/bin/python bench/render.py              # full table (< 5 min on 2 cores)
     .venv/bin/python bench/render.py --quick      # fewer frames, no 1M row
     .venv/bin/python bench/render.py --splats DIR # where guitar.compressed.ply / donut.ply are
+    .venv/bin/python bench/render.py --phases     # the new kernel's ms per phase, 1 and 2 threads
 
 Real splats are looked for in ``--splats`` (default: ``../shared/data/splats`` next to the
 repository); missing ones are reported and their rows skipped.
@@ -180,6 +181,41 @@ def bench_scenes(size: int, count: int, splats: Path, quick: bool) -> list[Bench
     return scenes
 
 
+def phase_ms(kernel, prep, cams: list[Camera], size: int, rounds: int) -> dict[str, float]:
+    """Mean over ``cams`` of each phase's fastest time in ``rounds`` renders (ms per frame), plus the total."""
+    best = [dict.fromkeys(kernel.PHASES, float("inf")) for _ in cams]
+    kernel.render_prepared(prep, cams[0].T_CW, cams[0].fx, cams[0].fy, cams[0].cx, cams[0].cy, size, size, np.zeros(3))
+    for _ in range(rounds):
+        for k, c in enumerate(cams):
+            got: dict[str, float] = {}
+            kernel.render_prepared(prep, c.T_CW, c.fx, c.fy, c.cx, c.cy, size, size, np.zeros(3), phase_seconds=got)
+            best[k] = {name: min(best[k][name], got[name]) for name in kernel.PHASES}
+    out = {name: 1e3 * sum(b[name] for b in best) / len(cams) for name in kernel.PHASES}
+    out["total"] = sum(out.values())
+    return out
+
+
+def print_phases(kernel, scenes: list[BenchScene], size: int, threads: list[int], rounds: int) -> None:
+    """Per scene (in the splat stage's order) the kernel's ms per frame in each phase, per thread count,
+    and the two-thread scaling of each phase."""
+    from airvla_synth.splats.order import in_spatial_order
+
+    names = [*kernel.PHASES, "total"]
+    print(f"ms per frame (mean over cameras of the fastest of {rounds}), splat-stage order, {size} px")
+    print(f"{'scene':<28} {'threads':>7} " + " ".join(f"{n:>9}" for n in names))
+    for scene in scenes:
+        prep = kernel.prepare(in_spatial_order(scene.gaussians))
+        got = {}
+        for t in threads:
+            kernel.set_threads(t)
+            got[t] = phase_ms(kernel, prep, scene.cameras, size, rounds)
+            print(f"{scene.name:<28} {t:>7} " + " ".join(f"{got[t][n]:>9.2f}" for n in names), flush=True)
+        if len(threads) > 1:
+            t1, t2 = threads[0], threads[-1]
+            print(f"{scene.name:<28} {'scaling':>7} " + " ".join(f"{got[t1][n] / got[t2][n]:>8.2f}x" for n in names))
+        kernel.set_threads(0)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="fewer frames, no 1M row")
@@ -188,6 +224,8 @@ def main() -> None:
     ap.add_argument("--size", type=int, default=256, help="image width and height, px")
     ap.add_argument("--splats", type=Path, default=DEFAULT_SPLATS, help="folder of the real splats")
     ap.add_argument("--no-torch", action="store_true", help="skip the torch backend")
+    ap.add_argument("--phases", action="store_true",
+                    help="only the new kernel's time per phase (ms/frame, 1 and 2 threads, splat-stage order)")
     args = ap.parse_args()
 
     import numba
@@ -200,6 +238,9 @@ def main() -> None:
     frames = args.frames or (4 if args.quick else 8)
     rounds = args.rounds or (2 if args.quick else 3)
     threads = sorted({1, min(2, numba.config.NUMBA_NUM_THREADS)})
+    if args.phases:
+        print_phases(new, bench_scenes(args.size, frames, args.splats, args.quick), args.size, threads, rounds)
+        return
     has_gsplat = gsplat_available()
     print(f"numba threads available: {numba.config.NUMBA_NUM_THREADS}; {args.size} px; {frames} cameras per scene, "
           f"each rendered {rounds} times by old and new in turn, fastest kept; "

@@ -36,6 +36,7 @@ reads them as compile-time constants. Phases, reasons and measured numbers:
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import numba
@@ -842,16 +843,30 @@ def _project_view(prep: Prepared, T_CW: np.ndarray, fx: float, fy: float, cx: fl
     return ws
 
 
+PHASES = ("project", "sort", "count", "bin", "rasterize")
+"""The phases `render_prepared` reports in ``phase_seconds`` (see the module docstring)."""
+
+
 def render_prepared(prep: Prepared, T_CW: np.ndarray, fx: float, fy: float, cx: float, cy: float,
                     width: int, height: int, background: np.ndarray, sh_degree: int | None = None,
-                    window: tuple[int, int, int, int] | None = None):
+                    window: tuple[int, int, int, int] | None = None, phase_seconds: dict | None = None):
     """Render one camera from prepared splat data. ``T_CW`` 4x4 world->camera (OpenCV).
 
     ``window`` = (x0, y0, w, h), a multiple of the 16-px tile (or reaching the image's edge), renders
     only pixels [y0, y0 + h) x [x0, x0 + w): the tiles inside it, each with the same Gaussians in the
     same order as in the whole image, so those pixels are bit for bit the whole render's. Returns
     (rgb [h, w, 3], depth [h, w], alpha [h, w]) float32 numpy arrays (new arrays; the scratch arrays in
-    ``prep.workspace`` are reused, so one `Prepared` renders one camera at a time)."""
+    ``prep.workspace`` are reused, so one `Prepared` renders one camera at a time). ``phase_seconds``,
+    when given, has each phase's wall time (s) of this render added to its entry (`PHASES`), for
+    profiling (`bench/render.py --phases`)."""
+    clock = [time.perf_counter()] if phase_seconds is not None else None
+
+    def lap(name: str) -> None:
+        if clock is not None:
+            now = time.perf_counter()
+            phase_seconds[name] = phase_seconds.get(name, 0.0) + now - clock[0]
+            clock[0] = now
+
     deg = prep.sh_degree if sh_degree is None else min(int(sh_degree), prep.sh_degree)
     W, H = int(width), int(height)
     x0, y0, w, h = (0, 0, W, H) if window is None else (int(v) for v in window)
@@ -860,15 +875,19 @@ def render_prepared(prep: Prepared, T_CW: np.ndarray, fx: float, fy: float, cx: 
             and y0 % T == 0 and ((x0 + w) % T == 0 or x0 + w == W) and ((y0 + h) % T == 0 or y0 + h == H)):
         raise ValueError(f"window {window} is not a whole number of {T}-px tiles inside the {W} x {H} image")
     ws = _project_view(prep, T_CW, fx, fy, cx, cy, W, H, np.array([x0, x0 + w, y0, y0 + h], np.int64), deg)
+    lap("project")
     ntx, nworkers = ws["ntx"], ws["nthreads"]
     n = _sort_front_to_back(ws)
+    lap("sort")
     _count_tiles(ws["tiles"], n, ntx, ws["counts"], nworkers)
     total = _tile_starts(ws["counts"], ws["starts"], ws["offsets"])
+    lap("count")
     if ws["pairs"] < total:   # the pairs' record slots, grown by 25 % steps
         cap = int(total * 1.25) + 1024
         ws.update(pairs=cap, pair_slots=np.empty(cap, np.int32))
     _fill_tiles(ws["items"], ws["tiles"], n, ntx, ws["starts"], ws["pair_slots"], nworkers)
     _tile_order(ws["offsets"], ws["order"])
+    lap("bin")
     order = ws["order"]
     if window is not None:   # the window's tiles only, still costly first
         ty, tx = np.divmod(order, ntx)
@@ -879,6 +898,7 @@ def render_prepared(prep: Prepared, T_CW: np.ndarray, fx: float, fy: float, cx: 
     bg = np.ascontiguousarray(background, dtype=np.float64).reshape(3)
     _rasterize(ws["offsets"], ws["pair_slots"], ws["rec"], W, H, ntx, bg, order, out_rgb, out_depth, out_alpha,
                nworkers)
+    lap("rasterize")
     if window is not None:
         return (out_rgb[y0:y0 + h, x0:x0 + w].copy(), out_depth[y0:y0 + h, x0:x0 + w].copy(),
                 out_alpha[y0:y0 + h, x0:x0 + w].copy())

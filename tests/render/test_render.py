@@ -530,3 +530,30 @@ def test_pixels_running_beside_stopped_ones_keep_compositing():
     assert np.abs(r.rgb - ref_rgb).max() < 1e-4
     assert np.abs(r.alpha - ref_alpha).max() < 1e-5
     assert np.abs(r.depth - ref_depth)[ref_alpha > 0.05].max() < 1e-4
+
+
+def test_phase_times_add_up_to_the_render_and_change_nothing():
+    """`render_prepared(phase_seconds=...)` adds each phase's wall time to the dict (profiling) and
+    leaves the image as it is; the phases together take no longer than the call (none is counted
+    twice), and a second render adds to the same entries."""
+    import time
+
+    from airvla_synth.render import cpu as render_cpu
+
+    rng = np.random.default_rng(9)
+    g = random_scene(rng, 400, degree=1)
+    cam = look_camera(64, 48)
+    prep = render_cpu.prepare(g)
+    args = (prep, cam.T_CW, cam.fx, cam.fy, cam.cx, cam.cy, 64, 48, np.zeros(3))
+    plain = render_cpu.render_prepared(*args)
+    phases: dict[str, float] = {}
+    t0 = time.perf_counter()
+    timed = render_cpu.render_prepared(*args, phase_seconds=phases)
+    wall = time.perf_counter() - t0
+    for a, b in zip(plain, timed, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert set(phases) == set(render_cpu.PHASES) and all(v > 0.0 for v in phases.values())
+    assert sum(phases.values()) <= wall
+    once = dict(phases)
+    render_cpu.render_prepared(*args, phase_seconds=phases)
+    assert all(phases[k] > once[k] for k in once)
