@@ -74,7 +74,8 @@ _EDGE_PX = 3.0
 """Pixels added to each image edge by the block cull: covers the 0.3 px^2 low-pass (at most
 sqrt(2 ln 255 * 0.3) = 1.83 px of box growth) and the pixel-centre rounding of the box."""
 _CHUNKS_PER_THREAD = 8
-"""Pieces per thread of the sorted list in the sort and binning phases (taken from a work queue)."""
+"""Pieces per thread of the sorted list in the binning phases (tile counts and fill; taken from a work
+queue). The parallel sort passes use `_SORT_CHUNKS_PER_THREAD`."""
 _PREFETCH_AHEAD = 8
 """Pairs of a tile's list whose records the rasterizer asks the cache for ahead of use."""
 _REACH_PAD = 1.0 + 1e-4
@@ -101,7 +102,7 @@ def _fetch_add(typingctx, counter, index, value):
 @intrinsic
 def _prefetch_row(typingctx, array, row):
     """Hint the CPU to fetch row ``row`` of a 2-D C-contiguous ``array`` into the cache (LLVM's
-    ``llvm.prefetch``, read, high locality); no effect on values. The binning reads the projected
+    ``llvm.prefetch``, read, high locality); no effect on values. The rasterizer reads the projected
     records in depth order, i.e. at random: fetching a few Gaussians ahead hides that latency."""
     sig = types.void(array, row)
 
@@ -326,6 +327,8 @@ def _project(means, cov3d, opac, qmax, reach, colors0, sh, deg, R, t, campos, fx
                 ty = z * min(max(y / z, -lyn), lyp)
                 u = fx * x / z + cx
                 v = fy * y / z + cy
+                # cheap cull: the box half-width r sqrt(a^T Sigma a + eps) <= sqrt(reach^2 |a|^2 + qm eps)
+                # with |a|^2 = (fx/z)^2 (1 + (tx/z)^2) (a = row of J W, W a rotation)
                 rho = reach[g]
                 qe = qm * _EPS2D
                 kx = rho * fx / z
@@ -338,6 +341,7 @@ def _project(means, cov3d, opac, qmax, reach, colors0, sh, deg, R, t, campos, fx
                                & (v - by <= Y1 - 0.5))
                 j00, j02 = fx / z, -fx * tx / (z * z)
                 j11, j12 = fy / z, -fy * ty / (z * z)
+                # T = J W (2x3)
                 a0 = j00 * R[0, 0] + j02 * R[2, 0]
                 a1 = j00 * R[0, 1] + j02 * R[2, 1]
                 a2 = j00 * R[0, 2] + j02 * R[2, 2]
