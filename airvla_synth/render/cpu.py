@@ -78,6 +78,13 @@ _CHUNKS_PER_THREAD = 8
 queue). The parallel sort passes use `_SORT_CHUNKS_PER_THREAD`."""
 _PREFETCH_AHEAD = 8
 """Pairs of a tile's list whose records the rasterizer asks the cache for ahead of use."""
+_MX, _MY, _MZ, _SXX, _SXY, _SXZ, _SYY, _SYZ, _SZZ, _REACH = range(10)
+_N_COLUMNS = 10
+"""Rows of `Prepared.columns`: the mean (m, world), the 3D covariance's upper triangle (m^2), the reach (m)."""
+_KEEP, _U, _V, _CA, _CB, _CC, _Z, _J0, _J1, _I0, _I1 = range(11)
+_N_BLOCK_VALUES = 11
+"""Rows of `_project`'s per-block scratch (one flat array, row r at ``r * _BLOCK``): kept (1.0 / 0.0),
+u v (px), conic A B C (1/px^2), camera z (m), pixel box j0 j1 i0 i1."""
 _REACH_PAD = 1.0 + 1e-4
 """Relative slack of the cheap cull's bound (float32 covariances; the exact test follows)."""
 
@@ -130,7 +137,10 @@ class Prepared:
     is farther than this from its mean) and colors0 [N, 3] (the degree-0 colour
     max(SH_C0 sh_0 + 0.5, 0)); per block of `_BLOCK` consecutive Gaussians a bounding sphere of the
     means (block_centre [B, 3], block_radius [B], m) and the largest reach (block_reach [B], m), for
-    the block cull. ``workspace`` holds the renderer's scratch arrays (reused)."""
+    the block cull. ``columns`` [`_N_COLUMNS`, N] float32 holds the per-Gaussian inputs of the
+    projection one quantity per row (means x y z, cov3d xx xy xz yy yz zz, reach: the rows named
+    `_MX` .. `_REACH`), so that its per-block loop reads them as vectors. ``workspace`` holds the
+    renderer's scratch arrays (reused)."""
 
     means: np.ndarray
     cov3d: np.ndarray
@@ -143,6 +153,7 @@ class Prepared:
     block_centre: np.ndarray = None
     block_radius: np.ndarray = None
     block_reach: np.ndarray = None
+    columns: np.ndarray = None
     workspace: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
@@ -150,6 +161,17 @@ class Prepared:
             nb = -(-len(self.means) // _BLOCK)
             self.block_centre, self.block_radius, self.block_reach = np.empty((nb, 3)), np.empty(nb), np.empty(nb)
             _block_bounds(self.means, self.reach, 0, self.block_centre, self.block_radius, self.block_reach)
+        if self.columns is None:
+            self.columns = np.empty((_N_COLUMNS, len(self.means)), np.float32)
+            _fill_columns(self, 0)
+
+
+def _fill_columns(prep: Prepared, start: int) -> None:
+    """``prep.columns[:, start:]`` from the rows of means, cov3d and reach (the same float32 values)."""
+    c = prep.columns
+    c[_MX:_MZ + 1, start:] = prep.means[start:].T
+    c[_SXX:_SZZ + 1, start:] = prep.cov3d[start:].T
+    c[_REACH, start:] = prep.reach[start:]
 
 
 PER_SPLAT_ARRAYS = ("means", "cov3d", "opacities", "qmax", "reach", "colors0")
@@ -250,8 +272,8 @@ def _sh_channel(sh, g, ch, deg, x, y, z):
     return max(r + 0.5, 0.0)
 
 
-@njit(parallel=True, cache=True, fastmath={"arcp", "contract"})
-def _project(means, cov3d, opac, qmax, reach, colors0, sh, deg, R, t, campos, fx, fy, cx, cy, W, H, window, nthreads,
+@njit(parallel=True, cache=True, fastmath={"arcp", "contract"}, error_model="numpy")
+def _project(columns, opac, qmax, colors0, sh, deg, R, t, campos, fx, fy, cx, cy, W, H, window, nthreads,
              block_centre, block_radius, block_reach, rec, zkey, trange, vcount):
     """Screen records of the Gaussians that reach the image, compacted per block: the k-th such
     Gaussian of block b is written at slot ``b * _BLOCK + k`` (so slots increase with the Gaussian's
@@ -263,11 +285,16 @@ def _project(means, cov3d, opac, qmax, reach, colors0, sh, deg, R, t, campos, fx
     Gaussians reaching pixel columns [X0, X1) and rows [Y0, Y1) are kept, their boxes clipped to it
     (the whole image: (0, W, 0, H)); everything else is the whole image's. Per block the Gaussians
     are first all projected in a loop without branches (vectorized; the tests are ANDed into a keep
-    flag), then the kept ones are compacted. Compiled with reciprocal division and fused multiply-add
-    allowed (``arcp``, ``contract``: within an ulp of each step; the culls' bounds carry a relative
-    slack of 1e-4), not with the other fast-math licences (no NaN assumptions: a NaN must fail the
-    comparisons it meets)."""
-    n = means.shape[0]
+    flag) into one flat scratch array (rows `_KEEP` .. `_I1`), then the kept ones are compacted. For
+    LLVM to vectorize that loop it reads one input array (``columns``, see `Prepared`) besides
+    ``qmax``, writes one (the scratch: the rows' distances are compile-time constants, so no runtime
+    overlap checks are needed between them), takes the camera as scalars, and divides without
+    Python's zero-division check (``error_model="numpy"``: a division by 0 gives inf or NaN, which the
+    keep flag then rejects). Compiled with reciprocal division and fused multiply-add allowed
+    (``arcp``, ``contract``: within an ulp of each step; the culls' bounds carry a relative slack of
+    1e-4), not with the other fast-math licences (no NaN assumptions: a NaN must fail the comparisons
+    it meets)."""
+    n = columns.shape[1]
     nblocks = (n + _BLOCK - 1) // _BLOCK
     tan_x = 0.5 * W / fx
     tan_y = 0.5 * H / fy
@@ -288,23 +315,22 @@ def _project(means, cov3d, opac, qmax, reach, colors0, sh, deg, R, t, campos, fx
     nyn, nyp = math.sqrt(1.0 + kyn * kyn), math.sqrt(1.0 + kyp * kyp)
     queue = np.zeros(1, np.int64)
     X0f, X1f, Y0f, Y1f = float(X0), float(X1 - 1), float(Y0), float(Y1 - 1)
+    r00, r01, r02, t0 = R[0, 0], R[0, 1], R[0, 2], t[0]
+    r10, r11, r12, t1 = R[1, 0], R[1, 1], R[1, 2], t[1]
+    r20, r21, r22, t2 = R[2, 0], R[2, 1], R[2, 2], t[2]
     for _w in prange(nthreads):
-        # one block's values, one array per quantity: the first loop over a block has no branch and
+        # one block's values, row by row in one array: the first loop over a block has no branch and
         # no compaction, so LLVM vectorizes it; the second copies the kept Gaussians' into the records
-        bu, bv = np.empty(_BLOCK), np.empty(_BLOCK)
-        bA, bB, bC = np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK)
-        bz = np.empty(_BLOCK)
-        bj0, bj1, bi0, bi1 = np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK), np.empty(_BLOCK)
-        keep = np.empty(_BLOCK, np.uint8)
+        vals = np.empty(_N_BLOCK_VALUES * _BLOCK)
         while True:
             b = _fetch_add(queue, 0, 1)
             if b >= nblocks:
                 break
             s = b * _BLOCK
             ox, oy, oz = block_centre[b, 0], block_centre[b, 1], block_centre[b, 2]
-            zc = R[2, 0] * ox + R[2, 1] * oy + R[2, 2] * oz + t[2]
-            xc = R[0, 0] * ox + R[0, 1] * oy + R[0, 2] * oz + t[0]
-            yc = R[1, 0] * ox + R[1, 1] * oy + R[1, 2] * oz + t[1]
+            zc = r20 * ox + r21 * oy + r22 * oz + t2
+            xc = r00 * ox + r01 * oy + r02 * oz + t0
+            yc = r10 * ox + r11 * oy + r12 * oz + t1
             rb, rr = block_radius[b], block_reach[b]
             if (zc + rb <= _NEAR or xc + kxn * zc + rb * nxn + rr * sx < 0.0
                     or -xc + kxp * zc + rb * nxp + rr * sx < 0.0
@@ -317,19 +343,19 @@ def _project(means, cov3d, opac, qmax, reach, colors0, sh, deg, R, t, campos, fx
             for k in range(m):
                 g = lo + k
                 qm = qmax[g]
-                mx, my, mz = means[g, 0], means[g, 1], means[g, 2]
-                z = R[2, 0] * mx + R[2, 1] * my + R[2, 2] * mz + t[2]
+                mx, my, mz = columns[_MX, g], columns[_MY, g], columns[_MZ, g]
+                z = r20 * mx + r21 * my + r22 * mz + t2
                 front = z > _NEAR
                 z = z if front else 1.0     # behind the near plane: dropped below, but no division by <= 0
-                x = R[0, 0] * mx + R[0, 1] * my + R[0, 2] * mz + t[0]
-                y = R[1, 0] * mx + R[1, 1] * my + R[1, 2] * mz + t[1]
+                x = r00 * mx + r01 * my + r02 * mz + t0
+                y = r10 * mx + r11 * my + r12 * mz + t1
                 tx = z * min(max(x / z, -lxn), lxp)
                 ty = z * min(max(y / z, -lyn), lyp)
                 u = fx * x / z + cx
                 v = fy * y / z + cy
                 # cheap cull: the box half-width r sqrt(a^T Sigma a + eps) <= sqrt(reach^2 |a|^2 + qm eps)
                 # with |a|^2 = (fx/z)^2 (1 + (tx/z)^2) (a = row of J W, W a rotation)
-                rho = reach[g]
+                rho = columns[_REACH, g]
                 qe = qm * _EPS2D
                 kx = rho * fx / z
                 wx = tx / z
@@ -342,14 +368,14 @@ def _project(means, cov3d, opac, qmax, reach, colors0, sh, deg, R, t, campos, fx
                 j00, j02 = fx / z, -fx * tx / (z * z)
                 j11, j12 = fy / z, -fy * ty / (z * z)
                 # T = J W (2x3)
-                a0 = j00 * R[0, 0] + j02 * R[2, 0]
-                a1 = j00 * R[0, 1] + j02 * R[2, 1]
-                a2 = j00 * R[0, 2] + j02 * R[2, 2]
-                b0 = j11 * R[1, 0] + j12 * R[2, 0]
-                b1 = j11 * R[1, 1] + j12 * R[2, 1]
-                b2 = j11 * R[1, 2] + j12 * R[2, 2]
-                sxx, sxy, sxz = cov3d[g, 0], cov3d[g, 1], cov3d[g, 2]
-                syy, syz, szz = cov3d[g, 3], cov3d[g, 4], cov3d[g, 5]
+                a0 = j00 * r00 + j02 * r20
+                a1 = j00 * r01 + j02 * r21
+                a2 = j00 * r02 + j02 * r22
+                b0 = j11 * r10 + j12 * r20
+                b1 = j11 * r11 + j12 * r21
+                b2 = j11 * r12 + j12 * r22
+                sxx, sxy, sxz = columns[_SXX, g], columns[_SXY, g], columns[_SXZ, g]
+                syy, syz, szz = columns[_SYY, g], columns[_SYZ, g], columns[_SZZ, g]
                 pa0 = sxx * a0 + sxy * a1 + sxz * a2
                 pa1 = sxy * a0 + syy * a1 + syz * a2
                 pa2 = sxz * a0 + syz * a1 + szz * a2
@@ -369,34 +395,36 @@ def _project(means, cov3d, opac, qmax, reach, colors0, sh, deg, R, t, campos, fx
                 fi1 = min(np.floor(v + ey - 0.5), Y1f)
                 # a NaN anywhere fails one of these comparisons, so such a Gaussian is dropped
                 ok = (qm >= 0.0) & front & near_window & (det > 0.0) & (fj0 <= fj1) & (fi0 <= fi1)
-                keep[k] = 1 if ok else 0
-                bu[k] = u
-                bv[k] = v
-                bA[k] = cc / det
-                bB[k] = -cb / det
-                bC[k] = ca / det
-                bz[k] = z
-                bj0[k] = fj0
-                bj1[k] = fj1
-                bi0[k] = fi0
-                bi1[k] = fi1
+                vals[_KEEP * _BLOCK + k] = 1.0 if ok else 0.0
+                vals[_U * _BLOCK + k] = u
+                vals[_V * _BLOCK + k] = v
+                vals[_CA * _BLOCK + k] = cc / det
+                vals[_CB * _BLOCK + k] = -cb / det
+                vals[_CC * _BLOCK + k] = ca / det
+                vals[_Z * _BLOCK + k] = z
+                vals[_J0 * _BLOCK + k] = fj0
+                vals[_J1 * _BLOCK + k] = fj1
+                vals[_I0 * _BLOCK + k] = fi0
+                vals[_I1 * _BLOCK + k] = fi1
             for k in range(m):
-                if keep[k] == 0:
+                if vals[_KEEP * _BLOCK + k] == 0.0:
                     continue
                 g = lo + k
-                j0, j1, i0, i1 = int(bj0[k]), int(bj1[k]), int(bi0[k]), int(bi1[k])
-                rec[s, 0] = bu[k]
-                rec[s, 1] = bv[k]
-                rec[s, 2] = bA[k]
-                rec[s, 3] = bB[k]
-                rec[s, 4] = bC[k]
+                j0, j1 = int(vals[_J0 * _BLOCK + k]), int(vals[_J1 * _BLOCK + k])
+                i0, i1 = int(vals[_I0 * _BLOCK + k]), int(vals[_I1 * _BLOCK + k])
+                z = vals[_Z * _BLOCK + k]
+                rec[s, 0] = vals[_U * _BLOCK + k]
+                rec[s, 1] = vals[_V * _BLOCK + k]
+                rec[s, 2] = vals[_CA * _BLOCK + k]
+                rec[s, 3] = vals[_CB * _BLOCK + k]
+                rec[s, 4] = vals[_CC * _BLOCK + k]
                 rec[s, 5] = opac[g]
-                rec[s, 9] = bz[k]
+                rec[s, 9] = z
                 rec[s, 10] = j0
                 rec[s, 11] = j1
                 rec[s, 12] = i0
                 rec[s, 13] = i1
-                zkey[s] = bz[k]
+                zkey[s] = z
                 trange[s] = ((j0 // _TILE) | ((j1 // _TILE) << 16) | ((i0 // _TILE) << 32)
                              | ((i1 // _TILE) << 48))
                 if deg == 0:
@@ -404,7 +432,9 @@ def _project(means, cov3d, opac, qmax, reach, colors0, sh, deg, R, t, campos, fx
                     rec[s, 7] = colors0[g, 1]
                     rec[s, 8] = colors0[g, 2]
                 else:
-                    dx, dy, dz = means[g, 0] - campos[0], means[g, 1] - campos[1], means[g, 2] - campos[2]
+                    dx = columns[_MX, g] - campos[0]
+                    dy = columns[_MY, g] - campos[1]
+                    dz = columns[_MZ, g] - campos[2]
                     nrm = math.sqrt(dx * dx + dy * dy + dz * dz)
                     if nrm > 0.0:
                         dx, dy, dz = dx / nrm, dy / nrm, dz / nrm
@@ -766,6 +796,7 @@ class StaticPrepared:
             self._buffer = buf
         for name in PER_SPLAT_ARRAYS:
             getattr(buf, name)[n:] = getattr(d, name)
+        _fill_columns(buf, n)
         # the scene's whole blocks keep their bounds; the blocks holding the part are recomputed
         _block_bounds(buf.means, buf.reach, n // _BLOCK, buf.block_centre, buf.block_radius, buf.block_reach)
         buf.sh[n:] = 0.0
@@ -841,7 +872,7 @@ def _project_view(prep: Prepared, T_CW: np.ndarray, fx: float, fy: float, cx: fl
     t = np.ascontiguousarray(T_CW[:3, 3])
     nworkers = numba.get_num_threads()
     ws = _scratch(prep, W, H, nworkers)
-    _project(prep.means, prep.cov3d, prep.opacities, prep.qmax, prep.reach, prep.colors0, prep.sh, deg, R, t, -R.T @ t,
+    _project(prep.columns, prep.opacities, prep.qmax, prep.colors0, prep.sh, deg, R, t, -R.T @ t,
              float(fx), float(fy), float(cx), float(cy), W, H, bounds, nworkers, prep.block_centre, prep.block_radius,
              prep.block_reach, ws["rec"], ws["zkey"], ws["trange"], ws["vcount"])
     return ws
