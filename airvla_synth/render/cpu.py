@@ -444,13 +444,53 @@ def _project(columns, opac, qmax, colors0, sh, deg, R, t, campos, fx, fy, cx, cy
             vcount[b] = s - b * _BLOCK
 
 
+_SLOT_BITS = np.uint64(32)
+"""A sort entry is ``(z bits - smallest z bits) << 32 | slot``: the key above the record's slot."""
+_MAX_DIGIT_BITS = 11
+"""Widest radix digit (2048 buckets); a key of b bits is sorted in ceil(b / 11) passes of equal
+digits (26 bits, z from 0.5 to 20 m: three 9-bit passes)."""
+
+
 @njit(parallel=True, cache=True)
-def _radix_pass(sk, si, st, dk, di, dt, n, shift, hist, nthreads):
-    """One stable counting-sort pass of (key, slot, tile range) by the 11-bit digit of the key at
-    ``shift``: chunks of the list histogram their digits in parallel, a prefix sum over (digit,
-    chunk) gives each chunk its write position per digit, and the chunks scatter in parallel (chunk
-    order is kept, so the pass is stable)."""
+def _gather_entries(vcount, zkey, entries, block_min, block_max):
+    """The valid slots in slot order (= Gaussian index order) as sort entries with their z bits still
+    unshifted (``zbits << 32 | slot``) and each block's smallest and largest z bits; returns their
+    count."""
+    nb = vcount.shape[0]
+    base = np.empty(nb + 1, np.int64)
+    base[0] = 0
+    for b in range(nb):
+        base[b + 1] = base[b] + vcount[b]
+    zbits = zkey.view(np.int32)
+    for b in prange(nb):
+        lo, hi = np.int64(1) << 40, np.int64(-1)
+        for k in range(vcount[b]):
+            slot = b * _BLOCK + k
+            key = np.int64(zbits[slot])
+            lo, hi = min(lo, key), max(hi, key)
+            entries[base[b] + k] = (np.uint64(key) << _SLOT_BITS) | np.uint64(slot)
+        block_min[b], block_max[b] = lo, hi
+    return base[nb]
+
+
+@njit(parallel=True, cache=True)
+def _rebase(entries, n, base, nthreads):
+    """Subtract ``base`` (the smallest key, shifted) from the first n entries."""
+    for w in prange(nthreads):
+        for q in range(w * n // nthreads, (w + 1) * n // nthreads):
+            entries[q] -= base
+
+
+@njit(parallel=True, cache=True)
+def _radix_pass(src, dst, n, shift, dbits, hist, nthreads):
+    """One stable counting-sort pass of the first n entries by their ``dbits``-bit digit at ``shift``:
+    chunks of the list histogram their digits in parallel, a prefix sum over (digit, chunk) gives each
+    chunk its write position per digit, and the chunks scatter in parallel (chunk order is kept, so
+    the pass is stable)."""
     nchunks = hist.shape[0]
+    nd = 1 << dbits
+    mask = np.uint64(nd - 1)
+    sh = np.uint64(shift)
     queue = np.zeros(1, np.int64)
     for _w in prange(nthreads):
         while True:
@@ -458,11 +498,12 @@ def _radix_pass(sk, si, st, dk, di, dt, n, shift, hist, nthreads):
             if c >= nchunks:
                 break
             h = hist[c]
-            h[:] = 0
+            for d in range(nd):
+                h[d] = 0
             for k in range(c * n // nchunks, (c + 1) * n // nchunks):
-                h[(sk[k] >> shift) & 0x7FF] += 1
+                h[(src[k] >> sh) & mask] += 1
     total = 0
-    for d in range(2048):
+    for d in range(nd):
         for cc in range(nchunks):
             v = hist[cc, d]
             hist[cc, d] = total
@@ -475,63 +516,57 @@ def _radix_pass(sk, si, st, dk, di, dt, n, shift, hist, nthreads):
                 break
             h = hist[c2]
             for k in range(c2 * n // nchunks, (c2 + 1) * n // nchunks):
-                key = sk[k]
-                d = (key >> shift) & 0x7FF
+                x = src[k]
+                d = (x >> sh) & mask
                 j = h[d]
-                di[j] = si[k]
-                dt[j] = st[k]
-                dk[j] = key
+                dst[j] = x
                 h[d] = j + 1
 
 
-@njit(parallel=True, cache=True)
-def _gather_valid(vcount, zkey, trange, items, tiles, keys):
-    """The valid slots in slot order (= Gaussian index order) with their tile ranges and z bits;
-    returns their count."""
-    nb = vcount.shape[0]
-    base = np.empty(nb + 1, np.int64)
-    base[0] = 0
-    for b in range(nb):
-        base[b + 1] = base[b] + vcount[b]
-    zbits = zkey.view(np.int32)
-    for b in prange(nb):
-        for k in range(vcount[b]):
-            slot = b * _BLOCK + k
-            q = base[b] + k
-            items[q] = slot
-            tiles[q] = trange[slot]
-            keys[q] = zbits[slot]
-    return base[nb]
-
-
 @njit(cache=True)
-def _radix_serial(sk, si, st, dk, di, dt, n):
-    """The three passes of `_radix_pass` in one thread (short lists: no parallel regions to start)."""
-    hist = np.empty(2049, np.int64)
-    for shift in (0, 11, 22):
+def _sort_serial(src, dst, n, base, shift, dbits, npass, trange, items, tiles):
+    """`_rebase`, ``npass`` passes of `_radix_pass` from digit ``shift`` on and `_unpack_entries`, in
+    one thread (short lists: no parallel regions to start)."""
+    nd = 1 << dbits
+    mask = np.uint64(nd - 1)
+    hist = np.empty(nd + 1, np.int64)
+    for k in range(n):
+        src[k] -= base
+    for p in range(npass):
+        sh = np.uint64(shift + p * dbits)
         hist[:] = 0
         for k in range(n):
-            hist[((sk[k] >> shift) & 0x7FF) + 1] += 1
-        for d in range(2048):
+            hist[((src[k] >> sh) & mask) + 1] += 1
+        for d in range(nd):
             hist[d + 1] += hist[d]
         for k in range(n):
-            key = sk[k]
-            d = (key >> shift) & 0x7FF
+            x = src[k]
+            d = (x >> sh) & mask
             j = hist[d]
-            di[j] = si[k]
-            dt[j] = st[k]
-            dk[j] = key
+            dst[j] = x
             hist[d] = j + 1
-        sk, dk = dk, sk
-        si, di = di, si
-        st, dt = dt, st
+        src, dst = dst, src
+    for q in range(n):
+        s = np.int32(src[q] & np.uint64(0xFFFFFFFF))
+        items[q] = s
+        tiles[q] = trange[s]
 
 
-_SERIAL_SORT_BELOW = 262_144
-"""Lists shorter than this are radix sorted in one thread: below it the one-thread passes are faster
-than two threads' (measured on 2 cores: 100k keys 1.2 vs 2.3 ms, 200k 3.0 vs 4.3 ms, 400k 10.2 vs
-5.9 ms), the parallel passes' scatters sharing cache lines between threads at every (digit, chunk)
-boundary and paying six parallel-region starts."""
+@njit(parallel=True, cache=True)
+def _unpack_entries(entries, n, trange, items, tiles):
+    """The sorted entries' slots and their records' packed tile ranges, in order."""
+    for q in prange(n):
+        s = np.int32(entries[q] & np.uint64(0xFFFFFFFF))
+        items[q] = s
+        tiles[q] = trange[s]
+
+
+_SERIAL_SORT_BELOW = 400_000
+"""Lists shorter than this are radix sorted in one thread. Measured in whole renders on 2 cores (the
+sort's share, ms, one thread / two threads' parallel passes): the guitar tiled to 90k, 0.45M and 1M
+Gaussians (up to 306k survivors) 0.16 / 0.71, 1.79 / 3.35, 3.51 / 4.18; to 2M and 3M (about 350k-560k
+survivors) 9.8 / 8.8 and 12.5 / 10.4. The parallel passes pay two parallel-region starts each and
+their scatters share cache lines between threads at every (digit, chunk) boundary."""
 _SORT_CHUNKS_PER_THREAD = 2
 """Pieces per thread of the parallel radix passes (fewer, longer runs per digit than the binning's:
 each run boundary is a cache line two threads may write)."""
@@ -539,23 +574,25 @@ each run boundary is a cache line two threads may write)."""
 
 def _sort_front_to_back(ws: dict) -> int:
     """``ws["items"][:n]`` = the valid slots (see `_project`) sorted by camera z, ties by slot (= by
-    Gaussian index), and ``ws["tiles"][:n]`` their packed tile ranges: a stable LSD radix sort in
-    three 11-bit passes (parallel from `_SERIAL_SORT_BELOW` entries on) over the float32 bits of z
-    (z > 0, so the bits order as the values; 31 bits), moving the slot and tile range with the key
-    so that every later phase reads sequentially. Returns n."""
-    n = _gather_valid(ws["vcount"], ws["zkey"], ws["trange"], ws["items"], ws["tiles"], ws["keys"])
-    src = (ws["keys"], ws["items"], ws["tiles"])
-    dst = (ws["tmp_keys"], ws["tmp_items"], ws["tmp_tiles"])
+    Gaussian index), and ``ws["tiles"][:n]`` their packed tile ranges: a stable LSD radix sort of
+    one 64-bit entry per slot (`_SLOT_BITS`), over the float32 bits of z (z > 0, so the bits order as
+    the values) less the smallest, in as few passes of at most `_MAX_DIGIT_BITS` bits as their range
+    needs (parallel from `_SERIAL_SORT_BELOW` entries on). Returns n."""
+    entries, spare = ws["entries"], ws["spare_entries"]
+    n = _gather_entries(ws["vcount"], ws["zkey"], entries, ws["block_min"], ws["block_max"])
+    kmin = int(ws["block_min"].min()) if n else 0
+    span = int(ws["block_max"].max()) - kmin if n else 0
+    npass = -(-span.bit_length() // _MAX_DIGIT_BITS)     # 0: one depth for all, index order stands
+    dbits = -(-span.bit_length() // max(npass, 1))
+    base = np.uint64(kmin) << _SLOT_BITS
     if n < _SERIAL_SORT_BELOW or ws["nthreads"] == 1:
-        _radix_serial(*src, *dst, n)
-        src, dst = dst, src
-    else:
-        for shift in (0, 11, 22):
-            _radix_pass(*src, *dst, n, shift, ws["hist"], ws["nthreads"])
-            src, dst = dst, src
-    ws["items"], ws["tmp_items"] = src[1], dst[1]    # three passes: the result is in the other buffers
-    ws["tiles"], ws["tmp_tiles"] = src[2], dst[2]
-    ws["keys"], ws["tmp_keys"] = src[0], dst[0]
+        _sort_serial(entries, spare, n, base, int(_SLOT_BITS), dbits, npass, ws["trange"], ws["items"], ws["tiles"])
+        return n
+    _rebase(entries, n, base, ws["nthreads"])
+    for p in range(npass):
+        _radix_pass(entries, spare, n, int(_SLOT_BITS) + p * dbits, dbits, ws["hist"], ws["nthreads"])
+        entries, spare = spare, entries
+    _unpack_entries(entries, n, ws["trange"], ws["items"], ws["tiles"])
     return n
 
 
@@ -851,8 +888,9 @@ def _scratch(prep: Prepared, W: int, H: int, nworkers: int) -> dict:
                   zkey=np.empty(n, np.float32),
                   vcount=np.empty(nblocks, np.int64),
                   trange=np.empty(n, np.int64), items=np.empty(n, np.int32), tiles=np.empty(n, np.int64),
-                  tmp_items=np.empty(n, np.int32), tmp_tiles=np.empty(n, np.int64), keys=np.empty(n, np.int32),
-                  tmp_keys=np.empty(n, np.int32), hist=np.empty((nworkers * _SORT_CHUNKS_PER_THREAD, 2048), np.int64),
+                  entries=np.empty(n, np.uint64), spare_entries=np.empty(n, np.uint64),
+                  block_min=np.empty(nblocks, np.int64), block_max=np.empty(nblocks, np.int64),
+                  hist=np.empty((nworkers * _SORT_CHUNKS_PER_THREAD, 1 << _MAX_DIGIT_BITS), np.int64),
                   pairs=0, pair_slots=np.empty(0, np.int32))
     if ws.get("size") != (W, H):
         ntx, nty = -(-W // rm.TILE), -(-H // rm.TILE)

@@ -466,6 +466,40 @@ def test_serial_and_parallel_depth_sorts_give_the_same_image(monkeypatch):
     assert psnr(images[0].rgb, reference_render(g, cam)[0]) >= 40.0
 
 
+@pytest.mark.parametrize("depths", ["one", "narrow", "medium", "wide"])
+def test_depth_sort_is_the_stable_argsort_for_any_depth_span(monkeypatch, depths):
+    """The radix sort uses as many passes as the survivors' span of z bits needs (0 for one depth, 1
+    for a narrow span, up to 3 for z from 1 cm to 1 km): each is the stable sort by z, ties by slot,
+    in one thread and in the parallel passes."""
+    from airvla_synth.render import cpu as render_cpu
+
+    rng = np.random.default_rng(3)
+    n_blocks = 40
+    vcount = rng.integers(0, render_cpu._BLOCK + 1, n_blocks)
+    vcount[3] = 0
+    n = n_blocks * render_cpu._BLOCK
+    z = {"one": np.full(n, 2.5), "narrow": 2.5 + rng.integers(0, 600, n) * 2.0**-22,
+         "medium": rng.uniform(2.0, 2.06, n), "wide": np.exp(rng.uniform(np.log(0.01), np.log(1000.0), n))}[depths]
+    zkey = z.astype(np.float32)
+    zkey[::7] = zkey[1::7][: len(zkey[::7])]                         # repeated depths at other slots
+    trange = rng.integers(0, 1 << 62, n)
+    before = render_cpu.numba.get_num_threads()
+    assert render_cpu.set_threads(2) == 2
+    try:
+        for below in (10**9, 0):
+            monkeypatch.setattr(render_cpu, "_SERIAL_SORT_BELOW", below)
+            ws = render_cpu._scratch(render_cpu.prepare(random_scene(rng, n)), 64, 64, 2)
+            ws["vcount"][:], ws["zkey"][:], ws["trange"][:] = vcount, zkey, trange
+            count = render_cpu._sort_front_to_back(ws)
+            slots = np.concatenate([b * render_cpu._BLOCK + np.arange(c) for b, c in enumerate(vcount)])
+            expect = slots[np.argsort(zkey[slots], kind="stable")]
+            assert count == len(slots)
+            np.testing.assert_array_equal(ws["items"][:count], expect)
+            np.testing.assert_array_equal(ws["tiles"][:count], trange[expect])
+    finally:
+        render_cpu.set_threads(before)
+
+
 def test_a_window_of_tiles_renders_the_whole_images_pixels():
     """`render_prepared(window=...)` gives, bit for bit, those pixels of the whole render (what the fixed
     external view renders again around the drone), and refuses a window that is not whole tiles."""
