@@ -596,6 +596,33 @@ def _sort_front_to_back(ws: dict) -> int:
     return n
 
 
+@njit(cache=True, inline="always")
+def _count_chunk(tiles, lo, hi, ntx, cnt):
+    """``cnt[tile]`` = boxes touching the tile among sorted entries lo..hi-1."""
+    cnt[:] = 0
+    for k in range(lo, hi):
+        tr = tiles[k]
+        tx0, tx1, ty0, ty1 = tr & 0xFFFF, (tr >> 16) & 0xFFFF, (tr >> 32) & 0xFFFF, (tr >> 48) & 0xFFFF
+        for tyy in range(ty0, ty1 + 1):
+            for txx in range(tx0, tx1 + 1):
+                cnt[tyy * ntx + txx] += 1
+
+
+@njit(cache=True, inline="always")
+def _fill_chunk(items, tiles, lo, hi, ntx, pos, pair_slots):
+    """Sorted entries lo..hi-1 written into the tile lists at ``pos[tile]`` (advanced)."""
+    for k in range(lo, hi):
+        s = items[k]
+        tr = tiles[k]
+        tx0, tx1, ty0, ty1 = tr & 0xFFFF, (tr >> 16) & 0xFFFF, (tr >> 32) & 0xFFFF, (tr >> 48) & 0xFFFF
+        for tyy in range(ty0, ty1 + 1):
+            for txx in range(tx0, tx1 + 1):
+                t = tyy * ntx + txx
+                q = pos[t]
+                pos[t] = q + 1
+                pair_slots[q] = s
+
+
 @njit(parallel=True, cache=True)
 def _count_tiles(tiles, n, ntx, counts, nthreads):
     """``counts[c, tile]``: boxes touching the tile among the c-th contiguous chunk of the sorted list."""
@@ -606,14 +633,15 @@ def _count_tiles(tiles, n, ntx, counts, nthreads):
             c = _fetch_add(queue, 0, 1)
             if c >= nchunks:
                 break
-            cnt = counts[c]
-            cnt[:] = 0
-            for k in range(c * n // nchunks, (c + 1) * n // nchunks):
-                tr = tiles[k]
-                tx0, tx1, ty0, ty1 = tr & 0xFFFF, (tr >> 16) & 0xFFFF, (tr >> 32) & 0xFFFF, (tr >> 48) & 0xFFFF
-                for tyy in range(ty0, ty1 + 1):
-                    for txx in range(tx0, tx1 + 1):
-                        cnt[tyy * ntx + txx] += 1
+            _count_chunk(tiles, c * n // nchunks, (c + 1) * n // nchunks, ntx, counts[c])
+
+
+@njit(cache=True)
+def _count_tiles_serial(tiles, n, ntx, counts, nthreads):
+    """`_count_tiles` in the calling thread (no parallel region)."""
+    nchunks = counts.shape[0]
+    for c in range(nchunks):
+        _count_chunk(tiles, c * n // nchunks, (c + 1) * n // nchunks, ntx, counts[c])
 
 
 @njit(cache=True)
@@ -644,17 +672,23 @@ def _fill_tiles(items, tiles, n, ntx, starts, pair_slots, nthreads):
             c = _fetch_add(queue, 0, 1)
             if c >= nchunks:
                 break
-            pos = starts[c]
-            for k in range(c * n // nchunks, (c + 1) * n // nchunks):
-                s = items[k]
-                tr = tiles[k]
-                tx0, tx1, ty0, ty1 = tr & 0xFFFF, (tr >> 16) & 0xFFFF, (tr >> 32) & 0xFFFF, (tr >> 48) & 0xFFFF
-                for tyy in range(ty0, ty1 + 1):
-                    for txx in range(tx0, tx1 + 1):
-                        t = tyy * ntx + txx
-                        q = pos[t]
-                        pos[t] = q + 1
-                        pair_slots[q] = s
+            _fill_chunk(items, tiles, c * n // nchunks, (c + 1) * n // nchunks, ntx, starts[c], pair_slots)
+
+
+@njit(cache=True)
+def _fill_tiles_serial(items, tiles, n, ntx, starts, pair_slots, nthreads):
+    """`_fill_tiles` in the calling thread (no parallel region)."""
+    nchunks = starts.shape[0]
+    for c in range(nchunks):
+        _fill_chunk(items, tiles, c * n // nchunks, (c + 1) * n // nchunks, ntx, starts[c], pair_slots)
+
+
+_SERIAL_BINNING_BELOW = 16_384
+"""Fewer survivors than this are binned (`_count_tiles`, `_fill_tiles`) in one thread, by the same
+per-chunk code called without a parallel region: on 2 cores, under ``OMP_WAIT_POLICY=PASSIVE``, a parallel
+region first wakes the other thread (70-90 us measured here, more when the machine is loaded),
+while binning the procedural room's 5-9k survivors takes 0.1-0.15 ms in one thread (0.2-0.4 ms on
+two). The real splats' 44k-90k survivors bin faster on two."""
 
 
 @njit(cache=True)
@@ -952,13 +986,15 @@ def render_prepared(prep: Prepared, T_CW: np.ndarray, fx: float, fy: float, cx: 
     ntx, nworkers = ws["ntx"], ws["nthreads"]
     n = _sort_front_to_back(ws)
     lap("sort")
-    _count_tiles(ws["tiles"], n, ntx, ws["counts"], nworkers)
+    count_tiles, fill_tiles = ((_count_tiles, _fill_tiles) if n >= _SERIAL_BINNING_BELOW
+                               else (_count_tiles_serial, _fill_tiles_serial))
+    count_tiles(ws["tiles"], n, ntx, ws["counts"], nworkers)
     total = _tile_starts(ws["counts"], ws["starts"], ws["offsets"])
     lap("count")
     if ws["pairs"] < total:   # the pairs' record slots, grown by 25 % steps
         cap = int(total * 1.25) + 1024
         ws.update(pairs=cap, pair_slots=np.empty(cap, np.int32))
-    _fill_tiles(ws["items"], ws["tiles"], n, ntx, ws["starts"], ws["pair_slots"], nworkers)
+    fill_tiles(ws["items"], ws["tiles"], n, ntx, ws["starts"], ws["pair_slots"], nworkers)
     _tile_order(ws["offsets"], ws["order"])
     lap("bin")
     order = ws["order"]

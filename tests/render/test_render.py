@@ -443,9 +443,11 @@ def test_static_scene_renders_equal_the_concatenated_splat(n_scene):
     np.testing.assert_array_equal(alone.rgb, render(scene, cams[0], backend="cpu").rgb)
 
 
-def test_serial_and_parallel_depth_sorts_give_the_same_image(monkeypatch):
-    """The cpu kernel radix sorts short lists in one thread and long ones in parallel passes: both
-    give the same front-to-back order (ties by index included: a tenth of the depths are repeated)."""
+@pytest.mark.parametrize("threshold", ["_SERIAL_SORT_BELOW", "_SERIAL_BINNING_BELOW"])
+def test_serial_and_parallel_phases_give_the_same_image(monkeypatch, threshold):
+    """The cpu kernel radix sorts short lists in one thread and long ones in parallel passes, and bins
+    few survivors in one thread: both ways give the same image (the same front-to-back order, ties
+    by index included: a tenth of the depths are repeated; the same tile lists)."""
     from airvla_synth.render import cpu as render_cpu
 
     rng = np.random.default_rng(31)
@@ -457,7 +459,7 @@ def test_serial_and_parallel_depth_sorts_give_the_same_image(monkeypatch):
     assert render_cpu.set_threads(2) == 2       # the parallel passes run with two threads or more
     try:
         for below in (10**9, 0):
-            monkeypatch.setattr(render_cpu, "_SERIAL_SORT_BELOW", below)
+            monkeypatch.setattr(render_cpu, threshold, below)
             images.append(render(g, cam, backend="cpu"))
     finally:
         render_cpu.set_threads(before)
