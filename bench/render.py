@@ -127,7 +127,7 @@ def fps(fn: Callable[[Camera], object], cams: list[Camera], frames: int) -> floa
     return frames / (time.perf_counter() - t0)
 
 
-def paired_fps(fns: dict[str, Callable[[Camera], object]], cams: list[Camera], rounds: int) -> dict[str, float]:
+def paired_fps(fns: dict, cams: list[Camera], rounds: int) -> dict:
     """Frames/s of each renderer in ``fns`` over ``cams``: every camera is rendered by each renderer in
     turn, ``rounds`` times, and each (renderer, camera) keeps its fastest wall time, so a load spike
     on a shared machine hits the renderers alike and a spike in one round is discarded."""
@@ -143,10 +143,19 @@ def paired_fps(fns: dict[str, Callable[[Camera], object]], cams: list[Camera], r
     return {name: len(cams) / sum(times) for name, times in best.items()}
 
 
-def kernel_renderer(kernel, prep, size: int) -> Callable[[Camera], tuple]:
-    """One-camera frame of ``kernel`` (the cpu module or the frozen baseline) from its prepared data."""
+def kernel_renderer(kernel, prep, size: int, threads: int | None = None) -> Callable[[Camera], tuple]:
+    """One-camera frame of ``kernel`` (the cpu module or the frozen baseline) from its prepared data,
+    on ``threads`` numba threads when given (set before each frame, so that renderers with different
+    thread counts can take turns)."""
+    import numba
+
     bg = np.zeros(3)
-    return lambda c: kernel.render_prepared(prep, c.T_CW, c.fx, c.fy, c.cx, c.cy, size, size, bg)
+
+    def frame(c: Camera) -> tuple:
+        if threads is not None:
+            numba.set_num_threads(threads)
+        return kernel.render_prepared(prep, c.T_CW, c.fx, c.fy, c.cx, c.cy, size, size, bg)
+    return frame
 
 
 def psnr(a: np.ndarray, b: np.ndarray) -> float:
@@ -181,17 +190,26 @@ def bench_scenes(size: int, count: int, splats: Path, quick: bool) -> list[Bench
     return scenes
 
 
-def phase_ms(kernel, prep, cams: list[Camera], size: int, rounds: int) -> dict[str, float]:
-    """Mean over ``cams`` of each phase's fastest time in ``rounds`` renders (ms per frame), plus the total."""
-    best = [dict.fromkeys(kernel.PHASES, float("inf")) for _ in cams]
-    kernel.render_prepared(prep, cams[0].T_CW, cams[0].fx, cams[0].fy, cams[0].cx, cams[0].cy, size, size, np.zeros(3))
+def phase_ms(kernel, prep, cams: list[Camera], size: int, rounds: int, threads: list[int]) -> dict[int, dict]:
+    """Per thread count, the mean over ``cams`` of each phase's fastest time in ``rounds`` renders (ms
+    per frame), plus the total; the thread counts take turns on each camera."""
+    best = {t: [dict.fromkeys(kernel.PHASES, float("inf")) for _ in cams] for t in threads}
+    for t in threads:
+        kernel.set_threads(t)
+        kernel.render_prepared(prep, cams[0].T_CW, cams[0].fx, cams[0].fy, cams[0].cx, cams[0].cy, size, size,
+                               np.zeros(3))
     for _ in range(rounds):
         for k, c in enumerate(cams):
-            got: dict[str, float] = {}
-            kernel.render_prepared(prep, c.T_CW, c.fx, c.fy, c.cx, c.cy, size, size, np.zeros(3), phase_seconds=got)
-            best[k] = {name: min(best[k][name], got[name]) for name in kernel.PHASES}
-    out = {name: 1e3 * sum(b[name] for b in best) / len(cams) for name in kernel.PHASES}
-    out["total"] = sum(out.values())
+            for t in threads:
+                kernel.set_threads(t)
+                got: dict[str, float] = {}
+                kernel.render_prepared(prep, c.T_CW, c.fx, c.fy, c.cx, c.cy, size, size, np.zeros(3),
+                                       phase_seconds=got)
+                best[t][k] = {name: min(best[t][k][name], got[name]) for name in kernel.PHASES}
+    out = {}
+    for t in threads:
+        out[t] = {name: 1e3 * sum(b[name] for b in best[t]) / len(cams) for name in kernel.PHASES}
+        out[t]["total"] = sum(out[t].values())
     return out
 
 
@@ -201,14 +219,13 @@ def print_phases(kernel, scenes: list[BenchScene], size: int, threads: list[int]
     from airvla_synth.splats.order import in_spatial_order
 
     names = [*kernel.PHASES, "total"]
-    print(f"ms per frame (mean over cameras of the fastest of {rounds}), splat-stage order, {size} px")
+    print(f"ms per frame (mean over cameras of the fastest of {rounds}; the thread counts take turns), "
+          f"splat-stage order, {size} px")
     print(f"{'scene':<28} {'threads':>7} " + " ".join(f"{n:>9}" for n in names))
     for scene in scenes:
         prep = kernel.prepare(in_spatial_order(scene.gaussians))
-        got = {}
+        got = phase_ms(kernel, prep, scene.cameras, size, rounds, threads)
         for t in threads:
-            kernel.set_threads(t)
-            got[t] = phase_ms(kernel, prep, scene.cameras, size, rounds)
             print(f"{scene.name:<28} {t:>7} " + " ".join(f"{got[t][n]:>9.2f}" for n in names), flush=True)
         if len(threads) > 1:
             t1, t2 = threads[0], threads[-1]
@@ -243,7 +260,8 @@ def main() -> None:
         return
     has_gsplat = gsplat_available()
     print(f"numba threads available: {numba.config.NUMBA_NUM_THREADS}; {args.size} px; {frames} cameras per scene, "
-          f"each rendered {rounds} times by old and new in turn, fastest kept; "
+          f"each rendered {rounds} times by old, new and new in the splat order at 1 and 2 threads in turn, "
+          "fastest kept; "
           f"old = bench/render_baseline_kernel.py (frozen), new = airvla_synth/render/cpu.py")
     cols = [f"{k} {t}t" for t in threads for k in ("old", "new")]
     header = f"{'scene':<28} {'N':>8} " + " ".join(f"{c:>8}" for c in cols)
@@ -258,19 +276,14 @@ def main() -> None:
     torch_scene = None
     for scene in bench_scenes(args.size, frames, args.splats, args.quick):
         g, cams = scene.gaussians, scene.cameras
-        preps = {"old": old.prepare(g), "new": new.prepare(g)}
-        f = {}
-        for t in threads:
-            new.set_threads(t)
-            got = paired_fps({name: kernel_renderer(kernel, preps[name], args.size)
-                              for name, kernel in (("old", old), ("new", new))}, cams, rounds)
-            f.update({(name, t): v for name, v in got.items()})
-        prep_ord = new.prepare(in_spatial_order(g))
-        f_ord = {}
-        for t in threads:
-            new.set_threads(t)
-            f_ord[t] = paired_fps({"ord": kernel_renderer(new, prep_ord, args.size)}, cams, rounds)["ord"]
-        del prep_ord
+        preps = {"old": old.prepare(g), "new": new.prepare(g), "ord": new.prepare(in_spatial_order(g))}
+        # every (renderer, thread count) takes its turn on each camera, so the 2t/1t ratios, like the
+        # new/old ones, compare renders made moments apart on this shared machine
+        got = paired_fps({(name, t): kernel_renderer(kernel, preps[name], args.size, t) for t in threads
+                          for name, kernel in (("old", old), ("new", new), ("ord", new))}, cams, rounds)
+        f = {key: v for key, v in got.items() if key[0] != "ord"}
+        f_ord = {t: got["ord", t] for t in threads}
+        del preps["ord"]
         new.set_threads(0)
         t1, t2 = threads[0], threads[-1]
         img_old = old.render_prepared(preps["old"], cams[0].T_CW, cams[0].fx, cams[0].fy, cams[0].cx, cams[0].cy,
