@@ -1,4 +1,4 @@
-"""Fast CPU 3DGS renderer: numba kernels, every phase but a short prefix sum parallel.
+"""Fast CPU 3DGS renderer: numba kernels, the per-Gaussian and per-tile phases parallel.
 
 `prepare(g)` does the camera-independent work once per splat (`Prepared`): 3D covariances, the
 1/255-ellipse size ``qmax = 2 ln(255 o)``, a world-space reach of that ellipsoid (``sqrt(qmax) *
@@ -6,19 +6,25 @@ max scale``), the degree-0 colours ``max(SH_C0 sh_0 + 0.5, 0)`` (view independen
 sphere per block of 256 Gaussians. `render_prepared` then runs per camera:
 
 1. `_project`: blocks whose sphere (grown by their reach) cannot reach the image are skipped
-   unread; the Gaussians of the others are projected in a branch-free (vectorized) loop: the
+   unread; the Gaussians of the others are projected in a branch-free loop that LLVM vectorizes
+   (inputs from one column array, `Prepared.columns`; values into one flat scratch array): the
    near-plane test, a cheap conservative cull from the reach, the EWA 2D covariance (clamped
    perspective Jacobian, 0.3 px low-pass), conic and exact 1/255 box, ANDed into a keep flag; the
    kept ones are then written compacted per block into one 64-byte record; SH colour only for
    degree >= 1.
-2. `_sort_front_to_back`: a stable LSD radix sort (3 x 11 bits; one thread below 262,144 survivors)
-   of the float32 bits of camera z over the survivors in index order: exactly the stable depth sort
-   of the forward model.
-3. `_count_tiles`, `_tile_starts`, `_fill_tiles`: contiguous chunks of the sorted list count the
-   16 px tiles they touch, a prefix sum over (tile, chunk) gives each chunk its ranges, and the
-   chunks write their Gaussians' record slots into the tile lists, which are then front to back and
-   contiguous (the rasterizer reads each pair's record through its slot, fetched a few pairs ahead).
-4. `_rasterize`: tiles, costliest first; per Gaussian-tile pair the pixels of the tile inside its
+2. `_gather_entries`: the survivors in index order as 64-bit entries ``z bits << 32 | slot`` (ordering
+   them as integers is exactly the stable depth order of the forward model) with their tile ranges.
+   Few survivors, or one thread: `_sort_all` sorts the whole list once (`_sort_range`: an LSD radix
+   sort of the z bits less the smallest, in as few passes as their span needs). Many survivors on
+   two threads or more: each tile's list is sorted by the rasterizer's threads instead (step 4),
+   so that no phase runs in one thread (`_TILE_SORT_FROM`).
+3. `_count_tiles`, `_tile_starts`, `_fill_tiles`: contiguous chunks of the list count the 16 px
+   tiles they touch, a prefix sum over (tile, chunk) gives each chunk its ranges, and the chunks
+   write their entries into the tile lists, which are then contiguous and in the list's order (in
+   one thread below `_SERIAL_BINNING_BELOW` survivors: no parallel region to wake).
+4. `_rasterize`: tiles, costliest first; each tile's list depth sorted first when step 2 left it
+   to the tiles; the records read through the entries' slots, fetched a few pairs ahead; per
+   Gaussian-tile pair the pixels of the tile inside its
    box, exp(-q/2) by exact multiplicative recurrences (no per-pixel transcendental), a branch-free
    skip of alpha < 1/255, per-pixel early stop at T < 1e-4 and a tile stop when all have stopped.
    A bit mask per tile row of the pixels still running bounds the work once pixels have stopped: a
@@ -74,8 +80,8 @@ _EDGE_PX = 3.0
 """Pixels added to each image edge by the block cull: covers the 0.3 px^2 low-pass (at most
 sqrt(2 ln 255 * 0.3) = 1.83 px of box growth) and the pixel-centre rounding of the box."""
 _CHUNKS_PER_THREAD = 8
-"""Pieces per thread of the sorted list in the binning phases (tile counts and fill; taken from a work
-queue). The parallel sort passes use `_SORT_CHUNKS_PER_THREAD`."""
+"""Pieces per thread of the entry list in the binning phases (tile counts and fill; taken from a work
+queue)."""
 _PREFETCH_AHEAD = 8
 """Pairs of a tile's list whose records the rasterizer asks the cache for ahead of use."""
 _MX, _MY, _MZ, _SXX, _SXY, _SXZ, _SYY, _SYZ, _SZZ, _REACH = range(10)
@@ -445,17 +451,30 @@ def _project(columns, opac, qmax, colors0, sh, deg, R, t, campos, fx, fy, cx, cy
 
 
 _SLOT_BITS = np.uint64(32)
-"""A sort entry is ``(z bits - smallest z bits) << 32 | slot``: the key above the record's slot."""
+_SLOT_MASK = np.uint64(0xFFFFFFFF)
+"""A depth-sort entry is ``z bits << 32 | slot``: the float32 bits of camera z (z > 0, so the bits
+order as the values) above the record's slot; ordering entries as integers orders by z, ties by
+slot (= by Gaussian index), the stable depth order of the forward model."""
 _MAX_DIGIT_BITS = 11
-"""Widest radix digit (2048 buckets); a key of b bits is sorted in ceil(b / 11) passes of equal
-digits (26 bits, z from 0.5 to 20 m: three 9-bit passes)."""
+"""Widest radix digit (2048 buckets); a tile whose keys span b bits is sorted in ceil(b / 11) passes
+of equal digits (z from 0.5 to 20 m: 26 bits, three 9-bit passes)."""
+_INSERTION_SORT_BELOW = 48
+"""Lists shorter than this are insertion sorted (whole entries are distinct: no stability needed);
+longer ones radix sorted."""
+_TILE_SORT_FROM = 32_768
+"""From this many survivors on, with two threads or more, each tile's list is depth sorted by the
+rasterizer's threads (`_sort_range` per tile, in parallel) instead of the whole list once in one
+thread before binning (`_sort_all`). Measured on 2 cores, renders of both ways taking turns (ms per
+frame, whole list / per tile): 2 threads, the ~1M room 38.6 / 33.8, the donut (44k survivors) 23.6 /
+21.7, the guitar (90k) 21.9 / 21.5, the procedural room (8k) 9.98 / 10.1; one thread, where the
+procedural room is 7 % slower per tile (its large Gaussians touch 3-4 tiles each: more to sort), the
+whole list is always sorted once."""
 
 
 @njit(parallel=True, cache=True)
-def _gather_entries(vcount, zkey, entries, block_min, block_max):
-    """The valid slots in slot order (= Gaussian index order) as sort entries with their z bits still
-    unshifted (``zbits << 32 | slot``) and each block's smallest and largest z bits; returns their
-    count."""
+def _gather_entries(vcount, zkey, trange, entries, tiles):
+    """The valid slots (see `_project`) in slot order (= Gaussian index order) as depth-sort entries
+    (`_SLOT_BITS`) with their packed tile ranges; returns their count."""
     nb = vcount.shape[0]
     base = np.empty(nb + 1, np.int64)
     base[0] = 0
@@ -463,142 +482,89 @@ def _gather_entries(vcount, zkey, entries, block_min, block_max):
         base[b + 1] = base[b] + vcount[b]
     zbits = zkey.view(np.int32)
     for b in prange(nb):
-        lo, hi = np.int64(1) << 40, np.int64(-1)
         for k in range(vcount[b]):
             slot = b * _BLOCK + k
-            key = np.int64(zbits[slot])
-            lo, hi = min(lo, key), max(hi, key)
-            entries[base[b] + k] = (np.uint64(key) << _SLOT_BITS) | np.uint64(slot)
-        block_min[b], block_max[b] = lo, hi
+            q = base[b] + k
+            entries[q] = (np.uint64(zbits[slot]) << _SLOT_BITS) | np.uint64(slot)
+            tiles[q] = trange[slot]
     return base[nb]
 
 
-@njit(parallel=True, cache=True)
-def _rebase(entries, n, base, nthreads):
-    """Subtract ``base`` (the smallest key, shifted) from the first n entries."""
-    for w in prange(nthreads):
-        for q in range(w * n // nthreads, (w + 1) * n // nthreads):
-            entries[q] -= base
-
-
-@njit(parallel=True, cache=True)
-def _radix_pass(src, dst, n, shift, dbits, hist, nthreads):
-    """One stable counting-sort pass of the first n entries by their ``dbits``-bit digit at ``shift``:
-    chunks of the list histogram their digits in parallel, a prefix sum over (digit, chunk) gives each
-    chunk its write position per digit, and the chunks scatter in parallel (chunk order is kept, so
-    the pass is stable)."""
-    nchunks = hist.shape[0]
-    nd = 1 << dbits
-    mask = np.uint64(nd - 1)
-    sh = np.uint64(shift)
-    queue = np.zeros(1, np.int64)
-    for _w in prange(nthreads):
-        while True:
-            c = _fetch_add(queue, 0, 1)
-            if c >= nchunks:
-                break
-            h = hist[c]
-            for d in range(nd):
-                h[d] = 0
-            for k in range(c * n // nchunks, (c + 1) * n // nchunks):
-                h[(src[k] >> sh) & mask] += 1
-    total = 0
-    for d in range(nd):
-        for cc in range(nchunks):
-            v = hist[cc, d]
-            hist[cc, d] = total
-            total += v
-    queue2 = np.zeros(1, np.int64)
-    for _w in prange(nthreads):
-        while True:
-            c2 = _fetch_add(queue2, 0, 1)
-            if c2 >= nchunks:
-                break
-            h = hist[c2]
-            for k in range(c2 * n // nchunks, (c2 + 1) * n // nchunks):
-                x = src[k]
-                d = (x >> sh) & mask
-                j = h[d]
-                dst[j] = x
-                h[d] = j + 1
-
-
 @njit(cache=True)
-def _sort_serial(src, dst, n, base, shift, dbits, npass, trange, items, tiles):
-    """`_rebase`, ``npass`` passes of `_radix_pass` from digit ``shift`` on and `_unpack_entries`, in
-    one thread (short lists: no parallel regions to start)."""
+def _sort_range(pairs, lo, hi, tmp, hist):
+    """Sort ``pairs[lo:hi]`` (entries, `_SLOT_BITS`, in slot order) front to back: by z, ties by slot.
+    Short lists by insertion; longer ones by a stable LSD radix sort of the key less the list's
+    smallest, in as few passes of at most `_MAX_DIGIT_BITS` bits as its span needs (none when all
+    depths are equal), using ``tmp`` (>= hi - lo entries) and ``hist`` (>= 2049). Afterwards only the
+    low 32 bits (the slots) are meaningful."""
+    m = hi - lo
+    if m < _INSERTION_SORT_BELOW:
+        for a in range(lo + 1, hi):
+            x = pairs[a]
+            c = a - 1
+            while c >= lo and pairs[c] > x:
+                pairs[c + 1] = pairs[c]
+                c -= 1
+            pairs[c + 1] = x
+        return
+    kmin = pairs[lo] >> _SLOT_BITS
+    kmax = kmin
+    for a in range(lo + 1, hi):
+        key = pairs[a] >> _SLOT_BITS
+        kmin = min(kmin, key)
+        kmax = max(kmax, key)
+    span = kmax - kmin
+    if span == 0:
+        return
+    nbits = 64 - leading_zeros(span)
+    # passes of equal digits, as many as make the cheapest sort: a pass reads and writes the m entries
+    # and clears and sums its 2^digit histogram, so a short list takes narrower digits
+    npass = (nbits + _MAX_DIGIT_BITS - 1) // _MAX_DIGIT_BITS
+    best = npass * (2 * m + 2 * (1 << ((nbits + npass - 1) // npass)))
+    for q in range(npass + 1, nbits + 1):
+        cost = q * (2 * m + 2 * (1 << ((nbits + q - 1) // q)))
+        if cost < best:
+            best, npass = cost, q
+    dbits = (nbits + npass - 1) // npass
     nd = 1 << dbits
     mask = np.uint64(nd - 1)
-    hist = np.empty(nd + 1, np.int64)
-    for k in range(n):
-        src[k] -= base
+    base = kmin << _SLOT_BITS
+    src = pairs[lo:hi]
+    dst = tmp[:m]
+    for a in range(m):
+        src[a] -= base
     for p in range(npass):
-        sh = np.uint64(shift + p * dbits)
-        hist[:] = 0
-        for k in range(n):
-            hist[((src[k] >> sh) & mask) + 1] += 1
+        sh = np.uint64(_SLOT_BITS + p * dbits)
+        for d in range(nd + 1):
+            hist[d] = 0
+        for a in range(m):
+            hist[((src[a] >> sh) & mask) + 1] += 1
         for d in range(nd):
             hist[d + 1] += hist[d]
-        for k in range(n):
-            x = src[k]
+        for a in range(m):
+            x = src[a]
             d = (x >> sh) & mask
             j = hist[d]
             dst[j] = x
             hist[d] = j + 1
         src, dst = dst, src
+    if npass % 2 == 1:
+        for a in range(m):
+            pairs[lo + a] = src[a]
+
+
+@njit(cache=True)
+def _sort_all(entries, n, spare, hist, trange, tiles):
+    """The first n entries sorted front to back (`_sort_range`) and ``tiles`` their packed tile ranges
+    in that order, in one thread."""
+    _sort_range(entries, 0, n, spare, hist)
     for q in range(n):
-        s = np.int32(src[q] & np.uint64(0xFFFFFFFF))
-        items[q] = s
-        tiles[q] = trange[s]
-
-
-@njit(parallel=True, cache=True)
-def _unpack_entries(entries, n, trange, items, tiles):
-    """The sorted entries' slots and their records' packed tile ranges, in order."""
-    for q in prange(n):
-        s = np.int32(entries[q] & np.uint64(0xFFFFFFFF))
-        items[q] = s
-        tiles[q] = trange[s]
-
-
-_SERIAL_SORT_BELOW = 400_000
-"""Lists shorter than this are radix sorted in one thread. Measured in whole renders on 2 cores (the
-sort's share, ms, one thread / two threads' parallel passes): the guitar tiled to 90k, 0.45M and 1M
-Gaussians (up to 306k survivors) 0.16 / 0.71, 1.79 / 3.35, 3.51 / 4.18; to 2M and 3M (about 350k-560k
-survivors) 9.8 / 8.8 and 12.5 / 10.4. The parallel passes pay two parallel-region starts each and
-their scatters share cache lines between threads at every (digit, chunk) boundary."""
-_SORT_CHUNKS_PER_THREAD = 2
-"""Pieces per thread of the parallel radix passes (fewer, longer runs per digit than the binning's:
-each run boundary is a cache line two threads may write)."""
-
-
-def _sort_front_to_back(ws: dict) -> int:
-    """``ws["items"][:n]`` = the valid slots (see `_project`) sorted by camera z, ties by slot (= by
-    Gaussian index), and ``ws["tiles"][:n]`` their packed tile ranges: a stable LSD radix sort of
-    one 64-bit entry per slot (`_SLOT_BITS`), over the float32 bits of z (z > 0, so the bits order as
-    the values) less the smallest, in as few passes of at most `_MAX_DIGIT_BITS` bits as their range
-    needs (parallel from `_SERIAL_SORT_BELOW` entries on). Returns n."""
-    entries, spare = ws["entries"], ws["spare_entries"]
-    n = _gather_entries(ws["vcount"], ws["zkey"], entries, ws["block_min"], ws["block_max"])
-    kmin = int(ws["block_min"].min()) if n else 0
-    span = int(ws["block_max"].max()) - kmin if n else 0
-    npass = -(-span.bit_length() // _MAX_DIGIT_BITS)     # 0: one depth for all, index order stands
-    dbits = -(-span.bit_length() // max(npass, 1))
-    base = np.uint64(kmin) << _SLOT_BITS
-    if n < _SERIAL_SORT_BELOW or ws["nthreads"] == 1:
-        _sort_serial(entries, spare, n, base, int(_SLOT_BITS), dbits, npass, ws["trange"], ws["items"], ws["tiles"])
-        return n
-    _rebase(entries, n, base, ws["nthreads"])
-    for p in range(npass):
-        _radix_pass(entries, spare, n, int(_SLOT_BITS) + p * dbits, dbits, ws["hist"], ws["nthreads"])
-        entries, spare = spare, entries
-    _unpack_entries(entries, n, ws["trange"], ws["items"], ws["tiles"])
-    return n
+        tiles[q] = trange[np.int64(entries[q] & _SLOT_MASK)]
 
 
 @njit(cache=True, inline="always")
 def _count_chunk(tiles, lo, hi, ntx, cnt):
-    """``cnt[tile]`` = boxes touching the tile among sorted entries lo..hi-1."""
+    """``cnt[tile]`` = boxes touching the tile among entries lo..hi-1."""
     cnt[:] = 0
     for k in range(lo, hi):
         tr = tiles[k]
@@ -609,10 +575,10 @@ def _count_chunk(tiles, lo, hi, ntx, cnt):
 
 
 @njit(cache=True, inline="always")
-def _fill_chunk(items, tiles, lo, hi, ntx, pos, pair_slots):
-    """Sorted entries lo..hi-1 written into the tile lists at ``pos[tile]`` (advanced)."""
+def _fill_chunk(entries, tiles, lo, hi, ntx, pos, pairs):
+    """Entries lo..hi-1 written into the tile lists at ``pos[tile]`` (advanced)."""
     for k in range(lo, hi):
-        s = items[k]
+        s = entries[k]
         tr = tiles[k]
         tx0, tx1, ty0, ty1 = tr & 0xFFFF, (tr >> 16) & 0xFFFF, (tr >> 32) & 0xFFFF, (tr >> 48) & 0xFFFF
         for tyy in range(ty0, ty1 + 1):
@@ -620,12 +586,12 @@ def _fill_chunk(items, tiles, lo, hi, ntx, pos, pair_slots):
                 t = tyy * ntx + txx
                 q = pos[t]
                 pos[t] = q + 1
-                pair_slots[q] = s
+                pairs[q] = s
 
 
 @njit(parallel=True, cache=True)
 def _count_tiles(tiles, n, ntx, counts, nthreads):
-    """``counts[c, tile]``: boxes touching the tile among the c-th contiguous chunk of the sorted list."""
+    """``counts[c, tile]``: boxes touching the tile among the c-th contiguous chunk of the entries."""
     nchunks = counts.shape[0]
     queue = np.zeros(1, np.int64)
     for _w in prange(nthreads):
@@ -660,11 +626,12 @@ def _tile_starts(counts, starts, offsets):
 
 
 @njit(parallel=True, cache=True)
-def _fill_tiles(items, tiles, n, ntx, starts, pair_slots, nthreads):
-    """Write each Gaussian of the sorted list (front to back) into the lists of the tiles its box
-    touches: ``pair_slots`` (int32, one entry per Gaussian-tile pair) holds its record's slot in
-    `_project`'s records, each chunk in its own ranges (``starts`` is advanced). A tile's pairs are
-    then contiguous and in the order they are drawn."""
+def _fill_tiles(entries, tiles, n, ntx, starts, pairs, nthreads):
+    """Write each entry (`_gather_entries`, in slot order) into the lists of the tiles its box touches:
+    ``pairs`` (uint64, one per Gaussian-tile pair), each chunk in its own ranges (``starts`` is
+    advanced). A tile's entries are then contiguous and in slot order; binned from the depth-sorted
+    whole list (`_sort_all`), each tile's list is in depth order too; otherwise the rasterizer sorts
+    each tile's list before drawing it (`_sort_range`)."""
     nchunks = starts.shape[0]
     queue = np.zeros(1, np.int64)
     for _w in prange(nthreads):
@@ -672,15 +639,15 @@ def _fill_tiles(items, tiles, n, ntx, starts, pair_slots, nthreads):
             c = _fetch_add(queue, 0, 1)
             if c >= nchunks:
                 break
-            _fill_chunk(items, tiles, c * n // nchunks, (c + 1) * n // nchunks, ntx, starts[c], pair_slots)
+            _fill_chunk(entries, tiles, c * n // nchunks, (c + 1) * n // nchunks, ntx, starts[c], pairs)
 
 
 @njit(cache=True)
-def _fill_tiles_serial(items, tiles, n, ntx, starts, pair_slots, nthreads):
+def _fill_tiles_serial(entries, tiles, n, ntx, starts, pairs, nthreads):
     """`_fill_tiles` in the calling thread (no parallel region)."""
     nchunks = starts.shape[0]
     for c in range(nchunks):
-        _fill_chunk(items, tiles, c * n // nchunks, (c + 1) * n // nchunks, ntx, starts[c], pair_slots)
+        _fill_chunk(entries, tiles, c * n // nchunks, (c + 1) * n // nchunks, ntx, starts[c], pairs)
 
 
 _SERIAL_BINNING_BELOW = 16_384
@@ -694,17 +661,21 @@ two). The real splats' 44k-90k survivors bin faster on two."""
 @njit(cache=True)
 def _tile_order(offsets, order):
     """Tiles by decreasing pair count: the order the threads take them in, so the costly tiles start
-    first and the cheap ones fill the gaps at the end."""
+    first and the cheap ones fill the gaps at the end. Returns the longest tile list's length."""
     cost = offsets[1:] - offsets[:-1]
     order[:] = np.argsort(-cost, kind="mergesort")
+    return cost.max()
 
 
 @njit(parallel=True, cache=True, fastmath=True)
-def _rasterize(offsets, pair_slots, rec, W, H, ntx, bg, order, out_rgb, out_depth, out_alpha, nthreads):
+def _rasterize(offsets, pairs, rec, W, H, ntx, bg, order, out_rgb, out_depth, out_alpha, nthreads, sort_tiles,
+               longest):
     queue = np.zeros(1, np.int64)
     n_tiles = order.shape[0]
     for _w in prange(nthreads):
         live = np.zeros(_TILE, np.int64)    # per tile row: bit c set while pixel (row, x0 + c) runs
+        sort_tmp = np.empty(longest if sort_tiles else 0, np.uint64)
+        sort_hist = np.empty((1 << _MAX_DIGIT_BITS) + 1, np.int64)
         while True:
             kt = _fetch_add(queue, 0, 1)
             if kt >= n_tiles:
@@ -724,12 +695,14 @@ def _rasterize(offsets, pair_slots, rec, W, H, ntx, bg, order, out_rgb, out_dept
                 live[rr] = (1 << (x1 - x0)) - 1
             ndone = 0
             k_end = offsets[tile + 1]
+            if sort_tiles:   # else the lists were binned from the sorted whole list
+                _sort_range(pairs, offsets[tile], k_end, sort_tmp, sort_hist)
             for k in range(offsets[tile], k_end):
                 if ndone >= npix:
                     break
                 if k + _PREFETCH_AHEAD < k_end:   # the records are read in depth order: at random
-                    _prefetch_row(rec, pair_slots[k + _PREFETCH_AHEAD])
-                g = pair_slots[k]
+                    _prefetch_row(rec, np.int64(pairs[k + _PREFETCH_AHEAD] & _SLOT_MASK))
+                g = np.int64(pairs[k] & _SLOT_MASK)
                 gi0 = max(int(rec[g, 12]), y0)
                 gi1 = min(int(rec[g, 13]), y1 - 1)
                 gj0 = max(int(rec[g, 10]), x0)
@@ -921,11 +894,9 @@ def _scratch(prep: Prepared, W: int, H: int, nworkers: int) -> dict:
         ws.update(key=key, nthreads=nworkers, nchunks=nchunks, rec=np.empty((n, 16), np.float32),
                   zkey=np.empty(n, np.float32),
                   vcount=np.empty(nblocks, np.int64),
-                  trange=np.empty(n, np.int64), items=np.empty(n, np.int32), tiles=np.empty(n, np.int64),
-                  entries=np.empty(n, np.uint64), spare_entries=np.empty(n, np.uint64),
-                  block_min=np.empty(nblocks, np.int64), block_max=np.empty(nblocks, np.int64),
-                  hist=np.empty((nworkers * _SORT_CHUNKS_PER_THREAD, 1 << _MAX_DIGIT_BITS), np.int64),
-                  pairs=0, pair_slots=np.empty(0, np.int32))
+                  trange=np.empty(n, np.int64), tiles=np.empty(n, np.int64), entries=np.empty(n, np.uint64),
+                  spare=np.empty(n, np.uint64), hist=np.empty((1 << _MAX_DIGIT_BITS) + 1, np.int64),
+                  capacity=0, pairs=np.empty(0, np.uint64))
     if ws.get("size") != (W, H):
         ntx, nty = -(-W // rm.TILE), -(-H // rm.TILE)
         ws.update(size=(W, H), ntx=ntx, counts=np.empty((nchunks, ntx * nty), np.int64),
@@ -984,18 +955,21 @@ def render_prepared(prep: Prepared, T_CW: np.ndarray, fx: float, fy: float, cx: 
     ws = _project_view(prep, T_CW, fx, fy, cx, cy, W, H, np.array([x0, x0 + w, y0, y0 + h], np.int64), deg)
     lap("project")
     ntx, nworkers = ws["ntx"], ws["nthreads"]
-    n = _sort_front_to_back(ws)
+    n = _gather_entries(ws["vcount"], ws["zkey"], ws["trange"], ws["entries"], ws["tiles"])
+    sort_tiles = nworkers > 1 and n >= _TILE_SORT_FROM
+    if not sort_tiles:
+        _sort_all(ws["entries"], n, ws["spare"], ws["hist"], ws["trange"], ws["tiles"])
     lap("sort")
     count_tiles, fill_tiles = ((_count_tiles, _fill_tiles) if n >= _SERIAL_BINNING_BELOW
                                else (_count_tiles_serial, _fill_tiles_serial))
     count_tiles(ws["tiles"], n, ntx, ws["counts"], nworkers)
     total = _tile_starts(ws["counts"], ws["starts"], ws["offsets"])
     lap("count")
-    if ws["pairs"] < total:   # the pairs' record slots, grown by 25 % steps
+    if ws["capacity"] < total:   # the Gaussian-tile pairs' entries, grown by 25 % steps
         cap = int(total * 1.25) + 1024
-        ws.update(pairs=cap, pair_slots=np.empty(cap, np.int32))
-    fill_tiles(ws["items"], ws["tiles"], n, ntx, ws["starts"], ws["pair_slots"], nworkers)
-    _tile_order(ws["offsets"], ws["order"])
+        ws.update(capacity=cap, pairs=np.empty(cap, np.uint64))
+    fill_tiles(ws["entries"], ws["tiles"], n, ntx, ws["starts"], ws["pairs"], nworkers)
+    longest = _tile_order(ws["offsets"], ws["order"])
     lap("bin")
     order = ws["order"]
     if window is not None:   # the window's tiles only, still costly first
@@ -1005,8 +979,8 @@ def render_prepared(prep: Prepared, T_CW: np.ndarray, fx: float, fy: float, cx: 
     out_depth = np.empty((H, W), np.float32)
     out_alpha = np.empty((H, W), np.float32)
     bg = np.ascontiguousarray(background, dtype=np.float64).reshape(3)
-    _rasterize(ws["offsets"], ws["pair_slots"], ws["rec"], W, H, ntx, bg, order, out_rgb, out_depth, out_alpha,
-               nworkers)
+    _rasterize(ws["offsets"], ws["pairs"], ws["rec"], W, H, ntx, bg, order, out_rgb, out_depth, out_alpha,
+               nworkers, sort_tiles, longest)
     lap("rasterize")
     if window is not None:
         return (out_rgb[y0:y0 + h, x0:x0 + w].copy(), out_depth[y0:y0 + h, x0:x0 + w].copy(),

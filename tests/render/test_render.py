@@ -443,11 +443,12 @@ def test_static_scene_renders_equal_the_concatenated_splat(n_scene):
     np.testing.assert_array_equal(alone.rgb, render(scene, cams[0], backend="cpu").rgb)
 
 
-@pytest.mark.parametrize("threshold", ["_SERIAL_SORT_BELOW", "_SERIAL_BINNING_BELOW"])
+@pytest.mark.parametrize("threshold", ["_TILE_SORT_FROM", "_SERIAL_BINNING_BELOW"])
 def test_serial_and_parallel_phases_give_the_same_image(monkeypatch, threshold):
-    """The cpu kernel radix sorts short lists in one thread and long ones in parallel passes, and bins
-    few survivors in one thread: both ways give the same image (the same front-to-back order, ties
-    by index included: a tenth of the depths are repeated; the same tile lists)."""
+    """The cpu kernel depth sorts few survivors' whole list in one thread and many survivors' tile
+    lists in the rasterizer's threads, and bins few survivors in one thread: both ways give the same
+    image (the same front-to-back order, ties by index included: a tenth of the depths are repeated;
+    the same tile lists)."""
     from airvla_synth.render import cpu as render_cpu
 
     rng = np.random.default_rng(31)
@@ -469,37 +470,34 @@ def test_serial_and_parallel_phases_give_the_same_image(monkeypatch, threshold):
 
 
 @pytest.mark.parametrize("depths", ["one", "narrow", "medium", "wide"])
-def test_depth_sort_is_the_stable_argsort_for_any_depth_span(monkeypatch, depths):
-    """The radix sort uses as many passes as the survivors' span of z bits needs (0 for one depth, 1
-    for a narrow span, up to 3 for z from 1 cm to 1 km): each is the stable sort by z, ties by slot,
-    in one thread and in the parallel passes."""
+@pytest.mark.parametrize("length", [5, 47, 300, 5000])
+def test_depth_sort_is_the_stable_argsort_for_any_depth_span(depths, length):
+    """The depth sort (of a tile's list or of the whole list) uses as many radix passes as the span of
+    z bits needs (none for one depth, one for a narrow span, up to three for z from 1 cm to 1 km) and
+    insertion below 48 entries: each is the stable sort by z, ties by slot."""
     from airvla_synth.render import cpu as render_cpu
 
-    rng = np.random.default_rng(3)
-    n_blocks = 40
-    vcount = rng.integers(0, render_cpu._BLOCK + 1, n_blocks)
-    vcount[3] = 0
-    n = n_blocks * render_cpu._BLOCK
-    z = {"one": np.full(n, 2.5), "narrow": 2.5 + rng.integers(0, 600, n) * 2.0**-22,
-         "medium": rng.uniform(2.0, 2.06, n), "wide": np.exp(rng.uniform(np.log(0.01), np.log(1000.0), n))}[depths]
+    rng = np.random.default_rng(length)
+    z = {"one": np.full(length, 2.5), "narrow": 2.5 + rng.integers(0, 600, length) * 2.0**-22,
+         "medium": rng.uniform(2.0, 2.06, length),
+         "wide": np.exp(rng.uniform(np.log(0.01), np.log(1000.0), length))}[depths]
     zkey = z.astype(np.float32)
     zkey[::7] = zkey[1::7][: len(zkey[::7])]                         # repeated depths at other slots
-    trange = rng.integers(0, 1 << 62, n)
-    before = render_cpu.numba.get_num_threads()
-    assert render_cpu.set_threads(2) == 2
-    try:
-        for below in (10**9, 0):
-            monkeypatch.setattr(render_cpu, "_SERIAL_SORT_BELOW", below)
-            ws = render_cpu._scratch(render_cpu.prepare(random_scene(rng, n)), 64, 64, 2)
-            ws["vcount"][:], ws["zkey"][:], ws["trange"][:] = vcount, zkey, trange
-            count = render_cpu._sort_front_to_back(ws)
-            slots = np.concatenate([b * render_cpu._BLOCK + np.arange(c) for b, c in enumerate(vcount)])
-            expect = slots[np.argsort(zkey[slots], kind="stable")]
-            assert count == len(slots)
-            np.testing.assert_array_equal(ws["items"][:count], expect)
-            np.testing.assert_array_equal(ws["tiles"][:count], trange[expect])
-    finally:
-        render_cpu.set_threads(before)
+    slots = np.sort(rng.choice(1 << 20, length, replace=False))      # a list is in slot order
+    entries = (zkey.view(np.uint32).astype(np.uint64) << np.uint64(32)) | slots.astype(np.uint64)
+    expect = slots[np.argsort(zkey, kind="stable")]
+    hist = np.empty((1 << render_cpu._MAX_DIGIT_BITS) + 1, np.int64)
+
+    pairs = np.concatenate([np.zeros(3, np.uint64), entries, np.zeros(2, np.uint64)])   # a tile's range
+    render_cpu._sort_range(pairs, 3, 3 + length, np.empty(length, np.uint64), hist)
+    np.testing.assert_array_equal(pairs[3:3 + length] & np.uint64(0xFFFFFFFF), expect)
+    assert not pairs[:3].any() and not pairs[-2:].any()
+
+    trange = rng.integers(0, 1 << 62, 1 << 20)
+    whole, tiles = entries.copy(), np.empty(length, np.int64)
+    render_cpu._sort_all(whole, length, np.empty(length, np.uint64), hist, trange, tiles)
+    np.testing.assert_array_equal(whole & np.uint64(0xFFFFFFFF), expect)
+    np.testing.assert_array_equal(tiles, trange[expect])
 
 
 def test_a_window_of_tiles_renders_the_whole_images_pixels():
