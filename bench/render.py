@@ -143,6 +143,35 @@ def paired_fps(fns: dict, cams: list[Camera], rounds: int) -> dict:
     return {name: len(cams) / sum(times) for name, times in best.items()}
 
 
+def host_scaling() -> float:
+    """Two-thread over one-thread speed of a pure compute loop (independent fused multiply-adds, no
+    memory traffic): about 2.0 when this machine's two vCPUs run on two free cores, near 1.0 when
+    they share one (a loaded host). Printed before and after the table, to read its 2t/1t columns by."""
+    import numba
+
+    @numba.njit(parallel=True, fastmath=True, cache=False)
+    def work(n, pieces):
+        out = np.zeros(pieces)
+        for t in numba.prange(pieces):
+            a = np.full(64, 1.0 + t * 1e-9)
+            for _ in range(n):
+                for k in range(64):
+                    a[k] = a[k] * 0.9999999 + 1e-7
+            out[t] = a.sum()
+        return out.sum()
+
+    before = numba.get_num_threads()
+    work(10, 4)
+    best = {}
+    for t in (1, 2, 1, 2):
+        numba.set_num_threads(min(t, numba.config.NUMBA_NUM_THREADS))
+        t0 = time.perf_counter()
+        work(200_000, 16)
+        best[t] = min(best.get(t, float("inf")), time.perf_counter() - t0)
+    numba.set_num_threads(before)
+    return best[1] / best[2]
+
+
 def kernel_renderer(kernel, prep, size: int, threads: int | None = None) -> Callable[[Camera], tuple]:
     """One-camera frame of ``kernel`` (the cpu module or the frozen baseline) from its prepared data,
     on ``threads`` numba threads when given (set before each frame, so that renderers with different
@@ -231,6 +260,8 @@ def print_phases(kernel, scenes: list[BenchScene], size: int, threads: list[int]
             t1, t2 = threads[0], threads[-1]
             print(f"{scene.name:<28} {'scaling':>7} " + " ".join(f"{got[t1][n] / got[t2][n]:>8.2f}x" for n in names))
         kernel.set_threads(0)
+    print("sort: on one thread, or few survivors, the whole list's sort; else only the entries' gather (each tile's "
+          "list is then sorted by the rasterizer's threads, inside rasterize)")
 
 
 def main() -> None:
@@ -256,6 +287,7 @@ def main() -> None:
     rounds = args.rounds or (2 if args.quick else 3)
     threads = sorted({1, min(2, numba.config.NUMBA_NUM_THREADS)})
     if args.phases:
+        print(f"host check: a pure compute loop runs {host_scaling():.2f}x as fast on 2 threads as on 1")
         print_phases(new, bench_scenes(args.size, frames, args.splats, args.quick), args.size, threads, rounds)
         return
     has_gsplat = gsplat_available()
@@ -263,6 +295,7 @@ def main() -> None:
           f"each rendered {rounds} times by old, new and new in the splat order at 1 and 2 threads in turn, "
           "fastest kept; "
           f"old = bench/render_baseline_kernel.py (frozen), new = airvla_synth/render/cpu.py")
+    print(f"host check: a pure compute loop runs {host_scaling():.2f}x as fast on 2 threads as on 1")
     cols = [f"{k} {t}t" for t in threads for k in ("old", "new")]
     header = f"{'scene':<28} {'N':>8} " + " ".join(f"{c:>8}" for c in cols)
     header += f" {'new/old 1t':>10} {'new/old 2t':>10} {'2t/1t old':>9} {'2t/1t new':>9} {'PSNR dB':>8}"
@@ -319,6 +352,7 @@ def main() -> None:
         worst = min(f["new", 2] / f["new", 1] for _, f in rows.values())
         print(f"target two-thread scaling >= 1.6x (worst row, new kernel): {worst:.2f}x "
               f"{'PASS' if worst >= 1.6 else 'FAIL'}")
+    print(f"host check after the table: {host_scaling():.2f}x on 2 threads")
     proc = next(f for name, (_, f) in rows.items() if name.startswith("procedural"))
     r = min(proc["new", t] / proc["old", t] for t in threads)
     print(f"target no slower on the procedural room: {r:.2f}x {'PASS' if r >= 1.0 else 'FAIL'}")

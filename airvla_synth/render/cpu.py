@@ -880,6 +880,16 @@ def set_threads(threads: int) -> int:
     return n
 
 
+def _cache_aligned(shape: tuple[int, ...], dtype) -> np.ndarray:
+    """An empty C-contiguous array starting on a 64-byte cache line. numpy aligns only to 16 bytes, so
+    a 64-byte record would otherwise straddle two lines (two fetches per record, one prefetched)."""
+    dtype = np.dtype(dtype)
+    count = int(np.prod(shape))
+    raw = np.empty(count * dtype.itemsize + 64, np.uint8)
+    start = -raw.ctypes.data % 64
+    return raw[start:start + count * dtype.itemsize].view(dtype).reshape(shape)
+
+
 def _scratch(prep: Prepared, W: int, H: int, nworkers: int) -> dict:
     """The per-Gaussian and per-tile scratch arrays of a render, reused while N and the thread count
     (per-Gaussian arrays) and the image size (per-tile arrays) stay the same, so a long episode of
@@ -891,7 +901,7 @@ def _scratch(prep: Prepared, W: int, H: int, nworkers: int) -> dict:
     if ws.get("key") != key:
         nblocks = -(-n // _BLOCK)
         ws.clear()
-        ws.update(key=key, nthreads=nworkers, nchunks=nchunks, rec=np.empty((n, 16), np.float32),
+        ws.update(key=key, nthreads=nworkers, nchunks=nchunks, rec=_cache_aligned((n, 16), np.float32),
                   zkey=np.empty(n, np.float32),
                   vcount=np.empty(nblocks, np.int64),
                   trange=np.empty(n, np.int64), tiles=np.empty(n, np.int64), entries=np.empty(n, np.uint64),
