@@ -451,13 +451,14 @@ def _project(columns, opac, qmax, colors0, sh, deg, R, t, campos, fx, fy, cx, cy
 
 
 _SLOT_BITS = np.uint64(32)
-_SLOT_MASK = np.uint64(0xFFFFFFFF)
 """A depth-sort entry is ``z bits << 32 | slot``: the float32 bits of camera z (z > 0, so the bits
 order as the values) above the record's slot; ordering entries as integers orders by z, ties by
 slot (= by Gaussian index), the stable depth order of the forward model."""
+_SLOT_MASK = np.uint64(0xFFFFFFFF)
+"""The slot bits of an entry."""
 _MAX_DIGIT_BITS = 11
-"""Widest radix digit (2048 buckets); a tile whose keys span b bits is sorted in ceil(b / 11) passes
-of equal digits (z from 0.5 to 20 m: 26 bits, three 9-bit passes)."""
+"""Widest radix digit (2048 buckets): keys spanning b bits take at least ceil(b / 11) passes of
+equal digits (z from 0.5 to 20 m: 26 bits); `_sort_range` picks the count by cost."""
 _INSERTION_SORT_BELOW = 48
 """Lists shorter than this are insertion sorted (whole entries are distinct: no stability needed);
 longer ones radix sorted."""
