@@ -136,7 +136,7 @@ def _prefetch_row(typingctx, array, row):
 
 @dataclass(eq=False)
 class Prepared:
-    """Camera-independent per-splat arrays (float32 unless noted, contiguous): means [N, 3],
+    """Camera-independent per-splat arrays (float32 unless noted): means [N, 3],
     cov3d [N, 6] (xx xy xz yy yz zz, world, m^2), opacities [N], sh [N, K, 3], the SH degree,
     qmax [N] float64 (2 ln(255 o), the squared Mahalanobis radius of the 1/255 ellipse; -1 where
     o < 1/255), reach [N] (sqrt(qmax) * largest scale, m: no part of the Gaussian with alpha >= 1/255
@@ -145,7 +145,8 @@ class Prepared:
     means (block_centre [B, 3], block_radius [B], m) and the largest reach (block_reach [B], m), for
     the block cull. ``columns`` [`_N_COLUMNS`, N] float32 holds the per-Gaussian inputs of the
     projection one quantity per row (means x y z, cov3d xx xy xz yy yz zz, reach: the rows named
-    `_MX` .. `_REACH`), so that its per-block loop reads them as vectors. ``workspace`` holds the
+    `_MX` .. `_REACH`), so that its per-block loop reads them as vectors; once it is built, ``means``,
+    ``cov3d`` and ``reach`` are views of it (strided, not contiguous), so each is stored once. ``workspace`` holds the
     renderer's scratch arrays (reused)."""
 
     means: np.ndarray
@@ -163,21 +164,15 @@ class Prepared:
     workspace: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
+        if self.columns is None:   # means, cov3d and reach are then kept once, as views of the columns
+            c = np.empty((_N_COLUMNS, len(self.means)), np.float32)
+            c[_MX:_MZ + 1], c[_SXX:_SZZ + 1], c[_REACH] = self.means.T, self.cov3d.T, self.reach
+            self.columns = c
+            self.means, self.cov3d, self.reach = c[_MX:_MZ + 1].T, c[_SXX:_SZZ + 1].T, c[_REACH]
         if self.block_centre is None:
             nb = -(-len(self.means) // _BLOCK)
             self.block_centre, self.block_radius, self.block_reach = np.empty((nb, 3)), np.empty(nb), np.empty(nb)
             _block_bounds(self.means, self.reach, 0, self.block_centre, self.block_radius, self.block_reach)
-        if self.columns is None:
-            self.columns = np.empty((_N_COLUMNS, len(self.means)), np.float32)
-            _fill_columns(self, 0)
-
-
-def _fill_columns(prep: Prepared, start: int) -> None:
-    """``prep.columns[:, start:]`` from the rows of means, cov3d and reach (the same float32 values)."""
-    c = prep.columns
-    c[_MX:_MZ + 1, start:] = prep.means[start:].T
-    c[_SXX:_SZZ + 1, start:] = prep.cov3d[start:].T
-    c[_REACH, start:] = prep.reach[start:]
 
 
 PER_SPLAT_ARRAYS = ("means", "cov3d", "opacities", "qmax", "reach", "colors0")
@@ -473,9 +468,10 @@ whole list is always sorted once."""
 
 
 @njit(parallel=True, cache=True)
-def _gather_entries(vcount, zkey, trange, entries, tiles):
+def _gather_entries(vcount, zkey, trange, entries, tiles, with_tiles):
     """The valid slots (see `_project`) in slot order (= Gaussian index order) as depth-sort entries
-    (`_SLOT_BITS`) with their packed tile ranges; returns their count."""
+    (`_SLOT_BITS`), and, when ``with_tiles``, their packed tile ranges in ``tiles``; returns their
+    count."""
     nb = vcount.shape[0]
     base = np.empty(nb + 1, np.int64)
     base[0] = 0
@@ -487,7 +483,8 @@ def _gather_entries(vcount, zkey, trange, entries, tiles):
             slot = b * _BLOCK + k
             q = base[b] + k
             entries[q] = (np.uint64(zbits[slot]) << _SLOT_BITS) | np.uint64(slot)
-            tiles[q] = trange[slot]
+            if with_tiles:
+                tiles[q] = trange[slot]
     return base[nb]
 
 
@@ -839,9 +836,8 @@ class StaticPrepared:
             joined = {name: np.concatenate([getattr(s, name), getattr(d, name)]) for name in PER_SPLAT_ARRAYS}
             buf = Prepared(sh=sh, sh_degree=max(s.sh_degree, d.sh_degree), **joined)
             self._buffer = buf
-        for name in PER_SPLAT_ARRAYS:
+        for name in PER_SPLAT_ARRAYS:   # means, cov3d, reach: into the projection's columns
             getattr(buf, name)[n:] = getattr(d, name)
-        _fill_columns(buf, n)
         # the scene's whole blocks keep their bounds; the blocks holding the part are recomputed
         _block_bounds(buf.means, buf.reach, n // _BLOCK, buf.block_centre, buf.block_radius, buf.block_reach)
         buf.sh[n:] = 0.0
@@ -966,8 +962,9 @@ def render_prepared(prep: Prepared, T_CW: np.ndarray, fx: float, fy: float, cx: 
     ws = _project_view(prep, T_CW, fx, fy, cx, cy, W, H, np.array([x0, x0 + w, y0, y0 + h], np.int64), deg)
     lap("project")
     ntx, nworkers = ws["ntx"], ws["nthreads"]
-    n = _gather_entries(ws["vcount"], ws["zkey"], ws["trange"], ws["entries"], ws["tiles"])
-    sort_tiles = nworkers > 1 and n >= _TILE_SORT_FROM
+    sort_tiles = nworkers > 1 and int(ws["vcount"].sum()) >= _TILE_SORT_FROM
+    # the tile ranges in index order for per-tile sorting; else `_sort_all` gathers them in depth order
+    n = _gather_entries(ws["vcount"], ws["zkey"], ws["trange"], ws["entries"], ws["tiles"], sort_tiles)
     if not sort_tiles:
         _sort_all(ws["entries"], n, ws["spare"], ws["hist"], ws["trange"], ws["tiles"])
     lap("sort")
