@@ -149,6 +149,8 @@ def host_scaling() -> float:
     they share one (a loaded host). Printed before and after the table, to read its 2t/1t columns by."""
     import numba
 
+    from airvla_synth.render.cpu import set_threads
+
     @numba.njit(parallel=True, fastmath=True, cache=False)
     def work(n, pieces):
         out = np.zeros(pieces)
@@ -164,11 +166,11 @@ def host_scaling() -> float:
     work(10, 4)
     best = {}
     for t in (1, 2, 1, 2):
-        numba.set_num_threads(min(t, numba.config.NUMBA_NUM_THREADS))
+        set_threads(t)
         t0 = time.perf_counter()
         work(200_000, 16)
         best[t] = min(best.get(t, float("inf")), time.perf_counter() - t0)
-    numba.set_num_threads(before)
+    set_threads(before)
     return best[1] / best[2]
 
 
@@ -176,13 +178,13 @@ def kernel_renderer(kernel, prep, size: int, threads: int | None = None) -> Call
     """One-camera frame of ``kernel`` (the cpu module or the frozen baseline) from its prepared data,
     on ``threads`` numba threads when given (set before each frame, so that renderers with different
     thread counts can take turns)."""
-    import numba
+    from airvla_synth.render.cpu import set_threads
 
     bg = np.zeros(3)
 
     def frame(c: Camera) -> tuple:
         if threads is not None:
-            numba.set_num_threads(threads)
+            set_threads(threads)
         return kernel.render_prepared(prep, c.T_CW, c.fx, c.fy, c.cx, c.cy, size, size, bg)
     return frame
 
@@ -340,6 +342,7 @@ def main() -> None:
     print("scenes: procedural = the gate_left room as the pipeline builds it; guitar / donut = real trained "
           "splats seen from orbiting cameras; guitar xK = K rotated copies on a floor grid, cameras inside "
           f"looking round; numba threading layer: {numba.threading_layer()}")
+    print(f"host check after the table: {host_scaling():.2f}x on 2 threads")
     for name, (n, f) in rows.items():
         if n < 900_000:
             continue
@@ -352,7 +355,6 @@ def main() -> None:
         worst = min(f["new", 2] / f["new", 1] for _, f in rows.values())
         print(f"target two-thread scaling >= 1.6x (worst row, new kernel): {worst:.2f}x "
               f"{'PASS' if worst >= 1.6 else 'FAIL'}")
-    print(f"host check after the table: {host_scaling():.2f}x on 2 threads")
     proc = next(f for name, (_, f) in rows.items() if name.startswith("procedural"))
     r = min(proc["new", t] / proc["old", t] for t in threads)
     print(f"target no slower on the procedural room: {r:.2f}x {'PASS' if r >= 1.0 else 'FAIL'}")
