@@ -457,7 +457,7 @@ def test_serial_and_parallel_phases_give_the_same_image(monkeypatch, threshold):
     cam = look_camera(64, 48)
     images = []
     before = render_cpu.numba.get_num_threads()
-    assert render_cpu.set_threads(2) == 2       # the parallel passes run with two threads or more
+    assert render_cpu.set_threads(2) == 2       # per-tile sorting and parallel binning need two threads
     try:
         for below in (10**9, 0):
             monkeypatch.setattr(render_cpu, threshold, below)
