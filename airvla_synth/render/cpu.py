@@ -134,6 +134,63 @@ def _prefetch_row(typingctx, array, row):
     return sig, codegen
 
 
+
+@intrinsic
+def _as_float(typingctx, bits):
+    """The float64 whose IEEE-754 bits are the int64 ``bits`` (a bit cast, no conversion)."""
+    sig = types.float64(types.int64)
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.DoubleType())
+
+    return sig, codegen
+
+
+_LOG2E = 1.4426950408889634
+_LN2_HI = 6.93147180369123816490e-01   # ln 2 in two parts (Cody-Waite): k * _LN2_HI is exact for |k| < 2^11
+_LN2_LO = 1.90821492927058770002e-10
+_EXP_LANES = 8
+"""`_exp_lanes` evaluates this many exponentials at once: one AVX-512 vector of doubles."""
+
+
+@njit(cache=True, fastmath={"contract"}, inline="always")
+def _exp(x):
+    """exp(x) in float64 without a call or a branch, within 5e-16 relative (about 2 ulp) of glibc's
+    ``exp`` where the result is a normal number, 0 and inf where glibc gives them (subnormals
+    within rounding). x = k ln 2 + r with |r| <= ln 2 / 2, exp(r) by its degree-12 Taylor polynomial
+    (truncation < 2e-16), times 2^k built from its bits in two halves (so that the exponent field
+    never leaves its range for |x| <= 1400; x is clamped there, where exp is already 0 or inf)."""
+    x = min(max(x, -1400.0), 1400.0)
+    k = np.floor(x * _LOG2E + 0.5)
+    r = (x - k * _LN2_HI) - k * _LN2_LO
+    p = 1.0 / 479001600.0
+    p = p * r + 1.0 / 39916800.0
+    p = p * r + 1.0 / 3628800.0
+    p = p * r + 1.0 / 362880.0
+    p = p * r + 1.0 / 40320.0
+    p = p * r + 1.0 / 5040.0
+    p = p * r + 1.0 / 720.0
+    p = p * r + 1.0 / 120.0
+    p = p * r + 1.0 / 24.0
+    p = p * r + 1.0 / 6.0
+    p = p * r + 0.5
+    p = p * r + 1.0
+    p = p * r + 1.0
+    ki = np.int64(k)
+    half = ki >> 1
+    return p * _as_float((half + 1023) << 52) * _as_float((ki - half + 1023) << 52)
+
+
+@njit(cache=True, fastmath={"contract"})
+def _exp_lanes(lanes):
+    """``lanes[8 + i] = exp(lanes[i])`` for i < 8 (`_exp`): a loop LLVM turns into one pass of vector
+    instructions (glibc's scalar ``exp`` cannot be vectorized; six calls of it were a quarter of the
+    rasterizer's time at 1M Gaussians). Its own function so that the rasterizer's fast-math licences
+    (no inf, reassociation) do not reach the range reduction."""
+    for i in range(_EXP_LANES):
+        lanes[_EXP_LANES + i] = _exp(lanes[i])
+
+
 @dataclass(eq=False)
 class Prepared:
     """Camera-independent per-splat arrays (float32 unless noted): means [N, 3],
@@ -674,6 +731,7 @@ def _rasterize(offsets, pairs, rec, W, H, ntx, bg, order, out_rgb, out_depth, ou
         live = np.zeros(_TILE, np.int64)    # per tile row: bit c set while pixel (row, x0 + c) runs
         sort_tmp = np.empty(longest if sort_tiles else 0, np.uint64)
         sort_hist = np.empty((1 << _MAX_DIGIT_BITS) + 1, np.int64)
+        lanes = np.zeros(2 * _EXP_LANES)   # the pair's 6 exp arguments (2 lanes unused), then their values
         while True:
             kt = _fetch_add(queue, 0, 1)
             if kt >= n_tiles:
@@ -714,18 +772,22 @@ def _rasterize(offsets, pairs, rec, W, H, ntx, bg, order, out_rgb, out_depth, ou
                         continue
                 u, v = np.float64(rec[g, 0]), np.float64(rec[g, 1])
                 A, B, C = np.float64(rec[g, 2]), np.float64(rec[g, 3]), np.float64(rec[g, 4])
-                ea, eb, ec = math.exp(-A), math.exp(-B), math.exp(-C)
                 o = np.float64(rec[g, 5])
                 cr, cg, cb, cz = rec[g, 6], rec[g, 7], rec[g, 8], rec[g, 9]
                 # exp(-q/2) over the Gaussian's box by exact multiplicative recurrences: q is
                 # quadratic in the column and in the row, so stepping one pixel multiplies by a
                 # factor that itself changes by a constant exp(-A), exp(-B), exp(-C): 6 exp per
-                # Gaussian-tile pair, none per pixel
+                # Gaussian-tile pair, none per pixel, evaluated together as one vector
                 dx0 = gj0 + 0.5 - u
                 dy = gi0 + 0.5 - v
-                e_row = math.exp(-0.5 * (A * dx0 * dx0 + 2.0 * B * dx0 * dy + C * dy * dy))
-                s_row = math.exp(-0.5 * (C * (2.0 * dy + 1.0) + 2.0 * B * dx0))
-                r_row = math.exp(-0.5 * (A * (2.0 * dx0 + 1.0) + 2.0 * B * dy))
+                lanes[0] = -A
+                lanes[1] = -B
+                lanes[2] = -C
+                lanes[3] = -0.5 * (A * dx0 * dx0 + 2.0 * B * dx0 * dy + C * dy * dy)
+                lanes[4] = -0.5 * (C * (2.0 * dy + 1.0) + 2.0 * B * dx0)
+                lanes[5] = -0.5 * (A * (2.0 * dx0 + 1.0) + 2.0 * B * dy)
+                _exp_lanes(lanes)
+                ea, eb, ec, e_row, s_row, r_row = lanes[8], lanes[9], lanes[10], lanes[11], lanes[12], lanes[13]
                 for i in range(gi0, gi1 + 1):
                     e = e_row
                     r = r_row

@@ -591,3 +591,30 @@ def test_phase_times_add_up_to_the_render_and_change_nothing():
     once = dict(phases)
     render_cpu.render_prepared(*args, phase_seconds=phases)
     assert all(phases[k] > once[k] for k in once)
+
+
+def test_vector_exp_matches_numpy_over_the_whole_range():
+    """The rasterizer's per-pair exponentials (`_exp_lanes`, no libm call) against numpy's exp: within
+    5e-16 relative wherever the result is a normal number, 0 below the subnormal range, inf above
+    709.8, subnormals within their rounding, and exact at 0; each of the 8 lanes on its own value."""
+    from airvla_synth.render import cpu as render_cpu
+
+    rng = np.random.default_rng(3)
+    x = np.concatenate([rng.uniform(-708.0, 709.0, 40_000), rng.uniform(-40.0, 40.0, 40_000),
+                        rng.normal(0.0, 1e-6, 8_000),
+                        [0.0, -0.0, -745.2, -745.0, -740.0, -720.0, 709.7, 709.8, 710.0, -1e5, 1e5, -1400.0, 1400.0,
+                         1e-300, -1e-300, 1.0]])
+    x = np.concatenate([x, np.zeros(-len(x) % 8)])
+    got = np.empty_like(x)
+    lanes = np.zeros(16)
+    for i in range(0, len(x), 8):
+        lanes[:8] = x[i:i + 8]
+        render_cpu._exp_lanes(lanes)
+        got[i:i + 8] = lanes[8:]
+    with np.errstate(over="ignore", under="ignore"):
+        want = np.exp(x)
+    normal = (want >= np.finfo(float).tiny) & np.isfinite(want)
+    np.testing.assert_allclose(got[normal], want[normal], rtol=5e-16, atol=0)
+    np.testing.assert_array_equal(np.isinf(got), np.isinf(want))
+    np.testing.assert_allclose(got[~normal & ~np.isinf(want)], want[~normal & ~np.isinf(want)], rtol=0, atol=1e-322)
+    assert got[x == 0.0].tolist() == [1.0] * int((x == 0.0).sum())
