@@ -21,7 +21,7 @@ sphere per block of 256 Gaussians. `render_prepared` then runs per camera:
 3. `_count_tiles`, `_tile_starts`, `_fill_tiles`: contiguous chunks of the list count the 16 px
    tiles they touch, a prefix sum over (tile, chunk) gives each chunk its ranges, and the chunks
    write their entries into the tile lists, which are then contiguous and in the list's order (in
-   one thread below `_SERIAL_BINNING_BELOW` survivors: no parallel region to wake).
+   one thread below `_SERIAL_LISTS_BELOW` survivors, as is the gather: no parallel region to wake).
 4. `_rasterize`: tiles, costliest first; each tile's list depth sorted first when step 2 left it
    to the tiles; the records read through the entries' slots, fetched a few pairs ahead; per
    Gaussian-tile pair the pixels of the tile inside its
@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import math
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numba
@@ -658,14 +659,6 @@ def _count_tiles(tiles, n, ntx, counts, nthreads):
 
 
 @njit(cache=True)
-def _count_tiles_serial(tiles, n, ntx, counts, nthreads):
-    """`_count_tiles` in the calling thread (no parallel region)."""
-    nchunks = counts.shape[0]
-    for c in range(nchunks):
-        _count_chunk(tiles, c * n // nchunks, (c + 1) * n // nchunks, ntx, counts[c])
-
-
-@njit(cache=True)
 def _tile_starts(counts, starts, offsets):
     """``offsets`` [n_tiles + 1]: tile lists' bounds; ``starts[c, tile]``: where chunk c writes in it
     (chunks in order, so each list keeps the sorted order)."""
@@ -697,20 +690,28 @@ def _fill_tiles(entries, tiles, n, ntx, starts, pairs, nthreads):
             _fill_chunk(entries, tiles, c * n // nchunks, (c + 1) * n // nchunks, ntx, starts[c], pairs)
 
 
-@njit(cache=True)
-def _fill_tiles_serial(entries, tiles, n, ntx, starts, pairs, nthreads):
-    """`_fill_tiles` in the calling thread (no parallel region)."""
-    nchunks = starts.shape[0]
-    for c in range(nchunks):
-        _fill_chunk(entries, tiles, c * n // nchunks, (c + 1) * n // nchunks, ntx, starts[c], pairs)
+_SERIAL_LISTS_BELOW = 16_384
+"""With fewer survivors than this, the entries' gather and the binning (`_gather_entries`,
+`_count_tiles`, `_fill_tiles`) run in the calling thread alone (`_numba_threads(1)`: no parallel
+region, so no other thread to wake). On 2 cores under ``OMP_WAIT_POLICY=PASSIVE`` a parallel region
+first wakes the other thread, 70-90 us measured here (more when the machine is loaded), while the
+procedural room's 5-13k survivors take 0.02-0.03 ms to gather and 0.1-0.15 ms to bin in one thread
+(0.09-0.12 and 0.2-0.4 ms on two). The real splats' 44k-90k survivors go faster on two."""
 
 
-_SERIAL_BINNING_BELOW = 16_384
-"""Fewer survivors than this are binned (`_count_tiles`, `_fill_tiles`) in one thread, by the same
-per-chunk code called without a parallel region: on 2 cores, under ``OMP_WAIT_POLICY=PASSIVE``, a parallel
-region first wakes the other thread (70-90 us measured here, more when the machine is loaded),
-while binning the procedural room's 5-9k survivors takes 0.1-0.15 ms in one thread (0.2-0.4 ms on
-two). The real splats' 44k-90k survivors bin faster on two."""
+@contextmanager
+def _numba_threads(threads: int):
+    """Run numba's parallel regions of the block on ``threads`` threads (restored afterwards); with one,
+    a parallel function runs in the calling thread (about 2 us, against 70-90 us to wake another)."""
+    before = numba.get_num_threads()
+    if threads == before:
+        yield
+        return
+    numba.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        numba.set_num_threads(before)
 
 
 @njit(cache=True)
@@ -1024,23 +1025,24 @@ def render_prepared(prep: Prepared, T_CW: np.ndarray, fx: float, fy: float, cx: 
     ws = _project_view(prep, T_CW, fx, fy, cx, cy, W, H, np.array([x0, x0 + w, y0, y0 + h], np.int64), deg)
     lap("project")
     ntx, nworkers = ws["ntx"], ws["nthreads"]
-    sort_tiles = nworkers > 1 and int(ws["vcount"].sum()) >= _TILE_SORT_FROM
-    # the tile ranges in index order for per-tile sorting; else `_sort_all` gathers them in depth order
-    n = _gather_entries(ws["vcount"], ws["zkey"], ws["trange"], ws["entries"], ws["tiles"], sort_tiles)
-    if not sort_tiles:
-        _sort_all(ws["entries"], n, ws["spare"], ws["hist"], ws["trange"], ws["tiles"])
-    lap("sort")
-    count_tiles, fill_tiles = ((_count_tiles, _fill_tiles) if n >= _SERIAL_BINNING_BELOW
-                               else (_count_tiles_serial, _fill_tiles_serial))
-    count_tiles(ws["tiles"], n, ntx, ws["counts"], nworkers)
-    total = _tile_starts(ws["counts"], ws["starts"], ws["offsets"])
-    lap("count")
-    if ws["capacity"] < total:   # the Gaussian-tile pairs' entries, grown by 25 % steps
-        cap = int(total * 1.25) + 1024
-        ws.update(capacity=cap, pairs=np.empty(cap, np.uint64))
-    fill_tiles(ws["entries"], ws["tiles"], n, ntx, ws["starts"], ws["pairs"], nworkers)
-    longest = _tile_order(ws["offsets"], ws["order"])
-    lap("bin")
+    survivors = int(ws["vcount"].sum())
+    sort_tiles = nworkers > 1 and survivors >= _TILE_SORT_FROM
+    list_threads = 1 if survivors < _SERIAL_LISTS_BELOW else nworkers
+    with _numba_threads(list_threads):
+        # the tile ranges in index order for per-tile sorting; else `_sort_all` gathers them in depth order
+        n = _gather_entries(ws["vcount"], ws["zkey"], ws["trange"], ws["entries"], ws["tiles"], sort_tiles)
+        if not sort_tiles:
+            _sort_all(ws["entries"], n, ws["spare"], ws["hist"], ws["trange"], ws["tiles"])
+        lap("sort")
+        _count_tiles(ws["tiles"], n, ntx, ws["counts"], list_threads)
+        total = _tile_starts(ws["counts"], ws["starts"], ws["offsets"])
+        lap("count")
+        if ws["capacity"] < total:   # the Gaussian-tile pairs' entries, grown by 25 % steps
+            cap = int(total * 1.25) + 1024
+            ws.update(capacity=cap, pairs=np.empty(cap, np.uint64))
+        _fill_tiles(ws["entries"], ws["tiles"], n, ntx, ws["starts"], ws["pairs"], list_threads)
+        longest = _tile_order(ws["offsets"], ws["order"])
+        lap("bin")
     order = ws["order"]
     if window is not None:   # the window's tiles only, still costly first
         ty, tx = np.divmod(order, ntx)

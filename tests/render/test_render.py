@@ -443,10 +443,10 @@ def test_static_scene_renders_equal_the_concatenated_splat(n_scene):
     np.testing.assert_array_equal(alone.rgb, render(scene, cams[0], backend="cpu").rgb)
 
 
-@pytest.mark.parametrize("threshold", ["_TILE_SORT_FROM", "_SERIAL_BINNING_BELOW"])
+@pytest.mark.parametrize("threshold", ["_TILE_SORT_FROM", "_SERIAL_LISTS_BELOW"])
 def test_serial_and_parallel_phases_give_the_same_image(monkeypatch, threshold):
     """The cpu kernel depth sorts few survivors' whole list in one thread and many survivors' tile
-    lists in the rasterizer's threads, and bins few survivors in one thread: both ways give the same
+    lists in the rasterizer's threads, and gathers and bins few survivors in one thread: both ways give the same
     image (the same front-to-back order, ties by index included: a tenth of the depths are repeated;
     the same tile lists)."""
     from airvla_synth.render import cpu as render_cpu
