@@ -39,8 +39,9 @@ def render_external_episode(scene: Gaussians, T_WB: np.ndarray, apertures: np.nd
 
     ``T_WB`` [T, 4, 4] body poses, ``apertures`` [T] gripper apertures, ``background`` rgb as for
     `airvla_synth.render.api.render`; returns one `Render` (rgb, depth, alpha) per frame, each the
-    render of `scene_with_drone`. The room is prepared once per episode (`StaticScene`) and only
-    the drone per frame.
+    render of `scene_with_drone` (to float32 rounding of the drone's covariances). The room is
+    prepared once per episode (`StaticScene`), the drone once per distinct aperture in its body
+    frame, and moved to ``T_WB`` per frame.
     """
     T_WB = np.asarray(T_WB, float).reshape(-1, 4, 4)
     apertures = np.asarray(apertures, float).reshape(-1)
@@ -54,5 +55,5 @@ def render_external_episode(scene: Gaussians, T_WB: np.ndarray, apertures: np.nd
         a = float(np.clip(apertures[t], 0.0, 1.0))
         if a not in bodies:
             bodies[a] = drone_splat(a, parts=DRONE_PARTS)
-        out.extend(static.render(bodies[a].transformed(T_WB[t]), [camera], background))
+        out.extend(static.render(bodies[a], [camera], background, pose=T_WB[t]))
     return out

@@ -146,23 +146,33 @@ class StaticScene:
     ``StaticScene(scene, backend).render(part, cameras)`` gives the images of
     ``render_batch(Gaussians.concatenate([scene, part]), cameras)``; on the cpu backend the scene's
     camera-independent data (3D covariances, contiguous copies) are prepared once, only the part's per
-    call, and through a camera seen before (a fixed external view) the scene alone is kept and only the
-    window the part reaches is rendered again (`render_cpu.StaticPrepared.render_with_part`). Other
-    backends concatenate (their per-splat work is on the device).
+    call (with ``pose``, only moved per call), and through a camera seen before (a fixed external view)
+    the scene alone is kept and only the window the part reaches is rendered again
+    (`render_cpu.StaticPrepared.render_with_part`). Other backends concatenate (their per-splat work is
+    on the device).
     """
 
     def __init__(self, scene: Gaussians, backend: str = "auto") -> None:
         self.scene = scene
         self.backend = resolve_backend(backend)
         self._cpu = None
+        self._parts: dict[int, tuple[Gaussians, object]] = {}   # id(part) -> (part, its cpu Prepared)
         if self.backend == "cpu":
             from airvla_synth.render import cpu as render_cpu  # lazy: numba compiles on import
 
             self._cpu = render_cpu.StaticPrepared(render_cpu.prepare(scene))
 
     def render(self, part: Gaussians | None, cameras: list[Camera], background=None,
-               sh_degree: int | None = None) -> list[Render]:
-        """Render ``cameras`` of the scene plus ``part`` (world frame; None = the scene alone)."""
+               sh_degree: int | None = None, pose: np.ndarray | None = None) -> list[Render]:
+        """Render ``cameras`` of the scene plus ``part`` (world frame; None = the scene alone).
+
+        ``pose`` (4x4 rigid, the part's frame -> world): ``part`` is then given in its own frame and
+        rendered at ``pose``, as ``part.transformed(pose)`` would be. On the cpu backend a degree-0
+        part (the drone) is then prepared once per part object and moved per call
+        (`render_cpu.Prepared.moved`; equal to preparing the moved splat to float32 rounding), the
+        cheap path for one asset flown through many frames; keep passing the same object."""
+        if pose is not None and part is not None and (self._cpu is None or part.sh_degree != 0):
+            part, pose = part.transformed(pose), None
         if self._cpu is None:
             g = self.scene if part is None else Gaussians.concatenate([self.scene, part])
             return render_batch(g, cameras, self.backend, background, sh_degree)
@@ -172,6 +182,11 @@ class StaticScene:
         if part is None:
             return [_finish(*render_cpu.render_prepared(self._cpu.scene, c.T_CW, c.fx, c.fy, c.cx, c.cy, c.width,
                                                          c.height, bg, sh_degree)) for c in cameras]
-        prep = render_cpu.prepare(part)
+        if pose is None:
+            prep = render_cpu.prepare(part)
+        else:
+            if id(part) not in self._parts:   # the part is held, so its id stays its own
+                self._parts[id(part)] = (part, render_cpu.prepare(part))
+            prep = self._parts[id(part)][1].moved(pose)
         return [_finish(*self._cpu.render_with_part(prep, c.T_CW, c.fx, c.fy, c.cx, c.cy, c.width, c.height, bg,
                                                     sh_degree)) for c in cameras]

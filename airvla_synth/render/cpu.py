@@ -232,6 +232,50 @@ class Prepared:
             self.block_centre, self.block_radius, self.block_reach = np.empty((nb, 3)), np.empty(nb), np.empty(nb)
             _block_bounds(self.means, self.reach, 0, self.block_centre, self.block_radius, self.block_reach)
 
+    def moved(self, T: np.ndarray) -> Prepared:
+        """This splat moved by the rigid transform ``T`` (4x4, its frame -> world, rotation block
+        orthonormal): means ``R m + t`` and covariances ``R Sigma R^T`` (in float64, stored float32 as
+        `prepare` stores them); opacities, qmax, reach and degree-0 colours do not change under a rigid
+        motion and are shared, not copied. Equals ``prepare(g.transformed(T))`` to float32 rounding
+        (there the covariance is built from the rotated quaternion) at a fraction of its cost: the
+        moving drone of the external view, prepared once in its body frame, per frame. Degree 0
+        only (ValueError otherwise: view-dependent colour would need its SH rotated, see
+        `Gaussians.transformed`)."""
+        if self.sh_degree != 0:
+            raise ValueError(f"Prepared.moved needs a degree-0 splat (view-independent colour), got degree "
+                             f"{self.sh_degree}: use prepare(gaussians.transformed(T))")
+        T = np.asarray(T, dtype=np.float64)
+        if T.shape != (4, 4):
+            raise ValueError(f"T must be a 4x4 rigid transform, got shape {T.shape}")
+        columns = np.empty_like(self.columns)
+        _move_columns(self.columns, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), columns)
+        return Prepared(columns[_MX:_MZ + 1].T, columns[_SXX:_SZZ + 1].T, self.opacities, self.sh, 0, self.qmax,
+                        columns[_REACH], self.colors0, columns=columns)
+
+
+@njit(cache=True)
+def _move_columns(columns, R, t, out):
+    """`Prepared.moved`'s columns: means R m + t, covariances R Sigma R^T (upper triangle), reach
+    copied."""
+    p = np.empty((3, 3))
+    for g in range(columns.shape[1]):
+        mx, my, mz = columns[_MX, g], columns[_MY, g], columns[_MZ, g]
+        for i in range(3):
+            out[_MX + i, g] = R[i, 0] * mx + R[i, 1] * my + R[i, 2] * mz + t[i]
+        sxx, sxy, sxz = np.float64(columns[_SXX, g]), np.float64(columns[_SXY, g]), np.float64(columns[_SXZ, g])
+        syy, syz, szz = np.float64(columns[_SYY, g]), np.float64(columns[_SYZ, g]), np.float64(columns[_SZZ, g])
+        # P = R Sigma (rows), then the upper triangle of P R^T
+        for i in range(3):
+            p[i, 0] = R[i, 0] * sxx + R[i, 1] * sxy + R[i, 2] * sxz
+            p[i, 1] = R[i, 0] * sxy + R[i, 1] * syy + R[i, 2] * syz
+            p[i, 2] = R[i, 0] * sxz + R[i, 1] * syz + R[i, 2] * szz
+        k = _SXX
+        for i in range(3):
+            for j in range(i, 3):
+                out[k, g] = p[i, 0] * R[j, 0] + p[i, 1] * R[j, 1] + p[i, 2] * R[j, 2]
+                k += 1
+        out[_REACH, g] = columns[_REACH, g]
+
 
 PER_SPLAT_ARRAYS = ("means", "cov3d", "opacities", "qmax", "reach", "colors0")
 """The `Prepared` arrays with one row per Gaussian besides ``sh`` (joined by `StaticPrepared`)."""

@@ -443,6 +443,47 @@ def test_static_scene_renders_equal_the_concatenated_splat(n_scene):
     np.testing.assert_array_equal(alone.rgb, render(scene, cams[0], backend="cpu").rgb)
 
 
+def test_moved_prepared_splat_equals_preparing_the_moved_splat():
+    """`Prepared.moved(T)` (means and covariances moved, the rest shared) equals `prepare` of the
+    moved splat to float32 rounding; a splat with view-dependent colour is refused."""
+    from airvla_synth.render import cpu as render_cpu
+
+    g = random_scene(np.random.default_rng(5), 700, degree=0)
+    T = geo.make_transform(geo.quat_to_rotmat(geo.quat_from_yaw(0.7)) @ geo.quat_to_rotmat(
+        np.array([np.cos(0.3), np.sin(0.3), 0.0, 0.0])), [0.4, -1.2, 2.0])
+    got, want = render_cpu.prepare(g).moved(T), render_cpu.prepare(g.transformed(T))
+    np.testing.assert_allclose(got.means, want.means, rtol=0, atol=2e-6)
+    scale = np.abs(want.cov3d).max(axis=1, keepdims=True)
+    np.testing.assert_allclose(got.cov3d / scale, want.cov3d / scale, rtol=0, atol=2e-6)
+    for name in ("reach", "qmax", "colors0", "opacities", "block_radius", "block_reach"):
+        np.testing.assert_allclose(getattr(got, name), getattr(want, name), rtol=1e-5, err_msg=name)
+    np.testing.assert_allclose(got.block_centre, want.block_centre, atol=2e-6)
+    with pytest.raises(ValueError, match="degree-0"):
+        render_cpu.prepare(random_scene(np.random.default_rng(6), 10, degree=1)).moved(T)
+
+
+@pytest.mark.parametrize("degree", [0, 1])
+def test_static_scene_renders_a_posed_part_as_the_moved_part(degree):
+    """`StaticScene.render(part, pose=T)` (the part in its own frame, prepared once and moved per call
+    on the cpu backend) gives the images of rendering ``part.transformed(T)``: to float32 rounding
+    for a degree-0 part, exactly for one with view-dependent colour (which is moved as Gaussians)."""
+    from airvla_synth.render.api import StaticScene
+
+    scene = random_scene(np.random.default_rng(7), 600, degree=1)
+    part = random_scene(np.random.default_rng(8), 60, degree=degree, spread=0.3, depth=(-0.3, 0.3))
+    posed, moved = StaticScene(scene, "cpu"), StaticScene(scene, "cpu")
+    cam = look_camera(64, 48)
+    for x, yaw in ((-0.3, 0.0), (0.0, 0.8), (0.35, 2.0)):
+        T = geo.make_transform(geo.quat_to_rotmat(geo.quat_from_yaw(yaw)), [x, 0.1, 2.5])
+        a = posed.render(part, [cam], pose=T)[0]
+        b = moved.render(part.transformed(T), [cam])[0]
+        assert np.abs(b.rgb - render(scene, cam, backend="cpu").rgb).max() > 0.05   # the part is in view
+        if degree == 0:
+            assert psnr(a.rgb, b.rgb) >= 90.0 and np.abs(a.alpha - b.alpha).max() < 1e-4
+        else:
+            np.testing.assert_array_equal(a.rgb, b.rgb)
+
+
 @pytest.mark.parametrize("threshold", ["_TILE_SORT_FROM", "_SERIAL_LISTS_BELOW"])
 def test_serial_and_parallel_phases_give_the_same_image(monkeypatch, threshold):
     """The cpu kernel depth sorts few survivors' whole list in one thread and many survivors' tile
