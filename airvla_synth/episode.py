@@ -111,6 +111,14 @@ class Views:
     timings: dict[str, float] = field(default_factory=dict)
 
 
+def _frames_uint8(renders) -> np.ndarray:
+    """uint8 [F, H, W, 3] of the renders' rgb (`to_uint8` frame by frame, no float copy of the episode)."""
+    out = np.empty((len(renders), *renders[0].rgb.shape), np.uint8)
+    for k, r in enumerate(renders):
+        out[k] = to_uint8(r.rgb)
+    return out
+
+
 def render_views(config, spec, gaussians, frames: FrameStates, library,
                  sizes: dict[str, ImageSize] | None = None,
                  on_view: Callable[[str, np.ndarray], None] | None = None) -> Views:
@@ -140,15 +148,16 @@ def render_views(config, spec, gaussians, frames: FrameStates, library,
     for cam in (c for c in ("forward", "downward") if c in sizes):
         cams = rig.cameras_along(cam, T_WB, sizes[cam])
         renders = render_batch(gaussians, cams, backend=config.render.backend, background=background)
-        images[cam] = np.stack([r.rgb for r in renders], dtype=np.float32)
-        if cam == "forward":
-            final(cam, images[cam])
+        if cam == "forward":   # final as rendered: straight to bytes, frame by frame (no float stack)
+            final(cam, _frames_uint8(renders))
+        else:                  # composited first, in float
+            images[cam] = np.stack([r.rgb for r in renders], dtype=np.float32)
     external_start = time.perf_counter()
     if "external" in sizes:
         external = rig.camera("external", None, sizes["external"])
         renders = render_external_episode(gaussians, T_WB, frames.aperture, external, backend=config.render.backend,
                                           background=background)
-        final("external", np.stack([r.rgb for r in renders], dtype=np.float32))
+        final("external", _frames_uint8(renders))
     timings["render"] = time.perf_counter() - start
     timings["render_external"] = time.perf_counter() - external_start  # part of "render"
 
