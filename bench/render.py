@@ -130,15 +130,21 @@ def fps(fn: Callable[[Camera], object], cams: list[Camera], frames: int) -> floa
 def paired_fps(fns: dict, cams: list[Camera], rounds: int) -> dict:
     """Frames/s of each renderer in ``fns`` over ``cams``: every camera is rendered by each renderer in
     turn, ``rounds`` times, and each (renderer, camera) keeps its fastest wall time, so a load spike
-    on a shared machine hits the renderers alike and a spike in one round is discarded."""
+    on a shared machine hits the renderers alike and a spike in one round is discarded. The turn
+    order rotates from one camera to the next, so no renderer always runs right after the same other
+    one (whose arrays it has to evict from the cache: at 1M Gaussians the splat-order renderer, always
+    right after the other new one, came out 12 % slower than it, while timed on their own the two
+    orders were equally fast, 15.8-16.5 against 16.0-17.9 ms a frame)."""
     for fn in fns.values():
         fn(cams[0])  # warm-up (compile, scratch arrays)
+    names = list(fns)
     best = {name: [float("inf")] * len(cams) for name in fns}
-    for _ in range(rounds):
+    for r in range(rounds):
         for k, cam in enumerate(cams):
-            for name, fn in fns.items():
+            shift = (r * len(cams) + k) % len(names)
+            for name in names[shift:] + names[:shift]:
                 t0 = time.perf_counter()
-                fn(cam)
+                fns[name](cam)
                 best[name][k] = min(best[name][k], time.perf_counter() - t0)
     return {name: len(cams) / sum(times) for name, times in best.items()}
 
@@ -294,8 +300,8 @@ def main() -> None:
         return
     has_gsplat = gsplat_available()
     print(f"numba threads available: {numba.config.NUMBA_NUM_THREADS}; {args.size} px; {frames} cameras per scene, "
-          f"each rendered {rounds} times by old, new and new in the splat order at 1 and 2 threads in turn, "
-          "fastest kept; "
+          f"each rendered {rounds} times by old, new and new in the splat order at 1 and 2 threads in turn "
+          "(the order rotating per camera), fastest kept; "
           f"old = bench/render_baseline_kernel.py (frozen), new = airvla_synth/render/cpu.py")
     print(f"host check: a pure compute loop runs {host_scaling():.2f}x as fast on 2 threads as on 1")
     cols = [f"{k} {t}t" for t in threads for k in ("old", "new")]
