@@ -154,7 +154,7 @@ _EXP_LANES = 8
 """`_exp_lanes` evaluates this many exponentials at once: one AVX-512 vector of doubles."""
 
 
-@njit(cache=True, fastmath={"contract"}, inline="always")
+@njit(nogil=True, cache=True, fastmath={"contract"}, inline="always")
 def _exp(x):
     """exp(x) in float64 without a call or a branch, within 5e-16 relative (about 2 ulp) of glibc's
     ``exp`` where the result is a normal number, 0 and inf where glibc gives them (subnormals
@@ -182,7 +182,7 @@ def _exp(x):
     return p * _as_float((half + 1023) << 52) * _as_float((ki - half + 1023) << 52)
 
 
-@njit(cache=True, fastmath={"contract"})
+@njit(nogil=True, cache=True, fastmath={"contract"})
 def _exp_lanes(lanes):
     """``lanes[8 + i] = exp(lanes[i])`` for i < 8 (`_exp`): a loop LLVM turns into one pass of vector
     instructions (glibc's scalar ``exp`` cannot be vectorized; six calls of it were a quarter of the
@@ -253,7 +253,7 @@ class Prepared:
                         columns[_REACH], self.colors0, columns=columns)
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _move_columns(columns, R, t, out):
     """`Prepared.moved`'s columns: means R m + t, covariances R Sigma R^T (upper triangle), reach
     copied."""
@@ -281,7 +281,7 @@ PER_SPLAT_ARRAYS = ("means", "cov3d", "opacities", "qmax", "reach", "colors0")
 """The `Prepared` arrays with one row per Gaussian besides ``sh`` (joined by `StaticPrepared`)."""
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, nogil=True, cache=True)
 def _cov3d(quats, scales, out):
     """out[n] = upper triangle (xx xy xz yy yz zz) of R S S^T R^T; R from the normalised (w, x, y, z)
     quaternion with the formula of `airvla_synth.geometry.quat_to_rotmat` (checked in the tests)."""
@@ -302,7 +302,7 @@ def _cov3d(quats, scales, out):
         out[n, 5] = r20 * r20 * sx + r21 * r21 * sy + r22 * r22 * sz
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, nogil=True, cache=True)
 def _per_splat(scales, opac, sh, qmax, reach, colors0):
     """qmax, reach and colors0 of `Prepared` (same float64 arithmetic as the per-camera kernel)."""
     for n in prange(opac.shape[0]):
@@ -319,7 +319,7 @@ def _per_splat(scales, opac, sh, qmax, reach, colors0):
             colors0[n, ch] = max(_C0 * sh[n, 0, ch] + 0.5, 0.0)
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _block_bounds(means, reach, b0, centre, radius, block_reach):
     """Bounding spheres (centre, radius, m) and largest reach of blocks b0.. of ``means``."""
     n = means.shape[0]
@@ -356,7 +356,7 @@ def prepare(g: Gaussians) -> Prepared:
     return Prepared(np.ascontiguousarray(g.means, np.float32), cov, opac, sh, g.sh_degree, qmax, reach, colors0)
 
 
-@njit(cache=True, inline="always")
+@njit(nogil=True, cache=True, inline="always")
 def _sh_channel(sh, g, ch, deg, x, y, z):
     r = _C0 * sh[g, 0, ch]
     if deg > 0:
@@ -375,7 +375,7 @@ def _sh_channel(sh, g, ch, deg, x, y, z):
     return max(r + 0.5, 0.0)
 
 
-@njit(parallel=True, cache=True, fastmath={"arcp", "contract"}, error_model="numpy")
+@njit(parallel=True, nogil=True, cache=True, fastmath={"arcp", "contract"}, error_model="numpy")
 def _project(columns, opac, qmax, colors0, sh, deg, R, t, campos, fx, fy, cx, cy, W, H, window, nthreads,
              block_centre, block_radius, block_reach, rec, zkey, trange, vcount):
     """Screen records of the Gaussians that reach the image, compacted per block: the k-th such
@@ -569,7 +569,7 @@ procedural room is 7 % slower per tile (its large Gaussians touch 3-4 tiles each
 whole list is always sorted once."""
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, nogil=True, cache=True)
 def _gather_entries(vcount, zkey, trange, entries, tiles, with_tiles):
     """The valid slots (see `_project`) in slot order (= Gaussian index order) as depth-sort entries
     (`_SLOT_BITS`), and, when ``with_tiles``, their packed tile ranges in ``tiles``; returns their
@@ -590,7 +590,7 @@ def _gather_entries(vcount, zkey, trange, entries, tiles, with_tiles):
     return base[nb]
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _sort_range(pairs, lo, hi, tmp, hist):
     """Sort ``pairs[lo:hi]`` (entries, `_SLOT_BITS`, in slot order) front to back: by z, ties by slot.
     Short lists by insertion; longer ones by a stable LSD radix sort of the key less the list's
@@ -653,7 +653,7 @@ def _sort_range(pairs, lo, hi, tmp, hist):
             pairs[lo + a] = src[a]
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _sort_all(entries, n, spare, hist, trange, tiles):
     """The first n entries sorted front to back (`_sort_range`) and ``tiles`` their packed tile ranges
     in that order, in one thread."""
@@ -662,7 +662,7 @@ def _sort_all(entries, n, spare, hist, trange, tiles):
         tiles[q] = trange[np.int64(entries[q] & _SLOT_MASK)]
 
 
-@njit(cache=True, inline="always")
+@njit(nogil=True, cache=True, inline="always")
 def _count_chunk(tiles, lo, hi, ntx, cnt):
     """``cnt[tile]`` = boxes touching the tile among entries lo..hi-1."""
     cnt[:] = 0
@@ -674,7 +674,7 @@ def _count_chunk(tiles, lo, hi, ntx, cnt):
                 cnt[tyy * ntx + txx] += 1
 
 
-@njit(cache=True, inline="always")
+@njit(nogil=True, cache=True, inline="always")
 def _fill_chunk(entries, tiles, lo, hi, ntx, pos, pairs):
     """Entries lo..hi-1 written into the tile lists at ``pos[tile]`` (advanced)."""
     for k in range(lo, hi):
@@ -689,7 +689,7 @@ def _fill_chunk(entries, tiles, lo, hi, ntx, pos, pairs):
                 pairs[q] = s
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, nogil=True, cache=True)
 def _count_tiles(tiles, n, ntx, counts, nthreads):
     """``counts[c, tile]``: boxes touching the tile among the c-th contiguous chunk of the entries."""
     nchunks = counts.shape[0]
@@ -702,7 +702,7 @@ def _count_tiles(tiles, n, ntx, counts, nthreads):
             _count_chunk(tiles, c * n // nchunks, (c + 1) * n // nchunks, ntx, counts[c])
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _tile_starts(counts, starts, offsets):
     """``offsets`` [n_tiles + 1]: tile lists' bounds; ``starts[c, tile]``: where chunk c writes in it
     (chunks in order, so each list keeps the sorted order)."""
@@ -717,7 +717,7 @@ def _tile_starts(counts, starts, offsets):
     return total
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, nogil=True, cache=True)
 def _fill_tiles(entries, tiles, n, ntx, starts, pairs, nthreads):
     """Write each entry (`_gather_entries`, in slot order) into the lists of the tiles its box touches:
     ``pairs`` (uint64, one per Gaussian-tile pair), each chunk in its own ranges (``starts`` is
@@ -758,7 +758,7 @@ def _numba_threads(threads: int):
         numba.set_num_threads(before)
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _tile_order(offsets, order):
     """Tiles by decreasing pair count: the order the threads take them in, so the costly tiles start
     first and the cheap ones fill the gaps at the end. Returns the longest tile list's length."""
@@ -767,7 +767,7 @@ def _tile_order(offsets, order):
     return cost.max()
 
 
-@njit(parallel=True, cache=True, fastmath=True)
+@njit(parallel=True, nogil=True, cache=True, fastmath=True)
 def _rasterize(offsets, pairs, rec, W, H, ntx, bg, order, out_rgb, out_depth, out_alpha, nthreads, sort_tiles,
                longest):
     queue = np.zeros(1, np.int64)
@@ -953,7 +953,7 @@ class StaticPrepared:
         return buf
 
 
-@njit(cache=True)
+@njit(nogil=True, cache=True)
 def _box_union(rec, vcount):
     """(j0, j1, i0, i1): the union of the pixel boxes of `_project`'s valid records (j0 > j1 when
     there are none)."""
