@@ -29,7 +29,7 @@ from airvla_synth.dynamics.state import ATTITUDE, POSITION
 from airvla_synth.export import schema
 from airvla_synth.export.lerobot import EpisodeData
 from airvla_synth.pixels import to_uint8
-from airvla_synth.render.api import render_batch
+from airvla_synth.render.api import Render, render_batch
 from airvla_synth.scene.cameras import CAMERA_NAMES, CameraRig, ImageSize
 
 
@@ -111,7 +111,7 @@ class Views:
     timings: dict[str, float] = field(default_factory=dict)
 
 
-def _frames_uint8(renders) -> np.ndarray:
+def _frames_uint8(renders: list[Render]) -> np.ndarray:
     """uint8 [F, H, W, 3] of the renders' rgb (`to_uint8` frame by frame, no float copy of the episode)."""
     out = np.empty((len(renders), *renders[0].rgb.shape), np.uint8)
     for k, r in enumerate(renders):
