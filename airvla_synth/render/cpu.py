@@ -25,7 +25,8 @@ sphere per block of 256 Gaussians. `render_prepared` then runs per camera:
 4. `_rasterize`: tiles, costliest first; each tile's list depth sorted first when step 2 left it
    to the tiles; the records read through the entries' slots, fetched a few pairs ahead; per
    Gaussian-tile pair the pixels of the tile inside its
-   box, exp(-q/2) by exact multiplicative recurrences (no per-pixel transcendental), a branch-free
+   box, exp(-q/2) by exact multiplicative recurrences (no per-pixel transcendental; the pair's six
+   exps as one vector, `_exp_lanes`), a branch-free
    skip of alpha < 1/255, per-pixel early stop at T < 1e-4 and a tile stop when all have stopped.
    A bit mask per tile row of the pixels still running bounds the work once pixels have stopped: a
    Gaussian over stopped pixels only is skipped whole, and in each row only the span from the first
