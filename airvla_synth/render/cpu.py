@@ -237,11 +237,12 @@ class Prepared:
         """This splat moved by the rigid transform ``T`` (4x4, its frame -> world, rotation block
         orthonormal): means ``R m + t`` and covariances ``R Sigma R^T`` (in float64, stored float32 as
         `prepare` stores them); opacities, qmax, reach and degree-0 colours do not change under a rigid
-        motion and are shared, not copied. Equals ``prepare(g.transformed(T))`` to float32 rounding
-        (there the covariance is built from the rotated quaternion) at a fraction of its cost: the
-        moving drone of the external view, prepared once in its body frame, per frame. Degree 0
-        only (ValueError otherwise: view-dependent colour would need its SH rotated, see
-        `Gaussians.transformed`)."""
+        motion and are shared, not copied, and so are the scratch arrays (``workspace``: render one
+        of this splat and its moved copies at a time), so a moved copy per frame allocates nothing
+        but its columns. Equals ``prepare(g.transformed(T))`` to float32 rounding (there the
+        covariance is built from the rotated quaternion) at a fraction of its cost: the moving drone
+        of the external view, prepared once in its body frame, per frame. Degree 0 only (ValueError
+        otherwise: view-dependent colour would need its SH rotated, see `Gaussians.transformed`)."""
         if self.sh_degree != 0:
             raise ValueError(f"Prepared.moved needs a degree-0 splat (view-independent colour), got degree "
                              f"{self.sh_degree}: use prepare(gaussians.transformed(T))")
@@ -251,7 +252,7 @@ class Prepared:
         columns = np.empty_like(self.columns)
         _move_columns(self.columns, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), columns)
         return Prepared(columns[_MX:_MZ + 1].T, columns[_SXX:_SZZ + 1].T, self.opacities, self.sh, 0, self.qmax,
-                        columns[_REACH], self.colors0, columns=columns)
+                        columns[_REACH], self.colors0, columns=columns, workspace=self.workspace)
 
 
 @njit(nogil=True, cache=True)
@@ -752,11 +753,11 @@ def _numba_threads(threads: int):
     if threads == before:
         yield
         return
-    numba.set_num_threads(threads)
+    set_threads(threads)
     try:
         yield
     finally:
-        numba.set_num_threads(before)
+        set_threads(before)
 
 
 @njit(nogil=True, cache=True)
