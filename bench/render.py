@@ -32,7 +32,7 @@ os.environ.setdefault("KMP_BLOCKTIME", "0")
 import argparse  # noqa: E402
 import dataclasses  # noqa: E402
 import time  # noqa: E402
-from collections.abc import Callable  # noqa: E402
+from collections.abc import Callable, Iterable, Iterator  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -127,22 +127,24 @@ def fps(fn: Callable[[Camera], object], cams: list[Camera], frames: int) -> floa
     return frames / (time.perf_counter() - t0)
 
 
-def paired_fps(fns: dict, cams: list[Camera], rounds: int) -> dict:
+def paired_fps(fns: dict, cams: list[Camera], rounds: int, seed: int = 0) -> dict:
     """Frames/s of each renderer in ``fns`` over ``cams``: every camera is rendered by each renderer in
     turn, ``rounds`` times, and each (renderer, camera) keeps its fastest wall time, so a load spike
     on a shared machine hits the renderers alike and a spike in one round is discarded. The turn
-    order rotates from one camera to the next, so no renderer always runs right after the same other
-    one (whose arrays it has to evict from the cache: at 1M Gaussians the splat-order renderer, always
-    right after the other new one, came out 12 % slower than it, while timed on their own the two
-    orders were equally fast, 15.8-16.5 against 16.0-17.9 ms a frame)."""
+    order is drawn afresh (seeded) for each camera of each round, so each renderer follows every other
+    one about equally often. (A turn order rotated from camera to camera keeps each renderer's
+    successor; with it the splat-order renderer, always right after the other current one, came out
+    8-12 % slower than it at 1M Gaussians in the full table's runs, while the two timed on their own
+    were equally fast.)"""
     for fn in fns.values():
         fn(cams[0])  # warm-up (compile, scratch arrays)
     names = list(fns)
+    rng = np.random.default_rng(seed)
     best = {name: [float("inf")] * len(cams) for name in fns}
-    for r in range(rounds):
+    for _ in range(rounds):
         for k, cam in enumerate(cams):
-            shift = (r * len(cams) + k) % len(names)
-            for name in names[shift:] + names[:shift]:
+            for i in rng.permutation(len(names)):
+                name = names[i]
                 t0 = time.perf_counter()
                 fns[name](cam)
                 best[name][k] = min(best[name][k], time.perf_counter() - t0)
@@ -203,28 +205,28 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
     return float("inf") if mse == 0 else 10.0 * np.log10(1.0 / mse)
 
 
-def bench_scenes(size: int, count: int, splats: Path, quick: bool) -> list[BenchScene]:
-    """The table's scenes (real splats only when present in ``splats``)."""
+def bench_scenes(size: int, count: int, splats: Path, quick: bool) -> Iterator[BenchScene]:
+    """The table's scenes, made one at a time as they are timed (real splats only when present in
+    ``splats``), so that only one tiled room is in memory at once."""
     from airvla_synth.splats.ply import load_ply
 
-    scenes = [procedural_room(50_000, size, count)]
     guitar, donut = splats / "guitar.compressed.ply", splats / "donut.ply"
-    if guitar.exists():
-        g = load_ply(guitar)
-        scenes.append(object_scene("guitar", g, size, count))
-        scenes.append(tiled_room("guitar", g, 5, size, count))
+    for path in (guitar, donut):
+        if not path.exists():
+            print(f"(no {path}: its rows skipped)")
+    yield procedural_room(50_000, size, count)
+    g = load_ply(guitar) if guitar.exists() else None
+    if g is not None:
+        yield object_scene("guitar", g, size, count)
+    if donut.exists():
+        yield object_scene("donut", load_ply(donut), size, count)
+    if g is not None:
+        yield tiled_room("guitar", g, 5, size, count)
         if not quick:
             big = tiled_room("guitar", g, 11, size, count)
-            scenes.append(big)
+            yield big
             shuffled = big.gaussians.subset(np.random.default_rng(0).permutation(len(big.gaussians)))
-            scenes.append(BenchScene(big.name.replace("x11", "x11 shuffled"), shuffled, big.cameras))
-    else:
-        print(f"(no {guitar}: guitar rows skipped)")
-    if donut.exists():
-        scenes.insert(2, object_scene("donut", load_ply(donut), size, count))
-    else:
-        print(f"(no {donut}: donut row skipped)")
-    return scenes
+            yield BenchScene(big.name.replace("x11", "x11 shuffled"), shuffled, big.cameras)
 
 
 def phase_ms(kernel, prep, cams: list[Camera], size: int, rounds: int, threads: list[int]) -> dict[int, dict]:
@@ -250,7 +252,7 @@ def phase_ms(kernel, prep, cams: list[Camera], size: int, rounds: int, threads: 
     return out
 
 
-def print_phases(kernel, scenes: list[BenchScene], size: int, threads: list[int], rounds: int) -> None:
+def print_phases(kernel, scenes: Iterable[BenchScene], size: int, threads: list[int], rounds: int) -> None:
     """Per scene (in the splat stage's order) the kernel's ms per frame in each phase, per thread count,
     and the two-thread scaling of each phase."""
     from airvla_synth.splats.order import in_spatial_order
@@ -301,7 +303,7 @@ def main() -> None:
     has_gsplat = gsplat_available()
     print(f"numba threads available: {numba.config.NUMBA_NUM_THREADS}; {args.size} px; {frames} cameras per scene, "
           f"each rendered {rounds} times by old, new and new in the splat order at 1 and 2 threads in turn "
-          "(the order rotating per camera), fastest kept; "
+          "(in a turn order drawn per camera), fastest kept; "
           f"old = bench/render_baseline_kernel.py (frozen), new = airvla_synth/render/cpu.py")
     print(f"host check: a pure compute loop runs {host_scaling():.2f}x as fast on 2 threads as on 1")
     cols = [f"{k} {t}t" for t in threads for k in ("old", "new")]
@@ -345,6 +347,7 @@ def main() -> None:
         ordered_rows[scene.name] = f_ord
         if torch_scene is None:
             torch_scene = scene
+        del preps, g, scene   # this scene's splat, prepared copies and scratch arrays, before the next is made
     print("scenes: procedural = the gate_left room as the pipeline builds it; guitar / donut = real trained "
           "splats seen from orbiting cameras; guitar xK = K rotated copies on a floor grid, cameras inside "
           f"looking round; numba threading layer: {numba.threading_layer()}")

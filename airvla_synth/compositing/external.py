@@ -14,7 +14,7 @@ from collections.abc import Sequence
 import numpy as np
 from tqdm import tqdm
 
-from airvla_synth.render.api import Render, StaticScene
+from airvla_synth.render.api import POSED_PARTS_KEPT, Render, StaticScene
 from airvla_synth.scene.cameras import Camera
 from airvla_synth.splats.drone_asset import drone_splat
 from airvla_synth.splats.gaussians import Gaussians
@@ -41,19 +41,22 @@ def render_external_episode(scene: Gaussians, T_WB: np.ndarray, apertures: np.nd
     `airvla_synth.render.api.render`; returns one `Render` (rgb, depth, alpha) per frame, each the
     render of `scene_with_drone` (to float32 rounding of the drone's covariances). The room is
     prepared once per episode (`StaticScene`), the drone once per distinct aperture in its body
-    frame, and moved to ``T_WB`` per frame.
+    frame (the last `POSED_PARTS_KEPT` apertures' assets kept, as `StaticScene` keeps their prepared
+    data), and moved to ``T_WB`` per frame.
     """
     T_WB = np.asarray(T_WB, float).reshape(-1, 4, 4)
     apertures = np.asarray(apertures, float).reshape(-1)
     if len(apertures) != len(T_WB):
         raise ValueError(f"{len(apertures)} apertures for {len(T_WB)} poses")
-    bodies: dict[float, Gaussians] = {}  # the asset per distinct aperture, built once
+    bodies: dict[float, Gaussians] = {}  # the asset per recent distinct aperture, oldest first
     frames = tqdm(range(len(T_WB)), desc="external view", unit="frame", disable=not progress)
     static = StaticScene(scene, backend)
     out = []
     for t in frames:
         a = float(np.clip(apertures[t], 0.0, 1.0))
         if a not in bodies:
+            if len(bodies) >= POSED_PARTS_KEPT:
+                del bodies[next(iter(bodies))]
             bodies[a] = drone_splat(a, parts=DRONE_PARTS)
         out.extend(static.render(bodies[a], [camera], background, pose=T_WB[t]))
     return out

@@ -140,7 +140,7 @@ def render_batch(gaussians: Gaussians, cameras: list[Camera], backend: str = "au
     return [_finish(*r) for r in render_gsplat.render_batch(gaussians, cameras, bg, sh_degree)]
 
 
-_POSED_PARTS_KEPT = 16
+POSED_PARTS_KEPT = 16
 """`StaticScene` keeps the prepared data of this many posed parts (the drone at the last apertures
 seen; about 0.8 MB each), the oldest dropped first."""
 
@@ -191,7 +191,7 @@ class StaticScene:
             prep = render_cpu.prepare(part)
         else:
             if id(part) not in self._parts:   # the part is held, so its id stays its own
-                if len(self._parts) >= _POSED_PARTS_KEPT:
+                if len(self._parts) >= POSED_PARTS_KEPT:
                     del self._parts[next(iter(self._parts))]   # the oldest
                 self._parts[id(part)] = (part, render_cpu.prepare(part))
             prep = self._parts[id(part)][1].moved(pose)

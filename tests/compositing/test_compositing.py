@@ -489,6 +489,26 @@ def test_external_episode_equals_rendering_the_joined_splat(tiny):
         np.testing.assert_allclose(r.alpha, ref.alpha, atol=1e-6)
 
 
+def test_external_episode_past_the_kept_apertures_still_equals_the_joined_splat(tiny):
+    """More distinct apertures than are kept (`POSED_PARTS_KEPT`), the first coming back after it was
+    dropped: every frame is still the joined splat's render."""
+    from airvla_synth.compositing.external import render_external_episode, scene_with_drone
+    from airvla_synth.render.api import POSED_PARTS_KEPT, render
+
+    _, _, rig, scene = tiny
+    sub = scene.subset(slice(0, len(scene), 8))
+    cam = rig.camera("external", None, 32)
+    aps = np.concatenate([np.linspace(0.0, 1.0, POSED_PARTS_KEPT + 2), [0.0]])
+    T_WB = np.stack([geo.pose_to_transform(np.array([-0.6 + 0.02 * k, -0.4, 1.3]), geo.quat_from_yaw(0.1 * k))
+                     for k in range(len(aps))])
+    fast = render_external_episode(sub, T_WB, aps, cam, backend="cpu")
+    for k in (0, POSED_PARTS_KEPT + 1, len(aps) - 1):
+        ref = render(scene_with_drone(sub, T_WB[k], aps[k]), cam, backend="cpu")
+        np.testing.assert_allclose(fast[k].rgb, ref.rgb, atol=1e-6)
+        np.testing.assert_allclose(fast[k].alpha, ref.alpha, atol=1e-6)
+    assert not np.allclose(fast[0].rgb, fast[len(aps) // 2].rgb)   # the drone moved and opened
+
+
 @pytest.mark.parametrize("table, message", [
     (None, "apertures.csv (columns file,aperture) not found"),
     ("name,a\nf0.png,0.5\n", "columns file,aperture"),

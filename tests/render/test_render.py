@@ -483,11 +483,11 @@ def test_static_scene_renders_a_posed_part_as_the_moved_part(degree):
         else:
             np.testing.assert_array_equal(a.rgb, b.rgb)
     if degree == 0:   # many distinct parts (a drone at many apertures): the prepared ones kept are bounded
-        from airvla_synth.render.api import _POSED_PARTS_KEPT
+        from airvla_synth.render.api import POSED_PARTS_KEPT
 
-        for k in range(_POSED_PARTS_KEPT + 4):
+        for k in range(POSED_PARTS_KEPT + 4):
             posed.render(part.subset(slice(k, None)), [cam], pose=T)
-        assert len(posed._parts) == _POSED_PARTS_KEPT
+        assert len(posed._parts) == POSED_PARTS_KEPT
 
 
 @pytest.mark.parametrize("threshold", ["_TILE_SORT_FROM", "_SERIAL_LISTS_BELOW"])
