@@ -132,10 +132,8 @@ def paired_fps(fns: dict, cams: list[Camera], rounds: int, seed: int = 0) -> dic
     turn, ``rounds`` times, and each (renderer, camera) keeps its fastest wall time, so a load spike
     on a shared machine hits the renderers alike and a spike in one round is discarded. The turn
     order is drawn afresh (seeded) for each camera of each round, so each renderer follows every other
-    one about equally often. (A turn order rotated from camera to camera keeps each renderer's
-    successor; with it the splat-order renderer, always right after the other current one, came out
-    8-12 % slower than it at 1M Gaussians in the full table's runs, while the two timed on their own
-    were equally fast.)"""
+    one about equally often (a turn order rotated from camera to camera would keep each renderer's
+    successor, whose arrays have just taken the cache)."""
     for fn in fns.values():
         fn(cams[0])  # warm-up (compile, scratch arrays)
     names = list(fns)
