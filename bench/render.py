@@ -18,6 +18,11 @@ imported PLY (`airvla_synth.splats.order`, Morton order of the means): what the 
     .venv/bin/python bench/render.py --splats DIR # where guitar.compressed.ply / donut.ply are
     .venv/bin/python bench/render.py --phases     # the new kernel's ms per phase, 1 and 2 threads
 
+The development machine is 2 vCPUs of a shared host whose second vCPU comes and goes: the "host"
+column is a pure compute loop's two-thread speed-up (`host_scaling`) just before and just after the
+row (the smaller; about 2.0 with both there), and the two-thread scaling target is printed for every
+row and for the rows whose host check was >= `HOST_FREE` on both sides.
+
 Real splats are looked for in ``--splats`` (default: ``../shared/data/splats`` next to the
 repository); missing ones are reported and their rows skipped.
 """
@@ -147,6 +152,10 @@ def paired_fps(fns: dict, cams: list[Camera], rounds: int, seed: int = 0) -> dic
                 fns[name](cam)
                 best[name][k] = min(best[name][k], time.perf_counter() - t0)
     return {name: len(cams) / sum(times) for name, times in best.items()}
+
+
+HOST_FREE = 1.8
+"""A host check at or above this: both of the machine's vCPUs were there (about 2.0 on two free cores)."""
 
 
 def host_scaling() -> float:
@@ -308,6 +317,7 @@ def main() -> None:
     header = f"{'scene':<28} {'N':>8} " + " ".join(f"{c:>8}" for c in cols)
     header += f" {'new/old 1t':>10} {'new/old 2t':>10} {'2t/1t old':>9} {'2t/1t new':>9} {'PSNR dB':>8}"
     header += " " + " ".join(f"{'ord ' + str(t) + 't':>8}" for t in threads) + f" {'ord/old 2t':>10}"
+    header += f" {'host':>5}"
     if has_gsplat:
         header += f" {'gsplat 1':>9} {'gsplat b':>9}"
     print("fps; ratios of fps; PSNR of new vs old image")
@@ -320,8 +330,11 @@ def main() -> None:
         preps = {"old": old.prepare(g), "new": new.prepare(g), "ord": new.prepare(in_spatial_order(g))}
         # every (renderer, thread count) takes its turn on each camera, so the 2t/1t ratios, like the
         # new/old ones, compare renders made moments apart on this shared machine
+        # the host check just before and after the row: its 2t/1t columns count where both held
+        host_before = host_scaling()
         got = paired_fps({(name, t): kernel_renderer(kernel, preps[name], args.size, t) for t in threads
                           for name, kernel in (("old", old), ("new", new), ("ord", new))}, cams, rounds)
+        host = min(host_before, host_scaling())
         f = {key: v for key, v in got.items() if key[0] != "ord"}
         f_ord = {t: got["ord", t] for t in threads}
         del preps["ord"]
@@ -336,12 +349,13 @@ def main() -> None:
                 f" {f['old', t2] / f['old', t1]:>8.2f}x {f['new', t2] / f['new', t1]:>8.2f}x"
                 f" {psnr(img_new, img_old):>8.1f}")
         row += " " + " ".join(f"{f_ord[t]:>8.1f}" for t in threads) + f" {f_ord[t2] / f['old', t2]:>9.2f}x"
+        row += f" {host:>4.2f}x"
         if has_gsplat:
             one = fps(lambda c, g=g: render_batch(g, [c], backend="gsplat"), cams, frames)
             batched = len(cams) * fps(lambda c, g=g, cs=cams: render_batch(g, cs, backend="gsplat"), cams, frames)
             row += f" {one:>9.1f} {batched:>9.1f}"
         print(row, flush=True)
-        rows[scene.name] = (len(g), f)
+        rows[scene.name] = (len(g), f, host)
         ordered_rows[scene.name] = f_ord
         if torch_scene is None:
             torch_scene = scene
@@ -350,19 +364,23 @@ def main() -> None:
           "splats seen from orbiting cameras; guitar xK = K rotated copies on a floor grid, cameras inside "
           f"looking round; numba threading layer: {numba.threading_layer()}")
     print(f"host check after the table: {host_scaling():.2f}x on 2 threads")
-    for name, (n, f) in rows.items():
+    for name, (n, f, host) in rows.items():
         if n < 900_000:
             continue
         t = threads[-1]
         r, r_ord = f["new", t] / f["old", t], ordered_rows[name][t] / f["old", t]
         print(f"target >= 4x at ~1M Gaussians ({t} threads), {name}: kernel alone {r:.2f}x "
               f"{'PASS' if r >= 4 else 'FAIL'}; in the splat stage's order {r_ord:.2f}x "
-              f"{'PASS' if r_ord >= 4 else 'FAIL'}")
+              f"{'PASS' if r_ord >= 4 else 'FAIL'} (host check around the row {host:.2f}x)")
     if len(threads) > 1:
-        worst = min(f["new", 2] / f["new", 1] for _, f in rows.values())
+        worst = min(f["new", 2] / f["new", 1] for _, f, _ in rows.values())
         print(f"target two-thread scaling >= 1.6x (worst row, new kernel): {worst:.2f}x "
               f"{'PASS' if worst >= 1.6 else 'FAIL'}")
-    proc = next(f for name, (_, f) in rows.items() if name.startswith("procedural"))
+        free = [f["new", 2] / f["new", 1] for _, f, host in rows.values() if host >= HOST_FREE]
+        if free:
+            print(f"  among the {len(free)} of {len(rows)} rows with the host check >= {HOST_FREE}x before and after "
+                  f"(both vCPUs there): worst {min(free):.2f}x")
+    proc = next(f for name, (_, f, _) in rows.items() if name.startswith("procedural"))
     r = min(proc["new", t] / proc["old", t] for t in threads)
     print(f"target no slower on the procedural room: {r:.2f}x {'PASS' if r >= 1.0 else 'FAIL'}")
     if not args.no_torch and torch_scene is not None:
