@@ -10,6 +10,7 @@ it (they see only the composited gripper layer, see `composite`).
 from __future__ import annotations
 
 from collections.abc import Sequence
+from functools import lru_cache
 
 import numpy as np
 from tqdm import tqdm
@@ -41,22 +42,18 @@ def render_external_episode(scene: Gaussians, T_WB: np.ndarray, apertures: np.nd
     `airvla_synth.render.api.render`; returns one `Render` (rgb, depth, alpha) per frame, each the
     render of `scene_with_drone` (to float32 rounding of the drone's covariances). The room is
     prepared once per episode (`StaticScene`), the drone once per distinct aperture in its body
-    frame (the last `POSED_PARTS_KEPT` apertures' assets kept, as `StaticScene` keeps their prepared
-    data), and moved to ``T_WB`` per frame.
+    frame (the assets of the `POSED_PARTS_KEPT` apertures used last kept, as `StaticScene` keeps their
+    prepared data), and moved to ``T_WB`` per frame.
     """
     T_WB = np.asarray(T_WB, float).reshape(-1, 4, 4)
     apertures = np.asarray(apertures, float).reshape(-1)
     if len(apertures) != len(T_WB):
         raise ValueError(f"{len(apertures)} apertures for {len(T_WB)} poses")
-    bodies: dict[float, Gaussians] = {}  # the asset per recent distinct aperture, oldest first
+    body = lru_cache(maxsize=POSED_PARTS_KEPT)(lambda a: drone_splat(a, parts=DRONE_PARTS))  # per aperture
     frames = tqdm(range(len(T_WB)), desc="external view", unit="frame", disable=not progress)
     static = StaticScene(scene, backend)
     out = []
     for t in frames:
         a = float(np.clip(apertures[t], 0.0, 1.0))
-        if a not in bodies:
-            if len(bodies) >= POSED_PARTS_KEPT:
-                del bodies[next(iter(bodies))]
-            bodies[a] = drone_splat(a, parts=DRONE_PARTS)
-        out.extend(static.render(bodies[a], [camera], background, pose=T_WB[t]))
+        out.extend(static.render(body(a), [camera], background, pose=T_WB[t]))
     return out

@@ -237,10 +237,11 @@ class Prepared:
         """This splat moved by the rigid transform ``T`` (4x4, its frame -> world, rotation block
         orthonormal): means ``R m + t`` and covariances ``R Sigma R^T`` (in float64, stored float32 as
         `prepare` stores them); opacities, qmax, reach and degree-0 colours do not change under a rigid
-        motion and are shared, not copied, and so are the scratch arrays (``workspace``: render one
-        of this splat and its moved copies at a time), so a moved copy per frame allocates nothing
-        but its columns. Equals ``prepare(g.transformed(T))`` to float32 rounding (there the
-        covariance is built from the rotated quaternion) at a fraction of its cost: the moving drone
+        motion and are shared, not copied (the blocks' bounding spheres are moved, not recomputed), and
+        so are the scratch arrays (``workspace``: render one of this splat and its moved copies at a
+        time), so a moved copy per frame allocates nothing but its columns and block centres. Equals
+        ``prepare(g.transformed(T))`` to float32 rounding (there the covariance is built from the
+        rotated quaternion) at a fraction of its cost: the moving drone
         of the external view, prepared once in its body frame, per frame. Degree 0 only (ValueError
         otherwise: view-dependent colour would need its SH rotated, see `Gaussians.transformed`)."""
         if self.sh_degree != 0:
@@ -250,9 +251,13 @@ class Prepared:
         if T.shape != (4, 4):
             raise ValueError(f"T must be a 4x4 rigid transform, got shape {T.shape}")
         columns = np.empty_like(self.columns)
-        _move_columns(self.columns, np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3]), columns)
+        R, t = np.ascontiguousarray(T[:3, :3]), np.ascontiguousarray(T[:3, 3])
+        _move_columns(self.columns, R, t, columns)
+        # the blocks' bounding spheres move with their Gaussians (radius and reach unchanged)
         return Prepared(columns[_MX:_MZ + 1].T, columns[_SXX:_SZZ + 1].T, self.opacities, self.sh, 0, self.qmax,
-                        columns[_REACH], self.colors0, columns=columns, workspace=self.workspace)
+                        columns[_REACH], self.colors0, block_centre=self.block_centre @ R.T + t,
+                        block_radius=self.block_radius, block_reach=self.block_reach, columns=columns,
+                        workspace=self.workspace)
 
 
 @njit(nogil=True, cache=True)
