@@ -24,13 +24,12 @@ sphere per block of 256 Gaussians. `render_prepared` then runs per camera:
    one thread below `_SERIAL_LISTS_BELOW` survivors, as is the gather: no parallel region to wake).
 4. `_rasterize`: tiles, costliest first; each tile's list depth sorted first when step 2 left it
    to the tiles; the records read through the entries' slots, fetched a few pairs ahead; per
-   Gaussian-tile pair the pixels of the tile inside its
-   box, exp(-q/2) by exact multiplicative recurrences (no per-pixel transcendental; the pair's six
-   exps as one vector, `_exp_lanes`), a branch-free
-   skip of alpha < 1/255, per-pixel early stop at T < 1e-4 and a tile stop when all have stopped.
-   A bit mask per tile row of the pixels still running bounds the work once pixels have stopped: a
-   Gaussian over stopped pixels only is skipped whole, and in each row only the span from the first
-   to the last running pixel of its box is composited (the same values, bit for bit).
+   Gaussian-tile pair each row of its box in the tile, a half row (8 pixels) at a time as one
+   float32 vector (`_composite_half`: exp(-q/2) per pixel as 2^x by a branch-free polynomial, `_exp2_f32`;
+   columns outside the box or stopped take nothing), a branch-free skip of alpha < 1/255, per-pixel
+   early stop at T < 1e-4 and a tile stop when all have stopped. A bit mask per tile row of the
+   pixels still running bounds the work once pixels have stopped: a Gaussian over stopped pixels
+   only is skipped whole, and so is a half row with no running pixel of its box.
 
 The parallel phases hand out their pieces (blocks, chunks, tiles) through an atomic work queue
 (`_fetch_add`), so the threads stay busy however the work or the machine's load is spread. Scratch
@@ -52,7 +51,7 @@ import numpy as np
 from llvmlite import ir
 from numba import njit, prange, types
 from numba.core import cgutils
-from numba.cpython.unsafe.numbers import leading_zeros, trailing_zeros
+from numba.cpython.unsafe.numbers import leading_zeros
 from numba.extending import intrinsic
 
 from airvla_synth.render import model as rm
@@ -138,59 +137,43 @@ def _prefetch_row(typingctx, array, row):
 
 
 @intrinsic
-def _as_float(typingctx, bits):
-    """The float64 whose IEEE-754 bits are the int64 ``bits`` (a bit cast, no conversion)."""
-    sig = types.float64(types.int64)
+def _as_float32(typingctx, bits):
+    """The float32 whose IEEE-754 bits are the int32 ``bits`` (a bit cast, no conversion)."""
+    sig = types.float32(types.int32)
 
     def codegen(context, builder, signature, args):
-        return builder.bitcast(args[0], ir.DoubleType())
+        return builder.bitcast(args[0], ir.FloatType())
 
     return sig, codegen
 
 
-_LOG2E = 1.4426950408889634
-_LN2_HI = 6.93147180369123816490e-01   # ln 2 in two parts (Cody-Waite): k * _LN2_HI is exact for |k| < 2^11
-_LN2_LO = 1.90821492927058770002e-10
-_EXP_LANES = 8
-"""`_exp_lanes` evaluates this many exponentials at once: one AVX-512 vector of doubles."""
+_NEG_HALF_LOG2E = -0.5 / math.log(2.0)
+"""exp(-q/2) = 2^(q * this): the rasterizer scales each conic by it once per pair (float64)."""
+_F_EXP2_FLOOR = np.float32(-125.0)
+"""`_exp2_f32` clamps its argument here: 2^-125 = 2.4e-38, above the smallest normal float32 (1.2e-38)."""
+_F_EXP2_POLY = tuple(np.float32(c) for c in (1.00000008, 0.693147207, 0.240221074, 0.0555032721, 0.0096760371,
+                                             0.00134004322))
+"""2^r on |r| <= 1/2, coefficients of r^0 .. r^5: the least-squares fit of 2^r at 64 Chebyshev nodes
+of that interval (numpy's polyfit), within 1.1e-7 relative of 2^r there."""
 
 
-@njit(nogil=True, cache=True, fastmath={"contract"}, inline="always")
-def _exp(x):
-    """exp(x) in float64 without a call or a branch, within 5e-16 relative (about 2 ulp) of glibc's
-    ``exp`` where the result is a normal number, 0 and inf where glibc gives them (subnormals
-    within rounding). x = k ln 2 + r with |r| <= ln 2 / 2, exp(r) by its degree-12 Taylor polynomial
-    (truncation < 2e-16), times 2^k built from its bits in two halves (so that the exponent field
-    never leaves its range for |x| <= 1400; x is clamped there, where exp is already 0 or inf)."""
-    x = min(max(x, -1400.0), 1400.0)
-    k = np.floor(x * _LOG2E + 0.5)
-    r = (x - k * _LN2_HI) - k * _LN2_LO
-    p = 1.0 / 479001600.0
-    p = p * r + 1.0 / 39916800.0
-    p = p * r + 1.0 / 3628800.0
-    p = p * r + 1.0 / 362880.0
-    p = p * r + 1.0 / 40320.0
-    p = p * r + 1.0 / 5040.0
-    p = p * r + 1.0 / 720.0
-    p = p * r + 1.0 / 120.0
-    p = p * r + 1.0 / 24.0
-    p = p * r + 1.0 / 6.0
-    p = p * r + 0.5
-    p = p * r + 1.0
-    p = p * r + 1.0
-    ki = np.int64(k)
-    half = ki >> 1
-    return p * _as_float((half + 1023) << 52) * _as_float((ki - half + 1023) << 52)
-
-
-@njit(nogil=True, cache=True, fastmath={"contract"})
-def _exp_lanes(lanes):
-    """``lanes[8 + i] = exp(lanes[i])`` for i < 8 (`_exp`): a loop LLVM turns into one pass of vector
-    instructions (glibc's scalar ``exp`` cannot be vectorized; six calls of it were a quarter of the
-    rasterizer's time at 1M Gaussians). Its own function so that the rasterizer's fast-math licences
-    (no inf, reassociation) do not reach the range reduction."""
-    for i in range(_EXP_LANES):
-        lanes[_EXP_LANES + i] = _exp(lanes[i])
+@njit(nogil=True, cache=True, fastmath=True, inline="always")
+def _exp2_f32(x):
+    """2^x in float32 for x <= 0, without a call or a branch (so that the rasterizer's pixel loop,
+    which evaluates it per pixel, vectorizes): x = k + r with k an integer and |r| <= 1/2, 2^r by a
+    degree-5 polynomial (`_F_EXP2_POLY`), times 2^k built from its bits. Within 3e-7 relative of
+    numpy's float64 exp2 over [-125, 0]; x below -125 gives 2^-125."""
+    x = max(x, _F_EXP2_FLOOR)
+    k = np.floor(x + np.float32(0.5))
+    r = x - k
+    c0, c1, c2, c3, c4, c5 = _F_EXP2_POLY
+    p = c5
+    p = p * r + c4
+    p = p * r + c3
+    p = p * r + c2
+    p = p * r + c1
+    p = p * r + c0
+    return p * _as_float32((np.int32(k) + np.int32(127)) << np.int32(23))
 
 
 @dataclass(eq=False)
@@ -774,6 +757,49 @@ def _tile_order(offsets, order):
     return cost.max()
 
 
+_TILE_PIX = _TILE * _TILE
+_HALF = _TILE // 2
+"""The pixel loop runs over half a tile row at a time: 8 float32 lanes, one 256-bit vector."""
+# A tile's pixel state, one flat float32 array (so that LLVM sees every access as one base plus a
+# compile-time offset and vectorizes without runtime alias checks): per pixel, row-major in the tile,
+# the transmittance T (> 0 while the pixel runs; once it has stopped, minus the T it stopped at) and
+# the sums of w r, w g, w b and w z.
+_S_T, _S_R, _S_G, _S_B, _S_Z = (np.uint64(k * _TILE_PIX) for k in range(5))
+_S_SIZE = 5 * _TILE_PIX
+
+
+@njit(nogil=True, cache=True, fastmath=True, inline="always")
+def _composite_half(s, row, c0, cols, qa, qb, qc, o, cr, cg, cb, cz):
+    """One Gaussian over columns ``c0 .. c0 + 7`` of one tile row (a loop LLVM turns into one pass of
+    8-lane float32 vector instructions, no branch): alpha = min(0.99, o exp(-q/2)) = min(0.99, o 2^x)
+    with x at tile column c ``(qa c + qb) c + qc`` (the row's quadratic in the column, already
+    scaled by -log2(e)/2 and made in float64 by the caller: relative to the tile, so that a mean far
+    outside it, as a large Gaussian close to the camera has, costs no float32 cancellation), 0 where
+    the column is not in ``cols`` (bit c: column c of the tile in the box and still running) or
+    alpha < 1/255; a pixel the Gaussian would bring below T = 1e-4 stops before it. ``s`` is the
+    tile's state (`_S_T` ...), ``row`` the row's first pixel there. Returns how many pixels it
+    stopped."""
+    nstop = 0
+    for c in range(c0, c0 + _HALF):
+        cf = np.float32(c)
+        alpha = min(np.float32(_AMAX), o * _exp2_f32((qa * cf + qb) * cf + qc))
+        on = ((cols >> c) & 1) != 0
+        alpha = alpha if (on and alpha >= np.float32(_AMIN)) else np.float32(0.0)
+        p = np.uint64(row + c)   # unsigned: no negative-index wraparound, so LLVM sees the offsets
+        tp = s[_S_T + p]
+        nt = tp * (np.float32(1.0) - alpha)
+        stop = nt < np.float32(_TMIN)   # stopped before (T < 0), or this Gaussian stops it
+        first = stop and tp > np.float32(0.0)
+        w = np.float32(0.0) if stop else alpha * tp
+        s[_S_R + p] += w * cr
+        s[_S_G + p] += w * cg
+        s[_S_B + p] += w * cb
+        s[_S_Z + p] += w * cz
+        s[_S_T + p] = (-tp if first else tp) if stop else nt
+        nstop += 1 if first else 0
+    return nstop
+
+
 @njit(parallel=True, nogil=True, cache=True, fastmath=True)
 def _rasterize(offsets, pairs, rec, W, H, ntx, bg, order, out_rgb, out_depth, out_alpha, nthreads, sort_tiles,
                longest):
@@ -783,7 +809,7 @@ def _rasterize(offsets, pairs, rec, W, H, ntx, bg, order, out_rgb, out_depth, ou
         live = np.zeros(_TILE, np.int64)    # per tile row: bit c set while pixel (row, x0 + c) runs
         sort_tmp = np.empty(longest if sort_tiles else 0, np.uint64)
         sort_hist = np.empty((1 << _MAX_DIGIT_BITS) + 1, np.int64)
-        lanes = np.zeros(2 * _EXP_LANES)   # the pair's 6 exp arguments (2 lanes unused), then their values
+        s = np.empty(_S_SIZE, np.float32)
         while True:
             kt = _fetch_add(queue, 0, 1)
             if kt >= n_tiles:
@@ -796,9 +822,8 @@ def _rasterize(offsets, pairs, rec, W, H, ntx, bg, order, out_rgb, out_depth, ou
             x1 = min(x0 + _TILE, W)
             y1 = min(y0 + _TILE, H)
             npix = (x1 - x0) * (y1 - y0)
-            T = np.ones(_TILE * _TILE)      # transmittance; 0 once the pixel has stopped
-            T_end = np.ones(_TILE * _TILE)  # the transmittance a stopped pixel ended with
-            acc = np.zeros((_TILE * _TILE, 4))
+            s[:_TILE_PIX] = 1.0    # T
+            s[_TILE_PIX:] = 0.0    # the sums
             for rr in range(y1 - y0):
                 live[rr] = (1 << (x1 - x0)) - 1
             ndone = 0
@@ -822,75 +847,42 @@ def _rasterize(offsets, pairs, rec, W, H, ntx, bg, order, out_rgb, out_depth, ou
                         running |= live[i - y0]
                     if (running & box_cols) == 0:
                         continue
-                u, v = np.float64(rec[g, 0]), np.float64(rec[g, 1])
-                A, B, C = np.float64(rec[g, 2]), np.float64(rec[g, 3]), np.float64(rec[g, 4])
-                o = np.float64(rec[g, 5])
+                A = _NEG_HALF_LOG2E * np.float64(rec[g, 2])   # the conic scaled: 2^x = exp(-q/2)
+                B = _NEG_HALF_LOG2E * np.float64(rec[g, 3])
+                C = _NEG_HALF_LOG2E * np.float64(rec[g, 4])
+                o = rec[g, 5]
                 cr, cg, cb, cz = rec[g, 6], rec[g, 7], rec[g, 8], rec[g, 9]
-                # exp(-q/2) over the Gaussian's box by exact multiplicative recurrences: q is
-                # quadratic in the column and in the row, so stepping one pixel multiplies by a
-                # factor that itself changes by a constant exp(-A), exp(-B), exp(-C): 6 exp per
-                # Gaussian-tile pair, none per pixel, evaluated together as one vector
-                dx0 = gj0 + 0.5 - u
-                dy = gi0 + 0.5 - v
-                lanes[0] = -A
-                lanes[1] = -B
-                lanes[2] = -C
-                lanes[3] = -0.5 * (A * dx0 * dx0 + 2.0 * B * dx0 * dy + C * dy * dy)
-                lanes[4] = -0.5 * (C * (2.0 * dy + 1.0) + 2.0 * B * dx0)
-                lanes[5] = -0.5 * (A * (2.0 * dx0 + 1.0) + 2.0 * B * dy)
-                _exp_lanes(lanes)
-                ea, eb, ec, e_row, s_row, r_row = lanes[8], lanes[9], lanes[10], lanes[11], lanes[12], lanes[13]
+                dx = x0 + 0.5 - np.float64(rec[g, 0])   # px, from the mean to the tile's first column
+                qa = np.float32(A)
                 for i in range(gi0, gi1 + 1):
-                    e = e_row
-                    r = r_row
-                    e_row *= s_row
-                    s_row *= ec
-                    r_row *= eb
-                    # only the row's span from its first to its last running pixel is composited (a
-                    # stopped pixel takes nothing more); the recurrence is stepped through the
-                    # columns before it, so every value is the one of the whole row's loop
+                    # each half of the row that holds running pixels of the box, as one vector
                     cols = live[i - y0] & box_cols
                     if cols == 0:
                         continue
-                    ja = x0 + trailing_zeros(cols)
-                    jb = x0 + 63 - leading_zeros(cols)
-                    for _j in range(gj0, ja):
-                        e *= r
-                        r *= ea
-                    row = (i - y0) * _TILE - x0
-                    for j in range(ja, jb + 1):
-                        p = np.uint64(row + j)   # unsigned: numba emits no negative-index wraparound
-                        alpha = min(_AMAX, o * e)
-                        e *= r
-                        r *= ea
-                        # branch-free skip: alpha < 1/255 adds exactly 0 and leaves T as it is (the
-                        # ellipse edge inside the box is unpredictable; a branch there mispredicts)
-                        alpha = alpha if alpha >= _AMIN else 0.0
-                        tp = T[p]
-                        nt = tp * (1.0 - alpha)
-                        if nt < _TMIN:   # stopped before (T = 0), or this Gaussian stops it
-                            if tp > 0.0:
-                                T_end[p] = tp
-                                T[p] = 0.0
-                                ndone += 1
-                                live[i - y0] &= ~(1 << (j - x0))
-                            continue
-                        wgt = alpha * tp
-                        acc[p, 0] += wgt * cr
-                        acc[p, 1] += wgt * cg
-                        acc[p, 2] += wgt * cb
-                        acc[p, 3] += wgt * cz
-                        T[p] = nt
+                    dy = i + 0.5 - np.float64(rec[g, 1])
+                    qb = np.float32(2.0 * (A * dx + B * dy))
+                    qc = np.float32((A * dx + 2.0 * B * dy) * dx + C * dy * dy)
+                    row = (i - y0) * _TILE
+                    nstop = 0
+                    if cols & ((1 << _HALF) - 1):
+                        nstop += _composite_half(s, row, 0, cols, qa, qb, qc, o, cr, cg, cb, cz)
+                    if cols >> _HALF:
+                        nstop += _composite_half(s, row, _HALF, cols, qa, qb, qc, o, cr, cg, cb, cz)
+                    if nstop > 0:
+                        ndone += nstop
+                        for c in range(x1 - x0):
+                            if s[_S_T + np.uint64(row + c)] < 0.0:
+                                live[i - y0] &= ~(1 << c)
             for i in range(y0, y1):
                 for j in range(x0, x1):
-                    p = (i - y0) * _TILE + (j - x0)
-                    tf = T[p] if T[p] > 0.0 else T_end[p]
+                    p = np.uint64((i - y0) * _TILE + (j - x0))
+                    tf = abs(s[_S_T + p])
                     a = 1.0 - tf
-                    out_rgb[i, j, 0] = acc[p, 0] + tf * bg[0]
-                    out_rgb[i, j, 1] = acc[p, 1] + tf * bg[1]
-                    out_rgb[i, j, 2] = acc[p, 2] + tf * bg[2]
+                    out_rgb[i, j, 0] = s[_S_R + p] + tf * bg[0]
+                    out_rgb[i, j, 1] = s[_S_G + p] + tf * bg[1]
+                    out_rgb[i, j, 2] = s[_S_B + p] + tf * bg[2]
                     out_alpha[i, j] = a
-                    out_depth[i, j] = acc[p, 3] / a if a >= _DMIN else 0.0
+                    out_depth[i, j] = s[_S_Z + p] / a if a >= _DMIN else 0.0
 
 
 class StaticPrepared:

@@ -640,28 +640,26 @@ def test_phase_times_add_up_to_the_render_and_change_nothing():
     assert all(phases[k] > once[k] for k in once)
 
 
-def test_vector_exp_matches_numpy_over_the_whole_range():
-    """The rasterizer's per-pair exponentials (`_exp_lanes`, no libm call) against numpy's exp: within
-    5e-16 relative wherever the result is a normal number, 0 below the subnormal range, inf above
-    709.8, subnormals within their rounding, and exact at 0; each of the 8 lanes on its own value."""
+def test_pixel_exp2_matches_numpy_over_its_range():
+    """The rasterizer's per-pixel exponential (`_exp2_f32`: 2^x in float32, no libm call) against
+    numpy's float64 exp2: within 3e-7 relative over [-8, 0] (where alpha = o exp(-q/2) >= 1/255
+    lies) and over the rest of [-125, 0], and 2^-125 below that (far under 1/255, never kept)."""
+    from numba import njit
+
     from airvla_synth.render import cpu as render_cpu
 
+    @njit
+    def exp2s(x, out):
+        for i in range(x.shape[0]):
+            out[i] = render_cpu._exp2_f32(x[i])
+
     rng = np.random.default_rng(3)
-    x = np.concatenate([rng.uniform(-708.0, 709.0, 40_000), rng.uniform(-40.0, 40.0, 40_000),
-                        rng.normal(0.0, 1e-6, 8_000),
-                        [0.0, -0.0, -745.2, -745.0, -740.0, -720.0, 709.7, 709.8, 710.0, -1e5, 1e5, -1400.0, 1400.0,
-                         1e-300, -1e-300, 1.0]])
-    x = np.concatenate([x, np.zeros(-len(x) % 8)])
-    got = np.empty_like(x)
-    lanes = np.zeros(16)
-    for i in range(0, len(x), 8):
-        lanes[:8] = x[i:i + 8]
-        render_cpu._exp_lanes(lanes)
-        got[i:i + 8] = lanes[8:]
-    with np.errstate(over="ignore", under="ignore"):
-        want = np.exp(x)
-    normal = (want >= np.finfo(float).tiny) & np.isfinite(want)
-    np.testing.assert_allclose(got[normal], want[normal], rtol=5e-16, atol=0)
-    np.testing.assert_array_equal(np.isinf(got), np.isinf(want))
-    np.testing.assert_allclose(got[~normal & ~np.isinf(want)], want[~normal & ~np.isinf(want)], rtol=0, atol=1e-322)
-    assert got[x == 0.0].tolist() == [1.0] * int((x == 0.0).sum())
+    for lo in (-8.0, -125.0):
+        x = np.concatenate([rng.uniform(lo, 0.0, 100_000), [0.0, -0.0, lo, -1e-7, -0.5, -1.5]]).astype(np.float32)
+        got = np.empty_like(x)
+        exp2s(x, got)
+        np.testing.assert_allclose(got, np.exp2(x.astype(np.float64)), rtol=3e-7, atol=0)
+    far = np.array([-125.5, -200.0, -1e4, -np.inf], np.float32)
+    got = np.empty_like(far)
+    exp2s(far, got)
+    np.testing.assert_allclose(got, 2.0 ** -125, rtol=3e-7)
