@@ -8,6 +8,10 @@ horizontally, as the drone's forward camera does). Each row times the frozen old
 cameras with 1 and 2 numba threads, and checks the two images agree (PSNR, dB). The torch backend is
 timed on the procedural room only (a ratio), gsplat (single camera and batched) when CUDA exists.
 
+A second table times each row's cameras rendered one after another at one thread count, as
+`render_batch` renders an episode's frames, on 1 and 2 threads taking turns batch by batch (the
+first table changes the thread count from one render to the next).
+
 The "ord" columns time the current kernel on the same splat in the order the splat stage writes an
 imported PLY (`airvla_synth.splats.order`, Morton order of the means): what the pipeline renders. The
 "guitar x11 shuffled" row is the ~1M room with its Gaussians in random order, as a splat trained by
@@ -152,6 +156,33 @@ def paired_fps(fns: dict, cams: list[Camera], rounds: int, seed: int = 0) -> dic
                 fns[name](cam)
                 best[name][k] = min(best[name][k], time.perf_counter() - t0)
     return {name: len(cams) / sum(times) for name, times in best.items()}
+
+
+def batch_fps(kernel, prep, cams: list[Camera], size: int, rounds: int) -> dict[int, float]:
+    """Frames/s of all of ``cams`` rendered one after another at one thread count, as `render_batch`
+    renders an episode's frames, on 1 and on 2 threads. The table above changes the thread count
+    from one render to the next (each camera is rendered by every (renderer, threads) in turn); here
+    it stays while a batch runs. The two thread counts take turns in each round (a seeded order), and
+    each keeps its fastest round."""
+    bg = np.zeros(3)
+    views = [(c.T_CW, c.fx, c.fy, c.cx, c.cy, size, size) for c in cams]
+
+    def batch(threads: int) -> None:
+        kernel.set_threads(threads)
+        for v in views:
+            kernel.render_prepared(prep, *v, bg)
+
+    batch(1)
+    batch(2)   # warm-up (scratch arrays of both thread counts)
+    best = {1: float("inf"), 2: float("inf")}
+    rng = np.random.default_rng(1)
+    for _ in range(rounds):
+        for threads in rng.permutation([1, 2]):
+            t0 = time.perf_counter()
+            batch(int(threads))
+            best[int(threads)] = min(best[int(threads)], time.perf_counter() - t0)
+    kernel.set_threads(0)
+    return {threads: len(cams) / t for threads, t in best.items()}
 
 
 HOST_FREE = 1.8
@@ -324,6 +355,7 @@ def main() -> None:
     print(header)
     rows = {}
     ordered_rows = {}
+    batches = {}
     torch_scene = None
     for scene in bench_scenes(args.size, frames, args.splats, args.quick):
         g, cams = scene.gaussians, scene.cameras
@@ -334,6 +366,7 @@ def main() -> None:
         host_before = host_scaling()
         got = paired_fps({(name, t): kernel_renderer(kernel, preps[name], args.size, t) for t in threads
                           for name, kernel in (("old", old), ("new", new), ("ord", new))}, cams, rounds)
+        batches[scene.name] = batch_fps(new, preps["ord"], cams, args.size, rounds) if len(threads) > 1 else None
         host = min(host_before, host_scaling())
         f = {key: v for key, v in got.items() if key[0] != "ord"}
         f_ord = {t: got["ord", t] for t in threads}
@@ -380,6 +413,19 @@ def main() -> None:
         if free:
             print(f"  among the {len(free)} of {len(rows)} rows with the host check >= {HOST_FREE}x before and after "
                   f"(both vCPUs there): worst {min(free):.2f}x")
+    if len(threads) > 1 and batches:
+        print("each row's cameras one after another at one thread count, as render_batch renders an episode "
+              "(new kernel, splat stage's order), fps")
+        print(f"{'scene':<28} {'1t':>8} {'2t':>8} {'2t/1t':>7} {'host':>5}")
+        for name, b in batches.items():
+            print(f"{name:<28} {b[1]:>8.1f} {b[2]:>8.1f} {b[2] / b[1]:>6.2f}x {rows[name][2]:>4.2f}x")
+        worst = min(b[2] / b[1] for b in batches.values())
+        print(f"target two-thread scaling >= 1.6x, cameras one after another (worst row): {worst:.2f}x "
+              f"{'PASS' if worst >= 1.6 else 'FAIL'}")
+        free = [b[2] / b[1] for name, b in batches.items() if rows[name][2] >= HOST_FREE]
+        if free:
+            print(f"  among the {len(free)} of {len(batches)} rows with the host check >= {HOST_FREE}x before and "
+                  f"after: worst {min(free):.2f}x")
     proc = next(f for name, (_, f, _) in rows.items() if name.startswith("procedural"))
     r = min(proc["new", t] / proc["old", t] for t in threads)
     print(f"target no slower on the procedural room: {r:.2f}x {'PASS' if r >= 1.0 else 'FAIL'}")
