@@ -162,7 +162,8 @@ def _exp2_f32(x):
     """2^x in float32 for x <= 0, without a call or a branch (so that the rasterizer's pixel loop,
     which evaluates it per pixel, vectorizes): x = k + r with k an integer and |r| <= 1/2, 2^r by a
     degree-5 polynomial (`_F_EXP2_POLY`), times 2^k built from its bits. Within 3e-7 relative of
-    numpy's float64 exp2 over [-125, 0]; x below -125 gives 2^-125."""
+    numpy's float64 exp2 over [-125, 0]; x below -125 gives 2^-125 (x above 127 would overflow the
+    exponent field: the rasterizer's x is <= 0 up to rounding)."""
     x = max(x, _F_EXP2_FLOOR)
     k = np.floor(x + np.float32(0.5))
     r = x - k
@@ -773,8 +774,9 @@ def _composite_half(s, row, c0, cols, qa, qb, qc, o, cr, cg, cb, cz):
     """One Gaussian over columns ``c0 .. c0 + 7`` of one tile row (a loop LLVM turns into one pass of
     8-lane float32 vector instructions, no branch): alpha = min(0.99, o exp(-q/2)) = min(0.99, o 2^x)
     with x at tile column c ``(qa c + qb) c + qc`` (the row's quadratic in the column, already
-    scaled by -log2(e)/2 and made in float64 by the caller: relative to the tile, so that a mean far
-    outside it, as a large Gaussian close to the camera has, costs no float32 cancellation), 0 where
+    scaled by -log2(e)/2 and made in float64 by the caller, relative to the tile: the float32 terms
+    are those of the tile's 16 columns, not of distances to a mean that may lie far outside it; the
+    conic is positive definite, so x <= 0 up to rounding), 0 where
     the column is not in ``cols`` (bit c: column c of the tile in the box and still running) or
     alpha < 1/255; a pixel the Gaussian would bring below T = 1e-4 stops before it. ``s`` is the
     tile's state (`_S_T` ...), ``row`` the row's first pixel there. Returns how many pixels it
