@@ -164,13 +164,11 @@ def batch_fps(kernel, prep, cams: list[Camera], size: int, rounds: int) -> dict[
     from one render to the next (each camera is rendered by every (renderer, threads) in turn); here
     it stays while a batch runs. The two thread counts take turns in each round (a seeded order), and
     each keeps its fastest round."""
-    bg = np.zeros(3)
-    views = [(c.T_CW, c.fx, c.fy, c.cx, c.cy, size, size) for c in cams]
+    frame = {threads: kernel_renderer(kernel, prep, size, threads) for threads in (1, 2)}
 
     def batch(threads: int) -> None:
-        kernel.set_threads(threads)
-        for v in views:
-            kernel.render_prepared(prep, *v, bg)
+        for c in cams:
+            frame[threads](c)
 
     batch(1)
     batch(2)   # warm-up (scratch arrays of both thread counts)
@@ -187,6 +185,17 @@ def batch_fps(kernel, prep, cams: list[Camera], size: int, rounds: int) -> dict[
 
 HOST_FREE = 1.8
 """A host check at or above this: both of the machine's vCPUs were there (about 2.0 on two free cores)."""
+
+
+def print_scaling_target(label: str, ratios: dict[str, float], hosts: dict[str, float]) -> None:
+    """The two-thread scaling target (>= 1.6x) over ``ratios`` (2t/1t per row), and again over the rows
+    whose host check (``hosts``) was >= `HOST_FREE` before and after (both vCPUs there)."""
+    worst = min(ratios.values())
+    print(f"target two-thread scaling >= 1.6x, {label} (worst row): {worst:.2f}x {'PASS' if worst >= 1.6 else 'FAIL'}")
+    free = [r for name, r in ratios.items() if hosts[name] >= HOST_FREE]
+    if free:
+        print(f"  among the {len(free)} of {len(ratios)} rows with the host check >= {HOST_FREE}x before and after "
+              f"(both vCPUs there): worst {min(free):.2f}x")
 
 
 def host_scaling() -> float:
@@ -366,7 +375,8 @@ def main() -> None:
         host_before = host_scaling()
         got = paired_fps({(name, t): kernel_renderer(kernel, preps[name], args.size, t) for t in threads
                           for name, kernel in (("old", old), ("new", new), ("ord", new))}, cams, rounds)
-        batches[scene.name] = batch_fps(new, preps["ord"], cams, args.size, rounds) if len(threads) > 1 else None
+        if len(threads) > 1:
+            batches[scene.name] = batch_fps(new, preps["ord"], cams, args.size, rounds)
         host = min(host_before, host_scaling())
         f = {key: v for key, v in got.items() if key[0] != "ord"}
         f_ord = {t: got["ord", t] for t in threads}
@@ -405,27 +415,16 @@ def main() -> None:
         print(f"target >= 4x at ~1M Gaussians ({t} threads), {name}: kernel alone {r:.2f}x "
               f"{'PASS' if r >= 4 else 'FAIL'}; in the splat stage's order {r_ord:.2f}x "
               f"{'PASS' if r_ord >= 4 else 'FAIL'} (host check around the row {host:.2f}x)")
+    hosts = {name: host for name, (_, _, host) in rows.items()}
     if len(threads) > 1:
-        worst = min(f["new", 2] / f["new", 1] for _, f, _ in rows.values())
-        print(f"target two-thread scaling >= 1.6x (worst row, new kernel): {worst:.2f}x "
-              f"{'PASS' if worst >= 1.6 else 'FAIL'}")
-        free = [f["new", 2] / f["new", 1] for _, f, host in rows.values() if host >= HOST_FREE]
-        if free:
-            print(f"  among the {len(free)} of {len(rows)} rows with the host check >= {HOST_FREE}x before and after "
-                  f"(both vCPUs there): worst {min(free):.2f}x")
-    if len(threads) > 1 and batches:
+        print_scaling_target("one camera at a time, new kernel",
+                             {name: f["new", 2] / f["new", 1] for name, (_, f, _) in rows.items()}, hosts)
         print("each row's cameras one after another at one thread count, as render_batch renders an episode "
               "(new kernel, splat stage's order), fps")
         print(f"{'scene':<28} {'1t':>8} {'2t':>8} {'2t/1t':>7} {'host':>5}")
         for name, b in batches.items():
-            print(f"{name:<28} {b[1]:>8.1f} {b[2]:>8.1f} {b[2] / b[1]:>6.2f}x {rows[name][2]:>4.2f}x")
-        worst = min(b[2] / b[1] for b in batches.values())
-        print(f"target two-thread scaling >= 1.6x, cameras one after another (worst row): {worst:.2f}x "
-              f"{'PASS' if worst >= 1.6 else 'FAIL'}")
-        free = [b[2] / b[1] for name, b in batches.items() if rows[name][2] >= HOST_FREE]
-        if free:
-            print(f"  among the {len(free)} of {len(batches)} rows with the host check >= {HOST_FREE}x before and "
-                  f"after: worst {min(free):.2f}x")
+            print(f"{name:<28} {b[1]:>8.1f} {b[2]:>8.1f} {b[2] / b[1]:>6.2f}x {hosts[name]:>4.2f}x")
+        print_scaling_target("cameras one after another", {name: b[2] / b[1] for name, b in batches.items()}, hosts)
     proc = next(f for name, (_, f, _) in rows.items() if name.startswith("procedural"))
     r = min(proc["new", t] / proc["old", t] for t in threads)
     print(f"target no slower on the procedural room: {r:.2f}x {'PASS' if r >= 1.0 else 'FAIL'}")

@@ -855,13 +855,14 @@ def _rasterize(offsets, pairs, rec, W, H, ntx, bg, order, out_rgb, out_depth, ou
                 o = rec[g, 5]
                 cr, cg, cb, cz = rec[g, 6], rec[g, 7], rec[g, 8], rec[g, 9]
                 dx = x0 + 0.5 - np.float64(rec[g, 0])   # px, from the mean to the tile's first column
+                v = np.float64(rec[g, 1])
                 qa = np.float32(A)
                 for i in range(gi0, gi1 + 1):
                     # each half of the row that holds running pixels of the box, as one vector
                     cols = live[i - y0] & box_cols
                     if cols == 0:
                         continue
-                    dy = i + 0.5 - np.float64(rec[g, 1])
+                    dy = i + 0.5 - v
                     qb = np.float32(2.0 * (A * dx + B * dy))
                     qc = np.float32((A * dx + 2.0 * B * dy) * dx + C * dy * dy)
                     row = (i - y0) * _TILE
