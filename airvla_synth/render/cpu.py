@@ -41,10 +41,13 @@ reads them as compile-time constants. Phases, reasons and measured numbers:
 
 from __future__ import annotations
 
+import ctypes
 import math
+import sys
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numba
 import numpy as np
@@ -53,10 +56,51 @@ from numba import njit, prange, types
 from numba.core import cgutils
 from numba.cpython.unsafe.numbers import leading_zeros
 from numba.extending import intrinsic
+from numba.np.ufunc import parallel as numba_parallel
 
 from airvla_synth.render import model as rm
 from airvla_synth.render.sh import SH_C0, SH_C1, SH_C2, SH_C3
 from airvla_synth.splats.gaussians import Gaussians
+
+
+def _load_wheel_tbb() -> str | None:
+    """Make the TBB runtime of the ``tbb`` wheel (a dependency on Linux x86-64) visible to numba, so
+    that its parallel regions run on TBB's thread pool rather than GNU OpenMP's; returns the library
+    loaded, or None where nothing was done.
+
+    numba's default threading layer is the first of tbb, omp, workqueue that loads, and it looks for
+    TBB as ``libtbb.so.12`` on the loader's search path, where pip does not put it (the wheel installs
+    it into ``<prefix>/lib``, off that path in a virtual environment). Loading it here by full path,
+    before numba starts its threads, lets numba's own lookup by name find it. Nothing is done where
+    numba's threads already run, where ``NUMBA_THREADING_LAYER`` names omp or workqueue (the user's choice), or
+    where no such file exists (numba then uses OpenMP, as before).
+
+    Why TBB (``airvla_synth/render/README.md``, "Threads"): on a virtual machine a GNU OpenMP region
+    under ``OMP_WAIT_POLICY=PASSIVE`` first wakes a sleeping thread (80-150 us here, twice per frame),
+    and a region cannot end before every thread has run its share, so a thread the host has
+    descheduled holds the caller up; TBB's threads stay awake briefly between regions and the caller
+    takes the share of a thread that has not started."""
+    if not sys.platform.startswith("linux") or str(numba.config.THREADING_LAYER).lower() in ("omp", "workqueue"):
+        return None
+    if numba_parallel._is_initialized:
+        return None
+    try:
+        ctypes.CDLL("libtbb.so.12")
+        return None   # already on the search path: numba finds it itself
+    except OSError:
+        pass
+    for prefix in dict.fromkeys((sys.prefix, sys.base_prefix)):
+        path = Path(prefix) / "lib" / "libtbb.so.12"
+        if path.is_file():
+            try:
+                ctypes.CDLL(str(path), mode=ctypes.RTLD_GLOBAL)
+            except OSError:
+                continue
+            return str(path)
+    return None
+
+
+_load_wheel_tbb()
 
 _NEAR = rm.NEAR_PLANE
 _MARGIN = rm.FOV_CLAMP_MARGIN
