@@ -769,19 +769,23 @@ def _fill_tiles(entries, tiles, n, ntx, starts, pairs, nthreads):
             _fill_chunk(entries, tiles, c * n // nchunks, (c + 1) * n // nchunks, ntx, starts[c], pairs)
 
 
-_SERIAL_LISTS_BELOW = 16_384
-"""With fewer survivors than this, the entries' gather and the binning (`_gather_entries`,
-`_count_tiles`, `_fill_tiles`) run in the calling thread alone (`_numba_threads(1)`: no parallel
-region, so no other thread to wake). On 2 cores under ``OMP_WAIT_POLICY=PASSIVE`` a parallel region
-first wakes the other thread, 70-90 us measured here (more when the machine is loaded), while the
-procedural room's 5-13k survivors take 0.02-0.03 ms to gather and 0.1-0.15 ms to bin in one thread
-(0.09-0.12 and 0.2-0.4 ms on two). The real splats' 44k-90k survivors go faster on two."""
+_SERIAL_LISTS_BELOW = {"tbb": 4_096, "omp": 16_384, "workqueue": 16_384}
+"""Per numba threading layer: with fewer survivors than this, the entries' gather and the binning
+(`_gather_entries`, `_count_tiles`, `_fill_tiles`) run in the calling thread alone (`_numba_threads(1)`:
+no parallel region, so no other thread to wake). What a two-thread region costs before its work
+decides it (2 vCPUs here): under GNU OpenMP with ``OMP_WAIT_POLICY=PASSIVE`` the other thread is
+asleep and takes 70-150 us to wake (more when the machine is loaded), more than the procedural room's
+5-13k survivors take to gather (0.02-0.03 ms) and bin (0.1-0.15 ms) in one thread; TBB's threads stay
+awake a little while between regions (4-30 us a region within a frame), and the parallel lists made
+that room's two-thread frames 1.02-1.05x faster (three runs, 2026-12-21). The real splats' 44k-90k
+survivors go faster on two under either."""
 
 
 @contextmanager
 def _numba_threads(threads: int):
     """Run numba's parallel regions of the block on ``threads`` threads (restored afterwards); with one,
-    a parallel function runs in the calling thread (about 2 us, against 70-90 us to wake another)."""
+    a parallel function runs in the calling thread (about 2 us, against 4-150 us to start another: see
+    `_SERIAL_LISTS_BELOW`)."""
     before = numba.get_num_threads()
     if threads == before:
         yield
@@ -1117,7 +1121,7 @@ def render_prepared(prep: Prepared, T_CW: np.ndarray, fx: float, fy: float, cx: 
     ntx, nworkers = ws["ntx"], ws["nthreads"]
     survivors = int(ws["vcount"].sum())
     sort_tiles = nworkers > 1 and survivors >= _TILE_SORT_FROM
-    list_threads = 1 if survivors < _SERIAL_LISTS_BELOW else nworkers
+    list_threads = 1 if survivors < _SERIAL_LISTS_BELOW[numba.threading_layer()] else nworkers
     with _numba_threads(list_threads):
         # the tile ranges in index order for per-tile sorting; else `_sort_all` gathers them in depth order
         n = _gather_entries(ws["vcount"], ws["zkey"], ws["trange"], ws["entries"], ws["tiles"], sort_tiles)

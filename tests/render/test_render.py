@@ -507,7 +507,10 @@ def test_serial_and_parallel_phases_give_the_same_image(monkeypatch, threshold):
     assert render_cpu.set_threads(2) == 2       # per-tile sorting and parallel binning need two threads
     try:
         for below in (10**9, 0):
-            monkeypatch.setattr(render_cpu, threshold, below)
+            if threshold == "_SERIAL_LISTS_BELOW":   # per threading layer
+                monkeypatch.setattr(render_cpu, threshold, dict.fromkeys(("tbb", "omp", "workqueue"), below))
+            else:
+                monkeypatch.setattr(render_cpu, threshold, below)
             images.append(render(g, cam, backend="cpu"))
     finally:
         render_cpu.set_threads(before)
