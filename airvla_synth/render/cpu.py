@@ -82,7 +82,7 @@ def _load_wheel_tbb() -> str | None:
     takes the share of a thread that has not started."""
     if not sys.platform.startswith("linux") or str(numba.config.THREADING_LAYER).lower() in ("omp", "workqueue"):
         return None
-    if numba_parallel._is_initialized:
+    if getattr(numba_parallel, "_is_initialized", False):   # numba's threads run: too late to choose
         return None
     try:
         ctypes.CDLL("libtbb.so.12")

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 PROBE = """
-import json, numba, numpy as np
+import hashlib, json, numba, numpy as np
 from airvla_synth import geometry as geo
 from airvla_synth.render.api import render, set_threads
 from airvla_synth.scene.cameras import Camera
@@ -27,7 +27,7 @@ cam = Camera.from_fov(geo.make_transform(np.eye(3), [0, 0, 0]), 60.0, 64, 64)
 set_threads(2)
 rgb = render(g, cam, backend="cpu").rgb
 print(json.dumps({"layer": numba.threading_layer(), "sum": float(rgb.astype(np.float64).sum()),
-                  "first": rgb.ravel()[:64].tolist()}))
+                  "sha256": hashlib.sha256(np.ascontiguousarray(rgb).tobytes()).hexdigest()}))
 """
 
 
@@ -51,4 +51,4 @@ def test_renderer_runs_on_the_wheels_tbb_and_the_users_choice_is_kept():
     assert on_tbb["layer"] == "tbb" and on_tbb["sum"] > 0
     on_omp = _probe("omp")
     assert on_omp["layer"] == "omp"      # NUMBA_THREADING_LAYER names the layer: left alone
-    assert on_tbb["first"] == on_omp["first"] and on_tbb["sum"] == on_omp["sum"]   # same image on either pool
+    assert on_tbb["sha256"] == on_omp["sha256"]      # the same image, bit for bit, on either pool
