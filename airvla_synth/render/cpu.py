@@ -63,10 +63,10 @@ from airvla_synth.render.sh import SH_C0, SH_C1, SH_C2, SH_C3
 from airvla_synth.splats.gaussians import Gaussians
 
 
-def _load_wheel_tbb() -> str | None:
+def _load_wheel_tbb() -> None:
     """Make the TBB runtime of the ``tbb`` wheel (a dependency on Linux x86-64) visible to numba, so
-    that its parallel regions run on TBB's thread pool rather than GNU OpenMP's; returns the library
-    loaded, or None where nothing was done.
+    that its parallel regions run on TBB's thread pool rather than GNU OpenMP's (`numba.threading_layer()`
+    says which one runs).
 
     numba's default threading layer is the first of tbb, omp, workqueue that loads, and it looks for
     TBB as ``libtbb.so.12`` on the loader's search path, where pip does not put it (the wheel installs
@@ -81,12 +81,12 @@ def _load_wheel_tbb() -> str | None:
     descheduled holds the caller up; TBB's threads stay awake briefly between regions and the caller
     takes the share of a thread that has not started."""
     if not sys.platform.startswith("linux") or str(numba.config.THREADING_LAYER).lower() in ("omp", "workqueue"):
-        return None
+        return
     if getattr(numba_parallel, "_is_initialized", False):   # numba's threads run: too late to choose
-        return None
+        return
     try:
         ctypes.CDLL("libtbb.so.12")
-        return None   # already on the search path: numba finds it itself
+        return   # already on the search path: numba finds it itself
     except OSError:
         pass
     for prefix in dict.fromkeys((sys.prefix, sys.base_prefix)):
@@ -94,10 +94,9 @@ def _load_wheel_tbb() -> str | None:
         if path.is_file():
             try:
                 ctypes.CDLL(str(path), mode=ctypes.RTLD_GLOBAL)
+                return
             except OSError:
-                continue
-            return str(path)
-    return None
+                pass   # not loadable here (another build): try the next prefix
 
 
 _load_wheel_tbb()

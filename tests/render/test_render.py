@@ -508,7 +508,7 @@ def test_serial_and_parallel_phases_give_the_same_image(monkeypatch, threshold):
     try:
         for below in (10**9, 0):
             if threshold == "_SERIAL_LISTS_BELOW":   # per threading layer
-                monkeypatch.setattr(render_cpu, threshold, dict.fromkeys(("tbb", "omp", "workqueue"), below))
+                monkeypatch.setattr(render_cpu, threshold, dict.fromkeys(render_cpu._SERIAL_LISTS_BELOW, below))
             else:
                 monkeypatch.setattr(render_cpu, threshold, below)
             images.append(render(g, cam, backend="cpu"))
