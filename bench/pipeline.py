@@ -20,6 +20,7 @@ random order first, as a splat trained by 3DGS / nerfstudio is stored.
     .venv/bin/python bench/pipeline.py            # 6 episodes per worker count
     .venv/bin/python bench/pipeline.py --quick    # 2 episodes, 1 and 2 workers
     .venv/bin/python bench/pipeline.py --quick --workers 2 --tile capture.ply --gaussians 1000000
+    .venv/bin/python bench/pipeline.py --episodes 30 --workers 2 export.vcodec=h264 export.preset=veryfast export.crf=23
 """
 
 from __future__ import annotations
@@ -69,6 +70,7 @@ def raw_codec_ms_per_frame(shard: Path, config, threads: int) -> float:
     import av
 
     from airvla_synth.export.lerobot import encoder_config
+    from airvla_synth.export.video import SchedulingKept
 
     encoder = encoder_config(config.export)
     options = encoder.get_codec_options(threads, as_strings=True)
@@ -77,7 +79,8 @@ def raw_codec_ms_per_frame(shard: Path, config, threads: int) -> float:
         with av.open(str(path)) as container:
             images = [f.to_ndarray(format="rgb24") for f in container.decode(video=0)]
         start = time.perf_counter()
-        with av.open(str(path.with_name("raw.mp4")), "w") as out:
+        scheduling = SchedulingKept()   # as encode_frames: SVT-AV1 as root makes this thread real-time, and the
+        with av.open(str(path.with_name("raw.mp4")), "w") as out:   # next row's worker pool would inherit it
             stream = out.add_stream(encoder.vcodec, config.fps, options=options)
             stream.pix_fmt, stream.height, stream.width = encoder.pix_fmt, *images[0].shape[:2]
             stream.time_base = Fraction(1, config.fps)
@@ -85,7 +88,10 @@ def raw_codec_ms_per_frame(shard: Path, config, threads: int) -> float:
                 frame = av.VideoFrame.from_ndarray(image, format="rgb24")
                 frame.pts, frame.time_base = k, Fraction(1, config.fps)
                 out.mux(stream.encode(frame))
+                if k == 0:
+                    scheduling.restore()
             out.mux(stream.encode())
+        scheduling.restore()
         seconds += time.perf_counter() - start
         path.with_name("raw.mp4").unlink()
         frames = len(images)
@@ -105,6 +111,8 @@ def main() -> None:
     parser.add_argument("--tile-order", choices=("copies", "random"), default="copies",
                         help="with --tile: the file holds the copies one after the other, or its Gaussians in random "
                              "order (as a trained splat is stored)")
+    parser.add_argument("overrides", nargs="*", metavar="key=value",
+                        help="config overrides for every row, e.g. export.vcodec=h264 export.preset=veryfast")
     parser.add_argument("--compare-overlap", action="store_true",
                         help="each worker count also with batch.encode_during_render=false (run first)")
     args = parser.parse_args()
@@ -120,7 +128,7 @@ def main() -> None:
     from airvla_synth.stages.splat import scene_splat_path
 
     root = Path(tempfile.mkdtemp(prefix="bench_pipeline_"))
-    base = [f"resolution={args.resolution}", f"episodes={episodes}"]
+    base = [f"resolution={args.resolution}", f"episodes={episodes}", *args.overrides]
     setup = load_config(args.scene, [*base, f"work_dir={root / 'setup'}"])
     t0 = time.perf_counter()
     splat = Path(scene_splat_path(setup))

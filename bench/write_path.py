@@ -65,9 +65,12 @@ def raw_encode(images: dict[str, np.ndarray], folder: Path, encoder, fps: int, t
     """Seconds PyAV takes to encode each camera's frames to an mp4, one camera after another."""
     import av
 
+    from airvla_synth.export.video import SchedulingKept
+
     options = encoder.get_codec_options(threads, as_strings=True)
     start = time.perf_counter()
     for cam, frames in images.items():
+        scheduling = SchedulingKept()   # as encode_frames: SVT-AV1 as root makes this thread real-time
         with av.open(str(folder / f"raw_{cam}.mp4"), "w") as out:
             stream = out.add_stream(encoder.vcodec, fps, options=options)
             stream.pix_fmt, stream.width, stream.height = encoder.pix_fmt, frames.shape[2], frames.shape[1]
@@ -76,7 +79,10 @@ def raw_encode(images: dict[str, np.ndarray], folder: Path, encoder, fps: int, t
                 frame = av.VideoFrame.from_ndarray(image, format="rgb24")
                 frame.pts, frame.time_base = k, Fraction(1, fps)
                 out.mux(stream.encode(frame))
+                if k == 0:
+                    scheduling.restore()
             out.mux(stream.encode())
+        scheduling.restore()
     return time.perf_counter() - start
 
 

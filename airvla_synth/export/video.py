@@ -10,10 +10,18 @@ finished files and nothing is encoded twice.
 
 The supported codecs (``export.vcodec``): ``libsvtav1`` (AV1, SVT-AV1) and ``h264`` (libx264);
 both are decoded by LeRobot's ``pyav`` and ``torchcodec`` backends.
+
+SVT-AV1 run as root (a container's usual user) switches the thread that opens an encoder to real-time
+scheduling (``SCHED_FIFO`` at priority 99), and the sixteen or so threads it then starts inherit it. A
+real-time thread is never time-sliced with ordinary ones: the encoders would run ahead of the renderer
+and every other process on the machine, and a process forked from such a thread (a worker pool started
+after a main thread encoded) would run all its threads real-time. `SchedulingKept` puts every thread the
+opening made real-time back to the scheduling the opening thread had; `encode_frames` uses it.
 """
 
 from __future__ import annotations
 
+import os
 import threading
 from dataclasses import dataclass
 from fractions import Fraction
@@ -51,6 +59,53 @@ class EncodedVideo:
     """`image_stats` of the source frames (0..255 scale, per channel)."""
 
 
+_REAL_TIME = tuple(getattr(os, name) for name in ("SCHED_FIFO", "SCHED_RR") if hasattr(os, name))
+"""The real-time scheduling policies (Linux)."""
+
+
+def thread_scheduling() -> dict[int, tuple[int, int]]:
+    """This process's threads: native thread id -> (scheduling policy, static priority); {} where the OS
+    does not list them (not Linux)."""
+    if not hasattr(os, "sched_getscheduler") or not os.path.isdir("/proc/self/task"):
+        return {}
+    out = {}
+    for name in os.listdir("/proc/self/task"):
+        tid = int(name)
+        try:
+            out[tid] = (os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
+        except OSError:   # the thread ended meanwhile
+            pass
+    return out
+
+
+class SchedulingKept:
+    """Undoes what opening a video encoder did to thread scheduling (see the module docstring).
+
+    Made on the thread that will open the encoder, before it does; `restore` (after the encoder opened,
+    i.e. after its first ``encode``, and again when it is done) gives every thread of the process that is
+    now real-time but was not, or was at another priority, the scheduling it had before, and threads
+    started since then the opening thread's. A thread real-time by the user's choice (``chrt``) is kept.
+    """
+
+    def __init__(self) -> None:
+        self.before = thread_scheduling()
+        self.opener = self.before.get(threading.get_native_id())
+
+    def restore(self) -> int:
+        """Put changed threads back; returns how many were changed."""
+        changed = 0
+        for tid, now in thread_scheduling().items():
+            was = self.before.get(tid, self.opener)
+            if now[0] not in _REAL_TIME or was is None or now == was:
+                continue
+            try:
+                os.sched_setscheduler(tid, was[0], os.sched_param(was[1]))
+                changed += 1
+            except (ProcessLookupError, PermissionError):   # ended meanwhile / not ours to change
+                pass
+        return changed
+
+
 def encode_frames(frames: np.ndarray, path: str | Path, settings: VideoSettings) -> None:
     """Encode uint8 [F, H, W, 3] RGB ``frames`` into a new mp4 at ``path`` (frame k at pts k / fps)."""
     import av  # lazy: PyAV loads FFmpeg; only video code needs it
@@ -59,6 +114,7 @@ def encode_frames(frames: np.ndarray, path: str | Path, settings: VideoSettings)
     if frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[-1] != 3 or len(frames) == 0:
         raise ValueError(f"expected uint8 [F, H, W, 3] frames, got {frames.dtype} {frames.shape}")
     time_base = Fraction(1, settings.fps)
+    scheduling = SchedulingKept()
     with av.open(str(path), "w") as container:
         stream = container.add_stream(settings.vcodec, settings.fps, options=dict(settings.options))
         stream.pix_fmt = settings.pix_fmt
@@ -69,7 +125,10 @@ def encode_frames(frames: np.ndarray, path: str | Path, settings: VideoSettings)
             frame.pts = k
             frame.time_base = time_base
             container.mux(stream.encode(frame))
+            if k == 0:   # the encoder opened with the first frame
+                scheduling.restore()
         container.mux(stream.encode())
+    scheduling.restore()
 
 
 def mp4_frame_count(path: str | Path) -> int:
