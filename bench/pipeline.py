@@ -20,7 +20,7 @@ random order first, as a splat trained by 3DGS / nerfstudio is stored.
     .venv/bin/python bench/pipeline.py            # 6 episodes per worker count
     .venv/bin/python bench/pipeline.py --quick    # 2 episodes, 1 and 2 workers
     .venv/bin/python bench/pipeline.py --quick --workers 2 --tile capture.ply --gaussians 1000000
-    .venv/bin/python bench/pipeline.py --episodes 30 --workers 2 export.vcodec=h264 export.preset=veryfast export.crf=23
+    .venv/bin/python bench/pipeline.py --episodes 30 --workers 2 --set export.vcodec=h264 export.preset=veryfast export.crf=23
 """
 
 from __future__ import annotations
@@ -111,8 +111,8 @@ def main() -> None:
     parser.add_argument("--tile-order", choices=("copies", "random"), default="copies",
                         help="with --tile: the file holds the copies one after the other, or its Gaussians in random "
                              "order (as a trained splat is stored)")
-    parser.add_argument("overrides", nargs="*", metavar="key=value",
-                        help="config overrides for every row, e.g. export.vcodec=h264 export.preset=veryfast")
+    parser.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE", dest="overrides",
+                        help="config overrides for every row, e.g. --set export.vcodec=h264 export.preset=veryfast")
     parser.add_argument("--compare-overlap", action="store_true",
                         help="each worker count also with batch.encode_during_render=false (run first)")
     args = parser.parse_args()
