@@ -115,20 +115,22 @@ def encode_frames(frames: np.ndarray, path: str | Path, settings: VideoSettings)
         raise ValueError(f"expected uint8 [F, H, W, 3] frames, got {frames.dtype} {frames.shape}")
     time_base = Fraction(1, settings.fps)
     scheduling = SchedulingKept()
-    with av.open(str(path), "w") as container:
-        stream = container.add_stream(settings.vcodec, settings.fps, options=dict(settings.options))
-        stream.pix_fmt = settings.pix_fmt
-        stream.height, stream.width = frames.shape[1:3]
-        stream.time_base = time_base
-        for k, image in enumerate(frames):
-            frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(image), format="rgb24")
-            frame.pts = k
-            frame.time_base = time_base
-            container.mux(stream.encode(frame))
-            if k == 0:   # the encoder opened with the first frame
-                scheduling.restore()
-        container.mux(stream.encode())
-    scheduling.restore()
+    try:
+        with av.open(str(path), "w") as container:
+            stream = container.add_stream(settings.vcodec, settings.fps, options=dict(settings.options))
+            stream.pix_fmt = settings.pix_fmt
+            stream.height, stream.width = frames.shape[1:3]
+            stream.time_base = time_base
+            for k, image in enumerate(frames):
+                frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(image), format="rgb24")
+                frame.pts = k
+                frame.time_base = time_base
+                container.mux(stream.encode(frame))
+                if k == 0:   # the encoder opened with the first frame
+                    scheduling.restore()
+            container.mux(stream.encode())
+    finally:
+        scheduling.restore()
 
 
 def mp4_frame_count(path: str | Path) -> int:
