@@ -109,11 +109,13 @@ class SchedulingKept:
 def encode_frames(frames: np.ndarray, path: str | Path, settings: VideoSettings) -> None:
     """Encode uint8 [F, H, W, 3] RGB ``frames`` into a new mp4 at ``path`` (frame k at pts k / fps)."""
     import av  # lazy: PyAV loads FFmpeg; only video code needs it
+    import av.logging
 
     frames = np.asarray(frames)
     if frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[-1] != 3 or len(frames) == 0:
         raise ValueError(f"expected uint8 [F, H, W, 3] frames, got {frames.dtype} {frames.shape}")
     time_base = Fraction(1, settings.fps)
+    av.logging.set_libav_level(av.logging.WARNING)   # LeRobot's encoder level: x264 prints its settings at INFO
     scheduling = SchedulingKept()
     try:
         with av.open(str(path), "w") as container:
