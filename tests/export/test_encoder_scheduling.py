@@ -50,6 +50,7 @@ def _in_thread(fn) -> object:
     return out[0]
 
 
+@pytest.mark.filterwarnings("ignore:This process .* is multi-threaded:DeprecationWarning")  # the child only asks
 def test_av1_encoding_leaves_no_real_time_thread(tmp_path):
     def encode_and_look() -> tuple:
         encode_frames(FRAMES, tmp_path / "a.mp4", AV1)
