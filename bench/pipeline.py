@@ -20,7 +20,7 @@ random order first, as a splat trained by 3DGS / nerfstudio is stored.
     .venv/bin/python bench/pipeline.py            # 6 episodes per worker count
     .venv/bin/python bench/pipeline.py --quick    # 2 episodes, 1 and 2 workers
     .venv/bin/python bench/pipeline.py --quick --workers 2 --tile capture.ply --gaussians 1000000
-    .venv/bin/python bench/pipeline.py --episodes 30 --workers 2 --set export.vcodec=h264 export.preset=veryfast export.crf=23
+    .venv/bin/python bench/pipeline.py --workers 2 --set export.vcodec=h264 export.preset=veryfast export.crf=23
 """
 
 from __future__ import annotations

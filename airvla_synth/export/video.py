@@ -108,8 +108,7 @@ class SchedulingKept:
 
 def encode_frames(frames: np.ndarray, path: str | Path, settings: VideoSettings) -> None:
     """Encode uint8 [F, H, W, 3] RGB ``frames`` into a new mp4 at ``path`` (frame k at pts k / fps)."""
-    import av  # lazy: PyAV loads FFmpeg; only video code needs it
-    import av.logging
+    import av.logging  # lazy: PyAV loads FFmpeg; only video code needs it (binds av too)
 
     frames = np.asarray(frames)
     if frames.dtype != np.uint8 or frames.ndim != 4 or frames.shape[-1] != 3 or len(frames) == 0:
