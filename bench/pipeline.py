@@ -64,34 +64,20 @@ def tiled_splat(source, count: int, lo: np.ndarray, hi: np.ndarray):
 
 def raw_codec_ms_per_frame(shard: Path, config, threads: int) -> float:
     """ms per frame PyAV alone takes to encode ``shard``'s first episode (decoded back), camera after camera,
-    with the export's codec options and ``threads`` threads."""
-    from fractions import Fraction
-
+    with the export's codec options and ``threads`` threads (`export.video.encode_frames`, the plain PyAV loop
+    the write path's encoders run, without the write path around it)."""
     import av
 
     from airvla_synth.export.lerobot import encoder_config
-    from airvla_synth.export.video import SchedulingKept
+    from airvla_synth.export.video import VideoSettings, encode_frames
 
-    encoder = encoder_config(config.export)
-    options = encoder.get_codec_options(threads, as_strings=True)
+    settings = VideoSettings.from_encoder(encoder_config(config.export), config.fps, threads)
     seconds, frames = 0.0, 0
     for path in sorted(shard.rglob("*.mp4")):
         with av.open(str(path)) as container:
-            images = [f.to_ndarray(format="rgb24") for f in container.decode(video=0)]
+            images = np.stack([f.to_ndarray(format="rgb24") for f in container.decode(video=0)])
         start = time.perf_counter()
-        scheduling = SchedulingKept()   # as encode_frames: SVT-AV1 as root makes this thread real-time, and the
-        with av.open(str(path.with_name("raw.mp4")), "w") as out:   # next row's worker pool would inherit it
-            stream = out.add_stream(encoder.vcodec, config.fps, options=options)
-            stream.pix_fmt, stream.height, stream.width = encoder.pix_fmt, *images[0].shape[:2]
-            stream.time_base = Fraction(1, config.fps)
-            for k, image in enumerate(images):
-                frame = av.VideoFrame.from_ndarray(image, format="rgb24")
-                frame.pts, frame.time_base = k, Fraction(1, config.fps)
-                out.mux(stream.encode(frame))
-                if k == 0:
-                    scheduling.restore()
-            out.mux(stream.encode())
-        scheduling.restore()
+        encode_frames(images, path.with_name("raw.mp4"), settings)
         seconds += time.perf_counter() - start
         path.with_name("raw.mp4").unlink()
         frames = len(images)

@@ -4,7 +4,8 @@ with the bytes per frame and LeRobot's decode time per frame (pyav and torchcode
 
 The frames are a real episode: one gate_left attempt flown, rendered (procedural room) and written by
 the episodes stage (not timed), decoded back from its shard. A *frame* is a dataset row: one image of
-each camera. "raw" encodes the cameras one after another with a plain PyAV loop (the codec options
+each camera. "raw" encodes the cameras one after another with `export.video.encode_frames`, the plain PyAV loop the
+write path's encoders run (the codec options
 LeRobot's ``RGBEncoderConfig.get_codec_options`` gives, as the write path uses); "write" is
 `airvla_synth.export.lerobot.write_shard` of the whole episode (encoders, parquet, meta, stats,
 finalize, checks, rename). Each is the best of ``--reps`` runs, alternated. Target: write / raw <= 1.5.
@@ -21,7 +22,6 @@ import os
 import shutil
 import tempfile
 import time
-from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
@@ -62,27 +62,14 @@ def rendered_episode(scene: str, resolution: int, root: Path):
 
 
 def raw_encode(images: dict[str, np.ndarray], folder: Path, encoder, fps: int, threads: int) -> float:
-    """Seconds PyAV takes to encode each camera's frames to an mp4, one camera after another."""
-    import av
+    """Seconds PyAV takes to encode each camera's frames to an mp4, one camera after another
+    (`export.video.encode_frames`, the plain PyAV loop, without the write path around it)."""
+    from airvla_synth.export.video import VideoSettings, encode_frames
 
-    from airvla_synth.export.video import SchedulingKept
-
-    options = encoder.get_codec_options(threads, as_strings=True)
+    settings = VideoSettings.from_encoder(encoder, fps, threads)
     start = time.perf_counter()
     for cam, frames in images.items():
-        scheduling = SchedulingKept()   # as encode_frames: SVT-AV1 as root makes this thread real-time
-        with av.open(str(folder / f"raw_{cam}.mp4"), "w") as out:
-            stream = out.add_stream(encoder.vcodec, fps, options=options)
-            stream.pix_fmt, stream.width, stream.height = encoder.pix_fmt, frames.shape[2], frames.shape[1]
-            stream.time_base = Fraction(1, fps)
-            for k, image in enumerate(frames):
-                frame = av.VideoFrame.from_ndarray(image, format="rgb24")
-                frame.pts, frame.time_base = k, Fraction(1, fps)
-                out.mux(stream.encode(frame))
-                if k == 0:
-                    scheduling.restore()
-            out.mux(stream.encode())
-        scheduling.restore()
+        encode_frames(frames, folder / f"raw_{cam}.mp4", settings)
     return time.perf_counter() - start
 
 

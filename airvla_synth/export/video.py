@@ -91,19 +91,16 @@ class SchedulingKept:
         self.before = thread_scheduling()
         self.opener = self.before.get(threading.get_native_id())
 
-    def restore(self) -> int:
-        """Put changed threads back; returns how many were changed."""
-        changed = 0
+    def restore(self) -> None:
+        """Put the changed threads back."""
         for tid, now in thread_scheduling().items():
             was = self.before.get(tid, self.opener)
             if now[0] not in _REAL_TIME or was is None or now == was:
                 continue
             try:
                 os.sched_setscheduler(tid, was[0], os.sched_param(was[1]))
-                changed += 1
             except (ProcessLookupError, PermissionError):   # ended meanwhile / not ours to change
                 pass
-        return changed
 
 
 def encode_frames(frames: np.ndarray, path: str | Path, settings: VideoSettings) -> None:
