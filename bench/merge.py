@@ -91,7 +91,7 @@ def main() -> None:
     args = parser.parse_args()
 
     import lerobot.datasets.lerobot_dataset  # noqa: F401 - one-time import, not a merge's cost
-    from lerobot.datasets.aggregate import aggregate_datasets
+    from lerobot.datasets import aggregate_datasets
 
     from airvla_synth.export.lerobot import dataset_repo_id
     from airvla_synth.export.merge import aggregate_in_one_pass, quiet_lerobot_logs

@@ -81,8 +81,7 @@ def decode_ms_per_frame(shard: Path, backend: str, samples: int = 40) -> float:
             import torchcodec.decoders  # noqa: F401
         except (ImportError, RuntimeError, OSError):
             return float("nan")
-    from lerobot.datasets.video_utils import decode_video_frames
-
+    from airvla_synth.export.lerobot_compat import decode_video_frames
     from airvla_synth.export.video import mp4_frame_count
 
     paths = sorted(shard.rglob("*.mp4"))

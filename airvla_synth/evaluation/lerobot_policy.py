@@ -40,7 +40,7 @@ def checkpoint_folder(path: str | Path) -> Path | None:
 
 def env_policy_features(config) -> dict[str, Any]:
     """The env's LeRobot `PolicyFeature`s under the dataset's keys (what a policy trained on the export sees)."""
-    from lerobot.utils.feature_utils import dataset_to_policy_features  # lazy: LeRobot is heavy and optional
+    from airvla_synth.export.lerobot_compat import dataset_to_policy_features  # lazy: LeRobot is heavy and optional
 
     return dataset_to_policy_features(schema.features(config.export, config.resolution))
 

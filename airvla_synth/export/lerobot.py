@@ -21,7 +21,6 @@ import shutil
 import stat
 import tempfile
 from dataclasses import dataclass, field
-from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -220,11 +219,13 @@ def _write_lean_shard(root: Path, episodes: list[EpisodeData], export: ExportCon
                       features: dict[str, dict], fps: int, encoder_threads: int | None,
                       started: list[EpisodeVideos | None]) -> Path:
     with staged_directory(root, create=False) as tmp:
-        dataset = _lean_dataset_class().create(
+        from airvla_synth.export import lerobot_compat  # lazy: lerobot is slow to import (checked on import)
+
+        dataset = lerobot_compat.lean_dataset_class(_FinishedVideos).create(
             repo_id=export.repo_id, fps=fps, features=features, root=tmp, robot_type=export.robot_type,
             use_videos=True, video_backend=export.decode_backend, rgb_encoder=encoder_config(export),
             streaming_encoding=True, encoder_threads=encoder_threads)
-        videos = dataset.writer._streaming_encoder
+        videos = lerobot_compat.streaming_encoder_of(dataset)
         if not isinstance(videos, _FinishedVideos):
             raise RuntimeError(f"lerobot's writer has no finished-videos slot (got {type(videos).__name__})")
         settings = video.VideoSettings.from_encoder(encoder_config(export), fps, encoder_threads)
@@ -327,33 +328,6 @@ class _FinishedVideos:
 
     def close(self) -> None:
         self._pending = {}
-
-
-@lru_cache(maxsize=1)
-def _lean_dataset_class():
-    """``LeRobotDataset`` whose writer's streaming encoder is a `_FinishedVideos` (made once).
-
-    Also makes LeRobot's writer skip ``embed_images`` (a per-row ``datasets.map`` of
-    ``embed_table_storage``, ~1 ms a row) for a table without a column that needs embedding, where
-    that map returns the table unchanged; tables with image columns are embedded as before."""
-    from datasets.features.features import require_storage_embed  # lazy: HF datasets is slow to import
-    from lerobot.datasets import dataset_writer  # lazy: lerobot is slow to import
-
-    embed_images = dataset_writer.embed_images
-
-    def embed_images_when_needed(dataset):
-        if any(require_storage_embed(f) for f in dataset.features.values()):
-            return embed_images(dataset)
-        return dataset
-
-    dataset_writer.embed_images = embed_images_when_needed
-
-    class LeanLeRobotDataset(_lerobot()):
-        @staticmethod
-        def _build_streaming_encoder(fps, rgb_encoder, depth_encoder, encoder_queue_maxsize, encoder_threads):
-            return _FinishedVideos()
-
-    return LeanLeRobotDataset
 
 
 def open_dataset(root: str | Path, repo_id: str | None = None, decode_backend: str = "pyav", **kwargs):

@@ -114,14 +114,16 @@ class SourceMetadata:
     @classmethod
     def read(cls, root: Path) -> SourceMetadata:
         import pandas as pd  # lazy: slow to import
-        from lerobot.datasets import dataset_metadata, io_utils, utils  # lazy: lerobot is slow to import
+        from lerobot.datasets import CODEBASE_VERSION  # lazy: lerobot is slow to import
+
+        from airvla_synth.export import lerobot_compat as lr  # lazy: lerobot is slow to import (checked on import)
 
         repo_id = dataset_repo_id(root)
-        info = io_utils.load_info(root)
-        utils.check_version_compatibility(repo_id, info.codebase_version, dataset_metadata.CODEBASE_VERSION)
-        files = sorted((root / utils.EPISODES_DIR).glob("chunk-*/file-*.parquet"))
+        info = lr.load_info(root)
+        lr.check_version_compatibility(repo_id, info.codebase_version, CODEBASE_VERSION)
+        files = sorted((root / lr.EPISODES_DIR).glob("chunk-*/file-*.parquet"))
         episodes = pd.concat([pd.read_parquet(f) for f in files], ignore_index=True)
-        return cls(root, repo_id, info, io_utils.load_tasks(root), episodes, io_utils.load_stats(root))
+        return cls(root, repo_id, info, lr.load_tasks(root), episodes, lr.load_stats(root))
 
     @property
     def fps(self) -> int:
@@ -173,13 +175,13 @@ class FilePacker:
     def add(self, item: Any, size_mb: float, duration_s: float = 0.0) -> tuple[ChunkFile, float]:
         """Place ``item`` (of ``size_mb`` MB, lasting ``duration_s`` s); -> its destination file and the
         time at which it starts in that file (s)."""
-        from lerobot.datasets.utils import update_chunk_file_indices  # lazy: lerobot is slow to import
+        from airvla_synth.export import lerobot_compat as lr  # lazy: lerobot is slow to import (checked on import)
 
         if self.current is None:
             self.current = DestinationFile((0, 0))
         elif self.current.items and self.current.size_mb + size_mb >= self.limit_mb:
             self.write(self.current)
-            self.current = DestinationFile(update_chunk_file_indices(*self.current.chunk_file, self.chunk_size))
+            self.current = DestinationFile(lr.next_chunk_file(*self.current.chunk_file, self.chunk_size))
         start = self.current.duration_s
         self.current.items.append(item)
         self.current.size_mb += size_mb
@@ -200,22 +202,24 @@ def aggregate_in_one_pass(sources: list[Path], out: Path, repo_id: str, data_fil
     limits in MB, LeRobot's defaults 100 and 200 when None) but writing every destination file once
     (see the module docstring)."""
     import pandas as pd  # lazy: slow to import
-    from lerobot.datasets import aggregate, dataset_metadata, io_utils, utils, video_utils  # lazy: slow to import
+    from lerobot.datasets import DEFAULT_EPISODES_PATH, LeRobotDatasetMetadata, aggregate_datasets  # lazy: slow
 
-    data_mb = utils.DEFAULT_DATA_FILE_SIZE_IN_MB if data_files_size_in_mb is None else data_files_size_in_mb
-    video_mb = utils.DEFAULT_VIDEO_FILE_SIZE_IN_MB if video_files_size_in_mb is None else video_files_size_in_mb
+    from airvla_synth.export import lerobot_compat as lr  # lazy: lerobot is slow to import (checked on import)
+
+    data_mb = lr.DATA_FILE_MB if data_files_size_in_mb is None else data_files_size_in_mb
+    video_mb = lr.VIDEO_FILE_MB if video_files_size_in_mb is None else video_files_size_in_mb
     quiet_lerobot_logs()
     all_meta = [SourceMetadata.read(s) for s in sources]
-    fps, robot_type, _ = aggregate.validate_all_metadata(all_meta)
+    fps, robot_type, _ = lr.validate_all_metadata(all_meta)
     if all_meta[0].image_keys:  # images inside the parquet files: LeRobot's own HF-image path
-        aggregate.aggregate_datasets([m.repo_id for m in all_meta], repo_id, roots=sources, aggr_root=out,
-                                     data_files_size_in_mb=data_mb, video_files_size_in_mb=video_mb)
+        aggregate_datasets([m.repo_id for m in all_meta], repo_id, roots=sources, aggr_root=out,
+                           data_files_size_in_mb=data_mb, video_files_size_in_mb=video_mb)
         return
-    features = aggregate.merge_video_feature_info_for_aggregate(all_meta)
+    features = lr.merge_video_feature_info(all_meta)
     video_keys = [k for k, f in features.items() if f["dtype"] == "video"]
-    dst = dataset_metadata.LeRobotDatasetMetadata.create(
+    dst = LeRobotDatasetMetadata.create(
         repo_id=repo_id, fps=fps, robot_type=robot_type, features=features, root=out, use_videos=bool(video_keys),
-        chunks_size=utils.DEFAULT_CHUNK_SIZE, data_files_size_in_mb=data_mb, video_files_size_in_mb=video_mb)
+        chunks_size=lr.CHUNK_SIZE, data_files_size_in_mb=data_mb, video_files_size_in_mb=video_mb)
     tasks = pd.concat([m.tasks for m in all_meta]).index.unique()
     dst.tasks = pd.DataFrame({"task_index": range(len(tasks))}, index=pd.Index(tasks, name="task"))
 
@@ -226,55 +230,52 @@ def aggregate_in_one_pass(sources: list[Path], out: Path, repo_id: str, data_fil
 
     def video_writer(key: str) -> Callable[[DestinationFile], None]:
         def write(f: DestinationFile) -> None:
-            path = destination(utils.DEFAULT_VIDEO_PATH, f.chunk_file, video_key=key)
+            path = destination(lr.VIDEO_PATH, f.chunk_file, video_key=key)
             if len(f.items) == 1:
                 shutil.copy(f.items[0], path)
             else:  # one stream copy of all of them, each file's codec, size, rate and pixel format checked first
-                video_utils.concatenate_video_files(f.items, path, compatibility_check=True)
+                lr.concatenate_video_files(f.items, path, compatibility_check=True)
         return write
 
     def write_data(f: DestinationFile) -> None:
-        io_utils.to_parquet_one_row_group_per_episode(pd.concat(f.items, ignore_index=True),
-                                                      destination(utils.DEFAULT_DATA_PATH, f.chunk_file))
+        lr.to_parquet_one_row_group_per_episode(pd.concat(f.items, ignore_index=True),
+                                                      destination(lr.DATA_PATH, f.chunk_file))
 
     def write_episodes(f: DestinationFile) -> None:
         table = pd.concat(f.items, ignore_index=True)
         table["meta/episodes/chunk_index"], table["meta/episodes/file_index"] = f.chunk_file
-        table.to_parquet(destination(utils.DEFAULT_EPISODES_PATH, f.chunk_file))
+        table.to_parquet(destination(DEFAULT_EPISODES_PATH, f.chunk_file))
 
-    videos = {k: FilePacker(video_mb, utils.DEFAULT_CHUNK_SIZE, video_writer(k)) for k in video_keys}
-    data = FilePacker(data_mb, utils.DEFAULT_CHUNK_SIZE, write_data)
-    episodes = FilePacker(utils.DEFAULT_DATA_FILE_SIZE_IN_MB, utils.DEFAULT_CHUNK_SIZE, write_episodes)
+    videos = {k: FilePacker(video_mb, lr.CHUNK_SIZE, video_writer(k)) for k in video_keys}
+    data = FilePacker(data_mb, lr.CHUNK_SIZE, write_data)
+    episodes = FilePacker(lr.DATA_FILE_MB, lr.CHUNK_SIZE, write_episodes)
     for src in all_meta:
         # where each of the source's files goes (LeRobot's `src_to_dst`) and, for videos, at what time (`src_to_offset`)
         videos_idx = {}
         for key in video_keys:
             src_to_dst, src_to_offset = {}, {}
             for chunk_file in _chunk_files(src.episodes, f"videos/{key}"):
-                path = src.root / utils.DEFAULT_VIDEO_PATH.format(video_key=key, chunk_index=chunk_file[0],
+                path = src.root / lr.VIDEO_PATH.format(video_key=key, chunk_index=chunk_file[0],
                                                                   file_index=chunk_file[1])
                 src_to_dst[chunk_file], src_to_offset[chunk_file] = videos[key].add(
-                    path, io_utils.get_file_size_in_mb(path), video_utils.get_video_duration_in_s(path))
-            videos_idx[key] = {"chunk": 0, "file": 0, "latest_duration": 0.0, "episode_duration": 0.0,
-                               "src_to_dst": src_to_dst, "src_to_offset": src_to_offset}
+                    path, lr.file_size_mb(path), lr.video_duration_s(path))
+            videos_idx[key] = lr.video_index(src_to_dst, src_to_offset)
         data_src_to_dst = {}
         for chunk_file in _chunk_files(src.episodes, "data"):
-            path = src.root / utils.DEFAULT_DATA_PATH.format(chunk_index=chunk_file[0], file_index=chunk_file[1])
-            frame_rows = aggregate.update_data_df(pd.read_parquet(path), src, dst)
-            data_src_to_dst[chunk_file], _ = data.add(frame_rows, io_utils.get_parquet_file_size_in_mb(path))
-        data_idx = {"chunk": 0, "file": 0, "src_to_dst": data_src_to_dst}
+            path = src.root / lr.DATA_PATH.format(chunk_index=chunk_file[0], file_index=chunk_file[1])
+            frame_rows = lr.update_data_df(pd.read_parquet(path), src, dst)
+            data_src_to_dst[chunk_file], _ = data.add(frame_rows, lr.parquet_file_size_mb(path))
         for chunk_file in _chunk_files(src.episodes, "meta/episodes"):
-            path = src.root / utils.DEFAULT_EPISODES_PATH.format(chunk_index=chunk_file[0], file_index=chunk_file[1])
+            path = src.root / DEFAULT_EPISODES_PATH.format(chunk_index=chunk_file[0], file_index=chunk_file[1])
             in_file = ((src.episodes["meta/episodes/chunk_index"] == chunk_file[0])
                        & (src.episodes["meta/episodes/file_index"] == chunk_file[1]))
-            episode_rows = aggregate.update_meta_data(src.episodes[in_file].copy(), dst, {"chunk": 0, "file": 0},
-                                                      data_idx, videos_idx)
-            episodes.add(episode_rows, io_utils.get_parquet_file_size_in_mb(path))
+            episode_rows = lr.update_meta_data(src.episodes[in_file].copy(), dst, data_src_to_dst, videos_idx)
+            episodes.add(episode_rows, lr.parquet_file_size_mb(path))
         dst.info.total_episodes += src.total_episodes
         dst.info.total_frames += src.total_frames
     for packer in (*videos.values(), data, episodes):
         packer.close()
-    aggregate.finalize_aggregation(dst, all_meta)
+    lr.finalize_aggregation(dst, all_meta)
 
 
 def _chunk_files(episodes, prefix: str) -> list[ChunkFile]:

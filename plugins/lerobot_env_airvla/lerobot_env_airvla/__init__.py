@@ -30,7 +30,6 @@ from typing import Any
 import gymnasium as gym
 from lerobot.configs import FeatureType, PolicyFeature
 from lerobot.envs.configs import EnvConfig
-from lerobot.envs.utils import freeze_after_episode_end
 from lerobot.processor import PolicyProcessorPipeline, RenameObservationsProcessorStep
 from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 
@@ -144,6 +143,8 @@ class AirvlaEnvConfig(EnvConfig):
     def create_envs(self, n_envs: int, use_async_envs: bool = False):
         """``{"airvla": {0: VectorEnv}}`` of ``n_envs`` envs (AsyncVectorEnv when asked and n_envs > 1); a
         finished sub-env is frozen (LeRobot's `freeze_after_episode_end`) instead of starting a new episode."""
+        from airvla_synth.export.lerobot_compat import freeze_after_episode_end  # lazy: airvla_synth on first env
+
         factory = functools.partial(make_airvla_env, **self.gym_kwargs)
         fns = [freeze_after_episode_end(factory) for _ in range(n_envs)]
         mode = gym.vector.AutoresetMode.SAME_STEP
