@@ -188,11 +188,11 @@ def drawn_gripper_library():
 def pattern_frames(n: int, seed: int, res: int = 64) -> dict[str, np.ndarray]:
     """Smooth, distinct per-camera uint8 images [n, res, res, 3] (a moving gradient and a bright square)
     that survive lossy video, one array per default camera."""
-    from airvla_synth.export import schema
+    from airvla_synth.scene.cameras import CAMERA_NAMES
 
     yy, xx = np.mgrid[0:res, 0:res] / res
     out = {}
-    for c_i, cam in enumerate(schema.CAMERAS):
+    for c_i, cam in enumerate(CAMERA_NAMES):
         frames = np.empty((n, res, res, 3), np.uint8)
         for k in range(n):
             img = np.stack([xx, yy, 0.5 + 0.5 * np.sin(2 * np.pi * (xx + k / n + c_i / 3 + seed))], axis=-1)

@@ -7,22 +7,31 @@ from typing import Literal
 
 from airvla_synth.errors import InputError
 from airvla_synth.export.names import QUANTITIES
+from airvla_synth.scene.cameras import CAMERA_NAMES
 from airvla_synth.typed_yaml import bounded
 
-CANONICAL_KEYS = ("observation.images.external", "observation.images.forward", "observation.images.downward",
-                  "observation.state", "action")
-"""The dataset keys of the "airvla" layout; ``export.keys`` may rename any of them."""
-CAMERA_NAMES = ("external", "forward", "downward")
-"""The rig's cameras (`airvla_synth.scene.cameras.CAMERA_NAMES`), the keys of ``export.cameras``."""
+CANONICAL_KEYS = (*(f"observation.images.{c}" for c in CAMERA_NAMES), "observation.state", "action")
+"""The dataset keys of the "airvla" layout (a camera's: ``observation.images.<camera>``); ``export.keys`` may
+rename any of them."""
+
+LAYOUTS: dict[str, dict[str, str]] = {
+    "airvla": {},
+    "openpi": {"observation.images.forward": "image", "observation.images.downward": "wrist_image",
+               "observation.images.external": "3pov_1"},
+}
+"""Each layout as the canonical keys it renames (canonical key -> its key), applied as ``export.keys`` is
+(before it). "openpi": pi0's LeRobot recipes call the main view ``image`` (here the forward camera the drone
+flies by), the manipulator view ``wrist_image`` (the downward camera that sees the gripper) and a
+third-person view ``3pov_1`` (the fixed external camera)."""
 
 
 @dataclass(frozen=True)
 class ExportConfig:
     """How episodes become a LeRobot dataset.
 
-    ``layout``: "airvla" (the keys of docs/dataset.md) or "openpi" (cameras ``image`` = forward,
-    ``wrist_image`` = downward, ``3pov_1`` = external). ``keys`` renames dataset keys after
-    the layout (canonical airvla key -> dataset key). Video: ``vcodec`` (PyAV encoder name:
+    ``layout``: a name of `LAYOUTS`, "airvla" (the keys of docs/dataset.md) or "openpi" (cameras
+    ``image`` = forward, ``wrist_image`` = downward, ``3pov_1`` = external). ``keys`` renames dataset
+    keys after the layout (canonical airvla key -> dataset key). Video: ``vcodec`` (PyAV encoder name:
     libsvtav1 or h264, both CPU encoders LeRobot's pyav and torchcodec backends decode), ``crf``
     quality, ``gop`` keyframe interval (frames), ``preset`` the encoder's speed preset (None:
     LeRobot's default, 12 for SVT-AV1, x264's "medium" for h264). ``min_frames``: shorter episodes
@@ -39,7 +48,7 @@ class ExportConfig:
     with the synthetic one into ``<work>/training_set``.
     """
 
-    layout: Literal["airvla", "openpi"]
+    layout: str
     repo_id: str
     robot_type: str | None
     keys: dict[str, str]
@@ -58,6 +67,8 @@ class ExportConfig:
     decode_backend: Literal["pyav", "torchcodec"]
 
     def validate(self, where) -> None:
+        if self.layout not in LAYOUTS:
+            raise InputError(f"unknown layout {self.layout!r} (layouts: {', '.join(LAYOUTS)})", *where("layout"))
         for key in self.keys:
             if key not in CANONICAL_KEYS:
                 raise InputError(f"unknown dataset key {key!r} (keys: {', '.join(CANONICAL_KEYS)})",

@@ -46,7 +46,7 @@ JSON_COLUMNS = ("draws", "metrics", "vehicle", "timings")
 class EpisodeData:
     """One episode ready to write: frames at ``fps``.
 
-    ``images``: camera name (``schema.CAMERAS``) -> uint8 [F, H, W, 3] RGB;
+    ``images``: camera name (`airvla_synth.scene.cameras.CAMERA_NAMES`) -> uint8 [F, H, W, 3] RGB;
     ``state`` / ``action``: float32 [F, 7] (see `airvla_synth.export.schema`);
     ``task``: the language prompt; ``synthesis``: metadata row (attempt_index, seed, draws,
     metrics, vehicle, ...; nested values are stored as JSON text).

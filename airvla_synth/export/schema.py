@@ -46,13 +46,10 @@ import numpy as np
 from airvla_synth import geometry as geo
 from airvla_synth.errors import InputError
 from airvla_synth.export.action_meaning import MEANINGS, ActionInference, infer_action_meaning
-from airvla_synth.export.config import ExportConfig
+from airvla_synth.export.config import LAYOUTS, ExportConfig
 from airvla_synth.export.dataset_info import DatasetInfo, feature_range, read_columns
 from airvla_synth.export.names import ANGLES, MOTION, map_names
-from airvla_synth.scene.cameras import ImageSize
-
-CAMERAS = ("external", "forward", "downward")
-"""The dataset's cameras, in the order their features are declared."""
+from airvla_synth.scene.cameras import CAMERA_NAMES, ImageSize
 
 STATE_NAMES = ("x", "y", "z", "yaw", "pad_0", "pad_1", "gripper_aperture")
 ACTION_NAMES = ("dx", "dy", "dz", "dyaw", "pad_0", "pad_1", "gripper_command")
@@ -67,11 +64,6 @@ COMMAND_RANGE = (-1.0, 1.0)
 """Native gripper command (+1 = close)."""
 VIDEO_NAMES = ["height", "width", "channels"]
 VECTOR_DTYPES = ("float32", "float64")
-
-OPENPI_CAMERA_KEYS = {"forward": "image", "downward": "wrist_image", "external": "3pov_1"}
-"""Layout "openpi": pi0's LeRobot recipes call the main view ``image`` (here the forward
-camera the drone flies by), the manipulator view ``wrist_image`` (the downward camera that
-sees the gripper) and a third-person view ``3pov_1`` (the fixed external camera)."""
 
 STATE_KEYS = ("observation.state", "state")
 ACTION_KEYS = ("action", "actions")
@@ -88,16 +80,13 @@ class DatasetKeys:
 
     @staticmethod
     def from_config(export: ExportConfig) -> DatasetKeys:
-        """Keys of ``export.layout`` with ``export.keys`` renames (canonical airvla key -> name), then
-        ``export.cameras`` (camera -> key; null leaves the camera out)."""
-        if export.layout == "openpi":
-            images = dict(OPENPI_CAMERA_KEYS)
-        else:
-            images = {c: f"observation.images.{c}" for c in CAMERAS}
-        rename = export.keys
-        images = {c: rename.get(f"observation.images.{c}", k) for c, k in images.items()}
+        """The canonical keys renamed by the layout's table (`export.config.LAYOUTS`), then by ``export.keys``
+        (canonical airvla key -> name), then each camera's by ``export.cameras`` (camera -> key; null leaves
+        the camera out). Cameras in `CAMERA_NAMES` order."""
+        rename = {**LAYOUTS[export.layout], **export.keys}
+        images = {c: rename.get(f"observation.images.{c}", f"observation.images.{c}") for c in CAMERA_NAMES}
         images = {c: export.cameras.get(c, k) for c, k in images.items()}
-        return DatasetKeys(images={c: images[c] for c in CAMERAS if images[c] is not None},
+        return DatasetKeys(images={c: k for c, k in images.items() if k is not None},
                            state=rename.get("observation.state", "observation.state"),
                            action=rename.get("action", "action"))
 

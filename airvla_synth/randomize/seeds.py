@@ -7,9 +7,10 @@ World frame (the mocap frame), metres, seconds, radians. Configuration: ``seeds=
 
 **Sources** (`seed_sources`): each path is a mocap CSV file (`airvla_synth.mocap.read_mocap_log`: a header
 with t, x, y, z, qw, qx, qy, qz at any rate, other names through ``randomize.seed_columns``, extra columns
-ignored), a folder of such CSVs (sorted by name), or a LeRobot dataset root (``meta/info.json``; every
-episode is one seed flight, its state feature found by dimension names x, y, z, yaw, its time the
-``timestamp`` column; read with `airvla_synth.export.lerobot.open_dataset`, videos never decoded).
+ignored), a folder of such CSVs (sorted by name), or a LeRobot dataset root (``meta/info.json``, read by
+`airvla_synth.export.dataset_info.DatasetInfo`; every episode is one seed flight, its state feature found by
+dimension names x, y, z, yaw, its time the ``timestamp`` column; read with
+`airvla_synth.export.lerobot.open_dataset`, videos never decoded).
 
 **Cleaning** (`clean_log`), in order; every fix is counted in the report, every error names the file and
 the line (CSV) or episode and frame (dataset):
@@ -63,6 +64,8 @@ from airvla_synth.artifacts import to_jsonable
 from airvla_synth.dynamics.reference import Reference, plan_reference
 from airvla_synth.dynamics.state import POSITION
 from airvla_synth.errors import InputError
+from airvla_synth.export.dataset_info import INFO as DATASET_INFO
+from airvla_synth.export.dataset_info import DatasetInfo
 from airvla_synth.export.lerobot import open_dataset
 from airvla_synth.mocap import MOCAP_COLUMNS, read_mocap_log
 from airvla_synth.randomize.acceptance import check_goal, check_path, gate_crossings
@@ -71,8 +74,6 @@ from airvla_synth.randomize.recovery import path_deviation
 from airvla_synth.scene.obstacles import clearances, densify
 from airvla_synth.scene.spec import SceneSpec
 
-DATASET_INFO = Path("meta") / "info.json"
-"""A folder holding this file is a LeRobot dataset root."""
 DATASET_TIME = "timestamp"
 """A LeRobot dataset's time column (seconds from the episode's start), unless ``seed_columns.time`` says."""
 STATE_DIMENSIONS = ("x", "y", "z", "yaw")
@@ -211,12 +212,9 @@ def find_state_feature(features: dict, cfg: RandomizeConfig, info_path: Path) ->
 def read_dataset_seeds(root: Path, cfg: RandomizeConfig) -> list[SeedLog]:
     """Every episode of a LeRobot dataset as a seed flight (state x, y, z, yaw by name; time from
     ``timestamp`` or ``seed_columns.time``; rows are frame indices)."""
-    info_path = root / DATASET_INFO
-    try:
-        info = json.loads(info_path.read_text())
-    except (OSError, ValueError) as exc:
-        raise InputError(f"cannot read the dataset's info: {exc}", info_path) from exc
-    key, index = find_state_feature(info.get("features") or {}, cfg, info_path)
+    info = DatasetInfo.read(root, "seeds")
+    info_path = info.info_path
+    key, index = find_state_feature(info.features, cfg, info_path)
     time_column = cfg.seed_columns.get("time", DATASET_TIME)
     try:
         hf = open_dataset(root).hf_dataset.with_format("numpy")

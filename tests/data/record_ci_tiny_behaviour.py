@@ -23,9 +23,9 @@ import numpy as np
 
 from airvla_synth.cli import main as cli_main
 from airvla_synth.export.lerobot import open_dataset
+from airvla_synth.scene.cameras import CAMERA_NAMES
 
 HERE = Path(__file__).resolve().parent
-CAMERAS = ("external", "forward", "downward")
 
 
 def _digest(a: np.ndarray) -> str:
@@ -48,7 +48,7 @@ def record(reason: str) -> None:
                 arrays[f"e{e}_{key}"] = np.stack([hf[i][column] for i in range(a, b)]).astype(np.float32)
             for idx, tag in ((a, "first"), (b - 1, "last")):
                 item = ds[idx]
-                for cam in CAMERAS:
+                for cam in CAMERA_NAMES:
                     img = np.transpose(item[f"observation.images.{cam}"].numpy(), (1, 2, 0))
                     arrays[f"e{e}_{cam}_{tag}"] = np.clip(np.rint(img * 255), 0, 255).astype(np.uint8)
             for k in sorted(arrays):

@@ -23,6 +23,7 @@ from airvla_synth.export.lerobot import (
     write_shard,
 )
 from airvla_synth.export.merge import merge_datasets
+from airvla_synth.scene.cameras import CAMERA_NAMES
 
 RES = 64
 
@@ -68,7 +69,7 @@ def test_frames_between_control_instants_interpolate():
 def test_action_is_next_state_minus_state_with_wrapped_yaw():
     t, x, ap, cmd = _control_log(6.0, 50)
     frames = sample_frames(t, x, ap, cmd, fps=10)
-    images = {c: np.zeros((len(frames), 4, 4, 3), np.uint8) for c in schema.CAMERAS}
+    images = {c: np.zeros((len(frames), 4, 4, 3), np.uint8) for c in CAMERA_NAMES}
     ep = dataset_episode(frames, images, "fly")
     s, a = ep.state, ep.action
     assert s.dtype == np.float32 and a.dtype == np.float32 and s.shape == a.shape == (61, 7)
@@ -131,7 +132,7 @@ def test_shard_reads_back_with_lerobot(two_shards):
     np.testing.assert_array_equal(item["observation.state"].numpy(), eps[0].state[30])
     np.testing.assert_array_equal(item["action"].numpy(), eps[0].action[30])
     assert item["task"] == "fly through the gate"
-    for cam in schema.CAMERAS:
+    for cam in CAMERA_NAMES:
         img = item[f"observation.images.{cam}"].numpy()  # C, H, W float in [0, 1]
         assert img.shape == (3, RES, RES)
         ref = eps[0].images[cam][30].astype(float) / 255
@@ -159,7 +160,7 @@ def test_merge_with_separately_written_teleop_dataset(two_shards, tmp_path):
                                root=teleop_root, robot_type=cfg.export.robot_type, use_videos=True)
     rng = np.random.default_rng(3)
     for k in range(50):
-        frame = {f"observation.images.{c}": rng.integers(0, 255, (RES, RES, 3), dtype=np.uint8) for c in schema.CAMERAS}
+        frame = {f"observation.images.{c}": rng.integers(0, 255, (RES, RES, 3), dtype=np.uint8) for c in CAMERA_NAMES}
         frame["observation.state"] = np.array([k * 0.01, 0, 1, 0, 0, 0, 1], np.float32)
         frame["action"] = np.array([0.01, 0, 0, 0, 0, 0, -1], np.float32)
         frame["task"] = "pick up the penguin"

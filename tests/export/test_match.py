@@ -19,7 +19,7 @@ from airvla_synth.export.action_meaning import infer_action_meaning
 from airvla_synth.export.dataset_info import DatasetInfo, schema_differences
 from airvla_synth.export.lerobot import EpisodeData, write_shard
 from airvla_synth.export.names import map_names, quantity_of
-from airvla_synth.scene.cameras import CameraRig, ImageSize
+from airvla_synth.scene.cameras import CAMERA_NAMES, CameraRig, ImageSize
 from airvla_synth.scene.spec import load_scene
 
 CAMS = {"forward": "observation.images.cam_front", "downward": "observation.images.cam_wrist",
@@ -254,7 +254,7 @@ def test_schema_differences_list_each_one_as_lerobot_compares_them():
 def test_merge_refuses_different_schemas_listing_each(teleop, tmp_path, run_cli, capsys):
     cfg = load_config("ci_tiny")
     n = 52
-    images = {c: np.zeros((n, 64, 64, 3), np.uint8) for c in schema.CAMERAS}
+    images = {c: np.zeros((n, 64, 64, 3), np.uint8) for c in CAMERA_NAMES}
     p, q, _, _, _, aperture, command = _flight(n)
     s, a = schema.state_and_action(p, q, aperture, command)
     synth = write_shard(tmp_path / "synth", [EpisodeData(images, s, a, "fly")], cfg.export, 64, cfg.fps)
@@ -276,7 +276,7 @@ def test_a_camera_left_out_is_not_written(tmp_path):
     layout = schema.dataset_schema(cfg.export, cfg.image_size)
     assert layout.keys.images == {"forward": "front", "downward": "observation.images.downward"}
     n = 50
-    images = {c: np.full((n, 32, 48, 3), 40 * i, np.uint8) for i, c in enumerate(schema.CAMERAS)}
+    images = {c: np.full((n, 32, 48, 3), 40 * i, np.uint8) for i, c in enumerate(CAMERA_NAMES)}
     p, q, _, _, _, aperture, command = _flight(n)
     s, a = layout.state_and_action(p, q, aperture, command)
     root = write_shard(tmp_path / "two", [EpisodeData(images, s, a, "fly")], cfg.export, cfg.resolution, cfg.fps)

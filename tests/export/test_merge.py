@@ -20,9 +20,9 @@ from lerobot.datasets.io_utils import get_parquet_file_size_in_mb
 from airvla_synth import geometry as geo
 from airvla_synth.config import load_config
 from airvla_synth.episode import dataset_episode, sample_frames
-from airvla_synth.export import schema
 from airvla_synth.export.lerobot import dataset_repo_id, open_dataset, read_synthesis_table, write_shard
 from airvla_synth.export.merge import DestinationFile, FilePacker, aggregate_in_one_pass, merge_datasets
+from airvla_synth.scene.cameras import CAMERA_NAMES
 
 RES = 48
 LENGTHS = (31, 36, 29, 34, 30)  # any two shards fit in a file of `_limits`, no three
@@ -120,7 +120,7 @@ def test_merged_dataset_loads_with_lerobot_and_holds_the_shards_frames(shards, t
     assert set(ds.meta.tasks.index) == set(TASKS)
     # every frame of episodes 0, 1 (second in its file) and 3 (second in the second file), every camera:
     # the merged decode equals the shard's decode exactly (packets copied, not re-encoded)
-    keys = [f"observation.images.{c}" for c in schema.CAMERAS]
+    keys = [f"observation.images.{c}" for c in CAMERA_NAMES]
     for k in (0, 1, 3):
         shard = open_dataset(paths[k])
         for i in range(LENGTHS[k]):

@@ -12,7 +12,6 @@ import pytest
 from conftest import pattern_frames
 
 from airvla_synth.config import load_config
-from airvla_synth.export import schema
 from airvla_synth.export.lerobot import (
     EpisodeData,
     EpisodeVideos,
@@ -22,6 +21,7 @@ from airvla_synth.export.lerobot import (
     write_shard,
 )
 from airvla_synth.export.video import VideoSettings, encode_frames, image_stats, mp4_frame_count, stats_sample
+from airvla_synth.scene.cameras import CAMERA_NAMES
 
 RES = 64
 STREAM_CODEC = {"libsvtav1": "av1", "h264": "h264"}
@@ -46,7 +46,7 @@ def codec_shard(request, tmp_path_factory):
 def test_shard_of_either_codec_has_lerobot_metadata(codec_shard):
     vcodec, root, ep = codec_shard
     info = json.loads((root / "meta" / "info.json").read_text())
-    for cam in schema.CAMERAS:
+    for cam in CAMERA_NAMES:
         feature = info["features"][f"observation.images.{cam}"]
         assert feature["dtype"] == "video" and feature["shape"] == [RES, RES, 3]
         assert feature["info"]["video.codec"] == STREAM_CODEC[vcodec]
@@ -54,7 +54,7 @@ def test_shard_of_either_codec_has_lerobot_metadata(codec_shard):
     assert info["total_episodes"] == 1 and info["total_frames"] == 57
     assert set(video_frame_counts(root).values()) == {57}  # decoded, every camera
     stats = json.loads((root / "meta" / "stats.json").read_text())
-    for cam in schema.CAMERAS:
+    for cam in CAMERA_NAMES:
         s = stats[f"observation.images.{cam}"]
         assert {"min", "max", "mean", "std", "count", "q01", "q50", "q99"} <= set(s)
         assert np.shape(s["mean"]) == (3, 1, 1)
@@ -75,13 +75,13 @@ def test_shard_of_either_codec_decodes_with_lerobot(codec_shard, backend):
             pytest.skip(f"torchcodec cannot load FFmpeg libraries here: {str(exc).splitlines()[0]}")
     ds = open_dataset(root, decode_backend=backend)
     assert len(ds) == 57 and ds.num_episodes == 1
-    assert {f"observation.images.{c}" for c in schema.CAMERAS} | {"observation.state", "action"} <= set(ds.features)
+    assert {f"observation.images.{c}" for c in CAMERA_NAMES} | {"observation.state", "action"} <= set(ds.features)
     for k in (0, 28, 56):
         item = ds[k]
         assert item["task"] == "task 0" and item["frame_index"].item() == k
         np.testing.assert_array_equal(item["observation.state"].numpy(), ep.state[k])
         np.testing.assert_array_equal(item["action"].numpy(), ep.action[k])
-        for cam in schema.CAMERAS:
+        for cam in CAMERA_NAMES:
             got = np.transpose(item[f"observation.images.{cam}"].numpy(), (1, 2, 0)) * 255
             err = np.abs(got - ep.images[cam][k]).mean()
             assert err < 4.0, (vcodec, backend, cam, k, err)  # crf 30 on smooth images: ~1-2 / 255

@@ -19,6 +19,7 @@ from airvla_synth.config import load_config
 from airvla_synth.export import schema
 from airvla_synth.export.lerobot import open_dataset, read_synthesis_table
 from airvla_synth.randomize.trajectory_files import read_attempt
+from airvla_synth.scene.cameras import CAMERA_NAMES
 from airvla_synth.sim.env import ENV_ID, PIXELS, STATE, AirvlaEnv, dataset_frame
 from airvla_synth.sim.setpoint import Setpoint, SetpointRamp, setpoint_from_action
 from airvla_synth.stages.episodes import BatchPaths
@@ -88,7 +89,7 @@ def test_observation_is_the_dataset_frame_of_the_same_state(ci_tiny_config, asse
             assert tuple(value.shape) == tuple(features[key]["shape"]), key
         assert obs[STATE].dtype == np.float32 and obs[STATE].shape == (7,)
         np.testing.assert_array_equal(obs[STATE], exported["state"][k])  # the dataset's own row, bit for bit
-        for cam in schema.CAMERAS:
+        for cam in CAMERA_NAMES:
             image = obs[PIXELS][cam]
             assert image.dtype == np.uint8 and image.shape == (ci_tiny_config.resolution, ci_tiny_config.resolution, 3)
             np.testing.assert_array_equal(image, renders[cam][k], err_msg=f"{cam} frame {k}")
@@ -127,7 +128,7 @@ def test_deterministic_for_a_seed_and_an_action_sequence(ci_tiny_config, assets)
     for a, b, c in zip(first, second, again, strict=True):
         for x, y in ((a, b), (a, c)):
             np.testing.assert_array_equal(x[0][STATE], y[0][STATE])
-            for cam in schema.CAMERAS:
+            for cam in CAMERA_NAMES:
                 np.testing.assert_array_equal(x[0][PIXELS][cam], y[0][PIXELS][cam])
             assert x[1:] == y[1:]
     other = AirvlaEnv(cfg, assets).reset(seed=8)[0][STATE]

@@ -12,6 +12,7 @@ import pytest
 
 from airvla_synth.export import schema
 from airvla_synth.export.lerobot import open_dataset, read_synthesis_table, video_frame_counts
+from airvla_synth.scene.cameras import CAMERA_NAMES
 from airvla_synth.scene.spec import load_scene
 
 CHUNK = 50
@@ -35,7 +36,7 @@ def test_features_counts_and_dtypes(dataset, ci_tiny_config, ci_tiny_run):
     assert dataset.fps == ci_tiny_config.fps == 10
     assert len(dataset) == report["frames"]
     f = dataset.features
-    for cam in schema.CAMERAS:
+    for cam in CAMERA_NAMES:
         key = f"observation.images.{cam}"
         assert f[key]["dtype"] == "video" and tuple(f[key]["shape"]) == (64, 64, 3)
     assert f["observation.state"]["dtype"] == "float32" and tuple(f["observation.state"]["shape"]) == (7,)
@@ -78,12 +79,12 @@ def test_every_video_frame_decodes(dataset, ci_tiny_run):
     per_cam: dict[str, int] = {}
     for rel, n in counts.items():
         per_cam[rel.split("/")[1]] = per_cam.get(rel.split("/")[1], 0) + n
-    assert per_cam == {f"observation.images.{c}": len(dataset) for c in schema.CAMERAS}
+    assert per_cam == {f"observation.images.{c}": len(dataset) for c in CAMERA_NAMES}
     # LeRobot's own decoder (PyAV) at each episode's first and last frame: timestamps must match
     for ep in dataset.meta.episodes:
         for i in (ep["dataset_from_index"], ep["dataset_to_index"] - 1):
             item = dataset[int(i)]
-            for c in schema.CAMERAS:
+            for c in CAMERA_NAMES:
                 img = item[f"observation.images.{c}"].numpy()
                 assert img.shape == (3, 64, 64) and 0.0 <= img.min() and img.max() <= 1.0 and img.std() > 0.01
 

@@ -36,8 +36,6 @@ from lerobot.utils.constants import ACTION, OBS_IMAGES, OBS_STATE
 PIXELS = "pixels"
 STATE = "agent_pos"
 """The env's observation keys (LeRobot's convention: `lerobot.envs.utils.preprocess_observation`)."""
-CAMERAS = ("external", "forward", "downward")
-"""The rig's cameras (``pixels/<camera>``; a schema may write fewer)."""
 
 
 OPTION_OF_KEY = {"scene": "scene", "work_dir": "work_dir", "resolution": "resolution",
@@ -157,7 +155,9 @@ class AirvlaEnvConfig(EnvConfig):
     def get_env_processors(self):
         """Rename LeRobot's default observation keys (``observation.images.<cam>``, ``observation.state``) to the
         dataset's where its layout names them otherwise (e.g. the "openpi" layout)."""
-        default = {f"{PIXELS}/{cam}": f"{OBS_IMAGES}.{cam}" for cam in CAMERAS}
+        from airvla_synth.scene.cameras import CAMERA_NAMES  # lazy: airvla_synth on first env
+
+        default = {f"{PIXELS}/{cam}": f"{OBS_IMAGES}.{cam}" for cam in CAMERA_NAMES}  # pixels/<camera>
         default[STATE] = OBS_STATE
         rename = {default[k]: v for k, v in self.features_map.items() if k in default and default[k] != v}
         steps = [RenameObservationsProcessorStep(rename_map=rename)] if rename else []
