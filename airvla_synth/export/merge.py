@@ -194,13 +194,92 @@ class FilePacker:
         self.current = None
 
 
+@dataclass
+class EpisodeBlock:
+    """The rows of one source episodes file, and what renumbers them: the episodes and frames merged before
+    its source (``episode_offset``, ``frame_offset``), where the source's data files went (``data_files``:
+    source (chunk, file) -> merged) and each camera's mp4s (``video_files``: key -> source (chunk, file) ->
+    (merged (chunk, file), the time it starts there in s))."""
+
+    rows: Any  # pandas.DataFrame: LeRobot's episodes columns
+    episode_offset: int
+    frame_offset: int
+    data_files: dict[ChunkFile, ChunkFile]
+    video_files: dict[str, dict[ChunkFile, tuple[ChunkFile, float]]]
+
+
+STAT_SHIFTS = ("min", "max", "mean", "q01", "q10", "q50", "q90", "q99")
+"""The per-episode stats of ``episode_index`` and ``index`` that move with a constant shift (not std, count)."""
+TASK_QUANTILES = {"q01": 0.01, "q10": 0.10, "q50": 0.50, "q90": 0.90, "q99": 0.99}
+
+
+def renumber_episodes(blocks: list[EpisodeBlock], tasks) -> Any:
+    """The rows of ``blocks`` as one merged episodes table (pandas), renumbered at once: what LeRobot's
+    ``update_meta_data`` does to each source's rows (episode and frame indices shifted, data and video files
+    mapped, video times shifted by their file's start, the stats of ``episode_index`` / ``index`` shifted
+    and those of ``task_index`` recomputed from the episode's task names through ``tasks``, the merged
+    task table), over every row of every source in one column operation each."""
+    import numpy as np
+    import pandas as pd  # lazy: slow to import
+
+    table = pd.concat([b.rows for b in blocks], ignore_index=True)
+    block_of_row = np.repeat(np.arange(len(blocks)), [len(b.rows) for b in blocks])
+    episode_offset = np.array([b.episode_offset for b in blocks], dtype=np.int64)[block_of_row]
+    frame_offset = np.array([b.frame_offset for b in blocks], dtype=np.int64)[block_of_row]
+
+    def mapped(prefix: str, lookup) -> list:
+        pairs = zip(block_of_row, table[f"{prefix}/chunk_index"], table[f"{prefix}/file_index"], strict=True)
+        return [lookup(blocks[b], (int(c), int(f))) for b, c, f in pairs]
+
+    files = np.array(mapped("data", lambda b, cf: b.data_files[cf]), dtype=np.int64).reshape(-1, 2)
+    table["data/chunk_index"], table["data/file_index"] = files[:, 0], files[:, 1]
+    video_keys = sorted({k for b in blocks for k in b.video_files})
+    for key in video_keys:
+        prefix = f"videos/{key}"
+        placed = mapped(prefix, lambda b, cf, key=key: b.video_files[key][cf])
+        files = np.array([p[0] for p in placed], dtype=np.int64).reshape(-1, 2)
+        start = np.array([p[1] for p in placed], dtype=np.float64)
+        table[f"{prefix}/chunk_index"], table[f"{prefix}/file_index"] = files[:, 0], files[:, 1]
+        table[f"{prefix}/from_timestamp"] = table[f"{prefix}/from_timestamp"].to_numpy() + start
+        table[f"{prefix}/to_timestamp"] = table[f"{prefix}/to_timestamp"].to_numpy() + start
+    for column in ("dataset_from_index", "dataset_to_index"):
+        table[column] = table[column].to_numpy() + frame_offset
+    table["episode_index"] = table["episode_index"].to_numpy() + episode_offset
+    for name, offset in (("episode_index", episode_offset), ("index", frame_offset)):
+        for stat in STAT_SHIFTS:
+            column = f"stats/{name}/{stat}"
+            if column in table.columns:
+                table[column] = pd.Series([cell + int(o) for cell, o in zip(table[column], offset, strict=True)],
+                                          index=table.index, dtype=object)
+    if any(c.startswith("stats/task_index/") for c in table.columns):
+        index = tasks["task_index"]
+        ids = [np.array([index.loc[t] for t in row], dtype=np.float64) for row in table["tasks"]]
+        for stat in ("min", "max", "mean", "std", *TASK_QUANTILES):
+            column = f"stats/task_index/{stat}"
+            if column in table.columns:
+                table[column] = pd.Series([np.full_like(orig, _task_stat(i, stat)) for orig, i in
+                                           zip(table[column], ids, strict=True)], index=table.index, dtype=object)
+    return table
+
+
+def _task_stat(ids, stat: str) -> float:
+    """One per-episode stat of its task indices, as LeRobot's aggregation recomputes it."""
+    import numpy as np
+
+    if stat in ("min", "max", "std"):
+        return getattr(ids, stat)()
+    if stat in TASK_QUANTILES:
+        return np.quantile(ids, TASK_QUANTILES[stat])
+    return ids.mean()
+
+
 def aggregate_in_one_pass(sources: list[Path], out: Path, repo_id: str, data_files_size_in_mb: float | None = None,
                           video_files_size_in_mb: float | None = None) -> None:
     """Write the episodes of LeRobot datasets ``sources`` (validated alike: fps, robot type, features)
     into the new dataset ``out``, in order, as ``aggregate_datasets(..., data_files_size_in_mb,
     video_files_size_in_mb)`` would (same files, rows, indices, timestamps, tasks and stats; file size
-    limits in MB, LeRobot's defaults 100 and 200 when None) but writing every destination file once
-    (see the module docstring)."""
+    limits in MB, LeRobot's defaults 100 and 200 when None), writing every destination file once and
+    renumbering every episode row in one pass (`renumber_episodes`; see the module docstring)."""
     import pandas as pd  # lazy: slow to import
     from lerobot.datasets import DEFAULT_EPISODES_PATH, LeRobotDatasetMetadata, aggregate_datasets  # lazy: slow
 
@@ -239,42 +318,41 @@ def aggregate_in_one_pass(sources: list[Path], out: Path, repo_id: str, data_fil
 
     def write_data(f: DestinationFile) -> None:
         lr.to_parquet_one_row_group_per_episode(pd.concat(f.items, ignore_index=True),
-                                                      destination(lr.DATA_PATH, f.chunk_file))
-
-    def write_episodes(f: DestinationFile) -> None:
-        table = pd.concat(f.items, ignore_index=True)
-        table["meta/episodes/chunk_index"], table["meta/episodes/file_index"] = f.chunk_file
-        table.to_parquet(destination(DEFAULT_EPISODES_PATH, f.chunk_file))
+                                                destination(lr.DATA_PATH, f.chunk_file))
 
     videos = {k: FilePacker(video_mb, lr.CHUNK_SIZE, video_writer(k)) for k in video_keys}
     data = FilePacker(data_mb, lr.CHUNK_SIZE, write_data)
-    episodes = FilePacker(lr.DATA_FILE_MB, lr.CHUNK_SIZE, write_episodes)
+    episode_files: list[DestinationFile] = []  # written after the loop, each renumbered in one pass
+    episodes = FilePacker(lr.DATA_FILE_MB, lr.CHUNK_SIZE, episode_files.append)
     for src in all_meta:
-        # where each of the source's files goes (LeRobot's `src_to_dst`) and, for videos, at what time (`src_to_offset`)
-        videos_idx = {}
+        # where each of the source's files goes and, for videos, at what time it starts there
+        video_files = {}
         for key in video_keys:
-            src_to_dst, src_to_offset = {}, {}
+            video_files[key] = {}
             for chunk_file in _chunk_files(src.episodes, f"videos/{key}"):
                 path = src.root / lr.VIDEO_PATH.format(video_key=key, chunk_index=chunk_file[0],
-                                                                  file_index=chunk_file[1])
-                src_to_dst[chunk_file], src_to_offset[chunk_file] = videos[key].add(
-                    path, lr.file_size_mb(path), lr.video_duration_s(path))
-            videos_idx[key] = lr.video_index(src_to_dst, src_to_offset)
-        data_src_to_dst = {}
+                                                       file_index=chunk_file[1])
+                video_files[key][chunk_file] = videos[key].add(path, lr.file_size_mb(path), lr.video_duration_s(path))
+        data_files = {}
         for chunk_file in _chunk_files(src.episodes, "data"):
             path = src.root / lr.DATA_PATH.format(chunk_index=chunk_file[0], file_index=chunk_file[1])
             frame_rows = lr.update_data_df(pd.read_parquet(path), src, dst)
-            data_src_to_dst[chunk_file], _ = data.add(frame_rows, lr.parquet_file_size_mb(path))
+            data_files[chunk_file], _ = data.add(frame_rows, lr.parquet_file_size_mb(path))
         for chunk_file in _chunk_files(src.episodes, "meta/episodes"):
             path = src.root / DEFAULT_EPISODES_PATH.format(chunk_index=chunk_file[0], file_index=chunk_file[1])
             in_file = ((src.episodes["meta/episodes/chunk_index"] == chunk_file[0])
                        & (src.episodes["meta/episodes/file_index"] == chunk_file[1]))
-            episode_rows = lr.update_meta_data(src.episodes[in_file].copy(), dst, data_src_to_dst, videos_idx)
-            episodes.add(episode_rows, lr.parquet_file_size_mb(path))
+            block = EpisodeBlock(src.episodes[in_file], dst.info.total_episodes, dst.info.total_frames, data_files,
+                                 video_files)
+            episodes.add(block, lr.parquet_file_size_mb(path))
         dst.info.total_episodes += src.total_episodes
         dst.info.total_frames += src.total_frames
     for packer in (*videos.values(), data, episodes):
         packer.close()
+    for f in episode_files:
+        table = renumber_episodes(f.items, dst.tasks)
+        table["meta/episodes/chunk_index"], table["meta/episodes/file_index"] = f.chunk_file
+        table.to_parquet(destination(DEFAULT_EPISODES_PATH, f.chunk_file))
     lr.finalize_aggregation(dst, all_meta)
 
 
