@@ -14,14 +14,16 @@ one-episode shards moves O(N^2) bytes; and it loads each source's ``LeRobotDatas
 Hugging Face ``datasets`` load of the episodes table costs ~0.3 s a shard (gate_left at 256 px, 2 cores:
 50 shards 29 s). `aggregate_in_one_pass` does the same bookkeeping with LeRobot's own pieces
 (`validate_all_metadata`, `merge_video_feature_info_for_aggregate`, `update_data_df`,
-`update_meta_data`, `finalize_aggregation`, the same file-size rotation and the same
-from/to-timestamp offsets: the summed stream durations of the video files before) but first
-*plans* which source files go into which destination file, then writes each destination file
-once: each camera's mp4 by one `concatenate_video_files(all its sources)` (a stream copy, no
+`finalize_aggregation`, the same file-size rotation and the same from/to-timestamp offsets: the
+summed stream durations of the video files before; all through `airvla_synth.export.lerobot_compat`)
+but first *plans* which source files go into which destination file, then writes each destination
+file once: each camera's mp4 by one `concatenate_video_files(all its sources)` (a stream copy, no
 re-encode; the concat demuxer shifts each file by the summed durations of the files before, which
 is the offset written in the episodes table), each data / episodes parquet file by one write; a
-source's meta is read by `SourceMetadata` (pandas). Cost linear in the shards: 50 in 3.1 s
-(``bench/merge.py``). Sources with image (not video) features stored in the parquet files
+source's meta is read by `SourceMetadata` (pandas). The episode rows of every source are renumbered
+together (`renumber_episodes`: what LeRobot's ``update_meta_data`` does to one source's rows, as one
+column operation over all rows), so the per-source cost is reading its files and planning them.
+Sources with image (not video) features stored in the parquet files
 go through ``aggregate_datasets`` itself (LeRobot's HF-image handling).
 """
 
