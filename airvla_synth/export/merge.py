@@ -37,6 +37,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from airvla_synth.errors import InputError
 from airvla_synth.export.dataset_info import DatasetInfo, schema_differences
 from airvla_synth.export.lerobot import (
@@ -221,7 +223,6 @@ def renumber_episodes(blocks: list[EpisodeBlock], tasks) -> Any:
     mapped, video times shifted by their file's start, the stats of ``episode_index`` / ``index`` shifted
     and those of ``task_index`` recomputed from the episode's task names through ``tasks``, the merged
     task table), over every row of every source in one column operation each."""
-    import numpy as np
     import pandas as pd  # lazy: slow to import
 
     table = pd.concat([b.rows for b in blocks], ignore_index=True)
@@ -266,8 +267,6 @@ def renumber_episodes(blocks: list[EpisodeBlock], tasks) -> Any:
 
 def _task_stat(ids, stat: str) -> float:
     """One per-episode stat of its task indices, as LeRobot's aggregation recomputes it."""
-    import numpy as np
-
     if stat in ("min", "max", "std"):
         return getattr(ids, stat)()
     if stat in TASK_QUANTILES:
