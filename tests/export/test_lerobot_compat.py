@@ -20,6 +20,7 @@ from airvla_synth.config import load_config
 from airvla_synth.episode import dataset_episode, sample_frames
 from airvla_synth.export import lerobot_compat as lr
 from airvla_synth.export.lerobot import _FinishedVideos, encoder_config, write_shard
+from airvla_synth.export.video import image_stats
 from airvla_synth.geometry import quat_from_yaw
 
 REPO = Path(__file__).resolve().parents[2]
@@ -99,10 +100,10 @@ def test_save_episode_takes_finished_videos_and_their_stats(tmp_path):
     mp4s = sorted(root.glob("videos/*/chunk-000/file-000.mp4"))
     assert len(mp4s) == 3 and not list(tmp_path.glob(".shard.videos.partial-*"))
     stats = json.loads((root / "meta" / "stats.json").read_text())["observation.images.forward"]
-    mean = np.asarray(stats["mean"]).reshape(-1)
-    frames = ep.images["forward"].reshape(-1, 3) / 255.0
-    np.testing.assert_allclose(mean, frames.mean(axis=0), atol=0.02)  # the sampled frames' mean, in [0, 1]
-    assert stats["count"] == [len(ep.images["forward"])] or stats["count"][0] <= len(ep.images["forward"])
+    ours = image_stats(ep.images["forward"])  # what our encoder handed over, per channel in 0..255
+    for name in ("min", "max", "mean", "std", "q50"):
+        np.testing.assert_allclose(np.asarray(stats[name]).reshape(-1), ours[name] / 255.0, rtol=1e-6, err_msg=name)
+    assert stats["count"] == [len(ep.images["forward"])]
 
 
 @covers("DatasetWriter._save_episode_data", "embed_images", "require_storage_embed")
