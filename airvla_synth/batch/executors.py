@@ -19,18 +19,30 @@ attempt is; an executor only runs it.
 ``receive`` (every executor): a function the driver applies to each result as it arrives; what it
 returns is the result ``wait_any`` hands out (the episodes stage writes the files a Ray worker sent back
 and keeps only the small outcome).
+
+`ray_node_id`: the Ray node a task runs on, asked from inside the task (the episodes stage journals it).
 """
 
 from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import sys
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 from airvla_synth.errors import InputError
+
+
+def ray_node_id() -> str:
+    """The id (hex) of the Ray node this process runs on when it is connected to Ray (a Ray worker, or a
+    driver after ``ray.init``), else "" (inline without Ray, a process-pool worker). Never imports Ray."""
+    ray = sys.modules.get("ray")
+    if ray is None or not ray.is_initialized():
+        return ""
+    return ray.get_runtime_context().get_node_id()
 
 
 def _init_worker(env: dict[str, str]) -> None:

@@ -59,7 +59,7 @@ from airvla_synth.artifacts import (
     write_files,
     write_tree,
 )
-from airvla_synth.batch.executors import ProcessExecutor, make_executor
+from airvla_synth.batch.executors import ProcessExecutor, make_executor, ray_node_id
 from airvla_synth.batch.ordered import run_in_order
 from airvla_synth.compositing.library import LIBRARY_FILE, load_library
 from airvla_synth.errors import InputError
@@ -145,6 +145,10 @@ class AttemptOutcome:
     timings: dict[str, float] = field(default_factory=dict)
     """Seconds: trajectory, render, composite, encode."""
     worker: str = ""
+    """``<host name>:<pid>`` of the process that ran the attempt."""
+    node: str = ""
+    """The Ray node id (hex) of that process (`ray_node_id`); "" when it ran without Ray (in the driver, a
+    local process pool) and in entries written before this field existed."""
 
     @property
     def accepted(self) -> bool:
@@ -273,7 +277,7 @@ def _produce(config, attempt_index: int, context: WorkerContext, paths: BatchPat
     if done is not None and (not done.accepted or (paths.shards / str(done.shard)).is_dir()):
         return done
     _limit_threads(context.threads)
-    worker = f"{os.uname().nodename}:{os.getpid()}"
+    worker, node = f"{os.uname().nodename}:{os.getpid()}", ray_node_id()
     timings: dict[str, float] = {}
 
     start = time.perf_counter()
@@ -282,7 +286,7 @@ def _produce(config, attempt_index: int, context: WorkerContext, paths: BatchPat
     timings["trajectory"] = time.perf_counter() - start
 
     def finish(status: str, reason: str | None, n: int, shard: str | None) -> AttemptOutcome:
-        out = AttemptOutcome(attempt_index, status, reason, n, shard, timings, worker)
+        out = AttemptOutcome(attempt_index, status, reason, n, shard, timings, worker, node)
         atomic_write_json(paths.entry(attempt_index), dataclasses.asdict(out))
         return out
 
