@@ -1,6 +1,7 @@
 """Ray: ``airvla-synth run --ray local`` (a local Ray instance, 2 CPUs) runs the same worker code
-as the process pool and produces the same episodes as the in-process ci_tiny run (which the
-resume test shows the process pool reproduces too)."""
+as the process pool, in Ray tasks (each journal entry names the local Ray node, and a process other than
+the driver, this one: ``run_cli`` runs the command in-process), and produces the same episodes as the
+in-process ci_tiny run (which the resume test shows the process pool reproduces too)."""
 
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ EPISODES = 2
 
 
 def test_ray_local_produces_the_same_episodes(ci_tiny_run, run_cli, seed_work_dir, tmp_path):
-    pytest.importorskip("ray")
+    ray = pytest.importorskip("ray")
 
     work = tmp_path / "ray"
     overrides = seed_work_dir(ci_tiny_run, work)
@@ -24,8 +25,10 @@ def test_ray_local_produces_the_same_episodes(ci_tiny_run, run_cli, seed_work_di
     assert rc == 0
     report = json.loads((work / "report.json").read_text())
     assert report["executor"] == "ray" and report["workers"] == 2
-    workers = {json.loads(p.read_text())["worker"] for p in (work / "batch" / "journal").glob("*.json")}
-    assert workers and all(not w.endswith(f":{os.getpid()}") for w in workers)  # ran in Ray worker processes
+    entries = [json.loads(p.read_text()) for p in (work / "batch" / "journal").glob("*.json")]
+    assert entries and all(not e["worker"].endswith(f":{os.getpid()}") for e in entries)  # not in this, the driver
+    nodes = {e["node"] for e in entries}  # in Ray tasks (a local process pool journals no node): the one local node
+    assert len(nodes) == 1 and len(bytes.fromhex(nodes.pop())) == ray.NodeID.size(), entries
 
     ds, ref = open_dataset(work / "dataset"), open_dataset(ci_tiny_run / "dataset")
     assert ds.num_episodes == EPISODES
