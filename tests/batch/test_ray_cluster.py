@@ -7,7 +7,8 @@ would find nothing there and write into a folder the driver never sees. Shown on
 ``airvla-synth trajectories --ray <cluster>`` flies the in-process stage's attempts into the same files,
 and ``airvla-synth run --ray <cluster>`` of ci_tiny, SIGKILLed once an episode is journaled and run
 again, ends with the same episodes as the in-process run, each exactly once, in a dataset
-LeRobotDataset loads, and the episodes journaled before the kill untouched."""
+LeRobotDataset loads, the episodes journaled before the kill untouched, and every attempt journaled as
+run on a worker node (the Ray node id in its entry): both worker nodes, never the head node."""
 
 from __future__ import annotations
 
@@ -28,6 +29,11 @@ import pytest
 from airvla_synth.export.lerobot import open_dataset, read_synthesis_table
 
 NODE_START_S = 180
+EPISODES = 3
+"""ci_tiny's: the first run is killed once one attempt is journaled; the rerun then has at least two to do, at
+once, so on two 1-CPU worker nodes (the run's attempts journaled on both, whichever attempt the kill lands
+after). At ci_tiny's 64 x 64: another resolution would rebuild the gripper library in the driver (~9 s
+under load), more than its smaller renders save on the workers (~2 s an episode)."""
 
 
 def unshare_prefix() -> list[str] | None:
@@ -65,7 +71,6 @@ def stop_node(proc: subprocess.Popen) -> None:
     proc.wait()
 
 
-@pytest.mark.slow
 def test_ray_cluster_without_shared_folder_survives_a_driver_sigkill(ci_tiny_run, seed_work_dir, batch_runs,
                                                                       tmp_path, tmp_path_factory, monkeypatch):
     ray = pytest.importorskip("ray")
@@ -77,9 +82,11 @@ def test_ray_cluster_without_shared_folder_survives_a_driver_sigkill(ci_tiny_run
         pytest.skip("needs mount namespaces (unshare -m) to hide the driver's folders from the worker nodes")
     hidden = tmp_path_factory.getbasetemp()  # every folder of this test session, ci_tiny_run's included
     work = tmp_path / "driver" / "work"
-    overrides = seed_work_dir(ci_tiny_run, work)
+    seed_work_dir(ci_tiny_run, work)
+    shutil.rmtree(work / "trajectories")  # flown on the cluster below
     shutil.copy(ci_tiny_run / "splat" / "splat.ply", tmp_path / "driver" / "splat.ply")
-    overrides = [o for o in overrides if not o.startswith("splat=")] + [f"splat={tmp_path / 'driver' / 'splat.ply'}"]
+    overrides = [f"work_dir={work}", f"splat={tmp_path / 'driver' / 'splat.ply'}", f"episodes={EPISODES}",
+                 "scene_check.enabled=false"]  # the session's ci_tiny run checked this splat
 
     ray_temp = Path(tempfile.mkdtemp(prefix="airvla_ray_", dir="/tmp"))  # outside ``hidden``; short socket paths
     assert not ray_temp.is_relative_to(hidden)
@@ -98,6 +105,10 @@ def test_ray_cluster_without_shared_folder_survives_a_driver_sigkill(ci_tiny_run
             assert time.monotonic() < deadline, [p.read_text()[-2000:] for p in tmp_path.glob("node*.log")]
             assert all(p.poll() is None for p in nodes), [p.read_text()[-2000:] for p in tmp_path.glob("node*.log")]
             time.sleep(1)
+        head = cluster.head_node.node_id
+        worker_nodes = {n["NodeID"] for n in workers}
+        assert len(worker_nodes) == 2 and head not in worker_nodes
+
         def mount_namespace_and_listing(folder: str) -> tuple[str, list[str]]:  # pickled by value (nested)
             return os.readlink("/proc/self/ns/mnt"), sorted(os.listdir(folder)) if os.path.isdir(folder) else [
                 "<missing>"]
@@ -110,20 +121,22 @@ def test_ray_cluster_without_shared_folder_survives_a_driver_sigkill(ci_tiny_run
         assert all(ns != ours for ns, _ in seen) and work.is_dir()
         ray.shutdown()
 
-        # the trajectories stage on the cluster: the same attempts and files as the in-process stage
+        # the trajectories stage on the cluster: the same attempts and files as the in-process stage (whose
+        # first EPISODES accepted attempts these are); the run below reuses them
         log = tmp_path / "run.log"
-        flown = tmp_path / "driver" / "flown"
-        cmd = [sys.executable, "-m", "airvla_synth.cli", "trajectories", "--config", "ci_tiny", f"work_dir={flown}",
+        cmd = [sys.executable, "-m", "airvla_synth.cli", "trajectories", "--config", "ci_tiny", *overrides,
                "--ray", cluster.address, "--workers", "2"]
         done = subprocess.run(cmd, stdout=open(log, "ab"), stderr=subprocess.STDOUT, timeout=batch_runs.timeout_s)
         assert done.returncode == 0, log.read_text()[-3000:]
-        summary = json.loads((flown / "trajectories" / "summary.json").read_text())
+        summary = json.loads((work / "trajectories" / "summary.json").read_text())
         ref_summary = json.loads((ci_tiny_run / "trajectories" / "summary.json").read_text())
-        assert summary["episode_attempts"] == ref_summary["episode_attempts"] and summary["workers"] == 2
-        for ref_file in sorted((ci_tiny_run / "trajectories").glob("episode_*.npz")):
-            with np.load(ref_file) as want, np.load(flown / "trajectories" / ref_file.name) as got:
+        assert summary["episode_attempts"] == ref_summary["episode_attempts"][:EPISODES] and summary["workers"] == 2
+        flown = sorted((work / "trajectories").glob("episode_*.npz"))
+        assert len(flown) == EPISODES
+        for got_file in flown:
+            with np.load(ci_tiny_run / "trajectories" / got_file.name) as want, np.load(got_file) as got:
                 for name in want.files:
-                    np.testing.assert_array_equal(got[name], want[name], err_msg=f"{ref_file.name}: {name}")
+                    np.testing.assert_array_equal(got[name], want[name], err_msg=f"{got_file.name}: {name}")
 
         ray_flags = ("--ray", cluster.address, "--workers", "2")
         proc = batch_runs.start_run(overrides, log, *ray_flags)
@@ -148,16 +161,19 @@ def test_ray_cluster_without_shared_folder_survives_a_driver_sigkill(ci_tiny_run
     for k, entry in before.items():  # journaled work is never redone
         assert after[k] == entry
     accepted_before = sum(e["status"] == "accepted" for e in before.values())
-    assert accepted_before < sum(e["status"] == "accepted" for e in after.values()) == 3  # the rerun did the rest
-    assert all(not entry["worker"].endswith((f":{os.getpid()}",)) for entry in after.values())
+    assert accepted_before < sum(e["status"] == "accepted" for e in after.values()) == EPISODES  # rerun: the rest
+    ran_on = {k: entry["node"] for k, entry in after.items()}
+    assert head not in ran_on.values(), f"attempts journaled as run on the head node {head}: {ran_on}"
+    assert set(ran_on.values()) == worker_nodes, f"attempts' nodes {ran_on}, worker nodes {sorted(worker_nodes)}"
     ds, ref = open_dataset(work / "dataset"), open_dataset(ci_tiny_run / "dataset")
-    assert ds.num_episodes == ref.num_episodes == 3
+    assert ds.num_episodes == EPISODES
+    n = int(sum(ref.meta.episodes["length"][:EPISODES]))
+    assert len(ds) == n
     table, ref_table = read_synthesis_table(work / "dataset"), read_synthesis_table(ci_tiny_run / "dataset")
-    assert table["attempt_index"].tolist() == ref_table["attempt_index"].tolist()
-    assert len(set(table["attempt_index"])) == 3  # each episode exactly once
-    assert len(ds) == len(ref)
+    assert table["attempt_index"].tolist() == ref_table["attempt_index"].tolist()[:EPISODES]
+    assert len(set(table["attempt_index"])) == EPISODES  # each episode exactly once
     for c in ("observation.state", "action", "episode_index", "frame_index"):
         np.testing.assert_allclose(np.asarray(ds.hf_dataset.with_format("numpy")[c]),
-                                   np.asarray(ref.hf_dataset.with_format("numpy")[c]), atol=1e-6, err_msg=c)
+                                   np.asarray(ref.hf_dataset.with_format("numpy")[c])[:n], atol=1e-6, err_msg=c)
     last = ds[len(ds) - 1]  # the videos decode to the end
     assert last["observation.images.downward"].shape == (3, 64, 64)
