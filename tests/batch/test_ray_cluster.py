@@ -100,14 +100,14 @@ def test_ray_cluster_without_shared_folder_survives_a_driver_sigkill(ci_tiny_run
             nodes.append(start_isolated_node(prefix, cluster.address, str(ray_temp / f"worker{i}"), hidden,
                                              tmp_path / f"node{i}.log"))
         ray.init(address=cluster.address, include_dashboard=False, log_to_driver=False)
+        head = cluster.head_node.node_id
         deadline = time.monotonic() + NODE_START_S
-        while len(workers := [n for n in ray.nodes() if n["Alive"] and n["Resources"].get("CPU")]) < 2:
+        while len(workers := [n for n in ray.nodes() if n["Alive"] and n["NodeID"] != head]) < 2:
             assert time.monotonic() < deadline, [p.read_text()[-2000:] for p in tmp_path.glob("node*.log")]
             assert all(p.poll() is None for p in nodes), [p.read_text()[-2000:] for p in tmp_path.glob("node*.log")]
             time.sleep(1)
-        head = cluster.head_node.node_id
         worker_nodes = {n["NodeID"] for n in workers}
-        assert len(worker_nodes) == 2 and head not in worker_nodes
+        assert all(n["Resources"].get("CPU") == 1 for n in workers) and len(worker_nodes) == 2
 
         def mount_namespace_and_listing(folder: str) -> tuple[str, list[str]]:  # pickled by value (nested)
             return os.readlink("/proc/self/ns/mnt"), sorted(os.listdir(folder)) if os.path.isdir(folder) else [
