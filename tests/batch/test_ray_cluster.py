@@ -51,7 +51,7 @@ def start_isolated_node(prefix: list[str], address: str, temp_dir: str, hidden: 
     ray_cli = Path(sys.executable).parent / "ray"
     script = (f"mount --make-rprivate / && mount -t tmpfs tmpfs {shlex.quote(str(hidden))} && exec "
               f"{shlex.quote(str(ray_cli))} start --address={address} --num-cpus=1 --temp-dir={temp_dir} "
-              "--disable-usage-stats --block")
+              "--disable-usage-stats --include-log-monitor=False --block")  # no log monitor: the driver reads no logs
     return subprocess.Popen([*prefix, "sh", "-c", script], stdout=open(log, "ab"), stderr=subprocess.STDOUT,
                             start_new_session=True)
 
