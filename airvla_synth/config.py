@@ -23,6 +23,7 @@ from airvla_synth.batch.config import BatchConfig
 from airvla_synth.compositing.config import CompositingConfig
 from airvla_synth.dynamics.config import (
     DisturbanceConfig,
+    DynamicsConfig,
     MPCConfig,
     ReferenceConfig,
     SimulationConfig,
@@ -33,7 +34,7 @@ from airvla_synth.evaluation.config import EvaluateConfig
 from airvla_synth.export import schema
 from airvla_synth.export.config import ExportConfig
 from airvla_synth.export.dataset_info import encoder_for_codec
-from airvla_synth.randomize.config import RandomizeConfig
+from airvla_synth.randomize.config import AttemptConfig, RandomizeConfig
 from airvla_synth.reconstruct.config import ColmapConfig, TrainConfig, WalkthroughConfig
 from airvla_synth.render.config import RenderConfig
 from airvla_synth.scene.cameras import ImageSize
@@ -128,6 +129,18 @@ class Config:
     def image_size(self) -> ImageSize:
         """``resolution`` as width x height."""
         return ImageSize.parse(self.resolution)
+
+    @property
+    def dynamics(self) -> DynamicsConfig:
+        """The sections a reference and a closed-loop flight read (`airvla_synth.dynamics`)."""
+        return DynamicsConfig(control_hz=self.control_hz, vehicle=self.vehicle, reference=self.reference,
+                              mpc=self.mpc, simulation=self.simulation)
+
+    @property
+    def attempt(self) -> AttemptConfig:
+        """The sections an episode attempt reads (`airvla_synth.randomize.attempt`)."""
+        return AttemptConfig(seed=self.seed, seeds=self.seeds, randomize=self.randomize,
+                             disturbances=self.disturbances, dynamics=self.dynamics)
 
     @property
     def work_path(self) -> Path:

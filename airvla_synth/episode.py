@@ -24,13 +24,15 @@ import numpy as np
 
 from airvla_synth import geometry as geo
 from airvla_synth.compositing.composite import composite_episode
+from airvla_synth.compositing.config import CompositingConfig
 from airvla_synth.compositing.external import render_external_episode
 from airvla_synth.dynamics.state import ATTITUDE, POSITION
 from airvla_synth.export import schema
 from airvla_synth.export.lerobot import EpisodeData
 from airvla_synth.pixels import to_uint8
 from airvla_synth.render.api import Render, render_batch
-from airvla_synth.scene.cameras import CAMERA_NAMES, CameraRig, ImageSize
+from airvla_synth.render.config import RenderConfig
+from airvla_synth.scene.cameras import CameraRig, ImageSize
 
 
 @dataclass(frozen=True)
@@ -119,20 +121,18 @@ def _frames_uint8(renders: list[Render]) -> np.ndarray:
     return out
 
 
-def render_views(config, spec, gaussians, frames: FrameStates, library,
-                 sizes: dict[str, ImageSize] | None = None,
+def render_views(render: RenderConfig, compositing: CompositingConfig, spec, gaussians, frames: FrameStates,
+                 library, sizes: dict[str, ImageSize],
                  on_view: Callable[[str, np.ndarray], None] | None = None) -> Views:
     """Render external (drone drawn in), forward and downward (gripper composited) at every frame.
 
-    ``config``: the run `Config` (render backend, compositing); ``spec``: the `SceneSpec`
-    (camera rig); ``gaussians``: the scene splat; ``library``: the gripper `GripperLibrary`;
-    ``sizes``: the cameras to render and the image size of each (None: all three at
-    ``config.image_size``; a dataset schema's ``image_sizes``). ``on_view(camera, uint8 [F, H, W, 3])``
+    ``render``: the backend and background; ``compositing``: the gripper layer's feather and lookup;
+    ``spec``: the `SceneSpec` (camera rig); ``gaussians``: the scene splat; ``library``: the gripper
+    `GripperLibrary`; ``sizes``: the cameras to render and the image size of each (a dataset schema's
+    ``image_sizes``). ``on_view(camera, uint8 [F, H, W, 3])``
     is called as soon as a camera's images are final (forward, external, then downward after
     compositing), e.g. to start encoding it while the others render.
     """
-    if sizes is None:
-        sizes = {cam: config.image_size for cam in CAMERA_NAMES}
     rig = CameraRig.from_spec(spec.cameras)
     T_WB = frames.T_WB
     timings: dict[str, float] = {}
@@ -143,11 +143,11 @@ def render_views(config, spec, gaussians, frames: FrameStates, library,
         if on_view is not None:
             on_view(cam, images[cam])
 
-    background = tuple(config.render.background)
+    background = tuple(render.background)
     start = time.perf_counter()
     for cam in (c for c in ("forward", "downward") if c in sizes):
         cams = rig.cameras_along(cam, T_WB, sizes[cam])
-        renders = render_batch(gaussians, cams, backend=config.render.backend, background=background)
+        renders = render_batch(gaussians, cams, backend=render.backend, background=background)
         if cam == "forward":   # final as rendered: straight to bytes, frame by frame (no float stack)
             final(cam, _frames_uint8(renders))
         else:                  # composited first, in float
@@ -155,7 +155,7 @@ def render_views(config, spec, gaussians, frames: FrameStates, library,
     external_start = time.perf_counter()
     if "external" in sizes:
         external = rig.camera("external", None, sizes["external"])
-        renders = render_external_episode(gaussians, T_WB, frames.aperture, external, backend=config.render.backend,
+        renders = render_external_episode(gaussians, T_WB, frames.aperture, external, backend=render.backend,
                                           background=background)
         final("external", _frames_uint8(renders))
     timings["render"] = time.perf_counter() - start
@@ -164,6 +164,6 @@ def render_views(config, spec, gaussians, frames: FrameStates, library,
     start = time.perf_counter()
     if "downward" in images:
         final("downward", composite_episode(images["downward"], frames.aperture, library,
-                                            config.compositing.feather_px, mode=config.compositing.lookup))
+                                            compositing.feather_px, mode=compositing.lookup))
     timings["composite"] = time.perf_counter() - start
     return Views(images=images, timings=timings)

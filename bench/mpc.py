@@ -91,7 +91,7 @@ def disturbance_table(draws: int) -> None:
     print(f"{'plans':<17} {'disturbances':<16} {'RMSE mm med':>11} {'RMSE mm max':>11} {'max dev mm med':>14} "
           f"{'max dev mm max':>14} {'final mm max':>12} {'diverged':>8} {'QP fail':>7} {'accepted':>8} {'s':>6}")
     for name, config in courses.items():
-        mpc = mpc_for(config)
+        mpc = mpc_for(config.vehicle, config.mpc)
         no_observer = config.replace(simulation=dataclasses.replace(config.simulation, disturbance_observer_gain=0.0))
         for mode, on, flown_config in (("off", False, config), ("on", True, config),
                                        ("on, no observer", True, no_observer)):
@@ -100,9 +100,10 @@ def disturbance_table(draws: int) -> None:
             for k in range(draws):
                 rng = episode_rng(config.seed, k)
                 plan = draw_plan(spec, config.randomize, config.seed, k, config.vehicle.radius, rng=rng)
-                reference = plan_reference(plan.waypoints, plan.yaws, config, x0=plan.x0)
+                reference = plan_reference(plan.waypoints, plan.yaws, config.dynamics, x0=plan.x0)
                 drawn = Disturbances.draw(rng, config.disturbances)
-                ro = fly(plan.x0, reference, flown_config, mpc=mpc, rng=rng, disturbances=drawn if on else None)
+                ro = fly(plan.x0, reference, flown_config.dynamics, mpc=mpc, rng=rng,
+                         disturbances=drawn if on else None)
                 diverged += ro.status == "diverged"
                 failed += ro.status == "solver_failure"
                 m = ro.metrics
@@ -146,7 +147,7 @@ def main() -> None:
     rows = []
     for horizon in args.horizons:
         config = load_config(overrides=["scene=gate_left", f"mpc.horizon={horizon}"])
-        reference = plan_reference(wps, np.zeros(len(wps)), config)
+        reference = plan_reference(wps, np.zeros(len(wps)), config.dynamics)
         steps = int(round(seconds * config.control_hz))
         x0 = reference.x[0].copy()
         x0[:3] += [0.3, -0.3, 0.2]
@@ -154,7 +155,7 @@ def main() -> None:
         x0[6:10] = quat_from_euler_zyx(*np.radians([10.0, -10.0, 10.0]))
         m = config.mpc
         tic = time.perf_counter()
-        rti = TrackingMPC.from_config(config)
+        rti = TrackingMPC.from_config(config.vehicle, config.mpc)
         build_rti = time.perf_counter() - tic
         tic = time.perf_counter()
         ipopt = IpoptTrackingMPC(config.vehicle, m.horizon, m.dt, m.weights, m)

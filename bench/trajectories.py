@@ -49,7 +49,7 @@ def fly_all(config, spec, attempts: int, workers: int):
                              preload=("airvla_synth.randomize.attempt",))
     start = time.perf_counter()
     try:
-        run = run_in_order(executor, lambda k: (config, spec, k), attempts, attempts, accepted=lambda r: True,
+        run = run_in_order(executor, lambda k: (config.attempt, spec, k), attempts, attempts, accepted=lambda r: True,
                            progress=False)
     finally:
         executor.close()

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from airvla_synth.dynamics.config import DynamicsConfig
 from airvla_synth.dynamics.disturbances import Disturbances, gust_forces
 from airvla_synth.dynamics.mpc import TrackingMPC
 from airvla_synth.dynamics.quadrotor import Quadrotor
@@ -43,17 +44,17 @@ class PlantStep:
 class ClosedLoopPlant:
     """The plant of one rollout of at most ``steps`` control steps.
 
-    ``config``: the run `Config` (``simulation``, ``vehicle``, ``control_hz``); ``mpc``: the controller
+    ``dynamics``: its ``simulation``, ``vehicle`` and ``control_hz`` are read; ``mpc``: the controller
     whose model parameters this sets (mass, k_th, the observer's force estimate); ``disturbances``:
     the rollout's draw (None: the nominal, undisturbed plant); ``rng``: drives gusts and noise (required
-    only when they are on); ``quadrotor``: the nominal plant (default: the config's vehicle).
+    only when they are on); ``quadrotor``: the nominal plant (default: ``dynamics.vehicle``).
     """
 
-    def __init__(self, config, mpc: TrackingMPC, steps: int, disturbances: Disturbances | None = None,
+    def __init__(self, dynamics: DynamicsConfig, mpc: TrackingMPC, steps: int, disturbances: Disturbances | None = None,
                  rng: np.random.Generator | None = None, quadrotor: Quadrotor | None = None):
-        sim = config.simulation
+        sim = dynamics.simulation
         dist = disturbances or Disturbances()
-        nominal = quadrotor or Quadrotor(config.vehicle)
+        nominal = quadrotor or Quadrotor(dynamics.vehicle)
         self.sim = sim
         self.disturbances = dist
         self.quadrotor = nominal.with_params(mass=nominal.mass * dist.mass_scale, k_th=nominal.k_th * dist.k_th_scale)
@@ -62,11 +63,11 @@ class ClosedLoopPlant:
         if sim.mpc_knows_params:
             mpc.set_params(mass=self.quadrotor.mass, k_th=self.quadrotor.k_th, f_ext=np.zeros(3))
         else:
-            mpc.set_params(mass=config.vehicle.mass, k_th=config.vehicle.k_th, f_ext=np.zeros(3))
+            mpc.set_params(mass=dynamics.vehicle.mass, k_th=dynamics.vehicle.k_th, f_ext=np.zeros(3))
         if dist.stochastic and rng is None:
             raise ValueError("gusts / actuation noise are on: pass rng (a numpy Generator)")
         self.rng = rng
-        self.dt = 1.0 / config.control_hz
+        self.dt = 1.0 / dynamics.control_hz
         self.f_ext = (np.asarray(self.quadrotor.f_ext) + np.asarray(dist.wind_mean)
                       + gust_forces(rng, steps, self.dt, dist.gust_std, dist.gust_time_constant))
         """[steps, 3] the world force over each control step, N."""

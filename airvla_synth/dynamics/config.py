@@ -138,3 +138,17 @@ class DisturbanceConfig:
             lo, hi = getattr(self, name)
             if lo > hi:
                 raise InputError(f"range [{lo}, {hi}] is empty (lo > hi)", *where(name))
+
+
+@dataclass(frozen=True)
+class DynamicsConfig:
+    """The sections a reference and a closed-loop flight read, with the control rate: what
+    `dynamics.reference.plan_reference`, `dynamics.simulate.fly` and `ClosedLoopPlant` take (the stages
+    build it from the run config, ``Config.dynamics``)."""
+
+    control_hz: int
+    """Simulation / MPC rate, Hz."""
+    vehicle: VehicleConfig
+    reference: ReferenceConfig
+    mpc: MPCConfig
+    simulation: SimulationConfig

@@ -297,10 +297,9 @@ class TrackingMPC:
         return buf
 
     @classmethod
-    def from_config(cls, config) -> TrackingMPC:
-        """The MPC of ``config.mpc`` for ``config.vehicle``."""
-        m = config.mpc
-        return cls(config.vehicle, m.horizon, m.dt, m.weights, m)
+    def from_config(cls, vehicle: VehicleConfig, mpc: MPCConfig) -> TrackingMPC:
+        """The MPC of the ``mpc`` section for ``vehicle``."""
+        return cls(vehicle, mpc.horizon, mpc.dt, mpc.weights, mpc)
 
     # ----------------------------------------------------------------------------- state
     def reset(self) -> None:

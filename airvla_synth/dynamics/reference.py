@@ -22,6 +22,7 @@ from math import factorial
 
 import numpy as np
 
+from airvla_synth.dynamics.config import DynamicsConfig, ReferenceConfig, VehicleConfig
 from airvla_synth.dynamics.state import ATTITUDE, BODY_RATES, POSITION, THRUST, VELOCITY
 from airvla_synth.geometry import GRAVITY, quat_to_rotmat, rotmat_to_quat, yaw_from_quat
 
@@ -138,7 +139,7 @@ def flat_to_state(pos: np.ndarray, vel: np.ndarray, acc: np.ndarray, jerk: np.nd
 # ----------------------------------------------------------------------------- the reference
 @dataclass(frozen=True)
 class Reference:
-    """A state and input reference sampled at ``config.control_hz``.
+    """A state and input reference sampled at ``control_hz``.
 
     x [T, 10] = (p, v, q_WB) world; u [T, 4] = (f_th, omega_B) the flat inputs; t [T] s from 0.
     The course ends at ``waypoint_times[-1]``; after it the reference hovers at the goal.
@@ -269,13 +270,13 @@ def _sample(times: np.ndarray, points: np.ndarray, yaws: np.ndarray, start: np.n
     return t, x, u, pos_poly, yaw_poly
 
 
-def _violations(t: np.ndarray, x: np.ndarray, u: np.ndarray, times: np.ndarray, config):
+def _violations(t: np.ndarray, x: np.ndarray, u: np.ndarray, times: np.ndarray, veh: VehicleConfig,
+                ref: ReferenceConfig):
     """Limit checks on the course samples (with the margin).
 
     Returns (segments breaking thrust / rate limits, segments over the speed limit, peak speed per
     segment [S], description of the first hard violation, description of the first speed violation).
     """
-    veh, ref = config.vehicle, config.reference
     m = ref.limit_margin
     span = veh.thrust_max - veh.thrust_min
     lo, hi = veh.thrust_min + (1 - m) * span, veh.thrust_max - (1 - m) * span
@@ -300,7 +301,7 @@ def _violations(t: np.ndarray, x: np.ndarray, u: np.ndarray, times: np.ndarray, 
     return (set(int(s) for s in seg[bad_hard]), set(int(s) for s in seg[bad_speed]), peaks, hard_text, speed_text)
 
 
-def plan_reference(waypoints: np.ndarray, yaws: np.ndarray, config, x0: np.ndarray | None = None,
+def plan_reference(waypoints: np.ndarray, yaws: np.ndarray, dynamics: DynamicsConfig, x0: np.ndarray | None = None,
                    times: np.ndarray | None = None) -> Reference:
     """A feasible-if-possible reference through ``waypoints`` [M, 3] (world m) with headings ``yaws`` [M] (rad).
 
@@ -320,7 +321,7 @@ def plan_reference(waypoints: np.ndarray, yaws: np.ndarray, config, x0: np.ndarr
         points[0] = np.asarray(x0, float)[POSITION]
         yaw_in[0] = yaw0
     yaw_unwrapped = np.unwrap(yaw_in)
-    ref_cfg, veh = config.reference, config.vehicle
+    ref_cfg, veh = dynamics.reference, dynamics.vehicle
     if times is None:
         durations = allocate_times(points, ref_cfg.v_max, ref_cfg.a_max, ref_cfg.min_segment_s)
         # headings also need time: half the yaw-rate limit on average
@@ -334,8 +335,8 @@ def plan_reference(waypoints: np.ndarray, yaws: np.ndarray, config, x0: np.ndarr
     for attempt in range(ref_cfg.max_retimes + 1):
         knots = np.concatenate([[0.0], np.cumsum(durations)])
         t, x, u, pos_poly, yaw_poly = _sample(knots, points, yaw_unwrapped, start, ref_cfg.hover_s,
-                                              config.control_hz, veh.mass, veh.k_th)
-        hard, fast, peaks, hard_text, speed_text = _violations(t, x, u, knots, config)
+                                              dynamics.control_hz, veh.mass, veh.k_th)
+        hard, fast, peaks, hard_text, speed_text = _violations(t, x, u, knots, veh, ref_cfg)
         # speed is a soft limit: stretch a fast segment only while stretching still slows it down
         # (a fast start state, for one, cannot be slowed by time)
         fast = {s for s in fast if peaks[s] < 0.99 * last_peaks[s]}

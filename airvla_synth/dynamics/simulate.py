@@ -24,6 +24,7 @@ import numpy as np
 
 from airvla_synth.artifacts import atomic_save_npz, atomic_write_json, to_jsonable
 from airvla_synth.dynamics.closed_loop import ClosedLoopPlant
+from airvla_synth.dynamics.config import DynamicsConfig, MPCConfig, VehicleConfig
 from airvla_synth.dynamics.disturbances import Disturbances
 from airvla_synth.dynamics.mpc import TrackingMPC
 from airvla_synth.dynamics.quadrotor import Quadrotor
@@ -120,12 +121,12 @@ class Rollout:
 _MPC_CACHE: dict = {}
 
 
-def mpc_for(config) -> TrackingMPC:
-    """A `TrackingMPC` for ``config`` shared across rollouts (keyed by the vehicle limits and mpc section)."""
-    key = (repr(config.vehicle), repr(config.mpc))
+def mpc_for(vehicle: VehicleConfig, mpc_config: MPCConfig) -> TrackingMPC:
+    """A `TrackingMPC` for ``vehicle`` and the ``mpc`` section shared across rollouts (keyed by both)."""
+    key = (repr(vehicle), repr(mpc_config))
     mpc = _MPC_CACHE.get(key)
     if mpc is None:
-        mpc = _MPC_CACHE[key] = TrackingMPC.from_config(config)
+        mpc = _MPC_CACHE[key] = TrackingMPC.from_config(vehicle, mpc_config)
     return mpc
 
 
@@ -148,30 +149,30 @@ def tracking_metrics(x: np.ndarray, ref_x: np.ndarray, clock_x: np.ndarray, u: n
     }
 
 
-def fly(x0: np.ndarray, reference: Reference, config, quadrotor: Quadrotor | None = None,
+def fly(x0: np.ndarray, reference: Reference, dynamics: DynamicsConfig, quadrotor: Quadrotor | None = None,
         mpc: TrackingMPC | None = None, rng: np.random.Generator | None = None, *,
         disturbances: Disturbances | None = None) -> Rollout:
-    """Fly ``reference`` from state x0 [10] with the MPC at ``config.control_hz``; never raises on failure.
+    """Fly ``reference`` from state x0 [10] with the MPC at ``dynamics.control_hz``; never raises on failure.
 
-    ``config`` is a run config: its ``simulation``, ``vehicle``, ``control_hz`` and ``mpc`` are read.
-    ``quadrotor``: the nominal plant (default: the config's vehicle); ``disturbances`` (default: none)
+    ``dynamics``: its ``simulation``, ``vehicle``, ``control_hz`` and ``mpc`` are read.
+    ``quadrotor``: the nominal plant (default: ``dynamics.vehicle``); ``disturbances`` (default: none)
     scales its mass and k_th and adds wind, gusts, actuation noise and delay. The MPC predicts with the
-    nominal ``config.vehicle`` (or, with ``simulation.mpc_knows_params``, the plant's mass and k_th) and,
+    nominal ``dynamics.vehicle`` (or, with ``simulation.mpc_knows_params``, the plant's mass and k_th) and,
     with ``simulation.disturbance_observer_gain`` > 0, learns an external force. ``rng`` drives the
     gusts and noise (required only when they are on; gusts are drawn first, then the noise step by step).
     With a delay of d steps the first d steps act with the plant's hover input.
     Each step: the MPC solves (a failure ends the rollout, `solver_failed`), the plant integrates, the
     state checks (`diverged`) may end it.
     """
-    sim = config.simulation
-    dt = 1.0 / config.control_hz
+    sim = dynamics.simulation
+    dt = 1.0 / dynamics.control_hz
     if len(reference.t) < 2 or abs(reference.dt - dt) > 1e-9:
-        raise ValueError(f"the reference is sampled every {reference.dt} s; control_hz {config.control_hz} "
+        raise ValueError(f"the reference is sampled every {reference.dt} s; control_hz {dynamics.control_hz} "
                          f"needs {dt} s (plan it with the same config)")
-    mpc = mpc or mpc_for(config)
+    mpc = mpc or mpc_for(dynamics.vehicle, dynamics.mpc)
     mpc.reset()
     steps = len(reference.t)
-    plant = ClosedLoopPlant(config, mpc, steps - 1, disturbances, rng, quadrotor)
+    plant = ClosedLoopPlant(dynamics, mpc, steps - 1, disturbances, rng, quadrotor)
     quad, dist = plant.quadrotor, plant.disturbances
     x = np.zeros((steps, NX))
     u = np.zeros((steps - 1, NU))
@@ -183,7 +184,7 @@ def fly(x0: np.ndarray, reference: Reference, config, quadrotor: Quadrotor | Non
     last = steps - 1
     solve_s = []
     for k in range(steps - 1):
-        t = k / config.control_hz
+        t = k / dynamics.control_hz
         tic = time.perf_counter()
         cmd, tau = mpc.track(x[k], reference, t)
         solve_s.append(time.perf_counter() - tic)
@@ -207,7 +208,7 @@ def fly(x0: np.ndarray, reference: Reference, config, quadrotor: Quadrotor | Non
     elif ended.status == ExitStatus.DIVERGED:
         ref_t[last] = min(ref_t[last - 1] + dt, reference.t[-1])
     n = last + 1
-    t_arr = np.arange(n) / config.control_hz
+    t_arr = np.arange(n) / dynamics.control_hz
     idx = np.clip(np.round(ref_t[:n] / reference.dt).astype(int), 0, len(reference.t) - 1)
     clock_idx = np.clip(np.arange(n), 0, len(reference.t) - 1)
     metrics = tracking_metrics(x[:n], reference.x[idx], reference.x[clock_idx], u[:last], quad)

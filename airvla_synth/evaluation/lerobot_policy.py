@@ -38,11 +38,12 @@ def checkpoint_folder(path: str | Path) -> Path | None:
     return None
 
 
-def env_policy_features(config) -> dict[str, Any]:
-    """The env's LeRobot `PolicyFeature`s under the dataset's keys (what a policy trained on the export sees)."""
+def env_policy_features(layout: schema.DatasetSchema) -> dict[str, Any]:
+    """The env's LeRobot `PolicyFeature`s under the dataset's keys (what a policy trained on the export sees);
+    ``layout``: the dataset schema the env speaks (`AirvlaEnv.schema`)."""
     from airvla_synth.export.lerobot_compat import dataset_to_policy_features  # lazy: LeRobot is heavy and optional
 
-    return dataset_to_policy_features(schema.features(config.export, config.resolution))
+    return dataset_to_policy_features(layout.features())
 
 
 def policy_features_mismatch(policy_features: dict[str, Any], env_features: dict[str, Any]) -> list[str]:
@@ -65,25 +66,27 @@ def describe_features(features: dict[str, Any]) -> str:
 
 
 class LeRobotPolicy:
-    """The LeRobot policy saved in ``folder`` (a ``pretrained_model`` folder), on ``device``, for ``config``'s env.
+    """The LeRobot policy saved in ``folder`` (a ``pretrained_model`` folder), on ``device``, for an env speaking
+    the dataset schema ``layout`` (`AirvlaEnv.schema`).
 
     Raises InputError (naming the checkpoint's ``config.json`` and ``field``) when its features do not match
     the env's, listing both sides' keys.
     """
 
-    def __init__(self, folder: str | Path, config, device: str = "cpu", field: str = "evaluate.policy"):
+    def __init__(self, folder: str | Path, layout: schema.DatasetSchema, device: str = "cpu",
+                 field: str = "evaluate.policy"):
         from lerobot.configs.policies import PreTrainedConfig  # lazy: LeRobot is heavy and optional
         from lerobot.policies.factory import get_policy_class, make_pre_post_processors  # lazy: as above
 
         self.folder = Path(folder)
-        self.keys = schema.dataset_schema(config.export, config.image_size).keys
+        self.keys = layout.keys
         cfg = PreTrainedConfig.from_pretrained(self.folder, local_files_only=True)
         cfg.pretrained_path = self.folder
         cfg.device = device
         if hasattr(cfg, "pretrained_backbone_weights"):
             cfg.pretrained_backbone_weights = None  # every weight comes from the checkpoint: nothing to download
         features = {**cfg.input_features, **cfg.output_features}
-        env_features = env_policy_features(config)
+        env_features = env_policy_features(layout)
         problems = policy_features_mismatch(features, env_features)
         if problems:
             raise InputError(f"the policy's features do not match the env's: {'; '.join(problems)} (policy: "

@@ -10,9 +10,13 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+from airvla_synth.dynamics.config import MPCConfig
 from airvla_synth.errors import InputError
+from airvla_synth.evaluation.config import EvaluateConfig
 from airvla_synth.evaluation.lerobot_policy import LeRobotPolicy, checkpoint_folder
 from airvla_synth.evaluation.policies import HoverPolicy, OraclePolicy, Policy
+from airvla_synth.export.schema import DatasetSchema
+from airvla_synth.sim.config import SimConfig
 
 SCRIPTED = ("oracle", "hover")
 SERVER_PREFIX = "ws://"
@@ -53,15 +57,16 @@ def default_name(policy: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", name)
 
 
-def load_policy(config) -> Policy:
-    """The policy ``config.evaluate.policy`` names, for ``config``'s env."""
-    policy = config.evaluate.policy
+def load_policy(evaluate: EvaluateConfig, layout: DatasetSchema, fps: int, mpc: MPCConfig, sim: SimConfig) -> Policy:
+    """The policy ``evaluate.policy`` names, for an env speaking the dataset schema ``layout`` at ``fps`` (Hz)
+    with the ``mpc`` and ``sim`` sections (the oracle's sampling and setpoint ramp)."""
+    policy = evaluate.policy
     kind = policy_kind(policy)
     if kind == "oracle":
-        return OraclePolicy(config)
+        return OraclePolicy(fps, mpc, sim, evaluate.oracle_horizon_s)
     if kind == "hover":
         return HoverPolicy()
     if kind == "server":
         raise InputError("openpi policy servers (ws://host:port) are not supported: the openpi websocket client and "
                          "server packages pin numpy < 2, which LeRobot's environment cannot hold", None, FIELD)
-    return LeRobotPolicy(resolve_checkpoint(policy), config, device=config.evaluate.device, field=FIELD)
+    return LeRobotPolicy(resolve_checkpoint(policy), layout, device=evaluate.device, field=FIELD)

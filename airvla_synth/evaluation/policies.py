@@ -29,8 +29,10 @@ from typing import Any, Protocol
 import numpy as np
 
 from airvla_synth import geometry as geo
+from airvla_synth.dynamics.config import MPCConfig
 from airvla_synth.dynamics.reference import ReferenceClock
 from airvla_synth.randomize.trajectory_files import GRIPPER_COMMAND_OPEN
+from airvla_synth.sim.config import SimConfig
 from airvla_synth.sim.env import AirvlaEnv
 from airvla_synth.sim.setpoint import Setpoint, SetpointRamp
 
@@ -55,19 +57,20 @@ def ramp_fraction(lookahead: np.ndarray, frame_dt: float, coast_s: float) -> np.
 
 
 class OraclePolicy:
-    """Tracks the episode's planned reference (module docstring); ``config``: the run `Config` the env flies."""
+    """Tracks the episode's planned reference (module docstring): at the env's frame rate ``fps`` (Hz), sampling
+    the reference every ``mpc.dt`` s over ``horizon_s`` s (``evaluate.oracle_horizon_s``) and fitting the step
+    through the env's setpoint ramp (``sim.setpoint_coast_s``)."""
 
     name = "oracle"
     needs_images = False
 
-    def __init__(self, config):
-        self.frame_dt = 1.0 / config.fps
-        self.sample_dt = float(config.mpc.dt)
-        samples = max(1, int(round(config.evaluate.oracle_horizon_s / self.sample_dt)))
+    def __init__(self, fps: int, mpc: MPCConfig, sim: SimConfig, horizon_s: float):
+        self.frame_dt = 1.0 / fps
+        self.sample_dt = float(mpc.dt)
+        samples = max(1, int(round(horizon_s / self.sample_dt)))
         self.samples = samples
-        self.gain = ramp_fraction(self.sample_dt * np.arange(1, samples + 1), self.frame_dt,
-                                  config.sim.setpoint_coast_s)
-        self.clock = ReferenceClock.from_config(config.mpc)
+        self.gain = ramp_fraction(self.sample_dt * np.arange(1, samples + 1), self.frame_dt, sim.setpoint_coast_s)
+        self.clock = ReferenceClock.from_config(mpc)
         self._reference = None
         self._t = 0.0
 

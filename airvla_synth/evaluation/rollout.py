@@ -19,6 +19,7 @@ import numpy as np
 from airvla_synth.errors import InputError
 from airvla_synth.evaluation.policies import Policy
 from airvla_synth.randomize.attempt import check_plan, draw_attempt
+from airvla_synth.randomize.config import AttemptConfig
 from airvla_synth.scene.spec import SceneSpec
 from airvla_synth.sim.env import AirvlaEnv
 
@@ -83,7 +84,8 @@ class Starts:
     skipped: dict[int, str]
 
 
-def evaluation_starts(config, spec: SceneSpec, episodes: int, first_attempt: int, flyable: bool) -> Starts:
+def evaluation_starts(config: AttemptConfig, spec: SceneSpec, episodes: int, first_attempt: int,
+                      flyable: bool) -> Starts:
     """``episodes`` attempts from ``first_attempt`` on; with ``flyable``, skipping those whose plan the randomizer
     rejects before flying it (`check_plan`: decided by the course draws alone, not by x0 or the disturbances)."""
     attempts: list[int] = []

@@ -1,6 +1,6 @@
 """One episode attempt, with no file writes: plan -> reference -> flight -> verdict.
 
-`fly_attempt(config, spec, attempt_index)`: the plan's draws come from `episode_rng(seed,
+`fly_attempt(attempt_config, spec, attempt_index)`: the plan's draws come from `episode_rng(seed,
 attempt_index)` (around the scene's course, or around seed flight (k // rollouts_per_seed) mod n when
 the run has seed flights: `randomize.seeds`), then the plant and disturbance draw
 (`dynamics.disturbances.Disturbances.draw`) from the same generator, then the goal check, the
@@ -18,11 +18,13 @@ from typing import Any
 
 import numpy as np
 
+from airvla_synth.dynamics.config import DynamicsConfig
 from airvla_synth.dynamics.disturbances import Disturbances
 from airvla_synth.dynamics.reference import plan_reference
 from airvla_synth.dynamics.simulate import fly
 from airvla_synth.dynamics.state import POSITION
 from airvla_synth.randomize.acceptance import Acceptance, RejectReason, check_goal, check_path, check_rollout
+from airvla_synth.randomize.config import AttemptConfig
 from airvla_synth.randomize.plans import EpisodePlan, check_course, draw_plan
 from airvla_synth.randomize.recovery import recovery_metrics
 from airvla_synth.randomize.seeds import SeedFlight, load_seed_flights, seed_for_attempt
@@ -63,7 +65,8 @@ class Attempt:
         return None
 
 
-def draw_attempt(config, spec: SceneSpec, attempt_index: int, flights: tuple[SeedFlight, ...] | None = None,
+def draw_attempt(config: AttemptConfig, spec: SceneSpec, attempt_index: int,
+                 flights: tuple[SeedFlight, ...] | None = None,
                  ) -> tuple[EpisodePlan, Disturbances, np.random.Generator]:
     """The draws of attempt ``attempt_index``, in their fixed order from `episode_rng(seed, attempt_index)`:
     the plan (around its seed flight when the run has seed flights), then the plant and disturbance draw;
@@ -71,24 +74,24 @@ def draw_attempt(config, spec: SceneSpec, attempt_index: int, flights: tuple[See
     scene or a seed flight makes every attempt impossible. ``flights``: the run's seed flights as
     `load_seed_flights` returns them, loaded elsewhere (None: loaded here, from their files)."""
     if flights is None:
-        flights = load_seed_flights(config, spec)
+        flights = load_seed_flights(config.seeds, spec, config.randomize, config.dynamics)
     if not flights:
-        check_course(spec, config.randomize, config.vehicle.radius)
+        check_course(spec, config.randomize, config.dynamics.vehicle.radius)
     flight = seed_for_attempt(flights, attempt_index, config.randomize.rollouts_per_seed)
     rng = episode_rng(config.seed, attempt_index)
-    plan = draw_plan(spec, config.randomize, config.seed, attempt_index, config.vehicle.radius, rng=rng,
+    plan = draw_plan(spec, config.randomize, config.seed, attempt_index, config.dynamics.vehicle.radius, rng=rng,
                      seed_flight=flight)
     return plan, Disturbances.draw(rng, config.disturbances), rng
 
 
-def reference_for(plan: EpisodePlan, config):
+def reference_for(plan: EpisodePlan, dynamics: DynamicsConfig):
     """The reference of ``plan`` (`dynamics.reference.plan_reference`): through its waypoints and yaws, from
     ``plan.reference_start``, with ``plan.waypoint_times`` as the initial timing when it has them (a seed
     flight's). The one definition, for the randomizer and the evaluation env."""
-    return plan_reference(plan.waypoints, plan.yaws, config, x0=plan.reference_start, times=plan.waypoint_times)
+    return plan_reference(plan.waypoints, plan.yaws, dynamics, x0=plan.reference_start, times=plan.waypoint_times)
 
 
-def fly_attempt(config, spec: SceneSpec, attempt_index: int, preflight: bool = True, mpc=None,
+def fly_attempt(config: AttemptConfig, spec: SceneSpec, attempt_index: int, preflight: bool = True, mpc=None,
                 flights: tuple[SeedFlight, ...] | None = None) -> Attempt:
     """Plan, fly and judge attempt ``attempt_index`` of the run (no file writes).
 
@@ -105,23 +108,25 @@ def fly_attempt(config, spec: SceneSpec, attempt_index: int, preflight: bool = T
     return result
 
 
-def check_plan(config, spec: SceneSpec, plan: EpisodePlan, path: bool = True) -> tuple[Acceptance, str, Any]:
+def check_plan(config: AttemptConfig, spec: SceneSpec, plan: EpisodePlan,
+               path: bool = True) -> tuple[Acceptance, str, Any]:
     """The verdict on a plan before anything is flown: the goal inside the room (stage "plan"), a feasible
     reference (`reference_for`) ("reference") and, with ``path``, that reference's path clear of the scene and
     through the gate (`check_path`, "reference"). Returns (verdict, stage, reference or None)."""
-    verdict = check_goal(spec, plan.goal, config.vehicle.radius)
+    vehicle = config.dynamics.vehicle
+    verdict = check_goal(spec, plan.goal, vehicle.radius)
     if not verdict.accepted:
         return verdict, "plan", None
-    reference = reference_for(plan, config)
+    reference = reference_for(plan, config.dynamics)
     if not reference.feasible:
         return (Acceptance(False, RejectReason.INFEASIBLE_REFERENCE, {"reference_reason": reference.reason}),
                 "reference", reference)
     if path:
-        verdict = check_path(spec, reference.x[:, POSITION], config.vehicle, config.randomize)
+        verdict = check_path(spec, reference.x[:, POSITION], vehicle, config.randomize)
     return verdict, "reference", reference
 
 
-def evaluate_plan(config, spec: SceneSpec, plan: EpisodePlan, rng: np.random.Generator | None = None,
+def evaluate_plan(config: AttemptConfig, spec: SceneSpec, plan: EpisodePlan, rng: np.random.Generator | None = None,
                   preflight: bool = True, mpc=None, disturbances: Disturbances | None = None) -> Attempt:
     """Judge a given plan: goal check -> reference (from ``plan.reference_start``, with the plan's
     ``waypoint_times`` as its initial timing when it has them) -> (pre-flight path
@@ -139,13 +144,14 @@ def evaluate_plan(config, spec: SceneSpec, plan: EpisodePlan, rng: np.random.Gen
     verdict, stage, reference = check_plan(config, spec, plan, path=preflight)
     if not verdict.accepted:
         return done(verdict, stage, reference)
-    rollout = fly(plan.x0, reference, config, mpc=mpc, rng=rng, disturbances=disturbances)
-    verdict = check_rollout(spec, rollout.t, rollout.x, rollout.u, plan.goal, config.vehicle, config.randomize,
+    rollout = fly(plan.x0, reference, config.dynamics, mpc=mpc, rng=rng, disturbances=disturbances)
+    vehicle = config.dynamics.vehicle
+    verdict = check_rollout(spec, rollout.t, rollout.x, rollout.u, plan.goal, vehicle, config.randomize,
                             status=rollout.status)
     if rollout.status != "ok":
         verdict.metrics["simulator_reason"] = rollout.reason
     verdict.metrics["recovery"] = recovery_metrics(spec, rollout.t, rollout.x, rollout.x_ref,
-                                                   reference.x[:, POSITION], config.vehicle.radius,
+                                                   reference.x[:, POSITION], vehicle.radius,
                                                    config.randomize.collision_substeps)
     verdict.metrics["tracking_rmse"] = verdict.metrics["recovery"]["tracking_rmse"]
     verdict.metrics["duration_s"] = float(rollout.t[-1] - rollout.t[0]) if len(rollout.t) else 0.0

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+from airvla_synth.dynamics.config import DisturbanceConfig, DynamicsConfig
 from airvla_synth.errors import InputError
 from airvla_synth.typed_yaml import bounded
 
@@ -103,3 +104,18 @@ class RandomizeConfig:
         if unknown:
             raise InputError(f"unknown seed column {', '.join(unknown)} (known: {', '.join(SEED_COLUMNS)})",
                              *where("seed_columns"))
+
+
+@dataclass(frozen=True)
+class AttemptConfig:
+    """What an episode attempt reads (`randomize.attempt`, the trajectory files, the evaluation env's draws):
+    the run seed, the seed flight paths that replace the scene's, the randomizer, the disturbance ranges and
+    the dynamics (the stages build it from the run config, ``Config.attempt``)."""
+
+    seed: int
+    """Run seed; attempt k draws from `episode_rng(seed, k)`."""
+    seeds: str | list[str] | None
+    """Seed flights replacing the scene's ``seeds:`` (`randomize.seeds.seed_paths`); None: the scene's."""
+    randomize: RandomizeConfig
+    disturbances: DisturbanceConfig
+    dynamics: DynamicsConfig

@@ -61,6 +61,7 @@ from scipy.ndimage import gaussian_filter1d, median_filter
 
 from airvla_synth import geometry as geo
 from airvla_synth.artifacts import to_jsonable
+from airvla_synth.dynamics.config import DynamicsConfig
 from airvla_synth.dynamics.reference import Reference, plan_reference
 from airvla_synth.dynamics.state import POSITION
 from airvla_synth.errors import InputError
@@ -104,21 +105,21 @@ class SeedSource:
                 *sorted((self.path / "data").rglob("*.parquet"))]
 
 
-def seed_paths(config, spec: SceneSpec) -> list[Path]:
-    """The seed paths of a run: ``config.seeds`` (a list, or comma-separated; relative to the working
-    directory) when set, else the scene's ``seeds:`` (relative to the scene folder)."""
-    if config.seeds:
-        items = config.seeds if isinstance(config.seeds, list) else str(config.seeds).split(",")
+def seed_paths(seeds: str | list[str] | None, spec: SceneSpec) -> list[Path]:
+    """The seed paths of a run: ``seeds`` (the ``seeds`` key: a list, or comma-separated; relative to the
+    working directory) when set, else the scene's ``seeds:`` (relative to the scene folder)."""
+    if seeds:
+        items = seeds if isinstance(seeds, list) else str(seeds).split(",")
         return [Path(s.strip()) for s in items if s.strip()]
     return [spec.resolve(s) for s in spec.seeds]
 
 
-def seed_sources(config, spec: SceneSpec) -> list[SeedSource]:
+def seed_sources(seeds: str | list[str] | None, spec: SceneSpec) -> list[SeedSource]:
     """The seed paths expanded: a folder of CSVs into its ``*.csv`` files (sorted), a dataset root kept whole.
     A missing path or one that is neither is an InputError naming it."""
-    where = None if config.seeds else spec.file  # the command line / config key, or the scene file's field
+    where = None if seeds else spec.file  # the command line / config key, or the scene file's field
     out = []
-    for path in seed_paths(config, spec):
+    for path in seed_paths(seeds, spec):
         if path.is_dir():
             if (path / DATASET_INFO).is_file():
                 out.append(SeedSource("dataset", path))
@@ -138,9 +139,10 @@ def seed_sources(config, spec: SceneSpec) -> list[SeedSource]:
     return out
 
 
-def seed_input_files(config, spec: SceneSpec) -> list[Path]:
-    """Every file the run's seed flights are read from (for stage digests, by content)."""
-    return [f for s in seed_sources(config, spec) for f in s.files()]
+def seed_input_files(seeds: str | list[str] | None, spec: SceneSpec) -> list[Path]:
+    """Every file the run's seed flights (``seeds``: as `seed_paths` takes them) are read from (for stage
+    digests, by content)."""
+    return [f for s in seed_sources(seeds, spec) for f in s.files()]
 
 
 # ----------------------------------------------------------------------------- reading
@@ -524,10 +526,10 @@ def initial_waypoint_times(path: CleanPath, seg: Segment, spec: SceneSpec,
     return sorted(out)
 
 
-def fit_reference(log: SeedLog, path: CleanPath, seg: Segment, spec: SceneSpec, config) -> tuple:
+def fit_reference(log: SeedLog, path: CleanPath, seg: Segment, spec: SceneSpec, cfg: RandomizeConfig,
+                  dynamics: DynamicsConfig) -> tuple:
     """The min-snap reference through waypoints on the seed path (module docstring, "Fitting"). Returns
     (x0_nominal, waypoints, yaws, seed_times, names, reference, deviation [segment samples])."""
-    cfg: RandomizeConfig = config.randomize
     where = None if log.episode is None else f"episode {log.episode}"
     t0 = float(path.t[seg.start])
     ps = path.p[seg.start:seg.hover + 1]
@@ -535,7 +537,7 @@ def fit_reference(log: SeedLog, path: CleanPath, seg: Segment, spec: SceneSpec, 
     yaw_shift = 2 * np.pi * np.round((path.yaw[seg.start] - geo.wrap_angle(path.yaw[seg.start])) / (2 * np.pi))
     chosen = initial_waypoint_times(path, seg, spec, cfg)
     x0 = np.concatenate([ps[0], path.v[seg.start], geo.quat_from_yaw(float(path.yaw[seg.start] - yaw_shift))])
-    min_dt = 1.5 / config.control_hz
+    min_dt = 1.5 / dynamics.control_hz
     while True:
         times = np.array([t for t, _ in chosen])
         pts = [(ps[0], float(path.yaw[seg.start])) if name == "start" else
@@ -543,7 +545,7 @@ def fit_reference(log: SeedLog, path: CleanPath, seg: Segment, spec: SceneSpec, 
                for t, name in chosen]
         waypoints = np.array([p for p, _ in pts])
         yaws = np.array([y for _, y in pts]) - yaw_shift
-        reference = plan_reference(waypoints, yaws, config, x0=x0, times=times - t0)
+        reference = plan_reference(waypoints, yaws, dynamics, x0=x0, times=times - t0)
         if not reference.feasible:
             raise InputError(f"no dynamically feasible reference through the flight ({len(chosen)} waypoints): "
                              f"{reference.reason}", log.source, where)
@@ -565,13 +567,13 @@ def fit_reference(log: SeedLog, path: CleanPath, seg: Segment, spec: SceneSpec, 
     return x0, waypoints, yaws, times - t0, names, reference, deviation
 
 
-def build_seed_flight(log: SeedLog, index: int, spec: SceneSpec, config) -> SeedFlight:
+def build_seed_flight(log: SeedLog, index: int, spec: SceneSpec, cfg: RandomizeConfig,
+                      dynamics: DynamicsConfig) -> SeedFlight:
     """Clean, cut and fit one seed log (module docstring); InputError naming its file when it cannot be."""
-    cfg: RandomizeConfig = config.randomize
-    radius = config.vehicle.radius
+    radius = dynamics.vehicle.radius
     where = None if log.episode is None else f"episode {log.episode}"
-    path = clean_log(log, cfg, config.control_hz)
-    seg = cut_segment(log, path, spec, cfg, radius, config.control_hz)
+    path = clean_log(log, cfg, dynamics.control_hz)
+    seg = cut_segment(log, path, spec, cfg, radius, dynamics.control_hz)
     gate = spec.gate
     s_start = float(gate.to_gate(path.p[seg.start])[0])
     if cfg.recovery_prob > 0 and -s_start <= cfg.recovery_approach + cfg.crossing_lead:
@@ -579,12 +581,12 @@ def build_seed_flight(log: SeedLog, index: int, spec: SceneSpec, config) -> Seed
                          f"(randomize.recovery_approach = {cfg.recovery_approach} m before it, then "
                          f"randomize.crossing_lead = {cfg.crossing_lead} m to the entry) would lie behind its start",
                          log.source, where)
-    x0, waypoints, yaws, seed_times, names, reference, deviation = fit_reference(log, path, seg, spec, config)
+    x0, waypoints, yaws, seed_times, names, reference, deviation = fit_reference(log, path, seg, spec, cfg, dynamics)
     goal = check_goal(spec, waypoints[-1], radius)
     if not goal.accepted:
         raise InputError(f"the flight hovers at {np.round(waypoints[-1], 3).tolist()}, too close to the room's "
                          f"shell for a vehicle of radius {radius} m ({goal.metrics})", log.source, where)
-    verdict = check_path(spec, reference.x[:, POSITION], config.vehicle, cfg)
+    verdict = check_path(spec, reference.x[:, POSITION], dynamics.vehicle, cfg)
     if not verdict.accepted:
         raise InputError(f"the reference fitted to the flight fails the path check ({verdict.reason}); every rollout "
                          "around it would be rejected", log.source, where)
@@ -612,24 +614,26 @@ def build_seed_flight(log: SeedLog, index: int, spec: SceneSpec, config) -> Seed
 _CACHE: dict[str, tuple[SeedFlight, ...]] = {}
 
 
-def _cache_key(config, spec: SceneSpec, sources: list[SeedSource]) -> str:
+def _cache_key(cfg: RandomizeConfig, dynamics: DynamicsConfig, spec: SceneSpec, sources: list[SeedSource]) -> str:
     files = [(str(f.resolve()), f.stat().st_mtime_ns, f.stat().st_size) for s in sources for f in s.files()
              if f.is_file()]
-    values = (config.control_hz, config.vehicle, config.reference, config.randomize, spec.values())
+    values = (dynamics.control_hz, dynamics.vehicle, dynamics.reference, cfg, spec.values())
     return json.dumps([files, to_jsonable(values)], sort_keys=True, default=str)
 
 
-def load_seed_flights(config, spec: SceneSpec) -> tuple[SeedFlight, ...]:
-    """The run's seed flights, cleaned, cut and fitted (empty: none configured, the scene's course is the
-    nominal). Kept per process for unchanged files and config. InputError naming the file on bad input."""
-    sources = seed_sources(config, spec)
+def load_seed_flights(seeds: str | list[str] | None, spec: SceneSpec, cfg: RandomizeConfig,
+                      dynamics: DynamicsConfig) -> tuple[SeedFlight, ...]:
+    """The run's seed flights (``seeds``: as `seed_paths` takes them), cleaned, cut and fitted (empty: none
+    configured, the scene's course is the nominal). Kept per process for unchanged files and config.
+    InputError naming the file on bad input."""
+    sources = seed_sources(seeds, spec)
     if not sources:
         return ()
-    key = _cache_key(config, spec, sources)
+    key = _cache_key(cfg, dynamics, spec, sources)
     if key not in _CACHE:
-        logs = [log for source in sources for log in read_seed_logs(source, config.randomize)]
+        logs = [log for source in sources for log in read_seed_logs(source, cfg)]
         _CACHE.clear()
-        _CACHE[key] = tuple(build_seed_flight(log, i, spec, config) for i, log in enumerate(logs))
+        _CACHE[key] = tuple(build_seed_flight(log, i, spec, cfg, dynamics) for i, log in enumerate(logs))
     return _CACHE[key]
 
 

@@ -25,6 +25,7 @@ from airvla_synth.artifacts import atomic_write_json
 from airvla_synth.dynamics.simulate import write_trajectory
 from airvla_synth.randomize.acceptance import AttemptStatus
 from airvla_synth.randomize.attempt import Attempt
+from airvla_synth.randomize.config import AttemptConfig
 from airvla_synth.scene.spec import SceneSpec
 
 GRIPPER_OPEN = 1.0
@@ -43,7 +44,7 @@ def rejected_path(folder: str | Path, attempt_index: int) -> Path:
     return Path(folder) / "rejected" / f"attempt_{attempt_index:06d}.json"
 
 
-def attempt_record(config, spec: SceneSpec, attempt: Attempt) -> dict:
+def attempt_record(config: AttemptConfig, spec: SceneSpec, attempt: Attempt) -> dict:
     """The json record of an attempt: seed, index, every draw, task, verdict and metrics."""
     plan = attempt.plan
     return {
@@ -59,13 +60,14 @@ def attempt_record(config, spec: SceneSpec, attempt: Attempt) -> dict:
         "rejected_at": None if attempt.accepted else attempt.stage,
         "acceptance": attempt.acceptance.metrics,
         "waypoint_times": None if attempt.reference is None else np.asarray(attempt.reference.waypoint_times).tolist(),
-        "control_hz": config.control_hz,
-        "simulation": dataclasses.asdict(config.simulation),
+        "control_hz": config.dynamics.control_hz,
+        "simulation": dataclasses.asdict(config.dynamics.simulation),
         "seconds": attempt.seconds,
     }
 
 
-def write_attempt(folder: str | Path, attempt: Attempt, config, spec: SceneSpec, rejected: bool = True) -> Path | None:
+def write_attempt(folder: str | Path, attempt: Attempt, config: AttemptConfig, spec: SceneSpec,
+                  rejected: bool = True) -> Path | None:
     """Write ``attempt``'s files into ``folder`` (``rejected=False``: nothing for a rejected one);
     returns the json written."""
     index = attempt.plan.attempt_index

@@ -48,10 +48,10 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from airvla_synth import geometry as geo
 from airvla_synth.dynamics.closed_loop import ClosedLoopPlant
 from airvla_synth.dynamics.disturbances import Disturbances
 from airvla_synth.dynamics.mpc import TrackingMPC
+from airvla_synth.dynamics.simulate import non_finite_state, too_far_from_reference, too_tilted
 from airvla_synth.dynamics.state import ATTITUDE, NX, POSITION
 from airvla_synth.episode import FrameStates, render_views
 from airvla_synth.export import schema
@@ -75,7 +75,10 @@ REASONS = ("success", "collision", "diverged", "solver_failure", "invalid_action
 class AirvlaEnv(gym.Env):
     """The closed-loop evaluation env of ``config`` (a run `Config`; the ``sim`` section) in ``assets``.
 
-    It observes and acts in the dataset schema of ``config`` (`schema.dataset_schema`; module docstring).
+    Construction unpacks the run config into the typed sections the episode reads (``attempt_config``,
+    ``dynamics``, ``sim_config``, ``render_config``, ``compositing_config``); nothing after it reads the
+    run config. It observes and acts in the dataset schema of ``config`` (`schema.dataset_schema`; module
+    docstring).
     ``observe_images``: False leaves the cameras out of the observation (state-only flights, e.g. for
     scripted policies); ``task``: a prompt replacing the episode's drawn one.
     """
@@ -87,6 +90,12 @@ class AirvlaEnv(gym.Env):
         if observe_images and (assets.gaussians is None or assets.library is None):
             raise ValueError("observe_images needs the assets' splat and gripper library")
         self.config = config
+        """The run config the env was made from (read at construction only)."""
+        self.attempt_config = config.attempt
+        self.dynamics = config.dynamics
+        self.sim_config = config.sim
+        self.render_config = config.render
+        self.compositing_config = config.compositing
         self.assets = assets
         self.scene = assets.spec
         check_course(self.scene, config.randomize, config.vehicle.radius)
@@ -102,7 +111,7 @@ class AirvlaEnv(gym.Env):
         self._max_episode_steps = self.max_episode_steps  # the name LeRobot's rollout reads
         self.observation_space = self._observation_space()
         self.action_space = self._action_space()
-        self._mpc = TrackingMPC.from_config(config)  # one per env: it holds its warm start
+        self._mpc = TrackingMPC.from_config(config.vehicle, config.mpc)  # one per env: it holds its warm start
         self._attempt = -1
         self._plan: EpisodePlan | None = None
         self._reference = None
@@ -148,7 +157,7 @@ class AirvlaEnv(gym.Env):
         return spaces.Dict(parts)
 
     def _action_space(self) -> spaces.Box:
-        sim = self.config.sim
+        sim = self.sim_config
         if self.action_meaning == "absolute":
             lo, hi = np.asarray(self.scene.room.min, float), np.asarray(self.scene.room.max, float)
             angle = {q: (-np.pi, np.pi) for q in ANGLES}
@@ -196,7 +205,7 @@ class AirvlaEnv(gym.Env):
         `reference_start`: the unperturbed start in track mode; with a seed flight's timing): what the data
         generator tracks. Computed on first use."""
         if self._reference is None:
-            self._reference = reference_for(self._plan, self.config)
+            self._reference = reference_for(self._plan, self.dynamics)
         return self._reference
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
@@ -211,7 +220,7 @@ class AirvlaEnv(gym.Env):
         if attempt < 0:
             raise ValueError(f"attempt / seed must be >= 0, got {attempt}")
         self._attempt = attempt
-        self._plan, self._disturbances, rng = draw_attempt(self.config, self.scene, attempt)
+        self._plan, self._disturbances, rng = draw_attempt(self.attempt_config, self.scene, attempt)
         x0 = np.array(options["x0"] if "x0" in options else self._plan.x0, dtype=float, copy=True).reshape(NX)
         x0[ATTITUDE] /= np.linalg.norm(x0[ATTITUDE])
         self._x0 = x0.copy()
@@ -220,11 +229,11 @@ class AirvlaEnv(gym.Env):
         self._aperture = float(options.get("aperture", GRIPPER_OPEN))
         self._command = GRIPPER_COMMAND_OPEN
         self._mpc.reset()
-        self._plant = ClosedLoopPlant(self.config, self._mpc, self.max_episode_steps * self.steps_per_frame,
+        self._plant = ClosedLoopPlant(self.dynamics, self._mpc, self.max_episode_steps * self.steps_per_frame,
                                       self._disturbances, rng)
-        goal = goal_region(self.scene, self.config.randomize.goal_height, self._plan.goal, self.config.sim.goal)
-        self._monitor = FlightMonitor(self.scene, goal, x0, self.config.vehicle.radius, self.config.randomize,
-                                      self.control_dt)
+        randomize = self.attempt_config.randomize
+        goal = goal_region(self.scene, randomize.goal_height, self._plan.goal, self.sim_config.goal)
+        self._monitor = FlightMonitor(self.scene, goal, x0, self.dynamics.vehicle.radius, randomize, self.control_dt)
         self._frame = 0
         self._reason = ""
         self._done = False
@@ -246,12 +255,11 @@ class AirvlaEnv(gym.Env):
         clipped_action = np.clip(a, self.action_space.low, self.action_space.high)
         clipped = bool(np.any(clipped_action != a))
         setpoint = self.setpoint_for(clipped_action)
-        ramp = SetpointRamp.between(self._x, setpoint, self.frame_dt, self.config.sim.setpoint_coast_s)
+        ramp = SetpointRamp.between(self._x, setpoint, self.frame_dt, self.sim_config.setpoint_coast_s)
         self._command = setpoint.gripper_command
         target_aperture = 0.5 * (1.0 - setpoint.gripper_command)
-        max_change = self.config.sim.gripper_rate * self.control_dt
-        sim = self.config.simulation
-        cos_tilt = np.cos(np.radians(sim.divergence_tilt_deg))
+        max_change = self.sim_config.gripper_rate * self.control_dt
+        sim = self.dynamics.simulation
         mpc = self._mpc
         for j in range(self.steps_per_frame):
             window = ramp.window(j * self.control_dt, mpc.horizon, mpc.dt, mpc.quadrotor.hover_thrust)
@@ -263,7 +271,8 @@ class AirvlaEnv(gym.Env):
             self._x = self._plant.apply(x_prev, command).x
             self._aperture += float(np.clip(target_aperture - self._aperture, -max_change, max_change))
             self._monitor.update(x_prev, self._x)
-            if not np.all(np.isfinite(self._x)) or geo.quat_to_rotmat(self._x[ATTITUDE])[2, 2] < cos_tilt:
+            t = self._monitor.time
+            if non_finite_state(self._x, t) or too_tilted(self._x, sim.divergence_tilt_deg, t):
                 self._reason = "diverged"
                 break
             if self._monitor.collision:
@@ -273,7 +282,7 @@ class AirvlaEnv(gym.Env):
                 self._reason = "success"
                 break
         else:
-            if np.linalg.norm(self._x[POSITION] - setpoint.position) > sim.divergence_m:
+            if too_far_from_reference(self._x, setpoint.position, sim.divergence_m, self._monitor.time):
                 self._reason = "diverged"
         self._frame += 1
         if self._reason:
@@ -320,8 +329,8 @@ class AirvlaEnv(gym.Env):
                            aperture=np.array([self._aperture]), command=np.array([self._command]))
 
     def _render_frame(self) -> dict[str, np.ndarray]:
-        views = render_views(self.config, self.scene, self.assets.gaussians, self.frame_states(), self.assets.library,
-                             self.schema.image_sizes)
+        views = render_views(self.render_config, self.compositing_config, self.scene, self.assets.gaussians,
+                             self.frame_states(), self.assets.library, self.schema.image_sizes)
         return {cam: views.images[cam][0] for cam in self.cameras}
 
     def _observe(self) -> dict[str, Any]:

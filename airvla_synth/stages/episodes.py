@@ -249,7 +249,7 @@ def flown_trajectory(config, spec: SceneSpec, attempt_index: int, folder: Path, 
     if done is not None:
         return done
     if reuse is None or not copy_reused_attempt(reuse, folder, attempt_index):
-        write_attempt(folder, fly_attempt(config, spec, attempt_index, flights=flights), config, spec)
+        write_attempt(folder, fly_attempt(config.attempt, spec, attempt_index, flights=flights), config.attempt, spec)
     traj = read_attempt(folder, attempt_index)
     if traj is None:
         raise RuntimeError(f"attempt {attempt_index}: trajectory files missing under {folder} after writing them")
@@ -301,7 +301,7 @@ def _produce(config, attempt_index: int, context: WorkerContext, paths: BatchPat
     shard = paths.shard(attempt_index)
     videos = EpisodeVideos(shard, config.export, config.resolution, config.fps, context.threads or None) \
         if config.batch.encode_during_render else None
-    views = ep.render_views(config, spec, gaussians(), frames, library(), layout.image_sizes,
+    views = ep.render_views(config.render, config.compositing, spec, gaussians(), frames, library(), layout.image_sizes,
                             on_view=videos.start if videos is not None else None)
     timings.update(views.timings)
 
@@ -347,8 +347,9 @@ class ShippedInputs:
                        for name, data in read_tree(root / part).items()}
         digest = inputs_digest(file_digest(splat), file_digest(library), sorted(matched),
                                [hashlib.sha256(data).hexdigest() for _, data in sorted(matched.items())])
-        return ShippedInputs(spec, load_seed_flights(config, spec), splat.name, splat.read_bytes(), library.name,
-                             library.read_bytes(), matched, digest)
+        flights = load_seed_flights(config.seeds, spec, config.randomize, config.dynamics)
+        return ShippedInputs(spec, flights, splat.name, splat.read_bytes(), library.name, library.read_bytes(),
+                             matched, digest)
 
     def config_here(self, config):
         """``config`` with ``export.match`` pointing at this process's copy of the matched dataset (kept for
@@ -471,7 +472,8 @@ def episodes_stage(config, splat_path: Path, library_path: Path, workers: int | 
     ``workers`` / ``ray_address`` override ``config.batch``. The summary holds the chosen attempts
     (``chosen``, in episode order), the executor, and how many attempts this call ran."""
     spec = load_scene(config.scene)
-    load_seed_flights(config, spec)  # bad seed flights fail here, before any worker starts
+    # bad seed flights fail here, before any worker starts
+    load_seed_flights(config.seeds, spec, config.randomize, config.dynamics)
     paths = BatchPaths.of(config)
     workers = workers or config.batch.workers
     ray_address = ray_address if ray_address is not None else config.batch.ray_address

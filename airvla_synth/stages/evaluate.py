@@ -74,7 +74,8 @@ def evaluate_stage(config, force: bool = False, progress: bool = True) -> StageR
     """Run the evaluation into ``<work>/eval/<name>/`` (skipped when its inputs are unchanged)."""
     cfg = config.evaluate
     spec = load_scene(config.scene_dir)
-    policy = load_policy(config)  # a checkpoint whose features do not fit the env fails here
+    # a checkpoint whose features do not fit the env fails here
+    policy = load_policy(cfg, dataset_schema(config.export, config.image_size), config.fps, config.mpc, config.sim)
     name = evaluation_name(config)
     kind = policy_kind(cfg.policy)
     images = bool(policy.needs_images or cfg.video)
@@ -82,7 +83,7 @@ def evaluate_stage(config, force: bool = False, progress: bool = True) -> StageR
 
     def build(out: Path) -> dict:
         start = time.perf_counter()
-        starts = evaluation_starts(config, spec, cfg.episodes, cfg.first_attempt, cfg.starts == "flyable")
+        starts = evaluation_starts(config.attempt, spec, cfg.episodes, cfg.first_attempt, cfg.starts == "flyable")
         env = AirvlaEnv(config, assets, observe_images=images)
         records, paths = [], []
         bar = tqdm(starts.attempts, desc=f"evaluate {name}", unit="episode", disable=not progress)

@@ -54,7 +54,7 @@ def run_pipeline(config, workers: int | None = None, ray_address: str | None = N
     if config.scene_check.enabled:  # a wrong scene.yaml stops here, not after hours of rendering
         require_agreement(config, timed("scene_check", lambda: scene_check_stage(config, progress, splat)))
     library = library_path(timed("gripper_library", lambda: gripper_library_stage(config, progress=progress)))
-    if seed_sources(config, load_scene(config.scene)):
+    if seed_sources(config.seeds, load_scene(config.scene)):
         timed("seeds", lambda: seeds_stage(config))
     episodes = timed("episodes", lambda: episodes_stage(config, splat, library, workers, ray_address, progress))
     dataset = timed("merge", lambda: merge_stage(config, shard_paths(config, episodes))).path

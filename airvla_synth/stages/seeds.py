@@ -24,7 +24,7 @@ CODE = ("airvla_synth.randomize.seeds", "airvla_synth.randomize.plots")
 def seeds_stage_inputs(config, spec: SceneSpec) -> StageInputs:
     """What the seed flights' fits depend on: rates, vehicle, reference and randomization sections, the scene,
     the seed flights' names and files (by content) and the code."""
-    sources = seed_sources(config, spec)
+    sources = seed_sources(config.seeds, spec)
     return StageInputs(values=(config.control_hz, config.vehicle, config.reference, config.randomize, spec.values(),
                                [s.path.name for s in sources]),
                        files=tuple(f for s in sources for f in s.files()), code=CODE)
@@ -34,12 +34,12 @@ def seeds_stage(config, force: bool = False) -> StageResult:
     """Run the stage into ``<work>/seeds/`` (skipped when its inputs are unchanged); InputError when the run has
     no seed flights or one of them is bad (naming its file)."""
     spec = load_scene(config.scene)
-    if not seed_sources(config, spec):
+    if not seed_sources(config.seeds, spec):
         raise InputError("no seed flights: set seeds=<mocap CSV | folder of CSVs | LeRobot dataset>[,...] or the "
                          "scene's seeds:", spec.file, "seeds")
 
     def build(out: Path) -> dict:
-        flights = load_seed_flights(config, spec)
+        flights = load_seed_flights(config.seeds, spec, config.randomize, config.dynamics)
         plot_seed_flights(spec, list(flights), out / "seeds.png",
                           title=f"{spec.name}: {len(flights)} seed flight(s) and the references fitted to them")
         reports = seed_summary(flights)

@@ -43,7 +43,7 @@ WORKER_PRELOAD = ("airvla_synth.randomize.attempt",)
 def trajectory_inputs(config, spec: SceneSpec) -> StageInputs:
     """Everything a flown attempt depends on: seed, rates, the dynamics and randomization sections,
     the scene spec, the seed flights (their names, and their files by content) and the code."""
-    sources = seed_sources(config, spec)
+    sources = seed_sources(config.seeds, spec)
     return StageInputs(values=(config.seed, config.control_hz, config.vehicle, config.reference, config.mpc,
                                config.simulation, config.disturbances, config.randomize, spec.values(),
                                [s.path.name for s in sources]),
@@ -77,8 +77,8 @@ def collapse_error(config, reasons: collections.Counter, accepted: int, attempts
 
 
 def _fly(config, spec: SceneSpec, attempt_index: int, flights: tuple[SeedFlight, ...] | None = None) -> Attempt:
-    mpc_for(config)  # built once per worker process, before the first flight
-    return fly_attempt(config, spec, attempt_index, flights=flights)
+    mpc_for(config.vehicle, config.mpc)  # built once per worker process, before the first flight
+    return fly_attempt(config.attempt, spec, attempt_index, flights=flights)
 
 
 def _stats(values: list[float]) -> dict | None:
@@ -118,7 +118,8 @@ def trajectories_stage(config, workers: int = 1, force: bool = False, progress: 
     """Run the stage into ``<work>/trajectories/`` (skipped when its inputs are unchanged); ``ray_address``:
     fly the attempts as Ray tasks (``workers`` at once, 0 = every CPU of the cluster) instead of locally."""
     spec = load_scene(config.scene)
-    flights = load_seed_flights(config, spec)  # seed flights are read and fitted here, so bad ones fail first
+    # seed flights are read and fitted here, so bad ones fail first
+    flights = load_seed_flights(config.seeds, spec, config.randomize, config.dynamics)
     if not flights:
         check_course(spec, config.randomize, config.vehicle.radius)
     cap = max_attempts(config)
@@ -138,7 +139,7 @@ def trajectories_stage(config, workers: int = 1, force: bool = False, progress: 
             raise collapse_error(config, reasons, accepted, len(run.outcomes))
         results = [run.outcomes[k] for k in range(run.chosen[-1] + 1)]  # the same for any worker count
         for r in results:
-            write_attempt(out, r, config, spec, rejected=config.randomize.write_rejected)
+            write_attempt(out, r, config.attempt, spec, rejected=config.randomize.write_rejected)
         summary = _summary(config, spec, results, run.chosen, executor.workers)
         atomic_write_json(out / SUMMARY_NAME, summary)
         tracks = [Track(p, r.plan.kind, r.accepted) for r in results if (p := r.positions()) is not None]

@@ -21,14 +21,14 @@ from airvla_synth.scene.spec import load_scene
 def test_closed_loop_plant_reproduces_fly_with_every_disturbance_on():
     cfg = load_config("ci_tiny", ["simulation.disturbance_observer_gain=0.1"])
     plan = draw_plan(load_scene(cfg.scene_dir), cfg.randomize, cfg.seed, 4, cfg.vehicle.radius)
-    reference = plan_reference(plan.waypoints, plan.yaws, cfg, x0=plan.x0)
+    reference = plan_reference(plan.waypoints, plan.yaws, cfg.dynamics, x0=plan.x0)
     drawn = Disturbances(mass_scale=1.08, k_th_scale=0.97, wind_mean=(0.2, -0.1, 0.05), gust_std=0.1,
                          gust_time_constant=0.8, actuation_noise=(0.01, 0.05, 0.05, 0.05), delay_steps=2)
-    rollout = fly(plan.x0, reference, cfg, mpc=TrackingMPC.from_config(cfg), rng=episode_rng(11, 0),
-                  disturbances=drawn)
+    rollout = fly(plan.x0, reference, cfg.dynamics, mpc=TrackingMPC.from_config(cfg.vehicle, cfg.mpc),
+                  rng=episode_rng(11, 0), disturbances=drawn)
     assert rollout.status == "ok"
-    mpc = TrackingMPC.from_config(cfg)
-    plant = ClosedLoopPlant(cfg, mpc, len(reference.t) - 1, drawn, episode_rng(11, 0))
+    mpc = TrackingMPC.from_config(cfg.vehicle, cfg.mpc)
+    plant = ClosedLoopPlant(cfg.dynamics, mpc, len(reference.t) - 1, drawn, episode_rng(11, 0))
     assert plant.quadrotor.mass == rollout.vehicle["mass"] and plant.quadrotor.k_th == rollout.vehicle["k_th"]
     x = np.array(plan.x0, float)
     x[ATTITUDE] /= np.linalg.norm(x[ATTITUDE])

@@ -140,7 +140,7 @@ def _segment_derivative(poly, seg, k, tau):
 def test_reference_passes_waypoints_at_their_times_with_continuous_snap(config):
     wps = _course(config)
     yaws = np.array([0.0, 0.3, -0.2, 0.5])
-    ref = plan_reference(wps, yaws, config)
+    ref = plan_reference(wps, yaws, config.dynamics)
     assert ref.feasible, ref.reason
     assert len(ref.waypoint_times) == len(wps) and ref.waypoint_times[0] == 0.0
     np.testing.assert_allclose(ref.position(ref.waypoint_times), wps, atol=1e-9)
@@ -220,7 +220,7 @@ def test_minimum_snap_is_the_constrained_optimum():
 
 def test_flat_inputs_match_finite_differences_and_fly_open_loop(config, quad):
     wps = _course(config)
-    ref = plan_reference(wps, np.array([0.0, 0.4, 0.4, -0.3]), config)
+    ref = plan_reference(wps, np.array([0.0, 0.4, 0.4, -0.3]), config.dynamics)
     dt = ref.dt
     q = ref.x[:, 6:10]
     qdot = (q[2:] - q[:-2]) / (2 * dt)
@@ -244,7 +244,7 @@ def test_flat_inputs_match_finite_differences_and_fly_open_loop(config, quad):
 def test_reference_from_a_perturbed_state(config):
     wps = _course(config)
     x0 = np.concatenate([wps[0] + [0.2, -0.1, 0.15], [0.3, -0.2, 0.1], quat_from_euler_zyx(0.15, -0.1, 0.12)])
-    ref = plan_reference(wps, np.zeros(len(wps)), config, x0=x0)
+    ref = plan_reference(wps, np.zeros(len(wps)), config.dynamics, x0=x0)
     assert ref.feasible, ref.reason
     np.testing.assert_allclose(ref.x[0, :6], x0[:6], atol=1e-12)
     assert abs(abs(np.dot(ref.x[0, 6:10], x0[6:10])) - 1.0) < 1e-12  # tilt and yaw of x0
@@ -253,7 +253,7 @@ def test_reference_from_a_perturbed_state(config):
 
 def test_reference_ends_hovering_at_the_goal(config, quad):
     wps = _course(config)
-    ref = plan_reference(wps, np.zeros(len(wps)), config)
+    ref = plan_reference(wps, np.zeros(len(wps)), config.dynamics)
     hover = ref.t > ref.waypoint_times[-1]
     assert ref.t[-1] - ref.waypoint_times[-1] == pytest.approx(config.reference.hover_s, abs=1.0 / config.control_hz)
     np.testing.assert_allclose(ref.x[hover, :3], np.broadcast_to(wps[-1], (hover.sum(), 3)), atol=1e-12)
@@ -265,7 +265,7 @@ def test_reference_ends_hovering_at_the_goal(config, quad):
 def test_infeasible_segments_are_retimed_or_reported(config):
     wps = np.array([[0.0, 0.0, 1.0], [2.0, 0.0, 1.5], [3.0, 1.0, 1.0]])
     fast = np.array([0.0, 0.6, 1.0])
-    ref = plan_reference(wps, np.zeros(3), config, times=fast)
+    ref = plan_reference(wps, np.zeros(3), config.dynamics, times=fast)
     assert ref.feasible, ref.reason
     assert ref.retimes > 0 and ref.waypoint_times[-1] > fast[-1]
     np.testing.assert_allclose(ref.position(ref.waypoint_times), wps, atol=1e-9)
@@ -273,7 +273,7 @@ def test_infeasible_segments_are_retimed_or_reported(config):
     assert ref.u[:, 0].max() <= veh.thrust_max and ref.u[:, 0].min() >= veh.thrust_min
     assert np.all(np.abs(ref.u[:, 1:]) <= np.asarray(veh.rate_max))
     strict = config.replace(reference=config.reference.__class__(**{**config.reference.__dict__, "max_retimes": 0}))
-    bad = plan_reference(wps, np.zeros(3), strict, times=fast)
+    bad = plan_reference(wps, np.zeros(3), strict.dynamics, times=fast)
     assert not bad.feasible
     assert "infeasible" in bad.reason and ("thrust" in bad.reason or "rate" in bad.reason or "speed" in bad.reason)
     assert bad.x.shape == (len(bad.t), 10) and bad.u.shape == (len(bad.t), 4)
@@ -281,7 +281,7 @@ def test_infeasible_segments_are_retimed_or_reported(config):
 
 def test_time_allocation_respects_speed_limit(config):
     wps = _course(config)
-    ref = plan_reference(wps, np.zeros(len(wps)), config)
+    ref = plan_reference(wps, np.zeros(len(wps)), config.dynamics)
     speed = np.linalg.norm(ref.x[:, 3:6], axis=1)
     assert speed.max() <= config.reference.v_max / config.reference.limit_margin + 1e-9
     assert speed.max() > 0.5 * config.reference.v_max  # and is not needlessly slow
@@ -289,14 +289,14 @@ def test_time_allocation_respects_speed_limit(config):
 
 def test_bad_waypoints_raise_value_error(config):
     with pytest.raises(ValueError):
-        plan_reference(np.zeros((1, 3)), np.zeros(1), config)
+        plan_reference(np.zeros((1, 3)), np.zeros(1), config.dynamics)
     with pytest.raises(ValueError):
-        plan_reference(np.zeros((3, 3)), np.zeros(2), config)
+        plan_reference(np.zeros((3, 3)), np.zeros(2), config.dynamics)
 
 
 def test_yaw_takes_the_short_way_round(config):
     wps = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [2.0, 0.0, 1.0]])
-    ref = plan_reference(wps, np.array([3.0, -3.0, 3.0]), config)  # +-3 rad are 0.28 rad apart
+    ref = plan_reference(wps, np.array([3.0, -3.0, 3.0]), config.dynamics)  # +-3 rad are 0.28 rad apart
     yaw = ref.yaw(ref.t)[:, 0]
     assert np.max(np.abs(np.diff(yaw))) < 0.05
     assert np.max(np.abs(yaw - 3.0)) < 0.4  # never swings through 0

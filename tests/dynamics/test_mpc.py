@@ -32,13 +32,13 @@ def config():
 @pytest.fixture(scope="module")
 def nominal(config):
     wps = gate_left_course()
-    ref = plan_reference(wps, np.zeros(len(wps)), config)
+    ref = plan_reference(wps, np.zeros(len(wps)), config.dynamics)
     assert ref.feasible, ref.reason
     return ref
 
 
 def test_nominal_gate_left_tracks_within_5cm_and_bounds(config, nominal):
-    ro = fly(nominal.x[0], nominal, config)
+    ro = fly(nominal.x[0], nominal, config.dynamics)
     assert ro.status == "ok", ro.reason
     m = ro.metrics
     assert m["position_rmse_clock"] < 0.05 and m["position_rmse"] < 0.05
@@ -56,8 +56,8 @@ def test_rollout_logs_states_at_control_instants(config, nominal):
     """x[k] is the state at t[k] = k / control_hz, u[k] held on [t_k, t_k+1): replaying u reproduces x."""
     short = config.replace(reference=config.reference.__class__(**{**config.reference.__dict__, "hover_s": 0.0}))
     wps = gate_left_course()[:2]
-    ref = plan_reference(wps, np.zeros(2), short)
-    ro = fly(ref.x[0], ref, short)
+    ref = plan_reference(wps, np.zeros(2), short.dynamics)
+    ro = fly(ref.x[0], ref, short.dynamics)
     assert ro.status == "ok", ro.reason
     np.testing.assert_array_equal(ro.t, np.arange(len(ro.t)) / config.control_hz)
     quad = Quadrotor(config.vehicle)
@@ -76,16 +76,16 @@ def test_twenty_perturbed_starts_all_recover(config):
     """
     lean = config.replace(reference=config.reference.__class__(**{**config.reference.__dict__, "hover_s": 1.0}))
     wps = gate_left_course()[:3]
-    ref = plan_reference(wps, np.zeros(len(wps)), lean)
+    ref = plan_reference(wps, np.zeros(len(wps)), lean.dynamics)
     rng = np.random.default_rng(20261213)
-    mpc = mpc_for(lean)
+    mpc = mpc_for(lean.vehicle, lean.mpc)
     failures, errors = [], []
     for i in range(20):
         x0 = ref.x[0].copy()
         x0[:3] += rng.uniform(-0.3, 0.3, 3)
         x0[3:6] += rng.uniform(-0.3, 0.3, 3)
         x0[6:10] = quat_from_euler_zyx(*np.radians(rng.uniform(-10, 10, 3)))
-        ro = fly(x0, ref, lean, mpc=mpc)
+        ro = fly(x0, ref, lean.dynamics, mpc=mpc)
         m = ro.metrics
         errors.append(m["final_position_error"])
         ok = (ro.status == "ok" and m["inputs_within_bounds"] and m["final_position_error"] < 0.05
@@ -101,7 +101,7 @@ def test_twenty_perturbed_starts_all_recover(config):
 def test_attitude_error_is_sign_safe(config):
     """Starting at q = -q_ref (the same attitude) must not make the MPC spin round."""
     quad = Quadrotor(config.vehicle)
-    mpc = TrackingMPC.from_config(config)
+    mpc = TrackingMPC.from_config(config.vehicle, config.mpc)
     n = config.mpc.horizon
     yaw = 0.8
     x_ref = np.tile(np.concatenate([[0, 0, 1.0], np.zeros(3), quat_from_yaw(yaw)]), (n + 1, 1))
@@ -124,7 +124,7 @@ def test_stacked_window_equals_tuple_window(config):
     x_ref = np.tile(np.concatenate([[0, 0, 1.0], np.zeros(3), quat_from_yaw(0.0)]), (n + 1, 1))
     u_ref = np.tile(quad.hover_input(), (n, 1))
     x = x_ref[0] + np.concatenate([[0.2, -0.1, 0.05], np.zeros(7)])
-    a, b = TrackingMPC.from_config(config), TrackingMPC.from_config(config)
+    a, b = TrackingMPC.from_config(config.vehicle, config.mpc), TrackingMPC.from_config(config.vehicle, config.mpc)
     stacked = np.hstack([x_ref, np.vstack([u_ref, np.zeros((1, 4))])])
     np.testing.assert_allclose(a.solve(x, (x_ref, u_ref)), b.solve(x, stacked), atol=1e-12)
     with pytest.raises(ValueError):
@@ -140,7 +140,8 @@ def test_rti_closed_loop_matches_ipopt_full_solves():
     u_ref = np.tile(quad.hover_input(), (n, 1))
     x0 = np.concatenate([[0.4, -0.3, 1.2], [0.3, 0.2, -0.2], quat_from_euler_zyx(0.15, -0.1, 0.2)])
     paths = []
-    for mpc in (TrackingMPC.from_config(cfg), IpoptTrackingMPC(cfg.vehicle, n, cfg.mpc.dt, cfg.mpc.weights, cfg.mpc)):
+    for mpc in (TrackingMPC.from_config(cfg.vehicle, cfg.mpc),
+                IpoptTrackingMPC(cfg.vehicle, n, cfg.mpc.dt, cfg.mpc.weights, cfg.mpc)):
         x, path = x0.copy(), []
         for _ in range(100):
             u = mpc.solve(x, (x_ref, u_ref), elapsed=0.02)
@@ -158,7 +159,7 @@ def test_mass_is_a_runtime_parameter_of_the_mpc(config):
     heavy = quad.with_params(mass=1.1 * quad.mass)
     n = config.mpc.horizon
     x_ref = np.tile(np.concatenate([[0, 0, 1.0], np.zeros(3), quat_from_yaw(0.0)]), (n + 1, 1))
-    mpc = TrackingMPC.from_config(config)
+    mpc = TrackingMPC.from_config(config.vehicle, config.mpc)
     prepare = mpc._prepare
     offsets = {}
     for told in ("true", "nominal"):
@@ -182,9 +183,9 @@ def test_unknown_payload_offset_and_the_disturbance_observer():
     for knows, gain in ((True, 0.0), (False, 0.0), (False, 0.1)):
         cfg = load_config(overrides=["scene=gate_left", f"simulation.mpc_knows_params={str(knows).lower()}",
                                      f"simulation.disturbance_observer_gain={gain}", "reference.hover_s=3.0"])
-        ref = plan_reference(wps, np.zeros(2), cfg)
+        ref = plan_reference(wps, np.zeros(2), cfg.dynamics)
         heavy = Quadrotor(cfg.vehicle).with_params(mass=1.1 * cfg.vehicle.mass)
-        ro = fly(ref.x[0], ref, cfg, quadrotor=heavy)
+        ro = fly(ref.x[0], ref, cfg.dynamics, quadrotor=heavy)
         assert ro.status == "ok", ro.reason
         results[knows, gain] = (ro.metrics["final_position_error"], ro.metrics["disturbances"])
     assert results[True, 0.0][0] < 1e-3 and results[True, 0.0][1]["mpc_mass"] == pytest.approx(1.1 * 0.65)
@@ -197,9 +198,9 @@ def test_unknown_payload_offset_and_the_disturbance_observer():
 def test_failures_end_the_rollout_with_a_status(config, nominal):
     x0 = nominal.x[0].copy()
     x0[0] = np.nan
-    ro = fly(x0, nominal, config)
+    ro = fly(x0, nominal, config.dynamics)
     assert ro.status == "solver_failure" and "non-finite" in ro.reason
-    ro = fly(nominal.x[0], nominal, config, disturbances=Disturbances(wind_mean=(0.0, 15.0, 0.0)))
+    ro = fly(nominal.x[0], nominal, config.dynamics, disturbances=Disturbances(wind_mean=(0.0, 15.0, 0.0)))
     assert ro.status in ("diverged", "solver_failure") and ro.reason
     assert len(ro.t) < len(nominal.t) and len(ro.u) == len(ro.t) - 1 and len(ro.f_ext) == len(ro.u)
     assert ro.metrics["disturbances"]["wind_mean"] == (0.0, 15.0, 0.0)
@@ -211,11 +212,11 @@ def test_disturbances_are_seeded_and_recorded(config):
     applied input is the command from two steps earlier plus noise."""
     short = config.replace(reference=config.reference.__class__(**{**config.reference.__dict__, "hover_s": 0.5}))
     wps = gate_left_course()[:3]
-    ref = plan_reference(wps, np.zeros(3), short)
+    ref = plan_reference(wps, np.zeros(3), short.dynamics)
     noisy = Disturbances(actuation_noise=(0.01, 0.05, 0.05, 0.05), gust_std=0.05, gust_time_constant=0.02,
                          delay_steps=2)
-    a = fly(ref.x[0], ref, short, rng=np.random.default_rng(5), disturbances=noisy)
-    b = fly(ref.x[0], ref, short, rng=np.random.default_rng(5), disturbances=noisy)
+    a = fly(ref.x[0], ref, short.dynamics, rng=np.random.default_rng(5), disturbances=noisy)
+    b = fly(ref.x[0], ref, short.dynamics, rng=np.random.default_rng(5), disturbances=noisy)
     assert a.status == "ok", a.reason
     np.testing.assert_array_equal(a.x, b.x)
     assert a.metrics["disturbances"]["delay_steps"] == 2 and a.disturbances == noisy
@@ -228,7 +229,7 @@ def test_disturbances_are_seeded_and_recorded(config):
     assert np.all(np.abs(a.u[:2, 0] - quad.hover_thrust) < 0.05)
     assert a.metrics["position_rmse"] < 0.1
     with pytest.raises(ValueError):
-        fly(ref.x[0], ref, short, disturbances=noisy)  # noise on but no rng
+        fly(ref.x[0], ref, short.dynamics, disturbances=noisy)  # noise on but no rng
 
 
 def test_gust_process_has_the_configured_std_and_correlation_time():
@@ -292,10 +293,10 @@ def disturbed_rollout(config):
     the default ranges plus gusts and a 2-step delay for sure."""
     short = config.replace(reference=config.reference.__class__(**{**config.reference.__dict__, "hover_s": 1.0}))
     wps = gate_left_course()[:3]
-    ref = plan_reference(wps, np.zeros(3), short)
+    ref = plan_reference(wps, np.zeros(3), short.dynamics)
     drawn = Disturbances.draw(np.random.default_rng(2), short.disturbances)
     dist = Disturbances(**{**drawn.__dict__, "gust_std": 0.15, "delay_steps": 2})
-    ro = fly(ref.x[0], ref, short, rng=np.random.default_rng(8), disturbances=dist)
+    ro = fly(ref.x[0], ref, short.dynamics, rng=np.random.default_rng(8), disturbances=dist)
     return short, ref, dist, ro
 
 
@@ -321,19 +322,19 @@ def test_logged_inputs_and_forces_reintegrate_to_the_logged_states(disturbed_rol
 
 def test_disturbed_rollout_is_bit_identical_when_regenerated(disturbed_rollout):
     cfg, ref, dist, ro = disturbed_rollout
-    again = fly(ref.x[0], ref, cfg, rng=np.random.default_rng(8), disturbances=dist)
+    again = fly(ref.x[0], ref, cfg.dynamics, rng=np.random.default_rng(8), disturbances=dist)
     for name in ("t", "x", "u", "f_ext", "x_ref", "u_ref", "t_ref", "u_command"):
         np.testing.assert_array_equal(getattr(again, name), getattr(ro, name), err_msg=name)
-    other = fly(ref.x[0], ref, cfg, rng=np.random.default_rng(9), disturbances=dist)
+    other = fly(ref.x[0], ref, cfg.dynamics, rng=np.random.default_rng(9), disturbances=dist)
     assert not np.array_equal(other.x, ro.x)
 
 
 def test_write_trajectory_round_trip(tmp_path, config, nominal):
     wps = gate_left_course()[:2]
     short = config.replace(reference=config.reference.__class__(**{**config.reference.__dict__, "hover_s": 0.2}))
-    ref = plan_reference(wps, np.zeros(2), short)
+    ref = plan_reference(wps, np.zeros(2), short.dynamics)
     heavy = Quadrotor(config.vehicle).with_params(mass=0.7)
-    ro = fly(ref.x[0], ref, short, quadrotor=heavy)
+    ro = fly(ref.x[0], ref, short.dynamics, quadrotor=heavy)
     stem = tmp_path / "trajectories" / "episode_000003"
     write_trajectory(stem, ro, {"seed": 7, "draws": {"goal_height": 1.2}, "arrays": {"waypoints": wps}})
     data = np.load(stem.with_suffix(".npz"))
@@ -370,7 +371,7 @@ def test_write_trajectory_round_trip(tmp_path, config, nominal):
 
 def test_resync_follows_the_drone_not_the_clock(config, nominal):
     """The reference clock jumps to the sample nearest the drone when the drone is off its clock sample."""
-    mpc = mpc_for(config)
+    mpc = mpc_for(config.vehicle, config.mpc)
     dt = 1.0 / config.control_hz
     k = int(1.5 * config.control_hz)
     # drone ahead of the clock: the clock jumps forward to it
@@ -395,8 +396,8 @@ def test_steady_headwind_does_not_stall_the_reference():
     final = {}
     for gain in (0.0, 0.1):
         cfg = load_config(overrides=["scene=gate_left", f"simulation.disturbance_observer_gain={gain}"])
-        ref = plan_reference(wps, np.zeros(len(wps)), cfg)
-        ro = fly(ref.x[0], ref, cfg, disturbances=Disturbances(wind_mean=(-1.0, 0.5, 0.0)))
+        ref = plan_reference(wps, np.zeros(len(wps)), cfg.dynamics)
+        ro = fly(ref.x[0], ref, cfg.dynamics, disturbances=Disturbances(wind_mean=(-1.0, 0.5, 0.0)))
         assert ro.status == "ok", ro.reason
         assert ro.t_ref[-1] > ref.waypoint_times[-1]  # the clock reached the hover at the goal
         final[gain] = ro.metrics

@@ -19,6 +19,7 @@ from airvla_synth.evaluation.policies import HoverPolicy, OraclePolicy
 from airvla_synth.evaluation.rollout import evaluation_starts, fly_episode
 from airvla_synth.evaluation.summary import mean_interval, summarize, wilson_interval
 from airvla_synth.export.lerobot import open_dataset
+from airvla_synth.export.schema import dataset_schema
 from airvla_synth.randomize.attempt import fly_attempt
 from airvla_synth.scene.spec import load_scene
 from airvla_synth.sim.env import STATE, AirvlaEnv
@@ -57,7 +58,7 @@ def test_oracle_passes_95_percent_of_20_disturbed_starts(run_cli, tmp_path):
     config = load_config("ci_tiny", [f"work_dir={tmp_path}"])
     spec = load_scene(config.scene)
     for s in doc["skipped"]:
-        attempt = fly_attempt(config, spec, s["attempt"])
+        attempt = fly_attempt(config.attempt, spec, s["attempt"])
         assert not attempt.accepted and attempt.stage in ("plan", "reference") and attempt.reason == s["reason"]
     assert (tmp_path / "eval" / "oracle" / "paths.png").stat().st_size > 10_000
 
@@ -110,7 +111,7 @@ def test_flying_into_the_gate_frame_counts_as_a_collision(tmp_path):
 
 def test_an_evaluation_episode_is_deterministic(tmp_path):
     config = load_config("ci_tiny", [f"work_dir={tmp_path}"])
-    oracle = OraclePolicy(config)
+    oracle = OraclePolicy(config.fps, config.mpc, config.sim, config.evaluate.oracle_horizon_s)
     first = fly_episode(state_env(config), oracle, 1_000_002)
     reused = state_env(config)
     fly_episode(reused, oracle, 1_000_005)  # another episode first: nothing may leak into the next
@@ -122,13 +123,13 @@ def test_an_evaluation_episode_is_deterministic(tmp_path):
 def test_flyable_starts_skip_only_plans_the_randomizer_rejects_before_flying(tmp_path):
     config = load_config("ci_tiny", [f"work_dir={tmp_path}"])
     spec = load_scene(config.scene)
-    every = evaluation_starts(config, spec, 12, 500, flyable=False)
+    every = evaluation_starts(config.attempt, spec, 12, 500, flyable=False)
     assert every.attempts == list(range(500, 512)) and not every.skipped
-    flyable = evaluation_starts(config, spec, 12, 500, flyable=True)
+    flyable = evaluation_starts(config.attempt, spec, 12, 500, flyable=True)
     assert len(flyable.attempts) == 12 and flyable.attempts[0] >= 500
     assert sorted(flyable.attempts + list(flyable.skipped)) == list(range(500, flyable.attempts[-1] + 1))
     for k in list(flyable.skipped)[:2] + flyable.attempts[:2]:
-        attempt = fly_attempt(config, spec, k)
+        attempt = fly_attempt(config.attempt, spec, k)
         assert (attempt.stage == "rollout") == (k in flyable.attempts)
 
 
@@ -233,8 +234,8 @@ def test_a_lerobot_checkpoint_is_flown_with_a_video_per_episode(run_cli, ci_tiny
     assert (out / "paths.png").is_file()
     # the policy saw the dataset's keys, and its actions are the network's, unnormalised (not zeros)
     config = load_config("ci_tiny", [f"work_dir={work}", f"evaluate.policy={act_checkpoint}"])
-    policy = load_policy(config)
     env = AirvlaEnv(config, load_run_assets(config))
+    policy = load_policy(config.evaluate, env.schema, config.fps, config.mpc, config.sim)
     obs, _ = env.reset(seed=1_000_000)
     policy.reset(env)
     batch = policy.batch(obs, env.task_description)
@@ -248,7 +249,8 @@ def test_a_checkpoint_whose_features_do_not_fit_the_env_is_refused(act_checkpoin
     config = load_config("ci_tiny", [f"work_dir={tmp_path}", f"evaluate.policy={act_checkpoint}", "resolution=48",
                                      "export.layout=openpi"])
     with pytest.raises(InputError) as caught:
-        load_policy(config)
+        load_policy(config.evaluate, dataset_schema(config.export, config.image_size), config.fps, config.mpc,
+                    config.sim)
     message = str(caught.value)
     assert "evaluate.policy" in message and "config.json" in message
     assert "observation.images.forward (3, 64, 64): not in the env" in message  # openpi names it "image"

@@ -252,9 +252,9 @@ def test_plan_forced_into_frame_is_a_collision(ci_config, ci_spec):
         row = plan.waypoint_names.index(name)
         waypoints[row] = bar + (waypoints[row] - plan.crossing_point) @ g.normal * g.normal
     forced = dataclasses.replace(plan, waypoints=waypoints)
-    pre = evaluate_plan(ci_config, ci_spec, forced)
+    pre = evaluate_plan(ci_config.attempt, ci_spec, forced)
     assert (pre.accepted, pre.reason, pre.stage, pre.rollout) == (False, "collision:gate", "reference", None)
-    flown = evaluate_plan(ci_config, ci_spec, forced, preflight=False)
+    flown = evaluate_plan(ci_config.attempt, ci_spec, forced, preflight=False)
     assert flown.rollout is not None and flown.stage == "rollout"
     assert (flown.accepted, flown.reason) == (False, "collision:gate")
     # the flown collision point really is within a vehicle radius of the frame
@@ -383,7 +383,7 @@ def test_logged_inputs_reproduce_logged_states(ci_tiny_trajectories, ci_config):
 def test_episode_regenerated_alone(ci_tiny_trajectories, ci_config, ci_spec):
     """Episode k regenerated from its attempt index alone equals episode k of the full run, array for array."""
     npz, meta = _episodes(ci_tiny_trajectories)[-1]
-    again = fly_attempt(ci_config, ci_spec, meta["attempt_index"])
+    again = fly_attempt(ci_config.attempt, ci_spec, meta["attempt_index"])
     assert again.accepted
     np.testing.assert_array_equal(again.rollout.x, npz["x"])
     np.testing.assert_array_equal(again.rollout.u, npz["u"])
@@ -408,9 +408,9 @@ def test_flown_rollout_blown_off_course_is_rejected(ci_spec):
     """A clean reference flown in a strong side wind (3 N on a 0.65 kg vehicle) does not make the gate:
     the verdict comes from the flown states, not the plan."""
     config = load_config("ci_tiny", ["simulation.disturbance_observer_gain=0.0"])  # an observer learns 3 N
-    calm = fly_attempt(config, ci_spec, 0)
+    calm = fly_attempt(config.attempt, ci_spec, 0)
     assert calm.stage == "rollout"  # its reference passed the pre-flight path check
-    ro = fly(calm.plan.x0, calm.reference, config, disturbances=Disturbances(wind_mean=(0.0, 3.0, 0.0)))
+    ro = fly(calm.plan.x0, calm.reference, config.dynamics, disturbances=Disturbances(wind_mean=(0.0, 3.0, 0.0)))
     verdict = check_rollout(ci_spec, ro.t, ro.x, ro.u, calm.plan.goal, config.vehicle, config.randomize,
                             status=ro.status)
     assert not verdict.accepted

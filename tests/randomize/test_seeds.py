@@ -157,7 +157,7 @@ def test_attempt_regenerated_alone_is_bit_identical_with_seeds(seeded_run):
     work, overrides = seeded_run
     config = load_config("ci_tiny", overrides)
     npz, meta = _episodes(work)[-1]
-    again = fly_attempt(config, load_scene(config.scene), meta["attempt_index"])
+    again = fly_attempt(config.attempt, load_scene(config.scene), meta["attempt_index"])
     assert again.accepted
     np.testing.assert_array_equal(again.rollout.x, npz["x"])
     np.testing.assert_array_equal(again.rollout.u, npz["u"])
@@ -184,7 +184,7 @@ def test_fitted_reference_follows_the_true_flight(flight_csv):
     """Independent of the fit's own deviation measure: every course sample of the reference lies within
     3 cm of the noise-free flight (densely sampled), and it is dynamically feasible."""
     config = load_config("ci_tiny", [f"seeds={flight_csv}"])
-    (flight,) = load_seed_flights(config, load_scene(config.scene))
+    (flight,) = load_seed_flights(config.seeds, load_scene(config.scene), config.randomize, config.dynamics)
     ref = flight.reference
     assert ref.feasible
     truth, _ = hand_flown(np.linspace(*FLY, 20001))
@@ -295,27 +295,27 @@ def test_seed_sources_columns_and_assignment(flight_csv, tmp_path):
     (folder / "notes.txt").write_text("not a log")
     config = load_config("ci_tiny", [f"seeds={folder},{flight_csv}", "randomize.seed_columns={time: timestamp}",
                                      "randomize.rollouts_per_seed=3"])
-    assert [s.path.name for s in seed_sources(config, spec)] == ["a.csv", "b.csv", "flight.csv"]
+    assert [s.path.name for s in seed_sources(config.seeds, spec)] == ["a.csv", "b.csv", "flight.csv"]
     # the mapping renames t for every CSV: a.csv and flight.csv have no "timestamp" column
     from airvla_synth.errors import InputError
 
     with pytest.raises(InputError, match="missing column timestamp"):
-        load_seed_flights(config, spec)
+        load_seed_flights(config.seeds, spec, config.randomize, config.dynamics)
     config = load_config("ci_tiny", [f"seeds={folder / 'b.csv'},{flight_csv}", "randomize.rollouts_per_seed=3",
                                      "randomize.seed_columns={time: timestamp}"])
     with pytest.raises(InputError, match=str(flight_csv)):
-        load_seed_flights(config, spec)
+        load_seed_flights(config.seeds, spec, config.randomize, config.dynamics)
     config = load_config("ci_tiny", [f"seeds=[{folder / 'b.csv'}, {folder / 'b.csv'}]", "randomize.rollouts_per_seed=3",
                                      "randomize.seed_columns={time: timestamp}"])
-    flights = load_seed_flights(config, spec)
+    flights = load_seed_flights(config.seeds, spec, config.randomize, config.dynamics)
     assert [f.index for f in flights] == [0, 1]
     # attempt k flies around seed (k // 3) mod 2
     assert [seed_for_attempt(flights, k, 3).index for k in range(8)] == [0, 0, 0, 1, 1, 1, 0, 0]
     assert seed_for_attempt((), 5, 3) is None
     # the scene's seeds: are relative to its folder; seeds= replaces them
     scene = dataclasses.replace(spec, seeds=["logs/b.csv"], directory=str(tmp_path))
-    assert seed_paths(load_config("ci_tiny"), scene) == [tmp_path / "logs" / "b.csv"]
-    assert seed_paths(load_config("ci_tiny", [f"seeds={flight_csv}"]), scene) == [flight_csv]
+    assert seed_paths(load_config("ci_tiny").seeds, scene) == [tmp_path / "logs" / "b.csv"]
+    assert seed_paths(load_config("ci_tiny", [f"seeds={flight_csv}"]).seeds, scene) == [flight_csv]
     with pytest.raises(InputError, match="unknown seed column"):
         load_config("ci_tiny", ["randomize.seed_columns={stamp: t}"])
 

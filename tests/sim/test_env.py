@@ -74,8 +74,9 @@ def fly_policy(env: AirvlaEnv, policy, seed: int, max_steps: int = 1000):
 def test_observation_is_the_dataset_frame_of_the_same_state(ci_tiny_config, assets, exported):
     frames = exported["frames"]
     # the export's own renders
-    renders = ep.render_views(ci_tiny_config, assets.spec, assets.gaussians, frames, assets.library).images
     env = AirvlaEnv(ci_tiny_config, assets)
+    renders = ep.render_views(ci_tiny_config.render, ci_tiny_config.compositing, assets.spec, assets.gaussians, frames,
+                              assets.library, env.schema.image_sizes).images
     keys = env.schema.keys
     features = exported["dataset"].meta.features
     steps = ci_tiny_config.control_hz // ci_tiny_config.fps
@@ -248,7 +249,7 @@ def test_every_drawn_goal_is_in_the_goal_region_and_the_plan_starts_where_the_ra
     region = goal_region(spec, config.randomize.goal_height, np.zeros(3), "region")
     env = AirvlaEnv(config, load_run_assets(config, images=False), observe_images=False)
     for k in range(12):
-        plan, _, _ = draw_attempt(config, spec, k)
+        plan, _, _ = draw_attempt(config.attempt, spec, k)
         assert region.distance(plan.goal) < 1e-9, k  # the region is the segment the randomizer draws goals on
         env.reset(seed=k)
         ref = env.planned_reference()  # "track": planned from the unperturbed start, flown from the perturbed x0

@@ -67,7 +67,8 @@ def test_an_observation_is_the_dataset_frame_of_the_same_state(assets, matched):
         # what the export writes for a frame at this state: its renders and its state row
         frames = ep.FrameStates(t=np.zeros(1), p=x[None, :3], q=x[None, 6:10] / np.linalg.norm(x[6:10]),
                                 aperture=np.array([aperture]), command=np.array([-1.0]))
-        views = ep.render_views(cfg, assets.spec, assets.gaussians, frames, assets.library, layout.image_sizes)
+        views = ep.render_views(cfg.render, cfg.compositing, assets.spec, assets.gaussians, frames, assets.library,
+                                layout.image_sizes)
         row = ep.dataset_episode(frames, views.images, "fly", layout=layout)
         frame = dataset_frame(obs, layout.keys)
         features = layout.features()
@@ -105,7 +106,7 @@ def recorded():
     """A flown ci_tiny attempt at the frame instants, with a gripper that closes on the way (aperture ramp, command
     +1 from 1 s): the frames the export makes an episode of, and the control-rate states they were taken at."""
     cfg = load_config("ci_tiny")
-    attempt = fly_attempt(cfg, load_scene(cfg.scene), 0)
+    attempt = fly_attempt(cfg.attempt, load_scene(cfg.scene), 0)
     assert attempt.accepted
     r = attempt.rollout
     t = r.t - r.t[0]

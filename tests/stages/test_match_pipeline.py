@@ -193,11 +193,13 @@ def test_non_square_frames_match_the_flown_state_of_their_instant(non_square):
     speed = np.linalg.norm(np.diff(frames.p, axis=0), axis=1)
     for k in (int(np.argmax(speed[1:-1])) + 1, len(frames) // 4):
         near = slice(k - 1, k + 2)
-        views = ep.render_views(config, spec, splat, ep.FrameStates(frames.t[near], frames.p[near], frames.q[near],
-                                                                   frames.aperture[near], frames.command[near]),
-                                library)
+        near_frames = ep.FrameStates(frames.t[near], frames.p[near], frames.q[near], frames.aperture[near],
+                                     frames.command[near])
+        cams = ("external", "forward", "downward")
+        views = ep.render_views(config.render, config.compositing, spec, splat, near_frames, library,
+                                {cam: config.image_size for cam in cams})
         item = ds[k]
-        for cam in ("external", "forward", "downward"):
+        for cam in cams:
             got = np.transpose(item[f"observation.images.{cam}"].numpy(), (1, 2, 0)) * 255.0
             mse = [float(np.mean((views.images[cam][j].astype(float) - got) ** 2)) for j in range(3)]
             assert mse[1] < min(mse[0], mse[2]), (k, cam, mse)
