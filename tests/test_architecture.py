@@ -172,3 +172,122 @@ def test_library_does_not_import_stages_commands_or_the_root_config():
     bad = [f"{m} -> {t}" for m, targets in g.items() if not m.startswith(TOP_LAYERS)
            for t in targets if t.startswith(TOP_LAYERS)]
     assert not bad, "library modules importing orchestration:\n" + "\n".join(sorted(bad))
+
+
+# ----------------------------------------------------------------------------- the root config stays above the library
+LIBRARY_EXEMPT = ("airvla_synth.stages", "airvla_synth.commands", "airvla_synth.cli", "airvla_synth.config")
+"""Where the root config may be taken: the stages and commands unpack it; cli.py and config.py make it."""
+CONFIG_PARAM_NAMES = ("config", "cfg")
+TAKES_ROOT_CONFIG_ALLOWED = {
+    "airvla_synth.sim.env:AirvlaEnv.__init__":
+        "env construction: gymnasium.make(ENV_ID, config=...) and the LeRobot env plugin hand the env a run config; "
+        "the constructor unpacks it into the typed sections the episode reads, nothing after it reads the config",
+}
+"""Library functions that may take the root config, each with its reason."""
+
+
+def root_config_names() -> set[str]:
+    """The attribute names of the root `Config` (its fields and properties), read from config.py's source."""
+    tree = ast.parse(MODULES["airvla_synth.config"].read_text())
+    (cls,) = [n for n in tree.body if isinstance(n, ast.ClassDef) and n.name == "Config"]
+    names = {n.target.id for n in cls.body if isinstance(n, ast.AnnAssign) and isinstance(n.target, ast.Name)}
+    names |= {n.name for n in cls.body if isinstance(n, ast.FunctionDef)
+              and any(isinstance(d, ast.Name) and d.id == "property" for d in n.decorator_list)}
+    return names
+
+
+ROOT_CONFIG_NAMES = root_config_names()
+
+
+def _names_root_config(annotation: ast.expr | None) -> bool:
+    """The annotation is the root `Config` (a bare or dotted name, or the same as a string)."""
+    if annotation is None:
+        return False
+    if isinstance(annotation, ast.Constant) and isinstance(annotation.value, str):
+        try:
+            annotation = ast.parse(annotation.value, mode="eval").body
+        except SyntaxError:
+            return False
+    return any((isinstance(n, ast.Name) and n.id == "Config") or (isinstance(n, ast.Attribute) and n.attr == "Config")
+               for n in ast.walk(annotation))
+
+
+def root_config_parameters(module: str, source: str) -> list[tuple[str, str]]:
+    """(``module:qualname``, why) for each parameter of a function in ``source`` that takes the root config:
+
+    - annotated with the root ``Config``;
+    - or unannotated and named ``config`` / ``cfg`` (a config parameter says which section it is);
+    - or unannotated and read for two or more of the root config's own attributes (``p.vehicle``, ``p.mpc``,
+      ``p.control_hz``: several sections of one object are the whole config, whatever the parameter's name).
+    """
+    found = []
+
+    def visit(node, prefix: str):
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, ast.ClassDef):
+                visit(child, f"{prefix}{child.name}.")
+            elif isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                qual = f"{module}:{prefix}{child.name}"
+                args = child.args
+                for a in [*args.posonlyargs, *args.args, *args.kwonlyargs]:
+                    if a.arg in ("self", "cls"):
+                        continue
+                    reads = {n.attr for n in ast.walk(child) if isinstance(n, ast.Attribute)
+                             and isinstance(n.value, ast.Name) and n.value.id == a.arg} & ROOT_CONFIG_NAMES
+                    if _names_root_config(a.annotation):
+                        found.append((qual, f"parameter {a.arg!r} is annotated with the root Config"))
+                    elif a.annotation is None and a.arg in CONFIG_PARAM_NAMES:
+                        found.append((qual, f"parameter {a.arg!r} has no section type (reads {sorted(reads)})"))
+                    elif a.annotation is None and len(reads) >= 2:
+                        found.append((qual, f"parameter {a.arg!r} is read for root config attributes {sorted(reads)}"))
+                visit(child, f"{prefix}{child.name}.")
+
+    visit(ast.parse(source), "")
+    return found
+
+
+def test_the_root_config_rule_fires_on_a_planted_library_function():
+    planted = '''
+from airvla_synth.dynamics.config import DynamicsConfig
+
+
+def fly(x0, config):
+    return config.vehicle.mass * config.control_hz
+
+
+def plan(x0, config: Config, dynamics: DynamicsConfig):
+    return dynamics.vehicle, dynamics.mpc
+
+
+def route(x0, cfg):
+    return other(x0, cfg)
+
+
+class Env:
+    def __init__(self, run, n: int):
+        self.rate = run.control_hz // run.fps
+
+
+def typed(x0, dynamics: DynamicsConfig, vehicle_radius: float):
+    return dynamics.vehicle, dynamics.mpc, dynamics.control_hz
+'''
+    found = root_config_parameters("planted", planted)
+    assert [q for q, _ in found] == ["planted:fly", "planted:plan", "planted:route", "planted:Env.__init__"], found
+    assert "annotated with the root Config" in dict(found)["planted:plan"]
+    assert "['control_hz', 'fps']" in dict(found)["planted:Env.__init__"]
+
+
+def test_library_functions_take_config_sections_not_the_root_config():
+    bad, used = [], set()
+    for m, path in MODULES.items():
+        if m.startswith(LIBRARY_EXEMPT):
+            continue
+        for qual, why in root_config_parameters(m, path.read_text()):
+            if qual in TAKES_ROOT_CONFIG_ALLOWED:
+                used.add(qual)
+                continue
+            bad.append(f"{qual}: {why}")
+    assert not bad, ("library functions taking the root config (take its typed sections or plain values; the "
+                     "stages unpack the root config):\n" + "\n".join(bad))
+    stale = set(TAKES_ROOT_CONFIG_ALLOWED) - used
+    assert not stale, f"allow-list entries no longer needed: {sorted(stale)}"
