@@ -131,7 +131,6 @@ mpc:                      # airvla_synth.dynamics.config.MPCConfig
     thrust: 20.0
     rates: [1.0, 1.0, 1.0]
     terminal: 2.0
-  qp_solver: hpipm
   hpipm_mode: speed_abs    # fastest HPIPM mode; closed-loop results equal "robust" to 1e-7
   qp_iter_max: 30
   sqp_iterations: 1       # real-time iteration

@@ -68,7 +68,7 @@ class MPCWeights:
 class MPCConfig:
     """Tracking MPC: ``horizon`` steps of ``dt`` s (multiple shooting, RK4 with
     ``integrator_substeps``), Gauss-Newton SQP-RTI (``sqp_iterations`` per control step, more
-    (``initial_iterations``) on a cold start), QP solver ``qp_solver`` (HPIPM through
+    (``initial_iterations``) on a cold start), QP solver HPIPM (through
     casadi.conic) in ``hpipm_mode`` with at most ``qp_iter_max`` interior-point iterations (a QP it
     cannot finish is retried once in HPIPM's "robust" mode with 4x the iterations).
     The reference window is resynchronised to the reference sample nearest the drone (searched within
@@ -81,7 +81,6 @@ class MPCConfig:
     dt: float = bounded(gt=0)
     integrator_substeps: int = bounded(ge=1)
     weights: MPCWeights
-    qp_solver: Literal["hpipm"]
     hpipm_mode: Literal["speed_abs", "speed", "balance", "robust"]
     qp_iter_max: int = bounded(ge=1)
     sqp_iterations: int = bounded(ge=1)
