@@ -37,7 +37,7 @@ from airvla_synth.export.dataset_info import encoder_for_codec
 from airvla_synth.randomize.config import AttemptConfig, RandomizeConfig
 from airvla_synth.reconstruct.config import ColmapConfig, TrainConfig, WalkthroughConfig
 from airvla_synth.render.config import RenderConfig
-from airvla_synth.scene.cameras import ImageSize
+from airvla_synth.scene.cameras import ImageSize, image_size_value
 from airvla_synth.scene.spec import SCENES_DIR
 from airvla_synth.sim.config import SimConfig
 from airvla_synth.typed_yaml import (
@@ -67,12 +67,6 @@ def resolve_config_path(config: str | Path | None) -> Path | None:
     raise InputError("config file not found", path)
 
 
-def _resolution_value(value: Any) -> int | str:
-    """``resolution`` checked (ValueError saying what is wrong): an int N, or "WxH" (N when square)."""
-    size = ImageSize.parse(value)
-    return size.width if size.width == size.height else str(size)
-
-
 @dataclass(frozen=True)
 class Config:
     """Everything a run needs. Defaults: ``configs/default.yaml``."""
@@ -85,7 +79,7 @@ class Config:
     """Number of accepted episodes to produce."""
     work_dir: str | None
     """Output folder; null -> ``outputs/<scene>``."""
-    resolution: int | str = bounded(ge=16, le=4096, convert=_resolution_value)
+    resolution: int | str = bounded(ge=16, le=4096, convert=image_size_value)
     """Render and dataset image size, px: ``N`` (N x N) or ``"W x H"`` (`image_size`)."""
     splat: str | None
     """A PLY path that replaces the scene's splat source."""
@@ -195,7 +189,7 @@ def take_matched_schema(cfg: Config, origins: dict[str, str]) -> Config:
     video = info.video_info(key)
     where = (info.info_path, f"features.{key}.info")
     vcodec = encoder_for_codec(video.get("video.codec", "av1"), cfg.export.vcodec, where)
-    taken = {"resolution": _resolution_value(layout.image_size), "fps": info.fps}
+    taken = {"resolution": image_size_value(layout.image_size), "fps": info.fps}
     for name, value in taken.items():
         mine = getattr(cfg, name)
         if origins.get(name) == COMMAND_LINE and mine != value:

@@ -4,7 +4,7 @@ episodes: 3
 resolution: 64
 walkthrough:
   frames: 48
-  resolution: 128
+  resolution: 128x96
 colmap:
   threads: 1                  # deterministic: multi-threaded mapping under load returns another (equally good) model
 train:                      # ~1 min on 2 idle CPU cores at 64 x 48 (the 128 x 96 capture, halved); a short

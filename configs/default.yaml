@@ -23,8 +23,7 @@ render:                   # airvla_synth.render.config.RenderConfig
 
 walkthrough:              # airvla_synth.reconstruct.config.WalkthroughConfig (airvla-synth capture)
   frames: 80                # images in one loop around the room
-  resolution: 320           # image width, px
-  aspect: 0.75              # height / width
+  resolution: 320x240       # capture image size, px: N (N x N) or W x H
   position_noise_m: 0.002   # mocap noise, std per axis
   rotation_noise_deg: 0.1
   inset: 0.7                # loop semi-axes / room half extents
@@ -278,7 +277,7 @@ evaluate:                 # airvla_synth.evaluation.config.EvaluateConfig (airvl
 scene_check:              # airvla_synth.authoring.config.SceneCheckConfig (airvla-synth scene check / scene init; run checks first)
   enabled: true             # run checks the scene spec against the splat before anything else (false: skip)
   views: 6                  # viewpoints in a ring around each object (gate, table, object, bin)
-  resolution: 128           # check views, px (square)
+  resolution: 128           # check views, px: N (N x N) or W x H
   hfov_deg: 60.0
   elevation_deg: 25.0       # the views look down at the object from this elevation, deg
   view_margin: 1.15         # view distance x the distance at which the object's bounding sphere fills the view

@@ -54,7 +54,7 @@ SKIP_MARKER = "# needs a GPU"
 """The first line of a block the test does not run (and the only blocks it skips)."""
 TRUE_SCENE = "ci_tiny"
 """The procedural room filmed, and the truth written into the scene spec's TODOs."""
-CAPTURE_OVERRIDES = ("walkthrough.frames=64", "walkthrough.resolution=160")
+CAPTURE_OVERRIDES = ("walkthrough.frames=64", "walkthrough.resolution=160x120")
 MOCAP_HZ = 120.0
 TELEOP_SIZE = 64
 TELEOP_CAMERAS = ("observation.images.front", "observation.images.wrist", "observation.images.room")

@@ -164,7 +164,8 @@ def object_views(spec: SceneSpec, name: str, cfg: SceneCheckConfig) -> list[Came
         az = az0 + 2.0 * np.pi * k / cfg.views
         eye = _first_clear_eye(spec, centre, distance, az, elevations, everything, cfg.wall_clearance_m)
         if eye is not None:
-            cameras.append(Camera.from_fov(geo.look_at(eye, centre), cfg.hfov_deg, cfg.resolution, cfg.resolution))
+            cameras.append(Camera.from_fov(geo.look_at(eye, centre), cfg.hfov_deg, cfg.image_size.width,
+                                           cfg.image_size.height))
     return cameras
 
 

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 from airvla_synth.authoring.declared import FACE_NAMES
 from airvla_synth.errors import InputError
+from airvla_synth.scene.cameras import ImageSize, image_size_value
 from airvla_synth.typed_yaml import bounded
 
 CHECKED_OBJECTS = ("gate", "table", "object", "bin")
@@ -21,8 +22,14 @@ class SceneCheckConfig:
     """``run`` checks the scene first (false: skip)."""
     views: int = bounded(ge=1, le=64)
     """Viewpoints around each object."""
-    resolution: int = bounded(ge=16, le=1024)
-    """Square image size of the check views, px."""
+    resolution: int | str = bounded(ge=16, le=1024, convert=image_size_value)
+    """Image size of the check views, px: ``N`` (N x N) or ``"W x H"`` (`scene.cameras.image_size_value`; the
+    ``hfov_deg`` spans the width)."""
+
+    @property
+    def image_size(self) -> ImageSize:
+        """``resolution`` as width x height."""
+        return ImageSize.parse(self.resolution)
     hfov_deg: float = bounded(gt=5, lt=170)
     elevation_deg: float = bounded(ge=-60, le=85)
     """The views look at the object from this far above the horizontal, deg."""

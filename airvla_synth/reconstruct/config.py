@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+from airvla_synth.scene.cameras import ImageSize, image_size_value
 from airvla_synth.typed_yaml import bounded
 
 
@@ -15,10 +16,14 @@ class WalkthroughConfig:
 
     frames: int = bounded(ge=3, le=2000)
     """Images in the loop around the room."""
-    resolution: int = bounded(ge=32, le=4096)
-    """Image width, px; height is ``round(resolution * aspect)``."""
-    aspect: float = bounded(gt=0.1, le=4)
-    """Image height / width of the capture (the forward camera's hfov fixes the focal length)."""
+    resolution: int | str = bounded(ge=32, le=4096, convert=image_size_value)
+    """Capture image size, px: ``N`` (N x N) or ``"W x H"`` (`scene.cameras.image_size_value`; the forward
+    camera's hfov spans the width and fixes the focal length)."""
+
+    @property
+    def image_size(self) -> ImageSize:
+        """``resolution`` as width x height."""
+        return ImageSize.parse(self.resolution)
     position_noise_m: float = bounded(ge=0)
     """Std of the mocap position noise per axis, m."""
     rotation_noise_deg: float = bounded(ge=0)

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -64,6 +65,15 @@ class ImageSize:
 
     def __str__(self) -> str:
         return f"{self.width}x{self.height}"
+
+
+def image_size_value(value: Any) -> int | str:
+    """A config value naming an image size (``resolution``, ``walkthrough.resolution``,
+    ``scene_check.resolution``), checked by `ImageSize.parse` (ValueError saying what is wrong) and normalised:
+    ``N`` when square, else ``"WxH"``. The one convention for image sizes in the config (`bounded`'s
+    ``convert``)."""
+    size = ImageSize.parse(value)
+    return size.width if size.width == size.height else str(size)
 
 
 @dataclass(frozen=True)

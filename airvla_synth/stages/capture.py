@@ -59,13 +59,12 @@ def capture_stage(config, progress: bool = True) -> StageResult:
 
     splat = walkthrough_splat(config, spec)
     rig = CameraRig.from_spec(spec.cameras)
-    width = config.walkthrough.resolution
-    height = max(16, int(round(width * config.walkthrough.aspect)))
+    size = config.walkthrough.image_size
 
     def simulate(tmp: Path) -> dict:
         gaussians = load_ply(splat)
         T_WB = walkthrough_body_poses(spec, config.walkthrough)
-        camera = rig.camera("forward", T_WB[0], width, height)
+        camera = rig.camera("forward", T_WB[0], size)
 
         def render_rgb(cameras):
             return [r.rgb for r in render_batch(gaussians, cameras, config.render.backend, config.render.background)]
@@ -73,7 +72,7 @@ def capture_stage(config, progress: bool = True) -> StageResult:
         write_simulated_capture(tmp, T_WB, rig.T_BC["forward"], camera, render_rgb, config.walkthrough,
                                 stream_rng(config.seed, CAPTURE_NOISE), frame_dt=1.0 / config.fps,
                                 progress=progress)
-        return {"images": len(T_WB), "simulated": True, "mocap": True, "resolution": [width, height]}
+        return {"images": len(T_WB), "simulated": True, "mocap": True, "resolution": [size.width, size.height]}
 
     inputs = StageInputs(values=("simulate", config.walkthrough, spec.values(), config.seed, config.fps,
                                  config.render.background), files=(splat,),

@@ -20,7 +20,7 @@ from airvla_synth.splats.transform import transform_gaussians
 
 TO_Y_UP = geo.quat_to_rotmat(geo.quat_from_axis_angle(np.array([1.0, 0.0, 0.0]), -np.pi / 2))
 """A y-up mocap convention: the true up (+z) reported as +y."""
-LOW_RES = ["walkthrough.frames=48", "walkthrough.resolution=128", "colmap.threads=1"]
+LOW_RES = ["walkthrough.frames=48", "walkthrough.resolution=128x96", "colmap.threads=1"]
 
 
 def rotated(rotation: np.ndarray) -> geo.Similarity:

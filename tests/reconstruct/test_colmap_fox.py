@@ -117,11 +117,10 @@ def test_view_consistent_splat_accuracy(tmp_path):
     g = build_room_splat(spec)
     g = Gaussians(g.means, g.quats, 0.6 * g.scales, g.opacities, g.sh)
     config = load_config("ci_tiny", [f"work_dir={tmp_path / 'work'}", f"capture={tmp_path / 'cap'}",
-                                     "walkthrough.resolution=256"])
+                                     "walkthrough.resolution=256x192"])
     rig = CameraRig.from_spec(spec.cameras)
     T_WB = cap.walkthrough_body_poses(spec, config.walkthrough)
-    w = config.walkthrough.resolution
-    camera = rig.camera("forward", T_WB[0], w, int(round(w * config.walkthrough.aspect)))
+    camera = rig.camera("forward", T_WB[0], config.walkthrough.image_size)
     cap.write_simulated_capture(tmp_path / "cap", T_WB, rig.T_BC["forward"], camera,
                                 lambda cams: [r.rgb for r in render_batch(g, cams, "cpu")], config.walkthrough,
                                 np.random.default_rng(0), progress=False)
