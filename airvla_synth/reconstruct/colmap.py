@@ -285,18 +285,37 @@ def _camera_setup(capture: Capture, cfg: ColmapConfig) -> tuple[str, str]:
     return model, ",".join(f"{v:.10g}" for v in params)
 
 
-def _read_pairs(db, names_by_id: dict[int, str]) -> list[tuple]:
-    """(name1, name2, config type name, inlier matches [K, 2], (image_id1, image_id2), TwoViewGeometry)
-    per matched pair."""
+@dataclass(frozen=True)
+class MatchedPair:
+    """One image pair as COLMAP's two-view verification left it in the database."""
+
+    name1: str
+    name2: str
+    kind: str
+    """The two-view geometry's configuration name (``CALIBRATED``, ``PLANAR``, ``DEGENERATE``, ...)."""
+    matches: np.ndarray
+    """[K, 2] inlier matches (keypoint indices in image 1, image 2)."""
+    ids: tuple[int, int]
+    """(image_id1, image_id2) in the database."""
+    geometry: object
+    """The `pycolmap.TwoViewGeometry` (``cam2_from_cam1``: the relative pose from the images alone)."""
+
+    @property
+    def verified(self) -> bool:
+        """Inliers survived and the geometry is a usable one."""
+        return len(self.matches) > 0 and self.kind not in ("UNDEFINED", "DEGENERATE", "WATERMARK")
+
+
+def _read_pairs(db, names_by_id: dict[int, str]) -> list[MatchedPair]:
+    """Every matched pair of the database."""
     import pycolmap  # lazy: pycolmap is slow to import and only COLMAP needs it
 
     out = []
     pair_ids, geoms = db.read_two_view_geometries()
     for pid, g in zip(pair_ids, geoms, strict=True):
         i1, i2 = pycolmap.pair_id_to_image_pair(pid)
-        config = pycolmap.TwoViewGeometryConfiguration(g.config).name
-        m = np.asarray(g.inlier_matches)
-        out.append((names_by_id[i1], names_by_id[i2], config, m, (i1, i2), g))
+        kind = pycolmap.TwoViewGeometryConfiguration(g.config).name
+        out.append(MatchedPair(names_by_id[i1], names_by_id[i2], kind, np.asarray(g.inlier_matches), (i1, i2), g))
     return out
 
 
@@ -340,18 +359,174 @@ def homography_rotation_gap(db, ids: tuple[int, int], matches: np.ndarray, K: np
     return float(1.0 - sv[-1] / sv[0])
 
 
-def pair_rotation_errors(pairs: list, mocap_T_WC: dict[str, np.ndarray]) -> np.ndarray:
+def pair_rotation_errors(pairs: list[MatchedPair], mocap_T_WC: dict[str, np.ndarray]) -> np.ndarray:
     """Angle (deg) between each verified pair's two-view relative rotation (images only) and the mocap one."""
     out = []
-    for name1, name2, _config, _m, _ids, g in pairs:
-        rel = g.cam2_from_cam1
+    for pair in pairs:
+        rel = pair.geometry.cam2_from_cam1
         if rel is None:
             continue
         R_img = np.asarray(rel.rotation.matrix())
-        R_moc = mocap_T_WC[name2][:3, :3].T @ mocap_T_WC[name1][:3, :3]
+        R_moc = mocap_T_WC[pair.name2][:3, :3].T @ mocap_T_WC[pair.name1][:3, :3]
         cos = 0.5 * (np.trace(R_img.T @ R_moc) - 1.0)
         out.append(np.rad2deg(np.arccos(np.clip(cos, -1.0, 1.0))))
     return np.array(out)
+
+
+def _extract(capture: Capture, db_path: Path, cfg: ColmapConfig) -> tuple[str, dict[int, str], list[int]]:
+    """SIFT features of every image into a new database, one shared camera. Returns (the camera model,
+    image id -> name, features per image in name order); `ColmapFailure` on unreadable or textureless images."""
+    import pycolmap  # lazy: pycolmap is slow to import and only COLMAP needs it
+
+    names = list(capture.names)
+    model, params = _camera_setup(capture, cfg)
+    reader = pycolmap.ImageReaderOptions()
+    reader.camera_model = model
+    reader.camera_params = params
+    ext = pycolmap.FeatureExtractionOptions()
+    ext.max_image_size = cfg.max_image_size
+    ext.num_threads = _threads(cfg)
+    ext.sift.max_num_features = cfg.max_num_features
+    ext.sift.peak_threshold = cfg.peak_threshold
+    pycolmap.extract_features(db_path, capture.image_dir, image_names=names, camera_mode=pycolmap.CameraMode.SINGLE,
+                              reader_options=reader, extraction_options=ext, device=pycolmap.Device.cpu)
+    with pycolmap.Database.open(db_path) as db:
+        images = db.read_all_images()
+        names_by_id = {im.image_id: im.name for im in images}
+        features = [db.num_keypoints_for_image(im.image_id) for im in sorted(images, key=lambda im: im.name)]
+    if len(images) != len(names):
+        raise ColmapFailure("unreadable images", f"COLMAP read {len(images)} of {len(names)} images", capture.folder)
+    if np.median(features) < cfg.min_features:
+        raise ColmapFailure("no texture", f"median {np.median(features):.0f} SIFT features per image (min "
+                            f"{min(features)}), below colmap.min_features={cfg.min_features}: the images are "
+                            "(nearly) textureless", capture.folder)
+    return model, names_by_id, features
+
+
+def _match(names: list[str], work: Path, db_path: Path, cfg: ColmapConfig, seed: int,
+           mocap_T_WC: dict[str, np.ndarray] | None) -> list[tuple[str, str]]:
+    """Match features and verify each pair's two-view geometry (into the database): every pair
+    (``matcher: exhaustive``) or each image with its next ``overlap`` (wrapping round when the capture closes a
+    loop, `closes_loop` on the mocap centres). Returns the pairs tried."""
+    import pycolmap  # lazy: pycolmap is slow to import and only COLMAP needs it
+
+    mopts = pycolmap.FeatureMatchingOptions()
+    mopts.num_threads = _threads(cfg)
+    verify = pycolmap.TwoViewGeometryOptions()
+    verify.compute_relative_pose = True
+    verify.ransac.random_seed = int(seed)
+    n = len(names)
+    if cfg.matcher == "exhaustive":
+        pycolmap.match_exhaustive(db_path, matching_options=mopts, verification_options=verify,
+                                  device=pycolmap.Device.cpu)
+        return [(names[i], names[j]) for i in range(n) for j in range(i + 1, n)]
+    loop = cfg.loop
+    if loop == "auto":
+        loop = mocap_T_WC is not None and closes_loop(np.array([mocap_T_WC[k][:3, 3] for k in names]), cfg.overlap)
+    pairs = image_pairs(names, cfg, bool(loop))
+    pair_file = work / "pairs.txt"
+    pair_file.write_text("".join(f"{a} {b}\n" for a, b in pairs))
+    popts = pycolmap.ImportedPairingOptions()
+    popts.match_list_path = pair_file
+    pycolmap.match_image_pairs(db_path, matching_options=mopts, pairing_options=popts,
+                               verification_options=verify, device=pycolmap.Device.cpu)
+    return pairs
+
+
+@dataclass(frozen=True)
+class PairCensus:
+    """What the verified pairs say about a capture before mapping."""
+
+    matched: list[MatchedPair]
+    verified: list[MatchedPair]
+    types: dict[str, int]
+    """Verified pairs per two-view configuration."""
+    duplicates: int
+    """Neighbours in capture order whose features did not move (median < ``duplicate_px``)."""
+    sequential: int
+    """Matched neighbour pairs in capture order."""
+    rotation_only: int
+    """Verified pairs explained by a rotation (their type, or `homography_rotation_gap`)."""
+
+
+def _census(capture: Capture, db_path: Path, names_by_id: dict[int, str], cfg: ColmapConfig) -> PairCensus:
+    """Read the matched pairs back and count the verified, near-duplicate and rotation-only ones."""
+    import pycolmap  # lazy: pycolmap is slow to import and only COLMAP needs it
+
+    order = {name: i for i, name in enumerate(capture.names)}
+    with pycolmap.Database.open(db_path) as db:
+        matched = _read_pairs(db, names_by_id)
+        verified = [m for m in matched if m.verified]
+        seq = [m for m in matched if abs(order[m.name1] - order[m.name2]) == 1]
+        dup = sum(_median_displacement(db, m.ids, m.matches) < cfg.duplicate_px for m in seq)
+        (cam_db,) = db.read_all_cameras()
+        if capture.intrinsics:
+            k = capture.intrinsics
+            K = np.array([[k["fx"], 0, k["cx"]], [0, k["fy"], k["cy"]], [0, 0, 1.0]])
+        else:
+            f = DEFAULT_FOCAL_FACTOR * max(cam_db.width, cam_db.height)
+            K = np.array([[f, 0, 0.5 * cam_db.width], [0, f, 0.5 * cam_db.height], [0, 0, 1.0]])
+        rot_only = sum(m.kind in ROTATION_ONLY_TYPES
+                       or homography_rotation_gap(db, m.ids, m.matches, K) < cfg.rotation_only_tolerance
+                       for m in verified)
+    return PairCensus(matched, verified, dict(Counter(m.kind for m in verified)), dup, len(seq), rot_only)
+
+
+def _check_pairs(census: PairCensus, n: int, pairs: int, cfg: ColmapConfig, folder: Path,
+                 mocap_T_WC: dict[str, np.ndarray] | None) -> float | None:
+    """`ColmapFailure` when the verified pairs cannot make a model: near-duplicate images, no verified pair,
+    pure rotation, relative rotations that disagree with mocap. Returns the median pair rotation error
+    against mocap (deg; None without mocap or rotations)."""
+    dup, verified, types = census.duplicates, census.verified, census.types
+    if n > 1 and dup / (n - 1) > cfg.max_duplicate_ratio:
+        raise ColmapFailure("near-duplicate images", f"{dup} of {n - 1} consecutive image pairs show (nearly) the "
+                            f"same view (median feature motion < {cfg.duplicate_px} px): no baseline to "
+                            "triangulate from", folder)
+    if not verified:
+        raise ColmapFailure("no verified image pairs", f"none of {pairs} image pairs passed two-view "
+                            "geometric verification (too little overlap or texture)", folder)
+    if census.rotation_only / len(verified) > cfg.max_rotation_only_ratio:
+        raise ColmapFailure("pure rotation", f"{census.rotation_only} of {len(verified)} verified pairs are explained "
+                            f"by a rotation-only homography (pair types {types}): the camera turned in place; a "
+                            "capture needs translation (parallax)", folder)
+    if mocap_T_WC is None:
+        return None
+    rot_err = pair_rotation_errors(verified, mocap_T_WC)
+    if len(rot_err) and np.median(rot_err) > cfg.max_pair_rotation_error_deg:
+        raise ColmapFailure("poses disagree with mocap", f"the relative rotations of {len(rot_err)} verified "
+                            f"image pairs differ from mocap's by {np.median(rot_err):.1f} deg (median) > "
+                            f"colmap.max_pair_rotation_error_deg={cfg.max_pair_rotation_error_deg}: mocap.csv "
+                            "does not belong to these images (order, time stamps or body frame)", folder)
+    return float(np.median(rot_err)) if len(rot_err) else None
+
+
+def _map(capture: Capture, work: Path, db_path: Path, model: str, cfg: ColmapConfig, seed: int,
+         priors: dict[str, np.ndarray] | None) -> dict:
+    """Incremental mapping into ``work/sparse``; returns COLMAP's models (index -> Reconstruction).
+    ``priors``: image name -> camera centre (world = mocap frame, m) given to the mapper as position priors."""
+    import pycolmap  # lazy: pycolmap is slow to import and only COLMAP needs it
+
+    sparse = work / "sparse"
+    sparse.mkdir(exist_ok=True)
+    opts = pycolmap.IncrementalPipelineOptions()
+    opts.num_threads = _threads(cfg)
+    opts.random_seed = int(seed)
+    opts.ba_refine_principal_point = True
+    opts.ba_refine_focal_length = True
+    opts.ba_refine_extra_params = model not in ("PINHOLE", "SIMPLE_PINHOLE")
+    opts.multiple_models = True
+    opts.extract_colors = True
+    if priors is not None:
+        _write_position_priors(db_path, priors, cfg.prior_position_std_m)
+        opts.use_prior_position = True
+        opts.use_robust_loss_on_prior_position = False
+    opts.mapper.init_min_num_inliers = cfg.init_min_num_inliers
+    opts.mapper.init_min_tri_angle = cfg.init_min_tri_angle_deg
+    opts.mapper.abs_pose_min_num_inliers = cfg.abs_pose_min_num_inliers
+    opts.mapper.filter_max_reproj_error = cfg.filter_max_reproj_error_px
+    opts.triangulation.merge_max_reproj_error = cfg.filter_max_reproj_error_px
+    opts.triangulation.complete_max_reproj_error = cfg.filter_max_reproj_error_px
+    return pycolmap.incremental_mapping(db_path, capture.image_dir, sparse, opts)
 
 
 def reconstruct(capture: Capture, work: Path, cfg: ColmapConfig, seed: int = 0, progress: bool = True,
@@ -360,7 +535,10 @@ def reconstruct(capture: Capture, work: Path, cfg: ColmapConfig, seed: int = 0, 
     """Extract, match and map ``capture`` in scratch folder ``work``; return (the model with the most
     registered images, report). ``mocap_T_WC``: image name -> mocap camera pose (world = mocap frame, m),
     checked against the two-view geometries and, with ``use_priors``, given to the mapper as position
-    priors. Raises `ColmapFailure` on degenerate input (see the module docstring)."""
+    priors. Raises `ColmapFailure` on degenerate input (see the module docstring).
+
+    Steps: `_extract` (features), `_match` (matching and two-view verification), `_census` + `_check_pairs`
+    (what the verified pairs say, and the failures they show before mapping), `_map` (incremental mapping)."""
     import pycolmap  # lazy: pycolmap is slow to import and only COLMAP needs it
 
     folder = capture.folder
@@ -378,128 +556,32 @@ def reconstruct(capture: Capture, work: Path, cfg: ColmapConfig, seed: int = 0, 
     seconds: dict[str, float] = {}
     bar = tqdm(total=4, desc="colmap", unit="step", disable=not progress)
 
-    # -- extraction: one shared camera
     t0 = time.perf_counter()
-    model, params = _camera_setup(capture, cfg)
-    reader = pycolmap.ImageReaderOptions()
-    reader.camera_model = model
-    reader.camera_params = params
-    ext = pycolmap.FeatureExtractionOptions()
-    ext.max_image_size = cfg.max_image_size
-    ext.num_threads = _threads(cfg)
-    ext.sift.max_num_features = cfg.max_num_features
-    ext.sift.peak_threshold = cfg.peak_threshold
     bar.set_postfix_str("extract")
-    pycolmap.extract_features(db_path, capture.image_dir, image_names=names, camera_mode=pycolmap.CameraMode.SINGLE,
-                              reader_options=reader, extraction_options=ext, device=pycolmap.Device.cpu)
+    model, names_by_id, features = _extract(capture, db_path, cfg)
     seconds["extract"] = time.perf_counter() - t0
     bar.update()
-    with pycolmap.Database.open(db_path) as db:
-        images = db.read_all_images()
-        names_by_id = {im.image_id: im.name for im in images}
-        features = [db.num_keypoints_for_image(im.image_id) for im in sorted(images, key=lambda im: im.name)]
-    if len(images) != n:
-        raise ColmapFailure("unreadable images", f"COLMAP read {len(images)} of {n} images", folder)
-    if np.median(features) < cfg.min_features:
-        raise ColmapFailure("no texture", f"median {np.median(features):.0f} SIFT features per image (min "
-                            f"{min(features)}), below colmap.min_features={cfg.min_features}: the images are "
-                            "(nearly) textureless", folder)
 
-    # -- matching + two-view geometric verification
     t0 = time.perf_counter()
     bar.set_postfix_str("match")
-    mopts = pycolmap.FeatureMatchingOptions()
-    mopts.num_threads = _threads(cfg)
-    verify = pycolmap.TwoViewGeometryOptions()
-    verify.compute_relative_pose = True
-    verify.ransac.random_seed = int(seed)
-    if cfg.matcher == "exhaustive":
-        pycolmap.match_exhaustive(db_path, matching_options=mopts, verification_options=verify,
-                                  device=pycolmap.Device.cpu)
-        pairs = [(names[i], names[j]) for i in range(n) for j in range(i + 1, n)]
-    else:
-        loop = cfg.loop
-        if loop == "auto":
-            loop = mocap_T_WC is not None and closes_loop(np.array([mocap_T_WC[k][:3, 3] for k in names]),
-                                                          cfg.overlap)
-        pairs = image_pairs(names, cfg, bool(loop))
-        pair_file = work / "pairs.txt"
-        pair_file.write_text("".join(f"{a} {b}\n" for a, b in pairs))
-        popts = pycolmap.ImportedPairingOptions()
-        popts.match_list_path = pair_file
-        pycolmap.match_image_pairs(db_path, matching_options=mopts, pairing_options=popts,
-                                   verification_options=verify, device=pycolmap.Device.cpu)
+    pairs = _match(names, work, db_path, cfg, seed, mocap_T_WC)
     seconds["match"] = time.perf_counter() - t0
     bar.update()
-    order = {name: i for i, name in enumerate(names)}
-    with pycolmap.Database.open(db_path) as db:
-        matched = _read_pairs(db, names_by_id)
-        verified = [m for m in matched if len(m[3]) > 0 and m[2] not in ("UNDEFINED", "DEGENERATE", "WATERMARK")]
-        types = Counter(m[2] for m in verified)
-        # near-duplicates: neighbours in capture order whose features did not move
-        seq = [m for m in matched if abs(order[m[0]] - order[m[1]]) == 1]
-        dup = sum(_median_displacement(db, m[4], m[3]) < cfg.duplicate_px for m in seq)
-        (cam_db,) = db.read_all_cameras()
-        if capture.intrinsics:
-            k = capture.intrinsics
-            K = np.array([[k["fx"], 0, k["cx"]], [0, k["fy"], k["cy"]], [0, 0, 1.0]])
-        else:
-            f = DEFAULT_FOCAL_FACTOR * max(cam_db.width, cam_db.height)
-            K = np.array([[f, 0, 0.5 * cam_db.width], [0, f, 0.5 * cam_db.height], [0, 0, 1.0]])
-        rot_only = sum(m[2] in ROTATION_ONLY_TYPES
-                       or homography_rotation_gap(db, m[4], m[3], K) < cfg.rotation_only_tolerance for m in verified)
-    report = SfmReport(n, features, len(pairs), len(verified), dict(types), dup, max(len(seq), 1), seconds=seconds)
-    if n > 1 and dup / (n - 1) > cfg.max_duplicate_ratio:
-        raise ColmapFailure("near-duplicate images", f"{dup} of {n - 1} consecutive image pairs show (nearly) the "
-                            f"same view (median feature motion < {cfg.duplicate_px} px): no baseline to "
-                            "triangulate from", folder)
-    if not verified:
-        raise ColmapFailure("no verified image pairs", f"none of {len(pairs)} image pairs passed two-view "
-                            "geometric verification (too little overlap or texture)", folder)
-    if rot_only / len(verified) > cfg.max_rotation_only_ratio:
-        raise ColmapFailure("pure rotation", f"{rot_only} of {len(verified)} verified pairs are explained by a "
-                            f"rotation-only homography (pair types {dict(types)}): the camera turned in place; a "
-                            "capture needs translation (parallax)", folder)
+    census = _census(capture, db_path, names_by_id, cfg)
+    report = SfmReport(n, features, len(pairs), len(census.verified), census.types, census.duplicates,
+                       max(census.sequential, 1), seconds=seconds)
+    report.pair_rotation_error_median_deg = _check_pairs(census, n, len(pairs), cfg, folder, mocap_T_WC)
 
-    if mocap_T_WC is not None:
-        rot_err = pair_rotation_errors(verified, mocap_T_WC)
-        if len(rot_err) and np.median(rot_err) > cfg.max_pair_rotation_error_deg:
-            raise ColmapFailure("poses disagree with mocap", f"the relative rotations of {len(rot_err)} verified "
-                                f"image pairs differ from mocap's by {np.median(rot_err):.1f} deg (median) > "
-                                f"colmap.max_pair_rotation_error_deg={cfg.max_pair_rotation_error_deg}: mocap.csv "
-                                "does not belong to these images (order, time stamps or body frame)", folder)
-        report.pair_rotation_error_median_deg = float(np.median(rot_err)) if len(rot_err) else None
-
-    # -- incremental mapping
     t0 = time.perf_counter()
     bar.set_postfix_str("map")
-    sparse = work / "sparse"
-    sparse.mkdir(exist_ok=True)
-    opts = pycolmap.IncrementalPipelineOptions()
-    opts.num_threads = _threads(cfg)
-    opts.random_seed = int(seed)
-    opts.ba_refine_principal_point = True
-    opts.ba_refine_focal_length = True
-    opts.ba_refine_extra_params = model not in ("PINHOLE", "SIMPLE_PINHOLE")
-    opts.multiple_models = True
-    opts.extract_colors = True
-    if mocap_T_WC is not None and use_priors:
-        _write_position_priors(db_path, {k: T[:3, 3] for k, T in mocap_T_WC.items()}, cfg.prior_position_std_m)
-        opts.use_prior_position = True
-        opts.use_robust_loss_on_prior_position = False
-    opts.mapper.init_min_num_inliers = cfg.init_min_num_inliers
-    opts.mapper.init_min_tri_angle = cfg.init_min_tri_angle_deg
-    opts.mapper.abs_pose_min_num_inliers = cfg.abs_pose_min_num_inliers
-    opts.mapper.filter_max_reproj_error = cfg.filter_max_reproj_error_px
-    opts.triangulation.merge_max_reproj_error = cfg.filter_max_reproj_error_px
-    opts.triangulation.complete_max_reproj_error = cfg.filter_max_reproj_error_px
-    recs = pycolmap.incremental_mapping(db_path, capture.image_dir, sparse, opts)
+    priors = {k: T[:3, 3] for k, T in mocap_T_WC.items()} if mocap_T_WC is not None and use_priors else None
+    recs = _map(capture, work, db_path, model, cfg, seed, priors)
     seconds["map"] = time.perf_counter() - t0
     bar.update()
     bar.close()
     report.num_models = len(recs)
     if not recs:
-        hint = f"; verified pair types {dict(types)}" if types else ""
+        hint = f"; verified pair types {census.types}" if census.types else ""
         raise ColmapFailure("empty reconstruction", f"incremental mapping registered no images (no initial pair "
                             f"with enough triangulation angle{hint})", folder)
     best = max(recs.values(), key=lambda r: (r.num_reg_images(), r.num_points3D()))
