@@ -332,3 +332,32 @@ def segment_frames(images: np.ndarray, config: CompositingConfig, groups: Sequen
     ])
     cons = check_consistency(raw, labels, config.consistency_iou)
     return Segmentation(raw, cons.masks, cons, priors)
+
+
+def segmentation_scores(seg: Segmentation, apertures: np.ndarray, backgrounds: Sequence[str],
+                        truth: np.ndarray | None, box: Sequence[float]) -> tuple[list[dict], dict]:
+    """How good ``seg``'s masks are, as JSON values: one row per frame (aperture, background, IoU with its
+    group's consensus, outlier; with ``truth`` [N, H, W] the IoU of the raw and repaired masks against it)
+    and, with ``truth``, the totals: mean / min IoU (raw and repaired), frames with IoU >= 0.9 and
+    ``truth_outside_box``, the share of the true gripper pixels outside the ``box`` prompt (fractions x0, y0,
+    x1, y1: the prompt must hold the gripper). ``truth`` None: the totals are empty."""
+    per_frame = []
+    for k in range(len(seg.masks)):
+        row = {"frame": k, "aperture": float(apertures[k]), "background": backgrounds[k],
+               "consistency_iou": float(seg.consistency.iou[k]), "outlier": bool(seg.consistency.outlier[k])}
+        if truth is not None:
+            row["iou_raw"] = mask_iou(seg.raw[k], truth[k])
+            row["iou"] = mask_iou(seg.masks[k], truth[k])
+        per_frame.append(row)
+    if truth is None:
+        return per_frame, {}
+    height, width = truth.shape[1:3]
+    x0, y0, x1, y1 = box_pixels(box, width, height)
+    inside = np.zeros((height, width), bool)
+    inside[y0:y1, x0:x1] = True
+    ious = np.array([r["iou"] for r in per_frame])
+    raw = np.array([r["iou_raw"] for r in per_frame])
+    return per_frame, {"truth_outside_box": float((truth & ~inside).sum() / max(1, truth.sum())),
+                       "iou_mean": float(ious.mean()), "iou_min": float(ious.min()),
+                       "iou_raw_mean": float(raw.mean()), "iou_raw_min": float(raw.min()),
+                       "frames_iou_ge_0.9": int((ious >= 0.9).sum())}

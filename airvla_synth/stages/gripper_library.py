@@ -23,7 +23,7 @@ from airvla_synth.artifacts import StageInputs, StageResult, atomic_write_json, 
 from airvla_synth.compositing.frames import generate_downward_frames, read_frames_dir
 from airvla_synth.compositing.library import LIBRARY_FILE, bin_apertures, build_library, save_library
 from airvla_synth.compositing.preview import write_segmentation_preview
-from airvla_synth.compositing.segment import box_pixels, mask_iou, sam_predictor, segment_frames
+from airvla_synth.compositing.segment import sam_predictor, segment_frames, segmentation_scores
 from airvla_synth.errors import InputError
 from airvla_synth.randomness import GRIPPER_FRAMES, stream_rng
 from airvla_synth.render.api import resolve_backend, set_threads
@@ -87,14 +87,7 @@ def gripper_library_stage(config, force: bool = False, progress: bool = True) ->
         library = build_library(images, seg.masks, apertures, bins, exclude=seg.consistency.outlier)
         library.info.update({"box": list(cc.box), "backend": cc.backend, "resolution": res,
                              "source": str(cc.frames_dir) if cc.frames_dir else "generated"})
-        per_frame = []
-        for k in range(len(images)):
-            row = {"frame": k, "aperture": float(apertures[k]), "background": targets[k],
-                   "consistency_iou": float(seg.consistency.iou[k]), "outlier": bool(seg.consistency.outlier[k])}
-            if truth is not None:
-                row["iou_raw"] = mask_iou(seg.raw[k], truth[k])
-                row["iou"] = mask_iou(seg.masks[k], truth[k])
-            per_frame.append(row)
+        per_frame, scores = segmentation_scores(seg, apertures, targets, truth, cc.box)
         report = {
             "frames": len(images), "source": library.info["source"], "backend": cc.backend, "resolution": res,
             "library_apertures": library.apertures.tolist(), "outliers": int(seg.consistency.outlier.sum()),
@@ -103,17 +96,7 @@ def gripper_library_stage(config, force: bool = False, progress: bool = True) ->
             "config": asdict(cc), "per_frame": per_frame,
         }
         if truth is not None:
-            x0, y0, x1, y1 = box_pixels(cc.box, size.width, size.height)
-            inside = np.zeros((size.height, size.width), bool)
-            inside[y0:y1, x0:x1] = True
-            ious = np.array([r["iou"] for r in per_frame])
-            raw = np.array([r["iou_raw"] for r in per_frame])
-            report.update({"occluded_frames": occluded,
-                           # the box prompt must hold the gripper: the truth's share outside it says by how much not
-                           "truth_outside_box": float((truth & ~inside).sum() / max(1, truth.sum())),
-                           "iou_mean": float(ious.mean()), "iou_min": float(ious.min()),
-                           "iou_raw_mean": float(raw.mean()), "iou_raw_min": float(raw.min()),
-                           "frames_iou_ge_0.9": int((ious >= 0.9).sum())})
+            report.update({"occluded_frames": occluded, **scores})
         save_library(library, out)
         write_segmentation_preview(out / "segmentation.png", images, seg.masks, truth,
                                    [f"{t} a={a:.2f}" for t, a in zip(targets, apertures, strict=True)])

@@ -13,12 +13,14 @@ from airvla_synth import geometry as geo
 from airvla_synth.compositing.composite import composite, composite_episode, feather_mask, to_uint8
 from airvla_synth.compositing.library import build_library, load_library, save_library
 from airvla_synth.compositing.segment import (
+    Segmentation,
     box_pixels,
     check_consistency,
     clean_mask,
     mask_iou,
     segment_frames,
     segment_gripper,
+    segmentation_scores,
     temporal_prior,
 )
 from airvla_synth.config import load_config
@@ -526,3 +528,24 @@ def test_frames_folder_errors_name_the_file_and_field(tmp_path, table, message):
     with pytest.raises(InputError, match=re.escape(message)) as err:
         read_frames_dir(tmp_path, 16)
     assert str(tmp_path) in str(err.value)
+
+
+def test_segmentation_scores_against_truth():
+    truth = np.zeros((3, 10, 10), bool)
+    truth[:, 2:7, 2:7] = True                   # 25 px, 9 of them inside the box's top-left 5 x 5 px
+    raw = truth.copy()
+    raw[1, :, 5:] = False                       # frame 1 keeps 15 of the 25: IoU 0.6
+    cons = check_consistency(raw, None, 0.7, prune=False)   # the majority is the truth: frame 1 is repaired
+    seg = Segmentation(raw, cons.masks, cons, {})
+    rows, totals = segmentation_scores(seg, np.array([1.0, 1.0, 0.5]), ["floor", "table", "bin"], truth,
+                                       (0.0, 0.0, 0.5, 0.5))
+    assert [r["background"] for r in rows] == ["floor", "table", "bin"] and rows[2]["aperture"] == 0.5
+    assert [r["outlier"] for r in rows] == [False, True, False]
+    np.testing.assert_allclose([r["consistency_iou"] for r in rows], [1.0, 0.6, 1.0])
+    np.testing.assert_allclose([r["iou_raw"] for r in rows], [1.0, 0.6, 1.0])
+    np.testing.assert_allclose([r["iou"] for r in rows], [1.0, 1.0, 1.0])
+    assert totals["truth_outside_box"] == pytest.approx(16 / 25)
+    assert totals["iou_raw_mean"] == pytest.approx(2.6 / 3) and totals["iou_raw_min"] == pytest.approx(0.6)
+    assert totals["iou_mean"] == 1.0 and totals["frames_iou_ge_0.9"] == 3
+    rows, totals = segmentation_scores(seg, np.ones(3), ["a", "b", "c"], None, (0.0, 0.0, 0.5, 0.5))
+    assert totals == {} and "iou" not in rows[0]
