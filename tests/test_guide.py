@@ -359,7 +359,7 @@ def test_the_guide_runs_end_to_end(room, tmp_path):
     assert schema_differences(DatasetInfo.read(room["teleop"]), DatasetInfo.read(work / "dataset")) == []
     table = read_synthesis_table(work / "dataset")
     assert len(table) == 3 and set(table["seed_flight"]) == {"pilot_01.csv", "pilot_02.csv"}
-    run_report = json.loads((work / "report.json").read_text())
+    run_report = json.loads((work / "report" / "report.json").read_text())
     assert run_report["dataset_schema"]["action"] == "delta"
     # step 10: the merged training set loads, the real episodes first
     merged = open_dataset(work / "training_set")

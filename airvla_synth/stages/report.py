@@ -1,4 +1,4 @@
-"""The run report: ``<work>/report.json`` and the PNGs people look at, under ``<work>/report/``.
+"""The run report: ``<work>/report/``, with ``report.json`` and the PNGs people look at.
 
 - ``trajectories.png``: the flown paths of the attempts over the scene (top and side views;
   `airvla_synth.randomize.plots.plot_trajectories`), rejected ones in grey;
@@ -24,7 +24,6 @@ import numpy as np
 from airvla_synth.artifacts import (
     StageInputs,
     StageResult,
-    atomic_write_bytes,
     atomic_write_json,
     read_stamp,
     run_stage,
@@ -131,103 +130,135 @@ def _compositing_preview(config, paths: BatchPaths, attempt: int, splat: Path, l
                                      title=f"episode 0 (attempt {attempt}), frames {list(map(int, idx))}")
 
 
+class Pictures:
+    """The report's PNGs as they are drawn: each picture's path (where it lands in ``<work>/report/``) or,
+    when drawing it raised, the error; a picture that fails must not sink the run."""
+
+    def __init__(self, final_dir: Path):
+        self.final_dir = final_dir
+        self.pngs: dict[str, str] = {}
+        self.problems: dict[str, str] = {}
+
+    def draw(self, name: str, fn) -> None:
+        """Call ``fn() -> the PNG written (or None: nothing to draw)`` and record what came of it."""
+        try:
+            path = fn()
+            if path is not None:
+                self.pngs[name] = str(self.final_dir / Path(path).name)
+        except Exception as exc:  # noqa: BLE001 - a picture that fails must not sink the run
+            self.problems[name] = f"{type(exc).__name__}: {exc}"
+
+
+def _recovery_rows(paths: BatchPaths, chosen: list[int]) -> list[dict]:
+    """The recovery metrics (and kind) of each chosen episode that has them."""
+    return [{**(m.get("recovery") or {}), "kind": t.synthesis.get("kind")}
+            for k in chosen if (t := read_attempt(paths.trajectories, k)) is not None
+            and (m := t.synthesis.get("metrics") or {}).get("recovery")]
+
+
+def _draw_episode_pictures(pictures: Pictures, config, result: RunResult, chosen: list[int], paths: BatchPaths,
+                           outcomes, recovery_rows: list[dict], splat: Path, library: Path, png_dir: Path) -> None:
+    """trajectories.png, draws.png, filmstrip.png, compositing.png and recovery.png into ``png_dir``."""
+    spec = load_scene(config.scene)
+    tracks, draws = _tracks(paths, outcomes)
+    pictures.draw("trajectories", lambda: plot_trajectories(spec, tracks, png_dir / "trajectories.png",
+                                                            title=f"{config.scene}: {len(chosen)} episodes"))
+    if draws:
+        pictures.draw("draws", lambda: plot_draws(draws, png_dir / "draws.png", title=f"{config.scene}: draws"))
+    if chosen:
+        film: dict = {}
+        film_idx: list[int] = []
+
+        def filmstrip():
+            images, idx = decode_episode_frames(result.dataset, config.export, 0)
+            film.update(images)
+            film_idx.extend(idx)
+            return write_filmstrip({c: list(v) for c, v in film.items()}, png_dir / "filmstrip.png",
+                                   titles=[f"frame {k}" for k in idx],
+                                   suptitle=f"{config.scene}: episode 0 (decoded)", cell_inches=1.6)
+
+        pictures.draw("filmstrip", filmstrip)
+        if film:
+            pictures.draw("compositing", lambda: _compositing_preview(config, paths, chosen[0], splat, library,
+                                                                      film.get("external"), film_idx,
+                                                                      png_dir / "compositing.png"))
+    if recovery_rows:
+        pictures.draw("recovery", lambda: plot_recovery(recovery_rows, spec, config.vehicle.radius,
+                                                        png_dir / "recovery.png",
+                                                        title=f"{config.scene}: recovery content of "
+                                                              f"{len(recovery_rows)} episodes"))
+
+
+def report_document(config, result: RunResult, chosen: list[int], outcomes, recovery_rows: list[dict],
+                    stage_seconds: dict[str, float], steps: dict[str, float], pictures: Pictures) -> dict:
+    """The content of ``report.json`` (JSON values)."""
+    flown = len(outcomes)
+    accepted = sum(o.accepted for o in outcomes.values())
+    rejected = rejected_reasons(outcomes)
+    return {
+        "scene": config.scene,
+        "config_sources": list(config.sources),
+        "seed": config.seed,
+        "resolution": config.resolution,
+        "fps": config.fps,
+        "episodes_requested": config.episodes,
+        "episodes": result.episodes,
+        "frames": result.frames,
+        "dataset": str(result.dataset),
+        "dataset_layout": config.export.layout,
+        "dataset_schema": dataset_schema(config.export, config.image_size).summary(),
+        "training_set": str(result.training_set) if result.training_set else None,
+        "episode_attempts": chosen,
+        "attempts_flown": flown,
+        "attempts_accepted": accepted,
+        "acceptance_rate": accepted / flown if flown else None,
+        "rejected": rejected,
+        "rejection_rate": {k: v / flown for k, v in rejected.items()} if flown else {},
+        "recovery": recovery_summary(recovery_rows),
+        "executor": result.executor,
+        "workers": result.workers,
+        "stage_seconds": stage_seconds,
+        "skipped_stages": result.skipped,
+        "episode_step_seconds": steps,
+        "episodes_per_hour": (3600.0 * result.accepted_now / stage_seconds["episodes"]
+                              if result.accepted_now and stage_seconds.get("episodes") else None),
+        "wall_seconds": sum(stage_seconds.values()),
+        "pngs": pictures.pngs,
+        "png_errors": pictures.problems,
+    }
+
+
+def report_path(work: Path) -> Path:
+    """Where a run's ``report.json`` is: ``<work>/report/report.json``."""
+    return Path(work) / REPORT_DIR / REPORT_NAME
+
+
 def report_stage(config, result: RunResult, chosen: list[int], splat: Path, library: Path,
                  depends_on: tuple[StageResult, ...] = ()) -> StageResult:
-    """Write ``<work>/report/`` (PNGs and ``report.json``, also copied to ``<work>/report.json``);
-    skipped when the stages it reports on (``depends_on``: their stamps) are unchanged."""
+    """Write ``<work>/report/`` (the PNGs and ``report.json``); skipped when the stages it reports on
+    (``depends_on``: their stamps) are unchanged."""
     work = config.work_path
     paths = BatchPaths.of(config)
 
     def build(png_dir: Path) -> dict:
         start = time.perf_counter()
         outcomes = read_journal(paths)
-        pngs: dict[str, str] = {}
-        problems: dict[str, str] = {}
-
-        def attempt(name: str, fn) -> None:
-            try:
-                path = fn()
-                if path is not None:
-                    pngs[name] = str(work / REPORT_DIR / Path(path).name)
-            except Exception as exc:  # noqa: BLE001 - a picture that fails must not sink the run
-                problems[name] = f"{type(exc).__name__}: {exc}"
-
-        spec = load_scene(config.scene)
-        tracks, draws = _tracks(paths, outcomes)
-        attempt("trajectories", lambda: plot_trajectories(spec, tracks, png_dir / "trajectories.png",
-                                                          title=f"{config.scene}: {len(chosen)} episodes"))
-        if draws:
-            attempt("draws", lambda: plot_draws(draws, png_dir / "draws.png", title=f"{config.scene}: draws"))
-        film: dict = {}
-        film_idx: list[int] = []
-        if chosen:
-            def filmstrip():
-                images, idx = decode_episode_frames(result.dataset, config.export, 0)
-                film.update(images)
-                film_idx.extend(idx)
-                return write_filmstrip({c: list(v) for c, v in film.items()}, png_dir / "filmstrip.png",
-                                       titles=[f"frame {k}" for k in idx],
-                                       suptitle=f"{config.scene}: episode 0 (decoded)", cell_inches=1.6)
-
-            attempt("filmstrip", filmstrip)
-            if film:
-                attempt("compositing", lambda: _compositing_preview(config, paths, chosen[0], splat, library,
-                                                                    film.get("external"), film_idx,
-                                                                    png_dir / "compositing.png"))
-        recovery_rows = [{**(m.get("recovery") or {}), "kind": t.synthesis.get("kind")}
-                         for k in chosen if (t := read_attempt(paths.trajectories, k)) is not None
-                         and (m := t.synthesis.get("metrics") or {}).get("recovery")]
-        if recovery_rows:
-            attempt("recovery", lambda: plot_recovery(recovery_rows, spec, config.vehicle.radius,
-                                                      png_dir / "recovery.png",
-                                                      title=f"{config.scene}: recovery content of "
-                                                            f"{len(recovery_rows)} episodes"))
+        pictures = Pictures(work / REPORT_DIR)
+        recovery_rows = _recovery_rows(paths, chosen)
+        _draw_episode_pictures(pictures, config, result, chosen, paths, outcomes, recovery_rows, splat, library,
+                               png_dir)
         steps = episode_step_seconds(outcomes)
         stage_seconds = dict(result.stage_seconds)
         stage_seconds["report"] = time.perf_counter() - start
-        attempt("timing", lambda: plot_timing(stage_seconds, steps, png_dir / "timing.png"))
+        pictures.draw("timing", lambda: plot_timing(stage_seconds, steps, png_dir / "timing.png"))
         stage_seconds["report"] = time.perf_counter() - start
-        flown = len(outcomes)
-        accepted = sum(o.accepted for o in outcomes.values())
-        report = {
-            "scene": config.scene,
-            "config_sources": list(config.sources),
-            "seed": config.seed,
-            "resolution": config.resolution,
-            "fps": config.fps,
-            "episodes_requested": config.episodes,
-            "episodes": result.episodes,
-            "frames": result.frames,
-            "dataset": str(result.dataset),
-            "dataset_layout": config.export.layout,
-            "dataset_schema": dataset_schema(config.export, config.image_size).summary(),
-            "training_set": str(result.training_set) if result.training_set else None,
-            "episode_attempts": chosen,
-            "attempts_flown": flown,
-            "attempts_accepted": accepted,
-            "acceptance_rate": accepted / flown if flown else None,
-            "rejected": rejected_reasons(outcomes),
-            "rejection_rate": {k: v / flown for k, v in rejected_reasons(outcomes).items()} if flown else {},
-            "recovery": recovery_summary(recovery_rows),
-            "executor": result.executor,
-            "workers": result.workers,
-            "stage_seconds": stage_seconds,
-            "skipped_stages": result.skipped,
-            "episode_step_seconds": steps,
-            "episodes_per_hour": (3600.0 * result.accepted_now / stage_seconds["episodes"]
-                                  if result.accepted_now and stage_seconds.get("episodes") else None),
-            "wall_seconds": sum(stage_seconds.values()),
-            "pngs": pngs,
-            "png_errors": problems,
-        }
+        report = report_document(config, result, chosen, outcomes, recovery_rows, stage_seconds, steps, pictures)
         atomic_write_json(png_dir / REPORT_NAME, report)
-        return {"pngs": sorted(pngs), "png_errors": problems}
+        return {"pngs": sorted(pictures.pngs), "png_errors": pictures.problems}
 
     stamps = [(r.name, read_stamp(r.path).get("inputs")) for r in depends_on]
     inputs = StageInputs(values=(stamps, chosen, config.scene, config.fps, config.resolution, config.render,
                                  config.compositing, config.export, config.vehicle.radius),
                          files=(Path(splat), Path(library)),
                          code=("airvla_synth.stages.report",))
-    out = run_stage("report", work / REPORT_DIR, inputs, build)
-    atomic_write_bytes(work / REPORT_NAME, (out.path / REPORT_NAME).read_bytes())
-    return out
+    return run_stage("report", work / REPORT_DIR, inputs, build)

@@ -13,7 +13,7 @@
    dataset per accepted attempt, over the driver / processes / Ray, resumable);
 4. ``merge``: the chosen shards merged into ``<work>/dataset`` (`airvla_synth.stages.merge`), and
    with ``export.merge_with`` ``training_set``: the real dataset and it merged into ``<work>/training_set``;
-5. ``report``: ``<work>/report.json`` and PNGs (`airvla_synth.stages.report`).
+5. ``report``: ``<work>/report/`` (``report.json`` and PNGs, `airvla_synth.stages.report`).
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ from airvla_synth.stages.colmap import colmap_stage
 from airvla_synth.stages.episodes import BatchPaths, episodes_stage, read_journal, rejected_reasons, shard_paths
 from airvla_synth.stages.gripper_library import gripper_library_stage, library_path
 from airvla_synth.stages.merge import merge_stage, training_set_stage
-from airvla_synth.stages.report import REPORT_NAME, RunResult, report_stage
+from airvla_synth.stages.report import RunResult, report_path, report_stage
 from airvla_synth.stages.scene_check import require_agreement, scene_check_stage
 from airvla_synth.stages.seeds import seeds_stage
 from airvla_synth.stages.splat import SPLAT_NAME, splat_stage
@@ -66,7 +66,7 @@ def run_pipeline(config, workers: int | None = None, ray_address: str | None = N
     skipped = [name for name, r in results.items() if not (ran_episodes if name == "episodes" else r.ran)]
     chosen = list(episodes.summary["chosen"])
     outcomes = read_journal(BatchPaths.of(config))
-    result = RunResult(dataset=dataset, report=config.work_path / REPORT_NAME, episodes=len(chosen),
+    result = RunResult(dataset=dataset, report=report_path(config.work_path), episodes=len(chosen),
                        frames=int(episodes.summary["frames"]), attempts=max(chosen) + 1 if chosen else 0,
                        rejected=rejected_reasons(outcomes),
                        stage_seconds=seconds, skipped=skipped,

@@ -23,7 +23,7 @@ def test_ray_local_produces_the_same_episodes(ci_tiny_run, run_cli, seed_work_di
     overrides = seed_work_dir(ci_tiny_run, work)
     rc = run_cli("run", "--config", "ci_tiny", *overrides, f"episodes={EPISODES}", "--ray", "local", "--workers", "2")
     assert rc == 0
-    report = json.loads((work / "report.json").read_text())
+    report = json.loads((work / "report" / "report.json").read_text())
     assert report["executor"] == "ray" and report["workers"] == 2
     entries = [json.loads(p.read_text()) for p in (work / "batch" / "journal").glob("*.json")]
     assert entries and all(not e["worker"].endswith(f":{os.getpid()}") for e in entries)  # not in this, the driver

@@ -65,7 +65,7 @@ def test_match_writes_the_real_datasets_features(matched):
     assert features_equal_for_merge(fa, fb)
     for key in CAMS.values():
         assert fb[key]["shape"] == [240, 320, 3] and fb[key]["info"]["video.codec"] == fa[key]["info"]["video.codec"]
-    report = json.loads((work / "report.json").read_text())
+    report = json.loads((work / "report" / "report.json").read_text())
     assert report["dataset_schema"]["action"] == "absolute"
     assert report["dataset_schema"]["action_note"].startswith("inferred: actions fit absolute")
     assert report["png_errors"] == {}
@@ -178,7 +178,7 @@ def test_non_square_run_decodes_at_96_x_72(non_square):
         assert sizes == {(96, 72)}, rel
     library = load_library(work / "gripper_library")
     assert library.size == (96, 72)
-    report = json.loads((work / "report.json").read_text())
+    report = json.loads((work / "report" / "report.json").read_text())
     assert report["png_errors"] == {} and report["resolution"] == "96x72"
     assert {"filmstrip", "compositing"} <= set(report["pngs"])
 

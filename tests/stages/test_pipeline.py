@@ -31,7 +31,7 @@ def columns(dataset):
 
 
 def test_features_counts_and_dtypes(dataset, ci_tiny_config, ci_tiny_run):
-    report = json.loads((ci_tiny_run / "report.json").read_text())
+    report = json.loads((ci_tiny_run / "report" / "report.json").read_text())
     assert dataset.num_episodes == ci_tiny_config.episodes == report["episodes"] == 3
     assert dataset.fps == ci_tiny_config.fps == 10
     assert len(dataset) == report["frames"]
@@ -91,7 +91,7 @@ def test_every_video_frame_decodes(dataset, ci_tiny_run):
 
 def test_synthesis_table_and_report(ci_tiny_run, dataset):
     table = read_synthesis_table(ci_tiny_run / "dataset")
-    report = json.loads((ci_tiny_run / "report.json").read_text())
+    report = json.loads((ci_tiny_run / "report" / "report.json").read_text())
     assert table["episode_index"].tolist() == list(range(dataset.num_episodes))
     assert table["attempt_index"].tolist() == report["episode_attempts"]
     assert (table["seed"] == 0).all()
