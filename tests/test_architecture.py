@@ -5,7 +5,10 @@ the package's code digest):
   imports (an import inside a function is a dependency all the same);
 - an import inside a function is only for a heavy or optional third-party dependency (or a package
   module whose own module-level imports pull one in), and says why with a ``# lazy: <reason>`` comment;
-- library packages never import the stages, the commands or the root config.
+- library packages never import the stages, the commands or the root config;
+- no library function takes the root config (`root_config_parameters`: a parameter annotated ``Config``, an
+  unannotated ``config`` / ``cfg``, or an unannotated one read for two or more of the root config's attributes);
+  the library takes typed sections or values, and the stages unpack the root config.
 """
 
 from __future__ import annotations
