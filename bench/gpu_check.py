@@ -39,6 +39,11 @@ def backend_psnrs(g: Gaussians, cameras: list[Camera], backend: str, reference: 
     return [render_bench.psnr(a.rgb, b.rgb) for a, b in zip(ours, ref, strict=True)]
 
 
+def renders_agree(values: list[float], min_psnr_db: float = MIN_PSNR_DB) -> bool:
+    """The verdict on `backend_psnrs`' values: every camera's PSNR at least ``min_psnr_db``."""
+    return len(values) > 0 and min(values) >= min_psnr_db
+
+
 def cuda_status() -> str | None:
     """None when torch sees a CUDA device and gsplat is importable, else why not (one line)."""
     try:
@@ -98,8 +103,7 @@ def main(argv: list[str] | None = None) -> int:
         failed.append("guitar splat missing")
     for name, g, cams in scenes:
         values = backend_psnrs(g, cams, "gsplat")
-        worst = min(values)
-        ok = worst >= MIN_PSNR_DB
+        ok = renders_agree(values)
         print(f"{'PASS' if ok else 'FAIL'}: gsplat vs cpu on {name} ({len(g)} Gaussians, 256 px): "
               f"PSNR {', '.join(f'{v:.1f}' for v in values)} dB (>= {MIN_PSNR_DB:.0f})")
         if not ok:

@@ -204,6 +204,20 @@ def pattern_frames(n: int, seed: int, res: int = 64) -> dict[str, np.ndarray]:
     return out
 
 
+def assert_decoded_frame(got: np.ndarray, frames: np.ndarray, k: int, tol: float = 4.0, what: str = "") -> float:
+    """A decoded frame ``got`` ([H, W, 3], 0..255, any dtype) is frame ``k`` of the source ``frames`` (uint8
+    [F, H, W, 3]): its mean absolute error to it is under ``tol`` (/255) and smaller than to each neighbour
+    ``k - 1``, ``k + 1``, so a decode off by one frame fails (neighbouring frames of `pattern_frames` differ by
+    2-4 / 255 on average: within a codec tolerance alone). Returns the error to frame ``k``."""
+    got = np.asarray(got, dtype=float)
+    errors = {j: float(np.abs(got - frames[j].astype(float)).mean()) for j in (k - 1, k, k + 1)
+              if 0 <= j < len(frames)}
+    assert errors[k] < tol, f"{what} frame {k}: mean error {errors[k]:.2f}/255 >= {tol}"
+    for j, e in errors.items():
+        assert j == k or errors[k] < e, f"{what} decoded frame {k} is closer to source frame {j}: {errors}"
+    return errors[k]
+
+
 @pytest.fixture(scope="session")
 def video_frames():
     """``video_frames(n, seed, res=64)`` -> `pattern_frames`."""

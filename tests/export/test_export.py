@@ -8,7 +8,7 @@ import stat
 
 import numpy as np
 import pytest
-from conftest import pattern_frames
+from conftest import assert_decoded_frame, pattern_frames
 from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
 from airvla_synth import geometry as geo
@@ -135,8 +135,7 @@ def test_shard_reads_back_with_lerobot(two_shards):
     for cam in CAMERA_NAMES:
         img = item[f"observation.images.{cam}"].numpy()  # C, H, W float in [0, 1]
         assert img.shape == (3, RES, RES)
-        ref = eps[0].images[cam][30].astype(float) / 255
-        assert np.abs(np.transpose(img, (1, 2, 0)) - ref).mean() < 0.04
+        assert_decoded_frame(np.transpose(img, (1, 2, 0)) * 255, eps[0].images[cam], 30, what=cam)
     table = read_synthesis_table(shards[0])
     assert table["attempt_index"].tolist() == [0] and table["num_frames"].tolist() == [55]
     mp4s = list(shards[0].rglob("*.mp4"))
@@ -193,5 +192,7 @@ def test_openpi_layout_shard_reads_back(tmp_path):
     np.testing.assert_array_equal(item["actions"].numpy(), ep.action[10])
     # image is the forward camera, wrist_image the downward one
     for key, cam in (("image", "forward"), ("wrist_image", "downward"), ("3pov_1", "external")):
-        got = np.transpose(item[key].numpy(), (1, 2, 0))
-        assert np.abs(got - ep.images[cam][10] / 255).mean() < 0.04
+        got = np.transpose(item[key].numpy(), (1, 2, 0)) * 255
+        assert_decoded_frame(got, ep.images[cam], 10, what=key)
+        others = [c for c in CAMERA_NAMES if c != cam]   # and not another camera's frame
+        assert all(np.abs(got - ep.images[c][10]).mean() > 10.0 for c in others), key

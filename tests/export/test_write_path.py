@@ -9,7 +9,7 @@ import json
 
 import numpy as np
 import pytest
-from conftest import pattern_frames
+from conftest import assert_decoded_frame, pattern_frames
 
 from airvla_synth.config import load_config
 from airvla_synth.export.lerobot import (
@@ -43,7 +43,7 @@ def codec_shard(request, tmp_path_factory):
                                       cfg.fps), ep
 
 
-def test_shard_of_either_codec_has_lerobot_metadata(codec_shard):
+def test_shard_of_either_codec_has_lerobot_metadata(codec_shard, tmp_path):
     vcodec, root, ep = codec_shard
     info = json.loads((root / "meta" / "info.json").read_text())
     for cam in CAMERA_NAMES:
@@ -55,14 +55,49 @@ def test_shard_of_either_codec_has_lerobot_metadata(codec_shard):
     assert set(video_frame_counts(root).values()) == {57}  # decoded, every camera
     stats = json.loads((root / "meta" / "stats.json").read_text())
     for cam in CAMERA_NAMES:
-        s = stats[f"observation.images.{cam}"]
-        assert {"min", "max", "mean", "std", "count", "q01", "q50", "q99"} <= set(s)
-        assert np.shape(s["mean"]) == (3, 1, 1)
-        sample = ep.images[cam][stats_sample(57)].reshape(-1, 3) / 255
-        np.testing.assert_allclose(np.ravel(s["mean"]), sample.mean(axis=0), atol=1e-6)
-        np.testing.assert_allclose(np.ravel(s["std"]), sample.std(axis=0), atol=1e-6)
-        np.testing.assert_allclose(np.ravel(s["max"]), sample.max(axis=0), atol=1e-9)
-    np.testing.assert_allclose(stats["observation.state"]["mean"], ep.state.mean(axis=0), atol=1e-5)
+        assert np.shape(stats[f"observation.images.{cam}"]["mean"]) == (3, 1, 1)
+    assert_stats_equal(stats, lerobot_episode_stats(ep, info["features"], tmp_path))
+
+
+QUANTILE_ATOL = 0.1 / 255
+"""LeRobot estimates quantiles from a 5000-bin histogram between the sample's min and max and interpolates
+in the bin (the package takes them exactly from the uint8 values): they agree within a bin (<= 0.06 / 255
+here), a tenth of a grey level."""
+FLOAT32_MEAN_ATOL = 1e-3
+"""`compute_episode_stats` reads the images as uint8 and sums them in float32 along the pixel axis (no pairwise
+summation there): on 57 frames of 64 x 64 its per-channel mean and std are off by up to 5e-4 (of 1) from the
+exact values the package writes (`test_image_stats_are_lerobots_on_the_sampled_frames` compares LeRobot's
+code on float64 input exactly). A quarter of a grey level."""
+
+
+def lerobot_episode_stats(ep: EpisodeData, features: dict, folder) -> dict:
+    """LeRobot's own statistics of an episode (`lerobot.datasets.compute_stats.compute_episode_stats`, what
+    ``LeRobotDataset.save_episode`` runs): the images as PNG files, as LeRobot's image writer leaves them."""
+    from lerobot.datasets.compute_stats import compute_episode_stats
+    from PIL import Image
+
+    data: dict = {}
+    for cam, frames in ep.images.items():
+        key = f"observation.images.{cam}"
+        paths = []
+        for k, frame in enumerate(frames):
+            paths.append(str(folder / f"{cam}_{k:04d}.png"))
+            Image.fromarray(frame).save(paths[-1])
+        data[key] = paths
+    data["observation.state"], data["action"] = ep.state, ep.action
+    return compute_episode_stats(data, {k: features[k] for k in data})
+
+
+def assert_stats_equal(written: dict, lerobot: dict) -> None:
+    """``meta/stats.json``'s statistics equal LeRobot's for every feature LeRobot computed: min, max and count to
+    1e-6, mean and std within `FLOAT32_MEAN_ATOL`, quantiles within `QUANTILE_ATOL`."""
+    for key, want in lerobot.items():
+        got = written[key]
+        assert set(want) <= set(got), (key, sorted(set(want) - set(got)))
+        for name, value in want.items():
+            atol = QUANTILE_ATOL if name.startswith("q") else FLOAT32_MEAN_ATOL if name in ("mean", "std") else 1e-6
+            np.testing.assert_allclose(np.asarray(got[name], float), np.asarray(value, float), rtol=0, atol=atol,
+                                       err_msg=f"{key} {name}")
 
 
 @pytest.mark.parametrize("backend", ["pyav", "torchcodec"])
@@ -83,8 +118,8 @@ def test_shard_of_either_codec_decodes_with_lerobot(codec_shard, backend):
         np.testing.assert_array_equal(item["action"].numpy(), ep.action[k])
         for cam in CAMERA_NAMES:
             got = np.transpose(item[f"observation.images.{cam}"].numpy(), (1, 2, 0)) * 255
-            err = np.abs(got - ep.images[cam][k]).mean()
-            assert err < 4.0, (vcodec, backend, cam, k, err)  # crf 30 on smooth images: ~1-2 / 255
+            # crf 30 on smooth images: ~1-2 / 255, nearer than the neighbouring frames
+            assert_decoded_frame(got, ep.images[cam], k, what=f"{vcodec} {backend} {cam}")
 
 
 def test_two_episode_shard_concatenates_videos(tmp_path):
@@ -98,7 +133,15 @@ def test_two_episode_shard_concatenates_videos(tmp_path):
     assert item["episode_index"].item() == 1 and item["task"] == "task 2"
     np.testing.assert_array_equal(item["observation.state"].numpy(), eps[1].state[30])
     got = np.transpose(item["observation.images.forward"].numpy(), (1, 2, 0)) * 255
-    assert np.abs(got - eps[1].images["forward"][30]).mean() < 4.0
+    assert_decoded_frame(got, eps[1].images["forward"], 30, what="episode 1 forward")
+    from lerobot.datasets.compute_stats import aggregate_stats
+
+    features = json.loads((root / "meta" / "info.json").read_text())["features"]
+    per_episode = []
+    for e, ep in enumerate(eps):
+        (tmp_path / f"png{e}").mkdir()
+        per_episode.append(lerobot_episode_stats(ep, features, tmp_path / f"png{e}"))
+    assert_stats_equal(json.loads((root / "meta" / "stats.json").read_text()), aggregate_stats(per_episode))
 
 
 def test_wrong_image_size_is_refused_before_writing(tmp_path):
@@ -110,21 +153,21 @@ def test_wrong_image_size_is_refused_before_writing(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_image_stats_are_the_sampled_frames_statistics():
+def test_image_stats_are_lerobots_on_the_sampled_frames():
+    from lerobot.datasets.compute_stats import get_feature_stats, sample_indices
+
+    for n in (1, 7, 99, 100, 101, 150, 499, 600, 2000, 50_000):
+        assert stats_sample(n).tolist() == sample_indices(n), n
     rng = np.random.default_rng(4)
     frames = rng.integers(10, 200, (150, 8, 6, 3), dtype=np.uint8)
     frames[..., 2] //= 2
     stats = image_stats(frames)
-    idx = stats_sample(150)
-    assert len(idx) == 100 and idx[0] == 0 and idx[-1] == 149
-    flat = frames[idx].reshape(-1, 3).astype(float)
-    np.testing.assert_array_equal(stats["min"], flat.min(axis=0))
-    np.testing.assert_array_equal(stats["max"], flat.max(axis=0))
-    np.testing.assert_allclose(stats["mean"], flat.mean(axis=0), rtol=1e-12)
-    np.testing.assert_allclose(stats["std"], flat.std(axis=0), rtol=1e-9)
-    for q in (1, 10, 50, 90, 99):
-        np.testing.assert_array_equal(stats[f"q{q:02d}"], np.quantile(flat, q / 100, axis=0, method="inverted_cdf"))
-    assert stats["count"].tolist() == [100]
+    sampled = np.transpose(frames[sample_indices(150)], (0, 3, 1, 2)).astype(np.float64)  # exact sums in float64
+    want = get_feature_stats(sampled, axis=(0, 2, 3), keepdims=True)
+    assert set(want) == set(stats) and stats["count"].tolist() == [100] == want["count"].tolist()
+    for name, value in want.items():
+        atol = QUANTILE_ATOL * 255 if name.startswith("q") else 1e-9
+        np.testing.assert_allclose(stats[name], np.ravel(value), rtol=0, atol=atol, err_msg=name)
 
 
 @pytest.mark.parametrize("vcodec", ["libsvtav1", "h264"])
@@ -153,4 +196,4 @@ def test_encoders_started_early_are_taken_and_their_folder_removed(tmp_path):
     assert len(ds) == 52
     for cam in ("forward", "external", "downward"):
         got = np.transpose(ds[40][f"observation.images.{cam}"].numpy(), (1, 2, 0)) * 255
-        assert np.abs(got - ep.images[cam][40]).mean() < 4.0, cam
+        assert_decoded_frame(got, ep.images[cam], 40, what=cam)

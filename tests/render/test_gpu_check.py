@@ -1,5 +1,7 @@
-"""bench/gpu_check.py on a machine without CUDA: a clear message and exit 2; its PSNR comparison
-on two cpu renders."""
+"""bench/gpu_check.py on a machine without CUDA: a clear message and exit 2; its comparison (`backend_psnrs`,
+`renders_agree`) between two real backends here (torch on the CPU against the cpu kernel), and its verdict on
+renders with planted errors (a colour channel 5 % off, a one-pixel shift, one camera of several wrong) against
+one within a grey level (passes)."""
 
 from __future__ import annotations
 
@@ -34,24 +36,47 @@ def test_gpu_check_without_cuda_says_so_and_exits_2():
     assert "no CUDA device present" in done.stdout or "gsplat is not importable" in done.stdout
 
 
-def test_psnr_comparison_on_two_cpu_renders(gpu_check):
-    g, _ = gpu_check.ci_tiny_room()
-    cams = gpu_check.render_bench.room_cameras(*_box(), 48, 2)
-    same = gpu_check.backend_psnrs(g, cams, "cpu", reference="cpu")
-    assert same == [float("inf"), float("inf")]                      # one backend against itself: equal images
-    grey = gpu_check.backend_psnrs(g, cams, "cpu", reference="cpu", background=(0.5, 0.5, 0.5))
-    assert grey == [float("inf"), float("inf")]
-    from airvla_synth.render.api import render
+@pytest.fixture(scope="module")
+def room(gpu_check):
+    """(the ci_tiny room, 3 cameras at 48 px, their cpu renders)."""
+    from airvla_synth.render.api import render_batch
 
-    a = render(g, cams[0], backend="cpu").rgb
-    b = render(g, cams[1], backend="cpu").rgb
+    g, _ = gpu_check.ci_tiny_room()
+    cams = gpu_check.render_bench.room_cameras(*_box(), 48, 3)
+    return g, cams, [r.rgb for r in render_batch(g, cams, backend="cpu")]
+
+
+def test_torch_backend_on_the_cpu_agrees_with_the_cpu_kernel(gpu_check, room):
+    g, cams, _ = room
+    for background in ((0.0, 0.0, 0.0), (0.5, 0.5, 0.5)):
+        values = gpu_check.backend_psnrs(g, cams, "torch", reference="cpu", background=background)
+        assert len(values) == 3 and all(np.isfinite(v) for v in values), values  # two codes, not one twice
+        assert gpu_check.renders_agree(values), values
+
+
+def test_the_verdict_fails_renders_nearly_right(gpu_check, room):
+    _, _, ref = room
+    psnr = gpu_check.render_bench.psnr
+
+    def verdict(images) -> bool:
+        return gpu_check.renders_agree([psnr(a, b) for a, b in zip(images, ref, strict=True)])
+
+    rng = np.random.default_rng(0)
+    lsb = [np.clip(r + rng.integers(-1, 2, r.shape) / 255.0, 0, 1) for r in ref]   # +-1 grey level everywhere
+    assert verdict(lsb)
+    red = [r * np.array([1.05, 1.0, 1.0]) for r in ref]                           # one channel 5 % brighter
+    assert not verdict(red)
+    shifted = [np.roll(r, 1, axis=1) for r in ref]                                 # one pixel to the side
+    assert not verdict(shifted)
+    one_wrong = [ref[0], ref[1], np.roll(ref[2], 1, axis=0)]                       # one camera of three
+    assert not verdict(one_wrong)
+    assert not gpu_check.renders_agree([])                                         # nothing compared: no pass
+    a, b = ref[0], ref[1]
     mse = float(np.mean((a.astype(float) - b.astype(float)) ** 2))
-    value = gpu_check.render_bench.psnr(a, b)
-    assert np.isfinite(value) and value < 30.0                       # two views of the room differ
-    assert value == pytest.approx(10 * np.log10(1 / mse), rel=1e-9)
-    assert gpu_check.render_bench.psnr(a, np.clip(a + 0.01, 0, 1)) == pytest.approx(40.0, abs=0.5)
+    assert psnr(a, b) == pytest.approx(10 * np.log10(1 / mse), rel=1e-9) and psnr(a, b) < 30.0
+    assert psnr(a, a) == float("inf")
     with pytest.raises(ValueError, match="shapes"):
-        gpu_check.render_bench.psnr(a, a[:-1])
+        psnr(a, a[:-1])
 
 
 def _box():
