@@ -231,7 +231,8 @@ def test_a_lerobot_checkpoint_is_flown_with_a_video_per_episode(run_cli, ci_tiny
             frames = [f.to_ndarray(format="rgb24") for f in container.decode(video=0)]
         assert len(frames) == e["steps"] + 1 and frames[0].shape == (64, 192, 3)
     assert (out / "paths.png").is_file()
-    # the policy saw the dataset's keys, and its actions are the network's, unnormalised (not zeros)
+    # the policy saw the dataset's keys, and its action is the network's output unnormalised with the dataset's
+    # action statistics (ACT: mean / std), read here from the dataset's meta/stats.json
     config = load_config("ci_tiny", [f"work_dir={work}", f"evaluate.policy={act_checkpoint}"])
     policy = load_policy(config)
     env = AirvlaEnv(config, load_run_assets(config))
@@ -240,8 +241,18 @@ def test_a_lerobot_checkpoint_is_flown_with_a_video_per_episode(run_cli, ci_tiny
     batch = policy.batch(obs, env.task_description)
     assert set(policy.config.input_features) <= set(batch) and batch["task"] == [env.task_description]
     assert batch["observation.images.forward"].shape == (1, 3, 64, 64)
+    import torch
+
+    with torch.inference_mode():
+        raw = policy.policy.select_action(policy.preprocessor(batch)).cpu().numpy().reshape(-1)  # normalised
+    policy.reset(env)                                                  # the same first step of the chunk again
     action = policy.act(obs, env)
-    assert action.shape == (7,) and action.dtype == np.float32 and np.abs(action).max() > 0
+    stats = json.loads((ci_tiny_run / "dataset" / "meta" / "stats.json").read_text())["action"]
+    mean, std = np.asarray(stats["mean"]), np.asarray(stats["std"])
+    assert action.shape == (7,) and action.dtype == np.float32
+    np.testing.assert_allclose(action, raw * std + mean, rtol=1e-5, atol=1e-6)
+    moving = std > 1e-6                                                # the dimensions that vary in the data
+    assert np.abs(action - raw)[moving].min() > 1e-4                   # not the normalised output passed through
 
 
 def test_a_checkpoint_whose_features_do_not_fit_the_env_is_refused(act_checkpoint, tmp_path):

@@ -237,5 +237,7 @@ def test_lerobot_train_evaluates_in_the_env_and_lerobot_eval_runs_its_checkpoint
                     f"policy={train}", "episodes=2", "name=trained", "sim.max_episode_s=2", "--force", "--no-progress"],
                    check=True, env=env, timeout=900)
     doc = json.loads((run_dir / "eval" / "trained" / "eval.json").read_text())
-    assert doc["policy_kind"] == "checkpoint" and doc["episodes_flown"] == 2 and 0.0 <= doc["success_rate"] <= 1.0
+    assert doc["policy_kind"] == "checkpoint" and doc["episodes_flown"] == 2 and len(doc["episodes"]) == 2
+    assert doc["success_rate"] == sum(e["success"] for e in doc["episodes"]) / 2          # the episodes' own count
+    assert all(e["success"] == (e["reason"] == "success") for e in doc["episodes"])
     assert all((run_dir / "eval" / "trained" / e["video"]).is_file() for e in doc["episodes"])
