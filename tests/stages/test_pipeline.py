@@ -16,6 +16,8 @@ from airvla_synth.scene.cameras import CAMERA_NAMES
 from airvla_synth.scene.spec import load_scene
 
 CHUNK = 50
+DECODED_TOL = 10.0
+"""Mean |decoded - rendered| of a dataset frame, /255 (the video's crf 30 on 64 px renders: 3-8)."""
 
 
 @pytest.fixture(scope="module")
@@ -74,19 +76,47 @@ def test_ranges_and_actions_equal_state_differences(columns, ci_tiny_config):
         assert step.max() > 0.01 and step.max() < 0.5
 
 
-def test_every_video_frame_decodes(dataset, ci_tiny_run):
+def test_every_video_frame_decodes_to_its_own_render(dataset, ci_tiny_run, ci_tiny_config):
+    from conftest import assert_decoded_frame
+
+    from airvla_synth import episode as episode_code
+    from airvla_synth.compositing.library import load_library
+    from airvla_synth.randomize.trajectory_files import read_attempt
+    from airvla_synth.splats.ply import load_ply
+    from airvla_synth.stages.sim_assets import run_artifact_paths
+
     counts = video_frame_counts(ci_tiny_run / "dataset")
     per_cam: dict[str, int] = {}
     for rel, n in counts.items():
         per_cam[rel.split("/")[1]] = per_cam.get(rel.split("/")[1], 0) + n
     assert per_cam == {f"observation.images.{c}": len(dataset) for c in CAMERA_NAMES}
-    # LeRobot's own decoder (PyAV) at each episode's first and last frame: timestamps must match
-    for ep in dataset.meta.episodes:
-        for i in (ep["dataset_from_index"], ep["dataset_to_index"] - 1):
-            item = dataset[int(i)]
+    # LeRobot's own decoder (PyAV) at each episode's first and last frame gives the view rendered at that
+    # frame's state (rendered again here from the run's splat and gripper library), not a neighbouring one's
+    splat, library = run_artifact_paths(ci_tiny_config)
+    gaussians, library = load_ply(splat), load_library(library)
+    attempts = read_synthesis_table(ci_tiny_run / "dataset")["attempt_index"].tolist()
+    spec = load_scene(ci_tiny_config.scene_dir)
+    for ep, attempt in zip(dataset.meta.episodes, attempts, strict=True):
+        traj = read_attempt(ci_tiny_run / "batch" / "trajectories", attempt)
+        frames = episode_code.sample_frames(traj.t, traj.x, traj.gripper_aperture, traj.gripper_command,
+                                            ci_tiny_config.fps)
+        n = len(frames)
+        assert n == ep["length"]
+        m = n // 2
+        pick = [0, 1, m - 1, m, m + 1]
+        some = episode_code.FrameStates(frames.t[pick], frames.p[pick], frames.q[pick], frames.aperture[pick],
+                                        frames.command[pick])
+        views = episode_code.render_views(ci_tiny_config, spec, gaussians, some, library).images
+        for k, j in ((0, 0), (m, 3)):
+            item = dataset[int(ep["dataset_from_index"]) + k]
             for c in CAMERA_NAMES:
-                img = item[f"observation.images.{c}"].numpy()
-                assert img.shape == (3, 64, 64) and 0.0 <= img.min() and img.max() <= 1.0 and img.std() > 0.01
+                img = np.transpose(item[f"observation.images.{c}"].numpy(), (1, 2, 0)) * 255
+                assert img.shape == (64, 64, 3)
+                what = f"episode {ep['episode_index']} {c}"
+                if c == "external":  # a still room but for the small drone: only the codec's error is measured
+                    assert np.abs(img - views[c][j]).mean() < DECODED_TOL, (what, k)
+                else:                # crf 30 on 64 px renders: 3-8 / 255; a neighbouring frame's view 7-48
+                    assert_decoded_frame(img, views[c], j, tol=DECODED_TOL, what=what)
 
 
 def test_synthesis_table_and_report(ci_tiny_run, dataset):
