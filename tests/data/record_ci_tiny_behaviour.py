@@ -86,7 +86,7 @@ def flown_views(trajectories: Path, attempts: list[int]) -> dict[str, np.ndarray
             raise FileNotFoundError(f"no accepted trajectory of attempt {attempt} under {trajectories}")
         frames = ep.sample_frames(traj.t, traj.x, traj.gripper_aperture, traj.gripper_command, config.fps)
         sizes = {c: ImageSize(VIEW_SIZES[c], VIEW_SIZES[c]) for c in CAMERA_NAMES}
-        views = ep.render_views(config, spec, room, frames, library, sizes)
+        views = ep.render_views(config.render, config.compositing, spec, room, frames, library, sizes)
         for cam in CAMERA_NAMES:
             out[f"e{e}_{cam}"] = views.images[cam]
     return out

@@ -106,7 +106,9 @@ def test_every_video_frame_decodes_to_its_own_render(dataset, ci_tiny_run, ci_ti
         pick = [0, 1, m - 1, m, m + 1]
         some = episode_code.FrameStates(frames.t[pick], frames.p[pick], frames.q[pick], frames.aperture[pick],
                                         frames.command[pick])
-        views = episode_code.render_views(ci_tiny_config, spec, gaussians, some, library).images
+        sizes = schema.dataset_schema(ci_tiny_config.export, ci_tiny_config.image_size).image_sizes
+        views = episode_code.render_views(ci_tiny_config.render, ci_tiny_config.compositing, spec, gaussians, some,
+                                          library, sizes).images
         for k, j in ((0, 0), (m, 3)):
             item = dataset[int(ep["dataset_from_index"]) + k]
             for c in CAMERA_NAMES:
