@@ -8,7 +8,8 @@ Ray workers need no folder of the driver's (the seed flights, loaded here, go wi
 the folder holds the files of every attempt up to the last accepted one that is needed
 (`airvla_synth.randomize.trajectory_files`: ``episode_<attempt>.npz/json``, ``rejected/``),
 ``summary.json`` (acceptance, rejection reasons, clearances, tracking error, the chosen attempts),
-``trajectories.png`` (flown paths over the scene) and ``draws.png`` (histograms of the draws).
+``trajectories.png`` (flown paths over the scene), ``draws.png`` (histograms of the draws) and ``recovery.png``
+(the recovery content of the accepted rollouts: `airvla_synth.randomize.plots.plot_recovery`).
 """
 
 from __future__ import annotations
