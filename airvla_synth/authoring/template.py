@@ -102,11 +102,11 @@ def _moved_into(point, old_lo, old_hi, new_lo, new_hi) -> list[float]:
 
 def scene_yaml(name: str, points: np.ndarray, room: RoomEstimate, floor: FloorFit, rig: SceneSpec,
                splat_source: dict, seeds: list[Path], source_text: str, points_text: str, scene_arg: str,
-               check_extra: str = "", splat_note: str = "", seeds_field: bool = False) -> str:
+               check_extra: str = "", splat_note: str = "") -> str:
     """The text of a new ``scene.yaml`` (see the module doc) for a room of ``points`` [N, 3] estimated as
     ``room`` and ``floor``. ``rig``: the scene whose camera rig is copied;
-    ``splat_source``: the ``splat`` mapping (kind, path, gaussians, texture_seed); ``seeds_field``: write the
-    seed flights as a live ``seeds:`` list (when `SceneSpec` has that field) instead of a commented one."""
+    ``splat_source``: the ``splat`` mapping (kind, path, gaussians, texture_seed); ``seeds``: the seed flights,
+    written as the spec's ``seeds:`` list."""
     old_lo, old_hi = np.asarray(rig.room.min, dtype=float), np.asarray(rig.room.max, dtype=float)
     new_lo, new_hi = np.asarray(room.min, dtype=float), np.asarray(room.max, dtype=float)
     ext = rig.cameras.external
@@ -115,10 +115,6 @@ def scene_yaml(name: str, points: np.ndarray, room: RoomEstimate, floor: FloorFi
     if seeds:
         lines = [f"  - {json.dumps(str(p))}" for p in seeds]
         head = "seeds:                       # seed flights found in the capture folder"
-        if not seeds_field:
-            head = ("# seeds:                     # seed flights found in the capture folder "
-                    "(scene.yaml has no seeds field yet)")
-            lines = ["# " + line for line in lines]  # uncommented by deleting "# "
         seeds_text = "\n".join([head, *lines]) + "\n"
     else:
         seeds_text = "# seeds: none found in the capture folder (CSV files other than mocap.csv / images.csv)\n"

@@ -158,8 +158,7 @@ def scene_init(config, name: str, capture: Path | None = None, splat: Path | Non
     check_extra = f" splat_transform={splat_transform}" if splat_transform else ""
     splat_note = (f"   # in its trainer's frame: pass splat_transform={splat_transform} to every command"
                   if splat_transform else "")
-    has_seeds = "seeds" in {f.name for f in dataclasses.fields(SceneSpec)}
     text = scene_yaml(folder.name, points, room, floor, rig, source, seeds, source_text, points_text,
-                      scene_argument(folder), check_extra, splat_note, seeds_field=has_seeds)
+                      scene_argument(folder), check_extra, splat_note)
     atomic_write_text(target, text)
     return SceneInit(target, room, floor, seeds, warnings)
