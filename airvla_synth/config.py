@@ -38,7 +38,7 @@ from airvla_synth.randomize.config import AttemptConfig, RandomizeConfig
 from airvla_synth.reconstruct.config import ColmapConfig, TrainConfig, WalkthroughConfig
 from airvla_synth.render.config import RenderConfig
 from airvla_synth.scene.cameras import ImageSize, image_size_value
-from airvla_synth.scene.spec import SCENES_DIR
+from airvla_synth.scene.spec import SCENES_DIR, find_scene
 from airvla_synth.sim.config import SimConfig
 from airvla_synth.typed_yaml import (
     COMMAND_LINE,
@@ -72,7 +72,8 @@ class Config:
     """Everything a run needs. Defaults: ``configs/default.yaml``."""
 
     scene: str
-    """Folder name under ``scenes/`` (or the path of a scene folder)."""
+    """Folder name under ``scenes/``, or the path of a scene folder (relative to the current directory, stored
+    absolute by `load_config`; `airvla_synth.scene.spec.find_scene`)."""
     seed: int = bounded(ge=0)
     """Run seed; episode k draws from numpy Generator seeded by (seed, k)."""
     episodes: int = bounded(ge=1)
@@ -169,10 +170,13 @@ def load_config(config: str | Path | None = None, overrides: typing.Sequence[str
     if overrides:
         sources.append(COMMAND_LINE)
     cfg = build_checked(Config, merged, origins, "", str(path or DEFAULT_CONFIG))
-    if not (SCENES_DIR / cfg.scene / "scene.yaml").is_file():
+    scene = find_scene(cfg.scene)
+    if scene is None:
         known = ", ".join(sorted(p.name for p in SCENES_DIR.iterdir() if (p / "scene.yaml").is_file()))
-        raise InputError(f"unknown scene {cfg.scene!r} (scenes: {known})", origins.get("scene", str(DEFAULT_CONFIG)),
-                         "scene")
+        raise InputError(f"unknown scene {cfg.scene!r}: no scene.yaml in {cfg.scene} (from the current directory) "
+                         f"nor in {SCENES_DIR / cfg.scene} (scenes: {known})",
+                         origins.get("scene", str(DEFAULT_CONFIG)), "scene")
+    cfg = dataclasses.replace(cfg, scene=scene)
     if cfg.export.match:
         cfg = take_matched_schema(cfg, origins)
     return dataclasses.replace(cfg, sources=tuple(sources))

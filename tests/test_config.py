@@ -116,6 +116,23 @@ def test_missing_scene():
         assert name in str(err)  # the message lists the scenes there are
 
 
+def test_a_scene_may_be_a_folder_path_relative_to_the_current_directory(tmp_path, monkeypatch):
+    monkeypatch.chdir(SCENES_DIR.parent)
+    here = load_config(None, ["scene=scenes/gate_left"])  # from the repository root
+    assert here.scene == str(SCENES_DIR / "gate_left") and here.scene_dir == SCENES_DIR / "gate_left"
+    assert here.work_path == Path("outputs") / "gate_left" and load_scene(here.scene_dir).name == "gate_left"
+    mine = tmp_path / "rooms" / "my_room"
+    mine.mkdir(parents=True)
+    (mine / "scene.yaml").write_text((SCENES_DIR / "ci_tiny" / "scene.yaml").read_text())
+    monkeypatch.chdir(tmp_path)
+    cfg = load_config(None, ["scene=rooms/my_room"])  # a folder outside scenes/
+    assert Path(cfg.scene) == mine.resolve() and cfg.scene_dir == mine.resolve()
+    assert cfg.work_path == Path("outputs") / "my_room"
+    assert load_config(None, ["scene=gate_right"]).scene == "gate_right"  # a name: the repository's scenes/
+    err = _error(None, ["scene=rooms/nothing_here"])
+    assert err.field == "scene" and "rooms/nothing_here" in str(err)
+
+
 @pytest.mark.parametrize("name", SCENES)
 def test_every_scene_loads(name):
     spec = load_scene(name)

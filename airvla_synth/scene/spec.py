@@ -21,6 +21,16 @@ from airvla_synth.typed_yaml import bounded, build_dataclass, read_yaml
 SCENES_DIR = Path(__file__).resolve().parents[2] / "scenes"
 """The scene folders: ``scenes/<name>/scene.yaml``."""
 
+
+def find_scene(scene: str) -> str | None:
+    """The run config's ``scene`` as it is used: a folder holding ``scene.yaml`` relative to the current
+    directory (returned as an absolute path) or absolute, else a folder under `SCENES_DIR` (returned as
+    given); None when neither holds a ``scene.yaml``."""
+    here = Path(scene)
+    if (here / "scene.yaml").is_file():
+        return scene if here.is_absolute() else str(here.resolve())
+    return scene if (SCENES_DIR / scene / "scene.yaml").is_file() else None
+
 GATE_SIDES = ("top", "bottom", "left", "right")
 """Sides of the gate opening (as seen flying along the gate normal)."""
 
