@@ -22,9 +22,9 @@ def summary_line(result) -> str:
     skipped = f"; unchanged: {', '.join(result.skipped)}" if result.skipped else ""
     matched = f"; {result.schema}" if result.schema.startswith("schema of") else ""
     merged = f"; training set (real + synthetic) -> {result.training_set}" if result.training_set else ""
+    report = f"; report {result.report}" if result.report is not None else ""
     return (f"{result.episodes} episodes ({result.frames} frames) -> {result.dataset}; {result.attempts} attempts, "
-            f"rejected: {rejected}; {result.executor} x {result.workers}{skipped}{matched}{merged}; "
-            f"report {result.report}")
+            f"rejected: {rejected}; {result.executor} x {result.workers}{skipped}{matched}{merged}{report}")
 
 
 def main(config, args) -> str:

@@ -55,7 +55,8 @@ class RunResult:
     """Where a run's outputs are and how long each stage took (s)."""
 
     dataset: Path
-    report: Path
+    report: Path | None
+    """``<work>/report/report.json`` (`report_path`); None when the run wrote no report (``--no-report``, ``export``)."""
     episodes: int
     frames: int
     attempts: int

@@ -66,7 +66,7 @@ def run_pipeline(config, workers: int | None = None, ray_address: str | None = N
     skipped = [name for name, r in results.items() if not (ran_episodes if name == "episodes" else r.ran)]
     chosen = list(episodes.summary["chosen"])
     outcomes = read_journal(BatchPaths.of(config))
-    result = RunResult(dataset=dataset, report=report_path(config.work_path), episodes=len(chosen),
+    result = RunResult(dataset=dataset, report=report_path(config.work_path) if report else None, episodes=len(chosen),
                        frames=int(episodes.summary["frames"]), attempts=max(chosen) + 1 if chosen else 0,
                        rejected=rejected_reasons(outcomes),
                        stage_seconds=seconds, skipped=skipped,

@@ -139,11 +139,14 @@ def test_synthesis_table_and_report(ci_tiny_run, dataset):
     assert set(report["episode_step_seconds"]) == {"trajectory", "render", "composite", "encode"}
 
 
-def test_rerun_with_unchanged_inputs_skips(run_cli, ci_tiny_run):
+def test_rerun_with_unchanged_inputs_skips(run_cli, ci_tiny_run, capsys):
     stamp = ci_tiny_run / "dataset" / "stage.json"
     before = stamp.stat().st_mtime_ns
+    capsys.readouterr()
     assert run_cli("run", "--config", "ci_tiny", f"work_dir={ci_tiny_run}", "--no-report") == 0
     assert stamp.stat().st_mtime_ns == before
+    line = capsys.readouterr().out.strip().splitlines()[-1]
+    assert line.startswith("run: 3 episodes") and "report" not in line  # --no-report: no report path printed
 
 
 def test_tiny_act_policy_trains_on_the_dataset(ci_tiny_run, dataset):
