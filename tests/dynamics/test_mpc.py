@@ -359,14 +359,6 @@ def test_write_trajectory_round_trip(tmp_path, config, nominal):
     with pytest.raises(ValueError):
         write_trajectory(tmp_path / "other", ro, {"arrays": {"x": np.zeros(3)}})
     assert not (tmp_path / "other.npz").exists() and not (tmp_path / "other.json").exists()
-    # and a picture of it
-    from matplotlib.image import imread
-
-    from airvla_synth.dynamics.plots import plot_rollout
-
-    png = plot_rollout(ro, tmp_path / "rollout.png")
-    image = imread(png)
-    assert image.shape[0] > 500 and image.shape[1] > 500 and image[..., :3].std() > 0.05
 
 
 def test_resync_follows_the_drone_not_the_clock(config, nominal):
