@@ -73,7 +73,7 @@ def _load_wheel_tbb() -> None:
     it into ``<prefix>/lib``, off that path in a virtual environment). Loading it here by full path,
     before numba starts its threads, lets numba's own lookup by name find it. Nothing is done where
     numba's threads already run, where ``NUMBA_THREADING_LAYER`` names omp or workqueue (the user's choice), or
-    where no such file exists (numba then uses OpenMP, as before).
+    where no such file exists (numba then uses GNU OpenMP).
 
     Why TBB (``airvla_synth/render/README.md``, "Threads"): on a virtual machine a GNU OpenMP region
     under ``OMP_WAIT_POLICY=PASSIVE`` first wakes a sleeping thread (80-150 us here, twice per frame),
@@ -416,7 +416,7 @@ def _project(columns, opac, qmax, colors0, sh, deg, R, t, campos, fx, fy, cx, cy
     Gaussian of block b is written at slot ``b * _BLOCK + k`` (so slots increase with the Gaussian's
     index) and ``vcount[b]`` counts them. ``rec`` [N, 16] float32, one 64-byte line per Gaussian:
     u, v (px), conic A B C (1/px^2), opacity, r g b, camera z (m), the inclusive pixel box j0 j1 i0 i1
-    (the float32 values are those the previous kernel stored, so the images match it); ``zkey``:
+    (float32); ``zkey``:
     camera z as float32, the sort key; ``trange``: the box's
     tile range packed as tx0 | tx1 << 16 | ty0 << 32 | ty1 << 48. ``window`` (X0, X1, Y0, Y1): only
     Gaussians reaching pixel columns [X0, X1) and rows [Y0, Y1) are kept, their boxes clipped to it
