@@ -45,10 +45,9 @@ COURSE_BOOST = 3.0
 COURSE_FALLOFF_M = 1.2
 ROOM_SPECKLE = 0.5
 """Per-Gaussian brightness grain of the room surfaces, U(1 -/+ this). Together with feature sizes
-tied to the grid spacing, COLMAP registered 48/48 walk-through frames of ci_tiny (128 x 96 px) for
-6 of 6 texture seeds at 0.35 with the old 0.75-spacing discs (see splats/README.md for the measurements
-without); with the smaller `ROOM_IN_PLANE_SCALE` discs 0.5 gave ci_tiny (seed 2) 48/48 and gate_left
-80/80 with rotations 0.22 deg mean / 0.49 max (0.35: 0.24 / 0.51)."""
+tied to the grid spacing, COLMAP registers every walk-through frame: with the `ROOM_IN_PLANE_SCALE` discs,
+0.5 gives ci_tiny (128 x 96 px, texture seed 2) 48/48 and gate_left 80/80 with rotations 0.22 deg mean /
+0.49 max (0.35: 0.24 / 0.51; splats/README.md has the measurements without the grain)."""
 TILE_M = 0.75
 """Room surfaces are split into tiles of at most this size, each with its own density."""
 ROOM_IN_PLANE_SCALE = 0.6
