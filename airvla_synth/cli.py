@@ -14,6 +14,7 @@ import sys
 import time
 import traceback
 
+from airvla_synth import __version__
 from airvla_synth.config import load_config
 from airvla_synth.errors import InputError
 
@@ -61,6 +62,7 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
         description="Synthetic LeRobot episodes for aerial manipulators from Gaussian splats.",
         epilog="Config: configs/default.yaml <- --config <- key=value (dotted keys, e.g. mpc.horizon=40).",
     )
+    parser.add_argument("--version", action="version", version=f"airvla-synth {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name, (module, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
@@ -77,8 +79,10 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
 def _add_common(p: argparse.ArgumentParser, before_overrides=None) -> None:
     """``--config`` and the ``key=value`` overrides; ``before_overrides(p)`` adds a command's own arguments
     in between."""
+    p.set_defaults(_parser=p)  # the parser whose usage this command's errors print
     p.add_argument("--config", default=None,
-                   help="config file or name under configs/ (default: configs/default.yaml only)")
+                   help="config file or name under configs/, or a scene's name or folder with no config of its own "
+                        "(that scene with the defaults; default: configs/default.yaml only)")
     if before_overrides is not None:
         before_overrides(p)
     p.add_argument("overrides", nargs="*", metavar="key=value", help="config overrides")
@@ -89,11 +93,14 @@ def main(argv: list[str] | None = None) -> int:
 
     argv = sys.argv[1:] if argv is None else list(argv)
     parser = build_parser(argv)
-    # key=value overrides may also follow the options (argparse takes positionals in one run only)
-    args, extra = parser.parse_known_args(argv)
-    unknown = [a for a in extra if a.startswith("-") or "=" not in a]
-    if unknown:
-        parser.error(f"unrecognized arguments: {' '.join(unknown)}")
+    try:
+        # key=value overrides may also follow the options (argparse takes positionals in one run only)
+        args, extra = parser.parse_known_args(argv)
+        unknown = [a for a in extra if a.startswith("-") or "=" not in a]
+        if unknown:  # the subcommand's usage, not the top level's
+            getattr(args, "_parser", parser).error(f"unrecognized arguments: {' '.join(unknown)}")
+    except SystemExit as exc:  # argparse's --help, --version (0) and usage errors (2)
+        return exc.code if isinstance(exc.code, int) else 2
     args.overrides = [*getattr(args, "overrides", []), *extra]
     start = time.perf_counter()
     label = " ".join([args.command, *([args.action] if getattr(args, "action", None) else [])])
