@@ -1,7 +1,8 @@
 """Typed, layered configuration.
 
 Layers, later wins: ``configs/default.yaml`` <- the ``--config`` file (``configs/<name>.yaml``
-or any path) <- ``key=value`` arguments (dotted keys, YAML values). Every default lives in
+or any path; a scene's name or folder with no config file of its own stands for ``scene=<it>``) <-
+``key=value`` arguments (dotted keys, YAML values). Every default lives in
 ``configs/default.yaml`` and nowhere else: the dataclasses below declare types and ranges
 only. Unknown keys, wrong types and out-of-range values raise `InputError` naming the
 file (or "command line") and the dotted field.
@@ -55,7 +56,9 @@ DEFAULT_CONFIG = CONFIG_DIR / "default.yaml"
 
 
 def resolve_config_path(config: str | Path | None) -> Path | None:
-    """A ``--config`` argument: a path, or a name under ``configs/`` (``gate_left``)."""
+    """A ``--config`` argument: a path, or a name under ``configs/`` (``gate_left``); None for no argument and
+    for the name (or path) of a scene that has no config file of its own (`load_config` then runs that scene
+    with the defaults, so ``--config my_room`` works for a scene ``scene init`` wrote)."""
     if config is None:
         return None
     path = Path(config)
@@ -64,7 +67,10 @@ def resolve_config_path(config: str | Path | None) -> Path | None:
     named = CONFIG_DIR / f"{config}.yaml"
     if named.is_file():
         return named
-    raise InputError("config file not found", path)
+    if find_scene(str(config)) is not None:
+        return None
+    raise InputError(f"config file not found: neither {path}, {named} nor a scene {config!r} "
+                     f"(scenes/{config}/scene.yaml) exists", path)
 
 
 @dataclass(frozen=True)
@@ -164,6 +170,8 @@ def load_config(config: str | Path | None = None, overrides: typing.Sequence[str
     if path is not None:
         merged = merge_layers(merged, read_yaml(path), origins, str(path))
         sources.append(str(path))
+    elif config is not None:  # a scene without a config file: that scene, the defaults
+        merged = merge_layers(merged, {"scene": str(config)}, origins, f"--config {config}")
     for text in overrides:
         key, value = parse_override(text)
         merged = merge_layers(merged, nest_key(key, value), origins, COMMAND_LINE)
