@@ -79,7 +79,7 @@ def evaluate_stage(config, force: bool = False, progress: bool = True) -> StageR
     name = evaluation_name(config)
     kind = policy_kind(cfg.policy)
     images = bool(policy.needs_images or cfg.video)
-    assets = load_run_assets(config, images=images)
+    assets = load_run_assets(config, images=images, progress=progress)  # makes the splat and library if need be
 
     def build(out: Path) -> dict:
         start = time.perf_counter()

@@ -1,7 +1,7 @@
 """``run``: every stage end to end, each skipped when its inputs are unchanged.
 
-1. ``capture``, ``colmap`` (a capture scene, or any scene given ``capture=``, without a ``splat``
-   override) and ``splat``
+1. the room (`airvla_synth.stages.room.room_splat`): ``capture``, ``colmap`` (a capture scene, or any scene
+   given ``capture=``, without a ``splat`` override) and ``splat``
    (`airvla_synth.stages.splat`: procedural, a PLY, or training from the COLMAP model);
    then ``scene_check`` (`airvla_synth.stages.scene_check`: the scene spec against that splat; a
    disagreeing spec stops the run with exit status 2 naming the field; ``scene_check.enabled: false``
@@ -24,15 +24,12 @@ from airvla_synth.artifacts import StageResult
 from airvla_synth.export.schema import dataset_schema
 from airvla_synth.randomize.seeds import seed_sources
 from airvla_synth.scene.spec import load_scene
-from airvla_synth.stages.capture import capture_stage
-from airvla_synth.stages.colmap import colmap_stage
 from airvla_synth.stages.episodes import BatchPaths, episodes_stage, read_journal, rejected_reasons, shard_paths
 from airvla_synth.stages.gripper_library import gripper_library_stage, library_path
 from airvla_synth.stages.merge import merge_stage, training_set_stage
 from airvla_synth.stages.report import RunResult, report_path, report_stage
-from airvla_synth.stages.scene_check import require_agreement, scene_check_stage
+from airvla_synth.stages.room import room_splat
 from airvla_synth.stages.seeds import seeds_stage
-from airvla_synth.stages.splat import SPLAT_NAME, splat_stage
 
 
 def run_pipeline(config, workers: int | None = None, ray_address: str | None = None, progress: bool = True,
@@ -47,12 +44,7 @@ def run_pipeline(config, workers: int | None = None, ray_address: str | None = N
         seconds[name] = time.perf_counter() - start
         return out
 
-    if not config.splat and (config.capture or load_scene(config.scene).splat.kind == "capture"):
-        timed("capture", lambda: capture_stage(config, progress))
-        timed("colmap", lambda: colmap_stage(config, progress))
-    splat = timed("splat", lambda: splat_stage(config, progress)).path / SPLAT_NAME
-    if config.scene_check.enabled:  # a wrong scene.yaml stops here, not after hours of rendering
-        require_agreement(config, timed("scene_check", lambda: scene_check_stage(config, progress, splat)))
+    splat = room_splat(config, progress, timed)  # capture, colmap, splat, scene_check
     library = library_path(timed("gripper_library", lambda: gripper_library_stage(config, progress=progress)))
     if seed_sources(config.seeds, load_scene(config.scene)):
         timed("seeds", lambda: seeds_stage(config))

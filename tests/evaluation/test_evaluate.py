@@ -173,6 +173,25 @@ def test_a_video_shows_the_schemas_cameras_at_their_sizes(run_cli, room_work_dir
     assert frames[0].shape == (24, 72, 3)  # front 40 x 24 | wrist 32 x 20 (padded below)
 
 
+def test_evaluate_makes_the_splat_scene_check_and_library_it_renders_with(run_cli, room_assets, tmp_path):
+    """A work folder with nothing in it: evaluate runs the splat stage (here importing a PLY), the scene check
+    and the gripper-library stage itself, then flies; no dataset is made."""
+    from airvla_synth.splats.ply import load_ply, save_ply
+
+    ply = tmp_path / "room.ply"
+    save_ply(room_assets.gaussians, ply)
+    work = tmp_path / "new"
+    rc = run_cli("evaluate", "--config", "ci_tiny", f"work_dir={work}", f"splat={ply}", "policy=hover", "episodes=1",
+                 "name=fresh", "sim.max_episode_s=0.3", "evaluate.video=true", "--no-progress")
+    assert rc == 0
+    assert load_ply(work / "splat" / "splat.ply").means.shape == room_assets.gaussians.means.shape
+    check = json.loads((work / "scene_check" / "report.json").read_text())
+    assert not check["failures"], check["failures"]
+    assert (work / "gripper_library" / "library.npz").is_file() and not (work / "dataset").exists()
+    doc = json.loads((work / "eval" / "fresh" / "eval.json").read_text())
+    assert doc["episodes_flown"] == 1 and (work / "eval" / "fresh" / doc["episodes"][0]["video"]).is_file()
+
+
 # ----------------------------------------------------------------------------- statistics
 def test_wilson_interval_matches_published_values():
     # Newcombe (1998), Table I (95 %): 81/263 -> 0.2553-0.3662; 15/148 -> 0.0624-0.1605; 0/20 -> 0-0.1611; 1/29

@@ -10,8 +10,10 @@ this one registers `AirvlaEnvConfig` under ``--env.type=airvla``::
 
 The env is `airvla_synth.sim.AirvlaEnv` of the airvla_synth config ``--env.config`` (a name under
 ``configs/`` or a path; default ``configs/<scene>.yaml`` when it exists) with ``--env.overrides``
-(``key=value`` strings) layered on top, rendering from the splat and gripper library that
-``airvla-synth run`` left in ``--env.work_dir`` (default ``outputs/<scene>``). It speaks the dataset schema
+(``key=value`` strings) layered on top, rendering from the splat and gripper library in ``--env.work_dir``
+(default ``outputs/<scene>``): those an ``airvla-synth run`` left there, or made there by the same stages
+when missing (`airvla_synth.stages.sim_assets.make_run_assets`: the splat, the scene check, the gripper
+library; not the dataset). It speaks the dataset schema
 that run's export writes (`airvla_synth.export.schema.dataset_schema`: the default layout, or with
 ``export.match`` the matched dataset's): its features are that dataset's (same keys, per-camera image sizes,
 state and action sizes; a camera mapped to null is absent). Episode seeds are attempt
@@ -140,9 +142,13 @@ class AirvlaEnvConfig(EnvConfig):
 
     def create_envs(self, n_envs: int, use_async_envs: bool = False):
         """``{"airvla": {0: VectorEnv}}`` of ``n_envs`` envs (AsyncVectorEnv when asked and n_envs > 1); a
-        finished sub-env is frozen (LeRobot's `freeze_after_episode_end`) instead of starting a new episode."""
+        finished sub-env is frozen (LeRobot's `freeze_after_episode_end`) instead of starting a new episode. The
+        splat and gripper library are made here first when the work folder lacks them, once for all envs."""
         from airvla_synth.export.lerobot_compat import freeze_after_episode_end  # lazy: airvla_synth on first env
+        from airvla_synth.stages.sim_assets import make_run_assets  # lazy: the stages, only when envs are made
 
+        make_run_assets(airvla_config(self.scene, self.config, self.work_dir, self.resolution, self.overrides,
+                                      self.action_meaning))
         factory = functools.partial(make_airvla_env, **self.gym_kwargs)
         fns = [freeze_after_episode_end(factory) for _ in range(n_envs)]
         mode = gym.vector.AutoresetMode.SAME_STEP
