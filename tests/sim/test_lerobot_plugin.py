@@ -10,6 +10,7 @@ from __future__ import annotations
 import importlib.metadata
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -187,6 +188,18 @@ def test_scene_defaults_to_the_configured_one(plugin, room_work_dir, tmp_path):
         assert vec.envs[0].unwrapped.scene.name == "ci_tiny"
     finally:
         vec.close()
+
+
+def test_an_empty_work_folder_gets_the_library_it_renders_with(plugin, room_work_dir, tmp_path):
+    """``--env.work_dir`` holding a splat but no gripper library: create_envs makes the library (the gripper-library
+    stage) once, before the envs, and the env renders the composited downward view with it."""
+    work = tmp_path / "work"
+    (work / "splat").mkdir(parents=True)
+    shutil.copy(room_work_dir / "splat" / "splat.ply", work / "splat" / "splat.ply")
+    cfg = plugin("airvla", scene="ci_tiny", work_dir=str(work), resolution=32)
+    batch, frame = _fly_a_few_frames(cfg)
+    assert (work / "gripper_library" / "library.npz").is_file() and (work / "gripper_library" / "stage.json").is_file()
+    assert frame.shape[0] == 32 and frame.std() > 0.02 and not (work / "dataset").exists()
 
 
 def test_a_wrong_option_or_key_is_named(plugin, tmp_path):
