@@ -1,5 +1,7 @@
 # airvla_synth: `make synth SCENE=gate_left` and `make test` do all set-up themselves.
 SHELL := /bin/bash
+# SCENE: a config under configs/ (gate_left, ci_tiny, ...), or a scene under scenes/ with no config of its own
+# (one `airvla-synth scene init` wrote), run with the defaults.
 SCENE ?= gate_left
 VENV ?= .venv
 ARGS ?=
