@@ -1,7 +1,8 @@
 """What the env renders from: the scene spec, the room splat and the gripper library (values).
 
-`airvla_synth.stages.sim_assets.load_run_assets(config)` reads them from a finished run's work
-folder, so that the env flies in the same room and composites the same gripper as the dataset.
+`airvla_synth.stages.sim_assets.load_run_assets(config)` reads them from the run's work folder (making them
+there by their stages first when it lacks them), so that the env flies in the same room and composites the
+same gripper as the dataset.
 """
 
 from __future__ import annotations
