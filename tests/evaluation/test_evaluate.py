@@ -182,7 +182,8 @@ def test_evaluate_makes_the_splat_scene_check_and_library_it_renders_with(run_cl
     save_ply(room_assets.gaussians, ply)
     work = tmp_path / "new"
     rc = run_cli("evaluate", "--config", "ci_tiny", f"work_dir={work}", f"splat={ply}", "policy=hover", "episodes=1",
-                 "name=fresh", "sim.max_episode_s=0.3", "evaluate.video=true", "--no-progress")
+                 "name=fresh", "sim.max_episode_s=0.3", "evaluate.video=true", "--no-progress",
+                 "scene_check.views=3", "scene_check.resolution=64", "compositing.frames=5")  # a cheaper check, library
     assert rc == 0
     assert load_ply(work / "splat" / "splat.ply").means.shape == room_assets.gaussians.means.shape
     check = json.loads((work / "scene_check" / "report.json").read_text())

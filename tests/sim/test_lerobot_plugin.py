@@ -196,7 +196,7 @@ def test_an_empty_work_folder_gets_the_library_it_renders_with(plugin, room_work
     work = tmp_path / "work"
     (work / "splat").mkdir(parents=True)
     shutil.copy(room_work_dir / "splat" / "splat.ply", work / "splat" / "splat.ply")
-    cfg = plugin("airvla", scene="ci_tiny", work_dir=str(work), resolution=32)
+    cfg = plugin("airvla", scene="ci_tiny", work_dir=str(work), resolution=32, overrides=["compositing.frames=5"])
     batch, frame = _fly_a_few_frames(cfg)
     assert (work / "gripper_library" / "library.npz").is_file() and (work / "gripper_library" / "stage.json").is_file()
     assert frame.shape[0] == 32 and frame.std() > 0.02 and not (work / "dataset").exists()
