@@ -6,8 +6,8 @@ that is gone), and every key is read by some code of the package.
 ``airvla_synth/`` or the env plugin, outside the sections' own ``validate`` methods, reads that field as an
 attribute of that section: ``config.train.threads``, ``cfg.threads`` with ``cfg: TrainConfig`` a parameter, or
 ``cc.backend`` after ``cc = config.compositing``. A field name that no other key has may be read from anything
-(``x.qp_iter_max``). A key only digested (``dataclasses.asdict(config.render)`` in a stage's inputs) or only
-checked is read by nothing.
+(``x.qp_iter_max``); a section's own method (not ``validate``) reads its fields as ``self.<field>``. A key only
+digested (``dataclasses.asdict(config.render)`` in a stage's inputs) or only checked is read by nothing.
 """
 
 from __future__ import annotations
@@ -83,10 +83,15 @@ def attribute_reads(sources=SOURCES, classes: dict[str, str] | None = None) -> s
         for path in sorted(root.rglob("*.py")):
             tree = ast.parse(path.read_text(), str(path))
             scopes = [tree, *(f for f in ast.walk(tree) if isinstance(f, (ast.FunctionDef, ast.AsyncFunctionDef)))]
+            methods = {id(f): classes[c.name] for c in ast.walk(tree)
+                       if isinstance(c, ast.ClassDef) and c.name in classes
+                       for f in c.body if isinstance(f, ast.FunctionDef) and f.args.args}
             for scope in scopes:
                 if getattr(scope, "name", None) == "validate":
                     continue
                 bound: dict[str, str] = {}
+                if id(scope) in methods:  # a section's own method (a property such as image_size): self is it
+                    bound[scope.args.args[0].arg] = methods[id(scope)]
                 if not isinstance(scope, ast.Module):
                     for arg in [*scope.args.posonlyargs, *scope.args.args, *scope.args.kwonlyargs]:
                         named = [classes[n] for n in _annotation_names(arg.annotation) if n in classes]
@@ -135,15 +140,8 @@ def test_every_key_of_default_yaml_has_a_line_in_configuration_md():
     assert not sorted(documented - keys), f"lines of {DOC} for keys {DEFAULT_CONFIG} does not have"
 
 
-UNREAD_UNTIL_REMOVED = {"mpc.qp_solver": "one value, read by nothing: its removal is under way with the typed "
-                                        "config sections (delete this entry and its line in docs/configuration.md "
-                                        "with the key)"}
-"""Keys known to be read by nothing whose removal is pending, each with why; the test fails once one is gone (or
-read), so the entry goes with it."""
-
-
 def test_every_key_of_default_yaml_is_read_by_the_package():
-    assert unread_keys(config_keys(), attribute_reads()) == sorted(UNREAD_UNTIL_REMOVED)
+    assert unread_keys(config_keys(), attribute_reads()) == []
 
 
 def _planted() -> tuple[type, dict]:

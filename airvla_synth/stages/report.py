@@ -56,7 +56,8 @@ class RunResult:
 
     dataset: Path
     report: Path | None
-    """``<work>/report/report.json`` (`report_path`); None when the run wrote no report (``--no-report``, ``export``)."""
+    """``<work>/report/report.json`` (`report_path`); None when the run wrote no report (``--no-report``,
+    ``export``)."""
     episodes: int
     frames: int
     attempts: int
