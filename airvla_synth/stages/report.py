@@ -24,6 +24,7 @@ import numpy as np
 from airvla_synth.artifacts import (
     StageInputs,
     StageResult,
+    atomic_write_bytes,
     atomic_write_json,
     read_stamp,
     run_stage,
@@ -231,8 +232,17 @@ def report_document(config, result: RunResult, chosen: list[int], outcomes, reco
 
 
 def report_path(work: Path) -> Path:
-    """Where a run's ``report.json`` is: ``<work>/report/report.json``."""
-    return Path(work) / REPORT_DIR / REPORT_NAME
+    """Where a run's ``report.json`` is published: ``<work>/report.json`` (the run's artifact, beside the
+    dataset; `publish_report` copies it there from the report stage's own ``<work>/report/report.json``)."""
+    return Path(work) / REPORT_NAME
+
+
+def publish_report(work: Path) -> Path:
+    """Copy the report stage's ``<work>/report/report.json`` to `report_path` (atomically) and return it.
+    Called by the run chain, which owns ``<work>``; the report stage writes only inside ``<work>/report/``."""
+    target = report_path(work)
+    atomic_write_bytes(target, (Path(work) / REPORT_DIR / REPORT_NAME).read_bytes())
+    return target
 
 
 def report_stage(config, result: RunResult, chosen: list[int], splat: Path, library: Path,

@@ -13,7 +13,8 @@
    dataset per accepted attempt, over the driver / processes / Ray, resumable);
 4. ``merge``: the chosen shards merged into ``<work>/dataset`` (`airvla_synth.stages.merge`), and
    with ``export.merge_with`` ``training_set``: the real dataset and it merged into ``<work>/training_set``;
-5. ``report``: ``<work>/report/`` (``report.json`` and PNGs, `airvla_synth.stages.report`).
+5. ``report``: ``<work>/report/`` (``report.json`` and PNGs, `airvla_synth.stages.report`); ``report.json`` is
+   then published at ``<work>/report.json``.
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ from airvla_synth.scene.spec import load_scene
 from airvla_synth.stages.episodes import BatchPaths, episodes_stage, read_journal, rejected_reasons, shard_paths
 from airvla_synth.stages.gripper_library import gripper_library_stage, library_path
 from airvla_synth.stages.merge import merge_stage, training_set_stage
-from airvla_synth.stages.report import RunResult, report_path, report_stage
+from airvla_synth.stages.report import RunResult, publish_report, report_path, report_stage
 from airvla_synth.stages.room import room_splat
 from airvla_synth.stages.seeds import seeds_stage
 
@@ -72,4 +73,5 @@ def run_pipeline(config, workers: int | None = None, ray_address: str | None = N
         timed("report", lambda: report_stage(config, result, chosen, splat, library, depends))
         if not results["report"].ran:
             result.skipped.append("report")
+        publish_report(config.work_path)
     return result

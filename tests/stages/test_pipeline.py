@@ -34,6 +34,7 @@ def columns(dataset):
 
 def test_features_counts_and_dtypes(dataset, ci_tiny_config, ci_tiny_run):
     report = json.loads((ci_tiny_run / "report" / "report.json").read_text())
+    assert json.loads((ci_tiny_run / "report.json").read_text()) == report  # the design's <work>/report.json
     assert dataset.num_episodes == ci_tiny_config.episodes == report["episodes"] == 3
     assert dataset.fps == ci_tiny_config.fps == 10
     assert len(dataset) == report["frames"]
