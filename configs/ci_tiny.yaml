@@ -2,14 +2,16 @@
 scene: ci_tiny
 episodes: 3
 resolution: 64
-walkthrough:
-  frames: 48
-  resolution: 128x96
+walkthrough:                # 64 frames at 128 x 96, the loop 0.91-1.95 m high (default 0.91-1.56 m): the check
+  frames: 64                # looks at the table, object and bin from above (25-70 deg), and from 1.56 m the
+  resolution: 128x96        # capture saw the table top 3 px tall at 64 x 48, so its depth came out of the
+  height_range: [0.35, 0.75]  # training's chaos (the same images gave 86 % within for one seed, 49 % for another)
 colmap:
   threads: 1                  # deterministic: multi-threaded mapping under load returns another (equally good) model
-train:                      # ~1 min on 2 idle CPU cores at 64 x 48 (the 128 x 96 capture, halved); a short
-  iterations: 700             # run, so faster learning rates and densification than 3DGS' 30k schedule
-  resolution_scale: 0.5
+train:                      # ~80 CPU s (1 thread) at 96 x 72 = the 128 x 96 capture x 0.75; a short run, so faster
+  iterations: 700             # learning rates and densification than 3DGS' 30k schedule. 96 x 72, not 64 x 48: there
+  resolution_scale: 0.75      # a 7 cm gate bar is ~2 px wide and comes out semi-transparent, so the expected depth
+                              # mixes it with the wall behind (one seed: the gate 59 % within, a bar 25 %; 84 % at 96 x 72)
   threads: 1                # deterministic (torch's multi-threaded CPU scatter-add changes the summation order); as fast as 2 here
   sh_degree: 0                # the procedural room is view-independent
   background: fixed
@@ -26,14 +28,13 @@ train:                      # ~1 min on 2 idle CPU cores at 64 x 48 (the 128 x 9
     grad_threshold: 1.0e-4
     reset_every: 0            # too short a run to recover from an opacity reset
     max_gaussians: 6000
-scene_check:                # this splat (6000 Gaussians, 700 iterations at 64 x 48) is geometrically coarse: at
-  depth_tolerance_m: 0.25   # the declared objects its median |depth error| is 8-15 cm (gate 85 mm, table 153,
-  min_within_fraction: 0.35 # object 139, bin 108; at 0.25 m: 81 / 71 / 65 / 91 % of pixels within), so the check
-  max_offset_m: 0.15        # here only catches gross errors (a gate or table 0.3 m off: caught); the default
-  max_size_m: 0.15          # 5 cm tolerance is for a splat trained in full (the procedural rooms: 6-13 mm).
-                            # 0.35, not 0.5: the training is chaotic at this size: capture renders differing in
-                            # 35 of 1.8M uint8 values (1 LSB, a renderer change) gave the penguin 44 % / 373 mm
-                            # instead of 63 % / 124 mm (gate 84 %, table 80 %, bin 95 % both times)
+scene_check:                # this splat (6000 Gaussians, 700 iterations at 96 x 72) is geometrically coarse: at the
+  depth_tolerance_m: 0.25   # declared objects its median |depth error| is 6-12 cm (always behind the declared surface:
+  min_within_fraction: 0.6  # semi-transparent Gaussians), so the check here only catches gross errors (a gate or table
+  max_offset_m: 0.15        # 0.3 m off: caught); the default 5 cm tolerance is for a splat trained in full (the
+  max_size_m: 0.15          # procedural rooms: 6-13 mm). At 0.25 m the fraction within is the default 0.6; the object
+                            # cannot pass much more: the penguin does not fill its declared cylinder (the procedural
+                            # splat itself: 83 %). Seeds 0-9, host CPU and NUMBA_CPU_NAME=generic: bench/ci_tiny_seeds.py
   max_yaw_deg: 10.0
   floor_warn_deg: 8.0       # its floor is ~130 of 2,597 opaque centres within 3 cm: the RANSAC fit's tilt spreads
                             # over 0.5-7.6 deg with the sampling alone (10 seeds x 3 point orders of one trained
