@@ -238,9 +238,9 @@ def test_train_stage_missing_colmap_is_exit_2(run_cli, tmp_path, capsys):
 
 CI_TINY_MIN_HOLDOUT_PSNR_DB = 20.0
 """Floor of the ci_tiny splat's held-out PSNR. Its training is chaotic (another CPU's 1-LSB rounding trains
-another splat), so it is checked for quality, not compared with a recording: 23.4 dB on the AVX-512 machine,
-23.6 dB under ``NUMBA_CPU_NAME=generic ATEN_CPU_CAPABILITY=default`` (700 iterations at 64 x 48); the floor
-leaves 3 dB to another CPU's splat."""
+another splat), so it is checked for quality, not compared with a recording: 24.7-25.2 dB on an AVX-512 machine,
+24.6-25.0 dB under ``NUMBA_CPU_NAME=generic ATEN_CPU_CAPABILITY=default`` (seeds 0-5, 700 iterations at 96 x 72);
+the floor leaves 4 dB to another CPU's splat."""
 
 
 def test_ci_tiny_trained_splat(ci_tiny_splat, run_cli, capsys):
@@ -248,7 +248,7 @@ def test_ci_tiny_trained_splat(ci_tiny_splat, run_cli, capsys):
 
     splat_dir = ci_tiny_splat / "splat"
     report = json.loads((splat_dir / "train_report.json").read_text())
-    assert report["holdout_views"] >= 4 and report["resolution"][0] == 64
+    assert report["holdout_views"] >= 4 and report["resolution"] == [96, 72]
     assert report["holdout_psnr"] >= CI_TINY_MIN_HOLDOUT_PSNR_DB, report["holdout_psnr"]
     g = load_ply(splat_dir / "splat.ply")
     assert len(g) == report["gaussians"]
