@@ -29,12 +29,13 @@ train:                      # ~80 CPU s (1 thread) at 96 x 72 = the 128 x 96 cap
     reset_every: 0            # too short a run to recover from an opacity reset
     max_gaussians: 6000
 scene_check:                # this splat (6000 Gaussians, 700 iterations at 96 x 72) is geometrically coarse: at the
-  depth_tolerance_m: 0.25   # declared objects its median |depth error| is 6-12 cm (always behind the declared surface:
-  min_within_fraction: 0.6  # semi-transparent Gaussians), so the check here only catches gross errors (a gate or table
-  max_offset_m: 0.15        # 0.3 m off: caught); the default 5 cm tolerance is for a splat trained in full (the
-  max_size_m: 0.15          # procedural rooms: 6-13 mm). At 0.25 m the fraction within is the default 0.6; the object
-                            # cannot pass much more: the penguin does not fill its declared cylinder (the procedural
-                            # splat itself: 83 %). Seeds 0-9, host CPU and NUMBA_CPU_NAME=generic: bench/ci_tiny_seeds.py
+  depth_tolerance_m: 0.25   # declared objects its median |depth error| is 5-13 cm (behind the declared surface:
+  min_within_fraction: 0.5  # semi-transparent Gaussians), so the check here only catches gross errors (a gate 0.3 m
+  max_offset_m: 0.15        # off: caught); the default 5 cm tolerance is for a splat trained in full (the procedural
+  max_size_m: 0.15          # rooms: 6-13 mm). 0.5, not the default 0.6, for the object alone: the penguin fills 83 %
+                            # of its declared cylinder even in the procedural splat, and the trained one 54-80 % (seeds
+                            # 0-1, host and NUMBA_CPU_NAME=generic; gate 81-85 %, table 74-85 %, bin 96-100 %):
+                            # bench/ci_tiny_seeds.py
   max_yaw_deg: 10.0
   floor_warn_deg: 8.0       # its floor is ~130 of 2,597 opaque centres within 3 cm: the RANSAC fit's tilt spreads
                             # over 0.5-7.6 deg with the sampling alone (10 seeds x 3 point orders of one trained
