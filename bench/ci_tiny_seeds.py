@@ -81,7 +81,9 @@ def run_one(seed: int, target: str, episodes: int, root: Path, overrides: list[s
         doc = json.loads(report.read_text())
         row["scene_check_passed"] = doc["passed"]
         row["objects"] = {name: {"within": o["within_tolerance"], "median_abs_m": o["median_abs_error_m"],
-                                 "signed_median_m": o["signed_median_error_m"], "passed": o["passed"]}
+                                 "signed_median_m": o["signed_median_error_m"], "passed": o["passed"],
+                                 "parts": {p["name"]: {"pixels": p["pixels"], "within": p["within"]}
+                                           for p in o["parts"]} if name == "gate" else None}
                           for name, o in doc["objects"].items()}
         fit = doc["floor"]["fit"]
         row["floor"] = {"passed": doc["floor"]["passed"], "tilt_deg": fit and fit["tilt_deg"]}
@@ -96,8 +98,17 @@ def run_one(seed: int, target: str, episodes: int, root: Path, overrides: list[s
     return row
 
 
+def worst_gate_part(row: dict, min_pixels: int = 50) -> tuple[str, float] | None:
+    """(name, fraction within) of the gate's worst bar or post among those the check judges alone (at least
+    ``min_pixels`` pixels: ``scene_check.min_part_pixels``)."""
+    parts = (row["objects"].get("gate") or {}).get("parts") or {}
+    judged = [(name, p["within"]) for name, p in parts.items() if p["pixels"] >= min_pixels]
+    return min(judged, key=lambda x: x[1]) if judged else None
+
+
 def table(rows: list[dict]) -> str:
-    head = f"{'seed':>4} {'cpu':<8} {'exit':>4} " + " ".join(f"{o:>13}" for o in OBJECTS) + f" {'wall s':>7}"
+    head = (f"{'seed':>4} {'cpu':<8} {'exit':>4} " + " ".join(f"{o:>13}" for o in OBJECTS)
+            + f" {'worst gate part':>18} {'wall s':>7}")
     lines = [head, "-" * len(head)]
     for r in rows:
         cells = []
@@ -106,14 +117,19 @@ def table(rows: list[dict]) -> str:
             cells.append(f"{'n/a':>13}" if v is None else
                          f"{100 * v['within']:5.1f}%/{1000 * v['median_abs_m']:4.0f}mm{'' if v['passed'] else '!'}"
                          .rjust(13))
+        part = worst_gate_part(r)
+        part_cell = f"{part[0]} {100 * part[1]:.0f}%" if part else "n/a"
         lines.append(f"{r['seed']:>4} {r['target']:<8} {r['exit_status']:>4} " + " ".join(cells)
-                     + f" {r['wall_s']:7.0f}")
+                     + f" {part_cell:>18} {r['wall_s']:7.0f}")
     worst = []
     for o in OBJECTS:
         vals = [r["objects"][o]["within"] for r in rows if o in r["objects"]]
         worst.append(f"{100 * min(vals):12.1f}%" if vals else f"{'n/a':>13}")
     lines.append("-" * len(head))
-    lines.append(f"{'worst':>4} {'':<8} {max(r['exit_status'] for r in rows):>4} " + " ".join(worst))
+    parts = [p for p in (worst_gate_part(r) for r in rows) if p]
+    lines.append(f"{'worst':>4} {'':<8} {max(r['exit_status'] for r in rows):>4} " + " ".join(worst)
+                 + (f" {min(parts, key=lambda x: x[1])[0]} {100 * min(p[1] for p in parts):.0f}%".rjust(19)
+                    if parts else ""))
     return "\n".join(lines)
 
 

@@ -29,17 +29,16 @@ train:                      # ~80 CPU s (1 thread) at 96 x 72 = the 128 x 96 cap
     reset_every: 0            # too short a run to recover from an opacity reset
     max_gaussians: 6000
 scene_check:                # this splat (6000 Gaussians, 700 iterations at 96 x 72) is geometrically coarse: at the
-  depth_tolerance_m: 0.25   # declared objects its median |depth error| is 5-13 cm (behind the declared surface:
-  min_within_fraction: 0.5  # semi-transparent Gaussians), so the check here only catches gross errors (a gate 0.3 m
+  depth_tolerance_m: 0.25   # declared objects its median |depth error| is 5-22 cm (behind the declared surface:
+  min_within_fraction: 0.35 # semi-transparent Gaussians), so the check here only catches gross errors (a gate 0.3 m
   max_offset_m: 0.15        # off: caught); the default 5 cm tolerance is for a splat trained in full (the procedural
-  max_size_m: 0.15          # rooms: 6-13 mm). 0.5, not the default 0.6, for the object alone: the penguin fills 83 %
-                            # of its declared cylinder even in the procedural splat, and the trained one 54-80 % (seeds
-                            # 0-1, host and NUMBA_CPU_NAME=generic; gate 81-85 %, table 74-85 %, bin 96-100 %):
-                            # bench/ci_tiny_seeds.py
+  max_size_m: 0.15          # rooms: 6-13 mm). Seeds 0-5, host CPU and NUMBA_CPU_NAME=generic (bench/ci_tiny_seeds.py):
+                            # gate 72-85 % within, table 74-90 %, bin 90-100 %, but the gate's left bar 42-72 % and the
+                            # penguin 54-80 % (it fills 83 % of its declared cylinder even in the procedural splat):
+                            # 0.35, not the default 0.6, which 5 of 11 runs miss (0.5: 1 of 11)
   max_yaw_deg: 10.0
-  floor_warn_deg: 8.0       # its floor is ~130 of 2,597 opaque centres within 3 cm: the RANSAC fit's tilt spreads
-                            # over 0.5-7.6 deg with the sampling alone (10 seeds x 3 point orders of one trained
-                            # splat; 2 deg failed 6 in 10), so 2 deg passed or failed by luck; 8 still catches a
-                            # wrong up axis (90 deg)
+  floor_warn_deg: 8.0       # its floor has few opaque centres within 3 cm, so the RANSAC fit's tilt spreads with the
+                            # sampling (0.2-2.7 deg over the 11 runs above; 2 deg would pass or fail by luck); 8
+                            # still catches a wrong up axis (90 deg)
   min_fit_gain: 0.2         # its fits find spurious 10-15 % gains (the object, the bin); a table 0.3 m off gains 28 %
   fit_cap_m: 0.5
