@@ -11,7 +11,7 @@ PYTHON ?= $(shell for p in python3.13 python3.12; do command -v $$p >/dev/null 2
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install synth test test-all bench lint clean
+.PHONY: install synth test test-all bench bench-closed-loop lint clean
 
 install: $(STAMP)
 
@@ -32,8 +32,20 @@ test: $(STAMP)
 test-all: $(STAMP)
 	$(PY) -m pytest -q -m '' $(ARGS)
 
+# Every CPU bench, one after another; a failing one is reported at the end and does not stop the others.
+# bench/gpu_check.py exits 2 without CUDA: reported as skipped (with its reason, printed by it).
+# Not here: the helper modules (render_baseline_kernel.py, timing.py) and the hours-long closed-loop
+# experiment (`make bench-closed-loop`).
+BENCH_NOT_RUN := bench/render_baseline_kernel.py bench/timing.py bench/closed_loop.py
 bench: $(STAMP)
-	@for b in bench/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+	@failed=; for b in $(filter-out $(BENCH_NOT_RUN),$(sort $(wildcard bench/*.py))); do echo "== $$b"; \
+	  $(PY) $$b; rc=$$?; \
+	  if [ "$$b" = bench/gpu_check.py ] && [ $$rc -eq 2 ]; then echo "== $$b: skipped (no CUDA here, see above)"; \
+	  elif [ $$rc -ne 0 ]; then echo "== $$b: FAILED (exit $$rc)"; failed="$$failed $$b"; fi; done; \
+	  if [ -n "$$failed" ]; then echo "make bench: failed:$$failed"; exit 1; fi; echo "make bench: every CPU bench ran"
+
+bench-closed-loop: $(STAMP)
+	$(PY) bench/closed_loop.py $(ARGS)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check airvla_synth tests bench

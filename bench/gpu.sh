@@ -17,7 +17,7 @@ step() { echo; echo "=== [$((SECONDS - start)) s] $*"; }
 
 step "CUDA"
 if ! "$PY" -c "import sys, torch; sys.exit(0 if torch.cuda.is_available() else 2)"; then
-  echo "gpu.sh: no CUDA device present (torch.cuda.is_available() is False); nothing to check here"
+  echo "gpu.sh: skipped: no CUDA device present (torch.cuda.is_available() is False); the GPU checks need one"
   exit 2
 fi
 

@@ -84,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"wrote {args.write_room}")
     why = cuda_status()
     if why is not None:
-        print(f"gpu_check: {why}; nothing to check here (exit {NO_CUDA_EXIT})")
+        print(f"gpu_check: skipped: {why}; the gsplat checks need CUDA (exit {NO_CUDA_EXIT})")
         return NO_CUDA_EXIT
 
     import torch  # lazy: CUDA present (checked above)
