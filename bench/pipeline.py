@@ -4,13 +4,16 @@ processes, and where the time goes (trajectory, render, composite, encode + writ
 Each worker count runs the batch + merge stages in a fresh work folder (trajectories are flown,
 nothing reused) on the same splat and gripper library, built once beforehand and not timed.
 Ratios are against the first run of the same invocation (``--compare-overlap``: each worker count
-without, then with ``batch.encode_during_render``, the encoders started while the other cameras
-render). Target: >= 1000 episodes/hour on 2 cores (3 cameras, the procedural room).
+without, then with the encoders started while the other cameras render, the episodes stage's
+``encode_during_render``). ``--workers 0`` is the default's auto plan (`airvla_synth.batch.plan`), printed.
+``--threads N`` sets ``batch.worker_threads`` for every row. Target: >= 1000 episodes/hour on 2 cores
+(3 cameras, the procedural room).
 
 The encode step (`write_shard`: the cameras' encoders, parquet, meta, stats, finalize) per frame is
 printed next to the raw codec per frame measured in the same run: PyAV alone encoding the first
-chosen episode's frames (decoded back from its shard) camera after camera, with the codec options
-and thread count the workers used. A frame is a dataset row (one image per camera).
+chosen episode's frames (decoded back from its shard), the three cameras concurrently as `write_shard`
+encodes them (and one after another, for scale), with the codec options and thread count the workers
+used (`bench/write_path.py`'s `raw_encode`). A frame is a dataset row (one image per camera).
 
 ``--tile PLY --gaussians N``: the scene splat is copies of PLY (e.g. a real capture) scaled into a
 grid across the room until about N Gaussians (the render cost of a large real splat), imported through
@@ -62,26 +65,26 @@ def tiled_splat(source, count: int, lo: np.ndarray, hi: np.ndarray):
                      np.tile(source.sh, (copies, 1, 1)))
 
 
-def raw_codec_ms_per_frame(shard: Path, config, threads: int) -> float:
-    """ms per frame PyAV alone takes to encode ``shard``'s first episode (decoded back), camera after camera,
-    with the export's codec options and ``threads`` threads (`export.video.encode_frames`, the plain PyAV loop
-    the write path's encoders run, without the write path around it)."""
+def raw_codec_ms_per_frame(shard: Path, config, threads: int) -> tuple[float, float]:
+    """(concurrent, sequential) ms per frame PyAV alone takes to encode ``shard``'s first episode (decoded
+    back) with the export's codec options and ``threads`` threads each: the cameras concurrently, as
+    `write_shard` encodes them, and one after another (`write_path.raw_encode`, the plain PyAV loop the
+    write path's encoders run, without the write path around it)."""
     import av
+    from write_path import raw_encode  # bench/write_path.py: one definition of the raw codec run
 
     from airvla_synth.export.lerobot import encoder_config
-    from airvla_synth.export.video import VideoSettings, encode_frames
 
-    settings = VideoSettings.from_encoder(encoder_config(config.export), config.fps, threads)
-    seconds, frames = 0.0, 0
+    images = {}
     for path in sorted(shard.rglob("*.mp4")):
         with av.open(str(path)) as container:
-            images = np.stack([f.to_ndarray(format="rgb24") for f in container.decode(video=0)])
-        start = time.perf_counter()
-        encode_frames(images, path.with_name("raw.mp4"), settings)
-        seconds += time.perf_counter() - start
-        path.with_name("raw.mp4").unlink()
-        frames = len(images)
-    return 1000.0 * seconds / max(frames, 1)
+            images[path.parent.name] = np.stack([f.to_ndarray(format="rgb24") for f in container.decode(video=0)])
+    frames = max(len(next(iter(images.values()))), 1)
+    with tempfile.TemporaryDirectory() as folder:
+        encoder = encoder_config(config.export)
+        conc = raw_encode(images, Path(folder), encoder, config.fps, threads, concurrent=True)
+        seq = raw_encode(images, Path(folder), encoder, config.fps, threads, concurrent=False)
+    return 1000.0 * conc / frames, 1000.0 * seq / frames
 
 
 def main() -> None:
@@ -90,7 +93,9 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=None)
     parser.add_argument("--scene", default="gate_left")
     parser.add_argument("--resolution", type=int, default=256)
-    parser.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--workers", type=int, nargs="+", default=[1, 2], help="worker counts, one row each; 0 = auto")
+    parser.add_argument("--threads", type=int, default=0,
+                        help="batch.worker_threads of every row (0 = cores / workers)")
     parser.add_argument("--keep", action="store_true", help="keep the work folders")
     parser.add_argument("--tile", type=Path, default=None, help="a PLY whose copies make the scene splat")
     parser.add_argument("--gaussians", type=int, default=1_000_000, help="with --tile: about this many Gaussians")
@@ -100,13 +105,15 @@ def main() -> None:
     parser.add_argument("--set", nargs="+", default=[], metavar="KEY=VALUE", dest="overrides",
                         help="config overrides for every row, e.g. --set export.vcodec=h264 export.preset=veryfast")
     parser.add_argument("--compare-overlap", action="store_true",
-                        help="each worker count also with batch.encode_during_render=false (run first)")
+                        help="each worker count also with the encoders started after rendering (run first)")
     args = parser.parse_args()
     episodes = args.episodes or (2 if args.quick else 6)
 
     import lerobot.datasets.lerobot_dataset  # noqa: F401 - one-time import, not an episode's cost
 
+    from airvla_synth.batch.plan import plan_workers
     from airvla_synth.config import load_config
+    from airvla_synth.splats.ply import read_header
     from airvla_synth.stages.episodes import BatchPaths, episodes_stage, read_journal, shard_paths
     from airvla_synth.stages.gripper_library import gripper_library_stage, library_path
     from airvla_synth.stages.merge import merge_stage
@@ -142,10 +149,10 @@ def main() -> None:
         work.mkdir()
         shutil.copytree(library_dir, work / "gripper_library")
         config = load_config(args.scene, [*base, f"work_dir={work}", f"splat={splat}", f"batch.workers={workers}",
-                                          f"batch.encode_during_render={str(overlap).lower()}"])
+                                          f"batch.worker_threads={args.threads}"])
         start = time.perf_counter()
         batch = episodes_stage(config, splat, library_path(gripper_library_stage(config, progress=False)),
-                               workers=workers, progress=False)
+                               workers=workers, progress=False, encode_during_render=overlap)
         t_batch = time.perf_counter() - start
         start = time.perf_counter()
         merge_stage(config, shard_paths(config, batch))
@@ -156,12 +163,16 @@ def main() -> None:
         steps["(external view)"] = sum(float(o.timings.get("render_external", 0.0)) for o in outcomes.values())
         frames = sum(outcomes[k].num_frames for k in chosen)
         encode_s = sum(float(outcomes[k].timings.get("encode", 0.0)) for k in chosen)
-        threads = config.batch.worker_threads or max(1, (os.cpu_count() or 1) // workers)
-        raw_ms = raw_codec_ms_per_frame(shard_paths(config, batch)[0], config, threads)
-        rows.append({"workers": workers, "overlap": overlap, "episodes": len(chosen), "attempts": len(outcomes),
+        plan = plan_workers(workers, args.threads, read_header(splat).element("vertex").count)
+        threads = plan.threads
+        raw_ms, seq_ms = raw_codec_ms_per_frame(shard_paths(config, batch)[0], config, threads)
+        if workers == 0:
+            print(f"auto: {batch.summary['plan']}")
+        rows.append({"workers": workers or f"auto {plan.processes}", "overlap": overlap, "episodes": len(chosen),
+                     "attempts": len(outcomes),
                      "batch_s": t_batch, "merge_s": t_merge, "steps": steps,
                      "eph": 3600.0 * len(chosen) / (t_batch + t_merge), "frames": frames, "threads": threads,
-                     "write_ms": 1000.0 * encode_s / max(frames, 1), "raw_ms": raw_ms})
+                     "write_ms": 1000.0 * encode_s / max(frames, 1), "raw_ms": raw_ms, "seq_ms": seq_ms})
 
     base_eph = rows[0]["eph"]
     steps = [*EPISODE_STEPS, "(external view)"]
@@ -178,10 +189,12 @@ def main() -> None:
                  f"{r['merge_s']:.1f}"]
         print(" | ".join(f"{c!s:>14}" for c in cells))
     print("\nencode + write per frame (chosen episodes, in the workers) vs raw codec per frame (PyAV alone, "
-          "first chosen episode's frames, same options and threads, nothing else running)")
+          "first chosen episode's frames, same options and threads, nothing else running; the three cameras "
+          "concurrently as write_shard encodes them, and one after another)")
     for r in rows:
         print(f"  {r['workers']} worker(s), {r['threads']} encoder thread(s): write {r['write_ms']:.2f} ms/frame, "
-              f"raw codec {r['raw_ms']:.2f} ms/frame, ratio {r['write_ms'] / r['raw_ms']:.2f}x "
+              f"raw codec concurrent {r['raw_ms']:.2f} ms/frame (ratio {r['write_ms'] / r['raw_ms']:.2f}x), "
+              f"one camera after another {r['seq_ms']:.2f} ms/frame (ratio {r['write_ms'] / r['seq_ms']:.2f}x) "
               f"({r['frames']} frames)")
     best = max(r["eph"] for r in rows)
     print(f"\nbest: {best:.0f} episodes/hour (target >= 1000 on 2 cores): {'MET' if best >= 1000 else 'NOT MET'}")

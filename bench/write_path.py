@@ -4,11 +4,12 @@ with the bytes per frame and LeRobot's decode time per frame (pyav and torchcode
 
 The frames are a real episode: one gate_left attempt flown, rendered (procedural room) and written by
 the episodes stage (not timed), decoded back from its shard. A *frame* is a dataset row: one image of
-each camera. "raw" encodes the cameras one after another with `export.video.encode_frames`, the plain PyAV loop the
-write path's encoders run (the codec options
-LeRobot's ``RGBEncoderConfig.get_codec_options`` gives, as the write path uses); "write" is
-`airvla_synth.export.lerobot.write_shard` of the whole episode (encoders, parquet, meta, stats,
-finalize, checks, rename). Each is the best of ``--reps`` runs, alternated. Target: write / raw <= 1.5.
+each camera. "raw" is `export.video.encode_frames`, the plain PyAV loop the write path's encoders run (the
+codec options LeRobot's ``RGBEncoderConfig.get_codec_options`` gives, as the write path uses), on the three
+cameras concurrently, one thread each, as `write_shard` encodes them ("raw conc"), and one camera after
+another ("raw seq", for scale); "write" is `airvla_synth.export.lerobot.write_shard` of the whole episode
+(encoders, parquet, meta, stats, finalize, checks, rename). Each is the best of ``--reps`` runs, alternated.
+Target: write / raw conc <= 1.5 (the fair ratio: the same concurrency on both sides).
 
     .venv/bin/python bench/write_path.py            # 3 reps, 1 encoder thread (the 2-worker setting)
     .venv/bin/python bench/write_path.py --threads 2 --reps 2
@@ -21,6 +22,7 @@ import dataclasses
 import os
 import shutil
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -61,15 +63,35 @@ def rendered_episode(scene: str, resolution: int, root: Path):
     return config, images
 
 
-def raw_encode(images: dict[str, np.ndarray], folder: Path, encoder, fps: int, threads: int) -> float:
-    """Seconds PyAV takes to encode each camera's frames to an mp4, one camera after another
-    (`export.video.encode_frames`, the plain PyAV loop, without the write path around it)."""
+def raw_encode(images: dict[str, np.ndarray], folder: Path, encoder, fps: int, threads: int,
+               concurrent: bool = True) -> float:
+    """Seconds PyAV takes to encode each camera's frames to an mp4 (`export.video.encode_frames`, the plain
+    PyAV loop, without the write path around it): the cameras concurrently, one Python thread each, as
+    `write_shard` runs its encoders (``concurrent``), or one after another."""
     from airvla_synth.export.video import VideoSettings, encode_frames
 
     settings = VideoSettings.from_encoder(encoder, fps, threads)
+    jobs = [(frames, folder / f"raw_{cam}.mp4") for cam, frames in images.items()]
     start = time.perf_counter()
-    for cam, frames in images.items():
-        encode_frames(frames, folder / f"raw_{cam}.mp4", settings)
+    if concurrent:
+        errors: list[BaseException] = []
+
+        def run(frames: np.ndarray, path: Path) -> None:
+            try:
+                encode_frames(frames, path, settings)
+            except BaseException as exc:  # noqa: BLE001 - re-raised below, in the caller's thread
+                errors.append(exc)
+
+        workers = [threading.Thread(target=run, args=job) for job in jobs]
+        for w in workers:
+            w.start()
+        for w in workers:
+            w.join()
+        if errors:
+            raise errors[0]
+    else:
+        for frames, path in jobs:
+            encode_frames(frames, path, settings)
     return time.perf_counter() - start
 
 
@@ -129,11 +151,12 @@ def main() -> None:
     for vcodec, preset, crf in CODECS:
         export = dataclasses.replace(config.export, vcodec=vcodec, preset=preset, crf=crf)
         encoder = encoder_config(export)
-        raw, write = [], []
+        raw, seq, write = [], [], []
         for rep in range(args.reps):
             folder = root / f"{vcodec}_{preset}_{crf}_{rep}"
             folder.mkdir()
-            raw.append(raw_encode(images, folder, encoder, config.fps, args.threads))
+            seq.append(raw_encode(images, folder, encoder, config.fps, args.threads, concurrent=False))
+            raw.append(raw_encode(images, folder, encoder, config.fps, args.threads, concurrent=True))
             start = time.perf_counter()
             shard = write_shard(folder / "shard", [episode], export, config.resolution, config.fps,
                                 encoder_threads=args.threads)
@@ -143,22 +166,23 @@ def main() -> None:
         err = np.mean([np.abs(np.transpose(ds[int(k)][key].numpy(), (1, 2, 0)) * 255 - images[cam][k]).mean()
                        for k in np.linspace(0, n - 1, 8).astype(int) for cam, key in layout.keys.images.items()])
         rows.append({"codec": vcodec, "preset": str(encoder.preset), "crf": crf,
-                     "raw": min(raw) / n, "write": min(write) / n,
+                     "raw": min(raw) / n, "seq": min(seq) / n, "write": min(write) / n,
                      "kb": size / n / 1e3, "pyav": decode_ms_per_frame(shard, "pyav"),
                      "torchcodec": decode_ms_per_frame(shard, "torchcodec"), "err": err})
 
     print(f"\n{args.scene} at {args.resolution} px, {os.cpu_count()} cores, {args.threads} encoder thread(s) per "
           f"camera, best of {args.reps}; per frame = one image of each of {len(images)} cameras")
-    head = ["codec", "preset", "crf", "raw ms/frame", "write ms/frame", "write/raw", "kB/frame", "dec pyav ms",
-            "dec torchc. ms", "|err| /255"]
+    head = ["codec", "preset", "crf", "raw seq ms/fr", "raw conc ms/fr", "write ms/frame", "write/raw conc",
+            "write/raw seq", "kB/frame", "dec pyav ms", "dec torchc. ms", "|err| /255"]
     print(" | ".join(f"{h:>14}" for h in head))
     for r in rows:
-        cells = [r["codec"], r["preset"], r["crf"], f"{1000 * r['raw']:.2f}", f"{1000 * r['write']:.2f}",
-                 f"{r['write'] / r['raw']:.2f}x", f"{r['kb']:.1f}", f"{r['pyav']:.2f}", f"{r['torchcodec']:.2f}",
-                 f"{r['err']:.2f}"]
+        cells = [r["codec"], r["preset"], r["crf"], f"{1000 * r['seq']:.2f}", f"{1000 * r['raw']:.2f}",
+                 f"{1000 * r['write']:.2f}", f"{r['write'] / r['raw']:.2f}x", f"{r['write'] / r['seq']:.2f}x",
+                 f"{r['kb']:.1f}", f"{r['pyav']:.2f}", f"{r['torchcodec']:.2f}", f"{r['err']:.2f}"]
         print(" | ".join(f"{c!s:>14}" for c in cells))
     worst = max(r["write"] / r["raw"] for r in rows)
-    print(f"\nworst write/raw: {worst:.2f}x (target <= 1.5): {'MET' if worst <= 1.5 else 'NOT MET'}")
+    print(f"\nworst write / raw (concurrent, as write_shard): {worst:.2f}x (target <= 1.5): "
+          f"{'MET' if worst <= 1.5 else 'NOT MET'}")
     if not args.keep:
         shutil.rmtree(root, ignore_errors=True)
 

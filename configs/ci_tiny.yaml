@@ -2,6 +2,8 @@
 scene: ci_tiny
 episodes: 3
 resolution: 64
+batch:
+  workers: 1                  # in the driver: for 3 tiny episodes a process pool's start-up costs more than it saves
 walkthrough:                # 64 frames at 128 x 96, the loop 0.91-1.95 m high (default 0.91-1.56 m): the check
   frames: 64                # looks at the table, object and bin from above (25-70 deg), and from 1.56 m the
   resolution: 128x96        # capture saw the table top 3 px tall at 64 x 48, so its depth came out of the

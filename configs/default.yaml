@@ -18,7 +18,6 @@ control_hz: 50            # simulation / MPC rate, Hz (a multiple of fps)
 
 render:                   # airvla_synth.render.config.RenderConfig
   backend: auto           # auto | cpu | torch | gsplat
-  threads: 0              # CPU threads for rendering, 0 = all cores
   background: [0.0, 0.0, 0.0]
 
 walkthrough:              # airvla_synth.reconstruct.config.WalkthroughConfig (airvla-synth capture)
@@ -249,11 +248,10 @@ export:                   # airvla_synth.export.config.ExportConfig
   decode_backend: pyav    # reading back: pyav needs no system ffmpeg
 
 batch:                    # airvla_synth.batch.config.BatchConfig
-  workers: 0              # --workers N: local worker processes (1 = in the driver), or Ray tasks at once; 0 = 1 locally, every CPU of a Ray cluster
+  workers: auto           # --workers N: local worker processes (1 = in the driver), or Ray tasks at once; auto (= 0): one per core as memory allows, every CPU of a Ray cluster
   ray_address: null       # Ray cluster address, "local" = ray.init(); --ray ADDRESS
   in_flight_per_worker: 2 # attempts queued ahead per worker
   worker_threads: 0       # render/encode threads per worker, 0 = cores / workers
-  encode_during_render: true  # a camera's encoder starts when its images are final, while the others render
 
 sim:                      # airvla_synth.sim.config.SimConfig (the closed-loop evaluation env, airvla_synth.sim)
   max_episode_s: 30.0       # truncate ("timeout") after this long, s; data episodes last ~8 s (ci_tiny) to ~15 s

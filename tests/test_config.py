@@ -35,9 +35,9 @@ def test_layering_default_file_command_line(tmp_path):
     assert over.sources[-1] == COMMAND_LINE
     # a config by path; a nested mapping merges key by key
     path = tmp_path / "mine.yaml"
-    path.write_text("scene: gate_right\nrender:\n  threads: 1\n")
+    path.write_text("scene: gate_right\nbatch:\n  worker_threads: 1\n")
     mine = load_config(path, ["seed=7"])
-    assert mine.scene == "gate_right" and mine.render.threads == 1 and mine.seed == 7
+    assert mine.scene == "gate_right" and mine.batch.worker_threads == 1 and mine.seed == 7
     assert mine.render.backend == default["render"]["backend"]
     assert mine.work_path == Path("outputs") / "gate_right"
     assert load_config(path, [f"work_dir={tmp_path}"]).work_path == tmp_path
@@ -58,7 +58,8 @@ def test_unknown_key_names_file_and_dotted_field(tmp_path):
 @pytest.mark.parametrize("override, field, words", [
     ("resolution=abc", "resolution", "integer"),
     ("resolution=64.5", "resolution", "integer"),
-    ("render.threads=[1]", "render.threads", "integer"),
+    ("batch.worker_threads=[1]", "batch.worker_threads", "integer"),
+    ("batch.workers=many", "batch.workers", "integer"),
     ("mpc.dt=fast", "mpc.dt", "number"),
     ("render.backend=vulkan", "render.backend", "one of"),
     ("render.background=0.5", "render.background", "list"),

@@ -4,15 +4,15 @@ trajectories`` first). The same path as ``run``, resumable, over ``--workers`` p
 
 from __future__ import annotations
 
-from airvla_synth.commands.run import summary_line
+from airvla_synth.commands.run import add_workers_argument, checked_workers, summary_line
 from airvla_synth.stages.episodes import require_trajectories
 from airvla_synth.stages.run import run_pipeline
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--workers", type=int, default=None, help="local worker processes (default: batch.workers)")
+    add_workers_argument(parser)
 
 
 def main(config, args) -> str:
     require_trajectories(config)
-    return summary_line(run_pipeline(config, workers=getattr(args, "workers", None), report=False))
+    return summary_line(run_pipeline(config, workers=checked_workers(args), report=False))

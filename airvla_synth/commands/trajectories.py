@@ -6,11 +6,12 @@ summary.json, trajectories.png, draws.png, stage.json); skipped when its inputs 
 
 from __future__ import annotations
 
+from airvla_synth.commands.run import add_workers_argument, checked_workers
 from airvla_synth.stages.trajectories import one_line, trajectories_stage
 
 
 def add_arguments(parser) -> None:
-    parser.add_argument("--workers", type=int, default=1, help="processes flying attempts (same result for any count)")
+    add_workers_argument(parser, "processes flying attempts (same result for any count)")
     parser.add_argument("--ray", default=None, metavar="ADDRESS",
                         help='fly the attempts as tasks on this Ray cluster ("local": ray.init() here); no folder '
                              "is shared with its workers (default: local processes)")
@@ -19,7 +20,7 @@ def add_arguments(parser) -> None:
 
 def main(config, args) -> str:
     ray_address = getattr(args, "ray", None)
-    workers = getattr(args, "workers", 1)
-    result = trajectories_stage(config, workers=workers if ray_address else max(1, workers),
+    workers = checked_workers(args)
+    result = trajectories_stage(config, workers=config.batch.workers if workers is None else workers,
                                 force=getattr(args, "force", False), ray_address=ray_address)
     return f"{one_line(result)} -> {result.path}"

@@ -47,7 +47,7 @@ from airvla_synth.errors import InputError
 from airvla_synth.reconstruct.colmap import read_points_ply
 from airvla_synth.reconstruct.config import TrainConfig
 from airvla_synth.reconstruct.losses import photometric_loss, psnr, ssim
-from airvla_synth.render import torch_raster as rt
+from airvla_synth.render.api import BACKENDS, TRAIN_AUTO_ORDER
 from airvla_synth.render.torch_raster import quat_to_rotmat
 from airvla_synth.scene.cameras import Camera
 from airvla_synth.splats.gaussians import Gaussians, rgb_to_sh_dc
@@ -192,20 +192,19 @@ def split_holdout(views: list[TrainView], every: int) -> tuple[list[TrainView], 
 
 # ----------------------------------------------------------------------------- rasterizer backends
 def training_backend(name: str) -> tuple[str, str]:
-    """(backend, torch device) for config value ``name`` ("auto" | "torch" | "gsplat")."""
-    cuda = torch.cuda.is_available()
-    if name in ("auto", "gsplat"):
-        try:
-            import gsplat  # noqa: F401  # lazy: gsplat is optional (CUDA only)
-            has_gsplat = True
-        except ImportError:
-            has_gsplat = False
-        if cuda and has_gsplat:
-            return "gsplat", "cuda"
-        if name == "gsplat":
-            why = "CUDA is not available" if not cuda else "the gsplat package is not installed"
-            raise InputError(f"backend 'gsplat' needs CUDA and gsplat ({why})", None, "train.backend")
-    return "torch", "cuda" if cuda else "cpu"
+    """(backend, torch device) for config value ``name`` ("auto" or a backend of
+    `airvla_synth.render.api.BACKENDS` that trains: "torch", "gsplat")."""
+    if name != "auto" and (name not in BACKENDS or BACKENDS[name].train is None):
+        trains = [b for b, v in BACKENDS.items() if v.train is not None]
+        raise InputError(f"backend {name!r} does not train splats (one of auto, {', '.join(trains)})", None,
+                         "train.backend")
+    if name == "auto":
+        name = next(b for b in TRAIN_AUTO_ORDER if BACKENDS[b].missing() is None)
+    why = BACKENDS[name].missing()
+    if why is not None:
+        raise InputError(f"backend {name!r} is not usable here ({why})", None, "train.backend")
+    device = BACKENDS[name].device
+    return name, ("cuda" if torch.cuda.is_available() else "cpu") if device == "auto" else device
 
 
 @dataclass
@@ -218,27 +217,11 @@ class _ViewTensors:
 
 
 def _rasterize(backend: str, means, quats, scales, opacities, sh, sh_degree: int, v: _ViewTensors, background):
-    """One render: (rgb [H, W, 3], alpha [H, W], (means2d, seen)). ``means2d`` ([N, 2] or [1, N, 2],
-    pixels) has ``.grad`` filled by backward; ``seen`` (bool [N] or radii [1, N(, 2)], > 0 = in view)
-    marks the Gaussians the view rendered."""
-    if backend == "gsplat":
-        from gsplat import rasterization  # lazy: gsplat is optional (CUDA only)
-
-        colors, alphas, meta = rasterization(
-            means, quats, scales, opacities, sh, v.viewmat[None], v.K[None], v.width, v.height,
-            sh_degree=sh_degree, packed=False, backgrounds=background[None], render_mode="RGB")
-        means2d = meta["means2d"]
-        if means2d.requires_grad:
-            means2d.retain_grad()
-        return colors[0], alphas[0, ..., 0], (means2d, meta["radii"])
-
-    # torch_raster.rasterize, unrolled to keep the projected means' gradient (depth not needed)
-    p = rt.project(means, quats, scales, opacities, sh, v.viewmat, v.K, v.width, v.height, sh_degree)
-    if p.mean2d.requires_grad:
-        p.mean2d.retain_grad()
-    rgb, _, alpha = rt.composite_pairs(p, rt.pixel_pairs(p, v.width, v.height), v.width, v.height)
-    rgb = rgb + (1.0 - alpha)[..., None] * background
-    return rgb, alpha, (p.mean2d, p.valid)
+    """One render on ``backend``'s training rasterizer (`Backend.train`): (rgb [H, W, 3], alpha [H, W],
+    (means2d, seen)). ``means2d`` ([N, 2] or [1, N, 2], pixels) has ``.grad`` filled by backward; ``seen``
+    (bool [N] or radii [1, N(, 2)], > 0 = in view) marks the Gaussians the view rendered."""
+    return BACKENDS[backend].train(means, quats, scales, opacities, sh, sh_degree, v.viewmat, v.K, v.width, v.height,
+                                   background)
 
 
 # ----------------------------------------------------------------------------- the trainable splat

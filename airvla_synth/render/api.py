@@ -19,25 +19,26 @@ Forward model (standard 3DGS EWA splatting; every backend implements exactly thi
 - rgb = sum w_i c_i + T_final * background, alpha = 1 - T_final = sum w_i,
   depth = sum w_i z_i / alpha (camera z, metres), 0 where alpha < 1e-6.
 
-Backends: "cpu" (numba kernel, `render_cpu`), "torch" (differentiable, CPU or CUDA,
-`render_torch`), "gsplat" (CUDA, `render_gsplat`); "auto" is gsplat when CUDA and gsplat are
-available, else cpu.
+Backends are entries of one registry, `BACKENDS` (name -> `Backend`): "cpu" (numba kernel,
+`render_cpu`), "torch" (differentiable, CPU or CUDA, `render_torch`), "gsplat" (CUDA,
+`render_gsplat`); "auto" is the first of `AUTO_ORDER` usable here. Each entry says how it renders a
+batch, whether it is usable here (and why not), and the rasterizer splat training runs on it, if any.
+On the cpu backend a splat's camera-independent data are kept between calls on the same unchanged
+`Gaussians` object (`render_cache.PreparedCache`), so `render` in a loop costs what `render_batch` does.
 """
 
 from __future__ import annotations
 
 import importlib.util
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
 
 from airvla_synth.pixels import to_uint8
-from airvla_synth.render import gsplat_backend as render_gsplat
 from airvla_synth.scene.cameras import Camera
 from airvla_synth.splats.gaussians import Gaussians
-
-BACKENDS = ("auto", "cpu", "torch", "gsplat")
 
 
 @dataclass
@@ -56,24 +57,128 @@ class Render:
 
 
 @lru_cache(maxsize=1)
-def gsplat_available() -> bool:
-    """True when gsplat is installed and torch sees a CUDA device."""
-    if importlib.util.find_spec("gsplat") is None:
-        return False
+def _cuda_missing() -> str | None:
+    """None when torch sees a CUDA device, else why not."""
+    if importlib.util.find_spec("torch") is None:
+        return "torch is not installed"
     import torch  # lazy: torch is heavy and only needed to ask for CUDA
 
-    return bool(torch.cuda.is_available())
+    return None if torch.cuda.is_available() else "CUDA is not available"
 
 
-def resolve_backend(backend: str) -> str:
-    """The concrete backend for ``backend`` ("auto" -> "gsplat" if available else "cpu")."""
-    if backend not in BACKENDS:
-        raise ValueError(f"unknown render backend {backend!r}; expected one of {BACKENDS}")
+@lru_cache(maxsize=1)
+def _gsplat_missing() -> str | None:
+    """None when gsplat is installed and torch sees a CUDA device, else why not."""
+    if importlib.util.find_spec("gsplat") is None:
+        return ("it needs a CUDA device and the gsplat package, which is not installed "
+                "(pip install 'airvla_synth[gsplat]')")
+    cuda = _cuda_missing()
+    return None if cuda is None else f"it needs a CUDA device and the gsplat package: {cuda}"
+
+
+def _render_cpu(gaussians: Gaussians, cameras: list[Camera], bg: np.ndarray, sh_degree: int | None,
+                device: str | None) -> list[tuple]:
+    from airvla_synth.render import cpu as render_cpu  # lazy: numba compiles on import
+
+    with prepared_cpu(gaussians) as prep:
+        return [render_cpu.render_prepared(prep, c.T_CW, c.fx, c.fy, c.cx, c.cy, c.width, c.height, bg, sh_degree)
+                for c in cameras]
+
+
+def _render_torch(gaussians: Gaussians, cameras: list[Camera], bg: np.ndarray, sh_degree: int | None,
+                  device: str | None) -> list[tuple]:
+    import torch  # lazy: the torch backend is optional at run time
+
+    from airvla_synth.render import torch_raster as render_torch  # lazy: imports torch
+
+    dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    t = [torch.as_tensor(a, device=dev) for a in (gaussians.means, gaussians.quats, gaussians.scales,
+                                                   gaussians.opacities, gaussians.sh)]
+    out = []
+    with torch.no_grad():
+        for c in cameras:
+            viewmat = torch.as_tensor(c.T_CW, dtype=torch.float32, device=dev)
+            K = torch.as_tensor(c.K, dtype=torch.float32, device=dev)
+            rgb, depth, alpha = render_torch.rasterize(*t, viewmat, K, c.width, c.height, bg, sh_degree)
+            out.append((rgb.cpu().numpy(), depth.cpu().numpy(), alpha.cpu().numpy()))
+    return out
+
+
+def _render_gsplat(gaussians: Gaussians, cameras: list[Camera], bg: np.ndarray, sh_degree: int | None,
+                   device: str | None) -> list[tuple]:
+    from airvla_synth.render import gsplat_backend as render_gsplat  # lazy: imports torch and gsplat
+
+    return render_gsplat.render_batch(gaussians, cameras, bg, sh_degree)
+
+
+def _train_torch(*args):
+    from airvla_synth.render import torch_raster as render_torch  # lazy: imports torch
+
+    return render_torch.train_rasterize(*args)
+
+
+def _train_gsplat(*args):
+    from airvla_synth.render import gsplat_backend as render_gsplat  # lazy: imports torch and gsplat
+
+    return render_gsplat.train_rasterize(*args)
+
+
+@dataclass(frozen=True)
+class Backend:
+    """One render backend, the only place it is defined.
+
+    ``render(gaussians, cameras, background [3], sh_degree, device) -> [(rgb, depth, alpha)]`` (numpy,
+    one per camera, the forward model above); ``missing()``: None when usable here, else why not (one
+    line); ``device``: where splat training on it runs ("cuda", or "auto": CUDA when present, else
+    CPU); ``train(means, quats, scales, opacities, sh, sh_degree, viewmat, K, width, height, background)
+    -> (rgb [H, W, 3], alpha [H, W], (means2d, seen))``: its differentiable rasterizer for splat
+    training (torch tensors; None: this backend does not train)."""
+
+    name: str
+    render: Callable[..., list[tuple]]
+    missing: Callable[[], str | None] = lambda: None
+    device: str = "auto"
+    train: Callable | None = None
+
+
+BACKENDS: dict[str, Backend] = {b.name: b for b in (
+    Backend("cpu", _render_cpu),
+    Backend("torch", _render_torch, train=_train_torch),
+    Backend("gsplat", _render_gsplat, _gsplat_missing, device="cuda", train=_train_gsplat),
+)}
+"""Every render backend by name (the config's ``render.backend`` and ``train.backend`` take these or
+"auto"). To add one: an entry here, its name in `RenderConfig.backend` (a test checks they agree), and
+its column in the tests' backend loops."""
+
+AUTO_ORDER = ("gsplat", "cpu")
+"""Rendering's "auto": the first usable of these (fastest first)."""
+TRAIN_AUTO_ORDER = ("gsplat", "torch")
+"""Splat training's "auto": the first usable of these."""
+BACKEND_NAMES = ("auto", *BACKENDS)
+
+
+def gsplat_available() -> bool:
+    """True when gsplat is installed and torch sees a CUDA device."""
+    return BACKENDS["gsplat"].missing() is None
+
+
+def backend_missing(name: str) -> str | None:
+    """None when backend ``name`` is usable here, else why not (ValueError for an unknown name)."""
+    if name not in BACKENDS:
+        raise ValueError(f"unknown render backend {name!r}; expected one of {BACKEND_NAMES}")
+    return BACKENDS[name].missing()
+
+
+def resolve_backend(backend: str, auto: tuple[str, ...] = AUTO_ORDER) -> str:
+    """The concrete backend for ``backend`` ("auto" -> the first usable of ``auto``); RuntimeError
+    when the named one is not usable here, ValueError for an unknown name."""
+    if backend not in BACKEND_NAMES:
+        raise ValueError(f"unknown render backend {backend!r}; expected one of {BACKEND_NAMES}")
     if backend == "auto":
-        return "gsplat" if gsplat_available() else "cpu"
-    if backend == "gsplat" and not gsplat_available():
-        raise RuntimeError("render backend 'gsplat' needs a CUDA device and the gsplat package "
-                           "(pip install 'airvla_synth[gsplat]'); use backend 'cpu' or 'torch' here")
+        return next(name for name in auto if BACKENDS[name].missing() is None)
+    why = BACKENDS[backend].missing()
+    if why is not None:
+        raise RuntimeError(f"render backend {backend!r} is not usable here: {why}; use backend 'cpu' or 'torch'")
     return backend
 
 
@@ -82,6 +187,26 @@ def set_threads(threads: int) -> int:
     from airvla_synth.render import cpu as render_cpu  # lazy: numba compiles on import
 
     return render_cpu.set_threads(threads)
+
+
+_PREPARED = None
+
+
+def prepared_cache():
+    """The process's one `render_cache.PreparedCache` (made on first use), which the cpu backend's
+    `render` and `render_batch` take a splat's prepared data from."""
+    global _PREPARED
+    from airvla_synth.render import cache as render_cache  # lazy: numba compiles on import
+
+    if _PREPARED is None:
+        _PREPARED = render_cache.PreparedCache()
+    return _PREPARED
+
+
+def prepared_cpu(gaussians: Gaussians):
+    """``with prepared_cpu(g) as prep``: ``g``'s cpu-kernel data from `prepared_cache` (kept between
+    calls while ``g`` is unchanged; see `render_cache.PreparedCache`)."""
+    return prepared_cache().prepared(gaussians)
 
 
 def _background(background) -> np.ndarray:
@@ -101,7 +226,8 @@ def _finish(rgb, depth, alpha) -> Render:
 def render(gaussians: Gaussians, camera: Camera, backend: str = "auto", background=None,
            sh_degree: int | None = None) -> Render:
     """Render ``gaussians`` (world frame) from ``camera``; ``background`` rgb (default black);
-    ``sh_degree`` caps the SH degree used (None = all the splat has)."""
+    ``sh_degree`` caps the SH degree used (None = all the splat has). Called in a loop on the same
+    unchanged splat, the cpu backend prepares it once (`prepared_cpu`)."""
     return render_batch(gaussians, [camera], backend, background, sh_degree)[0]
 
 
@@ -115,29 +241,7 @@ def render_batch(gaussians: Gaussians, cameras: list[Camera], backend: str = "au
     cameras = list(cameras)
     if not cameras:
         return []
-    if backend == "cpu":
-        from airvla_synth.render import cpu as render_cpu  # lazy: numba compiles on import
-
-        prep = render_cpu.prepare(gaussians)
-        return [_finish(*render_cpu.render_prepared(prep, c.T_CW, c.fx, c.fy, c.cx, c.cy, c.width, c.height, bg,
-                                                     sh_degree)) for c in cameras]
-    if backend == "torch":
-        import torch  # lazy: the torch backend is optional at run time
-
-        from airvla_synth.render import torch_raster as render_torch  # lazy: imports torch
-
-        dev = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
-        t = [torch.as_tensor(a, device=dev) for a in (gaussians.means, gaussians.quats, gaussians.scales,
-                                                       gaussians.opacities, gaussians.sh)]
-        out = []
-        with torch.no_grad():
-            for c in cameras:
-                viewmat = torch.as_tensor(c.T_CW, dtype=torch.float32, device=dev)
-                K = torch.as_tensor(c.K, dtype=torch.float32, device=dev)
-                rgb, depth, alpha = render_torch.rasterize(*t, viewmat, K, c.width, c.height, bg, sh_degree)
-                out.append(_finish(rgb.cpu().numpy(), depth.cpu().numpy(), alpha.cpu().numpy()))
-        return out
-    return [_finish(*r) for r in render_gsplat.render_batch(gaussians, cameras, bg, sh_degree)]
+    return [_finish(*r) for r in BACKENDS[backend].render(gaussians, cameras, bg, sh_degree, device)]
 
 
 POSED_PARTS_KEPT = 16

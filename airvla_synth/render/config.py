@@ -10,8 +10,9 @@ from airvla_synth.typed_yaml import bounded
 
 @dataclass(frozen=True)
 class RenderConfig:
-    """Rendering: backend "auto" | "cpu" | "torch" | "gsplat"; ``threads`` 0 = all cores."""
+    """Rendering: backend "auto" or a name of `airvla_synth.render.api.BACKENDS` (the same names: a
+    test checks). CPU threads are not a render setting: a stage run in the driver renders on every core,
+    an episode worker on ``batch.worker_threads``."""
 
     backend: Literal["auto", "cpu", "torch", "gsplat"]
-    threads: int = bounded(ge=0)
     background: list[float] = bounded(length=3, ge=0, le=1)

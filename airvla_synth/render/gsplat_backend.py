@@ -64,3 +64,18 @@ def render_batch(gaussians: Gaussians, cameras: list[Camera], background: np.nda
         depth = np.where(a >= rm.DEPTH_ALPHA_MIN, colors[k, ..., 3], 0.0).astype(np.float32)
         out.append((colors[k, ..., :3], depth, a))
     return out
+
+
+def train_rasterize(means, quats, scales, opacities, sh, sh_degree: int, viewmat, K, width: int, height: int,
+                    background):
+    """The splat training's render on gsplat (`airvla_synth.render.api.Backend.train`; torch tensors on
+    CUDA): (rgb [H, W, 3], alpha [H, W], (means2d [1, N, 2] px with its gradient kept, radii))."""
+    from gsplat import rasterization  # lazy: optional extra, CUDA only
+
+    colors, alphas, meta = rasterization(
+        means, quats, scales, opacities, sh, viewmat[None], K[None], width, height,
+        sh_degree=sh_degree, packed=False, backgrounds=background[None], render_mode="RGB")
+    means2d = meta["means2d"]
+    if means2d.requires_grad:
+        means2d.retain_grad()
+    return colors[0], alphas[0, ..., 0], (means2d, meta["radii"])

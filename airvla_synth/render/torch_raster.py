@@ -199,3 +199,16 @@ def rasterize(means, quats, scales, opacities, sh, viewmat, K, width: int, heigh
         bg = torch.as_tensor(background, dtype=rgb.dtype, device=rgb.device)
         rgb = rgb + (1.0 - alpha)[..., None] * bg
     return rgb, depth, alpha
+
+
+def train_rasterize(means, quats, scales, opacities, sh, sh_degree: int, viewmat, K, width: int, height: int,
+                    background):
+    """The splat training's render (`airvla_synth.render.api.Backend.train`): `rasterize`'s steps run
+    here to keep the projected means' gradient (``mean2d.retain_grad()``; no depth). Returns (rgb [H, W, 3]
+    with ``background`` composited, alpha [H, W], (mean2d [N, 2] px, valid [N] bool))."""
+    p = project(means, quats, scales, opacities, sh, viewmat, K, width, height, sh_degree)
+    if p.mean2d.requires_grad:
+        p.mean2d.retain_grad()
+    rgb, _, alpha = composite_pairs(p, pixel_pairs(p, width, height), width, height)
+    rgb = rgb + (1.0 - alpha)[..., None] * background
+    return rgb, alpha, (p.mean2d, p.valid)

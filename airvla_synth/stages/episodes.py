@@ -61,6 +61,7 @@ from airvla_synth.artifacts import (
 )
 from airvla_synth.batch.executors import ProcessExecutor, make_executor, ray_node_id
 from airvla_synth.batch.ordered import run_in_order
+from airvla_synth.batch.plan import plan_workers
 from airvla_synth.compositing.library import LIBRARY_FILE, load_library
 from airvla_synth.errors import InputError
 from airvla_synth.export.lerobot import EpisodeVideos, write_shard
@@ -77,7 +78,7 @@ from airvla_synth.randomize.trajectory_files import (
 )
 from airvla_synth.render.api import set_threads
 from airvla_synth.scene.spec import SceneSpec, load_scene
-from airvla_synth.splats.ply import load_ply
+from airvla_synth.splats.ply import load_ply, read_header
 from airvla_synth.stages.trajectories import (
     STAGE_DIR as TRAJECTORIES_DIR,
 )
@@ -183,11 +184,10 @@ def rejected_reasons(outcomes: dict[int, AttemptOutcome]) -> dict[str, int]:
 # ----------------------------------------------------------------------------- inputs
 def episode_inputs(config, spec: SceneSpec, splat_path: Path, library_path: Path) -> StageInputs:
     """Everything one episode's bytes depend on: what its flight depends on (seed flight files included),
-    plus resolution, fps, rendering (not the thread count), compositing and export sections (and a matched
+    plus resolution, fps, rendering, compositing and export sections (and a matched
     dataset's schema), the splat and gripper library files and the code that renders and writes it (not the
     episode count, workers, threads or ``export.merge_with``)."""
     render = dataclasses.asdict(config.render)
-    render.pop("threads", None)
     flight = trajectory_inputs(config, spec)
     export = dataclasses.asdict(config.export)
     export.pop("merge_with")  # what a later stage merges the dataset with, not the episodes
@@ -207,6 +207,9 @@ class WorkerContext:
     library_path: str
     threads: int
     trajectories: str | None = None
+    encode_during_render: bool = True
+    """A camera's video encoder starts as soon as its images are final, while the other cameras render
+    (the same bytes either way); off only to measure what the overlap gains (`bench/pipeline.py`)."""
 
 
 _CACHE: dict[str, Any] = {}
@@ -300,7 +303,7 @@ def _produce(config, attempt_index: int, context: WorkerContext, paths: BatchPat
     layout = dataset_schema(config.export, config.image_size)
     shard = paths.shard(attempt_index)
     videos = EpisodeVideos(shard, config.export, config.resolution, config.fps, context.threads or None) \
-        if config.batch.encode_during_render else None
+        if context.encode_during_render else None
     views = ep.render_views(config.render, config.compositing, spec, gaussians(), frames, library(), layout.image_sizes,
                             on_view=videos.start if videos is not None else None)
     timings.update(views.timings)
@@ -466,16 +469,19 @@ def receive_attempt(paths: BatchPaths, shipped: ShippedAttempt) -> AttemptOutcom
 
 # ----------------------------------------------------------------------------- the stage
 def episodes_stage(config, splat_path: Path, library_path: Path, workers: int | None = None,
-                   ray_address: str | None = None, progress: bool = True) -> StageResult:
+                   ray_address: str | None = None, progress: bool = True,
+                   encode_during_render: bool = True) -> StageResult:
     """Produce the first ``config.episodes`` accepted attempts' shards, resuming the journal.
 
-    ``workers`` / ``ray_address`` override ``config.batch``. The summary holds the chosen attempts
-    (``chosen``, in episode order), the executor, and how many attempts this call ran."""
+    ``workers`` / ``ray_address`` override ``config.batch`` (workers 0 = auto: `plan_workers` picks the
+    local processes and threads from the cores, the memory and the splat's size). The summary holds the
+    chosen attempts (``chosen``, in episode order), the executor, the plan (``plan``: processes x threads
+    and why) and how many attempts this call ran. ``encode_during_render``: see `WorkerContext`."""
     spec = load_scene(config.scene)
     # bad seed flights fail here, before any worker starts
     load_seed_flights(config.seeds, spec, config.randomize, config.dynamics)
     paths = BatchPaths.of(config)
-    workers = workers or config.batch.workers
+    workers = config.batch.workers if workers is None else workers
     ray_address = ray_address if ray_address is not None else config.batch.ray_address
     cap = max_attempts(config)
 
@@ -484,11 +490,13 @@ def episodes_stage(config, splat_path: Path, library_path: Path, workers: int | 
         paths.journal.mkdir(parents=True, exist_ok=True)
         paths.shards.mkdir(parents=True, exist_ok=True)
         paths.clean()
-        n_local = max(1, workers) if not ray_address else 1
-        threads = config.batch.worker_threads or max(1, (os.cpu_count() or 1) // n_local)
+        plan = plan_workers(workers if not ray_address else 1, config.batch.worker_threads,
+                            read_header(splat_path).element("vertex").count)
+        n_local, threads = plan.processes, plan.threads
         stage = config.work_path / TRAJECTORIES_DIR
         reuse = str(stage) if read_stamp(stage).get("inputs") == trajectories_stage_digest(config, spec) else None
-        context = WorkerContext(str(Path(splat_path).resolve()), str(Path(library_path).resolve()), threads, reuse)
+        context = WorkerContext(str(Path(splat_path).resolve()), str(Path(library_path).resolve()), threads, reuse,
+                                encode_during_render)
         done = read_journal(paths)
         # read by workers at start-up; numba's thread count is set in the worker (`_limit_threads`), never via
         # NUMBA_NUM_THREADS, which numba refuses to see change in a process whose threads are running
@@ -497,7 +505,7 @@ def episodes_stage(config, splat_path: Path, library_path: Path, workers: int | 
         if ray_address:  # nothing shared but the object store (module docstring)
             inputs = ShippedInputs.of(config, spec, splat_path, library_path)
             reuse_path = Path(reuse) if reuse else None
-            context = WorkerContext("", "", threads)  # the worker opens none of the driver's paths
+            context = WorkerContext("", "", threads, None, encode_during_render)  # opens none of the driver's paths
             executor = make_executor(produce_shipped_attempt, workers, ray_address, env,
                                      receive=lambda shipped: receive_attempt(paths, shipped))
             task_args = lambda k: (config, k, context, inputs, attempt_files(paths, reuse_path, k))  # noqa: E731
@@ -516,7 +524,8 @@ def episodes_stage(config, splat_path: Path, library_path: Path, workers: int | 
             raise collapse_error(config, reasons, sum(o.accepted for o in run.outcomes.values()), len(run.outcomes))
         new = [o for k, o in run.outcomes.items() if k not in done]
         return {"chosen": run.chosen, "executor": executor.name if run.ran else "none (all journaled)",
-                "workers": executor.workers, "ran": run.ran, "accepted_now": sum(o.accepted for o in new),
+                "workers": executor.workers, "plan": "ray" if ray_address else plan.describe(),
+                "ran": run.ran, "accepted_now": sum(o.accepted for o in new),
                 "frames": sum(run.outcomes[k].num_frames for k in run.chosen), "seconds": time.perf_counter() - start,
                 "process_restarts": executor.restarts if isinstance(executor, ProcessExecutor) else 0}
 

@@ -26,7 +26,6 @@ from airvla_synth.compositing.preview import write_segmentation_preview
 from airvla_synth.compositing.segment import sam_predictor, segment_frames, segmentation_scores
 from airvla_synth.errors import InputError
 from airvla_synth.randomness import GRIPPER_FRAMES, stream_rng
-from airvla_synth.render.api import resolve_backend, set_threads
 from airvla_synth.scene.spec import load_scene
 from airvla_synth.splats.ply import load_ply
 from airvla_synth.stages.procedural import SPLAT_NAME, procedural_stage
@@ -71,8 +70,6 @@ def gripper_library_stage(config, force: bool = False, progress: bool = True) ->
             distinct = np.unique(apertures)  # logged apertures: their own bins if few, else the config's
             bins = distinct.tolist() if len(distinct) <= 32 else list(cc.apertures)
         else:
-            if resolve_backend(config.render.backend) == "cpu":
-                set_threads(config.render.threads)
             rng = stream_rng(config.seed, GRIPPER_FRAMES)
             frames = generate_downward_frames(spec, load_ply(room), cc.frames, cc.apertures, size, rng,
                                               config.render.backend, background=tuple(config.render.background),

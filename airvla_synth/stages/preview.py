@@ -16,7 +16,7 @@ import numpy as np
 from airvla_synth import geometry as geo
 from airvla_synth.compositing.external import render_external_episode
 from airvla_synth.figures import write_filmstrip
-from airvla_synth.render.api import render_batch, resolve_backend, set_threads
+from airvla_synth.render.api import render_batch, resolve_backend
 from airvla_synth.scene.cameras import CameraRig, ImageSize
 from airvla_synth.scene.spec import SceneSpec, load_scene
 from airvla_synth.splats.gaussians import Gaussians
@@ -62,8 +62,6 @@ def preview_stage(config, poses: int) -> tuple[Path, str]:
     backend = resolve_backend(config.render.backend)
     spec = load_scene(config.scene)
     gaussians = load_scene_splat(config)
-    if backend == "cpu":
-        set_threads(config.render.threads)
     T_WB = course_poses(spec, poses)
     start = time.perf_counter()
     images = render_course_views(gaussians, spec, T_WB, config.image_size, backend, config.render.background)

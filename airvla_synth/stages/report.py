@@ -67,6 +67,8 @@ class RunResult:
     skipped: list[str] = field(default_factory=list)
     executor: str = ""
     workers: int = 1
+    plan: str = ""
+    """The local worker plan the episodes stage ran (`WorkerPlan.describe`: processes x threads and why)."""
     accepted_now: int = 0
     """Episodes this run produced (not read from the journal)."""
     schema: str = ""

@@ -65,6 +65,7 @@ def run_pipeline(config, workers: int | None = None, ray_address: str | None = N
                        stage_seconds=seconds, skipped=skipped,
                        executor=str(episodes.summary.get("executor", "")) if ran_episodes else "none (all journaled)",
                        workers=int(episodes.summary.get("workers", 1)),
+                       plan=str(episodes.summary.get("plan", "")) if ran_episodes else "",
                        accepted_now=int(episodes.summary.get("accepted_now", 0)) if ran_episodes else 0,
                        schema=dataset_schema(config.export, config.image_size).describe(),
                        training_set=training_set)

@@ -23,6 +23,7 @@ import numpy as np
 from airvla_synth.artifacts import StageInputs, StageResult, atomic_write_json, run_stage
 from airvla_synth.batch.executors import make_executor
 from airvla_synth.batch.ordered import run_in_order
+from airvla_synth.batch.plan import plan_workers
 from airvla_synth.dynamics.simulate import mpc_for
 from airvla_synth.errors import InputError
 from airvla_synth.randomize.acceptance import reason_key
@@ -116,8 +117,9 @@ def _summary(config, spec: SceneSpec, results: list[Attempt], chosen: list[int],
 
 def trajectories_stage(config, workers: int = 1, force: bool = False, progress: bool = True,
                        ray_address: str | None = None) -> StageResult:
-    """Run the stage into ``<work>/trajectories/`` (skipped when its inputs are unchanged); ``ray_address``:
-    fly the attempts as Ray tasks (``workers`` at once, 0 = every CPU of the cluster) instead of locally."""
+    """Run the stage into ``<work>/trajectories/`` (skipped when its inputs are unchanged) over ``workers``
+    local processes (0 = auto: one per core, `plan_workers`; flights hold no splat); ``ray_address``: fly
+    the attempts as Ray tasks (``workers`` at once, 0 = every CPU of the cluster) instead of locally."""
     spec = load_scene(config.scene)
     # seed flights are read and fitted here, so bad ones fail first
     flights = load_seed_flights(config.seeds, spec, config.randomize, config.dynamics)
@@ -127,7 +129,8 @@ def trajectories_stage(config, workers: int = 1, force: bool = False, progress: 
 
     def build(out: Path) -> dict:
         env = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
-        executor = make_executor(_fly, workers, ray_address, env, preload=WORKER_PRELOAD)
+        local = workers if ray_address else plan_workers(workers, 1, 0).processes
+        executor = make_executor(_fly, local, ray_address, env, preload=WORKER_PRELOAD)
         task_args = (lambda k: (config, spec, k, flights)) if ray_address else (lambda k: (config, spec, k))
         try:
             run = run_in_order(executor, task_args, config.episodes, cap,

@@ -100,7 +100,9 @@ def test_journal_entry_without_its_shard_is_not_trusted(tmp_path):
 
 
 def test_bad_batch_input_exits_2(run_cli, tmp_path, capsys):
-    assert run_cli("run", "--config", "ci_tiny", f"work_dir={tmp_path}", "--workers", "0") == 2
+    assert run_cli("run", "--config", "ci_tiny", f"work_dir={tmp_path}", "--workers", "-1") == 2
+    assert "--workers" in capsys.readouterr().err
+    assert run_cli("trajectories", "--config", "ci_tiny", f"work_dir={tmp_path}", "--workers", "-2") == 2
     assert "--workers" in capsys.readouterr().err
     assert run_cli("run", "--config", "ci_tiny", f"work_dir={tmp_path}", "batch.workers=-1") == 2
     assert "batch.workers" in capsys.readouterr().err
