@@ -12,6 +12,12 @@ A second table times each row's cameras rendered one after another at one thread
 `render_batch` renders an episode's frames, on 1 and 2 threads taking turns batch by batch (the
 first table changes the thread count from one render to the next).
 
+Two rows where the room fills the view (not with --quick): the guitar copied on a grid filling the
+gate_left room box until ~1M Gaussians (`bench/pipeline.py`'s ``--tile``, the splat ``run splat=<ply>``
+renders), seen (a) from `room_cameras` inside the room looking across it and (b) by the drone's forward
+camera along the gate_left course (start -> gate -> after the gate, `stages.preview.course_poses`), as
+an episode renders it. ``--only TEXT`` times only the rows whose name holds TEXT.
+
 The "ord" columns time the current kernel on the same splat in the order the splat stage writes an
 imported PLY (`airvla_synth.splats.order`, Morton order of the means): what the pipeline renders. The
 "guitar x11 shuffled" row is the ~1M room with its Gaussians in random order, as a splat trained by
@@ -252,28 +258,68 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
     return float("inf") if mse == 0 else 10.0 * np.log10(1.0 / mse)
 
 
-def bench_scenes(size: int, count: int, splats: Path, quick: bool) -> Iterator[BenchScene]:
+def room_filling_scenes(g: Gaussians, size: int, count: int, gaussians: int = 1_000_000) -> Iterator[BenchScene]:
+    """Copies of ``g`` on a grid filling the gate_left room box until about ``gaussians``
+    (`pipeline.tiled_splat`, in the splat stage's order as ``run splat=<ply>`` stores it), seen (a) by
+    `room_cameras` inside the room looking across it, (b) by the forward camera along the gate_left
+    course (``count`` body poses from the start through the gate to the after-gate point)."""
+    from pipeline import tiled_splat  # bench/pipeline.py: the --tile room of its 1M rows
+
+    from airvla_synth.scene.cameras import CameraRig, ImageSize
+    from airvla_synth.scene.spec import load_scene
+    from airvla_synth.splats.order import in_spatial_order
+    from airvla_synth.stages.preview import course_poses
+
+    spec = load_scene("gate_left")
+    lo, hi = np.asarray(spec.room.min, float), np.asarray(spec.room.max, float)
+    room = in_spatial_order(tiled_splat(g, gaussians, lo, hi))
+    n = f"{len(room) / 1e6:.2f}M"
+    yield BenchScene(f"room fill {n}, across", room, room_cameras(lo, hi, size, count))
+    rig = CameraRig.from_spec(spec.cameras)
+    yield BenchScene(f"room fill {n}, flight fwd", room,
+                     rig.cameras_along("forward", course_poses(spec, count), ImageSize(size, size)))
+
+
+def bench_scenes(size: int, count: int, splats: Path, quick: bool, only: str | None = None) -> Iterator[BenchScene]:
     """The table's scenes, made one at a time as they are timed (real splats only when present in
-    ``splats``), so that only one tiled room is in memory at once."""
+    ``splats``), so that only one tiled room is in memory at once; ``only``: just the scenes whose name
+    holds it."""
     from airvla_synth.splats.ply import load_ply
 
     guitar, donut = splats / "guitar.compressed.ply", splats / "donut.ply"
     for path in (guitar, donut):
         if not path.exists():
             print(f"(no {path}: its rows skipped)")
-    yield procedural_room(50_000, size, count)
+
+    def wanted(*names: str) -> bool:
+        return only is None or any(only in name for name in names)
+
+    if wanted("procedural gate_left"):
+        yield procedural_room(50_000, size, count)
     g = load_ply(guitar) if guitar.exists() else None
-    if g is not None:
+    if g is not None and wanted("guitar 90k"):
         yield object_scene("guitar", g, size, count)
-    if donut.exists():
+    if donut.exists() and wanted("donut 45k"):
         yield object_scene("donut", load_ply(donut), size, count)
-    if g is not None:
+    if g is None:
+        return
+    if wanted("guitar x5 0.45M"):
         yield tiled_room("guitar", g, 5, size, count)
-        if not quick:
-            big = tiled_room("guitar", g, 11, size, count)
+    if quick:
+        return
+    if wanted("guitar x11 1.00M", "guitar x11 shuffled 1.00M"):
+        big = tiled_room("guitar", g, 11, size, count)
+        if wanted(big.name):
             yield big
+        if wanted(big.name.replace("x11", "x11 shuffled")):
             shuffled = big.gaussians.subset(np.random.default_rng(0).permutation(len(big.gaussians)))
             yield BenchScene(big.name.replace("x11", "x11 shuffled"), shuffled, big.cameras)
+            del shuffled
+        del big
+    if wanted("room fill 1.00M, across", "room fill 1.00M, flight fwd"):
+        for scene in room_filling_scenes(g, size, count):
+            if wanted(scene.name):
+                yield scene
 
 
 def phase_ms(kernel, prep, cams: list[Camera], size: int, rounds: int, threads: list[int]) -> dict[int, dict]:
@@ -321,6 +367,34 @@ def print_phases(kernel, scenes: Iterable[BenchScene], size: int, threads: list[
           "list is then sorted by the rasterizer's threads, inside rasterize)")
 
 
+def print_single_calls(scene: BenchScene, rounds: int) -> None:
+    """ms per frame of `render(g, camera)` called once per camera (what a viewer or an evaluation script
+    does; the cpu backend keeps the splat's prepared data between calls) against one
+    `render_batch(g, cameras)`, on the same splat object, all threads; the two take turns ``rounds``
+    times, each keeping its fastest."""
+    from airvla_synth.render.api import prepared_cache, render, render_batch
+    from airvla_synth.render.cpu import set_threads
+
+    set_threads(0)
+    g, cams = scene.gaussians, scene.cameras
+    render_batch(g, cams, backend="cpu")   # warm-up: compile, prepare, scratch arrays
+    prepares = prepared_cache().prepares
+    best = {"render() per camera": float("inf"), "render_batch": float("inf")}
+    for _ in range(rounds):
+        for name in best:
+            t0 = time.perf_counter()
+            if name == "render_batch":
+                render_batch(g, cams, backend="cpu")
+            else:
+                for c in cams:
+                    render(g, c, backend="cpu")
+            best[name] = min(best[name], (time.perf_counter() - t0) / len(cams))
+    single, batch = best["render() per camera"], best["render_batch"]
+    print(f"{scene.name}: a loop of render() calls {1e3 * single:.1f} ms per frame, render_batch {1e3 * batch:.1f} ms "
+          f"per frame: {single / batch:.2f}x (target <= 1.3x: {'PASS' if single <= 1.3 * batch else 'FAIL'}); "
+          f"prepared again during the loop: {prepared_cache().prepares - prepares} times")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="fewer frames, no 1M row")
@@ -329,6 +403,7 @@ def main() -> None:
     ap.add_argument("--size", type=int, default=256, help="image width and height, px")
     ap.add_argument("--splats", type=Path, default=DEFAULT_SPLATS, help="folder of the real splats")
     ap.add_argument("--no-torch", action="store_true", help="skip the torch backend")
+    ap.add_argument("--only", default=None, metavar="TEXT", help="only the rows whose scene name holds TEXT")
     ap.add_argument("--phases", action="store_true",
                     help="only the new kernel's time per phase (ms/frame, 1 and 2 threads, splat-stage order)")
     args = ap.parse_args()
@@ -345,7 +420,8 @@ def main() -> None:
     threads = sorted({1, min(2, numba.config.NUMBA_NUM_THREADS)})
     if args.phases:
         print(f"host check: a pure compute loop runs {host_scaling():.2f}x as fast on 2 threads as on 1")
-        print_phases(new, bench_scenes(args.size, frames, args.splats, args.quick), args.size, threads, rounds)
+        scenes = bench_scenes(args.size, frames, args.splats, args.quick, args.only)
+        print_phases(new, scenes, args.size, threads, rounds)
         return
     has_gsplat = gsplat_available()
     print(f"numba threads available: {numba.config.NUMBA_NUM_THREADS}; {args.size} px; {frames} cameras per scene, "
@@ -363,10 +439,11 @@ def main() -> None:
     print("fps; ratios of fps; PSNR of new vs old image")
     print(header)
     rows = {}
+    single_call_scenes = []
     ordered_rows = {}
     batches = {}
     torch_scene = None
-    for scene in bench_scenes(args.size, frames, args.splats, args.quick):
+    for scene in bench_scenes(args.size, frames, args.splats, args.quick, args.only):
         g, cams = scene.gaussians, scene.cameras
         preps = {"old": old.prepare(g), "new": new.prepare(g), "ord": new.prepare(in_spatial_order(g))}
         # every (renderer, thread count) takes its turn on each camera, so the 2t/1t ratios, like the
@@ -402,6 +479,8 @@ def main() -> None:
         ordered_rows[scene.name] = f_ord
         if torch_scene is None:
             torch_scene = scene
+        if len(g) >= 900_000 and not single_call_scenes:   # the first ~1M row: render() in a loop, below
+            single_call_scenes.append(BenchScene(scene.name, in_spatial_order(g), cams))
         del preps, g, scene   # this scene's splat, prepared copies and scratch arrays, before the next is made
     print("scenes: procedural = the gate_left room as the pipeline builds it; guitar / donut = real trained "
           "splats seen from orbiting cameras; guitar xK = K rotated copies on a floor grid, cameras inside "
@@ -425,9 +504,12 @@ def main() -> None:
         for name, b in batches.items():
             print(f"{name:<28} {b[1]:>8.1f} {b[2]:>8.1f} {b[2] / b[1]:>6.2f}x {hosts[name]:>4.2f}x")
         print_scaling_target("cameras one after another", {name: b[2] / b[1] for name, b in batches.items()}, hosts)
-    proc = next(f for name, (_, f, _) in rows.items() if name.startswith("procedural"))
-    r = min(proc["new", t] / proc["old", t] for t in threads)
-    print(f"target no slower on the procedural room: {r:.2f}x {'PASS' if r >= 1.0 else 'FAIL'}")
+    proc = next((f for name, (_, f, _) in rows.items() if name.startswith("procedural")), None)
+    if proc is not None:
+        r = min(proc["new", t] / proc["old", t] for t in threads)
+        print(f"target no slower on the procedural room: {r:.2f}x {'PASS' if r >= 1.0 else 'FAIL'}")
+    for scene in single_call_scenes:
+        print_single_calls(scene, rounds)
     if not args.no_torch and torch_scene is not None:
         import torch
 
