@@ -133,5 +133,4 @@ def test_digest_notices_any_single_changed_word():
 
 def test_backend_names_are_one_list():
     assert BACKEND_NAMES == ("auto", *BACKENDS)
-    assert typing.get_args(RenderConfig.__annotations__["backend"]) == BACKEND_NAMES \
-        or typing.get_args(typing.get_type_hints(RenderConfig)["backend"]) == BACKEND_NAMES
+    assert typing.get_args(typing.get_type_hints(RenderConfig)["backend"]) == BACKEND_NAMES
