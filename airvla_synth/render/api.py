@@ -37,6 +37,7 @@ from functools import lru_cache
 import numpy as np
 
 from airvla_synth.pixels import to_uint8
+from airvla_synth.render import gsplat_backend as render_gsplat
 from airvla_synth.scene.cameras import Camera
 from airvla_synth.splats.gaussians import Gaussians
 
@@ -106,8 +107,6 @@ def _render_torch(gaussians: Gaussians, cameras: list[Camera], bg: np.ndarray, s
 
 def _render_gsplat(gaussians: Gaussians, cameras: list[Camera], bg: np.ndarray, sh_degree: int | None,
                    device: str | None) -> list[tuple]:
-    from airvla_synth.render import gsplat_backend as render_gsplat  # lazy: imports torch and gsplat
-
     return render_gsplat.render_batch(gaussians, cameras, bg, sh_degree)
 
 
@@ -118,8 +117,6 @@ def _train_torch(*args):
 
 
 def _train_gsplat(*args):
-    from airvla_synth.render import gsplat_backend as render_gsplat  # lazy: imports torch and gsplat
-
     return render_gsplat.train_rasterize(*args)
 
 
