@@ -65,13 +65,14 @@ def worker_bytes(gaussians: int) -> int:
 
 
 def plan_workers(workers: int, threads: int, gaussians: int, cores: int | None = None,
-                 memory: int | None = None) -> WorkerPlan:
+                 memory: int | None = None, tasks: int | None = None) -> WorkerPlan:
     """The local worker plan for ``batch.workers`` = ``workers`` (0 = auto) and ``batch.worker_threads`` =
     ``threads`` (0 = cores / processes) with a splat of ``gaussians``; ``cores`` and ``memory`` (bytes
     available) default to this machine's (`local_cores`, `available_memory`; unknown memory: not limited).
 
-    Auto: one process per core, as many as ``MEMORY_SHARE`` of the memory holds (`worker_bytes`), at
-    least one."""
+    Auto: one process per core, as many as ``MEMORY_SHARE`` of the memory holds (`worker_bytes`), no more
+    than ``tasks`` (the episodes wanted, when given: a second process for one episode only costs its
+    start-up), at least one."""
     cores = local_cores() if cores is None else max(1, int(cores))
     memory = available_memory() if memory is None else memory
     if workers > 0:
@@ -80,6 +81,9 @@ def plan_workers(workers: int, threads: int, gaussians: int, cores: int | None =
     else:
         processes = cores
         why = f"auto: one per core of {cores}"
+        if tasks is not None and 0 < tasks < processes:
+            processes = int(tasks)
+            why = f"auto: one per episode wanted, {tasks}, on {cores} cores"
         if memory is not None:
             fit = max(1, int(MEMORY_SHARE * memory) // worker_bytes(gaussians))
             if fit < processes:

@@ -491,7 +491,7 @@ def episodes_stage(config, splat_path: Path, library_path: Path, workers: int | 
         paths.shards.mkdir(parents=True, exist_ok=True)
         paths.clean()
         plan = plan_workers(workers if not ray_address else 1, config.batch.worker_threads,
-                            read_header(splat_path).element("vertex").count)
+                            read_header(splat_path).element("vertex").count, tasks=config.episodes)
         n_local, threads = plan.processes, plan.threads
         stage = config.work_path / TRAJECTORIES_DIR
         reuse = str(stage) if read_stamp(stage).get("inputs") == trajectories_stage_digest(config, spec) else None

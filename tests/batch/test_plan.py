@@ -23,6 +23,9 @@ def test_auto_is_one_process_per_core_with_the_cores_shared_out():
     assert (plan_workers(AUTO, 0, 50_000, cores=8, memory=100 * GB).processes,
             plan_workers(AUTO, 0, 50_000, cores=8, memory=100 * GB).threads) == (8, 1)
     assert plan_workers(AUTO, 3, 50_000, cores=2, memory=20 * GB).threads == 3     # batch.worker_threads wins
+    one = plan_workers(AUTO, 0, 50_000, cores=2, memory=20 * GB, tasks=1)         # one episode: no pool
+    assert (one.processes, one.threads) == (1, 2) and "episode" in one.why
+    assert plan_workers(AUTO, 0, 50_000, cores=2, memory=20 * GB, tasks=16).processes == 2
 
 
 def test_auto_starts_fewer_processes_when_a_1m_splat_each_would_not_fit():
