@@ -196,6 +196,8 @@ HOST_FREE = 1.8
 def print_scaling_target(label: str, ratios: dict[str, float], hosts: dict[str, float]) -> None:
     """The two-thread scaling target (>= 1.6x) over ``ratios`` (2t/1t per row), and again over the rows
     whose host check (``hosts``) was >= `HOST_FREE` before and after (both vCPUs there)."""
+    if not ratios:
+        return
     worst = min(ratios.values())
     print(f"target two-thread scaling >= 1.6x, {label} (worst row): {worst:.2f}x {'PASS' if worst >= 1.6 else 'FAIL'}")
     free = [r for name, r in ratios.items() if hosts[name] >= HOST_FREE]
