@@ -17,11 +17,11 @@ from pathlib import Path
 WORKER_BASE_BYTES = 1_500_000_000
 """Resident memory of an episode worker before its splat (Python, torch, numba, LeRobot, PyAV, the
 encoders' buffers): about 1.2-1.4 GB measured (RSS of the workers of `bench/pipeline.py`), rounded up."""
-BYTES_PER_GAUSSIAN = 600
-"""Resident memory per Gaussian of the splat in a worker: the splat itself (59 float32 at SH degree 0,
-236 bytes at degree 3), the renderer's camera-independent data twice (the room alone and the room with
-the drone, about 150 bytes) and its per-Gaussian scratch arrays (about 100 bytes per prepared copy),
-rounded up: a 1M splat about 0.6 GB."""
+BYTES_PER_GAUSSIAN = 800
+"""Resident memory per Gaussian of the splat in a worker: the splat itself (59 float32 = 236 bytes at SH
+degree 0), the renderer's camera-independent data three times (the room kept for `render_batch`, the room
+alone and the room with the drone of the external view: about 60 bytes each) and their per-Gaussian
+scratch arrays (about 100 bytes per prepared copy), rounded up: a 1M splat about 0.8 GB."""
 MEMORY_SHARE = 0.8
 """The share of the memory available (``MemAvailable``) the planned workers may take together."""
 
