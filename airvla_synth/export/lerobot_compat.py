@@ -25,9 +25,9 @@ What the names are for:
   ``merge_video_feature_info_for_aggregate``, ``update_data_df``, ``finalize_aggregation``), its
   metadata loaders and writers (``io_utils``), its file layout and rotation (``utils``) and its video
   helpers (``video_utils``). ``update_meta_data`` (with its index dictionaries, `video_index`) is what
-  `airvla_synth.export.merge.renumber_episodes` does to all sources' episode rows at once; it renumbers
-  one source's rows in ``bench/merge.py``'s "before" merge, and its test here pins the behaviour
-  `renumber_episodes` reproduces.
+  `airvla_synth.export.merge.renumber_episodes` does to all sources' episode rows at once; the product
+  does not call it: it is kept, with its test here, as LeRobot's own statement of the renumbering that
+  `renumber_episodes` reproduces (a change of it in a new lerobot is a change the merge must follow).
 - **Evaluation and the env plugin**: ``lerobot.utils.feature_utils.dataset_to_policy_features`` (the
   env's policy features, `airvla_synth.evaluation.lerobot_policy`) and
   ``lerobot.envs.utils.freeze_after_episode_end`` (the plugin's vector env).
@@ -105,7 +105,7 @@ TOUCH_POINTS = (
     TouchPoint(_AGGREGATE, "update_data_df", "function", ("df", "src_meta", "dst_meta"),
                "a source data file's rows renumbered"),
     TouchPoint(_AGGREGATE, "update_meta_data", "function", ("df", "dst_meta", "meta_idx", "data_idx", "videos_idx"),
-               "one source's episode rows renumbered (what merge.renumber_episodes does for all; bench/merge.py)"),
+               "one source's episode rows renumbered (what merge.renumber_episodes does for all)"),
     TouchPoint(_AGGREGATE, "finalize_aggregation", "function", ("aggr_meta", "all_metadata"),
                "tasks, info and stats of the merged dataset"),
     TouchPoint(_IO, "load_info", "function", ("local_dir",), "a source's info.json"),
