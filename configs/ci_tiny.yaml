@@ -37,7 +37,9 @@ scene_check:                # this splat (6000 Gaussians, 700 iterations at 96 x
   max_size_m: 0.15          # rooms: 6-13 mm). Seeds 0-5, host CPU and NUMBA_CPU_NAME=generic (bench/ci_tiny_seeds.py):
                             # gate 72-85 % within, table 74-90 %, bin 90-100 %, but the gate's left bar 42-72 % and the
                             # penguin 54-80 % (it fills 83 % of its declared cylinder even in the procedural splat):
-                            # 0.35, not the default 0.6, which 5 of 11 runs miss (0.5: 1 of 11)
+                            # 0.35, not the default 0.6, which 5 of 11 runs miss (0.5: 1 of 11). Seeds 6-9 still fail
+                            # 3 of 8 runs at 0.35 (host: seeds 6 and 8 the table, fitted 0.26 m low; seed 9 the
+                            # penguin; bench/results/ci_tiny_seeds_6-9.json): not yet stable for every seed
   max_yaw_deg: 10.0
   floor_warn_deg: 8.0       # its floor has few opaque centres within 3 cm, so the RANSAC fit's tilt spreads with the
                             # sampling (0.2-2.7 deg over the 11 runs above; 2 deg would pass or fail by luck); 8
