@@ -139,12 +139,6 @@ def seed_sources(seeds: str | list[str] | None, spec: SceneSpec) -> list[SeedSou
     return out
 
 
-def seed_input_files(seeds: str | list[str] | None, spec: SceneSpec) -> list[Path]:
-    """Every file the run's seed flights (``seeds``: as `seed_paths` takes them) are read from (for stage
-    digests, by content)."""
-    return [f for s in seed_sources(seeds, spec) for f in s.files()]
-
-
 # ----------------------------------------------------------------------------- reading
 @dataclass(frozen=True)
 class SeedLog:
