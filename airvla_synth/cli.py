@@ -35,7 +35,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "run": ("run", "all stages end to end (batch over processes or Ray, resumable)"),
     "merge": ("merge", "merge a (real) LeRobot dataset and a synthetic one into one training set"),
     "evaluate": ("evaluate", "fly a policy (oracle | hover | LeRobot checkpoint) closed loop in the splat"),
-    "scene": ("scene", "author a scene from your room: scene init (write scene.yaml), scene check (against the splat)"),
+    "scene": ("scene", "author a scene from your room: scene init (write scene.yaml), scene check (against the splat), "
+                       "scene edit (move an object in the splat)"),
 }
 
 

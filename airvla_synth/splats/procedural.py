@@ -617,11 +617,27 @@ def _part_weight_area(spec: SceneSpec) -> dict[str, float]:
     }
 
 
-def build_room_parts(spec: SceneSpec) -> dict[str, Gaussians]:
+def _gate_texture_in_layout(tex: ColorFn, gate, layout_gate) -> ColorFn:
+    """``tex`` (a colour function of world points) evaluated where each point of ``gate`` lies on
+    ``layout_gate`` (the same gate-frame coordinates): the tape bands stay attached to the frame."""
+    if gate == layout_gate:
+        return tex
+    c, axes = np.asarray(gate.center, dtype=float), gate.axes
+    c0, axes0 = np.asarray(layout_gate.center, dtype=float), layout_gate.axes
+    return lambda uv, points: tex(uv, c0 + ((points - c) @ axes) @ axes0.T)
+
+
+def build_room_parts(spec: SceneSpec, layout: SceneSpec | None = None) -> dict[str, Gaussians]:
     """The room's splat by part (`ROOM_PARTS`), deterministic from ``spec.splat.texture_seed``.
 
-    The total count is about ``spec.splat.gaussians``.
+    The total count is about ``spec.splat.gaussians``. ``layout`` (default: ``spec``) is the spec whose
+    course and parts set the Gaussian density of every surface, and on whose gate the gate's tape bands
+    are laid (they are a pattern of world coordinates): the room with ``spec``'s gate pose and
+    ``layout``'s density and tape is what moving the gate's Gaussians of ``layout``'s room by the rigid
+    transform between the two poses gives (`airvla_synth.splats.edit`), bar the posts, which reach the
+    floor from wherever the frame is.
     """
+    layout = spec if layout is None else layout
     seed = spec.splat.texture_seed
     rects = _room_rects(spec)
     tile_w: dict[str, list[list[float]]] = {}
@@ -631,11 +647,11 @@ def build_room_parts(spec: SceneSpec) -> dict[str, Gaussians]:
         for rect in surfaces:
             ws = []
             for corner, step in rect.tiles():
-                w = SURFACE_WEIGHT[name] * float(_course_weight(spec, rect.point(corner + 0.5 * step)[None])[0])
+                w = SURFACE_WEIGHT[name] * float(_course_weight(layout, rect.point(corner + 0.5 * step)[None])[0])
                 ws.append(w)
                 weighted += w * step[0] * step[1]
             tile_w[name].append(ws)
-    other = _part_weight_area(spec)
+    other = _part_weight_area(layout)
     weighted += sum(other.values())
     density = spec.splat.gaussians / weighted  # Gaussians per weighted m^2
 
@@ -670,9 +686,9 @@ def build_room_parts(spec: SceneSpec) -> dict[str, Gaussians]:
             sp = spacing(SURFACE_WEIGHT["gate"])
             bars = []
             for c, s in spec.gate.frame_boxes(spec.room.min[2]):
-                long_axis = spec.gate.lateral if s[1] > s[2] else np.array([0.0, 0.0, 1.0])
-                bars.append(box_gaussians(c, R, s, sp, banded_texture(rng, spec.gate.color, long_axis), rng,
-                                          **_ROOM_GRID))
+                long_axis = layout.gate.lateral if s[1] > s[2] else np.array([0.0, 0.0, 1.0])
+                tex = _gate_texture_in_layout(banded_texture(rng, spec.gate.color, long_axis), spec.gate, layout.gate)
+                bars.append(box_gaussians(c, R, s, sp, tex, rng, **_ROOM_GRID))
             out[name] = Gaussians.concatenate(bars)
         elif name == "object":
             out[name] = _penguin(spec, spacing(SURFACE_WEIGHT["object"]), rng)
@@ -681,10 +697,10 @@ def build_room_parts(spec: SceneSpec) -> dict[str, Gaussians]:
     return out
 
 
-def build_room_splat(spec: SceneSpec) -> Gaussians:
+def build_room_splat(spec: SceneSpec, layout: SceneSpec | None = None) -> Gaussians:
     """The whole procedural room as one splat (world frame), about ``spec.splat.gaussians`` Gaussians,
     in spatial (Morton) order of the means (`airvla_synth.splats.order`: the parts are built surface by
     surface, so 256 consecutive Gaussians of a wall would otherwise span it and defeat the renderer's
-    block cull)."""
-    parts = build_room_parts(spec)
+    block cull); ``layout``: as in `build_room_parts`."""
+    parts = build_room_parts(spec, layout)
     return in_spatial_order(Gaussians.concatenate([parts[name] for name in ROOM_PARTS]))
