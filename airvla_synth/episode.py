@@ -123,7 +123,8 @@ def _frames_uint8(renders: list[Render]) -> np.ndarray:
 
 def render_views(render: RenderConfig, compositing: CompositingConfig, spec, gaussians, frames: FrameStates,
                  library, sizes: dict[str, ImageSize],
-                 on_view: Callable[[str, np.ndarray], None] | None = None) -> Views:
+                 on_view: Callable[[str, np.ndarray], None] | None = None,
+                 sensor: Callable[[str, np.ndarray], np.ndarray] | None = None) -> Views:
     """Render external (drone drawn in), forward and downward (gripper composited) at every frame.
 
     ``render``: the backend and background; ``compositing``: the gripper layer's feather and lookup;
@@ -131,7 +132,9 @@ def render_views(render: RenderConfig, compositing: CompositingConfig, spec, gau
     `GripperLibrary`; ``sizes``: the cameras to render and the image size of each (a dataset schema's
     ``image_sizes``). ``on_view(camera, uint8 [F, H, W, 3])``
     is called as soon as a camera's images are final (forward, external, then downward after
-    compositing), e.g. to start encoding it while the others render.
+    compositing), e.g. to start encoding it while the others render. ``sensor(camera, images) -> uint8``
+    (the episode's look, `airvla_synth.appearance.look.Look.apply`) is applied to each camera's final
+    images first (after the gripper is composited on the downward view).
     """
     rig = CameraRig.from_spec(spec.cameras)
     T_WB = frames.T_WB
@@ -139,6 +142,8 @@ def render_views(render: RenderConfig, compositing: CompositingConfig, spec, gau
     images: dict[str, np.ndarray] = {}
 
     def final(cam: str, img: np.ndarray) -> None:
+        if sensor is not None:
+            img = sensor(cam, img)
         images[cam] = img if img.dtype == np.uint8 else to_uint8(img)
         if on_view is not None:
             on_view(cam, images[cam])

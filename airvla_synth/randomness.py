@@ -19,6 +19,8 @@ CAPTURE_NOISE = 2
 """The mocap noise of a simulated walk-through capture."""
 GRIPPER_FRAMES = 3
 """The body poses of the generated downward frames the gripper library is segmented from."""
+APPEARANCE = 4
+"""Episode attempt k's camera look (`airvla_synth.appearance.look`): apart from its flight's draws."""
 
 
 def stream_rng(seed: int, stream: int, index: int = 0) -> np.random.Generator:

@@ -208,6 +208,16 @@ randomize:                # airvla_synth.randomize.config.RandomizeConfig (airvl
   seed_fit_tolerance: 0.02  # waypoints are added at the worst seed sample until the reference stays this close, m
                             # (2 cm: half the MPC's tracking RMSE under the default disturbances)
   seed_max_waypoints: 60    # error when the fit needs more
+  appearance:               # airvla_synth.appearance.config.AppearanceConfig: each episode's camera look, drawn per episode
+    enabled: false          # draw a look per episode, applied to every camera after the gripper is composited
+    exposure_ev: 0.5        # exposure x 2^ev, ev ~ U(-this, this)
+    white_balance: 0.15     # red and blue gains 2^U(-this, this), green 1
+    gamma: 0.15             # pixel value^(2^U(-this, this))
+    noise_std: [0.0, 0.02]  # sensor noise std ~ U(lo, hi), on [0, 1] values
+    blur_px: [0.0, 0.8]     # Gaussian blur sigma ~ U(lo, hi), px (below 0.3: none)
+    mount_mm: 3.0           # each camera's mount offset U(-this, this) per axis, mm
+    mount_deg: 1.0          # each camera's mount rotation U(-this, this) about each of its axes, deg
+    hfov_deg: 2.0           # each camera's horizontal field of view + U(-this, this), deg
 
 compositing:              # airvla_synth.compositing.config.CompositingConfig
   backend: grabcut          # grabcut | sam (needs the sam extra and sam_checkpoint)

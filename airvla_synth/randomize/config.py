@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal
 
+from airvla_synth.appearance.config import AppearanceConfig
 from airvla_synth.dynamics.config import DisturbanceConfig, DynamicsConfig
 from airvla_synth.errors import InputError
 from airvla_synth.typed_yaml import bounded
@@ -94,6 +95,8 @@ class RandomizeConfig:
     sample until it does, m."""
     seed_max_waypoints: int = bounded(ge=3)
     """A seed flight needing more fit waypoints than this is an error."""
+    appearance: AppearanceConfig
+    """Per-episode camera look (`airvla_synth.appearance`), applied by the episodes stage."""
 
     def validate(self, where) -> None:
         lo, hi = self.goal_height

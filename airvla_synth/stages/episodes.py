@@ -45,6 +45,7 @@ from typing import Any
 import torch
 
 from airvla_synth import episode as ep
+from airvla_synth.appearance.look import draw_look, noise_rng
 from airvla_synth.artifacts import (
     StageInputs,
     StageResult,
@@ -91,7 +92,7 @@ from airvla_synth.stages.trajectories import (
 
 BATCH_DIR = "batch"
 CODE = ("airvla_synth.episode", "airvla_synth.export.lerobot", "airvla_synth.randomize.attempt",
-        "airvla_synth.randomize.trajectory_files", "airvla_synth.export.video")
+        "airvla_synth.randomize.trajectory_files", "airvla_synth.export.video", "airvla_synth.appearance.look")
 """The library an episode runs through (flight, frames, renders, compositing, schema, writer)."""
 WORKER_PRELOAD = ("airvla_synth.stages.episodes", "lerobot.datasets.lerobot_dataset")
 """Modules the fork server imports once, so each worker starts with them loaded."""
@@ -304,12 +305,18 @@ def _produce(config, attempt_index: int, context: WorkerContext, paths: BatchPat
     shard = paths.shard(attempt_index)
     videos = EpisodeVideos(shard, config.export, config.resolution, config.fps, context.threads or None) \
         if context.encode_during_render else None
-    views = ep.render_views(config.render, config.compositing, spec, gaussians(), frames, library(), layout.image_sizes,
-                            on_view=videos.start if videos is not None else None)
+    look = draw_look(config.randomize.appearance, config.seed, attempt_index) \
+        if config.randomize.appearance.enabled else None
+    sensor = None if look is None else (
+        lambda cam, img: look.apply(img, noise_rng(config.seed, attempt_index, cam)))
+    views = ep.render_views(config.render, config.compositing, spec if look is None else look.rig_spec(spec),
+                            gaussians(), frames, library(), layout.image_sizes,
+                            on_view=videos.start if videos is not None else None, sensor=sensor)
     timings.update(views.timings)
 
     start = time.perf_counter()
-    synthesis = {"attempt_index": attempt_index, "seed": config.seed, **traj.synthesis}
+    synthesis = {"attempt_index": attempt_index, "seed": config.seed, **traj.synthesis,
+                 **(look.record() if look is not None else {})}
     episode = ep.dataset_episode(frames, views.images, traj.task, synthesis, layout)
     write_shard(shard, [episode], config.export, config.resolution, config.fps,
                 encoder_threads=context.threads or None, started=[videos])

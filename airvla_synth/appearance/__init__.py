@@ -1,0 +1,1 @@
+"""Per-episode camera appearance: exposure, white balance, gamma, noise, blur, mount and field-of-view jitter."""
