@@ -21,6 +21,8 @@ GRIPPER_FRAMES = 3
 """The body poses of the generated downward frames the gripper library is segmented from."""
 APPEARANCE = 4
 """Episode attempt k's camera look (`airvla_synth.appearance.look`): apart from its flight's draws."""
+GATE_POSE = 5
+"""Episode attempt k's gate placement (`airvla_synth.randomize.plans.gate_pose_draw`): apart from its plan."""
 
 
 def stream_rng(seed: int, stream: int, index: int = 0) -> np.random.Generator:

@@ -218,6 +218,15 @@ randomize:                # airvla_synth.randomize.config.RandomizeConfig (airvl
     mount_mm: 3.0           # each camera's mount offset U(-this, this) per axis, mm
     mount_deg: 1.0          # each camera's mount rotation U(-this, this) about each of its axes, deg
     hfov_deg: 2.0           # each camera's horizontal field of view + U(-this, this), deg
+  gate_pose:                # airvla_synth.randomize.config.GatePoseConfig: each episode's gate moved and turned (the course with it)
+    enabled: false          # draw a gate pose per episode (the room's splat edited to match: airvla_synth/splats/edit.py)
+    position: [0.0, 0.3, 0.1]  # offset half-widths along the scene gate's (normal, lateral, up), m
+    yaw_deg: 10.0           # turn half-width about the vertical through the gate's centre, deg
+    region: null            # a name of regions: draw from it instead (turns placement on; e.g. a held-out evaluation)
+    regions:                # offsets along (normal, lateral, up) of the scene's gate, m, and the turn range, deg
+      left: {offset_min: [-0.1, 0.6, -0.1], offset_max: [0.1, 1.0, 0.1], yaw_deg: [-20.0, 20.0]}
+      right: {offset_min: [-0.1, -1.0, -0.1], offset_max: [0.1, -0.6, 0.1], yaw_deg: [-20.0, 20.0]}
+      front: {offset_min: [-1.0, -0.2, -0.1], offset_max: [-0.6, 0.2, 0.1], yaw_deg: [-20.0, 20.0]}
 
 compositing:              # airvla_synth.compositing.config.CompositingConfig
   backend: grabcut          # grabcut | sam (needs the sam extra and sam_checkpoint)

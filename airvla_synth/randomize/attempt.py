@@ -12,6 +12,7 @@ accepted attempts in attempt order.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -23,9 +24,10 @@ from airvla_synth.dynamics.disturbances import Disturbances
 from airvla_synth.dynamics.reference import plan_reference
 from airvla_synth.dynamics.simulate import fly
 from airvla_synth.dynamics.state import POSITION
+from airvla_synth.errors import InputError
 from airvla_synth.randomize.acceptance import Acceptance, RejectReason, check_goal, check_path, check_rollout
 from airvla_synth.randomize.config import AttemptConfig
-from airvla_synth.randomize.plans import EpisodePlan, check_course, draw_plan
+from airvla_synth.randomize.plans import EpisodePlan, check_course, draw_plan, gate_pose_draw, placed_scene
 from airvla_synth.randomize.recovery import recovery_metrics
 from airvla_synth.randomize.seeds import SeedFlight, load_seed_flights, seed_for_attempt
 from airvla_synth.randomness import episode_rng
@@ -69,7 +71,9 @@ def draw_attempt(config: AttemptConfig, spec: SceneSpec, attempt_index: int,
                  flights: tuple[SeedFlight, ...] | None = None,
                  ) -> tuple[EpisodePlan, Disturbances, np.random.Generator]:
     """The draws of attempt ``attempt_index``, in their fixed order from `episode_rng(seed, attempt_index)`:
-    the plan (around its seed flight when the run has seed flights), then the plant and disturbance draw;
+    the plan (around its seed flight when the run has seed flights; in the episode's placed scene,
+    `placed_scene`, with ``randomize.gate_pose``, whose draw has a stream of its own), then the plant and
+    disturbance draw;
     and the generator, which goes on to drive the rollout's gusts and noise. Raises InputError when the
     scene or a seed flight makes every attempt impossible. ``flights``: the run's seed flights as
     `load_seed_flights` returns them, loaded elsewhere (None: loaded here, from their files)."""
@@ -79,8 +83,14 @@ def draw_attempt(config: AttemptConfig, spec: SceneSpec, attempt_index: int,
         check_course(spec, config.randomize, config.dynamics.vehicle.radius)
     flight = seed_for_attempt(flights, attempt_index, config.randomize.rollouts_per_seed)
     rng = episode_rng(config.seed, attempt_index)
-    plan = draw_plan(spec, config.randomize, config.seed, attempt_index, config.dynamics.vehicle.radius, rng=rng,
-                     seed_flight=flight)
+    pose = gate_pose_draw(spec, config.randomize.gate_pose, config.seed, attempt_index)
+    if pose is not None and flights:
+        raise InputError("gate placement moves the course, but a seed flight is a fixed path through the scene's "
+                         "gate: turn one of them off", None, "randomize.gate_pose.enabled")
+    plan = draw_plan(placed_scene(spec, pose), config.randomize, config.seed, attempt_index,
+                     config.dynamics.vehicle.radius, rng=rng, seed_flight=flight)
+    if pose is not None:
+        plan = dataclasses.replace(plan, gate_pose=pose)
     return plan, Disturbances.draw(rng, config.disturbances), rng
 
 
@@ -98,12 +108,14 @@ def fly_attempt(config: AttemptConfig, spec: SceneSpec, attempt_index: int, pref
     ``preflight``: reject a reference whose path already collides or misses the gate without
     flying it (the flown rollout is judged by the same checks either way). ``mpc``: a
     `TrackingMPC` to reuse (default: the simulator's own cache). ``flights``: the run's seed flights when
-    they were loaded elsewhere (`draw_attempt`; a worker without the driver's files). Raises InputError
+    they were loaded elsewhere (`draw_attempt`; a worker without the driver's files). The plan is judged in
+    the episode's placed scene (`plans.placed_scene`: its gate pose, when drawn). Raises InputError
     when the scene's course does not run through its gate (`check_course`).
     """
     start = time.perf_counter()
     plan, disturbances, rng = draw_attempt(config, spec, attempt_index, flights)
-    result = evaluate_plan(config, spec, plan, rng, preflight=preflight, mpc=mpc, disturbances=disturbances)
+    result = evaluate_plan(config, placed_scene(spec, plan.gate_pose), plan, rng, preflight=preflight, mpc=mpc,
+                           disturbances=disturbances)
     result.seconds = time.perf_counter() - start
     return result
 

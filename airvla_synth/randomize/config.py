@@ -17,6 +17,49 @@ x, y, z, yaw (the time is its ``timestamp`` column)."""
 
 
 @dataclass(frozen=True)
+class GateRegion:
+    """A named region of gate placements, relative to the scene's gate: offsets along its (normal, lateral,
+    up) axes drawn from U(``offset_min``, ``offset_max``), m, and a turn from U(``yaw_deg``), deg."""
+
+    offset_min: list[float] = bounded(length=3)
+    offset_max: list[float] = bounded(length=3)
+    yaw_deg: list[float] = bounded(length=2, ge=-90, le=90)
+
+
+@dataclass(frozen=True)
+class GatePoseConfig:
+    """Per-episode gate placement (`airvla_synth.randomize.plans.gate_pose_draw`): the gate of each episode is
+    the scene's moved along its own axes (normal, lateral, up) and turned about the vertical through its
+    centre; the course's after-gate point (and so the gate entry, exit and recovery waypoints) moves with it,
+    the start and the object stay. Drawn from the episode's own stream (the other draws are unchanged)."""
+
+    enabled: bool
+    """Draw a gate pose per episode from ``position`` / ``yaw_deg`` (or from ``region``)."""
+    position: list[float] = bounded(length=3, ge=0)
+    """Half-widths of the offset along the scene gate's (normal, lateral, up), m."""
+    yaw_deg: float = bounded(ge=0, le=90)
+    """Half-width of the turn, deg."""
+    region: str | None
+    """A name of ``regions``: draw from it instead (it turns placement on, e.g. for a held-out evaluation)."""
+    regions: dict[str, GateRegion]
+    """Named regions (`GateRegion`)."""
+
+    @property
+    def active(self) -> bool:
+        """Whether episodes get a gate pose (``enabled`` or a ``region``)."""
+        return self.enabled or self.region is not None
+
+    def validate(self, where) -> None:
+        if self.region is not None and self.region not in self.regions:
+            raise InputError(f"unknown region {self.region!r} (regions: {', '.join(sorted(self.regions))})",
+                             *where("region"))
+        for name, r in self.regions.items():
+            if any(a > b for a, b in zip(r.offset_min, r.offset_max, strict=True)) or r.yaw_deg[0] > r.yaw_deg[1]:
+                raise InputError("offset_min must not exceed offset_max, nor yaw_deg[0] yaw_deg[1]",
+                                 *where(f"regions.{name}"))
+
+
+@dataclass(frozen=True)
 class RandomizeConfig:
     """Per-episode draws (the paper's domain randomization) and the acceptance of flown rollouts.
 
@@ -97,6 +140,8 @@ class RandomizeConfig:
     """A seed flight needing more fit waypoints than this is an error."""
     appearance: AppearanceConfig
     """Per-episode camera look (`airvla_synth.appearance`), applied by the episodes stage."""
+    gate_pose: GatePoseConfig
+    """Per-episode gate placement."""
 
     def validate(self, where) -> None:
         lo, hi = self.goal_height

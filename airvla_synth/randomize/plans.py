@@ -34,10 +34,11 @@ import numpy as np
 
 from airvla_synth import geometry as geo
 from airvla_synth.errors import InputError
-from airvla_synth.randomize.config import RandomizeConfig
+from airvla_synth.randomize.config import GatePoseConfig, RandomizeConfig
 from airvla_synth.randomize.seeds import SeedFlight
-from airvla_synth.randomness import episode_rng
+from airvla_synth.randomness import GATE_POSE, episode_rng, stream_rng
 from airvla_synth.scene.obstacles import clearances
+from airvla_synth.scene.placement import ObjectMove, moved_spec
 from airvla_synth.scene.spec import GATE_SIDES, Gate, SceneSpec
 
 
@@ -126,6 +127,41 @@ def check_course(spec: SceneSpec, cfg: RandomizeConfig, radius: float) -> None:
                          f"(best clearance {max(room):.2f} m)", None, "randomize.goal_height")
 
 
+# ----------------------------------------------------------------------------- gate placement
+def gate_pose_draw(spec: SceneSpec, cfg: GatePoseConfig, seed: int, attempt_index: int) -> dict | None:
+    """Attempt ``attempt_index``'s gate placement (None when ``cfg`` is not `GatePoseConfig.active`), drawn
+    from its own stream `stream_rng(seed, GATE_POSE, attempt_index)` (so the plan's draws are those of the run
+    without placement): the offset along the scene gate's (normal, lateral, up) (U(-position, position), or
+    the region's box) and the turn (deg). Returned as the record `placed_scene` reads: ``offset`` [3],
+    ``translation`` [3] (world, m), ``yaw_deg``, ``region``, ``center`` [3] and ``gate_yaw_deg`` (the episode's
+    gate)."""
+    if not cfg.active:
+        return None
+    rng = stream_rng(seed, GATE_POSE, attempt_index)
+    if cfg.region is not None:
+        r = cfg.regions[cfg.region]
+        offset = rng.uniform(r.offset_min, r.offset_max)
+        yaw = float(rng.uniform(*r.yaw_deg))
+    else:
+        offset = rng.uniform(-1.0, 1.0, 3) * np.asarray(cfg.position, dtype=float)
+        yaw = float(rng.uniform(-1.0, 1.0) * cfg.yaw_deg)
+    translation = spec.gate.axes @ offset
+    placed = moved_spec(spec, "gate", ObjectMove(tuple(float(v) for v in translation), yaw))
+    return {"offset": offset.tolist(), "translation": translation.tolist(), "yaw_deg": yaw, "region": cfg.region,
+            "center": list(placed.gate.center), "gate_yaw_deg": placed.gate.yaw_deg}
+
+
+def gate_move(record: dict) -> ObjectMove:
+    """The `ObjectMove` of a `gate_pose_draw` record (as stored in an episode's draws)."""
+    return ObjectMove(tuple(float(v) for v in record["translation"]), float(record["yaw_deg"]))
+
+
+def placed_scene(spec: SceneSpec, record: dict | None) -> SceneSpec:
+    """The scene an episode was flown in: ``spec`` with the gate (and the course's after-gate point) where the
+    episode's `gate_pose_draw` record put it; ``spec`` itself when ``record`` is None."""
+    return spec if record is None else moved_spec(spec, "gate", gate_move(record))
+
+
 # ----------------------------------------------------------------------------- plans
 @dataclass(frozen=True)
 class EpisodePlan:
@@ -172,6 +208,8 @@ class EpisodePlan:
     seed_flight: dict | None = None
     """The seed flight the plan is drawn around (`SeedFlight.label`: name, file, episode, index), or None
     (the scene's course)."""
+    gate_pose: dict | None = None
+    """The episode's gate placement (`gate_pose_record`), or None: the scene's gate."""
 
     @property
     def kind(self) -> str:
@@ -212,6 +250,7 @@ class EpisodePlan:
             "yaws": self.yaws.tolist(),
             "planned_waypoint_times": None if self.waypoint_times is None else self.waypoint_times.tolist(),
             "seed_flight": self.seed_flight,
+            "gate_pose": self.gate_pose,
         }
 
 

@@ -18,8 +18,8 @@ import numpy as np
 from airvla_synth.dynamics.state import POSITION
 from airvla_synth.figures import save_figure, subplots
 from airvla_synth.randomize.seeds import SeedFlight
-from airvla_synth.scene.drawing import draw_scene
-from airvla_synth.scene.spec import GATE_SIDES, SceneSpec
+from airvla_synth.scene.drawing import draw_gate, draw_scene
+from airvla_synth.scene.spec import GATE_SIDES, Gate, SceneSpec
 
 COLORS = {"nominal": "tab:blue", "recovery": "tab:orange", "rejected": "0.45"}
 
@@ -31,10 +31,14 @@ class Track:
     positions: np.ndarray
     kind: str
     accepted: bool
+    gate: Gate | None = None
+    """The episode's own gate (per-episode gate placement), drawn in the track's colour; None: the scene's."""
 
 
 def plot_trajectories(spec: SceneSpec, tracks: list[Track], path: str | Path, title: str = "") -> Path:
-    """Top (x-y) and side (x-z) views of the scene with ``tracks`` drawn over it -> PNG at ``path``."""
+    """Top (x-y) and side (x-z) views of the scene with ``tracks`` drawn over it -> PNG at ``path``. Tracks with a
+    gate of their own (per-episode gate placement) get it drawn as an outline in their colour, and the scene's
+    gate is drawn faint (no episode flew through it)."""
     from matplotlib.lines import Line2D  # lazy: matplotlib is slow to import and only pictures need it
 
     lo, hi = np.asarray(spec.room.min), np.asarray(spec.room.max)
@@ -42,11 +46,14 @@ def plot_trajectories(spec: SceneSpec, tracks: list[Track], path: str | Path, ti
     ratio_side = (hi[2] - lo[2]) / (hi[0] - lo[0])
     fig, axes = subplots(2, 1, figsize=(8, 8 * (ratio_top + ratio_side) + 1.2),
                              gridspec_kw={"height_ratios": [ratio_top, ratio_side]})
+    placed = any(tr.gate is not None for tr in tracks)
     for ax, view, name in ((axes[0], (0, 1), "top view"), (axes[1], (0, 2), "side view")):
-        draw_scene(ax, spec, view)
+        draw_scene(ax, spec, view, gate_alpha=0.2 if placed else None)
         ordered = sorted(tracks, key=lambda tr: tr.accepted)  # rejected first, underneath
         for tr in ordered:
             p = np.asarray(tr.positions)
+            if tr.gate is not None:
+                draw_gate(ax, spec, tr.gate, view, COLORS.get(tr.kind, "k") if tr.accepted else COLORS["rejected"])
             if tr.accepted:
                 ax.plot(p[:, view[0]], p[:, view[1]], color=COLORS.get(tr.kind, "k"), lw=1.0, alpha=0.85)
                 ax.plot(p[0, view[0]], p[0, view[1]], "o", color=COLORS.get(tr.kind, "k"), ms=3)

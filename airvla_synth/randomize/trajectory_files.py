@@ -101,7 +101,8 @@ class FlownTrajectory:
     """[T] in [-1, 1], +1 = close."""
     synthesis: dict[str, Any] = field(default_factory=dict)
     """The per-episode metadata kept in the dataset: kind, draws, metrics, vehicle, the recovery columns and
-    ``seed_flight`` (the name of the seed flight it was drawn around, None for the scene's course)."""
+    ``seed_flight`` (the name of the seed flight it was drawn around, None for the scene's course), and
+    ``gate_center`` / ``gate_yaw_deg`` (the episode's gate with per-episode placement, else None)."""
 
     @property
     def accepted(self) -> bool:
@@ -123,6 +124,8 @@ def _from_files(attempt_index: int, npz: Path | None, meta: dict) -> FlownTrajec
         "vehicle": meta.get("vehicle", {}),
         **{k: recovery.get(k) for k in RECOVERY_COLUMNS},
         "seed_flight": (meta.get("draws", {}).get("seed_flight") or {}).get("name"),
+        "gate_center": (meta.get("draws", {}).get("gate_pose") or {}).get("center"),
+        "gate_yaw_deg": (meta.get("draws", {}).get("gate_pose") or {}).get("gate_yaw_deg"),
     }
     traj = FlownTrajectory(attempt_index, meta.get("status", AttemptStatus.REJECTED), meta.get("reason"),
                            meta.get("task", ""), synthesis=synthesis)

@@ -7,11 +7,13 @@ flown paths all draw their lines over it.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 from scipy.spatial import ConvexHull
 
-from airvla_synth.scene.obstacles import scene_obstacles
-from airvla_synth.scene.spec import SceneSpec
+from airvla_synth.scene.obstacles import gate_obstacles, scene_obstacles
+from airvla_synth.scene.spec import Gate, SceneSpec
 
 
 def _box_outline(center: np.ndarray, axes: np.ndarray, half: np.ndarray, view: tuple[int, int]) -> np.ndarray:
@@ -24,8 +26,18 @@ def _box_outline(center: np.ndarray, axes: np.ndarray, half: np.ndarray, view: t
     return pts[hull.vertices]
 
 
-def draw_scene(ax, spec: SceneSpec, view: tuple[int, int]) -> None:
-    """Room outline and every obstacle of ``spec`` projected on world axes ``view`` ((0, 1) top, (0, 2) side)."""
+def draw_gate(ax, spec: SceneSpec, gate: Gate, view: tuple[int, int], color, lw: float = 0.8) -> None:
+    """``gate`` (bars and posts to ``spec``'s floor) as outlines in ``color`` on world axes ``view``."""
+    from matplotlib.patches import Polygon  # lazy: matplotlib is slow to import and only pictures need it
+
+    for ob in gate_obstacles(dataclasses.replace(spec, gate=gate)):
+        ax.add_patch(Polygon(_box_outline(ob.center, ob.axes, ob.half, view), closed=True, fill=False, ec=color,
+                             lw=lw, alpha=0.8))
+
+
+def draw_scene(ax, spec: SceneSpec, view: tuple[int, int], gate_alpha: float | None = None) -> None:
+    """Room outline and every obstacle of ``spec`` projected on world axes ``view`` ((0, 1) top, (0, 2) side);
+    ``gate_alpha``: the gate's opacity (default 0.9)."""
     from matplotlib.patches import (  # lazy: matplotlib is slow to import and only pictures need it
         Circle,
         Polygon,
@@ -42,7 +54,8 @@ def draw_scene(ax, spec: SceneSpec, view: tuple[int, int]) -> None:
             ax.add_patch(Circle((ob.center[0], ob.center[1]), ob.half[0], color=color, alpha=0.8))
             continue
         outline = _box_outline(ob.center, ob.axes, ob.half, view)
-        ax.add_patch(Polygon(outline, closed=True, color=color, alpha=0.55 if ob.name != "gate" else 0.9))
+        alpha = 0.55 if ob.name != "gate" else (0.9 if gate_alpha is None else gate_alpha)
+        ax.add_patch(Polygon(outline, closed=True, color=color, alpha=alpha))
     ax.set_xlim(lo[a] - 0.1, hi[a] + 0.1)
     ax.set_ylim(lo[b] - 0.1, hi[b] + 0.1)
     ax.set_aspect("equal")

@@ -6,12 +6,13 @@ the geometry the scene check ray-casts). `select_object` picks the Gaussians of 
 whose centre lies within ``margin_m`` of its solids and no nearer to another declared solid, except the
 floor's (`is_floor_gaussian`: a flat Gaussian lying level within ``margin_m`` of ``room.min[2]``, even
 under a post's foot).
-`move_object` moves them by `ObjectMove` (a translation in world metres and a turn about the vertical
-through the object's centre): means, rotations and SH bands 1-3 (`Gaussians.transformed`, the
-Wigner-D rotation of `airvla_synth.splats.sh_rotation`), and returns the spec with the object where
-it now is. Every other Gaussian is left exactly as it was, so what the room shows where the object
-stood is what the splat holds there: in the procedural room the complete surfaces behind it; in a
-trained splat whatever the capture saw of them from other views (docs/scene_editing.md measures it).
+`move_object` moves them by `airvla_synth.scene.placement.ObjectMove` (a translation in world metres
+and a turn about the vertical through the object's centre): means, rotations and SH bands 1-3
+(`Gaussians.transformed`, the Wigner-D rotation of `airvla_synth.splats.sh_rotation`), and returns the
+spec with the object where it now is (`airvla_synth.scene.placement.moved_spec`: the gate's course moves
+with it). Every other Gaussian is left exactly as it was, so what the room shows where the object stood
+is what the splat holds there: in the procedural room the complete surfaces behind it; in a trained
+splat whatever the capture saw of them from other views (docs/scene_editing.md measures it).
 
 World frame (z up), metres, degrees. Rigid only: an object moved up keeps its posts' length, so they
 end above the floor (the spec's posts, `Gate.frame_boxes`, reach the floor from any height).
@@ -19,7 +20,6 @@ end above the floor (the spec's posts, `Gate.frame_boxes`, reach the floor from 
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -27,14 +27,15 @@ import numpy as np
 from airvla_synth import geometry as geo
 from airvla_synth.authoring.check import object_solids, other_solids
 from airvla_synth.authoring.config import CHECKED_OBJECTS
+from airvla_synth.scene.placement import TURNABLE_OBJECTS, ObjectMove, moved_spec, object_center
 from airvla_synth.scene.spec import SceneSpec
 from airvla_synth.splats.gaussians import Gaussians
 
+__all__ = ["EDITABLE_OBJECTS", "TURNABLE_OBJECTS", "ObjectEdit", "ObjectMove", "is_floor_gaussian", "move_object",
+           "move_selected", "moved_spec", "select_object"]
+
 EDITABLE_OBJECTS = CHECKED_OBJECTS
 """The objects `move_object` can move (``scene.yaml`` sections with a declared solid)."""
-TURNABLE_OBJECTS = ("gate", "object")
-"""Objects that may be turned (``--yaw``): the gate (its ``yaw_deg``) and the object (a vertical cylinder,
-the same solid turned). The table and bin are axis-aligned boxes in ``scene.yaml``: moved only."""
 SELECTION_MARGIN_M = 0.03
 """Default `select_object` margin around the declared solids, m (a trained splat's surface Gaussians sit a
 few mm to cm off the declared surface)."""
@@ -57,56 +58,6 @@ def is_floor_gaussian(gaussians: Gaussians, floor_z: float, margin_m: float) -> 
     short_axis = np.take_along_axis(R, order[:, None, :1].repeat(3, axis=1), axis=2)[:, :, 0]
     level = np.abs(short_axis[:, 2]) >= np.cos(np.deg2rad(FLOOR_NORMAL_DEG))
     return near & flat & level
-
-
-@dataclass(frozen=True)
-class ObjectMove:
-    """A rigid move of one object: ``translation`` (world, m) and ``yaw_deg`` (about world z, through the
-    object's centre before the move, counter-clockwise seen from above)."""
-
-    translation: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    yaw_deg: float = 0.0
-
-    def matrix(self, pivot: np.ndarray) -> np.ndarray:
-        """The 4x4 world transform: turn about the vertical through ``pivot`` [3], then translate."""
-        a = np.deg2rad(self.yaw_deg)
-        R = np.array([[np.cos(a), -np.sin(a), 0.0], [np.sin(a), np.cos(a), 0.0], [0.0, 0.0, 1.0]])
-        p = np.asarray(pivot, dtype=float)
-        return geo.make_transform(R, p - R @ p + np.asarray(self.translation, dtype=float))
-
-
-def object_center(spec: SceneSpec, name: str) -> np.ndarray:
-    """The point an object turns about: the gate's opening centre, the table's and bin's box centre, the
-    object's base (its axis), world m."""
-    if name == "gate":
-        return np.asarray(spec.gate.center, dtype=float)
-    if name == "object":
-        return np.asarray(spec.object.base, dtype=float)
-    if name in ("table", "bin"):
-        return np.asarray(getattr(spec, name).center, dtype=float)
-    raise ValueError(f"unknown object {name!r} (objects: {', '.join(EDITABLE_OBJECTS)})")
-
-
-def moved_spec(spec: SceneSpec, name: str, move: ObjectMove) -> SceneSpec:
-    """``spec`` with object ``name`` moved by ``move``: the gate's ``center`` and ``yaw_deg`` (the yaw added),
-    the object's ``base``, the table's or bin's ``center``. ValueError for a turn of the table or bin."""
-    if name not in EDITABLE_OBJECTS:
-        raise ValueError(f"unknown object {name!r} (objects: {', '.join(EDITABLE_OBJECTS)})")
-    if move.yaw_deg and name not in TURNABLE_OBJECTS:
-        raise ValueError(f"the {name} is an axis-aligned box in scene.yaml and cannot be turned "
-                         f"(turnable: {', '.join(TURNABLE_OBJECTS)})")
-    t = np.asarray(move.translation, dtype=float)
-    if name == "gate":
-        g = spec.gate
-        center = [round(float(v), 9) for v in np.asarray(g.center, dtype=float) + t]
-        return dataclasses.replace(spec, gate=dataclasses.replace(g, center=center,
-                                                                  yaw_deg=round(float(g.yaw_deg + move.yaw_deg), 9)))
-    if name == "object":
-        base = [round(float(v), 9) for v in np.asarray(spec.object.base, dtype=float) + t]
-        return dataclasses.replace(spec, object=dataclasses.replace(spec.object, base=base))
-    box = getattr(spec, name)
-    center = [round(float(v), 9) for v in np.asarray(box.center, dtype=float) + t]
-    return dataclasses.replace(spec, **{name: dataclasses.replace(box, center=center)})
 
 
 def select_object(gaussians: Gaussians, spec: SceneSpec, name: str,
@@ -151,8 +102,14 @@ def move_object(gaussians: Gaussians, spec: SceneSpec, name: str, move: ObjectMo
     if not mask.any():
         raise ValueError(f"no Gaussian of the splat lies within {margin_m} m of the declared {name}")
     T = move.matrix(object_center(spec, name))
+    return ObjectEdit(move_selected(gaussians, mask, T), new_spec, mask, T)
+
+
+def move_selected(gaussians: Gaussians, mask: np.ndarray, T: np.ndarray) -> Gaussians:
+    """``gaussians`` with those of ``mask`` [N] moved by the rigid 4x4 world transform ``T`` (means, rotations,
+    SH bands 1-3), the others and the order unchanged (scales and opacities shared with the input)."""
     part = gaussians.subset(mask).transformed(T)
     out = Gaussians(gaussians.means.copy(), gaussians.quats.copy(), gaussians.scales, gaussians.opacities,
                     gaussians.sh.copy())
     out.means[mask], out.quats[mask], out.sh[mask] = part.means, part.quats, part.sh
-    return ObjectEdit(out, new_spec, mask, T)
+    return out

@@ -69,6 +69,7 @@ from airvla_synth.export.lerobot import EpisodeVideos, write_shard
 from airvla_synth.export.schema import dataset_schema
 from airvla_synth.randomize.acceptance import AttemptStatus, RejectReason, reason_key
 from airvla_synth.randomize.attempt import fly_attempt
+from airvla_synth.randomize.plans import gate_move
 from airvla_synth.randomize.seeds import SeedFlight, load_seed_flights
 from airvla_synth.randomize.trajectory_files import (
     FlownTrajectory,
@@ -79,6 +80,8 @@ from airvla_synth.randomize.trajectory_files import (
 )
 from airvla_synth.render.api import set_threads
 from airvla_synth.scene.spec import SceneSpec, load_scene
+from airvla_synth.splats.edit import move_selected, select_object
+from airvla_synth.splats.gaussians import Gaussians
 from airvla_synth.splats.ply import load_ply, read_header
 from airvla_synth.stages.trajectories import (
     STAGE_DIR as TRAJECTORIES_DIR,
@@ -92,6 +95,7 @@ from airvla_synth.stages.trajectories import (
 
 BATCH_DIR = "batch"
 CODE = ("airvla_synth.episode", "airvla_synth.export.lerobot", "airvla_synth.randomize.attempt",
+        "airvla_synth.splats.edit",
         "airvla_synth.randomize.trajectory_files", "airvla_synth.export.video", "airvla_synth.appearance.look")
 """The library an episode runs through (flight, frames, renders, compositing, schema, writer)."""
 WORKER_PRELOAD = ("airvla_synth.stages.episodes", "lerobot.datasets.lerobot_dataset")
@@ -222,6 +226,15 @@ def _cached(key: str, make: Callable[[], Any]) -> Any:
     return _CACHE[key]
 
 
+def episode_room(spec: SceneSpec, gaussians: Gaussians, gate_pose: dict | None) -> Gaussians:
+    """The room an episode is rendered in: ``gaussians`` with the gate's Gaussians (`select_object`, found once
+    per splat) moved to the episode's gate pose (`randomize.plans.gate_pose_draw` record; None: as it is)."""
+    if not gate_pose:
+        return gaussians
+    mask = _cached(f"gate-mask:{id(gaussians)}", lambda: select_object(gaussians, spec, "gate"))
+    return move_selected(gaussians, mask, gate_move(gate_pose).matrix(spec.gate.center))
+
+
 def _limit_threads(threads: int) -> None:
     if threads <= 0 or _CACHE.get("threads") == threads:
         return
@@ -310,7 +323,8 @@ def _produce(config, attempt_index: int, context: WorkerContext, paths: BatchPat
     sensor = None if look is None else (
         lambda cam, img: look.apply(img, noise_rng(config.seed, attempt_index, cam)))
     views = ep.render_views(config.render, config.compositing, spec if look is None else look.rig_spec(spec),
-                            gaussians(), frames, library(), layout.image_sizes,
+                            episode_room(spec, gaussians(), (traj.synthesis.get("draws") or {}).get("gate_pose")),
+                            frames, library(), layout.image_sizes,
                             on_view=videos.start if videos is not None else None, sensor=sensor)
     timings.update(views.timings)
 

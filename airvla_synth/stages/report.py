@@ -37,6 +37,7 @@ from airvla_synth.episode import sample_frames
 from airvla_synth.export.lerobot import decode_episode_frames
 from airvla_synth.export.schema import dataset_schema
 from airvla_synth.figures import save_figure, subplots, write_filmstrip
+from airvla_synth.randomize.plans import placed_scene
 from airvla_synth.randomize.plots import Track, plot_draws, plot_recovery, plot_trajectories
 from airvla_synth.randomize.recovery import recovery_summary
 from airvla_synth.randomize.trajectory_files import read_attempt
@@ -102,7 +103,7 @@ def plot_timing(stage_seconds: dict[str, float], step_seconds: dict[str, float],
     return save_figure(fig, path, dpi=110, tight=True)
 
 
-def _tracks(paths: BatchPaths, outcomes) -> tuple[list[Track], list[dict]]:
+def _tracks(paths: BatchPaths, outcomes, spec) -> tuple[list[Track], list[dict]]:
     tracks, draws = [], []
     for k in sorted(outcomes):
         traj = read_attempt(paths.trajectories, k)
@@ -110,7 +111,9 @@ def _tracks(paths: BatchPaths, outcomes) -> tuple[list[Track], list[dict]]:
             continue
         d = traj.synthesis.get("draws") or {}
         if traj.x is not None:
-            tracks.append(Track(np.asarray(traj.x)[:, POSITION], str(d.get("kind", "nominal")), traj.accepted))
+            pose = d.get("gate_pose")
+            gate = placed_scene(spec, pose).gate if pose else None
+            tracks.append(Track(np.asarray(traj.x)[:, POSITION], str(d.get("kind", "nominal")), traj.accepted, gate))
         if d:
             draws.append(d)
     return tracks, draws
@@ -165,7 +168,7 @@ def _draw_episode_pictures(pictures: Pictures, config, result: RunResult, chosen
                            outcomes, recovery_rows: list[dict], splat: Path, library: Path, png_dir: Path) -> None:
     """trajectories.png, draws.png, filmstrip.png, compositing.png and recovery.png into ``png_dir``."""
     spec = load_scene(config.scene)
-    tracks, draws = _tracks(paths, outcomes)
+    tracks, draws = _tracks(paths, outcomes, spec)
     pictures.draw("trajectories", lambda: plot_trajectories(spec, tracks, png_dir / "trajectories.png",
                                                             title=f"{config.scene}: {len(chosen)} episodes"))
     if draws:

@@ -28,7 +28,7 @@ from airvla_synth.dynamics.simulate import mpc_for
 from airvla_synth.errors import InputError
 from airvla_synth.randomize.acceptance import reason_key
 from airvla_synth.randomize.attempt import Attempt, fly_attempt
-from airvla_synth.randomize.plans import check_course
+from airvla_synth.randomize.plans import check_course, placed_scene
 from airvla_synth.randomize.plots import Track, plot_draws, plot_recovery, plot_trajectories
 from airvla_synth.randomize.recovery import recovery_summary
 from airvla_synth.randomize.seeds import SeedFlight, load_seed_flights, seed_sources
@@ -146,7 +146,8 @@ def trajectories_stage(config, workers: int = 1, force: bool = False, progress: 
             write_attempt(out, r, config.attempt, spec, rejected=config.randomize.write_rejected)
         summary = _summary(config, spec, results, run.chosen, executor.workers)
         atomic_write_json(out / SUMMARY_NAME, summary)
-        tracks = [Track(p, r.plan.kind, r.accepted) for r in results if (p := r.positions()) is not None]
+        tracks = [Track(p, r.plan.kind, r.accepted, placed_scene(spec, r.plan.gate_pose).gate if r.plan.gate_pose
+                        else None) for r in results if (p := r.positions()) is not None]
         rate = f"{len(run.chosen)}/{len(results)} accepted"
         plot_trajectories(spec, tracks, out / "trajectories.png", title=f"{spec.name}: {rate}, seed {config.seed}")
         plot_draws([r.plan.draws() for r in results], out / "draws.png",
