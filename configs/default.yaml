@@ -210,9 +210,9 @@ randomize:                # airvla_synth.randomize.config.RandomizeConfig (airvl
   seed_max_waypoints: 60    # error when the fit needs more
   appearance:               # airvla_synth.appearance.config.AppearanceConfig: each episode's camera look, drawn per episode
     enabled: false          # draw a look per episode, applied to every camera after the gripper is composited
-    exposure_ev: 0.5        # exposure x 2^ev, ev ~ U(-this, this)
-    white_balance: 0.15     # red and blue gains 2^U(-this, this), green 1
-    gamma: 0.15             # pixel value^(2^U(-this, this))
+    exposure_ev: [-0.5, 0.5]  # exposure x 2^ev, ev ~ U(lo, hi) (lo = hi: that value, e.g. a held-out look to evaluate)
+    white_balance: [-0.15, 0.15]  # colour temperature t ~ U(lo, hi): red gain 2^t, blue 2^-t, green 1 (t > 0 warmer)
+    gamma: [-0.15, 0.15]    # pixel value^(2^g), g ~ U(lo, hi)
     noise_std: [0.0, 0.02]  # sensor noise std ~ U(lo, hi), on [0, 1] values
     blur_px: [0.0, 0.8]     # Gaussian blur sigma ~ U(lo, hi), px (below 0.3: none)
     mount_mm: 3.0           # each camera's mount offset U(-this, this) per axis, mm

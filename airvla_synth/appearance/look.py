@@ -4,7 +4,7 @@
 stream: the flight's draws are the same with appearance on or off). `Look.rig_spec(spec)` is the scene
 spec with every camera's mount moved (a few mm and degrees) and its field of view changed, so the renders
 see from there; `Look.apply(images, rng)` is the sensor: float [F, H, W, 3] linear in [0, 1] (or uint8) ->
-exposure gain 2^ev, white-balance gains (r, 1, b), gamma (value^gamma), Gaussian blur, then Gaussian noise,
+exposure gain 2^ev, white-balance gains (2^t, 1, 2^-t), gamma (value^gamma), Gaussian blur, then Gaussian noise,
 clipped and quantized to uint8. The episodes stage applies it to every camera after the gripper is
 composited on the downward view (the gripper is seen by the same sensor) and logs `Look.record()` with
 the episode. Image frame: OpenCV pixels; the mount offsets are in the body frame (FLU) for the body
@@ -139,9 +139,10 @@ def neutral_look() -> Look:
 def draw_look(cfg: AppearanceConfig, seed: int, attempt: int) -> Look:
     """Episode ``attempt``'s look in a run with ``seed`` (its own random stream)."""
     rng = stream_rng(seed, APPEARANCE, attempt)
-    ev = float(rng.uniform(-cfg.exposure_ev, cfg.exposure_ev))
-    r, b = 2.0 ** rng.uniform(-cfg.white_balance, cfg.white_balance, 2)
-    gamma = float(2.0 ** rng.uniform(-cfg.gamma, cfg.gamma))
+    ev = float(rng.uniform(*cfg.exposure_ev))
+    t = float(rng.uniform(*cfg.white_balance))
+    r, b = 2.0 ** t, 2.0 ** -t
+    gamma = float(2.0 ** rng.uniform(*cfg.gamma))
     noise = float(rng.uniform(*cfg.noise_std))
     blur = float(rng.uniform(*cfg.blur_px))
     mounts = {}

@@ -20,6 +20,7 @@ from airvla_synth.errors import InputError
 from airvla_synth.evaluation.policies import Policy
 from airvla_synth.randomize.attempt import check_plan, draw_attempt
 from airvla_synth.randomize.config import AttemptConfig
+from airvla_synth.randomize.plans import placed_scene
 from airvla_synth.scene.spec import SceneSpec
 from airvla_synth.sim.env import AirvlaEnv
 
@@ -94,7 +95,7 @@ def evaluation_starts(config: AttemptConfig, spec: SceneSpec, episodes: int, fir
     while len(attempts) < episodes:
         if flyable:
             plan, _, _ = draw_attempt(config, spec, k)
-            verdict, _, _ = check_plan(config, spec, plan)
+            verdict, _, _ = check_plan(config, placed_scene(spec, plan.gate_pose), plan)
             if not verdict.accepted:
                 skipped[k] = verdict.reason
                 k += 1

@@ -48,6 +48,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from airvla_synth.appearance.look import draw_look, noise_rng
 from airvla_synth.dynamics.closed_loop import ClosedLoopPlant
 from airvla_synth.dynamics.disturbances import Disturbances
 from airvla_synth.dynamics.mpc import TrackingMPC
@@ -57,11 +58,12 @@ from airvla_synth.episode import FrameStates, render_views
 from airvla_synth.export import schema
 from airvla_synth.export.names import ANGLES
 from airvla_synth.randomize.attempt import draw_attempt, reference_for
-from airvla_synth.randomize.plans import EpisodePlan, check_course
+from airvla_synth.randomize.plans import EpisodePlan, check_course, gate_move, placed_scene
 from airvla_synth.randomize.trajectory_files import GRIPPER_COMMAND_OPEN, GRIPPER_OPEN
 from airvla_synth.sim.assets import SimAssets
 from airvla_synth.sim.outcome import FlightMonitor, goal_region
 from airvla_synth.sim.setpoint import Setpoint, SetpointRamp, action_for_setpoint, setpoint_from_action
+from airvla_synth.splats.edit import ObjectMover
 
 PIXELS = "pixels"
 STATE = "agent_pos"
@@ -117,6 +119,26 @@ class AirvlaEnv(gym.Env):
         self._reference = None
         self._done = True
         self._frame_images: dict[str, np.ndarray] | None = None
+        self.placed_scene = self.scene
+        """The current episode's scene: the gate where its draw put it (``randomize.gate_pose``)."""
+        self._room = assets.gaussians
+        self._mover = None
+        self._look = None
+        self._noise: dict[str, np.random.Generator] = {}
+
+    def _place_episode(self, attempt: int) -> None:
+        """The episode's placed scene, room (the gate's Gaussians moved) and look (``randomize.appearance``)."""
+        pose = self._plan.gate_pose
+        self.placed_scene = placed_scene(self.scene, pose)
+        if pose and self.assets.gaussians is not None:
+            if self._mover is None:
+                self._mover = ObjectMover(self.assets.gaussians, self.scene, "gate")
+            self._room = self._mover.moved(gate_move(pose))
+        else:
+            self._room = self.assets.gaussians
+        appearance = self.attempt_config.randomize.appearance
+        self._look = draw_look(appearance, self.attempt_config.seed, attempt) if appearance.enabled else None
+        self._noise = {cam: noise_rng(self.attempt_config.seed, attempt, cam) for cam in self.cameras}
 
     @property
     def action_meaning(self) -> str:
@@ -221,6 +243,7 @@ class AirvlaEnv(gym.Env):
             raise ValueError(f"attempt / seed must be >= 0, got {attempt}")
         self._attempt = attempt
         self._plan, self._disturbances, rng = draw_attempt(self.attempt_config, self.scene, attempt)
+        self._place_episode(attempt)
         x0 = np.array(options["x0"] if "x0" in options else self._plan.x0, dtype=float, copy=True).reshape(NX)
         x0[ATTITUDE] /= np.linalg.norm(x0[ATTITUDE])
         self._x0 = x0.copy()
@@ -232,8 +255,9 @@ class AirvlaEnv(gym.Env):
         self._plant = ClosedLoopPlant(self.dynamics, self._mpc, self.max_episode_steps * self.steps_per_frame,
                                       self._disturbances, rng)
         randomize = self.attempt_config.randomize
-        goal = goal_region(self.scene, randomize.goal_height, self._plan.goal, self.sim_config.goal)
-        self._monitor = FlightMonitor(self.scene, goal, x0, self.dynamics.vehicle.radius, randomize, self.control_dt)
+        goal = goal_region(self.placed_scene, randomize.goal_height, self._plan.goal, self.sim_config.goal)
+        self._monitor = FlightMonitor(self.placed_scene, goal, x0, self.dynamics.vehicle.radius, randomize,
+                                      self.control_dt)
         self._frame = 0
         self._reason = ""
         self._done = False
@@ -329,8 +353,11 @@ class AirvlaEnv(gym.Env):
                            aperture=np.array([self._aperture]), command=np.array([self._command]))
 
     def _render_frame(self) -> dict[str, np.ndarray]:
-        views = render_views(self.render_config, self.compositing_config, self.scene, self.assets.gaussians,
-                             self.frame_states(), self.assets.library, self.schema.image_sizes)
+        look = self._look
+        sensor = None if look is None else (lambda cam, img: look.apply(img, self._noise[cam]))
+        views = render_views(self.render_config, self.compositing_config,
+                             self.scene if look is None else look.rig_spec(self.scene), self._room,
+                             self.frame_states(), self.assets.library, self.schema.image_sizes, sensor=sensor)
         return {cam: views.images[cam][0] for cam in self.cameras}
 
     def _observe(self) -> dict[str, Any]:

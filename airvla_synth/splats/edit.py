@@ -31,8 +31,8 @@ from airvla_synth.scene.placement import TURNABLE_OBJECTS, ObjectMove, moved_spe
 from airvla_synth.scene.spec import SceneSpec
 from airvla_synth.splats.gaussians import Gaussians
 
-__all__ = ["EDITABLE_OBJECTS", "TURNABLE_OBJECTS", "ObjectEdit", "ObjectMove", "is_floor_gaussian", "move_object",
-           "move_selected", "moved_spec", "select_object"]
+__all__ = ["EDITABLE_OBJECTS", "TURNABLE_OBJECTS", "ObjectEdit", "ObjectMove", "ObjectMover", "is_floor_gaussian",
+           "move_object", "move_selected", "moved_spec", "select_object"]
 
 EDITABLE_OBJECTS = CHECKED_OBJECTS
 """The objects `move_object` can move (``scene.yaml`` sections with a declared solid)."""
@@ -113,3 +113,17 @@ def move_selected(gaussians: Gaussians, mask: np.ndarray, T: np.ndarray) -> Gaus
                     gaussians.sh.copy())
     out.means[mask], out.quats[mask], out.sh[mask] = part.means, part.quats, part.sh
     return out
+
+
+class ObjectMover:
+    """One object of a room splat moved again and again (per-episode placement): the selection
+    (`select_object`) is made once, at construction; `moved(move)` is the room with the object moved by
+    ``move`` (`move_selected`)."""
+
+    def __init__(self, gaussians: Gaussians, spec: SceneSpec, name: str, margin_m: float = SELECTION_MARGIN_M):
+        self.gaussians = gaussians
+        self.pivot = object_center(spec, name)
+        self.mask = select_object(gaussians, spec, name, margin_m)
+
+    def moved(self, move: ObjectMove) -> Gaussians:
+        return move_selected(self.gaussians, self.mask, move.matrix(self.pivot))

@@ -80,7 +80,7 @@ from airvla_synth.randomize.trajectory_files import (
 )
 from airvla_synth.render.api import set_threads
 from airvla_synth.scene.spec import SceneSpec, load_scene
-from airvla_synth.splats.edit import move_selected, select_object
+from airvla_synth.splats.edit import ObjectMover
 from airvla_synth.splats.gaussians import Gaussians
 from airvla_synth.splats.ply import load_ply, read_header
 from airvla_synth.stages.trajectories import (
@@ -231,8 +231,8 @@ def episode_room(spec: SceneSpec, gaussians: Gaussians, gate_pose: dict | None) 
     per splat) moved to the episode's gate pose (`randomize.plans.gate_pose_draw` record; None: as it is)."""
     if not gate_pose:
         return gaussians
-    mask = _cached(f"gate-mask:{id(gaussians)}", lambda: select_object(gaussians, spec, "gate"))
-    return move_selected(gaussians, mask, gate_move(gate_pose).matrix(spec.gate.center))
+    mover = _cached(f"gate-mover:{id(gaussians)}", lambda: ObjectMover(gaussians, spec, "gate"))
+    return mover.moved(gate_move(gate_pose))
 
 
 def _limit_threads(threads: int) -> None:

@@ -22,7 +22,10 @@ def test_draws_are_per_episode_and_reproducible():
     c0 = cfg()
     looks = [draw_look(c0, 1, k) for k in range(200)]
     ev = np.array([x.exposure_ev for x in looks])
-    assert np.abs(ev).max() <= c0.exposure_ev and ev.std() > 0.5 * c0.exposure_ev / np.sqrt(3)
+    lo, hi = c0.exposure_ev
+    assert lo <= ev.min() and ev.max() <= hi and ev.std() > 0.5 * (hi - lo) / np.sqrt(12)
+    fixed = draw_look(cfg(exposure_ev=[-1.0, -1.0], white_balance=[0.3, 0.3]), 1, 0)
+    assert fixed.exposure_ev == -1.0 and fixed.white_balance == (2 ** 0.3, 1.0, 2 ** -0.3)
     assert all(abs(x.mounts["forward"].hfov_deg) <= c0.hfov_deg for x in looks)
     rec = a.record()
     assert rec["appearance.exposure_ev"] == a.exposure_ev and len(rec["appearance.downward.offset_m"]) == 3
