@@ -9,6 +9,8 @@ scene check frames it (hfov 60, the frame and posts filling the view) and as the
 surface left out (the posts are where the two rooms differ: see docs/scene_editing.md).
 
     python bench/splat_edit.py --json bench/results/splat_edit.json --png docs/images/splat_edit.png
+
+(the committed picture is that PNG at half size)
 """
 
 from __future__ import annotations
