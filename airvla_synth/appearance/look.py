@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 
 from airvla_synth import geometry as geo
@@ -92,15 +93,24 @@ class Look:
         return dataclasses.replace(spec, cameras=dataclasses.replace(cams, **new))
 
     def apply(self, images: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-        """The sensor applied to frames [F, H, W, 3] (uint8, or float in [0, 1]) -> uint8."""
-        x = to_float(images) if images.dtype == np.uint8 else np.asarray(images, dtype=np.float32)
-        x = x * np.float32(2.0 ** self.exposure_ev) * np.asarray(self.white_balance, np.float32)
-        x = np.clip(x, 0.0, 1.0) ** np.float32(self.gamma)
-        if self.blur_px >= MIN_BLUR_PX:
-            x = _blur(x, self.blur_px)
-        if self.noise_std > 0:
-            x = x + rng.normal(0.0, self.noise_std, x.shape).astype(np.float32)
-        return to_uint8(np.clip(x, 0.0, 1.0))
+        """The sensor applied to frames [F, H, W, 3] (uint8, or float in [0, 1]) -> uint8 (frame by frame, in
+        place on a float32 copy of one frame at a time)."""
+        images = np.asarray(images)
+        out = np.empty(images.shape, np.uint8)
+        gain = np.float32(2.0 ** self.exposure_ev) * np.asarray(self.white_balance, np.float32)
+        gamma = np.float32(self.gamma)
+        for k in range(len(images)):
+            x = to_float(images[k]) if images.dtype == np.uint8 else np.array(images[k], dtype=np.float32)
+            x *= gain
+            np.clip(x, 0.0, 1.0, out=x)
+            if gamma != 1.0:
+                np.power(x, gamma, out=x)
+            if self.blur_px >= MIN_BLUR_PX:
+                x = _blur(x, self.blur_px)
+            if self.noise_std > 0:
+                x += np.float32(self.noise_std) * rng.standard_normal(x.shape, dtype=np.float32)
+            out[k] = to_uint8(np.clip(x, 0.0, 1.0, out=x))
+        return out
 
 
 def _floats(v) -> list[float]:
@@ -118,17 +128,9 @@ def _rotation(R_frame: np.ndarray, rotation_deg) -> np.ndarray:
 
 
 def _blur(x: np.ndarray, sigma: float) -> np.ndarray:
-    """Separable Gaussian blur of [F, H, W, 3] in H and W, edges clamped."""
-    r = max(1, int(np.ceil(3 * sigma)))
-    k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2).astype(np.float32)
-    k /= k.sum()
-    for axis in (1, 2):
-        pad = [(0, 0)] * 4
-        pad[axis] = (r, r)
-        p = np.pad(x, pad, mode="edge")
-        n = x.shape[axis]
-        x = sum(w * np.take(p, np.arange(i, i + n), axis=axis) for i, w in enumerate(k))
-    return x.astype(np.float32)
+    """Gaussian blur of one frame [H, W, 3] (kernel to 3 sigma, separable), edges replicated."""
+    r = max(1, int(np.ceil(3.0 * sigma)))
+    return cv2.GaussianBlur(x, (2 * r + 1, 2 * r + 1), sigmaX=sigma, sigmaY=sigma, borderType=cv2.BORDER_REPLICATE)
 
 
 def neutral_look() -> Look:
