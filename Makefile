@@ -15,12 +15,13 @@ STAMP := $(VENV)/.installed
 
 install: $(STAMP)
 
-$(STAMP): pyproject.toml plugins/lerobot_env_airvla/pyproject.toml
+$(STAMP): pyproject.toml plugins/lerobot_env_airvla/pyproject.toml plugins/lerobot_policy_airflow/pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 12) else "airvla_synth needs Python >= 3.12 (lerobot 0.6); pass PYTHON=/path/to/python3.12")'
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	$(PY) -m pip install --quiet -e '.[dev,ray]'
 	$(PY) -m pip install --quiet --no-deps -e plugins/lerobot_env_airvla
+	$(PY) -m pip install --quiet --no-deps -e plugins/lerobot_policy_airflow
 	@touch $(STAMP)
 
 synth: $(STAMP)
@@ -48,7 +49,7 @@ bench-closed-loop: $(STAMP)
 	$(PY) bench/closed_loop.py $(ARGS)
 
 lint: $(STAMP)
-	$(VENV)/bin/ruff check airvla_synth tests bench
+	$(VENV)/bin/ruff check airvla_synth tests bench plugins
 
 clean:
 	rm -rf outputs .pytest_cache

@@ -280,6 +280,9 @@ sim:                      # airvla_synth.sim.config.SimConfig (the closed-loop e
   max_step_yaw_deg: 30.0    # yaw action bound per frame, deg (300 deg/s at 10 fps, above vehicle.rate_max[2])
   gripper_rate: 2.0         # aperture change per s towards (1 - command) / 2 (a full stroke in 0.5 s)
   goal: region              # hover anywhere over the object within randomize.goal_height (| drawn: the episode's own goal)
+  payload_kg: 0.0           # kg added to the plant (the MPC is not told); > 0 turns the disturbance observer off for the episode
+  payload_at: 0.0           # when: s from the start (0 = take-off) | grasp (when the gripper has closed, aperture 0)
+  close_gripper_at: null    # s: a scripted gripper close from then on, whatever the policy commands (null: the policy's)
 
 evaluate:                 # airvla_synth.evaluation.config.EvaluateConfig (airvla-synth evaluate; policy= episodes= name= are short for evaluate.*)
   policy: oracle            # oracle (tracks the episode's plan: the upper bound) | hover (holds the start: the lower bound)

@@ -78,6 +78,15 @@ class ClosedLoopPlant:
         """The observer's external-force estimate (N, world) the MPC predicts with."""
         self.step_index = 0
         """Control steps applied so far."""
+        self.payload_kg = 0.0
+        """Mass added to the plant by `add_payload` (the MPC is not told), kg."""
+
+    def add_payload(self, kg: float) -> None:
+        """Add ``kg`` to the plant's mass from the next step on (a grasped payload); the MPC keeps predicting with
+        the mass it was given, so hover thrust falls short and the vehicle sags (with the disturbance observer
+        on, the observer learns the missing force)."""
+        self.quadrotor = self.quadrotor.with_params(mass=self.quadrotor.mass + kg)
+        self.payload_kg += kg
 
     def apply(self, x: np.ndarray, command: np.ndarray) -> PlantStep:
         """Apply MPC ``command`` [4] at state ``x`` [10] for the next control step; the state after it."""

@@ -29,6 +29,17 @@ class SimConfig:
     """Bound of the yaw action per frame, deg."""
     gripper_rate: float = bounded(gt=0)
     """Gripper aperture change per second towards the commanded aperture (1 - command) / 2, 1/s."""
+    payload_kg: float = bounded(ge=0)
+    """Mass added to the plant during the episode (a carried payload) that the MPC is not told about, kg; with a
+    payload (> 0) the disturbance observer (``simulation.disturbance_observer_gain``) is off for the episode (the
+    paper's MPC has none), so the payload shows as the hover sag it causes."""
+    payload_at: float | Literal["grasp"]
+    """When the payload is added: a time from the episode start, s (0 = at take-off), or ``grasp``: when the
+    gripper has closed (aperture 0)."""
+    close_gripper_at: float | None
+    """A scripted gripper close: from this time on (s from the start; checked at each frame) the gripper command
+    is close (+1) whatever the policy commands, so a navigation policy can be flown under load; null: the
+    policy's command."""
     goal: Literal["region", "drawn"]
     """Where the vehicle must hover: anywhere on the goal segment the randomizer draws from (the object's
     reference point + (0, 0, h), `randomize.plans.goal_point`, h in ``randomize.goal_height``: the prompt does

@@ -42,6 +42,7 @@ time, goal_distance, attempt, action_clipped.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from typing import Any
 
 import gymnasium as gym
@@ -65,6 +66,8 @@ from airvla_synth.sim.outcome import FlightMonitor, goal_region
 from airvla_synth.sim.setpoint import Setpoint, SetpointRamp, action_for_setpoint, setpoint_from_action
 from airvla_synth.splats.edit import ObjectMover
 
+GRIPPER_COMMAND_CLOSE = 1.0
+"""The gripper command of a scripted close (``sim.close_gripper_at``)."""
 PIXELS = "pixels"
 STATE = "agent_pos"
 ROOM_MARGIN_M = 1.0
@@ -252,7 +255,10 @@ class AirvlaEnv(gym.Env):
         self._aperture = float(options.get("aperture", GRIPPER_OPEN))
         self._command = GRIPPER_COMMAND_OPEN
         self._mpc.reset()
-        self._plant = ClosedLoopPlant(self.dynamics, self._mpc, self.max_episode_steps * self.steps_per_frame,
+        dynamics = self.dynamics
+        if self.sim_config.payload_kg > 0:  # the paper's MPC has no disturbance observer: the payload sags
+            dynamics = replace(dynamics, simulation=replace(dynamics.simulation, disturbance_observer_gain=0.0))
+        self._plant = ClosedLoopPlant(dynamics, self._mpc, self.max_episode_steps * self.steps_per_frame,
                                       self._disturbances, rng)
         randomize = self.attempt_config.randomize
         goal = goal_region(self.placed_scene, randomize.goal_height, self._plan.goal, self.sim_config.goal)
@@ -262,8 +268,18 @@ class AirvlaEnv(gym.Env):
         self._reason = ""
         self._done = False
         self._frame_images = None
+        self._update_payload()
         obs = self._observe()
         return obs, self._info(action_clipped=False)
+
+    def _update_payload(self) -> None:
+        """Add ``sim.payload_kg`` to the plant once its time (``sim.payload_at``) or the grasp has come."""
+        sim = self.sim_config
+        if sim.payload_kg <= 0 or self._plant.payload_kg > 0:
+            return
+        due = self._aperture <= 1e-6 if sim.payload_at == "grasp" else self._monitor.time >= sim.payload_at - 1e-9
+        if due:
+            self._plant.add_payload(sim.payload_kg)
 
     def step(self, action):
         if self._done:
@@ -281,7 +297,10 @@ class AirvlaEnv(gym.Env):
         setpoint = self.setpoint_for(clipped_action)
         ramp = SetpointRamp.between(self._x, setpoint, self.frame_dt, self.sim_config.setpoint_coast_s)
         self._command = setpoint.gripper_command
-        target_aperture = 0.5 * (1.0 - setpoint.gripper_command)
+        closing = self.sim_config.close_gripper_at
+        if closing is not None and self._monitor.time >= closing - 1e-9:
+            self._command = GRIPPER_COMMAND_CLOSE  # the scripted close overrides the policy's command
+        target_aperture = 0.5 * (1.0 - self._command)
         max_change = self.sim_config.gripper_rate * self.control_dt
         sim = self.dynamics.simulation
         mpc = self._mpc
@@ -295,6 +314,7 @@ class AirvlaEnv(gym.Env):
             self._x = self._plant.apply(x_prev, command).x
             self._aperture += float(np.clip(target_aperture - self._aperture, -max_change, max_change))
             self._monitor.update(x_prev, self._x)
+            self._update_payload()
             t = self._monitor.time
             if non_finite_state(self._x, t) or too_tilted(self._x, sim.divergence_tilt_deg, t):
                 self._reason = "diverged"

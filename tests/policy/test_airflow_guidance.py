@@ -14,7 +14,7 @@ pytest.importorskip("lerobot_policy_airflow")
 from lerobot.configs.types import FeatureType, PolicyFeature  # noqa: E402
 from lerobot.policies.rtc.configuration_rtc import RTCConfig  # noqa: E402
 from lerobot_policy_airflow.configuration_airflow import AirflowConfig, GuidanceConfig  # noqa: E402
-from lerobot_policy_airflow.guidance import ChunkGuidance, guided_velocity, payload_alpha  # noqa: E402
+from lerobot_policy_airflow.guidance import guided_velocity, payload_alpha  # noqa: E402
 from lerobot_policy_airflow.modeling_airflow import AirflowPolicy  # noqa: E402
 
 T, DA = 20, 7

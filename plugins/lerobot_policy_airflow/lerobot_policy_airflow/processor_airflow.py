@@ -18,6 +18,7 @@ from lerobot_policy_airflow.configuration_airflow import AirflowConfig
 
 def make_airflow_pre_post_processors(
     config: AirflowConfig, dataset_stats: dict[str, dict[str, torch.Tensor]] | None = None,
-) -> tuple[PolicyProcessorPipeline[dict[str, Any], dict[str, Any]], PolicyProcessorPipeline[PolicyAction, PolicyAction]]:
+) -> tuple[PolicyProcessorPipeline[dict[str, Any], dict[str, Any]],
+           PolicyProcessorPipeline[PolicyAction, PolicyAction]]:
     """(preprocessor, postprocessor) of ``config`` with ``dataset_stats`` (module docstring)."""
     return make_default_pre_post_processors(config, dataset_stats, normalizer_device=config.device)
