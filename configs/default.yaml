@@ -294,6 +294,15 @@ evaluate:                 # airvla_synth.evaluation.config.EvaluateConfig (airvl
   video: true               # an MP4 per episode (external | forward | downward); renders every frame
   device: cpu               # torch device of a checkpoint policy
   oracle_horizon_s: 1.0     # the oracle fits each frame's setpoint ramp to the plan over this look-ahead, s (the MPC's mpc.horizon x mpc.dt)
+  guidance:                 # sampler guidance of a checkpoint that has it (--policy.type=airflow); null = the checkpoint's own
+    enabled: null           # true: payload / tracking guidance in the flow-matching sampler (refused for a policy without it)
+    mode: null              # payload (altitude loss, the paper's) | tracking (towards a reference chunk)
+    lambda_z: null          # altitude loss weight (checkpoint default 0.5, the paper's)
+    dz: null                # m above the current altitude (default 0.15, the paper's)
+    k: null                 # gripper commands of the previous chunk for the intent (default 4, the paper's K)
+    intent: null            # chunk (gripper commands and aperture, the paper's) | aperture (a scripted grasp)
+    scale: null             # s0 of the guidance schedule s(t)
+    schedule: null          # constant (s0) | linear (s0 (1 - t))
 scene_check:              # airvla_synth.authoring.config.SceneCheckConfig (airvla-synth scene check / scene init; run checks first)
   enabled: true             # run checks the scene spec against the splat before anything else (false: skip)
   views: 6                  # viewpoints in a ring around each object (gate, table, object, bin)

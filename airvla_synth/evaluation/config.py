@@ -13,6 +13,29 @@ NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]*$")
 
 
 @dataclass(frozen=True)
+class GuidanceSettings:
+    """Sampler guidance of a checkpoint policy that has it (``--policy.type=airflow``: its ``guidance`` config,
+    plugins/lerobot_policy_airflow/README.md), set at evaluation time. Every null field keeps the checkpoint's
+    own value (the plugin's defaults unless the checkpoint was saved with others)."""
+
+    enabled: bool | None
+    """true: guide the sampler (a checkpoint without guidance is refused); false: off; null: the checkpoint's."""
+    mode: Literal["payload", "tracking"] | None
+    lambda_z: float | None = bounded(ge=0)
+    dz: float | None
+    k: int | None = bounded(ge=1)
+    intent: Literal["chunk", "aperture"] | None
+    scale: float | None = bounded(ge=0)
+    schedule: Literal["constant", "linear"] | None
+
+    def overrides(self) -> dict:
+        """The fields that are set (not null), by name."""
+        values = {"enabled": self.enabled, "mode": self.mode, "lambda_z": self.lambda_z, "dz": self.dz, "k": self.k,
+                  "intent": self.intent, "scale": self.scale, "schedule": self.schedule}
+        return {k: v for k, v in values.items() if v is not None}
+
+
+@dataclass(frozen=True)
 class EvaluateConfig:
     """Which policy is flown closed loop in the splat, from which starts, and what is written.
 
@@ -40,6 +63,8 @@ class EvaluateConfig:
     """Write an MP4 per episode (the three cameras side by side; renders every frame)."""
     device: str
     """Torch device of a checkpoint policy (``cpu``, ``cuda``, ...)."""
+    guidance: GuidanceSettings
+    """Sampler guidance of a checkpoint that has it (`GuidanceSettings`)."""
     oracle_horizon_s: float = bounded(gt=0)
     """The oracle's look-ahead, s: each frame's setpoint is the one whose setpoint ramp (`sim.setpoint`) best
     fits the planned reference over this long (the MPC's horizon, ``mpc.horizon x mpc.dt``, by default)."""

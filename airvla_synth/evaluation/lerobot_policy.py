@@ -14,6 +14,7 @@ checkpoint's input and output features with the env's (the export's own features
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -70,11 +71,13 @@ class LeRobotPolicy:
     the dataset schema ``layout`` (`AirvlaEnv.schema`).
 
     Raises InputError (naming the checkpoint's ``config.json`` and ``field``) when its features do not match
-    the env's, listing both sides' keys.
+    the env's, listing both sides' keys. ``guidance``: fields of the policy config's ``guidance`` (a policy with
+    sampler guidance: ``--policy.type=airflow``) to set, by name (``evaluate.guidance``); InputError naming
+    ``evaluate.guidance.enabled`` when the checkpoint's policy has none.
     """
 
     def __init__(self, folder: str | Path, layout: schema.DatasetSchema, device: str = "cpu",
-                 field: str = "evaluate.policy"):
+                 field: str = "evaluate.policy", guidance: dict | None = None):
         from lerobot.configs.policies import PreTrainedConfig  # lazy: LeRobot is heavy and optional
         from lerobot.policies.factory import get_policy_class, make_pre_post_processors  # lazy: as above
 
@@ -92,6 +95,11 @@ class LeRobotPolicy:
             raise InputError(f"the policy's features do not match the env's: {'; '.join(problems)} (policy: "
                              f"{describe_features(features)}; env: {describe_features(env_features)})",
                              self.folder / CONFIG_FILE, field)
+        if guidance:
+            if getattr(cfg, "guidance", None) is None:
+                raise InputError(f"a {cfg.type} policy has no sampler guidance (--policy.type=airflow has it)",
+                                 self.folder / CONFIG_FILE, "evaluate.guidance.enabled")
+            cfg.guidance = dataclasses.replace(cfg.guidance, **guidance)
         self.config = cfg
         self.policy = get_policy_class(cfg.type).from_pretrained(self.folder, config=cfg, local_files_only=True)
         self.policy.eval()

@@ -69,4 +69,5 @@ def load_policy(evaluate: EvaluateConfig, layout: DatasetSchema, fps: int, mpc: 
     if kind == "server":
         raise InputError("openpi policy servers (ws://host:port) are not supported: the openpi websocket client and "
                          "server packages pin numpy < 2, which LeRobot's environment cannot hold", None, FIELD)
-    return LeRobotPolicy(resolve_checkpoint(policy), layout, device=evaluate.device, field=FIELD)
+    return LeRobotPolicy(resolve_checkpoint(policy), layout, device=evaluate.device, field=FIELD,
+                         guidance=evaluate.guidance.overrides())
