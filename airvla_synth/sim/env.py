@@ -30,6 +30,10 @@ for 1 / ``fps`` s: at every control step (``control_hz``) the tracking MPC solve
 setpoint ramp and its command goes through `dynamics.closed_loop.ClosedLoopPlant` (delay, noise, input
 bounds, wind and gusts, the drawn plant).
 
+A payload (``sim.payload_kg``, from ``sim.payload_at``: a time or ``grasp``) adds mass to the plant the MPC is
+not told about, with the disturbance observer off for the episode; ``sim.close_gripper_at`` closes the gripper by
+script (sim/README.md).
+
 The episode ends (terminated) on success (gate passed, then the goal held: `sim.outcome`), a
 contact with the room or its solids, divergence (non-finite state, tilt beyond
 ``simulation.divergence_tilt_deg``, or farther than ``simulation.divergence_m`` from the commanded

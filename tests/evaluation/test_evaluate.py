@@ -286,3 +286,13 @@ def test_a_checkpoint_whose_features_do_not_fit_the_env_is_refused(act_checkpoin
     assert "evaluate.policy" in message and "config.json" in message
     assert "observation.images.forward (3, 64, 64): not in the env" in message  # openpi names it "image"
     assert "image (3, 48, 48)" in message  # the env's keys are listed
+
+
+def test_sampler_guidance_for_a_policy_without_it_is_refused(act_checkpoint, tmp_path):
+    config = load_config("ci_tiny", [f"work_dir={tmp_path}", f"evaluate.policy={act_checkpoint}",
+                                     "evaluate.guidance.enabled=true"])
+    with pytest.raises(InputError) as caught:
+        load_policy(config.evaluate, dataset_schema(config.export, config.image_size), config.fps, config.mpc,
+                    config.sim)
+    message = str(caught.value)
+    assert "evaluate.guidance.enabled" in message and "config.json" in message and "act policy" in message

@@ -100,3 +100,18 @@ def test_the_checkpoint_predicts_chunks_with_rtc(trained, ci_tiny_run):
     gap_rtc = float((inpainted[0, :2] - left_over[:2]).abs().max())
     gap_fresh = float((fresh[0, :2] - left_over[:2]).abs().max())
     assert gap_rtc < 0.5 * gap_fresh  # the frozen prefix follows the previous chunk
+
+
+def test_evaluate_guidance_sets_the_checkpoints_guidance_and_keeps_the_rest(trained, ci_tiny_run):
+    from airvla_synth.config import load_config
+    from airvla_synth.evaluation.load import load_policy
+    from airvla_synth.export import schema
+
+    config = load_config("ci_tiny", [f"work_dir={ci_tiny_run}", f"evaluate.policy={trained}",
+                                     "evaluate.guidance.enabled=true", "evaluate.guidance.scale=7",
+                                     "evaluate.guidance.intent=aperture"])
+    loaded = load_policy(config.evaluate, schema.dataset_schema(config.export, config.image_size), config.fps,
+                         config.mpc, config.sim)
+    guidance = loaded.policy.config.guidance
+    assert guidance.enabled and guidance.scale == 7.0 and guidance.intent == "aperture"
+    assert guidance.lambda_z == 0.5 and guidance.dz == 0.15 and guidance.k == 4  # the checkpoint's (the paper's)

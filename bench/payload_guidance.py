@@ -1,0 +1,102 @@
+"""Payload-aware guidance against hover sag: a trained airflow checkpoint flown with a payload, guidance off / on.
+
+Each arm flies the same ``--episodes`` held-out starts (`evaluation_starts` from ``evaluate.first_attempt``) of
+the run's scene with ``sim.payload_kg`` = each of ``--payloads`` added at take-off (``sim.payload_at=0``), the
+gripper closed by script from the start (``sim.close_gripper_at=0``: a navigation policy does not command it),
+the disturbance observer off (the env turns it off with a payload), and the guidance off or on
+(``evaluate.guidance``: ``enabled``, ``intent=aperture`` since the grasp is scripted, ``--scale``). The flights
+go through `evaluation.rollout.fly_episode` (the evaluator's default execution: the policy's chunk queue, no
+latency). Per arm: success, gate passed, hover given gate, and the altitude error during the final hover: z
+minus the episode's drawn goal height over the last ``randomize.hover_window_s`` of every flight that passed the
+gate (negative = sag), its mean and the 95th percentile of the sag.
+
+    .venv/bin/python bench/payload_guidance.py --config gate_left --run <work dir> --policy <checkpoint> \\
+        [--episodes 20] [--payloads 0.1 0.2] [--scale 1.0] [--json out.json] [key=value ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+
+from airvla_synth.config import load_config
+from airvla_synth.evaluation.lerobot_policy import LeRobotPolicy, checkpoint_folder
+from airvla_synth.evaluation.rollout import evaluation_starts, fly_episode
+from airvla_synth.sim.env import AirvlaEnv
+from airvla_synth.stages.sim_assets import load_run_assets
+
+
+def fly_arm(config, policy: LeRobotPolicy, attempts: list[int]) -> dict:
+    env = AirvlaEnv(config, load_run_assets(config), observe_images=policy.needs_images)
+    window = int(round(config.randomize.hover_window_s * config.control_hz))
+    errors, rows = [], []
+    for attempt in attempts:
+        result = fly_episode(env, policy, attempt)
+        info = result.info
+        row = {"attempt": attempt, "success": bool(info["is_success"]), "gate_passed": bool(info["gate_passed"]),
+               "reason": info["reason"]}
+        if info["gate_passed"]:
+            dz = result.path[-window:, 2] - float(env.plan.goal[2])
+            errors.append(dz)
+            row["hover_dz_mean"] = round(float(dz.mean()), 4)
+        rows.append(row)
+    n = len(rows)
+    gate = sum(r["gate_passed"] for r in rows)
+    succ = sum(r["success"] for r in rows)
+    dz = np.concatenate(errors) if errors else np.zeros(0)
+    return {"episodes": n, "success_rate": succ / n, "gate_passed_rate": gate / n,
+            "hover_given_gate_rate": succ / gate if gate else None,
+            "hover_dz_mean_m": float(dz.mean()) if dz.size else None,
+            "hover_sag_p95_m": float(np.percentile(-dz, 95)) if dz.size else None, "per_episode": rows}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--config", default="gate_left")
+    parser.add_argument("--run", required=True, help="the run's work folder (its splat and gripper library)")
+    parser.add_argument("--policy", required=True, help="an airflow checkpoint (a lerobot-train output folder)")
+    parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--payloads", type=float, nargs="+", default=[0.1, 0.2])
+    parser.add_argument("--scale", type=float, default=None, help="evaluate.guidance.scale (default: the checkpoint's)")
+    parser.add_argument("--json", default=None)
+    parser.add_argument("overrides", nargs="*", metavar="key=value")
+    args = parser.parse_args()
+
+    doc: dict = {"config": args.config, "policy": args.policy, "episodes": args.episodes, "arms": {}}
+    for kg in args.payloads:
+        config = load_config(args.config, [f"work_dir={args.run}", f"sim.payload_kg={kg}", "sim.payload_at=0",
+                                           "sim.close_gripper_at=0", *args.overrides])
+        starts = evaluation_starts(config.attempt, load_run_assets(config, images=False).spec, args.episodes,
+                                   config.evaluate.first_attempt, config.evaluate.starts == "flyable").attempts
+        for guided in (False, True):
+            guidance = {"enabled": guided, "intent": "aperture"}
+            if args.scale is not None:
+                guidance["scale"] = args.scale
+            policy = LeRobotPolicy(checkpoint_folder(args.policy), AirvlaEnv(config, load_run_assets(
+                config, images=False), observe_images=False).schema, guidance=guidance)
+            start = time.perf_counter()
+            arm = fly_arm(config, policy, starts)
+            arm["seconds"] = round(time.perf_counter() - start, 1)
+            name = f"{kg:g} kg, guidance {'on' if guided else 'off'}"
+            doc["arms"][name] = arm
+            print(f"{name}: success {arm['success_rate']:.2f}, gate {arm['gate_passed_rate']:.2f}, hover|gate "
+                  f"{arm['hover_given_gate_rate']}, hover dz mean {arm['hover_dz_mean_m']}, sag p95 "
+                  f"{arm['hover_sag_p95_m']} ({arm['seconds']} s)", flush=True)
+    print("| payload, guidance | success | gate passed | hover given gate | final-hover dz mean, m | sag p95, m |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    for name, arm in doc["arms"].items():
+        def fmt(v, spec=".3f"):
+            return "n/a" if v is None else format(v, spec)
+        print(f"| {name} | {arm['success_rate']:.2f} | {arm['gate_passed_rate']:.2f} | "
+              f"{fmt(arm['hover_given_gate_rate'], '.2f')} | {fmt(arm['hover_dz_mean_m'])} | "
+              f"{fmt(arm['hover_sag_p95_m'])} |")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(doc, f, indent=1)
+
+
+if __name__ == "__main__":
+    main()
