@@ -56,9 +56,11 @@ class GuidanceConfig:
     """``chunk`` (the previous chunk's gripper commands and the measured aperture) | ``aperture`` (aperture only)."""
     closed_below: float = 0.5
     """o_flag: the measured aperture (state, 1 = open) is below this."""
-    scale: float = 1.0
-    """s0 of the schedule s(t) (see ``schedule``); the step the guidance takes on the chunk is in normalized action
-    units, so s0 sets how far (measured on airflow trained on gate_left: plugins/lerobot_policy_airflow/README.md)."""
+    scale: float = 100.0
+    """s0 of the schedule s(t) (see ``schedule``). The loss is in metres and the step in normalized action units, so
+    the step's strength goes with lambda_z x std_z^2 (std_z: the dz statistics' std) x T^2 / num_steps: with
+    gate_left's std_z = 0.018 m, T = 20 and 10 steps, s0 = 300 is about the largest stable value (1000 diverges);
+    100 keeps a margin of 3 (plugins/lerobot_policy_airflow/README.md). Choose it per dataset."""
     schedule: str = "linear"
     """``constant``: s(t) = s0; ``linear``: s(t) = s0 (1 - t) (no pull at pure noise, full pull at the data end)."""
     lambdas: list[float] = field(default_factory=list)
