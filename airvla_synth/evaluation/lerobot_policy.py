@@ -80,6 +80,9 @@ class LeRobotPolicy:
                  field: str = "evaluate.policy", guidance: dict | None = None):
         from lerobot.configs.policies import PreTrainedConfig  # lazy: LeRobot is heavy and optional
         from lerobot.policies.factory import get_policy_class, make_pre_post_processors  # lazy: as above
+        from lerobot.utils.import_utils import register_third_party_plugins  # lazy: as above
+
+        register_third_party_plugins()  # as lerobot-eval does: a plugin's policy type (airflow) is registered
 
         self.folder = Path(folder)
         self.keys = layout.keys

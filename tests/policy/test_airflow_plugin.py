@@ -115,3 +115,20 @@ def test_evaluate_guidance_sets_the_checkpoints_guidance_and_keeps_the_rest(trai
     guidance = loaded.policy.config.guidance
     assert guidance.enabled and guidance.scale == 7.0 and guidance.intent == "aperture"
     assert guidance.lambda_z == 0.5 and guidance.dz == 0.15 and guidance.k == 4  # the checkpoint's (the paper's)
+
+
+def test_airvla_synth_evaluate_flies_the_checkpoint_with_a_payload_and_guidance(trained, ci_tiny_run, tmp_path):
+    """A fresh process (nothing imported the plugin before): evaluate registers LeRobot's plugins itself."""
+    import shutil
+
+    work = tmp_path / "work"
+    for name in ("splat", "gripper_library", "procedural", "scene_check"):
+        if (ci_tiny_run / name).is_dir():
+            shutil.copytree(ci_tiny_run / name, work / name)
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "2"}
+    subprocess.run([sys.executable, "-m", "airvla_synth.cli", "evaluate", "--config", "ci_tiny", f"work_dir={work}",
+                    f"policy={trained}", "episodes=1", "name=airflow", "sim.max_episode_s=1", "evaluate.video=false",
+                    "sim.payload_kg=0.1", "sim.close_gripper_at=0", "evaluate.guidance.enabled=true",
+                    "evaluate.guidance.intent=aperture", "--no-progress"], check=True, env=env, timeout=600)
+    doc = json.loads((work / "eval" / "airflow" / "eval.json").read_text())
+    assert doc["policy_kind"] == "checkpoint" and doc["episodes_flown"] == 1 and len(doc["episodes"]) == 1
