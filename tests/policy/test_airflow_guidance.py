@@ -133,3 +133,15 @@ def test_rtc_keeps_its_frozen_prefix_with_the_guidance_on_and_the_guidance_lifts
     assert prefix_off < 0.1  # RTC inpaints the frozen prefix (normalized units)
     assert prefix_on < prefix_off + 0.02  # ... and keeps it with the guidance on
     assert climb_on > climb_off + 0.01  # the guidance raises the chunk's altitude towards z + dz
+
+
+def test_rtc_and_guidance_work_under_inference_mode():
+    """lerobot-eval and airvla-synth evaluate call the policy under torch.inference_mode, where autograd is off."""
+    policy = tiny_policy(mode="payload", scale=30.0, intent="aperture")
+    batch = observation(policy, aperture=0.0)
+    prev = torch.randn(15, DA, dtype=torch.float64) * 0.3
+    noise = torch.randn(1, T, DA, dtype=torch.float64)
+    outside = policy.predict_action_chunk(batch, noise=noise.clone(), inference_delay=4, prev_chunk_left_over=prev)
+    with torch.inference_mode():
+        inside = policy.predict_action_chunk(batch, noise=noise.clone(), inference_delay=4, prev_chunk_left_over=prev)
+    assert torch.allclose(inside, outside, atol=1e-12)

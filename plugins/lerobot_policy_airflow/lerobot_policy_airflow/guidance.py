@@ -120,6 +120,13 @@ class ChunkGuidance:
             return payload_loss(chunk, self.z_curr, self.weights, self.alpha, self.cfg)
         return tracking_loss(chunk, self.reference, self.weights, self.cfg)
 
+    def copied(self) -> ChunkGuidance:
+        """The same guidance with ordinary copies of its tensors (outside inference mode)."""
+        def c(t):
+            return None if t is None else t.clone()
+        return ChunkGuidance(self.cfg, c(self.mean), c(self.std), c(self.weights), self.frozen, c(self.z_curr),
+                             c(self.alpha), c(self.reference))
+
     @property
     def active(self) -> bool:
         """False when the term is zero for every sample (payload with alpha = 0): the sampler skips the VJP."""

@@ -251,9 +251,22 @@ class AirflowPolicy(PreTrainedPolicy):
 
         guidance = self._guidance(batch, bsize, device, inference_delay, prev_chunk_left_over, execution_horizon,
                                   reference_chunk)
-        fn = guidance.wrap(denoise) if guidance is not None and guidance.active else denoise
-        return euler_integrate(fn, noise, self.config.num_steps, rtc_processor=self.rtc_processor,
-                               rtc_enabled=self._rtc_enabled() and prev_chunk_left_over is not None,
+        guided = guidance is not None and guidance.active
+        rtc = self._rtc_enabled() and prev_chunk_left_over is not None
+        fn = guidance.wrap(denoise) if guided else denoise
+        if (guided or rtc) and torch.is_inference_mode_enabled():
+            # RTC and the guidance take autograd steps, which inference mode forbids (a caller such as lerobot-eval
+            # or airvla-synth evaluate may be in it): leave it, with ordinary copies of its tensors
+            with torch.inference_mode(False):
+                cond, noise = cond.clone(), noise.clone()
+                prev = prev_chunk_left_over.clone() if prev_chunk_left_over is not None else None
+                if guidance is not None:
+                    guidance = guidance.copied()
+                    fn = guidance.wrap(denoise) if guided else denoise
+                return euler_integrate(fn, noise, self.config.num_steps, rtc_processor=self.rtc_processor,
+                                       rtc_enabled=rtc, inference_delay=inference_delay, prev_chunk_left_over=prev,
+                                       execution_horizon=execution_horizon).clone()
+        return euler_integrate(fn, noise, self.config.num_steps, rtc_processor=self.rtc_processor, rtc_enabled=rtc,
                                inference_delay=inference_delay, prev_chunk_left_over=prev_chunk_left_over,
                                execution_horizon=execution_horizon)
 
