@@ -6,7 +6,7 @@ gripper closed by script from the start (``sim.close_gripper_at=0``: a navigatio
 the disturbance observer off (the env turns it off with a payload), and the guidance off or on
 (``evaluate.guidance``: ``enabled``, ``intent=aperture`` since the grasp is scripted, ``--scale``). The flights
 go through `evaluation.rollout.fly_episode` (the evaluator's default execution: the policy's chunk queue, no
-latency). Per arm: success, gate passed, hover given gate, and the altitude error during the final hover: z
+latency), the sampler's noise seeded by the attempt, so the arms differ only by the guidance. Per arm: success, gate passed, hover given gate, and the altitude error during the final hover: z
 minus the episode's drawn goal height over the last ``randomize.hover_window_s`` of every flight that passed the
 gate (negative = sag), its mean and the 95th percentile of the sag.
 
@@ -21,6 +21,7 @@ import json
 import time
 
 import numpy as np
+import torch
 
 from airvla_synth.config import load_config
 from airvla_synth.evaluation.lerobot_policy import LeRobotPolicy, checkpoint_folder
@@ -34,6 +35,7 @@ def fly_arm(config, policy: LeRobotPolicy, attempts: list[int]) -> dict:
     window = int(round(config.randomize.hover_window_s * config.control_hz))
     errors, rows = [], []
     for attempt in attempts:
+        torch.manual_seed(attempt)  # the same sampler noise in every arm: paired starts
         result = fly_episode(env, policy, attempt)
         info = result.info
         row = {"attempt": attempt, "success": bool(info["is_success"]), "gate_passed": bool(info["gate_passed"]),
@@ -47,7 +49,10 @@ def fly_arm(config, policy: LeRobotPolicy, attempts: list[int]) -> dict:
     gate = sum(r["gate_passed"] for r in rows)
     succ = sum(r["success"] for r in rows)
     dz = np.concatenate(errors) if errors else np.zeros(0)
-    return {"episodes": n, "success_rate": succ / n, "gate_passed_rate": gate / n,
+    reasons: dict[str, int] = {}
+    for r in rows:
+        reasons[r["reason"]] = reasons.get(r["reason"], 0) + 1
+    return {"episodes": n, "reasons": reasons, "success_rate": succ / n, "gate_passed_rate": gate / n,
             "hover_given_gate_rate": succ / gate if gate else None,
             "hover_dz_mean_m": float(dz.mean()) if dz.size else None,
             "hover_sag_p95_m": float(np.percentile(-dz, 95)) if dz.size else None, "per_episode": rows}
@@ -84,7 +89,7 @@ def main() -> None:
             doc["arms"][name] = arm
             print(f"{name}: success {arm['success_rate']:.2f}, gate {arm['gate_passed_rate']:.2f}, hover|gate "
                   f"{arm['hover_given_gate_rate']}, hover dz mean {arm['hover_dz_mean_m']}, sag p95 "
-                  f"{arm['hover_sag_p95_m']} ({arm['seconds']} s)", flush=True)
+                  f"{arm['hover_sag_p95_m']}, ends {arm['reasons']} ({arm['seconds']} s)", flush=True)
     print("| payload, guidance | success | gate passed | hover given gate | final-hover dz mean, m | sag p95, m |")
     print("| --- | --- | --- | --- | --- | --- |")
     for name, arm in doc["arms"].items():
