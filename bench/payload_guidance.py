@@ -6,8 +6,9 @@ gripper closed by script from the start (``sim.close_gripper_at=0``: a navigatio
 the disturbance observer off (the env turns it off with a payload), and the guidance off or on
 (``evaluate.guidance``: ``enabled``, ``intent=aperture`` since the grasp is scripted, ``--scale``). The flights
 go through `evaluation.rollout.fly_episode` (the evaluator's default execution: the policy's chunk queue, no
-latency), the sampler's noise seeded by the attempt, so the arms differ only by the guidance. Per arm: success, gate passed, hover given gate, and the altitude error during the final hover: z
-minus the episode's drawn goal height over the last ``randomize.hover_window_s`` of every flight that passed the
+latency), the sampler's noise seeded by the attempt, so the arms differ only by the guidance. Per arm: success,
+gate passed, hover given gate, and the altitude error during the final hover: z minus the episode's drawn goal
+height over the last ``randomize.hover_window_s`` of every flight that passed the
 gate (negative = sag), its mean and the 95th percentile of the sag.
 
     .venv/bin/python bench/payload_guidance.py --config gate_left --run <work dir> --policy <checkpoint> \\
