@@ -132,3 +132,15 @@ def test_airvla_synth_evaluate_flies_the_checkpoint_with_a_payload_and_guidance(
                     "evaluate.guidance.intent=aperture", "--no-progress"], check=True, env=env, timeout=600)
     doc = json.loads((work / "eval" / "airflow" / "eval.json").read_text())
     assert doc["policy_kind"] == "checkpoint" and doc["episodes_flown"] == 1 and len(doc["episodes"]) == 1
+
+
+@pytest.mark.slow
+def test_lerobot_eval_flies_the_checkpoint_in_the_env_plugin(trained, ci_tiny_run, tmp_path):
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "2"}
+    out = tmp_path / "eval"
+    subprocess.run([_script("lerobot-eval"), f"--policy.path={trained / 'checkpoints' / 'last' / 'pretrained_model'}",
+                    "--policy.device=cpu", "--env.type=airvla", "--env.scene=ci_tiny", f"--env.work_dir={ci_tiny_run}",
+                    '--env.overrides=["sim.max_episode_s=2"]', "--eval.n_episodes=1", "--eval.batch_size=1",
+                    "--eval.use_async_envs=false", f"--output_dir={out}"], check=True, env=env, timeout=900)
+    info = json.loads((out / "eval_info.json").read_text())
+    assert info["overall"]["n_episodes"] == 1 and len(info["per_task"][0]["metrics"]["successes"]) == 1
