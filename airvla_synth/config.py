@@ -25,6 +25,7 @@ from airvla_synth.compositing.config import CompositingConfig
 from airvla_synth.dynamics.config import (
     DisturbanceConfig,
     DynamicsConfig,
+    FrameExecution,
     MPCConfig,
     ReferenceConfig,
     SimulationConfig,
@@ -141,7 +142,12 @@ class Config:
     def attempt(self) -> AttemptConfig:
         """The sections an episode attempt reads (`airvla_synth.randomize.attempt`)."""
         return AttemptConfig(seed=self.seed, seeds=self.seeds, randomize=self.randomize,
-                             disturbances=self.disturbances, dynamics=self.dynamics)
+                             disturbances=self.disturbances, dynamics=self.dynamics, execution=self.execution)
+
+    @property
+    def execution(self) -> FrameExecution:
+        """How a frame command is executed, in the data's flights and the env (`dynamics.executor`)."""
+        return FrameExecution(fps=self.fps, coast_s=self.sim.setpoint_coast_s, command_limits=self.sim.command_limits)
 
     @property
     def work_path(self) -> Path:

@@ -49,6 +49,9 @@ class FrameStates:
     """[F] gripper aperture in [0, 1] (1 = open)."""
     command: np.ndarray
     """[F] gripper command in [-1, 1] (+1 = close)."""
+    setpoint: np.ndarray | None = None
+    """[F, 4] the frame command executed from each frame to the next (x, y, z world m, yaw rad; the last frame's
+    its own pose): what the dataset's action names; None: a log without commands (the next frame's state)."""
 
     def __len__(self) -> int:
         return len(self.t)
@@ -71,8 +74,10 @@ def frame_times(t: np.ndarray, fps: int) -> np.ndarray:
     return np.arange(n) / fps
 
 
-def sample_frames(t: np.ndarray, x: np.ndarray, aperture: np.ndarray, command: np.ndarray, fps: int) -> FrameStates:
-    """The states of a control-rate log (``t`` [T], ``x`` [T, 10]) at the frame instants."""
+def sample_frames(t: np.ndarray, x: np.ndarray, aperture: np.ndarray, command: np.ndarray, fps: int,
+                  setpoint: np.ndarray | None = None) -> FrameStates:
+    """The states of a control-rate log (``t`` [T], ``x`` [T, 10]) at the frame instants; ``setpoint`` [T, 4]:
+    the executed frame commands of the log (`dynamics.executor.fly_frames`), held like the gripper command."""
     t = np.asarray(t, dtype=float)
     x = np.asarray(x, dtype=float)
     rel = t - t[0]
@@ -90,18 +95,21 @@ def sample_frames(t: np.ndarray, x: np.ndarray, aperture: np.ndarray, command: n
     ap = np.asarray(aperture, dtype=float)
     ap = (1 - s) * ap[i] + s * ap[j]
     cmd = np.asarray(command, dtype=float)[i]
-    return FrameStates(t=tf, p=p, q=q, aperture=ap, command=cmd)
+    sp = None if setpoint is None else np.asarray(setpoint, dtype=float)[i]
+    return FrameStates(t=tf, p=p, q=q, aperture=ap, command=cmd, setpoint=sp)
 
 
 def dataset_episode(frames: FrameStates, images: dict[str, np.ndarray], task: str,
                     synthesis: dict | None = None, layout: schema.DatasetSchema | None = None) -> EpisodeData:
-    """The dataset episode: state at each frame and the action to the next frame's setpoint, as
-    ``layout`` defines them (`schema.DatasetSchema.state_and_action`; None: the default layout, whose
-    action is next state - state)."""
+    """The dataset episode: state at each frame and the action naming the frame command executed from it
+    (``frames.setpoint``), as ``layout`` defines them (`schema.DatasetSchema.state_and_action`; None: the default
+    layout, delta)."""
     if layout is None:
-        state, action = schema.state_and_action(frames.p, frames.q, frames.aperture, frames.command)
+        state, action = schema.state_and_action(frames.p, frames.q, frames.aperture, frames.command,
+                                                setpoint=frames.setpoint)
     else:
-        state, action = layout.state_and_action(frames.p, frames.q, frames.aperture, frames.command)
+        state, action = layout.state_and_action(frames.p, frames.q, frames.aperture, frames.command,
+                                                setpoint=frames.setpoint)
     return EpisodeData(images=images, state=state, action=action, task=task, synthesis=dict(synthesis or {}))
 
 

@@ -276,6 +276,8 @@ sim:                      # airvla_synth.sim.config.SimConfig (the closed-loop e
   max_episode_s: 30.0       # truncate ("timeout") after this long, s; data episodes last ~8 s (ci_tiny) to ~15 s
   setpoint_coast_s: 0.3     # s: per frame the MPC tracks a ramp to the commanded setpoint that then coasts on,
                             # speed decaying with this time constant (0: stop there; see airvla_synth/sim/README.md)
+  command_limits: true      # filter each frame command to the planner's limits (speed reference.v_max / limit_margin,
+                            # acceleration a_max / limit_margin, yaw rate limit_margin x rate_max[2]) before the MPC
   max_step_m: 0.5           # action bound per axis and frame, m (5 m/s at 10 fps; the data's reference stays under reference.v_max)
   max_step_yaw_deg: 30.0    # yaw action bound per frame, deg (300 deg/s at 10 fps, above vehicle.rate_max[2])
   gripper_rate: 2.0         # aperture change per s towards (1 - command) / 2 (a full stroke in 0.5 s)

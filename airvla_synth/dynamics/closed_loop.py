@@ -4,14 +4,16 @@
 at a time: the MPC computes a command from the measured state, then the command goes through the
 chain below and the plant integrates. `ClosedLoopPlant` is that chain, with the plant and
 disturbance draw of a `Disturbances` value and the random draws in `fly`'s order (so the same
-config, draw, MPC and generator give the same states; a test checks it bit for bit):
+config, draw, MPC and generator give the same states; a test checks it bit for bit; and the first n steps
+of a plant drawn for more steps are the same, so the data's flight and the env's replay of it match):
 
 - the plant: the nominal vehicle with the draw's mass and k_th scales; the MPC predicts with the
   nominal vehicle, or the plant's mass and k_th when ``simulation.mpc_knows_params`` (set here);
 - the world force over each step: the plant's own f_ext + the mean wind + Ornstein-Uhlenbeck gusts
-  (`disturbances.gust_forces`), all ``steps`` of them drawn from ``rng`` up front;
+  (`disturbances.gust_forces`), all ``steps`` of them drawn up front from the first of two child streams
+  of ``rng`` (``rng.spawn(2)``);
 - per step: the command delayed by ``delay_steps`` (hover input before the first commands), Gaussian
-  actuation noise (drawn from ``rng`` step by step), clipping to the input bounds, RK4 over
+  actuation noise (drawn from the second child stream step by step), clipping to the input bounds, RK4 over
   1 / ``control_hz`` in ``simulation.substeps`` steps under that step's force, then the disturbance
   observer (``simulation.disturbance_observer_gain`` > 0) moves the MPC's force estimate towards the
   force that explains the velocity its model did not predict.
@@ -66,10 +68,11 @@ class ClosedLoopPlant:
             mpc.set_params(mass=dynamics.vehicle.mass, k_th=dynamics.vehicle.k_th, f_ext=np.zeros(3))
         if dist.stochastic and rng is None:
             raise ValueError("gusts / actuation noise are on: pass rng (a numpy Generator)")
-        self.rng = rng
+        # gusts and noise from two child streams: the first n steps are the same whatever ``steps`` is
+        gust_rng, self.rng = rng.spawn(2) if rng is not None else (None, None)
         self.dt = 1.0 / dynamics.control_hz
         self.f_ext = (np.asarray(self.quadrotor.f_ext) + np.asarray(dist.wind_mean)
-                      + gust_forces(rng, steps, self.dt, dist.gust_std, dist.gust_time_constant))
+                      + gust_forces(gust_rng, steps, self.dt, dist.gust_std, dist.gust_time_constant))
         """[steps, 3] the world force over each control step, N."""
         self._noise = np.asarray(dist.actuation_noise)
         self._noisy = bool(np.any(self._noise > 0))

@@ -140,6 +140,18 @@ class DisturbanceConfig:
 
 
 @dataclass(frozen=True)
+class FrameExecution:
+    """How a frame command is executed (`dynamics.executor`), in the data's flights and the evaluation env alike:
+    ``fps`` (frames per second: one command per frame), ``coast_s`` (``sim.setpoint_coast_s``: the setpoint
+    ramp's coast time constant, s) and ``command_limits`` (``sim.command_limits``: commands filtered to feasible
+    ones first). The stages build it from the run config (``Config.execution``)."""
+
+    fps: int
+    coast_s: float
+    command_limits: bool
+
+
+@dataclass(frozen=True)
 class DynamicsConfig:
     """The sections a reference and a closed-loop flight read, with the control rate: what
     `dynamics.reference.plan_reference`, `dynamics.simulate.fly` and `ClosedLoopPlant` take (the stages

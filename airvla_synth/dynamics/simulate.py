@@ -116,6 +116,11 @@ class Rollout:
     """[T - 1, 4] MPC outputs before delay and noise."""
     disturbances: Disturbances = field(default_factory=Disturbances)
     """What was drawn for this rollout."""
+    setpoint: np.ndarray | None = None
+    """[T, 4] a frame-command flight's (`dynamics.executor.fly_frames`) executed command at each control instant
+    (x, y, z world m, yaw rad in [-pi, pi); held over its frame, the last instant its own pose); None for `fly`."""
+    command_clipped: np.ndarray | None = None
+    """[T] bool: the command limits changed that command (a frame-command flight's)."""
 
 
 _MPC_CACHE: dict = {}
@@ -159,7 +164,7 @@ def fly(x0: np.ndarray, reference: Reference, dynamics: DynamicsConfig, quadroto
     scales its mass and k_th and adds wind, gusts, actuation noise and delay. The MPC predicts with the
     nominal ``dynamics.vehicle`` (or, with ``simulation.mpc_knows_params``, the plant's mass and k_th) and,
     with ``simulation.disturbance_observer_gain`` > 0, learns an external force. ``rng`` drives the
-    gusts and noise (required only when they are on; gusts are drawn first, then the noise step by step).
+    gusts and noise (required only when they are on; `ClosedLoopPlant` draws them from two child streams).
     With a delay of d steps the first d steps act with the plant's hover input.
     Each step: the MPC solves (a failure ends the rollout, `solver_failed`), the plant integrates, the
     state checks (`diverged`) may end it.
@@ -227,7 +232,8 @@ def fly(x0: np.ndarray, reference: Reference, dynamics: DynamicsConfig, quadroto
 
 
 def write_trajectory(stem: str | Path, rollout: Rollout, meta: dict) -> None:
-    """Write ``<stem>.npz`` (t, x, u, f_ext, x_ref, u_ref, t_ref, u_command + meta["arrays"]) and
+    """Write ``<stem>.npz`` (t, x, u, f_ext, x_ref, u_ref, t_ref, u_command, a frame-command flight's setpoint and
+    command_clipped + meta["arrays"]) and
     ``<stem>.json`` (meta + vehicle (the plant's mass, k_th, limits) + status, reason, metrics (with the
     disturbance draw under ``metrics["disturbances"]``)), each atomically.
 
@@ -239,6 +245,9 @@ def write_trajectory(stem: str | Path, rollout: Rollout, meta: dict) -> None:
     extra = meta.pop("arrays", None) or {}
     arrays = {"t": rollout.t, "x": rollout.x, "u": rollout.u, "f_ext": rollout.f_ext, "x_ref": rollout.x_ref,
               "u_ref": rollout.u_ref, "t_ref": rollout.t_ref, "u_command": rollout.u_command}
+    if rollout.setpoint is not None:
+        arrays["setpoint"] = rollout.setpoint
+        arrays["command_clipped"] = rollout.command_clipped
     for name, value in extra.items():
         if name in arrays:
             raise ValueError(f"meta arrays may not replace {name!r}")

@@ -139,11 +139,12 @@ class DatasetSchema:
         return {k: out[k] for k in self.order} if self.order else out
 
     def state_and_action(self, p: np.ndarray, q: np.ndarray, aperture: np.ndarray,
-                         command: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                         command: np.ndarray, setpoint: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """State [F, Ds] and action [F, Da] (the schema's dtypes) of the flown frames: positions ``p``
         [F, 3] (world, m), attitudes ``q`` [F, 4] (unit q_WB, w x y z), gripper aperture [F] in
-        [0, 1] and command [F] in [-1, 1]."""
-        return state_and_action(p, q, aperture, command, self.state, self.action, self.action_meaning)
+        [0, 1] and command [F] in [-1, 1]; ``setpoint`` [F, 4] the executed frame commands (x, y, z, yaw)."""
+        return state_and_action(p, q, aperture, command, self.state, self.action, self.action_meaning,
+                                setpoint=setpoint)
 
     def state_at(self, p: np.ndarray, q: np.ndarray, aperture: np.ndarray) -> np.ndarray:
         """State [F, Ds] (the state's dtype) of frames at ``p`` [F, 3], ``q`` [F, 4] with gripper ``aperture`` [F]
@@ -289,24 +290,31 @@ def setpoints_from_actions(now: dict[str, np.ndarray], action: np.ndarray, layou
 
 
 def actions_from_flown(flown: dict[str, np.ndarray], aperture: np.ndarray, command: np.ndarray,
-                       layout: VectorLayout, meaning: str, state_dtype: str = "float32") -> np.ndarray:
+                       layout: VectorLayout, meaning: str, state_dtype: str = "float32",
+                       setpoint: np.ndarray | None = None) -> np.ndarray:
     """Action [F, D] of ``layout`` with ``meaning`` ("delta" | "absolute", module docstring).
 
-    The setpoint of frame k is the flown state of frame k+1 (the last frame's its own), the gripper the
-    command of frame k (delta) or the aperture of frame k+1 (absolute), through `actions_for_setpoints`.
-    Motion values are taken from the flown quantities rounded to ``state_dtype`` (what the state
-    holds), differences in float64, so ``state[k] + action[k]`` gives ``state[k+1]`` (delta) and
-    ``action[k]`` equals ``state[k+1]`` (absolute) to the dtype's rounding.
+    The setpoint of frame k is the frame command executed from it, ``setpoint[k]`` [4] (x, y, z, yaw: what the
+    low-level controller was asked to reach one frame later, `dynamics.executor`), for x, y, z and yaw; roll and
+    pitch (which the controller does not track) and, without ``setpoint``, every motion quantity are the
+    flown state of frame k+1 (the last frame's its own). The gripper is the command of frame k (delta) or the
+    aperture of frame k+1 (absolute). Through `actions_for_setpoints`, from the flown quantities rounded to
+    ``state_dtype`` (what the state holds), differences in float64.
     """
     n = len(flown["x"])
     now = {q: flown[q].astype(state_dtype).astype(np.float64) for q in MOTION if q in flown}
-    setpoint = {q: np.concatenate([v[1:], v[-1:]]) for q, v in now.items()}
+    target = {q: np.concatenate([v[1:], v[-1:]]) for q, v in now.items()}
+    if setpoint is not None:
+        sp = np.asarray(setpoint, dtype=np.float64).reshape(n, 4)
+        for j, q in enumerate(("x", "y", "z", "yaw")):
+            if q in target:
+                target[q] = geo.wrap_angle(sp[:, j]) if q == "yaw" else sp[:, j]
     if meaning == "delta":
-        setpoint["gripper"] = np.asarray(command, dtype=float).reshape(n)
+        target["gripper"] = np.asarray(command, dtype=float).reshape(n)
     else:
         a = np.clip(np.asarray(aperture, dtype=float).reshape(n), 0.0, 1.0)
-        setpoint["gripper"] = np.concatenate([a[1:], a[-1:]])
-    return actions_for_setpoints(now, setpoint, layout, meaning)
+        target["gripper"] = np.concatenate([a[1:], a[-1:]])
+    return actions_for_setpoints(now, target, layout, meaning)
 
 
 DEFAULT_STATE = VectorLayout(STATE_NAMES, DEFAULT_QUANTITIES)
@@ -316,13 +324,14 @@ DEFAULT_ACTION = VectorLayout(ACTION_NAMES, DEFAULT_QUANTITIES, gripper_range=CO
 
 def state_and_action(p: np.ndarray, q: np.ndarray, aperture: np.ndarray, command: np.ndarray,
                      state: VectorLayout = DEFAULT_STATE, action: VectorLayout = DEFAULT_ACTION,
-                     meaning: str = "delta") -> tuple[np.ndarray, np.ndarray]:
+                     meaning: str = "delta", setpoint: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """State [F, Ds] and action [F, Da] (the layouts' dtypes) of the flown frames: positions ``p``
     [F, 3] (world, m), attitudes ``q`` [F, 4] (unit q_WB, w x y z), gripper aperture [F] in [0, 1]
-    and command [F] in [-1, 1]; ``meaning`` "delta" or "absolute"."""
+    and command [F] in [-1, 1]; ``meaning`` "delta" or "absolute"; ``setpoint`` [F, 4]: the frame commands
+    executed from each frame (x, y, z, yaw; `actions_from_flown`)."""
     flown = flown_quantities(p, q, state.quantities + action.quantities)
     return (state_from_flown(flown, aperture, state),
-            actions_from_flown(flown, aperture, command, action, meaning, state.dtype))
+            actions_from_flown(flown, aperture, command, action, meaning, state.dtype, setpoint=setpoint))
 
 
 # ----------------------------------------------------------------------------- the schema

@@ -5,7 +5,8 @@ attempt_index)` (around the scene's course, or around seed flight (k // rollouts
 the run has seed flights: `randomize.seeds`), then the plant and disturbance draw
 (`dynamics.disturbances.Disturbances.draw`) from the same generator, then the goal check, the
 reference (`dynamics.reference.plan_reference`), a geometric pre-check of the reference, the
-closed-loop flight (`dynamics.simulate.fly`) and the acceptance of the flown rollout. Attempt k is the
+closed-loop flight (`dynamics.executor.fly_frames`: one frame command per frame from the planned reference,
+executed as the evaluation env executes a dataset action) and the acceptance of the flown rollout. Attempt k is the
 same wherever and whenever it runs, so the accepted episodes of a run are the first ``episodes``
 accepted attempts in attempt order.
 """
@@ -21,8 +22,9 @@ import numpy as np
 
 from airvla_synth.dynamics.config import DynamicsConfig
 from airvla_synth.dynamics.disturbances import Disturbances
+from airvla_synth.dynamics.executor import fly_frames
 from airvla_synth.dynamics.reference import plan_reference
-from airvla_synth.dynamics.simulate import fly
+from airvla_synth.dynamics.simulate import mpc_for
 from airvla_synth.dynamics.state import POSITION
 from airvla_synth.errors import InputError
 from airvla_synth.randomize.acceptance import Acceptance, RejectReason, check_goal, check_path, check_rollout
@@ -142,7 +144,7 @@ def evaluate_plan(config: AttemptConfig, spec: SceneSpec, plan: EpisodePlan, rng
                   preflight: bool = True, mpc=None, disturbances: Disturbances | None = None) -> Attempt:
     """Judge a given plan: goal check -> reference (from ``plan.reference_start``, with the plan's
     ``waypoint_times`` as its initial timing when it has them) -> (pre-flight path
-    check) -> flight from ``plan.x0`` under ``disturbances`` -> acceptance, with the rollout's recovery
+    check) -> flight from ``plan.x0`` under ``disturbances`` (`fly_frames`) -> acceptance, with the rollout's recovery
     content in the metrics.
 
     ``rng`` continues the attempt's generator for the simulator's gusts and noise (when they are on).
@@ -156,7 +158,8 @@ def evaluate_plan(config: AttemptConfig, spec: SceneSpec, plan: EpisodePlan, rng
     verdict, stage, reference = check_plan(config, spec, plan, path=preflight)
     if not verdict.accepted:
         return done(verdict, stage, reference)
-    rollout = fly(plan.x0, reference, config.dynamics, mpc=mpc, rng=rng, disturbances=disturbances)
+    mpc = mpc or mpc_for(config.dynamics.vehicle, config.dynamics.mpc)
+    rollout = fly_frames(plan.x0, reference, config.dynamics, config.execution, mpc, rng, disturbances=disturbances)
     vehicle = config.dynamics.vehicle
     verdict = check_rollout(spec, rollout.t, rollout.x, rollout.u, plan.goal, vehicle, config.randomize,
                             status=rollout.status)
@@ -168,4 +171,6 @@ def evaluate_plan(config: AttemptConfig, spec: SceneSpec, plan: EpisodePlan, rng
     verdict.metrics["tracking_rmse"] = verdict.metrics["recovery"]["tracking_rmse"]
     verdict.metrics["duration_s"] = float(rollout.t[-1] - rollout.t[0]) if len(rollout.t) else 0.0
     verdict.metrics["reference_retimes"] = int(getattr(reference, "retimes", 0))
+    verdict.metrics["frames"] = rollout.metrics.get("frames")
+    verdict.metrics["command_clipped_frames"] = rollout.metrics.get("command_clipped_frames")
     return done(verdict, "rollout", reference, rollout)

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from airvla_synth.appearance.config import AppearanceConfig
-from airvla_synth.dynamics.config import DisturbanceConfig, DynamicsConfig
+from airvla_synth.dynamics.config import DisturbanceConfig, DynamicsConfig, FrameExecution
 from airvla_synth.errors import InputError
 from airvla_synth.typed_yaml import bounded
 
@@ -158,7 +158,8 @@ class RandomizeConfig:
 class AttemptConfig:
     """What an episode attempt reads (`randomize.attempt`, the trajectory files, the evaluation env's draws):
     the run seed, the seed flight paths that replace the scene's, the randomizer, the disturbance ranges and
-    the dynamics (the stages build it from the run config, ``Config.attempt``)."""
+    the dynamics and how a frame command is executed (the stages build it from the run config,
+    ``Config.attempt``)."""
 
     seed: int
     """Run seed; attempt k draws from `episode_rng(seed, k)`."""
@@ -167,3 +168,5 @@ class AttemptConfig:
     randomize: RandomizeConfig
     disturbances: DisturbanceConfig
     dynamics: DynamicsConfig
+    execution: FrameExecution
+    """The frame executor the randomizer flies its episodes through (the env's: `dynamics.executor`)."""

@@ -99,6 +99,8 @@ class FlownTrajectory:
     """[T] in [0, 1], 1 = open."""
     gripper_command: np.ndarray | None = None
     """[T] in [-1, 1], +1 = close."""
+    setpoint: np.ndarray | None = None
+    """[T, 4] the executed frame command at each control instant (x, y, z, yaw; `dynamics.executor.fly_frames`)."""
     synthesis: dict[str, Any] = field(default_factory=dict)
     """The per-episode metadata kept in the dataset: kind, draws, metrics, vehicle, the recovery columns and
     ``seed_flight`` (the name of the seed flight it was drawn around, None for the scene's course), and
@@ -138,6 +140,7 @@ def _from_files(attempt_index: int, npz: Path | None, meta: dict) -> FlownTrajec
                 else np.full(n, GRIPPER_OPEN)
             traj.gripper_command = np.asarray(z["gripper_command"], float) if "gripper_command" in z.files \
                 else np.full(n, GRIPPER_COMMAND_OPEN)
+            traj.setpoint = np.asarray(z["setpoint"], float) if "setpoint" in z.files else None
     return traj
 
 

@@ -23,6 +23,9 @@ class SimConfig:
     setpoint_coast_s: float = bounded(ge=0)
     """The MPC reference of a frame is a ramp from the state to the commanded setpoint over the frame that
     then coasts on, its speed decaying with this time constant (s; 0 = stop at the setpoint), see `sim.setpoint`."""
+    command_limits: bool
+    """Filter every frame command to a feasible one before the MPC tracks it (`dynamics.executor.CommandLimits`:
+    the reference planner's speed, acceleration and yaw-rate limits); the data's flights are flown the same way."""
     max_step_m: float = bounded(gt=0)
     """Bound of the motion action per axis and frame (the action space; larger actions are clipped), m."""
     max_step_yaw_deg: float = bounded(gt=0, le=180)

@@ -56,6 +56,7 @@ from gymnasium import spaces
 from airvla_synth.appearance.look import draw_look, noise_rng
 from airvla_synth.dynamics.closed_loop import ClosedLoopPlant
 from airvla_synth.dynamics.disturbances import Disturbances
+from airvla_synth.dynamics.executor import FrameExecutor
 from airvla_synth.dynamics.mpc import TrackingMPC
 from airvla_synth.dynamics.simulate import non_finite_state, too_far_from_reference, too_tilted
 from airvla_synth.dynamics.state import ATTITUDE, NX, POSITION
@@ -67,7 +68,7 @@ from airvla_synth.randomize.plans import EpisodePlan, check_course, gate_move, p
 from airvla_synth.randomize.trajectory_files import GRIPPER_COMMAND_OPEN, GRIPPER_OPEN
 from airvla_synth.sim.assets import SimAssets
 from airvla_synth.sim.outcome import FlightMonitor, goal_region
-from airvla_synth.sim.setpoint import Setpoint, SetpointRamp, action_for_setpoint, setpoint_from_action
+from airvla_synth.sim.setpoint import Setpoint, action_for_setpoint, setpoint_from_action
 from airvla_synth.splats.edit import ObjectMover
 
 GRIPPER_COMMAND_CLOSE = 1.0
@@ -264,6 +265,11 @@ class AirvlaEnv(gym.Env):
             dynamics = replace(dynamics, simulation=replace(dynamics.simulation, disturbance_observer_gain=0.0))
         self._plant = ClosedLoopPlant(dynamics, self._mpc, self.max_episode_steps * self.steps_per_frame,
                                       self._disturbances, rng)
+        self._executor = FrameExecutor(self.dynamics, self.attempt_config.execution, self._mpc, self._plant)
+        self._command_clipped = False
+        self._command_clips = 0
+        self._setpoint = None
+        self._target_aperture = self._aperture
         randomize = self.attempt_config.randomize
         goal = goal_region(self.placed_scene, randomize.goal_height, self._plan.goal, self.sim_config.goal)
         self._monitor = FlightMonitor(self.placed_scene, goal, x0, self.dynamics.vehicle.radius, randomize,
@@ -299,39 +305,23 @@ class AirvlaEnv(gym.Env):
         clipped_action = np.clip(a, self.action_space.low, self.action_space.high)
         clipped = bool(np.any(clipped_action != a))
         setpoint = self.setpoint_for(clipped_action)
-        ramp = SetpointRamp.between(self._x, setpoint, self.frame_dt, self.sim_config.setpoint_coast_s)
+        position, yaw, limited = self._executor.feasible(self._x, setpoint.position, setpoint.yaw)
+        self._command_clipped = limited
+        self._command_clips += int(limited)
         self._command = setpoint.gripper_command
         closing = self.sim_config.close_gripper_at
         if closing is not None and self._monitor.time >= closing - 1e-9:
             self._command = GRIPPER_COMMAND_CLOSE  # the scripted close overrides the policy's command
-        target_aperture = 0.5 * (1.0 - self._command)
-        max_change = self.sim_config.gripper_rate * self.control_dt
-        sim = self.dynamics.simulation
-        mpc = self._mpc
-        for j in range(self.steps_per_frame):
-            window = ramp.window(j * self.control_dt, mpc.horizon, mpc.dt, mpc.quadrotor.hover_thrust)
-            command = mpc.solve(self._x, window, elapsed=self.control_dt)
-            if mpc.last_status != "ok":
-                self._reason = "solver_failure"
-                break
-            x_prev = self._x
-            self._x = self._plant.apply(x_prev, command).x
-            self._aperture += float(np.clip(target_aperture - self._aperture, -max_change, max_change))
-            self._monitor.update(x_prev, self._x)
-            self._update_payload()
-            t = self._monitor.time
-            if non_finite_state(self._x, t) or too_tilted(self._x, sim.divergence_tilt_deg, t):
-                self._reason = "diverged"
-                break
-            if self._monitor.collision:
-                self._reason = f"collision:{self._monitor.collided_with}"
-                break
-            if self._monitor.success:
-                self._reason = "success"
-                break
-        else:
-            if too_far_from_reference(self._x, setpoint.position, sim.divergence_m, self._monitor.time):
-                self._reason = "diverged"
+        self._setpoint = Setpoint(position, yaw, self._command)
+        self._target_aperture = 0.5 * (1.0 - self._command)
+        result = self._executor.fly_frame(self._x, position, yaw, self._after_control_step)
+        finite = np.flatnonzero(np.all(np.isfinite(result.x), axis=1))
+        if len(finite):
+            self._x = result.x[finite[-1]]  # the last finite state (a non-finite one ends the episode)
+        if result.reason:
+            self._reason = result.reason
+        elif too_far_from_reference(self._x, position, self.dynamics.simulation.divergence_m, self._monitor.time):
+            self._reason = "diverged"
         self._frame += 1
         if self._reason:
             return self._finish(terminated=True, truncated=False, clipped=clipped)
@@ -340,6 +330,25 @@ class AirvlaEnv(gym.Env):
             return self._finish(terminated=False, truncated=True, clipped=clipped)
         obs = self._observe()
         return obs, 0.0, False, False, self._info(action_clipped=clipped)
+
+    def _after_control_step(self, x_prev: np.ndarray, x_next: np.ndarray) -> str:
+        """Account for one control step (gripper, `FlightMonitor`); the reason it ends the episode, "" if none: a
+        non-finite state (diverged; the monitor never sees it), a contact (a collision stays one when the tilt
+        limit trips in the same step), the tilt limit (diverged), success."""
+        t = self._monitor.time + self.control_dt
+        if non_finite_state(x_next, t):
+            return "diverged"
+        max_change = self.sim_config.gripper_rate * self.control_dt
+        self._aperture += float(np.clip(self._target_aperture - self._aperture, -max_change, max_change))
+        self._monitor.update(x_prev, x_next)
+        self._update_payload()
+        if self._monitor.collision:
+            return f"collision:{self._monitor.collided_with}"
+        if too_tilted(x_next, self.dynamics.simulation.divergence_tilt_deg, t):
+            return "diverged"
+        if self._monitor.success:
+            return "success"
+        return ""
 
     def _finish(self, terminated: bool, truncated: bool, clipped: bool):
         self._done = True
@@ -407,6 +416,8 @@ class AirvlaEnv(gym.Env):
             "goal_distance": float(m.goal_distance),
             "attempt": int(self._attempt),
             "action_clipped": bool(action_clipped),
+            "command_clipped": bool(self._command_clipped),
+            "command_clips": int(self._command_clips),
         }
 
     def render(self) -> np.ndarray | None:

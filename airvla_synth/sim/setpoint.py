@@ -1,24 +1,19 @@
-"""From a dataset action to what the low-level MPC tracks during one frame.
+"""From a dataset action to the frame command the low-level controller executes (and back).
 
-A dataset action names the setpoint of the next frame in the dataset's schema
-(`airvla_synth.export.schema.DatasetSchema`: the default layout or a matched dataset's names, order,
-dtype, gripper range and meaning). The mapping both ways is the export's own
-(`schema.actions_for_setpoints`, the forward direction the export writes its actions with, and its
-inverse `schema.setpoints_from_actions`); this module only turns its result into a `Setpoint`: with the
-"delta" meaning ``setpoint_{k+1} = state_k + action_k`` for each motion quantity the action holds, with
-"absolute" ``setpoint_{k+1} = action_k``; quantities the action does not hold stay where they are; the
+A dataset action is the command to the low-level controller for the next frame: the pose the vehicle is
+asked to be at one frame later, in the dataset's schema (`airvla_synth.export.schema.DatasetSchema`: the
+default layout or a matched dataset's names, order, dtype, gripper range and meaning). The mapping both ways
+is the export's own (`schema.actions_for_setpoints`, the forward direction the export writes its actions
+with, and its inverse `schema.setpoints_from_actions`); this module only turns its result into a `Setpoint`:
+with the "delta" meaning ``setpoint_{k+1} = state_k + action_k`` for each motion quantity the action holds,
+with "absolute" ``setpoint_{k+1} = action_k``; quantities the action does not hold stay where they are; the
 gripper dimension is the command (delta) or the next aperture (absolute), as a command here (aperture
 a <-> command 1 - 2 a); pads are ignored. Roll and pitch dimensions are read but not tracked: the
 reference attitude of a frame is level at the setpoint's yaw.
 
-Over the frame [t_k, t_k + T] (T = 1 / fps) the MPC tracks a straight ramp from the measured
-position and yaw at t_k to the setpoint at t_k + T, at the constant velocity v (and yaw rate) that
-takes; after t_k + T the ramp coasts on with its speed decaying exponentially with time constant
-``coast_s``: p(T + s) = setpoint + v c (1 - exp(-s / c)). ``coast_s`` = 0 stops at the setpoint
-(the MPC then expects to stop after every frame and lags a steady motion by far); a large one
-extrapolates the motion (the MPC anticipates steady deltas). The reference attitude is level at
-the ramp's yaw, the reference input hover thrust with the ramp's yaw rate. World frame, metres,
-radians, seconds.
+What the controller does with the setpoint over the frame (the command limits, the `SetpointRamp` the MPC
+tracks, the control steps) is `airvla_synth.dynamics.executor`, the one executor of the data's flights and
+the env. World frame, metres, radians, seconds.
 """
 
 from __future__ import annotations
@@ -28,10 +23,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from airvla_synth import geometry as geo
-from airvla_synth.dynamics.state import ATTITUDE, POSITION
+from airvla_synth.dynamics.executor import SetpointRamp
 from airvla_synth.export.schema import DatasetSchema
 
 POSITION_QUANTITIES = ("x", "y", "z")
+
+__all__ = ["POSITION_QUANTITIES", "Setpoint", "SetpointRamp", "action_for_setpoint", "command_from_gripper",
+           "gripper_from_command", "setpoint_from_action"]
 
 
 @dataclass(frozen=True)
@@ -88,55 +86,3 @@ def action_for_setpoint(layout: DatasetSchema, now: dict[str, np.ndarray], setpo
             target[q] = np.array([float(angle) if layout.action_meaning == "delta" else float(geo.wrap_angle(angle))])
     target["gripper"] = np.array([gripper_from_command(setpoint.gripper_command, layout.action_meaning)])
     return layout.actions_for_setpoints(now, target)[0]
-
-
-@dataclass(frozen=True)
-class SetpointRamp:
-    """The reference of one frame: from ``start_position`` / ``start_yaw`` (at tau = 0) to the setpoint
-    at tau = ``duration``, then coasting with time constant ``coast_s``. tau: seconds since the frame began."""
-
-    start_position: np.ndarray
-    start_yaw: float
-    velocity: np.ndarray
-    """[3] m/s along the ramp."""
-    yaw_rate: float
-    """rad/s along the ramp."""
-    duration: float
-    coast_s: float
-
-    @staticmethod
-    def between(x: np.ndarray, setpoint: Setpoint, duration: float, coast_s: float) -> SetpointRamp:
-        """The ramp from the measured state ``x`` [10] (p, v, q_WB) to ``setpoint`` in ``duration`` s."""
-        if coast_s < 0:
-            raise ValueError(f"coast_s must be >= 0, got {coast_s}")
-        x = np.asarray(x, dtype=float)
-        yaw = float(geo.yaw_from_quat(x[ATTITUDE]))
-        target_yaw = yaw + float(geo.wrap_angle(setpoint.yaw - yaw))
-        return SetpointRamp(start_position=x[POSITION].copy(), start_yaw=yaw,
-                            velocity=(np.asarray(setpoint.position, float) - x[POSITION]) / duration,
-                            yaw_rate=(target_yaw - yaw) / duration, duration=float(duration), coast_s=float(coast_s))
-
-    def sample(self, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(positions [n, 3], velocities [n, 3], yaws [n], yaw rates [n]) at times ``tau`` [n]."""
-        tau = np.asarray(tau, dtype=float).reshape(-1)
-        after = np.maximum(tau - self.duration, 0.0)
-        if self.coast_s > 0:
-            decay = np.exp(-after / self.coast_s)
-            travel = np.minimum(tau, self.duration) + self.coast_s * (1.0 - decay)
-        else:
-            decay = np.zeros_like(tau)
-            travel = np.minimum(tau, self.duration)
-        speed = np.where(tau < self.duration, 1.0, decay)
-        p = self.start_position + travel[:, None] * self.velocity
-        v = speed[:, None] * self.velocity
-        return p, v, self.start_yaw + travel * self.yaw_rate, speed * self.yaw_rate
-
-    def window(self, tau: float, steps: int, dt: float, hover_thrust: float) -> tuple[np.ndarray, np.ndarray]:
-        """MPC reference window from ``tau``: states [steps + 1, 10] (p, v, level attitude at the yaw) and
-        inputs [steps, 4] (``hover_thrust``, body rates (0, 0, yaw rate)) at tau + j dt."""
-        p, v, yaw, yaw_rate = self.sample(tau + dt * np.arange(steps + 1))
-        x_ref = np.concatenate([p, v, geo.quat_from_yaw(yaw)], axis=1)
-        u_ref = np.zeros((steps, 4))
-        u_ref[:, 0] = hover_thrust
-        u_ref[:, 3] = yaw_rate[:steps]
-        return x_ref, u_ref

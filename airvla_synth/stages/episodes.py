@@ -309,7 +309,8 @@ def _produce(config, attempt_index: int, context: WorkerContext, paths: BatchPat
 
     if not traj.accepted:
         return finish(AttemptStatus.REJECTED, traj.reason or RejectReason.SOLVER_FAILURE, 0, None)
-    frames = ep.sample_frames(traj.t, traj.x, traj.gripper_aperture, traj.gripper_command, config.fps)
+    frames = ep.sample_frames(traj.t, traj.x, traj.gripper_aperture, traj.gripper_command, config.fps,
+                              setpoint=traj.setpoint)
     if len(frames) < config.export.min_frames:
         return finish(AttemptStatus.REJECTED, f"{RejectReason.TOO_SHORT} ({len(frames)} frames < export.min_frames "
                       f"{config.export.min_frames})", len(frames), None)

@@ -125,7 +125,8 @@ def _compositing_preview(config, paths: BatchPaths, attempt: int, splat: Path, l
     traj = read_attempt(paths.trajectories, attempt)
     if traj is None or traj.x is None:
         return None
-    frames = sample_frames(traj.t, traj.x, traj.gripper_aperture, traj.gripper_command, config.fps)
+    frames = sample_frames(traj.t, traj.x, traj.gripper_aperture, traj.gripper_command, config.fps,
+                           setpoint=traj.setpoint)
     idx = np.asarray(frame_idx, dtype=int)
     rig = CameraRig.from_spec(load_scene(config.scene).cameras)
     cams = [rig.camera("downward", frames.T_WB[i], config.image_size) for i in idx]

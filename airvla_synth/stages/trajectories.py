@@ -43,12 +43,13 @@ WORKER_PRELOAD = ("airvla_synth.randomize.attempt",)
 
 
 def trajectory_inputs(config, spec: SceneSpec) -> StageInputs:
-    """Everything a flown attempt depends on: seed, rates, the dynamics and randomization sections,
+    """Everything a flown attempt depends on: seed, rates, the dynamics and randomization sections, the frame
+    executor (``Config.execution``: fps, ``sim.setpoint_coast_s``, ``sim.command_limits``),
     the scene spec, the seed flights (their names, and their files by content) and the code."""
     sources = seed_sources(config.seeds, spec)
     return StageInputs(values=(config.seed, config.control_hz, config.vehicle, config.reference, config.mpc,
-                               config.simulation, config.disturbances, config.randomize, spec.values(),
-                               [s.path.name for s in sources]),
+                               config.simulation, config.disturbances, config.randomize, config.execution,
+                               spec.values(), [s.path.name for s in sources]),
                        files=tuple(f for s in sources for f in s.files()), code=CODE)
 
 
