@@ -295,6 +295,7 @@ evaluate:                 # airvla_synth.evaluation.config.EvaluateConfig (airvl
   name: null                # output folder <work>/eval/<name>; null: oracle, hover, <train dir>_<step>, ...
   video: true               # an MP4 per episode (external | forward | downward); renders every frame
   device: cpu               # torch device of a checkpoint policy
+  replay_run: null          # policy: replay: the work folder of a finished run; its dataset episodes are flown open loop
   oracle_horizon_s: 1.0     # the oracle fits each frame's setpoint ramp to the plan over this look-ahead, s (the MPC's mpc.horizon x mpc.dt)
   guidance:                 # sampler guidance of a checkpoint that has it (--policy.type=airflow); null = the checkpoint's own
     enabled: null           # true: payload / tracking guidance in the flow-matching sampler (refused for a policy without it)

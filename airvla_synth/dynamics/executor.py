@@ -6,12 +6,14 @@ A frame command is the pose the vehicle is asked to be at one frame later: a pos
 1. `CommandLimits.filter` (``sim.command_limits``, on by default): the command is made feasible from the
    measured state x [10]. Its velocity u = (target - p) / (kappa T) (T = 1 / fps; kappa =
    `steady_step_ratio`, 1.91 at the defaults: the steady speed whose ramp fit the step is, since the ramp
-   coasts on after the frame) is kept within ``acceleration`` x T of the previous frame's command velocity
-   (the measured velocity before the first), then within ``speed``; the yaw change within ``yaw_rate`` x T.
-   The limits are the reference planner's own (`CommandLimits.from_dynamics`): speed ``reference.v_max /
-   reference.limit_margin`` (above it the planner re-times a segment), acceleration ``reference.a_max /
-   reference.limit_margin``, yaw rate ``reference.limit_margin x vehicle.rate_max[2]`` (the rate a
-   reference sample may use).
+   coasts on after the frame) is kept within ``acceleration`` x T of the measured velocity, then within
+   ``speed``; the yaw change within ``yaw_rate`` x T. The limits are the ones the reference planner
+   holds its references to (`CommandLimits.from_dynamics`): speed ``reference.v_max /
+   reference.limit_margin`` (above it the planner re-times a segment); acceleration: what the thrust its
+   feasibility check allows (``vehicle.thrust_max`` less ``1 - limit_margin`` of the thrust range, x
+   ``k_th`` / ``mass``) gives upwards, less gravity (10.2 m/s^2 at the defaults: the weakest direction);
+   yaw rate ``limit_margin x vehicle.rate_max[2]``. The limits bound the command, not the flown speed:
+   under a steady far command the vehicle, tracking ramps that coast on, flies up to ~1.6 x ``speed``.
 2. `SetpointRamp`: from the measured position and yaw to the (filtered) target over T at constant velocity,
    then coasting with time constant ``sim.setpoint_coast_s``.
 3. `FrameExecutor.fly_frame`: at each of the frame's control steps (``control_hz / fps``) the MPC solves
@@ -40,6 +42,7 @@ from airvla_synth.dynamics.mpc import TrackingMPC
 from airvla_synth.dynamics.reference import Reference, ReferenceClock
 from airvla_synth.dynamics.simulate import Exit, ExitStatus, Rollout, diverged, tracking_metrics
 from airvla_synth.dynamics.state import ATTITUDE, NU, NX, POSITION, VELOCITY
+from airvla_synth.geometry import GRAVITY
 
 CLIP_TOLERANCE = 1e-6
 """A command beyond a limit by less than this fraction of it is left as it is (a filtered command, rounded
@@ -48,9 +51,9 @@ to a dataset's dtype, passes the filter again unchanged)."""
 
 @dataclass(frozen=True)
 class CommandLimits:
-    """Feasible frame commands: the command's velocity (`command_velocity`) at most ``speed`` (m/s), its change
-    from the previous frame's command at most ``acceleration`` (m/s^2) x the frame time, the yaw rate at most
-    ``yaw_rate`` (rad/s)."""
+    """Feasible frame commands: the command's velocity u (`steady_step_ratio`) at most ``acceleration`` (m/s^2) x
+    the frame time from the measured velocity and at most ``speed`` (m/s); the yaw rate at most ``yaw_rate``
+    (rad/s)."""
 
     speed: float
     acceleration: float
@@ -58,28 +61,31 @@ class CommandLimits:
 
     @staticmethod
     def from_dynamics(dynamics: DynamicsConfig) -> CommandLimits:
-        """The reference planner's limits (module docstring)."""
+        """The reference planner's limits (module docstring): the speed it re-times above, the acceleration its
+        thrust check allows upwards (the weakest direction) and its yaw-rate check."""
         ref, veh = dynamics.reference, dynamics.vehicle
-        return CommandLimits(speed=ref.v_max / ref.limit_margin, acceleration=ref.a_max / ref.limit_margin,
-                             yaw_rate=ref.limit_margin * float(veh.rate_max[2]))
+        m = ref.limit_margin
+        thrust_hi = veh.thrust_max - (1.0 - m) * (veh.thrust_max - veh.thrust_min)
+        return CommandLimits(speed=ref.v_max / m, acceleration=thrust_hi * veh.k_th / veh.mass - GRAVITY,
+                             yaw_rate=m * float(veh.rate_max[2]))
 
-    def filter(self, x: np.ndarray, position: np.ndarray, yaw: float, frame_dt: float, step_ratio: float,
-               previous: np.ndarray) -> tuple[np.ndarray, float, np.ndarray, bool]:
-        """(position [3], yaw, velocity [3], clipped): the command ``position`` / ``yaw`` from state ``x`` [10]
-        made feasible over one frame of ``frame_dt`` s, with its velocity (step / (``step_ratio`` x frame_dt))
-        kept within ``acceleration`` x frame_dt of ``previous`` [3] (the last command's velocity) and then
-        within ``speed``; ``clipped`` when a limit changed it."""
+    def filter(self, x: np.ndarray, position: np.ndarray, yaw: float, frame_dt: float,
+               step_ratio: float) -> tuple[np.ndarray, float, bool]:
+        """(position [3], yaw, clipped): the command ``position`` / ``yaw`` from state ``x`` [10] made feasible
+        over one frame of ``frame_dt`` s: its velocity u = step / (``step_ratio`` x frame_dt) kept within
+        ``acceleration`` x frame_dt of the measured velocity, then within ``speed``; the yaw change within
+        ``yaw_rate`` x frame_dt; ``clipped`` when a limit changed it."""
         x = np.asarray(x, dtype=float)
-        p = x[POSITION]
+        p, v = x[POSITION], x[VELOCITY]
         target = np.asarray(position, dtype=float)
         scale = step_ratio * frame_dt
         velocity = (target - p) / scale
         clipped = False
-        change = velocity - previous
+        change = velocity - v
         bound = self.acceleration * frame_dt
         norm = float(np.linalg.norm(change))
         if norm > bound * (1.0 + CLIP_TOLERANCE):
-            velocity = previous + change * (bound / norm)
+            velocity = v + change * (bound / norm)
             clipped = True
         speed = float(np.linalg.norm(velocity))
         if speed > self.speed * (1.0 + CLIP_TOLERANCE):
@@ -94,7 +100,7 @@ class CommandLimits:
         if abs(dyaw) > yaw_bound * (1.0 + CLIP_TOLERANCE):
             out_yaw = yaw_now + math.copysign(yaw_bound, dyaw)
             clipped = True
-        return target, out_yaw, velocity, clipped
+        return target, out_yaw, clipped
 
 
 @dataclass(frozen=True)
@@ -230,18 +236,13 @@ class FrameExecutor:
         """kappa (`steady_step_ratio`) of the MPC's horizon: a command's velocity is step / (kappa frame_dt)."""
         self.mpc = mpc
         self.plant = plant
-        self._velocity: np.ndarray | None = None
 
     def feasible(self, x: np.ndarray, position: np.ndarray, yaw: float) -> tuple[np.ndarray, float, bool]:
-        """The command the controller executes this frame from state ``x``: ``position`` / ``yaw`` through the
-        limits (when on; the first frame's previous command velocity is the measured velocity); and whether they
-        clipped it. Call once per frame, in order: the acceleration limit reads the previous frame's command."""
+        """The command the controller executes from state ``x``: ``position`` / ``yaw`` through the limits (when
+        on); and whether they clipped it."""
         if self.limits is None:
             return np.asarray(position, dtype=float), float(yaw), False
-        previous = np.asarray(x, dtype=float)[VELOCITY] if self._velocity is None else self._velocity
-        target, out_yaw, self._velocity, clipped = self.limits.filter(x, position, yaw, self.frame_dt,
-                                                                      self.step_ratio, previous)
-        return target, out_yaw, clipped
+        return self.limits.filter(x, position, yaw, self.frame_dt, self.step_ratio)
 
     def fly_frame(self, x: np.ndarray, position: np.ndarray, yaw: float,
                   stop: Callable[[np.ndarray, np.ndarray], str] | None = None) -> FrameResult:

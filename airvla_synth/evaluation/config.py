@@ -46,8 +46,9 @@ class EvaluateConfig:
 
     policy: str
     """``oracle`` (tracks the episode's planned reference: the upper bound), ``hover`` (holds the start: the
-    lower bound), a LeRobot checkpoint folder (``pretrained_model``, a ``checkpoints/<step>`` folder or a
-    ``lerobot-train`` output folder: its last checkpoint)."""
+    lower bound), ``replay`` (a finished run's dataset actions, ``replay_run``), a LeRobot checkpoint folder
+    (``pretrained_model``, a ``checkpoints/<step>`` folder or a ``lerobot-train`` output folder: its last
+    checkpoint)."""
     episodes: int = bounded(ge=1)
     """How many starts are flown."""
     first_attempt: int = bounded(ge=0)
@@ -65,6 +66,9 @@ class EvaluateConfig:
     """Torch device of a checkpoint policy (``cpu``, ``cuda``, ...)."""
     guidance: GuidanceSettings
     """Sampler guidance of a checkpoint that has it (`GuidanceSettings`)."""
+    replay_run: str | None
+    """``policy: replay``: the work folder of a finished run whose dataset episodes are replayed open loop (each
+    from its recorded start with its recorded actions, plant and disturbances); null otherwise."""
     oracle_horizon_s: float = bounded(gt=0)
     """The oracle's look-ahead, s: each frame's setpoint is the one whose setpoint ramp (`sim.setpoint`) best
     fits the planned reference over this long (the MPC's horizon, ``mpc.horizon x mpc.dt``, by default)."""

@@ -14,17 +14,17 @@ from airvla_synth.dynamics.config import MPCConfig
 from airvla_synth.errors import InputError
 from airvla_synth.evaluation.config import EvaluateConfig
 from airvla_synth.evaluation.lerobot_policy import LeRobotPolicy, checkpoint_folder
-from airvla_synth.evaluation.policies import HoverPolicy, OraclePolicy, Policy
+from airvla_synth.evaluation.policies import HoverPolicy, OraclePolicy, Policy, ReplayPolicy
 from airvla_synth.export.schema import DatasetSchema
 from airvla_synth.sim.config import SimConfig
 
-SCRIPTED = ("oracle", "hover")
+SCRIPTED = ("oracle", "hover", "replay")
 SERVER_PREFIX = "ws://"
 FIELD = "evaluate.policy"
 
 
 def policy_kind(policy: str) -> str:
-    """"oracle", "hover", "server" (``ws://...``) or "checkpoint"."""
+    """"oracle", "hover", "replay", "server" (``ws://...``) or "checkpoint"."""
     if policy in SCRIPTED:
         return policy
     if policy.startswith(SERVER_PREFIX):
@@ -66,6 +66,11 @@ def load_policy(evaluate: EvaluateConfig, layout: DatasetSchema, fps: int, mpc: 
         return OraclePolicy(fps, mpc, sim, evaluate.oracle_horizon_s)
     if kind == "hover":
         return HoverPolicy()
+    if kind == "replay":
+        if not evaluate.replay_run:
+            raise InputError("policy=replay needs evaluate.replay_run=<work folder of a finished run>", None,
+                             "evaluate.replay_run")
+        return ReplayPolicy(evaluate.replay_run, layout)
     if kind == "server":
         raise InputError("openpi policy servers (ws://host:port) are not supported: the openpi websocket client and "
                          "server packages pin numpy < 2, which LeRobot's environment cannot hold", None, FIELD)

@@ -27,13 +27,17 @@ and stays where it was handed over, so it never passes the gate.
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
 
 from airvla_synth.dynamics.config import MPCConfig
 from airvla_synth.dynamics.executor import RampFitExpert
-from airvla_synth.randomize.trajectory_files import GRIPPER_COMMAND_OPEN
+from airvla_synth.errors import InputError
+from airvla_synth.export.lerobot import read_synthesis_table
+from airvla_synth.export.schema import DatasetSchema
+from airvla_synth.randomize.trajectory_files import GRIPPER_COMMAND_OPEN, read_attempt
 from airvla_synth.sim.config import SimConfig
 from airvla_synth.sim.env import AirvlaEnv
 from airvla_synth.sim.setpoint import Setpoint
@@ -96,3 +100,70 @@ class HoverPolicy:
             now = env.current_setpoint()
             self._start = Setpoint(now.position.copy(), now.yaw, GRIPPER_COMMAND_OPEN)
         return env.action_for(self._start)
+
+
+REPLAY_DATASET = "dataset"
+REPLAY_TRAJECTORIES = "trajectories"
+"""Where a finished run keeps its dataset and its flown trajectories (``<work>/dataset``, ``<work>/trajectories``)."""
+
+
+class ReplayPolicy:
+    """Replays the dataset episodes of the finished run in ``run_dir`` (module docstring): ``attempts`` are the
+    attempts its episodes came from (its synthesis table), in episode order; the actions are read from the
+    dataset's ``layout.keys.action`` column, the flown path from the attempt's trajectory file (control rate)."""
+
+    name = "replay"
+    needs_images = False
+
+    def __init__(self, run_dir: str | Path, layout: DatasetSchema, field: str = "evaluate.replay_run"):
+        import pandas as pd  # lazy: pandas is slow to import
+
+        root = Path(run_dir)
+        dataset = root / REPLAY_DATASET
+        table = read_synthesis_table(dataset)
+        files = sorted((dataset / "data").glob("chunk-*/file-*.parquet"))
+        if table.empty or not files:
+            raise InputError(f"no finished run here: {dataset} has no synthesis table or data files", str(root), field)
+        data = pd.concat([pd.read_parquet(f, columns=["episode_index", "frame_index", layout.keys.action])
+                          for f in files]).sort_values(["episode_index", "frame_index"])
+        self.run_dir = root
+        self._actions: dict[int, np.ndarray] = {}
+        self._paths: dict[int, np.ndarray] = {}
+        for episode, attempt in zip(table["episode_index"], table["attempt_index"], strict=True):
+            rows = data[data["episode_index"] == episode][layout.keys.action]
+            self._actions[int(attempt)] = np.stack([np.asarray(a) for a in rows]).astype(layout.action.dtype)
+            traj = read_attempt(root / REPLAY_TRAJECTORIES, int(attempt))
+            if traj is None or traj.x is None:
+                raise InputError(f"attempt {attempt}'s trajectory file is missing", str(root / REPLAY_TRAJECTORIES),
+                                 field)
+            self._paths[int(attempt)] = traj.x[:, :3]
+        self.attempts = [int(a) for a in table.sort_values("episode_index")["attempt_index"]]
+        """The attempts flown, in episode order."""
+        self._queue: list[np.ndarray] = []
+        self._hold: Setpoint | None = None
+
+    def reset(self, env: AirvlaEnv) -> None:
+        if env.attempt not in self._actions:
+            raise ValueError(f"attempt {env.attempt} is not an episode of {self.run_dir}")
+        self._queue = list(self._actions[env.attempt])
+        self._hold = None
+
+    def act(self, observation: dict[str, Any], env: AirvlaEnv) -> np.ndarray:
+        if self._queue:
+            return self._queue.pop(0)
+        if self._hold is None:
+            now = env.current_setpoint()
+            self._hold = Setpoint(now.position.copy(), now.yaw, now.gripper_command)
+        return env.action_for(self._hold)
+
+    def flown_path(self, attempt: int) -> np.ndarray:
+        """The recorded flight's positions [T, 3] at the control instants (world m)."""
+        return self._paths[attempt]
+
+    def episode_fields(self, attempt: int, path: np.ndarray) -> dict:
+        """``replay_gap_m``: the largest distance (m) between the replayed ``path`` [n, 3] and the flown one over
+        the control instants both have; ``replayed_steps``: how many that is."""
+        flown = self._paths[attempt]
+        n = min(len(flown), len(path))
+        gap = float(np.max(np.linalg.norm(np.asarray(path)[:n] - flown[:n], axis=1))) if n else float("nan")
+        return {"replay_gap_m": gap, "replayed_steps": n, "recorded_steps": len(flown)}

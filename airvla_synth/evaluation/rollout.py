@@ -24,8 +24,9 @@ from airvla_synth.randomize.plans import placed_scene
 from airvla_synth.scene.spec import SceneSpec
 from airvla_synth.sim.env import AirvlaEnv
 
-EPISODE_FIELDS = ("success", "gate_passed", "reached_goal", "collision", "collided_with", "reason",
-                  "min_frame_clearance", "min_clearance", "path_length", "time", "goal_distance")
+EPISODE_FIELDS = ("success", "outcome", "gate_passed", "reached_goal", "hover_after_gate", "collision", "collided_with",
+                  "reason", "min_frame_clearance", "min_clearance", "path_length", "time", "goal_distance",
+                  "command_clips")
 """The per-episode results of ``eval.json`` (env ``info`` names; ``success`` is ``is_success``)."""
 
 

@@ -14,6 +14,8 @@ import math
 import numpy as np
 from scipy import stats
 
+from airvla_synth.sim.outcome import OUTCOMES
+
 CONFIDENCE = 0.95
 
 
@@ -56,7 +58,10 @@ def rate(records: list[dict], field: str) -> dict:
 def summarize(records: list[dict]) -> dict:
     """Top-level numbers of an evaluation from its per-episode ``records``: ``success_rate`` and
     ``success_rate_ci95`` (Wilson), the same for ``gate_passed``, ``collision`` and ``reached_goal``, the mean
-    minimum frame clearance (m, t interval), mean path length and time of the successes, and the end reasons."""
+    minimum frame clearance (m, t interval), mean path length and time of the successes, the end reasons,
+    ``hover_given_gate_rate`` (of the episodes that passed the gate, the share that then held the goal: the paper's
+    second marker, Wilson interval), ``outcomes`` (episodes per `sim.outcome.OUTCOMES` entry, summing to the
+    episodes) and ``command_clip_rate`` (frames whose command the limits changed, over all frames flown)."""
     out: dict = {}
     for field, name in (("success", "success_rate"), ("gate_passed", "gate_passed_rate"),
                         ("collision", "collision_rate"), ("reached_goal", "reached_goal_rate")):
@@ -71,4 +76,13 @@ def summarize(records: list[dict]) -> dict:
     out["mean_success_time_s"] = finite_or_none(mean_interval(r["time"] for r in successes)[0])
     out["mean_success_path_length_m"] = finite_or_none(mean_interval(r["path_length"] for r in successes)[0])
     out["reasons"] = dict(collections.Counter(r["reason"] for r in records).most_common())
+    passed = [r for r in records if r["gate_passed"]]
+    given = rate(passed, "hover_after_gate")
+    out["hover_given_gate_rate"] = given["rate"]
+    out["hover_given_gate_rate_ci95"] = given["ci95"]
+    counts = collections.Counter(r["outcome"] for r in records)
+    out["outcomes"] = {name: counts.get(name, 0) for name in OUTCOMES}
+    frames = sum(int(r.get("steps", 0)) for r in records)
+    clips = sum(int(r.get("command_clips", 0)) for r in records)
+    out["command_clip_rate"] = clips / frames if frames else None
     return out

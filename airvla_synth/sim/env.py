@@ -67,7 +67,7 @@ from airvla_synth.randomize.attempt import draw_attempt, reference_for
 from airvla_synth.randomize.plans import EpisodePlan, check_course, gate_move, placed_scene
 from airvla_synth.randomize.trajectory_files import GRIPPER_COMMAND_OPEN, GRIPPER_OPEN
 from airvla_synth.sim.assets import SimAssets
-from airvla_synth.sim.outcome import FlightMonitor, goal_region
+from airvla_synth.sim.outcome import FlightMonitor, episode_outcome, goal_region
 from airvla_synth.sim.setpoint import Setpoint, action_for_setpoint, setpoint_from_action
 from airvla_synth.splats.edit import ObjectMover
 
@@ -366,6 +366,11 @@ class AirvlaEnv(gym.Env):
         its dtype): what an action is relative to (`DatasetSchema.pose_at`)."""
         return self.schema.pose_at(self._x[None, POSITION], self._x[None, ATTITUDE])
 
+    @property
+    def command(self) -> Setpoint | None:
+        """The frame command the last step executed (after the command limits; None before the first step)."""
+        return self._setpoint
+
     def current_setpoint(self) -> Setpoint:
         """The pose now (as the dataset state holds it) and the gripper command now, as a `Setpoint`."""
         now = self.pose()
@@ -406,6 +411,8 @@ class AirvlaEnv(gym.Env):
             "is_success": self._reason == "success",
             "gate_passed": bool(m.gate_passed),
             "reached_goal": bool(m.reached_goal),
+            "hover_after_gate": bool(m.hover_after_gate),
+            "outcome": episode_outcome(self._reason, m),
             "collision": bool(m.collision),
             "collided_with": m.collided_with,
             "reason": self._reason,

@@ -1,14 +1,21 @@
 """What a closed-loop flight achieved so far: contact, gate passage, goal hold, clearances, path length.
 
 `FlightMonitor` is told every control step (previous and next state) and applies the data's own
-acceptance geometry (`airvla_synth.scene.obstacles`, `randomize.acceptance.gate_passage`): the vehicle is a sphere of
-``vehicle.radius``; a step touches something when a point of the segment between the two states
-(``randomize.collision_substeps`` points per step) comes closer than the radius to the floor,
-ceiling, walls, table, bin, gate frame and posts or the object; the gate is passed when the path
-starts before the gate plane, is past it now, and crossed it only inside the opening with the
-radius clear (`gate_passage`); the goal is held once the vehicle has stayed within
-``randomize.hover_position_tol`` of the goal and below ``hover_speed_tol`` for
-``hover_window_s``. Success = gate passed and goal held. World frame, metres, seconds.
+acceptance geometry (`airvla_synth.scene.obstacles`, `randomize.acceptance.gate_crossings`), one step at a
+time (nothing is recomputed over the whole path): the vehicle is a sphere of ``vehicle.radius``; a step
+touches something when a point of the segment between the two states (``randomize.collision_substeps``
+points per step) comes closer than the radius to the floor, ceiling, walls, table, bin, gate frame and
+posts or the object (latched, with the surface touched first); the gate is passed (latched) at the
+first step that crosses the gate plane forwards inside the opening with the radius clear, when the
+path started before the plane and every earlier crossing was inside the opening too (the data's
+`gate_passage` rule, decided when it first holds: flying back out afterwards does not un-pass it); a
+crossing outside the opening before that marks the flight as ``bypassed`` (it went round the gate) and
+no later crossing counts. The goal is held once the vehicle has stayed within
+``randomize.hover_position_tol`` of the goal and below ``hover_speed_tol`` for ``hover_window_s``
+(``reached_goal``, latched, at any time); the paper's second marker is that hold *after* the gate was
+passed (``hover_after_gate``). Success = ``hover_after_gate`` (gate passed, then the goal held).
+
+`episode_outcome` names how an ended episode went, one of `OUTCOMES`. World frame, metres, seconds.
 """
 
 from __future__ import annotations
@@ -18,13 +25,38 @@ from dataclasses import dataclass
 import numpy as np
 
 from airvla_synth.dynamics.state import POSITION, VELOCITY
-from airvla_synth.randomize.acceptance import gate_passage
+from airvla_synth.randomize.acceptance import gate_crossings
 from airvla_synth.randomize.plans import goal_point
 from airvla_synth.scene.obstacles import clearances, densify, first_collision
 from airvla_synth.scene.spec import SceneSpec
 
 FRAME = "gate"
 """The clearance name of the gate frame and its posts (`acceptance.clearances`)."""
+
+OUTCOMES = ("success", "bypassed", "collision_gate", "collision_other", "diverged", "timeout_before_gate",
+            "no_hover_after_gate")
+"""How an episode ended (`episode_outcome`): gate passed then the goal held; flew round the gate (crossed its
+plane outside the opening) and never passed it; touched the gate frame or posts; touched anything else;
+the controller lost the vehicle (diverged: non-finite state, tilt, too far from the command; also a solver
+failure or a non-finite action); the time ran out before the gate; the gate was passed but the goal not held
+after it."""
+
+
+def episode_outcome(reason: str, monitor: FlightMonitor) -> str | None:
+    """The `OUTCOMES` entry of an episode that ended with the env's ``reason`` (``info["reason"]``: success,
+    collision:<surface>, diverged, solver_failure, invalid_action, timeout); None while it has not ended. A
+    collision is a collision whatever else tripped in the same step."""
+    if not reason:
+        return None
+    if monitor.collision:
+        return "collision_gate" if monitor.collided_with == FRAME else "collision_other"
+    if reason == "success":
+        return "success"
+    if reason in ("diverged", "solver_failure", "invalid_action"):
+        return "diverged"
+    if monitor.gate_passed:
+        return "no_hover_after_gate"
+    return "bypassed" if monitor.bypassed else "timeout_before_gate"
 
 
 @dataclass(frozen=True)
@@ -83,13 +115,25 @@ class FlightMonitor:
         hit = first_collision(spec, p0[None], self.radius)
         if hit is not None:
             self.collided_with = hit[0]
+        self._gate = spec.gate
+        self._started_before = self._side(p0) < 0.0
         self.gate_passed = False
+        """Latched at the first forward crossing inside the opening of a path that started before the plane and
+        crossed it only inside the opening so far."""
+        self.gate_passed_time: float | None = None
+        """When the gate was passed, s (None: not yet)."""
+        self.bypassed = False
+        """The path crossed the gate plane outside the opening before passing the gate (latched)."""
         self.goal_distance = goal.distance(p0)
         self.hold_s = 0.0
         """How long the vehicle has now been hovering inside the goal tolerances, s."""
+        self.hold_after_gate_s = 0.0
+        """How much of that hold lies after the gate passage, s."""
         self._holding = self._in_goal(np.asarray(x0, dtype=float))
         self.reached_goal = False
         """Latched: the vehicle has held the goal for ``hover_window_s``."""
+        self.hover_after_gate = False
+        """Latched: the vehicle held the goal for ``hover_window_s`` after passing the gate."""
 
     @property
     def collision(self) -> bool:
@@ -97,7 +141,24 @@ class FlightMonitor:
 
     @property
     def success(self) -> bool:
-        return self.gate_passed and self.reached_goal
+        """Gate passed, then the goal held (`hover_after_gate`)."""
+        return self.hover_after_gate
+
+    def _side(self, p: np.ndarray) -> float:
+        """Signed distance of ``p`` [3] from the gate plane along its normal (negative: before it), m."""
+        return float((np.asarray(p, dtype=float) - np.asarray(self._gate.center, dtype=float)) @ self._gate.normal)
+
+    def _account_crossings(self, a: np.ndarray, b: np.ndarray) -> None:
+        """The gate rule for the step from ``a`` to ``b`` [3] (module docstring)."""
+        if self.gate_passed or self.bypassed:
+            return
+        for crossing in gate_crossings(self._gate, np.stack([a, b])):
+            if crossing.clearance < self.radius:
+                self.bypassed = True
+                return
+        if self._started_before and self._side(b) >= 0.0 and self._side(a) < 0.0:
+            self.gate_passed = True
+            self.gate_passed_time = self.time
 
     def _in_goal(self, x: np.ndarray) -> bool:
         return (self.goal.distance(x[POSITION]) <= self.position_tol
@@ -118,7 +179,7 @@ class FlightMonitor:
             hit = first_collision(self.spec, dense, self.radius)
             if hit is not None:
                 self.collided_with = hit[0]
-        self.gate_passed = gate_passage(self.spec.gate, np.asarray(self._path), self.radius)[0]
+        self._account_crossings(a, b)
         x = np.asarray(x_next, dtype=float)
         self.goal_distance = self.goal.distance(x[POSITION])
         if self._in_goal(x):
@@ -126,8 +187,11 @@ class FlightMonitor:
             self._holding = True
         else:
             self.hold_s, self._holding = 0.0, False
+        self.hold_after_gate_s = min(self.hold_s, self.time - self.gate_passed_time) if self.gate_passed else 0.0
         if self.hold_s >= self.hold_needed_s - 1e-9:
             self.reached_goal = True
+        if self.hold_after_gate_s >= self.hold_needed_s - 1e-9:
+            self.hover_after_gate = True
 
     @property
     def path(self) -> np.ndarray:

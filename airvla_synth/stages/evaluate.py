@@ -63,6 +63,8 @@ def evaluate_inputs(config, spec: SceneSpec, images: bool) -> StageInputs:
     files: list[Path] = list(run_artifact_paths(config)) if images else []
     if policy_kind(config.evaluate.policy) == "checkpoint":
         files.append(resolve_checkpoint(config.evaluate.policy))
+    if policy_kind(config.evaluate.policy) == "replay" and config.evaluate.replay_run:
+        files.extend(sorted((Path(config.evaluate.replay_run) / "dataset" / "data").glob("chunk-*/file-*.parquet")))
     layout = dataset_schema(config.export, config.image_size).summary()  # a matched dataset's schema included
     values = (config.seed, config.fps, config.control_hz, config.resolution, config.vehicle, config.reference,
               config.mpc, config.simulation, config.disturbances, config.randomize, config.sim, render,
@@ -84,6 +86,8 @@ def evaluate_stage(config, force: bool = False, progress: bool = True) -> StageR
     def build(out: Path) -> dict:
         start = time.perf_counter()
         starts = evaluation_starts(config.attempt, spec, cfg.episodes, cfg.first_attempt, cfg.starts == "flyable")
+        if kind == "replay":  # a finished run's episodes, each from its own attempt
+            starts = dataclasses.replace(starts, attempts=list(policy.attempts), skipped={})
         env = AirvlaEnv(config, assets, observe_images=images)
         records, paths = [], []
         bar = tqdm(starts.attempts, desc=f"evaluate {name}", unit="episode", disable=not progress)
@@ -95,6 +99,8 @@ def evaluate_stage(config, force: bool = False, progress: bool = True) -> StageR
             else:
                 result = fly_episode(env, policy, attempt)
             record = result.record()
+            if kind == "replay":
+                record.update(policy.episode_fields(attempt, result.path))
             if cfg.video:
                 record["video"] = str(video)
             records.append(record)

@@ -4,15 +4,16 @@ ci_tiny room (gate at x = 0, opening 0.8 x 0.8 m around (0, 0, 1.1), the goal ab
 Each path is a polyline flown at a constant speed, one control step (1 / control_hz) at a time, with the
 velocity of the motion in the state, then held still for a while. What the code does, and these tests pin:
 
-- success needs the gate passed *and* the goal held; going around the gate, or holding the goal before the
+- success needs the gate passed and *then* the goal held; going around the gate, or holding the goal before the
   gate is passed, is no success;
-- the gate passage is not latched: it is a property of the whole path so far (it starts before the gate
-  plane, is past it now and crossed it only inside the opening), so flying back out through the opening
-  un-passes the gate (the env ends an episode at its first success step, so a success is final there);
+- the gate passage is latched at the first forward crossing inside the opening of a path that started before
+  the plane and never crossed it outside the opening; flying back out does not un-pass it; a crossing outside
+  the opening first marks the flight ``bypassed`` and no later crossing counts;
 - holding the goal is latched (``reached_goal``) once ``hover_window_s`` has been spent inside the hover
-  tolerances;
+  tolerances, and ``hover_after_gate`` once that much of it lies after the passage;
 - a contact is latched with the name of the surface touched first; `success` does not look at it (the env
-  checks the contact first in a step and ends the episode there).
+  checks the contact first in a step and ends the episode there), `episode_outcome` names it a collision
+  whatever else ended the episode.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ import pytest
 
 from airvla_synth.config import load_config
 from airvla_synth.scene.spec import load_scene
-from airvla_synth.sim.outcome import FlightMonitor, goal_region
+from airvla_synth.sim.outcome import OUTCOMES, FlightMonitor, episode_outcome, goal_region
 
 SPEED = 0.5
 """m/s of the scripted flights."""
@@ -109,11 +110,28 @@ def test_around_the_gate_then_holding_the_goal_is_no_success(script):
 def test_holding_the_goal_before_passing_the_gate_is_no_success(script):
     script.fly(SOUTH_BEFORE, SOUTH_AFTER, script.goal_point).hold(2.0)
     assert script.monitor.reached_goal and not script.monitor.success
+    assert script.monitor.bypassed and episode_outcome("timeout", script.monitor) == "bypassed"
     script.fly(SOUTH_AFTER, SOUTH_BEFORE, START, BEFORE_GATE, AFTER_GATE, (1.1, 0.0, 1.2))  # back round, then through
     m = script.monitor
     assert m.reached_goal and not m.collision
     assert not m.gate_passed and not m.success   # the passage counts only for a path that never went round it
     assert not any(success for _, _, success, _ in script.log)
+
+
+def test_hovering_on_the_goal_side_before_the_gate_needs_a_new_hold_after_it(script):
+    # a goal placed before the gate is held first, the gate passed after: that hold is not the paper's hover
+    before = (-0.5, 0.0, 1.1)
+    script.fly(before).hold(2.0)
+    m = script.monitor
+    assert not m.gate_passed and not m.reached_goal and episode_outcome("timeout", m) == "timeout_before_gate"
+    monitor = FlightMonitor(script.spec, type(script.goal)(np.asarray(before, float), np.asarray(before, float)),
+                            script.x, script.config.vehicle.radius, script.config.randomize, script.dt)
+    script.monitor = monitor
+    script.hold(1.5)                                      # the goal (here: before the gate) held first
+    assert monitor.reached_goal and not monitor.hover_after_gate and not monitor.success
+    script.fly(AFTER_GATE)
+    assert monitor.gate_passed and not monitor.success   # passing later does not make the old hold a success
+    assert episode_outcome("timeout", monitor) == "no_hover_after_gate"
 
 
 def test_through_the_gate_then_holding_the_goal_is_a_success_once_the_hold_is_long_enough(script):
@@ -138,26 +156,36 @@ def test_a_hold_too_short_or_too_fast_is_no_success(script):
     assert not script.monitor.reached_goal and not script.monitor.success
 
 
-def test_through_then_back_out_unpasses_the_gate(script):
+def test_through_then_back_out_keeps_the_gate_passed(script):
     script.fly(BEFORE_GATE, AFTER_GATE)
     assert script.monitor.gate_passed
+    passed_at = script.monitor.gate_passed_time
     script.fly(BEFORE_GATE)
     m = script.monitor
-    assert not m.gate_passed and not m.collision            # not latched: the path ends before the plane again
-    script.fly(BEFORE_GATE, START).hold(2.0)
-    assert not script.monitor.success
-    script.fly(BEFORE_GATE, AFTER_GATE)                     # every crossing inside the opening: passed again
-    assert script.monitor.gate_passed
+    assert m.gate_passed and not m.collision and not m.bypassed   # latched: backing out does not un-pass it
+    assert m.gate_passed_time == passed_at
+    script.fly(START).hold(2.0)
+    assert not script.monitor.success and episode_outcome("timeout", script.monitor) == "no_hover_after_gate"
 
 
-def test_back_out_after_a_success_leaves_no_success_but_the_hold_latched(script):
+def test_back_out_after_a_success_keeps_the_success(script):
     script.fly(BEFORE_GATE, AFTER_GATE, script.goal_point).hold(1.5)
     assert script.monitor.success
     script.fly(AFTER_GATE, BEFORE_GATE)
     m = script.monitor
-    assert m.reached_goal and not m.gate_passed and not m.success
-    script.fly(AFTER_GATE)                                   # through again: success without another hold
-    assert script.monitor.success
+    assert m.reached_goal and m.gate_passed and m.success
+
+
+def test_the_gate_passage_is_decided_step_by_step(script):
+    """The latched rule agrees with the data's whole-path rule (`acceptance.gate_passage`) at the step it first
+    holds, on a path through the opening."""
+    from airvla_synth.randomize.acceptance import gate_passage
+
+    script.fly(BEFORE_GATE, AFTER_GATE)
+    path = script.monitor.path
+    first = next(k for k, (passed, *_) in enumerate(script.log) if passed)
+    assert gate_passage(script.spec.gate, path[:first + 2], script.monitor.radius)[0]
+    assert not gate_passage(script.spec.gate, path[:first + 1], script.monitor.radius)[0]
 
 
 def test_through_then_into_the_table_is_a_collision_and_no_success(script):
@@ -178,3 +206,31 @@ def test_through_then_into_the_gate_post_names_the_gate(script):
     script.fly(BEFORE_GATE, AFTER_GATE, (0.1, 0.5, 1.1))    # turn back into the side bar of the frame
     m = script.monitor
     assert m.collision and m.collided_with == "gate" and m.min_frame_clearance < 0.0
+
+
+def test_through_then_collide_is_a_collision_even_when_the_tilt_trips_too(script):
+    script.fly(BEFORE_GATE, AFTER_GATE, (0.9, 0.2, 0.55))
+    m = script.monitor
+    assert m.gate_passed and m.collision
+    # the env's reason is the first check that fires; the outcome is the collision whatever it was
+    assert episode_outcome("diverged", m) == "collision_other"
+    assert episode_outcome("collision:table", m) == "collision_other"
+
+
+def test_into_the_gate_frame_is_a_gate_collision(script):
+    script.fly(BEFORE_GATE, (-0.1, 0.46, 1.1))              # sideways into the frame's side bar before the plane
+    m = script.monitor
+    assert m.collision and m.collided_with == "gate" and not m.gate_passed
+    assert episode_outcome("collision:gate", m) == "collision_gate"
+
+
+def test_outcomes_of_the_other_endings(script):
+    m = script.monitor
+    assert episode_outcome("", m) is None                   # not ended
+    assert episode_outcome("timeout", m) == "timeout_before_gate"
+    for reason in ("diverged", "solver_failure", "invalid_action"):
+        assert episode_outcome(reason, m) == "diverged"
+    script.fly(BEFORE_GATE, AFTER_GATE, script.goal_point).hold(1.5)
+    assert episode_outcome("success", script.monitor) == "success"
+    assert set(OUTCOMES) == {"success", "bypassed", "collision_gate", "collision_other", "diverged",
+                             "timeout_before_gate", "no_hover_after_gate"}
