@@ -288,6 +288,7 @@ sim:                      # airvla_synth.sim.config.SimConfig (the closed-loop e
 
 evaluate:                 # airvla_synth.evaluation.config.EvaluateConfig (airvla-synth evaluate; policy= episodes= name= are short for evaluate.*)
   policy: oracle            # oracle (tracks the episode's plan: the upper bound) | hover (holds the start: the lower bound)
+                            # | replay (a finished run's dataset actions, evaluate.replay_run)
                             # | a LeRobot checkpoint folder (pretrained_model, or a lerobot-train output: its last checkpoint)
   episodes: 20              # starts flown: randomizer attempts first_attempt, first_attempt + 1, ... of the run's seed
   first_attempt: 1000000    # far from the attempts 0, 1, ... datasets are made of (a run of N episodes uses ~N x randomize.max_attempts_factor)

@@ -14,7 +14,7 @@ from airvla_synth.dynamics.config import MPCConfig
 from airvla_synth.errors import InputError
 from airvla_synth.evaluation.config import EvaluateConfig
 from airvla_synth.evaluation.lerobot_policy import LeRobotPolicy, checkpoint_folder
-from airvla_synth.evaluation.policies import HoverPolicy, OraclePolicy, Policy, ReplayPolicy
+from airvla_synth.evaluation.policies import HoverPolicy, OraclePolicy, Policy
 from airvla_synth.export.schema import DatasetSchema
 from airvla_synth.sim.config import SimConfig
 
@@ -67,10 +67,7 @@ def load_policy(evaluate: EvaluateConfig, layout: DatasetSchema, fps: int, mpc: 
     if kind == "hover":
         return HoverPolicy()
     if kind == "replay":
-        if not evaluate.replay_run:
-            raise InputError("policy=replay needs evaluate.replay_run=<work folder of a finished run>", None,
-                             "evaluate.replay_run")
-        return ReplayPolicy(evaluate.replay_run, layout)
+        raise ValueError("the replay policy reads a finished run's folders: the evaluate stage makes it")
     if kind == "server":
         raise InputError("openpi policy servers (ws://host:port) are not supported: the openpi websocket client and "
                          "server packages pin numpy < 2, which LeRobot's environment cannot hold", None, FIELD)

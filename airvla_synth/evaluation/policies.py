@@ -102,24 +102,21 @@ class HoverPolicy:
         return env.action_for(self._start)
 
 
-REPLAY_DATASET = "dataset"
-REPLAY_TRAJECTORIES = "trajectories"
-"""Where a finished run keeps its dataset and its flown trajectories (``<work>/dataset``, ``<work>/trajectories``)."""
-
-
 class ReplayPolicy:
-    """Replays the dataset episodes of the finished run in ``run_dir`` (module docstring): ``attempts`` are the
-    attempts its episodes came from (its synthesis table), in episode order; the actions are read from the
-    dataset's ``layout.keys.action`` column, the flown path from the attempt's trajectory file (control rate)."""
+    """Replays the episodes of the LeRobot dataset ``dataset`` (module docstring): ``attempts`` are the attempts
+    its episodes came from (its synthesis table), in episode order; the actions are read from the dataset's
+    ``layout.keys.action`` column, the flown path from the attempt's trajectory file (control rate) in the first
+    of ``trajectories`` (folders) that has it."""
 
     name = "replay"
     needs_images = False
 
-    def __init__(self, run_dir: str | Path, layout: DatasetSchema, field: str = "evaluate.replay_run"):
+    def __init__(self, dataset: str | Path, trajectories: list[Path], layout: DatasetSchema,
+                 field: str = "evaluate.replay_run"):
         import pandas as pd  # lazy: pandas is slow to import
 
-        root = Path(run_dir)
-        dataset = root / REPLAY_DATASET
+        dataset = Path(dataset)
+        root = dataset
         table = read_synthesis_table(dataset)
         files = sorted((dataset / "data").glob("chunk-*/file-*.parquet"))
         if table.empty or not files:
@@ -132,10 +129,11 @@ class ReplayPolicy:
         for episode, attempt in zip(table["episode_index"], table["attempt_index"], strict=True):
             rows = data[data["episode_index"] == episode][layout.keys.action]
             self._actions[int(attempt)] = np.stack([np.asarray(a) for a in rows]).astype(layout.action.dtype)
-            traj = read_attempt(root / REPLAY_TRAJECTORIES, int(attempt))
-            if traj is None or traj.x is None:
-                raise InputError(f"attempt {attempt}'s trajectory file is missing", str(root / REPLAY_TRAJECTORIES),
-                                 field)
+            traj = next((t for t in (read_attempt(folder, int(attempt)) for folder in trajectories)
+                         if t is not None and t.x is not None), None)
+            if traj is None:
+                raise InputError(f"attempt {attempt}'s trajectory file is in none of "
+                                 f"{', '.join(str(f) for f in trajectories)}", str(dataset), field)
             self._paths[int(attempt)] = traj.x[:, :3]
         self.attempts = [int(a) for a in table.sort_values("episode_index")["attempt_index"]]
         """The attempts flown, in episode order."""

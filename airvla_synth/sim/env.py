@@ -22,13 +22,14 @@ dataset's quantities in its order and dtype, its gripper range). The key names a
 (``preprocess_observation`` maps ``pixels/<cam>`` to ``observation.images.<cam>`` and ``agent_pos`` to
 ``observation.state``); `dataset_frame` maps them to the dataset's own keys.
 
-Action = one dataset action [Da] of the schema, turned into the next frame's setpoint by the inverse of the
-export's mapping (`sim.setpoint.setpoint_from_action` over `schema.setpoints_from_actions`: delta or
-absolute, the gripper command or aperture), clipped to the action space (``sim.max_step_m``,
-``sim.max_step_yaw_deg`` for delta motion; the room and +-pi for absolute; the gripper's range) and executed
-for 1 / ``fps`` s: at every control step (``control_hz``) the tracking MPC solves towards the frame's
-setpoint ramp and its command goes through `dynamics.closed_loop.ClosedLoopPlant` (delay, noise, input
-bounds, wind and gusts, the drawn plant).
+Action = one dataset action [Da] of the schema: the command to the low-level controller for the next frame,
+turned into that frame's setpoint by the inverse of the export's mapping (`sim.setpoint.setpoint_from_action`
+over `schema.setpoints_from_actions`: delta or absolute, the gripper command or aperture), clipped to the
+action space (``sim.max_step_m``, ``sim.max_step_yaw_deg`` for delta motion; the room and +-pi for absolute;
+the gripper's range) and executed for 1 / ``fps`` s by `dynamics.executor.FrameExecutor`, the executor the
+randomizer flies its data through: the command limits (``sim.command_limits``), then at every control step
+(``control_hz``) the tracking MPC solves towards the frame's setpoint ramp and its command goes through
+`dynamics.closed_loop.ClosedLoopPlant` (delay, noise, input bounds, wind and gusts, the drawn plant).
 
 A payload (``sim.payload_kg``, from ``sim.payload_at``: a time or ``grasp``) adds mass to the plant the MPC is
 not told about, with the disturbance observer off for the episode; ``sim.close_gripper_at`` closes the gripper by
@@ -38,9 +39,10 @@ The episode ends (terminated) on success (gate passed, then the goal held: `sim.
 contact with the room or its solids, divergence (non-finite state, tilt beyond
 ``simulation.divergence_tilt_deg``, or farther than ``simulation.divergence_m`` from the commanded
 setpoint at the end of a frame), an MPC failure or a non-finite action; it is truncated after
-``sim.max_episode_s``. Reward: 1 on the success step, else 0. ``info``: is_success, gate_passed,
-reached_goal, collision, collided_with, reason, min_frame_clearance, min_clearance, path_length,
-time, goal_distance, attempt, action_clipped.
+``sim.max_episode_s``. Reward: 1 on the success step, else 0. ``info``: is_success, outcome
+(`sim.outcome.episode_outcome`, None until the end), gate_passed, reached_goal, hover_after_gate, collision,
+collided_with, reason, min_frame_clearance, min_clearance, path_length, time, goal_distance, attempt,
+action_clipped, command_clipped (the limits changed this step's command), command_clips (so far).
 """
 
 from __future__ import annotations

@@ -22,14 +22,19 @@ from pathlib import Path
 from tqdm import tqdm
 
 from airvla_synth.artifacts import StageInputs, StageResult, atomic_write_json, run_stage
+from airvla_synth.errors import InputError
 from airvla_synth.evaluation.load import default_name, load_policy, policy_kind, resolve_checkpoint
 from airvla_synth.evaluation.plots import VideoWriter, plot_paths
+from airvla_synth.evaluation.policies import ReplayPolicy
 from airvla_synth.evaluation.rollout import evaluation_starts, fly_episode
 from airvla_synth.evaluation.summary import summarize
 from airvla_synth.export.schema import dataset_schema
 from airvla_synth.scene.spec import SceneSpec, load_scene
 from airvla_synth.sim.env import AirvlaEnv
+from airvla_synth.stages.episodes import BatchPaths
+from airvla_synth.stages.merge import DATASET_DIR
 from airvla_synth.stages.sim_assets import load_run_assets, run_artifact_paths
+from airvla_synth.stages.trajectories import STAGE_DIR as TRAJECTORIES_DIR
 
 STAGE_NAME = "evaluate"
 EVAL_DIR = "eval"
@@ -64,7 +69,8 @@ def evaluate_inputs(config, spec: SceneSpec, images: bool) -> StageInputs:
     if policy_kind(config.evaluate.policy) == "checkpoint":
         files.append(resolve_checkpoint(config.evaluate.policy))
     if policy_kind(config.evaluate.policy) == "replay" and config.evaluate.replay_run:
-        files.extend(sorted((Path(config.evaluate.replay_run) / "dataset" / "data").glob("chunk-*/file-*.parquet")))
+        dataset, _ = replay_run_folders(config)
+        files.extend(sorted((dataset / "data").glob("chunk-*/file-*.parquet")))
     layout = dataset_schema(config.export, config.image_size).summary()  # a matched dataset's schema included
     values = (config.seed, config.fps, config.control_hz, config.resolution, config.vehicle, config.reference,
               config.mpc, config.simulation, config.disturbances, config.randomize, config.sim, render,
@@ -72,12 +78,34 @@ def evaluate_inputs(config, spec: SceneSpec, images: bool) -> StageInputs:
     return StageInputs(values=values, files=tuple(files), code=CODE)
 
 
+def replay_run_folders(config) -> tuple[Path, list[Path]]:
+    """The dataset and the trajectory folders (``run``'s batch one first, then ``trajectories``') of the finished
+    run ``evaluate.replay_run``; InputError naming the key when it is unset."""
+    run = config.evaluate.replay_run
+    if not run:
+        raise InputError("policy=replay needs evaluate.replay_run=<work folder of a finished run>", None,
+                         "evaluate.replay_run")
+    replayed = config.replace(work_dir=str(run))
+    return replayed.work_path / DATASET_DIR, [BatchPaths.of(replayed).trajectories,
+                                              replayed.work_path / TRAJECTORIES_DIR]
+
+
+def replay_policy(config, layout) -> ReplayPolicy:
+    """`ReplayPolicy` of the run ``evaluate.replay_run``, in the dataset schema ``layout``."""
+    dataset, trajectories = replay_run_folders(config)
+    return ReplayPolicy(dataset, trajectories, layout)
+
+
 def evaluate_stage(config, force: bool = False, progress: bool = True) -> StageResult:
     """Run the evaluation into ``<work>/eval/<name>/`` (skipped when its inputs are unchanged)."""
     cfg = config.evaluate
     spec = load_scene(config.scene_dir)
     # a checkpoint whose features do not fit the env fails here
-    policy = load_policy(cfg, dataset_schema(config.export, config.image_size), config.fps, config.mpc, config.sim)
+    layout = dataset_schema(config.export, config.image_size)
+    if policy_kind(cfg.policy) == "replay":
+        policy = replay_policy(config, layout)
+    else:
+        policy = load_policy(cfg, layout, config.fps, config.mpc, config.sim)
     name = evaluation_name(config)
     kind = policy_kind(cfg.policy)
     images = bool(policy.needs_images or cfg.video)

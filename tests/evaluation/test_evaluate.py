@@ -18,7 +18,7 @@ from airvla_synth.evaluation.load import load_policy
 from airvla_synth.evaluation.policies import HoverPolicy, OraclePolicy
 from airvla_synth.evaluation.rollout import evaluation_starts, fly_episode
 from airvla_synth.evaluation.summary import mean_interval, summarize, wilson_interval
-from airvla_synth.export.lerobot import open_dataset
+from airvla_synth.export.lerobot import open_dataset, read_synthesis_table
 from airvla_synth.export.schema import dataset_schema
 from airvla_synth.randomize.attempt import fly_attempt
 from airvla_synth.scene.spec import load_scene
@@ -53,7 +53,16 @@ def test_oracle_passes_95_percent_of_20_disturbed_starts(run_cli, tmp_path):
                           "time"}
         if e["success"]:
             assert e["gate_passed"] and e["reached_goal"] and not e["collision"] and e["min_frame_clearance"] > 0
+            assert e["outcome"] == "success" and e["hover_after_gate"]
     assert any(e["plan_kind"] == "recovery" for e in episodes)  # recovery plans are flown too
+    # the paper's two markers and the failure taxonomy: counts over every outcome add up to the episodes
+    assert sum(doc["outcomes"].values()) == 20 and doc["outcomes"]["success"] == k
+    assert list(doc["outcomes"]) == ["success", "bypassed", "collision_gate", "collision_other", "diverged",
+                                     "timeout_before_gate", "no_hover_after_gate"]
+    passed = sum(e["gate_passed"] for e in episodes)
+    assert doc["hover_given_gate_rate"] == k / passed
+    assert doc["hover_given_gate_rate_ci95"] == pytest.approx(list(wilson_interval(k, passed)))
+    assert doc["command_clip_rate"] == sum(e["command_clips"] for e in episodes) / sum(e["steps"] for e in episodes)
     # the skipped starts are exactly those whose plan the randomizer itself rejects before flying
     config = load_config("ci_tiny", [f"work_dir={tmp_path}"])
     spec = load_scene(config.scene)
@@ -68,6 +77,20 @@ def test_hover_passes_none(run_cli, tmp_path):
     assert doc["episodes_flown"] == 20 and doc["success_rate"] == 0.0 and doc["gate_passed_rate"] == 0.0
     assert doc["success_rate_ci95"][0] == 0.0 and doc["success_rate_ci95"][1] == pytest.approx(0.1611, abs=1e-4)
     assert doc["reasons"] == {"timeout": 20} and doc["collision_rate"] == 0.0
+    assert doc["outcomes"]["timeout_before_gate"] == 20 and doc["hover_given_gate_rate"] is None
+
+
+def test_replaying_a_finished_run_flies_its_recorded_paths(run_cli, ci_tiny_run, tmp_path):
+    doc = evaluate(run_cli, tmp_path, "policy=replay", f"evaluate.replay_run={ci_tiny_run}", "name=replay")
+    table = read_synthesis_table(ci_tiny_run / "dataset")
+    assert [e["attempt"] for e in doc["episodes"]] == list(table.sort_values("episode_index")["attempt_index"])
+    assert doc["policy_kind"] == "replay" and doc["skipped"] == []
+    for e in doc["episodes"]:
+        # open loop from its recorded start, under its plant and disturbances: the recorded flight
+        assert e["replay_gap_m"] < 1e-4 and e["replayed_steps"] > 0.5 * e["recorded_steps"], e
+        assert e["outcome"] == "success"
+    rc = run_cli("evaluate", "--config", "ci_tiny", f"work_dir={tmp_path}", "policy=replay", "name=r2")
+    assert rc == 2                                                  # no evaluate.replay_run: a clear input error
 
 
 def test_hover_holds_the_start(tmp_path):

@@ -38,7 +38,8 @@ def exported(ci_tiny_run, ci_tiny_config):
     attempt = int(table.loc[table["episode_index"] == 0, "attempt_index"].iloc[0])
     flown = read_attempt(BatchPaths.of(ci_tiny_config).trajectories, attempt)
     traj = {"x": flown.x, "gripper_aperture": flown.gripper_aperture}
-    frames = ep.sample_frames(flown.t, flown.x, flown.gripper_aperture, flown.gripper_command, ci_tiny_config.fps)
+    frames = ep.sample_frames(flown.t, flown.x, flown.gripper_aperture, flown.gripper_command, ci_tiny_config.fps,
+                              setpoint=flown.setpoint)
     dataset = open_dataset(ci_tiny_run / "dataset")
     hf = dataset.hf_dataset.with_format("numpy")
     rows = np.asarray(hf["episode_index"]) == 0
@@ -107,8 +108,8 @@ def test_replaying_the_dataset_actions_follows_the_dataset(ci_tiny_config, expor
         errors.append(float(np.linalg.norm(obs[STATE][:3] - exported["state"][k + 1][:3])))
         if terminated or truncated:
             break
-    # open loop, each frame's lag stays in the position: measured 0.73 m at most with coast 0.3 s (sim/README.md)
-    assert max(errors) < 1.0 and errors[0] < 0.02
+    # an action is the command the randomizer executed, so open loop is the recorded flight (float32 rounding)
+    assert max(errors) < 1e-4 and len(errors) > 50
 
 
 # ----------------------------------------------------------------------------- determinism
@@ -199,7 +200,7 @@ def test_gymnasium_env_checker_passes(ci_tiny_config, assets):
 
 # ----------------------------------------------------------------------------- setpoints
 def test_setpoints_invert_the_dataset_actions(ci_tiny_config, exported):
-    state, action = exported["state"], exported["action"]
+    state, action, commands = exported["state"], exported["action"], exported["frames"].setpoint
     delta = schema.dataset_schema(ci_tiny_config.export, ci_tiny_config.image_size)
     absolute = schema.dataset_schema(dataclasses.replace(ci_tiny_config.export, action="absolute"),
                                      ci_tiny_config.image_size)
@@ -207,11 +208,12 @@ def test_setpoints_invert_the_dataset_actions(ci_tiny_config, exported):
         now = {"x": state[k][:1], "y": state[k][1:2], "z": state[k][2:3], "yaw": state[k][3:4],
                "roll": np.zeros(1), "pitch": np.zeros(1)}
         sp = setpoint_from_action(delta, now, action[k], gripper_command=0.0)
-        np.testing.assert_allclose(sp.position, state[k + 1][:3], atol=1e-6)
-        assert abs(geo.wrap_angle(sp.yaw - state[k + 1][3])) < 1e-6 and sp.gripper_command == action[k][6]
-        next_aperture = np.concatenate([state[k + 1][:4], [0, 0], state[k + 1][6:]])  # absolute: the next aperture
-        sp_abs = setpoint_from_action(absolute, now, next_aperture, gripper_command=0.0)
-        np.testing.assert_allclose(sp_abs.position, state[k + 1][:3], atol=0)
+        np.testing.assert_allclose(sp.position, commands[k][:3], atol=1e-6)   # the command executed from frame k
+        assert abs(geo.wrap_angle(sp.yaw - commands[k][3])) < 1e-6 and sp.gripper_command == action[k][6]
+        absolute_action = np.concatenate([commands[k][:3], [geo.wrap_angle(commands[k][3])], [0, 0],
+                                          state[k + 1][6:]]).astype(np.float32)  # absolute: the next aperture
+        sp_abs = setpoint_from_action(absolute, now, absolute_action, gripper_command=0.0)
+        np.testing.assert_allclose(sp_abs.position, commands[k][:3], atol=1e-6)
         assert abs(sp_abs.yaw - sp.yaw) < 1e-6
         assert sp_abs.gripper_command == pytest.approx(1.0 - 2.0 * state[k + 1][6])
 
@@ -223,7 +225,7 @@ def test_setpoint_ramp_reaches_the_setpoint_then_coasts():
     sp = Setpoint(np.array([1.1, 1.9, 1.0]), 3.0 + 0.2 - 2 * np.pi, -1.0)  # yaw across the +-pi cut
     T = 0.1
     for coast in (0.0, 0.5):
-        ramp = SetpointRamp.between(x, sp, T, coast)
+        ramp = SetpointRamp.between(x, sp.position, sp.yaw, T, coast)
         p, v, yaw, rate = ramp.sample(np.array([0.0, 0.5 * T, T, T + 10.0]))
         np.testing.assert_allclose(p[0], x[:3])
         np.testing.assert_allclose(p[1], 0.5 * (x[:3] + sp.position))

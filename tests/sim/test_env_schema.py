@@ -1,8 +1,9 @@
 """`AirvlaEnv` speaks the dataset schema the export writes, for the default layout and for a schema matched to
 another dataset (``export.match``): an observation is the dataset frame of the same state (keys, shapes, dtypes,
 state values in the matched order, units and gripper range; a camera mapped to null is absent; per-camera,
-non-square image sizes), and the dataset's actions name the dataset's next setpoints through the env (the
-inverse of the export's mapping), delta and absolute. No run needed: the procedural room and a drawn gripper
+non-square image sizes), and the dataset's actions name the frame commands the randomizer executed through
+the env (the inverse of the export's mapping), delta and absolute, so replaying them flies the recorded
+flight. No run needed: the procedural room and a drawn gripper
 library stand in for the run's splat and library, and the recorded episode is one flown attempt."""
 
 from __future__ import annotations
@@ -112,12 +113,12 @@ def recorded():
     t = r.t - r.t[0]
     aperture = np.clip(1.5 - t / 2, 0.0, 1.0)
     command = np.where(t >= 1.0, 1.0, -1.0)
-    frames = ep.sample_frames(r.t, r.x, aperture, command, cfg.fps)
+    frames = ep.sample_frames(r.t, r.x, aperture, command, cfg.fps, setpoint=r.setpoint)
     steps = cfg.control_hz // cfg.fps
     return {"frames": frames, "x": r.x[::steps][:len(frames)], "aperture": aperture[::steps][:len(frames)]}
 
 
-def test_the_dataset_actions_name_the_next_setpoints(matched, recorded):
+def test_the_dataset_actions_name_the_executed_commands(matched, recorded):
     frames, xs = recorded["frames"], recorded["x"]
     spec = load_scene("ci_tiny")
     n = 30  # frames checked (the episode's first 3 s: the gripper closes in them)
@@ -130,9 +131,9 @@ def test_the_dataset_actions_name_the_next_setpoints(matched, recorded):
             obs, _ = env.reset(seed=0, options={"x0": xs[k], "aperture": float(frames.aperture[k])})
             np.testing.assert_array_equal(obs[STATE], row.state[k], err_msg=f"{name} frame {k}")
             sp = env.setpoint_for(row.action[k])
-            nxt = row.state[k + 1].astype(float)
-            np.testing.assert_allclose(sp.position, nxt[[q.index(a) for a in "xyz"]], atol=2e-6, err_msg=name)
-            assert abs(geo.wrap_angle(sp.yaw - nxt[q.index("yaw")])) < 2e-6, (name, k)
+            command = frames.setpoint[k]  # the frame command the randomizer executed from frame k
+            np.testing.assert_allclose(sp.position, command[:3], atol=2e-6, err_msg=name)
+            assert abs(geo.wrap_angle(sp.yaw - command[3])) < 2e-6, (name, k)
             assert abs(sp.yaw - float(obs[STATE][q.index("yaw")])) <= np.pi  # no spin
             if layout.action_meaning == "delta":
                 assert sp.gripper_command == frames.command[k], (name, k)
@@ -164,10 +165,10 @@ def test_replaying_the_dataset_actions_follows_the_recorded_flight(matched, reco
             assert not (terminated or truncated), (name, info["reason"])
             err.append(float(np.linalg.norm(obs[STATE][xyz].astype(float) - row.state[k + 1][xyz])))
         errors[name] = max(err)
-    # delta actions accumulate each frame's lag (measured 0.39 m at most), absolute ones name where to be (0.10 m);
-    # the matched delta schema names the same setpoints as the default one, so it flies the same flight
-    assert errors["default"] < 0.5 and errors["matched-absolute"] < 0.15, errors
-    assert errors["matched-absolute"] < 0.5 * errors["default"] and errors["matched-delta"] == errors["default"]
+    # an action is the command the randomizer executed: the replay is the recorded flight, to the float32 rounding
+    # of the stored actions and states (measured: 4.5e-8 m default and matched delta,
+    # 1.3e-7 m matched absolute, over 20 frames)
+    assert max(errors.values()) < 1e-4, errors
 
 
 def test_a_wrong_action_shape_names_the_schema(matched):

@@ -146,16 +146,3 @@ def test_a_non_finite_state_ends_the_episode_as_diverged():
     obs, reward, terminated, truncated, info = env.step(action)
     assert terminated and info["reason"] == "diverged" and info["outcome"] == "diverged"
     assert np.all(np.isfinite(obs[STATE])) and np.all(np.isfinite(env.state))   # the last finite state is kept
-
-
-@pytest.mark.parametrize("meaning", ["absolute", "delta"])
-def test_a_matched_schema_replays_the_same_way(flights, match_overrides, meaning):
-    """A matched dataset's schema (x, y, z, roll, pitch, yaw, gripper in its own ranges) replays the same way."""
-    env = _env(match_overrides(meaning))
-    layout = env.schema
-    assert layout.action_meaning == meaning and "roll" in layout.action.quantities
-    for k, (rollout, frames) in flights.items():
-        _, action = layout.state_and_action(frames.p, frames.q, frames.aperture, frames.command,
-                                            setpoint=frames.setpoint)
-        gap = replay_gap(env, k, rollout, action)
-        assert gap < 1e-3, f"attempt {k}: matched {meaning} replay {gap:.4f} m"
