@@ -217,6 +217,23 @@ def test_evaluate_makes_the_splat_scene_check_and_library_it_renders_with(run_cl
 
 
 # ----------------------------------------------------------------------------- statistics
+def test_the_summary_counts_every_outcome_and_the_hover_given_the_gate():
+    def record(outcome, gate, hover, clips=0, steps=10):
+        return {"success": outcome == "success", "outcome": outcome, "gate_passed": gate, "hover_after_gate": hover,
+                "collision": outcome.startswith("collision"), "reached_goal": hover, "reason": outcome,
+                "min_frame_clearance": 0.1, "time": 5.0, "path_length": 3.0, "command_clips": clips, "steps": steps}
+
+    records = ([record("success", True, True, clips=1)] * 6 + [record("no_hover_after_gate", True, False)] * 2
+               + [record("collision_gate", False, False)] + [record("bypassed", False, False, clips=3)])
+    out = summarize(records)
+    assert out["outcomes"] == {"success": 6, "bypassed": 1, "collision_gate": 1, "collision_other": 0, "diverged": 0,
+                               "timeout_before_gate": 0, "no_hover_after_gate": 2}
+    assert sum(out["outcomes"].values()) == len(records)
+    assert out["hover_given_gate_rate"] == 6 / 8                       # of the 8 that passed, not of the 10
+    assert out["hover_given_gate_rate_ci95"] == pytest.approx(list(wilson_interval(6, 8)))
+    assert out["command_clip_rate"] == pytest.approx(9 / 100)
+
+
 def test_wilson_interval_matches_published_values():
     # Newcombe (1998), Table I (95 %): 81/263 -> 0.2553-0.3662; 15/148 -> 0.0624-0.1605; 0/20 -> 0-0.1611; 1/29
     assert wilson_interval(81, 263) == pytest.approx((0.2553, 0.3662), abs=1e-4)
