@@ -66,6 +66,26 @@ def test_frames_between_control_instants_interpolate():
     assert len(frame_times(t, 2)) == 7
 
 
+def test_action_names_the_executed_frame_command_when_the_log_has_them():
+    t, x, ap, cmd = _control_log(6.0, 50)
+    n = len(t)
+    rng = np.random.default_rng(0)
+    # a frame command that leads the flown state (what the executor logs, held over each frame), yaw across +-pi
+    setpoint = np.concatenate([x[:, :3] + rng.normal(0.0, 0.05, (n, 3)), np.full((n, 1), np.pi - 0.01)], axis=1)
+    frames = sample_frames(t, x, ap, cmd, fps=10, setpoint=setpoint)
+    np.testing.assert_array_equal(frames.setpoint, setpoint[::5])
+    for meaning in ("delta", "absolute"):
+        state, action = schema.state_and_action(frames.p, frames.q, frames.aperture, frames.command,
+                                                meaning=meaning, setpoint=frames.setpoint)
+        base = 0.0 if meaning == "absolute" else state[:, :3].astype(float)
+        np.testing.assert_allclose(action[:, :3], frames.setpoint[:, :3] - base, atol=1e-6)
+        yaw = action[:, 3] if meaning == "absolute" else state[:, 3] + action[:, 3]
+        np.testing.assert_allclose(np.cos(yaw - (np.pi - 0.01)), 1.0, atol=1e-6)
+        assert np.all(np.abs(action[:, 3]) <= np.pi)
+    no_commands = schema.state_and_action(frames.p, frames.q, frames.aperture, frames.command)[1]
+    assert np.abs(no_commands[:-1, :3] - action[:-1, :3]).max() > 0.01   # the next state is another action
+
+
 def test_action_is_next_state_minus_state_with_wrapped_yaw():
     t, x, ap, cmd = _control_log(6.0, 50)
     frames = sample_frames(t, x, ap, cmd, fps=10)
