@@ -105,9 +105,10 @@ def test_replaying_the_dataset_actions_follows_the_dataset(ci_tiny_config, expor
     errors = []
     for k in range(len(exported["action"]) - 1):
         obs, _, terminated, truncated, info = env.step(exported["action"][k])
-        errors.append(float(np.linalg.norm(obs[STATE][:3] - exported["state"][k + 1][:3])))
-        if terminated or truncated:
+        if terminated or truncated:  # at its success step, inside a frame: not a frame instant of the dataset
+            assert info["reason"] == "success"
             break
+        errors.append(float(np.linalg.norm(obs[STATE][:3] - exported["state"][k + 1][:3])))
     # an action is the command the randomizer executed, so open loop is the recorded flight (float32 rounding)
     assert max(errors) < 1e-4 and len(errors) > 50
 
