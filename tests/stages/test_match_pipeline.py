@@ -37,7 +37,7 @@ CHUNK = 20
 def _flown_frames(work, attempt, fps):
     """The flown states of ``attempt`` at the frame instants, from its trajectory file."""
     traj = read_attempt(work / "batch" / "trajectories", attempt)
-    return ep.sample_frames(traj.t, traj.x, traj.gripper_aperture, traj.gripper_command, fps)
+    return ep.sample_frames(traj.t, traj.x, traj.gripper_aperture, traj.gripper_command, fps, setpoint=traj.setpoint)
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +89,14 @@ def test_match_puts_the_flown_attitude_in_its_slots_and_absolute_actions(matched
     np.testing.assert_allclose(np.cos(s[:, 5] - yaw), 1.0, atol=1e-9)
     assert np.abs(yaw).max() > 0.01 and np.abs(s[:, 3:5]).max() > 1e-3  # not vacuous: it heads off zero and tilts
     np.testing.assert_allclose(s[:, 6], frames.aperture, atol=1e-6)  # the real gripper spans 0 .. 1
-    np.testing.assert_array_equal(a[:-1], s[1:])  # absolute: the next state's setpoint
+    # absolute: the executed frame command for x, y, z, yaw (its slots 0-2 and 5), the next frame's flown roll,
+    # pitch (not commanded) and aperture
+    command = frames.setpoint.astype(np.float32)
+    np.testing.assert_array_equal(a[:-1, :3], command[:-1, :3])
+    np.testing.assert_allclose(np.cos(a[:-1, 5] - command[:-1, 3]), 1.0, atol=1e-9)
+    np.testing.assert_array_equal(a[:-1, 3:5], s[1:, 3:5])
+    np.testing.assert_array_equal(a[:-1, 6], s[1:, 6])
+    assert np.abs(a[:-1, :3] - s[1:, :3]).max() > 1e-3    # a command, not the state it led to
     np.testing.assert_array_equal(a[-1], s[-1])
     item = ds[3]
     for key in CAMS.values():

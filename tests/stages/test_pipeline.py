@@ -1,6 +1,6 @@
 """``airvla-synth run`` on ci_tiny end to end (the ``ci_tiny_run`` fixture): the dataset opened
-offline with LeRobot, its schema, counts, dtypes and ranges, actions equal to the state
-differences, every video frame decoding, the synthesis table and report, a rerun that skips,
+offline with LeRobot, its schema, counts, dtypes and ranges, actions naming the executed frame
+commands, every video frame decoding, the synthesis table and report, a rerun that skips,
 and a tiny ACT policy trained on it for a few steps with 50-step action chunks."""
 
 from __future__ import annotations
@@ -53,7 +53,9 @@ def test_features_counts_and_dtypes(dataset, ci_tiny_config, ci_tiny_run):
     assert item["task"] in load_scene(ci_tiny_config.scene_dir).tasks
 
 
-def test_ranges_and_actions_equal_state_differences(columns, ci_tiny_config):
+def test_ranges_and_actions_name_the_executed_commands(columns, ci_tiny_config, ci_tiny_run):
+    from airvla_synth.randomize.trajectory_files import read_attempt
+
     s, a, ep = columns["observation.state"], columns["action"], columns["episode_index"]
     assert s.dtype == np.float32 and a.dtype == np.float32
     room = load_scene(ci_tiny_config.scene_dir).room
@@ -63,13 +65,17 @@ def test_ranges_and_actions_equal_state_differences(columns, ci_tiny_config):
     np.testing.assert_array_equal(a[:, 4:6], 0.0)
     assert np.all((s[:, 6] >= 0) & (s[:, 6] <= 1))
     assert np.all((a[:, 6] >= -1) & (a[:, 6] <= 1))
+    attempts = read_synthesis_table(ci_tiny_run / "dataset")["attempt_index"].tolist()
+    steps = ci_tiny_config.control_hz // ci_tiny_config.fps
     for e in np.unique(ep):
         idx = np.flatnonzero(ep == e)
         np.testing.assert_array_equal(columns["frame_index"][idx], np.arange(len(idx)))
         np.testing.assert_allclose(columns["timestamp"][idx], np.arange(len(idx)) / ci_tiny_config.fps, atol=1e-4)
         se, ae = s[idx].astype(np.float64), a[idx].astype(np.float64)
-        np.testing.assert_allclose(ae[:-1, :3], se[1:, :3] - se[:-1, :3], atol=2e-6)
-        dyaw = (se[1:, 3] - se[:-1, 3] + np.pi) % (2 * np.pi) - np.pi
+        # delta: the frame command the randomizer executed from each frame, minus the state
+        command = read_attempt(ci_tiny_run / "batch" / "trajectories", int(attempts[int(e)])).setpoint[::steps]
+        np.testing.assert_allclose(ae[:-1, :3], command[:len(idx) - 1, :3] - se[:-1, :3], atol=2e-6)
+        dyaw = (command[:len(idx) - 1, 3] - se[:-1, 3] + np.pi) % (2 * np.pi) - np.pi
         np.testing.assert_allclose(ae[:-1, 3], dyaw, atol=2e-6)
         np.testing.assert_array_equal(ae[-1, :4], 0.0)
         # a flown trajectory moves: 10 fps steps are small but not all zero
@@ -103,7 +109,11 @@ def test_every_video_frame_decodes_to_its_own_render(dataset, ci_tiny_run, ci_ti
                                             ci_tiny_config.fps)
         n = len(frames)
         assert n == ep["length"]
-        m = n // 2
+        # the checked middle frame: where the body moves most against its neighbours (so that a decode off by one
+        # frame is farther from it than the codec's error), frames 2 .. n - 3
+        motion = (np.linalg.norm(frames.p[2:] - frames.p[:-2], axis=1)
+                  + np.abs(np.angle(np.exp(1j * (frames.yaw[2:] - frames.yaw[:-2])))))
+        m = 2 + int(np.argmax(motion[1:n - 3]))
         pick = [0, 1, m - 1, m, m + 1]
         some = episode_code.FrameStates(frames.t[pick], frames.p[pick], frames.q[pick], frames.aperture[pick],
                                         frames.command[pick])
