@@ -308,7 +308,8 @@ def actions_from_flown(flown: dict[str, np.ndarray], aperture: np.ndarray, comma
         sp = np.asarray(setpoint, dtype=np.float64).reshape(n, 4)
         for j, q in enumerate(("x", "y", "z", "yaw")):
             if q in target:
-                target[q] = geo.wrap_angle(sp[:, j]) if q == "yaw" else sp[:, j]
+                target[q] = geo.wrap_angle(sp[:, j]) if q == "yaw" else sp[:, j].copy()
+                target[q][-1] = now[q][-1]  # no command follows the last frame: it holds its own (stored) pose
     if meaning == "delta":
         target["gripper"] = np.asarray(command, dtype=float).reshape(n)
     else:

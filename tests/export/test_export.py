@@ -77,11 +77,13 @@ def test_action_names_the_executed_frame_command_when_the_log_has_them():
     for meaning in ("delta", "absolute"):
         state, action = schema.state_and_action(frames.p, frames.q, frames.aperture, frames.command,
                                                 meaning=meaning, setpoint=frames.setpoint)
-        base = 0.0 if meaning == "absolute" else state[:, :3].astype(float)
-        np.testing.assert_allclose(action[:, :3], frames.setpoint[:, :3] - base, atol=1e-6)
-        yaw = action[:, 3] if meaning == "absolute" else state[:, 3] + action[:, 3]
+        base = 0.0 if meaning == "absolute" else state[:-1, :3].astype(float)
+        np.testing.assert_allclose(action[:-1, :3], frames.setpoint[:-1, :3] - base, atol=1e-6)
+        yaw = action[:-1, 3] if meaning == "absolute" else state[:-1, 3] + action[:-1, 3]
         np.testing.assert_allclose(np.cos(yaw - (np.pi - 0.01)), 1.0, atol=1e-6)
         assert np.all(np.abs(action[:, 3]) <= np.pi)
+        # the last frame holds its own stored pose: delta 0, absolute its state
+        np.testing.assert_array_equal(action[-1, :4], 0.0 if meaning == "delta" else state[-1, :4])
     no_commands = schema.state_and_action(frames.p, frames.q, frames.aperture, frames.command)[1]
     assert np.abs(no_commands[:-1, :3] - action[:-1, :3]).max() > 0.01   # the next state is another action
 
