@@ -13,7 +13,8 @@ A frame command is the pose the vehicle is asked to be at one frame later: a pos
    feasibility check allows (``vehicle.thrust_max`` less ``1 - limit_margin`` of the thrust range, x
    ``k_th`` / ``mass``) gives upwards, less gravity (10.2 m/s^2 at the defaults: the weakest direction);
    yaw rate ``limit_margin x vehicle.rate_max[2]``. The limits bound the command, not the flown speed:
-   under a steady far command the vehicle, tracking ramps that coast on, flies up to ~1.6 x ``speed``.
+   under a steady far command the vehicle, tracking ramps that coast on, flies up to ~1.7 x ``speed``
+   (1.9 m/s measured).
 2. `SetpointRamp`: from the measured position and yaw to the (filtered) target over T at constant velocity,
    then coasting with time constant ``sim.setpoint_coast_s``.
 3. `FrameExecutor.fly_frame`: at each of the frame's control steps (``control_hz / fps``) the MPC solves
