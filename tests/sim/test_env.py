@@ -18,6 +18,7 @@ from airvla_synth import geometry as geo
 from airvla_synth.config import load_config
 from airvla_synth.export import schema
 from airvla_synth.export.lerobot import open_dataset, read_synthesis_table
+from airvla_synth.randomize.plans import placed_scene
 from airvla_synth.randomize.trajectory_files import read_attempt
 from airvla_synth.scene.cameras import CAMERA_NAMES
 from airvla_synth.sim.env import ENV_ID, PIXELS, STATE, AirvlaEnv, dataset_frame
@@ -259,3 +260,21 @@ def test_every_drawn_goal_is_in_the_goal_region_and_the_plan_starts_where_the_ra
         np.testing.assert_allclose(ref.x[0, :3], plan.x0_nominal[:3], atol=1e-9)
         np.testing.assert_allclose(ref.x[-1, :3], plan.goal, atol=1e-6)
         assert np.linalg.norm(env.state[:3] - plan.x0_nominal[:3]) > 1e-3
+
+
+# Per-episode gate placement (``randomize.gate_pose``, e.g. a held-out region): the episode is judged against
+# the gate where its draw put it.
+def test_a_held_out_region_moves_the_gate_the_episode_is_judged_by(tmp_path):
+    config = load_config("gate_left", [f"work_dir={tmp_path}", "randomize.gate_pose.region=left",
+                                       "randomize.recovery_prob=0"])
+    env = AirvlaEnv(config, load_run_assets(config, images=False), observe_images=False)
+    obs, _ = env.reset(seed=1)
+    pose = env._plan.gate_pose
+    r = config.randomize.gate_pose.regions["left"]
+    assert pose["region"] == "left" and r.offset_min[1] <= pose["offset"][1] <= r.offset_max[1]
+    assert env.placed_scene.gate == placed_scene(env.scene, pose).gate != env.scene.gate
+    for k in range(1000):
+        obs, reward, terminated, truncated, info = env.step(tracking_action(env, obs, k))
+        if terminated or truncated:
+            break
+    assert info["reason"] == "success" and info["gate_passed"] and not info["collision"]
