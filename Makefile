@@ -5,13 +5,15 @@ SHELL := /bin/bash
 SCENE ?= gate_left
 VENV ?= .venv
 ARGS ?=
+# SCENES: the scenes `make train-set` runs and merges into one training set (outputs/train_set/dataset).
+SCENES ?= gate_left,gate_right
 # A Python >= 3.12: $(PYTHON) if given, else python3.13/python3.12 on PATH, else pyenv's 3.12.
 PYTHON ?= $(shell for p in python3.13 python3.12; do command -v $$p >/dev/null 2>&1 && $$p -c 'import sys; assert sys.version_info >= (3, 12)' 2>/dev/null && { echo $$p; exit; }; done; \
 	for v in $$(pyenv versions --bare 2>/dev/null | grep -E '^3\.1[2-9]' | sort -V); do echo "$$(pyenv root)/versions/$$v/bin/python3"; exit; done; echo python3)
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: install synth test test-all bench bench-closed-loop lint clean
+.PHONY: install synth train-set test test-all bench bench-closed-loop lint clean
 
 install: $(STAMP)
 
@@ -26,6 +28,9 @@ $(STAMP): pyproject.toml plugins/lerobot_env_airvla/pyproject.toml plugins/lerob
 
 synth: $(STAMP)
 	$(VENV)/bin/airvla-synth run --config $(SCENE) $(ARGS)
+
+train-set: $(STAMP)
+	$(VENV)/bin/airvla-synth train-set --scenes $(SCENES) $(ARGS)
 
 test: $(STAMP)
 	$(PY) -m pytest -q $(ARGS)

@@ -34,6 +34,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "export": ("export", "write the rendered episodes as a LeRobot dataset"),
     "run": ("run", "all stages end to end (batch over processes or Ray, resumable)"),
     "merge": ("merge", "merge a (real) LeRobot dataset and a synthetic one into one training set"),
+    "train-set": ("train_set", "run several scenes and merge their datasets into one training set"),
     "evaluate": ("evaluate", "fly a policy (oracle | hover | LeRobot checkpoint) closed loop in the splat"),
     "scene": ("scene", "author a scene from your room: scene init (write scene.yaml), scene check (against the splat), "
                        "scene edit (move an object in the splat)"),

@@ -307,6 +307,10 @@ evaluate:                 # airvla_synth.evaluation.config.EvaluateConfig (airvl
     intent: null            # chunk (gripper commands and aperture, the paper's) | aperture (a scripted grasp)
     scale: null             # s0 of the guidance schedule s(t)
     schedule: null          # constant (s0) | linear (s0 (1 - t))
+  execution: async          # how a checkpoint's action chunks run in simulated time: ideal (time stops) | sync | async | ensemble | rtc
+  latency_s: 0.1            # inference latency in simulated time, s (whole frames, rounded up) | measured (each call's wall time)
+  observation_codec: dataset  # dataset: frames pass through the export's video encoder and back before the policy | raw
+  scenes: null              # [gate_left, gate_right] (or scenes=gate_left,gate_right): one policy in each scene; null: the run's scene
 scene_check:              # airvla_synth.authoring.config.SceneCheckConfig (airvla-synth scene check / scene init; run checks first)
   enabled: true             # run checks the scene spec against the splat before anything else (false: skip)
   views: 6                  # viewpoints in a ring around each object (gate, table, object, bin)

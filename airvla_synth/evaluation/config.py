@@ -72,10 +72,40 @@ class EvaluateConfig:
     oracle_horizon_s: float = bounded(gt=0)
     """The oracle's look-ahead, s: each frame's setpoint is the one whose setpoint ramp (`sim.setpoint`) best
     fits the planned reference over this long (the MPC's horizon, ``mpc.horizon x mpc.dt``, by default)."""
+    execution: Literal["ideal", "sync", "async", "ensemble", "rtc"]
+    """How a checkpoint policy's action chunks are executed in simulated time (`evaluation.runtime`): ``ideal``
+    (time stops while the policy computes; LeRobot's ``select_action``), ``sync`` (run ``n_action_steps``, then
+    hold the last setpoint while the next chunk is computed), ``async`` (request the next chunk ``latency_s``
+    before the current one's ``n_action_steps`` run out; switch when it arrives), ``ensemble`` (ACT's temporal
+    ensembling of every chunk that covers a frame), ``rtc`` (LeRobot's ``ActionQueue`` and the policy's
+    ``RTCProcessor``: real-time chunking, for policies whose ``supports_rtc()`` is true). The scripted policies
+    act every frame with no latency."""
+    latency_s: float | Literal["measured"]
+    """Inference latency in simulated time, s (rounded up to whole frames), or ``measured``: each policy call's
+    own wall time. The drone keeps executing what it has meanwhile. ``ideal`` ignores it."""
+    observation_codec: Literal["dataset", "raw"]
+    """``dataset``: each rendered frame is encoded and decoded with the export's video settings (``export.vcodec``,
+    ``crf``, ``pix_fmt``, ...) before the policy sees it, as its training frames were; ``raw``: the renders."""
+    scenes: tuple[str, ...] | str | None
+    """Fly the same policy in each of these scenes (names or folders; each its own task texts, splat and work
+    folder ``<work_dir>/<scene>``), one ``eval.json`` with a row per scene and the pooled rates; null: the run's
+    ``scene``. A string is a comma-separated list (``scenes=gate_left,gate_right`` on the command line)."""
+
+    def scene_names(self) -> tuple[str, ...] | None:
+        """``scenes`` as a tuple of names (a comma-separated string split), None when null."""
+        if self.scenes is None:
+            return None
+        items = self.scenes.split(",") if isinstance(self.scenes, str) else self.scenes
+        return tuple(s.strip() for s in items if s.strip())
 
     def validate(self, where) -> None:
         if self.name is not None and not NAME_PATTERN.match(self.name):
             raise InputError(f"expected a folder name (letters, digits, '_', '-', '.'), got {self.name!r}",
                              *where("name"))
+        if isinstance(self.latency_s, float) and not (self.latency_s >= 0.0 and self.latency_s < 60.0):
+            raise InputError(f"expected a latency in [0, 60) s or 'measured', got {self.latency_s!r}",
+                             *where("latency_s"))
+        if self.scenes is not None and not self.scene_names():
+            raise InputError("expected at least one scene (or null: the run's scene)", *where("scenes"))
         if not self.policy.strip():
             raise InputError("empty policy (oracle | hover | <checkpoint folder>)", *where("policy"))

@@ -1,6 +1,8 @@
 """A LeRobot checkpoint as an evaluation policy: loaded from a local folder with LeRobot's own
 ``from_pretrained`` (policy and its saved pre/post-processor pipelines; nothing from a hub), run the way
-``lerobot-eval`` runs it.
+``lerobot-eval`` runs it. Installed third-party policy plugins (``lerobot_policy_*``) are imported first
+(`register_plugins`), so their checkpoints load like LeRobot's own. `LeRobotPolicy.act` is one frame's action
+(``select_action``), `LeRobotPolicy.chunk` one ``predict_action_chunk`` call (what `evaluation.runtime` runs).
 
 Each frame, the env observation goes through LeRobot's `preprocess_observation` (``pixels/<cam>`` ->
 ``observation.images.<cam>`` float [1, 3, H, W] in [0, 1], ``agent_pos`` -> ``observation.state``), is renamed
@@ -21,11 +23,28 @@ from typing import Any
 import numpy as np
 
 from airvla_synth.errors import InputError
+from airvla_synth.evaluation.runtime import Chunk
 from airvla_synth.export import schema
 from airvla_synth.sim.env import AirvlaEnv
 
 CONFIG_FILE = "config.json"
 """The file that marks a LeRobot ``pretrained_model`` folder."""
+
+
+def register_plugins() -> None:
+    """Import the installed third-party LeRobot plugins (distributions named ``lerobot_policy_*``, ``lerobot_env_*``,
+    ...: LeRobot's public `register_third_party_plugins`, what its own scripts call first), so that a checkpoint of
+    a plugin's policy type loads; once per process."""
+    global _PLUGINS_REGISTERED
+    if _PLUGINS_REGISTERED:
+        return
+    from lerobot.utils.import_utils import register_third_party_plugins  # lazy: LeRobot is heavy and optional
+
+    register_third_party_plugins()
+    _PLUGINS_REGISTERED = True
+
+
+_PLUGINS_REGISTERED = False
 
 
 def checkpoint_folder(path: str | Path) -> Path | None:
@@ -84,6 +103,7 @@ class LeRobotPolicy:
 
         register_third_party_plugins()  # as lerobot-eval does: a plugin's policy type (airflow) is registered
 
+        register_plugins()  # a lerobot_policy_* plugin's type must be registered before its config is read
         self.folder = Path(folder)
         self.keys = layout.keys
         cfg = PreTrainedConfig.from_pretrained(self.folder, local_files_only=True)
@@ -111,6 +131,41 @@ class LeRobotPolicy:
             cfg, pretrained_path=str(self.folder), preprocessor_overrides=overrides)
         self.name = f"{cfg.type}:{self.folder}"
         self.needs_images = any(k in self.keys.images.values() for k in cfg.input_features)
+        self.chunked = True
+        """It has `chunk` (``predict_action_chunk``): the execution modes can run it."""
+        self.n_action_steps = int(getattr(cfg, "n_action_steps", 1) or 1)
+        """Actions of a chunk executed before the next (the policy's config; 1 for a policy without chunks)."""
+        rtc = getattr(cfg, "rtc_config", None)
+        self.rtc_execution_horizon = int(getattr(rtc, "execution_horizon", None) or self.n_action_steps)
+        """RTC's execution horizon (the config's ``rtc_config``; else ``n_action_steps``)."""
+        self.ensemble_coeff = getattr(cfg, "temporal_ensemble_coeff", None)
+        """ACT's temporal ensembling coefficient when the checkpoint sets one (None: not set)."""
+        self._rtc_ready = False
+
+    @property
+    def supports_rtc(self) -> bool:
+        """The policy's own ``supports_rtc()`` (LeRobot's `PreTrainedPolicy`)."""
+        return bool(getattr(self.policy, "supports_rtc", lambda: False)())
+
+    @property
+    def rtc_enabled(self) -> bool:
+        """Whether the checkpoint's config enables RTC (its ``select_action`` then refuses to run)."""
+        rtc = getattr(self.config, "rtc_config", None)
+        return bool(rtc is not None and getattr(rtc, "enabled", False))
+
+    def enable_rtc(self) -> None:
+        """Give the policy an enabled RTC config (LeRobot's `RTCConfig`, execution horizon
+        `rtc_execution_horizon`) and let it make its `RTCProcessor` (``init_rtc_processor``), for the rtc mode."""
+        if self._rtc_ready:
+            return
+        from lerobot.policies.rtc.configuration_rtc import RTCConfig  # lazy: LeRobot is heavy and optional
+
+        if not self.rtc_enabled:
+            self.config.rtc_config = RTCConfig(enabled=True, execution_horizon=self.rtc_execution_horizon)
+            self.policy.config.rtc_config = self.config.rtc_config
+            if hasattr(self.policy, "init_rtc_processor"):
+                self.policy.init_rtc_processor()
+        self._rtc_ready = True
 
     def reset(self, env: AirvlaEnv) -> None:
         self.policy.reset()
@@ -127,6 +182,19 @@ class LeRobotPolicy:
         out = {rename.get(k, k): v for k, v in lerobot_batch.items()}
         out["task"] = [task]
         return out
+
+    def chunk(self, observation: dict[str, Any], env: AirvlaEnv, **rtc: Any):
+        """One call of the policy's ``predict_action_chunk`` on ``observation`` (``rtc``: ``inference_delay`` and
+        ``prev_chunk_left_over`` for an RTC policy) -> `runtime.Chunk`: the postprocessed actions [n, Da] and the
+        policy's own output [n, Da] (what RTC's leftover is made of)."""
+        import torch  # lazy: torch is heavy and only checkpoint policies need it
+
+        batch = self.preprocessor(self.batch(observation, env.task_description))
+        with torch.inference_mode():
+            raw = self.policy.predict_action_chunk(batch, **rtc)
+        raw = raw.reshape(-1, raw.shape[-1])                       # [n, Da]: the batch of one
+        actions = self.postprocessor(raw)
+        return Chunk(np.asarray(actions.to("cpu").numpy(), dtype=np.float32).reshape(raw.shape), raw.to("cpu"))
 
     def act(self, observation: dict[str, Any], env: AirvlaEnv) -> np.ndarray:
         import torch  # lazy: torch is heavy and only checkpoint policies need it

@@ -16,9 +16,14 @@ when missing (`airvla_synth.stages.sim_assets.make_run_assets`: the splat, the s
 library; not the dataset). It speaks the dataset schema
 that run's export writes (`airvla_synth.export.schema.dataset_schema`: the default layout, or with
 ``export.match`` the matched dataset's): its features are that dataset's (same keys, per-camera image sizes,
-state and action sizes; a camera mapped to null is absent). Episode seeds are attempt
-indices of the config's randomizer (``lerobot-eval`` seeds episode i with ``--seed`` + i, 1000 by
-default, so the starts are not the training episodes' attempts 0, 1, ...). Only module-level
+state and action sizes; a camera mapped to null is absent). Episode seeds are held-out start indices
+(`HeldOutStarts`): seed s flies ``airvla-synth evaluate``'s start s, i.e. attempt
+``evaluation.rollout.StartSequence(first_attempt=evaluate.first_attempt, flyable=evaluate.starts)[s]`` of the
+config's randomizer (1 000 000, 1 000 001, ... less the plans the randomizer rejects), never one of the attempts
+0, 1, ... a dataset is made of. ``lerobot-eval`` seeds episode i with ``--seed`` + i (1000 by default), so
+``lerobot-eval --seed=0 --eval.n_episodes=N`` flies exactly ``evaluate``'s N starts (``episodes=N``), and the
+default flies starts 1000, 1001, ... of the same sequence. ``reset(options={"attempt": k})`` flies attempt k
+itself. Only module-level
 imports of LeRobot and gymnasium here (LeRobot imports plugins in every script): airvla_synth is
 imported when an env config is made.
 """
@@ -89,7 +94,29 @@ def make_airvla_env(scene: str | None, config: str | None, work_dir: str | None,
     from airvla_synth.stages.sim_assets import load_run_assets  # lazy: as above
 
     cfg = airvla_config(scene, config, work_dir, resolution, overrides, action_meaning)
-    return AirvlaEnv(cfg, load_run_assets(cfg), render_mode=render_mode, task=task)
+    return HeldOutStarts(AirvlaEnv(cfg, load_run_assets(cfg), render_mode=render_mode, task=task))
+
+
+class HeldOutStarts(gym.Wrapper):
+    """An `AirvlaEnv` whose reset seed s is ``evaluate``'s start s (module docstring): attempt
+    ``StartSequence(...)[s]`` of its config; no seed: the next start; ``options["attempt"]``: that attempt."""
+
+    def __init__(self, env):
+        from airvla_synth.evaluation.rollout import StartSequence  # lazy: airvla_synth on first env
+
+        super().__init__(env)
+        cfg = env.config
+        self.starts = StartSequence(cfg.attempt, env.scene, cfg.evaluate.first_attempt,
+                                    cfg.evaluate.starts == "flyable")
+        self._next = 0
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        options = dict(options or {})
+        if "attempt" not in options:
+            index = self._next if seed is None else int(seed)
+            options["attempt"] = self.starts[index]
+            self._next = index + 1
+        return self.env.reset(seed=seed, options=options)
 
 
 @EnvConfig.register_subclass("airvla")
