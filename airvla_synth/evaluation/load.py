@@ -1,6 +1,7 @@
 """Which policy ``evaluate.policy`` names, and the policy itself.
 
-``oracle`` and ``hover`` are the scripted bounds (`policies`); anything else a local LeRobot checkpoint folder
+``oracle`` and ``hover`` are the scripted bounds (`policies`), ``oracle_chunks`` the oracle in action chunks
+(`oracle_chunks`: the upper bound of the execution modes); anything else a local LeRobot checkpoint folder
 (`lerobot_policy.checkpoint_folder`). ``ws://host:port`` (an openpi policy server) is recognised and refused:
 no openpi websocket peer can be installed next to LeRobot here (openpi-client and openpi-server pin numpy < 2).
 """
@@ -14,17 +15,18 @@ from airvla_synth.dynamics.config import MPCConfig
 from airvla_synth.errors import InputError
 from airvla_synth.evaluation.config import EvaluateConfig
 from airvla_synth.evaluation.lerobot_policy import LeRobotPolicy, checkpoint_folder
+from airvla_synth.evaluation.oracle_chunks import OracleChunks
 from airvla_synth.evaluation.policies import HoverPolicy, OraclePolicy, Policy
 from airvla_synth.export.schema import DatasetSchema
 from airvla_synth.sim.config import SimConfig
 
-SCRIPTED = ("oracle", "hover", "replay")
+SCRIPTED = ("oracle", "hover", "replay", "oracle_chunks")
 SERVER_PREFIX = "ws://"
 FIELD = "evaluate.policy"
 
 
 def policy_kind(policy: str) -> str:
-    """"oracle", "hover", "replay", "server" (``ws://...``) or "checkpoint"."""
+    """"oracle", "hover", "replay", "oracle_chunks", "server" (``ws://...``) or "checkpoint"."""
     if policy in SCRIPTED:
         return policy
     if policy.startswith(SERVER_PREFIX):
@@ -68,6 +70,8 @@ def load_policy(evaluate: EvaluateConfig, layout: DatasetSchema, fps: int, mpc: 
         return HoverPolicy()
     if kind == "replay":
         raise ValueError("the replay policy reads a finished run's folders: the evaluate stage makes it")
+    if kind == "oracle_chunks":
+        return OracleChunks(fps, mpc, sim, evaluate.oracle_horizon_s)
     if kind == "server":
         raise InputError("openpi policy servers (ws://host:port) are not supported: the openpi websocket client and "
                          "server packages pin numpy < 2, which LeRobot's environment cannot hold", None, FIELD)

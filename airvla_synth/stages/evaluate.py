@@ -46,7 +46,8 @@ EVAL_FILE = "eval.json"
 PATHS_FILE = "paths.png"
 VIDEOS_DIR = "videos"
 CODE = ("airvla_synth.evaluation.load", "airvla_synth.evaluation.rollout", "airvla_synth.evaluation.summary",
-        "airvla_synth.evaluation.plots", "airvla_synth.evaluation.runtime", "airvla_synth.evaluation.codec")
+        "airvla_synth.evaluation.plots", "airvla_synth.evaluation.runtime", "airvla_synth.evaluation.codec",
+        "airvla_synth.evaluation.oracle_chunks")
 """The library the stage runs: its import closure is part of the stage's inputs."""
 
 

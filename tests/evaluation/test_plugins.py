@@ -25,6 +25,7 @@ from dataclasses import dataclass, field
 
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamConfig
+from lerobot.policies.rtc.configuration_rtc import RTCConfig
 
 
 @PreTrainedConfig.register_subclass("tinychunk")
@@ -32,7 +33,8 @@ from lerobot.optim import AdamConfig
 class TinychunkConfig(PreTrainedConfig):
     chunk_size: int = 6
     n_action_steps: int = 3
-    rtc_config: object = None
+    rtc_capable: bool = True
+    rtc_config: RTCConfig | None = None
     normalization_mapping: dict = field(default_factory=lambda: {
         "VISUAL": NormalizationMode.IDENTITY, "STATE": NormalizationMode.MEAN_STD,
         "ACTION": NormalizationMode.MEAN_STD})
@@ -81,7 +83,7 @@ class TinychunkPolicy(PreTrainedPolicy):
         self._queue = []
 
     def supports_rtc(self):
-        return True
+        return self.config.rtc_capable
 
     def get_optim_params(self):
         return self.parameters()
@@ -135,8 +137,9 @@ register_third_party_plugins()
 config = load_config("ci_tiny", [])
 features = env_policy_features(dataset_schema(config.export, config.image_size))
 features = {k: f for k, f in features.items() if "image" not in k}   # a state-only policy
+inputs = {k: f for k, f in features.items() if f.type is not FeatureType.ACTION}
 cfg = PreTrainedConfig.get_choice_class("tinychunk")(
-    device="cpu", input_features={k: f for k, f in features.items() if f.type is not FeatureType.ACTION},
+    device="cpu", rtc_capable=sys.argv[2] == "rtc", input_features=inputs,
     output_features={k: f for k, f in features.items() if f.type is FeatureType.ACTION})
 torch.manual_seed(0)
 policy = get_policy_class("tinychunk")(cfg)
@@ -173,14 +176,18 @@ def plugin_env(site: Path) -> dict:
     return {**os.environ, "PYTHONPATH": path, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "1"}
 
 
-@pytest.fixture(scope="module")
-def plugin_checkpoint(plugin_site, tmp_path_factory) -> Path:
-    folder = tmp_path_factory.mktemp("tinychunk") / "pretrained_model"
-    done = subprocess.run([sys.executable, "-c", MAKE_CHECKPOINT, str(folder)], env=plugin_env(plugin_site),
-                          capture_output=True, text=True, timeout=600)
+def make_checkpoint(site: Path, folder: Path, rtc: bool) -> Path:
+    done = subprocess.run([sys.executable, "-c", MAKE_CHECKPOINT, str(folder), "rtc" if rtc else "plain"],
+                          env=plugin_env(site), capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     assert json.loads(done.stdout.strip().splitlines()[-1])["type"] == f"{PLUGIN}.modeling_tinychunk"
     return folder
+
+
+@pytest.fixture(scope="module")
+def plugin_checkpoint(plugin_site, tmp_path_factory) -> Path:
+    """The plugin's checkpoint (supports_rtc() true)."""
+    return make_checkpoint(plugin_site, tmp_path_factory.mktemp("tinychunk") / "pretrained_model", rtc=True)
 
 
 def run_evaluate(site, work, *overrides) -> subprocess.CompletedProcess:
@@ -204,6 +211,13 @@ def test_evaluate_loads_a_third_party_policy_and_runs_rtc_without_select_action(
     else:
         # chunks of 6, 3 executed each, 2 frames late: a call every 3 frames after the first
         assert doc["latency_frames"] == 2 and doc["inference"]["calls"] >= 2 * 3
+
+
+def test_rtc_with_a_policy_without_rtc_is_a_clear_error(plugin_site, tmp_path):
+    plain = make_checkpoint(plugin_site, tmp_path / "plain" / "pretrained_model", rtc=False)
+    done = run_evaluate(plugin_site, tmp_path, f"policy={plain}", "evaluate.execution=rtc", "name=plain")
+    assert done.returncode == 2
+    assert "evaluate.execution" in done.stderr and "supports_rtc() is true" in done.stderr
 
 
 def test_lerobot_eval_loads_a_third_party_checkpoint_and_writes_its_eval_info(plugin_site, plugin_checkpoint,

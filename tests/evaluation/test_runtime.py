@@ -6,6 +6,7 @@ read back), flown in the real ci_tiny env (state-only)."""
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -144,3 +145,61 @@ def test_measured_latency_is_the_calls_wall_time(env):
     got, policy, executor = schedule(env, "sync", "measured", frames=8, sleep_s=0.25)
     assert executor.log.delay_frames[0] == 3 and min(executor.log.wall_s) >= 0.25
     assert got[:7] == ["hold"] * 3 + [(0, 0), (0, 1), (0, 2), (0, 3)]
+
+
+# ----------------------------------------------------------------------------- the dataset's codec
+def test_an_observation_through_the_codec_is_what_the_exports_encoder_makes_of_it(room_assets, tmp_path):
+    """A rendered frame round-tripped by `FrameCodec` is bit for bit the frame of the export's own one-frame video
+    of it (`export.video.encode_frames`, the same settings, decoded by PyAV), and differs from the render about as
+    much as a frame inside an exported clip does (0.7-1.5 x)."""
+    import av
+
+    from airvla_synth.evaluation.codec import FrameCodec
+    from airvla_synth.export.lerobot import encoder_config
+    from airvla_synth.export.video import VideoSettings, encode_frames
+
+    config = load_config("ci_tiny", [f"work_dir={tmp_path}"])
+    env = AirvlaEnv(config, room_assets)
+    codec = FrameCodec.from_export(config.export, config.fps)
+    settings = VideoSettings.from_encoder(encoder_config(config.export), config.fps)
+    obs, _ = env.reset(seed=1_000_000)
+    clip = [obs["pixels"]]
+    for _ in range(5):
+        obs, *_ = env.step(env.action_for(env.current_setpoint()))
+        clip.append(obs["pixels"])
+
+    def decoded(frames, path):
+        encode_frames(np.stack(frames), path, settings)
+        with av.open(str(path)) as container:
+            return [f.to_ndarray(format="rgb24") for f in container.decode(video=0)]
+
+    for cam in env.cameras:
+        image = clip[0][cam]
+        coded = codec.roundtrip(image)
+        assert coded.dtype == np.uint8 and np.array_equal(coded, decoded([image], tmp_path / f"{cam}_1.mp4")[0])
+        in_clip = decoded([c[cam] for c in clip], tmp_path / f"{cam}_clip.mp4")[0]
+        error, clip_error = (np.abs(x.astype(int) - image).mean() for x in (coded, in_clip))
+        assert clip_error > 0.5 and 0.7 * clip_error <= error <= 1.5 * clip_error, (cam, error, clip_error)
+
+
+# ----------------------------------------------------------------------------- several scenes
+def test_one_policy_in_several_scenes_gives_a_row_each_and_the_pooled_rate(run_cli, tmp_path):
+    import json
+    import shutil
+
+    from airvla_synth.scene.spec import SCENES_DIR
+
+    other = tmp_path / "ci_tiny_b"
+    shutil.copytree(SCENES_DIR / "ci_tiny", other)  # the same room under another name: its own work folder
+    rc = run_cli("evaluate", "--config", "ci_tiny", f"work_dir={tmp_path / 'work'}", "policy=oracle", "episodes=3",
+                 f"evaluate.scenes=ci_tiny,{other}", "evaluate.video=false", "name=both", "--no-progress")
+    assert rc == 0
+    doc = json.loads((tmp_path / "work" / "eval" / "both" / "eval.json").read_text())
+    assert [Path(r["eval"]).parents[2].name for r in doc["scenes"]] == ["ci_tiny", "ci_tiny_b"]  # work folders
+    assert doc["episodes_flown"] == 6 and len(doc["episodes"]) == 6
+    assert [e["scene"] for e in doc["episodes"]] == [r["scene"] for r in doc["scenes"] for _ in range(3)]
+    pooled = sum(r["success_count"] for r in doc["scenes"])
+    assert doc["success_count"] == pooled and doc["success_rate"] == pytest.approx(pooled / 6)
+    for row in doc["scenes"]:  # each scene's own evaluation, in its own work folder
+        assert json.loads(open(row["eval"]).read())["episodes_flown"] == 3
+    assert (tmp_path / "work" / "ci_tiny" / "eval" / "both" / "eval.json").is_file()

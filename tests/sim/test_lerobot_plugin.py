@@ -65,7 +65,7 @@ def test_vector_env_reports_success_in_final_info(env_config, run_dir):
     envs = env_config.create_envs(n_envs=1)
     vec = envs["airvla"][0]
     try:
-        obs, _ = vec.reset(seed=[attempt], options={NEW_ROLLOUT_OPTION: True})
+        obs, _ = vec.reset(options={NEW_ROLLOUT_OPTION: True, "attempt": attempt})  # that attempt, not a start index
         batch = preprocess_observation(obs)
         expected = env_to_policy_features(env_config)
         for key, feature in expected.items():

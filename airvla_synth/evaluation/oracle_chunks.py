@@ -1,0 +1,86 @@
+"""``policy=oracle_chunks``: the oracle answering in action chunks, the upper bound of the execution modes.
+
+`OracleChunks` is a chunked policy (`evaluation.runtime.ChunkPolicy`): a call at frame t, from the pose then,
+returns ``chunk_size`` actions for frames t, t + 1, ... that a perfect learned policy would predict: frame k's
+setpoint is `policies.OraclePolicy`'s least-squares ramp fit to the planned reference at the reference time
+tau + k / fps (tau from the MPC's resynchronised clock at frame t), from the pose the previous setpoint names
+(where the drone is planned to be by then; the pose now for k = 0), and its action names that setpoint from
+that pose in the env's schema (`sim.setpoint.action_for_setpoint`). Executed later than computed, or held, it
+suffers from latency exactly as a learned chunked policy does, without a network's errors; with the run's own
+execution mode the same starts give the cost of the runtime alone. It reads the plan (privileged) and no image.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from airvla_synth import geometry as geo
+from airvla_synth.dynamics.config import MPCConfig
+from airvla_synth.dynamics.reference import ReferenceClock
+from airvla_synth.evaluation.policies import ramp_fraction
+from airvla_synth.evaluation.runtime import Chunk
+from airvla_synth.randomize.trajectory_files import GRIPPER_COMMAND_OPEN
+from airvla_synth.sim.config import SimConfig
+from airvla_synth.sim.env import AirvlaEnv
+from airvla_synth.sim.setpoint import Setpoint, action_for_setpoint
+
+CHUNK_SIZE = 20
+N_ACTION_STEPS = 10
+"""The chunk of the small ACT of bench/closed_loop.py (``chunk_size`` 20, ``n_action_steps`` 10)."""
+
+
+class OracleChunks:
+    """The oracle's chunks (module docstring): at ``fps`` Hz, the fit over ``horizon_s`` sampled every ``mpc.dt``
+    through the env's setpoint ramp (``sim.setpoint_coast_s``)."""
+
+    name = "oracle_chunks"
+    needs_images = False
+    chunked = True
+    rtc_enabled = False
+    supports_rtc = False
+
+    def __init__(self, fps: int, mpc: MPCConfig, sim: SimConfig, horizon_s: float, chunk_size: int = CHUNK_SIZE,
+                 n_action_steps: int = N_ACTION_STEPS):
+        self.frame_dt = 1.0 / fps
+        self.sample_dt = float(mpc.dt)
+        self.samples = max(1, int(round(horizon_s / self.sample_dt)))
+        self.gain = ramp_fraction(self.sample_dt * np.arange(1, self.samples + 1), self.frame_dt, sim.setpoint_coast_s)
+        self.clock = ReferenceClock.from_config(mpc)
+        self.chunk_size = int(chunk_size)
+        self.n_action_steps = int(n_action_steps)
+        self.rtc_execution_horizon = self.n_action_steps
+        self.ensemble_coeff = None
+        self._reference = None
+
+    def reset(self, env: AirvlaEnv) -> None:
+        self._reference = env.planned_reference()
+        self.clock.reset()
+
+    def _fit(self, tau: float, position: np.ndarray, yaw: float) -> Setpoint:
+        """The setpoint whose ramp from (``position``, ``yaw``) best fits the reference from time ``tau``."""
+        x_ref, _ = self._reference.window(tau, self.samples, self.sample_dt)
+        targets = x_ref[1:]
+        ref_yaw = np.array([geo.yaw_from_quat(q) for q in targets[:, 6:10]])
+        g = self.gain
+        step = (g[:, None] * (targets[:, :3] - position)).sum(axis=0) / float(g @ g)
+        yaw_step = float(g @ geo.wrap_angle(ref_yaw - yaw)) / float(g @ g)
+        return Setpoint(position + step, yaw + yaw_step, GRIPPER_COMMAND_OPEN)
+
+    def chunk(self, observation: dict[str, Any], env: AirvlaEnv, **rtc: Any) -> Chunk:
+        pose = env.pose()
+        now = env.current_setpoint()
+        tau = self.clock(now.position, self._reference, float(env.frame_states().t[0]))  # the episode's time
+        actions = []
+        position, yaw = now.position.copy(), now.yaw
+        for k in range(self.chunk_size):
+            setpoint = self._fit(tau + k * self.frame_dt, position, yaw)
+            at = {**pose, "x": np.array([position[0]]), "y": np.array([position[1]]), "z": np.array([position[2]]),
+                  "yaw": np.array([yaw])}
+            actions.append(action_for_setpoint(env.schema, at, setpoint))
+            position, yaw = setpoint.position, setpoint.yaw
+        return Chunk(np.asarray(actions, dtype=np.float32))
+
+    def act(self, observation: dict[str, Any], env: AirvlaEnv) -> np.ndarray:
+        return self.chunk(observation, env).actions[0]
