@@ -288,7 +288,7 @@ sim:                      # airvla_synth.sim.config.SimConfig (the closed-loop e
 
 evaluate:                 # airvla_synth.evaluation.config.EvaluateConfig (airvla-synth evaluate; policy= episodes= name= are short for evaluate.*)
   policy: oracle            # oracle (tracks the episode's plan: the upper bound) | hover (holds the start: the lower bound)
-                            # | replay (a finished run's dataset actions, evaluate.replay_run)
+                            # | replay (a finished run's dataset actions, evaluate.replay_run) | oracle_chunks
                             # | a LeRobot checkpoint folder (pretrained_model, or a lerobot-train output: its last checkpoint)
   episodes: 20              # starts flown: randomizer attempts first_attempt, first_attempt + 1, ... of the run's seed
   first_attempt: 1000000    # far from the attempts 0, 1, ... datasets are made of (a run of N episodes uses ~N x randomize.max_attempts_factor)
@@ -310,7 +310,7 @@ evaluate:                 # airvla_synth.evaluation.config.EvaluateConfig (airvl
   execution: async          # how a checkpoint's action chunks run in simulated time: ideal (time stops) | sync | async | ensemble | rtc
   latency_s: 0.1            # inference latency in simulated time, s (whole frames, rounded up) | measured (each call's wall time)
   observation_codec: dataset  # dataset: frames pass through the export's video encoder and back before the policy | raw
-  scenes: null              # [gate_left, gate_right] (or scenes=gate_left,gate_right): one policy in each scene; null: the run's scene
+  scenes: null              # gate_left,gate_right: the same policy in each scene (work folders <work_dir>/<scene>), one eval.json with a row per scene and the pooled rates
 scene_check:              # airvla_synth.authoring.config.SceneCheckConfig (airvla-synth scene check / scene init; run checks first)
   enabled: true             # run checks the scene spec against the splat before anything else (false: skip)
   views: 6                  # viewpoints in a ring around each object (gate, table, object, bin)

@@ -20,6 +20,7 @@ from fractions import Fraction
 
 import numpy as np
 
+from airvla_synth.export.lerobot import encoder_config
 from airvla_synth.export.video import SchedulingKept, VideoSettings
 
 
@@ -33,8 +34,6 @@ class FrameCodec:
     def from_export(export, fps: int) -> FrameCodec:
         """The codec of the export section ``export`` (its LeRobot encoder settings) at ``fps``; one encoder thread
         (a frame is tiny: more threads cost more to start than they save)."""
-        from airvla_synth.export.lerobot import encoder_config  # lazy: LeRobot's encoder config is heavy
-
         return FrameCodec(VideoSettings.from_encoder(encoder_config(export), fps, threads=1))
 
     def roundtrip(self, image: np.ndarray) -> np.ndarray:
