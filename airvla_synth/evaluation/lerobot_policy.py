@@ -34,17 +34,10 @@ CONFIG_FILE = "config.json"
 def register_plugins() -> None:
     """Import the installed third-party LeRobot plugins (distributions named ``lerobot_policy_*``, ``lerobot_env_*``,
     ...: LeRobot's public `register_third_party_plugins`, what its own scripts call first), so that a checkpoint of
-    a plugin's policy type loads; once per process."""
-    global _PLUGINS_REGISTERED
-    if _PLUGINS_REGISTERED:
-        return
+    a plugin's policy type loads (an already imported plugin costs nothing again)."""
     from lerobot.utils.import_utils import register_third_party_plugins  # lazy: LeRobot is heavy and optional
 
     register_third_party_plugins()
-    _PLUGINS_REGISTERED = True
-
-
-_PLUGINS_REGISTERED = False
 
 
 def checkpoint_folder(path: str | Path) -> Path | None:

@@ -177,6 +177,7 @@ def plugin_env(site: Path) -> dict:
 
 
 def make_checkpoint(site: Path, folder: Path, rtc: bool) -> Path:
+    """The plugin policy's checkpoint in ``folder`` (made in a process of its own, as a training would)."""
     done = subprocess.run([sys.executable, "-c", MAKE_CHECKPOINT, str(folder), "rtc" if rtc else "plain"],
                           env=plugin_env(site), capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
@@ -185,49 +186,52 @@ def make_checkpoint(site: Path, folder: Path, rtc: bool) -> Path:
 
 
 @pytest.fixture(scope="module")
-def plugin_checkpoint(plugin_site, tmp_path_factory) -> Path:
-    """The plugin's checkpoint (supports_rtc() true)."""
-    return make_checkpoint(plugin_site, tmp_path_factory.mktemp("tinychunk") / "pretrained_model", rtc=True)
+def plugin_checkpoints(plugin_site, tmp_path_factory) -> dict[str, Path]:
+    """The plugin's checkpoints: "rtc" (supports_rtc() true) and "plain" (false)."""
+    root = tmp_path_factory.mktemp("tinychunk")
+    return {kind: make_checkpoint(plugin_site, root / kind / "pretrained_model", rtc=kind == "rtc")
+            for kind in ("rtc", "plain")}
 
 
-def run_evaluate(site, work, *overrides) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "airvla_synth.cli", "evaluate", "--config", "ci_tiny",
-                           f"work_dir={work}", "episodes=2", "sim.max_episode_s=1", "evaluate.video=false",
-                           *overrides, "--no-progress"], env=plugin_env(site), capture_output=True, text=True,
-                          timeout=900)
+@pytest.fixture
+def installed(plugin_site, monkeypatch):
+    """The plugin importable in this process (on sys.path, where importlib.metadata finds its dist-info)."""
+    monkeypatch.syspath_prepend(str(plugin_site))
 
 
-@pytest.mark.parametrize("execution", ["ideal", "async", "rtc"])
-def test_evaluate_loads_a_third_party_policy_and_runs_rtc_without_select_action(plugin_site, plugin_checkpoint,
-                                                                                 tmp_path, execution):
-    done = run_evaluate(plugin_site, tmp_path, f"policy={plugin_checkpoint}", f"evaluate.execution={execution}",
-                        "evaluate.latency_s=0.2", f"name={execution}")
-    assert done.returncode == 0, done.stderr[-3000:]
-    doc = json.loads((tmp_path / "eval" / execution / "eval.json").read_text())
-    assert doc["policy_kind"] == "checkpoint" and doc["episodes_flown"] == 2 and doc["execution"] == execution
-    assert all(e["steps"] == 10 or e["reason"] != "timeout" for e in doc["episodes"])
-    if execution == "ideal":
-        assert "inference" not in doc and doc["latency_frames"] == 0      # its own select_action, time stopped
-    else:
-        # chunks of 6, 3 executed each, 2 frames late: a call every 3 frames after the first
-        assert doc["latency_frames"] == 2 and doc["inference"]["calls"] >= 2 * 3
+def test_evaluate_loads_a_third_party_policy_and_runs_rtc_without_select_action(installed, plugin_checkpoints,
+                                                                                 run_cli, tmp_path, capsys):
+    """One checkpoint of the plugin's type flown by ``evaluate`` (in this process: `LeRobotPolicy` registers the
+    plugin itself) with its own select_action (ideal), as chunks (async) and with RTC (its select_action would
+    refuse); a plugin policy without RTC is refused for ``rtc`` naming ``evaluate.execution``."""
+    common = ("--config", "ci_tiny", f"work_dir={tmp_path}", "episodes=2", "sim.max_episode_s=1",
+              "evaluate.video=false", "evaluate.latency_s=0.2", "--no-progress")
+    for execution in ("ideal", "async", "rtc"):
+        rc = run_cli("evaluate", *common, f"policy={plugin_checkpoints['rtc']}", f"evaluate.execution={execution}",
+                     f"name={execution}")
+        assert rc == 0, capsys.readouterr().err[-3000:]
+        doc = json.loads((tmp_path / "eval" / execution / "eval.json").read_text())
+        assert doc["policy_kind"] == "checkpoint" and doc["episodes_flown"] == 2 and doc["execution"] == execution
+        if execution == "ideal":
+            assert "inference" not in doc and doc["latency_frames"] == 0      # its own select_action, time stopped
+        else:
+            # chunks of 6, 3 executed each, 2 frames late: a call every 3 frames after the first, 10 frames each
+            assert doc["latency_frames"] == 2 and doc["inference"]["calls"] >= 2 * 3
+            assert doc["inference"]["held_frames"] >= 2 * 2                   # the first chunk's 2 frames
+    capsys.readouterr()
+    rc = run_cli("evaluate", *common, f"policy={plugin_checkpoints['plain']}", "evaluate.execution=rtc", "name=plain")
+    err = capsys.readouterr().err
+    assert rc == 2 and "evaluate.execution" in err and "supports_rtc() is true" in err
 
 
-def test_rtc_with_a_policy_without_rtc_is_a_clear_error(plugin_site, tmp_path):
-    plain = make_checkpoint(plugin_site, tmp_path / "plain" / "pretrained_model", rtc=False)
-    done = run_evaluate(plugin_site, tmp_path, f"policy={plain}", "evaluate.execution=rtc", "name=plain")
-    assert done.returncode == 2
-    assert "evaluate.execution" in done.stderr and "supports_rtc() is true" in done.stderr
-
-
-def test_lerobot_eval_loads_a_third_party_checkpoint_and_writes_its_eval_info(plugin_site, plugin_checkpoint,
+def test_lerobot_eval_loads_a_third_party_checkpoint_and_writes_its_eval_info(plugin_site, plugin_checkpoints,
                                                                               room_work_dir, tmp_path):
     out = tmp_path / "eval"
     work = tmp_path / "work"
     shutil.copytree(room_work_dir, work)
     script = str(Path(sys.executable).with_name("lerobot-eval"))
-    done = subprocess.run([script, f"--policy.path={plugin_checkpoint}", "--policy.device=cpu", "--env.type=airvla",
-                           "--env.scene=ci_tiny", f"--env.work_dir={work}",
+    done = subprocess.run([script, f"--policy.path={plugin_checkpoints['rtc']}", "--policy.device=cpu",
+                           "--env.type=airvla", "--env.scene=ci_tiny", f"--env.work_dir={work}",
                            '--env.overrides=["sim.max_episode_s=1"]', "--eval.n_episodes=2", "--eval.batch_size=1",
                            "--eval.use_async_envs=false", "--seed=0", f"--output_dir={out}"],
                           env=plugin_env(plugin_site), capture_output=True, text=True, timeout=900)

@@ -203,3 +203,26 @@ def test_one_policy_in_several_scenes_gives_a_row_each_and_the_pooled_rate(run_c
     for row in doc["scenes"]:  # each scene's own evaluation, in its own work folder
         assert json.loads(open(row["eval"]).read())["episodes_flown"] == 3
     assert (tmp_path / "work" / "ci_tiny" / "eval" / "both" / "eval.json").is_file()
+
+
+@pytest.mark.slow
+def test_train_set_runs_each_scene_and_merges_their_datasets(run_cli, room_work_dir, tmp_path):
+    import json
+    import shutil
+
+    from airvla_synth.export.lerobot import read_synthesis_table
+    from airvla_synth.scene.spec import SCENES_DIR
+
+    other = tmp_path / "ci_tiny_b"
+    shutil.copytree(SCENES_DIR / "ci_tiny", other)
+    splat = room_work_dir / "splat" / "splat.ply"   # the procedural room: no capture, COLMAP or training
+    out = tmp_path / "set"
+    rc = run_cli("train-set", "--config", "ci_tiny", "--scenes", f"ci_tiny,{other}", f"work_dir={out}",
+                 f"splat={splat}", "episodes=1")
+    assert rc == 0
+    info = json.loads((out / "dataset" / "meta" / "info.json").read_text())
+    assert info["total_episodes"] == 2
+    for name in ("ci_tiny", "ci_tiny_b"):
+        assert json.loads((out / name / "dataset" / "meta" / "info.json").read_text())["total_episodes"] == 1
+    table = read_synthesis_table(out / "dataset")
+    assert sorted(table["episode_index"]) == [0, 1]
