@@ -3,8 +3,10 @@
 
     airvla-synth evaluate --config ci_tiny policy=oracle episodes=20
     airvla-synth evaluate --config gate_left policy=outputs/train/act/checkpoints/last/pretrained_model
+    airvla-synth evaluate scenes=gate_left,gate_right work_dir=outputs/train_set policy=outputs/train/act
 
-``policy=``, ``episodes=`` and ``name=`` are short for ``evaluate.policy=`` ... (`OVERRIDE_ALIASES`); ``seed=``
+``policy=``, ``episodes=``, ``name=`` and ``scenes=`` are short for ``evaluate.policy=`` ... (`OVERRIDE_ALIASES`;
+``scenes=gate_left,gate_right`` flies the policy in each scene); ``seed=``
 is the run's seed, whose randomizer attempts ``evaluate.first_attempt``, ... are the starts.
 """
 
@@ -12,7 +14,8 @@ from __future__ import annotations
 
 from airvla_synth.stages.evaluate import evaluate_stage, one_line
 
-OVERRIDE_ALIASES = {"policy": "evaluate.policy", "episodes": "evaluate.episodes", "name": "evaluate.name"}
+OVERRIDE_ALIASES = {"policy": "evaluate.policy", "episodes": "evaluate.episodes", "name": "evaluate.name",
+                    "scenes": "evaluate.scenes"}
 """``key=value`` overrides this command reads as ``evaluate.<key>=value``."""
 
 

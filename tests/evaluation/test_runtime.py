@@ -192,7 +192,7 @@ def test_one_policy_in_several_scenes_gives_a_row_each_and_the_pooled_rate(run_c
     other = tmp_path / "ci_tiny_b"
     shutil.copytree(SCENES_DIR / "ci_tiny", other)  # the same room under another name: its own work folder
     rc = run_cli("evaluate", "--config", "ci_tiny", f"work_dir={tmp_path / 'work'}", "policy=oracle", "episodes=3",
-                 f"evaluate.scenes=ci_tiny,{other}", "evaluate.video=false", "name=both", "--no-progress")
+                 f"scenes=ci_tiny,{other}", "evaluate.video=false", "name=both", "--no-progress")
     assert rc == 0
     doc = json.loads((tmp_path / "work" / "eval" / "both" / "eval.json").read_text())
     assert [Path(r["eval"]).parents[2].name for r in doc["scenes"]] == ["ci_tiny", "ci_tiny_b"]  # work folders
