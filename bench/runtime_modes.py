@@ -26,7 +26,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 RATES = (("success_rate", "success"), ("gate_passed_rate", "gate passed"),
-         ("hover_given_gate_rate", "hover | gate"), ("collision_rate", "collision"))
+         ("hover_given_gate_rate", "hover given gate"), ("collision_rate", "collision"))
 
 
 def evaluate(args, name: str, overrides: list[str], log: Path) -> dict:
@@ -49,6 +49,25 @@ def cell(doc: dict, key: str) -> str:
         return "-"
     lo, hi = doc[f"{key}_ci95"]
     return f"{doc[key]:.2f} ({lo:.2f}-{hi:.2f})"
+
+
+def tabulate(results) -> tuple[str, list[dict]]:
+    """The markdown table and the JSON rows of ``results`` ([((mode, latency, codec), eval.json doc)])."""
+    header = ("| execution | latency s | codec | " + " | ".join(label for _, label in RATES)
+              + " | mean success time s | held frames | calls | s / call | wall s |")
+    lines = [header, "|" + " --- |" * (header.count("|") - 1)]
+    out = []
+    for (mode, latency, codec), doc in results:
+        inference = doc.get("inference") or {}
+        t = doc.get("mean_success_time_s")
+        lines.append(f"| {mode} | {latency:g} | {codec} | " + " | ".join(cell(doc, k) for k, _ in RATES)
+                     + f" | {'-' if t is None else f'{t:.2f}'} | {inference.get('held_frames', '-')}"
+                     + f" | {inference.get('calls', '-')} | {inference.get('wall_s_mean', '-')} | {doc['seconds']} |")
+        out.append({"execution": mode, "latency_s": latency, "observation_codec": codec,
+                    **{k: doc.get(k) for k, _ in RATES}, **{f"{k}_ci95": doc.get(f"{k}_ci95") for k, _ in RATES},
+                    "mean_success_time_s": t, "outcomes": doc.get("outcomes"), "reasons": doc.get("reasons"),
+                    "inference": inference, "episodes_flown": doc["episodes_flown"], "seconds": doc["seconds"]})
+    return "\n".join(lines), out
 
 
 def main() -> None:
@@ -81,19 +100,7 @@ def main() -> None:
 
     with ThreadPoolExecutor(args.jobs) as pool:
         results = list(pool.map(run, rows))
-    header = ("| execution | latency s | codec | " + " | ".join(label for _, label in RATES)
-              + " | calls | s / call | wall s |")
-    lines = [header, "|" + " --- |" * (header.count("|") - 1)]
-    out = []
-    for (mode, latency, codec), doc in results:
-        inference = doc.get("inference") or {}
-        lines.append(f"| {mode} | {latency:g} | {codec} | " + " | ".join(cell(doc, k) for k, _ in RATES)
-                     + f" | {inference.get('calls', '-')} | {inference.get('wall_s_mean', '-')} | {doc['seconds']} |")
-        out.append({"execution": mode, "latency_s": latency, "observation_codec": codec,
-                    **{k: doc.get(k) for k, _ in RATES}, **{f"{k}_ci95": doc.get(f"{k}_ci95") for k, _ in RATES},
-                    "outcomes": doc.get("outcomes"), "reasons": doc.get("reasons"), "inference": inference,
-                    "episodes_flown": doc["episodes_flown"], "seconds": doc["seconds"]})
-    table = "\n".join(lines)
+    table, out = tabulate(results)
     print(table)
     doc = {"policy": args.policy, "config": args.config, "overrides": args.overrides, "starts": args.starts,
            "max_episode_s": args.max_episode_s, "rows": out, "table": table,
