@@ -185,8 +185,8 @@ class LeRobotPolicy:
         batch = self.preprocessor(self.batch(observation, env.task_description))
         with torch.inference_mode():
             raw = self.policy.predict_action_chunk(batch, **rtc)
-        raw = raw.reshape(-1, raw.shape[-1])                       # [n, Da]: the batch of one
-        actions = self.postprocessor(raw)
+        raw = raw.detach().reshape(-1, raw.shape[-1])  # [n, Da]: the batch of one (RTC's guidance ran autograd)
+        actions = self.postprocessor(raw).detach()
         return Chunk(np.asarray(actions.to("cpu").numpy(), dtype=np.float32).reshape(raw.shape), raw.to("cpu"))
 
     def act(self, observation: dict[str, Any], env: AirvlaEnv) -> np.ndarray:

@@ -18,8 +18,8 @@ import numpy as np
 
 from airvla_synth import geometry as geo
 from airvla_synth.dynamics.config import MPCConfig
+from airvla_synth.dynamics.executor import ramp_fraction
 from airvla_synth.dynamics.reference import ReferenceClock
-from airvla_synth.evaluation.policies import ramp_fraction
 from airvla_synth.evaluation.runtime import Chunk
 from airvla_synth.randomize.trajectory_files import GRIPPER_COMMAND_OPEN
 from airvla_synth.sim.config import SimConfig
