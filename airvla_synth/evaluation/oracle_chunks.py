@@ -2,8 +2,9 @@
 
 `OracleChunks` is a chunked policy (`evaluation.runtime.ChunkPolicy`): a call at frame t, from the pose then,
 returns ``chunk_size`` actions for frames t, t + 1, ... that a perfect learned policy would predict: frame k's
-setpoint is `policies.OraclePolicy`'s least-squares ramp fit to the planned reference at the reference time
-tau + k / fps (tau from the MPC's resynchronised clock at frame t), from the pose the previous setpoint names
+setpoint is the oracle's least-squares ramp fit (`dynamics.executor.RampFitExpert`'s) to the planned reference
+at the reference time tau + k / fps (tau from the MPC's resynchronised clock at frame t), from the pose the
+previous setpoint names
 (where the drone is planned to be by then; the pose now for k = 0), and its action names that setpoint from
 that pose in the env's schema (`sim.setpoint.action_for_setpoint`). Executed later than computed, or held, it
 suffers from latency exactly as a learned chunked policy does, without a network's errors; with the run's own
