@@ -30,10 +30,10 @@ SMALL_ACT_KW = dict(dim_model=128, dim_feedforward=512, n_heads=4, n_encoder_lay
 
 def features(resolution: int):
     from lerobot.configs.types import FeatureType
-    from lerobot.utils.feature_utils import dataset_to_policy_features
 
     from airvla_synth.config import load_config
     from airvla_synth.export import schema
+    from airvla_synth.export.lerobot_compat import dataset_to_policy_features
 
     config = load_config("ci_tiny", [])
     feats = dataset_to_policy_features(schema.features(config.export, resolution))

@@ -32,12 +32,13 @@ CONFIG_FILE = "config.json"
 
 
 def register_plugins() -> None:
-    """Import the installed third-party LeRobot plugins (distributions named ``lerobot_policy_*``, ``lerobot_env_*``,
-    ...: LeRobot's public `register_third_party_plugins`, what its own scripts call first), so that a checkpoint of
-    a plugin's policy type loads (an already imported plugin costs nothing again)."""
-    from lerobot.utils.import_utils import register_third_party_plugins  # lazy: LeRobot is heavy and optional
+    """Import the installed third-party LeRobot plugins (distributions named ``lerobot_policy_*``,
+    ``lerobot_env_*``, ...: LeRobot's `register_third_party_plugins`, what its own scripts call first, through
+    `export.lerobot_compat`), so that a checkpoint of a plugin's policy type loads (an already imported plugin
+    costs nothing again)."""
+    from airvla_synth.export import lerobot_compat  # lazy: LeRobot is heavy and optional
 
-    register_third_party_plugins()
+    lerobot_compat.register_third_party_plugins()
 
 
 def checkpoint_folder(path: str | Path) -> Path | None:
@@ -92,10 +93,6 @@ class LeRobotPolicy:
                  field: str = "evaluate.policy", guidance: dict | None = None):
         from lerobot.configs.policies import PreTrainedConfig  # lazy: LeRobot is heavy and optional
         from lerobot.policies.factory import get_policy_class, make_pre_post_processors  # lazy: as above
-        from lerobot.utils.import_utils import register_third_party_plugins  # lazy: as above
-
-        register_third_party_plugins()  # as lerobot-eval does: a plugin's policy type (airflow) is registered
-
         register_plugins()  # a lerobot_policy_* plugin's type must be registered before its config is read
         self.folder = Path(folder)
         self.keys = layout.keys

@@ -75,6 +75,7 @@ _VIDEO = "lerobot.datasets.video_utils"
 _AGGREGATE = "lerobot.datasets.aggregate"
 _IO = "lerobot.datasets.io_utils"
 _UTILS = "lerobot.datasets.utils"
+_FLOW = "lerobot.policies.common.flow_matching"
 
 TOUCH_POINTS = (
     # the lean write path
@@ -135,6 +136,13 @@ TOUCH_POINTS = (
                "the env's policy features from the export's dataset features"),
     TouchPoint("lerobot.envs.utils", "freeze_after_episode_end", "function", ("env_fn",),
                "the plugin's vector env: a finished sub-env replays its last step"),
+    TouchPoint("lerobot.utils.import_utils", "register_third_party_plugins", "function", (),
+               "evaluate: a lerobot_policy_* plugin's policy type registered before its checkpoint loads"),
+    # the airflow policy plugin (plugins/lerobot_policy_airflow): LeRobot's own flow-matching samplers
+    TouchPoint(_FLOW, "sample_noise", "function", ("shape", "device"), "x_1 ~ N(0, I) of a training pair"),
+    TouchPoint(_FLOW, "sample_time_beta", "function", ("bsize", "device"), "the training time tau"),
+    TouchPoint(_FLOW, "euler_integrate", "function", ("denoise_fn", "noise", "num_steps"),
+               "sampling, with its RTC hook"),
 )
 """Every non-public name the package uses (tests/export/test_lerobot_compat.py checks each one's behaviour)."""
 
@@ -216,7 +224,8 @@ from datasets.features.features import require_storage_embed  # noqa: E402
 from lerobot.datasets import aggregate, dataset_writer, io_utils, utils, video_utils  # noqa: E402
 from lerobot.datasets.lerobot_dataset import LeRobotDataset  # noqa: E402
 from lerobot.envs import utils as env_utils  # noqa: E402
-from lerobot.utils import feature_utils  # noqa: E402
+from lerobot.policies.common import flow_matching  # noqa: E402
+from lerobot.utils import feature_utils, import_utils  # noqa: E402
 
 datasets.disable_progress_bars()  # HF datasets draws a "Map" bar per saved episode; the pipeline shows its own
 
@@ -248,6 +257,10 @@ video_duration_s = video_utils.get_video_duration_in_s
 decode_video_frames = video_utils.decode_video_frames
 dataset_to_policy_features = feature_utils.dataset_to_policy_features
 freeze_after_episode_end = env_utils.freeze_after_episode_end
+register_third_party_plugins = import_utils.register_third_party_plugins
+sample_noise = flow_matching.sample_noise
+sample_time_beta = flow_matching.sample_time_beta
+euler_integrate = flow_matching.euler_integrate
 
 
 # ----------------------------------------------------------------------------- merge

@@ -270,6 +270,50 @@ def test_a_finished_env_replays_its_last_step_until_a_new_rollout():
     assert env.step(np.zeros(1))[0][0] == 1 and Counter.steps == 3
 
 
+@covers("register_third_party_plugins")
+def test_plugin_discovery_registers_the_airflow_policy_type():
+    from lerobot.configs.policies import PreTrainedConfig
+
+    lr.register_third_party_plugins()   # make install installs plugins/lerobot_policy_airflow
+    assert PreTrainedConfig.get_choice_class("airflow").__name__ == "AirflowConfig"
+
+
+@covers("sample_noise")
+def test_flow_noise_is_standard_normal_float32():
+    import torch
+
+    torch.manual_seed(0)
+    x = lr.sample_noise((4000, 5), "cpu")
+    assert x.dtype == torch.float32 and tuple(x.shape) == (4000, 5)
+    assert abs(float(x.mean())) < 0.02 and abs(float(x.std()) - 1.0) < 0.02
+
+
+@covers("sample_time_beta")
+def test_flow_times_are_a_scaled_beta():
+    import torch
+
+    torch.manual_seed(0)
+    t = lr.sample_time_beta(20000, "cpu", alpha=1.5, beta=1.0, scale=0.999, offset=0.001)
+    assert t.dtype == torch.float32 and tuple(t.shape) == (20000,)
+    assert 0.001 <= float(t.min()) and float(t.max()) <= 1.0
+    assert abs(float(t.mean()) - (0.6 * 0.999 + 0.001)) < 0.01   # Beta(1.5, 1) has mean 1.5 / 2.5
+
+
+@covers("euler_integrate")
+def test_euler_integration_runs_from_noise_at_t1_to_t0():
+    import torch
+
+    noise = torch.ones(2, 3)
+    times = []
+
+    def velocity(x, t):   # dx/dt = 2: x(0) = x(1) - 2, whatever the step count
+        times.append(float(t[0]))
+        return torch.full_like(x, 2.0)
+
+    out = lr.euler_integrate(velocity, noise, 4)
+    assert torch.allclose(out, torch.full((2, 3), -1.0)) and times == [1.0, 0.75, 0.5, 0.25]
+
+
 def test_every_touch_point_has_a_behaviour_test():
     assert sorted(p.name for p in lr.TOUCH_POINTS) == sorted(COVERED)
 
@@ -317,14 +361,20 @@ def _private_names(files) -> set[str]:
 
 
 def _non_public_imports(path: Path, tree: ast.AST) -> list[str]:
-    """``from lerobot.<pkg>.<module> import name`` where ``name`` is not in ``lerobot.<pkg>.__all__``."""
+    """``from lerobot.<pkg>[.<sub>...].<module> import name`` where ``name`` is in the ``__all__`` of none of
+    the packages on the way (``lerobot.<pkg>``, ``lerobot.<pkg>.<sub>``, ...: e.g. ``lerobot.policies.rtc``
+    exports ``RTCConfig``)."""
     import importlib
 
     out = []
     for node in ast.walk(tree):
         if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("lerobot."):
-            package = importlib.import_module(".".join(node.module.split(".")[:2]))
-            public = set(getattr(package, "__all__", ()))
+            parts = node.module.split(".")
+            public = set()
+            for depth in range(2, len(parts) + 1):
+                module = importlib.import_module(".".join(parts[:depth]))
+                if hasattr(module, "__path__"):   # a package: its __all__ says what it exports
+                    public |= set(getattr(module, "__all__", ()))
             out += [f"{path.name}:{node.lineno} {node.module}.{a.name}" for a in node.names if a.name not in public]
     return out
 

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 from lerobot.configs import NormalizationMode, PreTrainedConfig
 from lerobot.optim import AdamWConfig
-from lerobot.policies.rtc.configuration_rtc import RTCConfig
+from lerobot.policies.rtc import RTCConfig
 
 GUIDANCE_MODES = ("payload", "tracking")
 SCHEDULES = ("constant", "linear")

@@ -22,12 +22,12 @@ from collections import deque
 
 import torch
 import torch.nn.functional as F  # noqa: N812
-from lerobot.policies.common.flow_matching import euler_integrate, sample_noise, sample_time_beta
 from lerobot.policies.pretrained import PreTrainedPolicy
-from lerobot.policies.rtc.modeling_rtc import RTCProcessor
+from lerobot.policies.rtc import RTCProcessor
 from lerobot.utils.constants import ACTION, OBS_STATE
 from torch import Tensor, nn
 
+from airvla_synth.export.lerobot_compat import euler_integrate, sample_noise, sample_time_beta
 from lerobot_policy_airflow.configuration_airflow import AirflowConfig
 from lerobot_policy_airflow.guidance import ChunkGuidance, payload_alpha
 
