@@ -265,13 +265,15 @@ def _errors_vs_truth(work: Path) -> tuple[int, np.ndarray, np.ndarray, dict, dic
 
 
 def test_ci_tiny_colmap_rotations(ci_tiny_colmap):
-    """ci_tiny's COLMAP rotations against the true poses: 0.53 deg mean / 1.31 deg max for seed 0 (0.50 /
-    1.21 for seed 1), the same on every run (one thread) and on the host and the generic CPU target. The
+    """ci_tiny's COLMAP rotations against the true poses: 0.48 deg mean / 1.58 deg max for seed 0 (0.47 / 1.58
+    under the generic CPU target; seeds 6 and 8: 0.46 / 1.41 and 0.43 / 1.50), the same on every run (one
+    thread). The max is at frames 5-6, where the ``look_at: objects`` heading turns ~30 deg per frame from the
+    gate to the table (looking at the room centre the loop turned less: 0.50-0.53 mean, 1.2-1.3 max). The
     0.5 deg max met by gate_left (slow test) is not met at 128 x 96 px: renders of the procedural splat are
     not view-consistent enough (depth-order popping of overlapping opaque surface discs); bench/colmap.py
     prints these errors. This bound keeps them from getting worse."""
     _n, _p, err_r, _tf, _truth = _errors_vs_truth(ci_tiny_colmap)
-    assert err_r.mean() < 0.6 and err_r.max() < 1.5, \
+    assert err_r.mean() < 0.55 and err_r.max() < 1.75, \
         f"rotation error mean {err_r.mean():.3f}, max {err_r.max():.3f} deg"
 
 
