@@ -39,7 +39,7 @@ scene_check:                # this splat (6000 Gaussians, 700 iterations at 96 x
   depth_tolerance_m: 0.25   # declared objects its median |depth error| is ~1-10 cm (behind the declared surface:
   max_offset_m: 0.15        # semi-transparent Gaussians), so the check here only catches gross errors (a gate 0.3 m
   max_size_m: 0.15          # or a table 0.3 m off: caught); the default 5 cm tolerance is for a splat trained in full
-  max_yaw_deg: 10.0         # (the procedural rooms: 6-13 mm). min_within_fraction is the default 0.6: seeds 0-4 (host
+  max_yaw_deg: 10.0         # (the procedural rooms: 6-13 mm). min_within_fraction is the default 0.6: seeds 0-5 (host
                             # CPU and NUMBA_CPU_NAME=generic), 6 and 8 (host): every object 79 % or more within;
                             # one gate bar below 0.6 once (seed 4, host: 59 %; bench/results/ci_tiny_seeds.json,
                             # docs/benchmarks.md)
