@@ -39,13 +39,13 @@ scene_check:                # this splat (6000 Gaussians, 700 iterations at 96 x
   depth_tolerance_m: 0.25   # declared objects its median |depth error| is ~1-10 cm (behind the declared surface:
   max_offset_m: 0.15        # semi-transparent Gaussians), so the check here only catches gross errors (a gate 0.3 m
   max_size_m: 0.15          # or a table 0.3 m off: caught); the default 5 cm tolerance is for a splat trained in full
-  max_yaw_deg: 10.0         # (the procedural rooms: 6-13 mm). min_within_fraction is the default 0.6: seeds 0-5 (host
-                            # CPU and NUMBA_CPU_NAME=generic), 6 and 8 (host): every object 79 % or more within;
-                            # one gate bar below 0.6 once (seed 4, host: 59 %; bench/results/ci_tiny_seeds.json,
-                            # docs/benchmarks.md)
+  max_yaw_deg: 10.0         # (the procedural rooms: 6-13 mm). min_within_fraction is the default 0.6: seeds 0-9 (host
+                            # CPU and NUMBA_CPU_NAME=generic): every object 75 % or more within; one gate bar
+                            # below 0.6 once (seed 4, host: 59 %); the floor fit failed 2 of 20 runs
+                            # (bench/results/ci_tiny_seeds.json, docs/benchmarks.md)
   floor_warn_deg: 8.0       # its floor has few opaque centres within 3 cm, so the RANSAC fit's tilt spreads with the
                             # sampling (0.2-6.7 deg over the runs above; 2 deg would pass or fail by luck); 8 still
-                            # catches a wrong up axis (90 deg). Its height failed one run (seed 1, generic: -0.054 m);
+                            # catches a wrong up axis (90 deg). Its height failed two runs (seeds 1, 7 generic: -0.054, +0.055 m);
                             # refits with other RANSAC seeds fail 12 % of the time (docs/benchmarks.md)
   min_fit_gain: 0.2         # its fits find spurious 10-15 % gains (the object, the bin); a table 0.3 m off gains 30 %
   fit_cap_m: 0.5
