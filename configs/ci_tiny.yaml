@@ -46,6 +46,6 @@ scene_check:                # this splat (6000 Gaussians, 700 iterations at 96 x
   floor_warn_deg: 8.0       # its floor has few opaque centres within 3 cm, so the RANSAC fit's tilt spreads with the
                             # sampling (0.2-6.7 deg over the runs above; 2 deg would pass or fail by luck); 8 still
                             # catches a wrong up axis (90 deg). Its height failed two runs (seeds 1 and 7, generic:
-                            # -0.054, +0.055 m); refits with other RANSAC seeds fail 12 % of the time (docs/benchmarks.md)
+                            # -0.054, +0.055 m); refits with other RANSAC seeds fail 12 % of the time (benchmarks.md)
   min_fit_gain: 0.2         # its fits find spurious 10-15 % gains (the object, the bin); a table 0.3 m off gains 30 %
   fit_cap_m: 0.5
