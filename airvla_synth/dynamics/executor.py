@@ -201,6 +201,12 @@ class RampFitExpert:
         position = np.asarray(position, dtype=float)
         tau = self.clock(position, self.reference, self._t)
         self._t += self.frame_dt
+        return self.fit(tau, position, yaw)
+
+    def fit(self, tau: float, position: np.ndarray, yaw: float) -> tuple[np.ndarray, float]:
+        """The command (position [3], yaw) whose ramp from ``position`` / ``yaw`` best fits the reference from
+        reference time ``tau`` (s) over the horizon (the class docstring's closed form)."""
+        position = np.asarray(position, dtype=float)
         x_ref, _ = self.reference.window(tau, self.samples, self.sample_dt)
         targets = x_ref[1:]
         ref_yaw = np.array([geo.yaw_from_quat(q) for q in targets[:, ATTITUDE]])

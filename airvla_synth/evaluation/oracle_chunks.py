@@ -2,7 +2,7 @@
 
 `OracleChunks` is a chunked policy (`evaluation.runtime.ChunkPolicy`): a call at frame t, from the pose then,
 returns ``chunk_size`` actions for frames t, t + 1, ... that a perfect learned policy would predict: frame k's
-setpoint is the oracle's least-squares ramp fit (`dynamics.executor.RampFitExpert`'s) to the planned reference
+setpoint is the oracle's least-squares ramp fit (`dynamics.executor.RampFitExpert.fit`) to the planned reference
 at the reference time tau + k / fps (tau from the MPC's resynchronised clock at frame t), from the pose the
 previous setpoint names
 (where the drone is planned to be by then; the pose now for k = 0), and its action names that setpoint from
@@ -17,10 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from airvla_synth import geometry as geo
 from airvla_synth.dynamics.config import MPCConfig
-from airvla_synth.dynamics.executor import ramp_fraction
-from airvla_synth.dynamics.reference import ReferenceClock
+from airvla_synth.dynamics.executor import RampFitExpert
 from airvla_synth.evaluation.runtime import Chunk
 from airvla_synth.randomize.trajectory_files import GRIPPER_COMMAND_OPEN
 from airvla_synth.sim.config import SimConfig
@@ -44,35 +42,27 @@ class OracleChunks:
 
     def __init__(self, fps: int, mpc: MPCConfig, sim: SimConfig, horizon_s: float, chunk_size: int = CHUNK_SIZE,
                  n_action_steps: int = N_ACTION_STEPS):
+        self.fps, self.mpc, self.coast_s, self.horizon_s = int(fps), mpc, float(sim.setpoint_coast_s), float(horizon_s)
         self.frame_dt = 1.0 / fps
-        self.sample_dt = float(mpc.dt)
-        self.samples = max(1, int(round(horizon_s / self.sample_dt)))
-        self.gain = ramp_fraction(self.sample_dt * np.arange(1, self.samples + 1), self.frame_dt, sim.setpoint_coast_s)
-        self.clock = ReferenceClock.from_config(mpc)
         self.chunk_size = int(chunk_size)
         self.n_action_steps = int(n_action_steps)
         self.rtc_execution_horizon = self.n_action_steps
         self.ensemble_coeff = None
-        self._reference = None
+        self._expert: RampFitExpert | None = None
 
     def reset(self, env: AirvlaEnv) -> None:
-        self._reference = env.planned_reference()
-        self.clock.reset()
+        self._expert = RampFitExpert(env.planned_reference(), self.fps, self.mpc, self.coast_s, self.horizon_s)
 
     def _fit(self, tau: float, position: np.ndarray, yaw: float) -> Setpoint:
         """The setpoint whose ramp from (``position``, ``yaw``) best fits the reference from time ``tau``."""
-        x_ref, _ = self._reference.window(tau, self.samples, self.sample_dt)
-        targets = x_ref[1:]
-        ref_yaw = np.array([geo.yaw_from_quat(q) for q in targets[:, 6:10]])
-        g = self.gain
-        step = (g[:, None] * (targets[:, :3] - position)).sum(axis=0) / float(g @ g)
-        yaw_step = float(g @ geo.wrap_angle(ref_yaw - yaw)) / float(g @ g)
-        return Setpoint(position + step, yaw + yaw_step, GRIPPER_COMMAND_OPEN)
+        target, target_yaw = self._expert.fit(tau, position, yaw)
+        return Setpoint(target, target_yaw, GRIPPER_COMMAND_OPEN)
 
     def chunk(self, observation: dict[str, Any], env: AirvlaEnv, **rtc: Any) -> Chunk:
         pose = env.pose()
         now = env.current_setpoint()
-        tau = self.clock(now.position, self._reference, float(env.frame_states().t[0]))  # the episode's time
+        # the reference time at the episode time of this frame
+        tau = self._expert.clock(now.position, self._expert.reference, float(env.frame_states().t[0]))
         actions = []
         position, yaw = now.position.copy(), now.yaw
         for k in range(self.chunk_size):
