@@ -148,6 +148,32 @@ def test_measured_latency_is_the_calls_wall_time(env):
 
 
 # ----------------------------------------------------------------------------- the dataset's codec
+def test_oracle_chunks_first_action_is_the_oracles_own_at_every_frame(env):
+    """``policy=oracle_chunks`` asked every frame answers, for that frame, exactly what ``policy=oracle`` does
+    (the same expert fit from the same pose and reference time); the rest of its chunk continues the fit from
+    the setpoints it names."""
+    from airvla_synth.evaluation.oracle_chunks import OracleChunks
+    from airvla_synth.evaluation.policies import OraclePolicy
+
+    cfg = env.config
+    args = (cfg.fps, cfg.dynamics.mpc, cfg.sim, cfg.evaluate.oracle_horizon_s)
+    chunks, oracle = OracleChunks(*args), OraclePolicy(*args)
+    obs, _ = env.reset(seed=1_000_000)
+    chunks.reset(env)
+    oracle.reset(env)
+    moved = 0.0
+    for _ in range(30):
+        chunk = chunks.chunk(obs, env).actions
+        action = oracle.act(obs, env)
+        np.testing.assert_array_equal(chunk[0], action)
+        assert chunk.shape == (chunks.chunk_size, action.shape[0])
+        moved = max(moved, float(np.abs(chunk[1:, :3]).max()))
+        obs, _, terminated, truncated, _ = env.step(action)
+        assert not (terminated or truncated)
+    assert moved > 1e-3   # later chunk steps go on along the course (not a copy of the first)
+    env.reset(seed=1_000_000)
+
+
 def test_an_observation_through_the_codec_is_what_the_exports_encoder_makes_of_it(room_assets, tmp_path):
     """A rendered frame round-tripped by `FrameCodec` is bit for bit the frame of the export's own one-frame video
     of it (`export.video.encode_frames`, the same settings, decoded by PyAV), and differs from the render about as
