@@ -88,14 +88,30 @@ def atomic_save_npz(path: str | Path, **arrays: np.ndarray) -> Path:
     return atomic_write_bytes(path, buf.getvalue())
 
 
+def _owner_alive(path: Path) -> bool:
+    """Whether the process whose pid ends ``path``'s name (``...-<pid>``) still runs on this machine."""
+    try:
+        pid = int(path.name.rsplit("-", 1)[1])
+    except (IndexError, ValueError):
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:   # it exists, owned by someone else
+        return True
+    return True
+
+
 def clean_partials(folder: str | Path) -> None:
     """Remove the hidden partial / old siblings (``.<name>.partial-<pid>``, ``.<name>.old-<pid>``)
-    that killed processes left in ``folder``."""
+    that killed processes left in ``folder``; those of a process that still runs (another command
+    writing into the same folder now, e.g. two evaluations of one work folder) are left alone."""
     folder = Path(folder)
     if not folder.is_dir():
         return
     for p in folder.glob(".*"):
-        if ".partial-" in p.name or ".old-" in p.name:
+        if (".partial-" in p.name or ".old-" in p.name) and not _owner_alive(p):
             shutil.rmtree(p, ignore_errors=True) if p.is_dir() else p.unlink(missing_ok=True)
 
 
