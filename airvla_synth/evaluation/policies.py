@@ -154,10 +154,6 @@ class ReplayPolicy:
             self._hold = Setpoint(now.position.copy(), now.yaw, now.gripper_command)
         return env.action_for(self._hold)
 
-    def flown_path(self, attempt: int) -> np.ndarray:
-        """The recorded flight's positions [T, 3] at the control instants (world m)."""
-        return self._paths[attempt]
-
     def episode_fields(self, attempt: int, path: np.ndarray) -> dict:
         """``replay_gap_m``: the largest distance (m) between the replayed ``path`` [n, 3] and the flown one over
         the control instants both have; ``replayed_steps``: how many that is."""
