@@ -355,6 +355,18 @@ def aggregate_in_one_pass(sources: list[Path], out: Path, repo_id: str, data_fil
         table["meta/episodes/chunk_index"], table["meta/episodes/file_index"] = f.chunk_file
         table.to_parquet(destination(DEFAULT_EPISODES_PATH, f.chunk_file))
     lr.finalize_aggregation(dst, all_meta)
+    stats_in_feature_order(out)
+
+
+def stats_in_feature_order(root: Path) -> None:
+    """Rewrite ``root/meta/stats.json`` with its features in ``meta/info.json``'s order. LeRobot's aggregation
+    collects the features in a set, so their order (and the file's bytes) changed with Python's string hashing
+    from one process to the next: the same sources merged twice gave different files."""
+    path = root / "meta" / "stats.json"
+    stats = json.loads(path.read_text())
+    order = list(json.loads((root / "meta" / "info.json").read_text())["features"])
+    keys = [k for k in order if k in stats] + sorted(k for k in stats if k not in order)
+    path.write_text(json.dumps({k: stats[k] for k in keys}, indent=4, ensure_ascii=False))
 
 
 def _chunk_files(episodes, prefix: str) -> list[ChunkFile]:

@@ -7,7 +7,10 @@ the shards (a stream copy: pixel-exact); `FilePacker`'s rotation rule."""
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import subprocess
+import sys
 
 import av
 import numpy as np
@@ -99,6 +102,23 @@ def test_one_pass_merges_a_merged_multi_file_dataset_like_lerobot(shards, tmp_pa
                        aggr_root=tmp_path / "lerobot")
     aggregate_in_one_pass(sources, tmp_path / "one_pass", "test/merged")
     _assert_same_dataset(tmp_path / "lerobot", tmp_path / "one_pass")
+
+
+def test_the_same_merge_writes_the_same_bytes_in_any_process(shards, tmp_path):
+    # LeRobot's stats aggregation orders features by a set: without `stats_in_feature_order` the two processes'
+    # string hashing (PYTHONHASHSEED) gave stats.json files that differ (a cached step downstream saw a change)
+    _, paths, _ = shards
+    code = ("import sys; from pathlib import Path; from airvla_synth.export.merge import aggregate_in_one_pass; "
+            "aggregate_in_one_pass([Path(p) for p in sys.argv[2:]], Path(sys.argv[1]), 'test/merged')")
+    for seed in ("1", "2"):
+        env = {**os.environ, "PYTHONHASHSEED": seed}
+        subprocess.run([sys.executable, "-c", code, str(tmp_path / seed), *map(str, paths[:2])], env=env, check=True)
+    files = sorted(p.relative_to(tmp_path / "1") for p in (tmp_path / "1").rglob("*") if p.is_file())
+    assert files and files == sorted(p.relative_to(tmp_path / "2") for p in (tmp_path / "2").rglob("*") if p.is_file())
+    differ = [str(f) for f in files if (tmp_path / "1" / f).read_bytes() != (tmp_path / "2" / f).read_bytes()]
+    assert differ == []
+    stats = json.loads((tmp_path / "1" / "meta" / "stats.json").read_text())
+    assert list(stats)[:3] == list(json.loads((tmp_path / "1" / "meta" / "info.json").read_text())["features"])[:3]
 
 
 def test_merged_dataset_loads_with_lerobot_and_holds_the_shards_frames(shards, tmp_path):
