@@ -2,7 +2,8 @@
 
 `wilson_interval(k, n)` is the score interval of a binomial proportion (Wilson 1927): it stays inside
 [0, 1] and is not degenerate at 0 / n or n / n, where the normal interval is. `mean_interval(values)` is
-the Student-t interval of a mean. `summarize(records)` gives the top-level numbers of ``eval.json`` from
+the Student-t interval of a mean. `paired_comparison(a, b)` is the exact McNemar test of two policies flown
+from the same starts. `summarize(records)` gives the top-level numbers of ``eval.json`` from
 its per-episode records (`rollout.EpisodeResult.record`).
 """
 
@@ -41,6 +42,30 @@ def mean_interval(values, confidence: float = CONFIDENCE) -> tuple[float, float,
         return mean, math.nan, math.nan
     half = float(stats.t.ppf(0.5 + 0.5 * confidence, v.size - 1) * v.std(ddof=1) / math.sqrt(v.size))
     return mean, mean - half, mean + half
+
+
+def mcnemar_exact_p(only_a: int, only_b: int) -> float:
+    """Two-sided p-value of the exact McNemar test: of the ``only_a + only_b`` discordant pairs (starts where one
+    policy succeeded and the other did not), the chance under "both equally good" (each discordant pair
+    Binomial(1/2)) of a split at least as uneven as the one seen; 1.0 without discordant pairs."""
+    n = only_a + only_b
+    if n == 0:
+        return 1.0
+    return float(stats.binomtest(min(only_a, only_b), n, 0.5, alternative="two-sided").pvalue)
+
+
+def paired_comparison(a: dict, b: dict) -> dict:
+    """Policy A against policy B on the starts both flew: ``a`` and ``b`` map a start key (e.g. (scene, attempt))
+    to success (bool). Returns ``n`` (shared starts), ``both``, ``only_a``, ``only_b``, ``neither`` and
+    ``mcnemar_p`` (`mcnemar_exact_p`); ValueError when they share no start."""
+    shared = sorted(set(a) & set(b))
+    if not shared:
+        raise ValueError("the two evaluations share no start: a paired comparison needs the same starts")
+    both = sum(bool(a[k]) and bool(b[k]) for k in shared)
+    only_a = sum(bool(a[k]) and not bool(b[k]) for k in shared)
+    only_b = sum(bool(b[k]) and not bool(a[k]) for k in shared)
+    return {"n": len(shared), "both": both, "only_a": only_a, "only_b": only_b,
+            "neither": len(shared) - both - only_a - only_b, "mcnemar_p": mcnemar_exact_p(only_a, only_b)}
 
 
 def finite_or_none(value: float) -> float | None:

@@ -7,6 +7,7 @@ the keys, and the Wilson interval matches its published values."""
 from __future__ import annotations
 
 import json
+import math
 import shutil
 
 import numpy as np
@@ -17,7 +18,7 @@ from airvla_synth.errors import InputError
 from airvla_synth.evaluation.load import load_policy
 from airvla_synth.evaluation.policies import HoverPolicy, OraclePolicy
 from airvla_synth.evaluation.rollout import evaluation_starts, fly_episode
-from airvla_synth.evaluation.summary import mean_interval, summarize, wilson_interval
+from airvla_synth.evaluation.summary import mean_interval, paired_comparison, summarize, wilson_interval
 from airvla_synth.export.lerobot import open_dataset, read_synthesis_table
 from airvla_synth.export.schema import dataset_schema
 from airvla_synth.randomize.attempt import fly_attempt
@@ -243,6 +244,23 @@ def test_wilson_interval_matches_published_values():
     assert wilson_interval(20, 20) == pytest.approx((0.8389, 1.0), abs=1e-4)
     mean, lo, hi = mean_interval([1.0, 2.0, 3.0, 4.0])  # t(0.975, 3) = 3.1824, sd = 1.2910
     assert mean == 2.5 and (lo, hi) == pytest.approx((2.5 - 2.0542, 2.5 + 2.0542), abs=1e-4)
+
+
+def test_paired_comparison_is_the_exact_mcnemar_test():
+    # 10 discordant starts split 9 : 1 -> 2 * (C(10,0) + C(10,1)) / 2^10 = 22 / 1024 (counted by hand, not scipy)
+    a = {("gate_left", k): k < 12 for k in range(20)}                # succeeds on 0..11
+    b = {("gate_left", k): 2 <= k < 3 or k >= 11 for k in range(20)}  # on 2, 11..19
+    out = paired_comparison(a, b)
+    assert (out["n"], out["both"], out["only_a"], out["only_b"], out["neither"]) == (20, 2, 10, 8, 0)
+    a9 = {k: k < 9 or k == 9 for k in range(12)}                      # 0..9
+    b9 = {k: k == 9 or k == 10 for k in range(12)}                    # 9, 10
+    nine_one = paired_comparison(a9, b9)
+    assert (nine_one["only_a"], nine_one["only_b"]) == (9, 1)
+    assert nine_one["mcnemar_p"] == pytest.approx(2 * (math.comb(10, 0) + math.comb(10, 1)) / 2 ** 10, rel=1e-9)
+    assert paired_comparison(a9, a9)["mcnemar_p"] == 1.0              # no discordant pair
+    assert out["mcnemar_p"] == pytest.approx(1 - math.comb(18, 9) / 2 ** 18)  # 10 : 8 of 18: 2 P(X <= 8)
+    with pytest.raises(ValueError, match="share no start"):
+        paired_comparison({1: True}, {2: True})
 
 
 # ----------------------------------------------------------------------------- LeRobot checkpoints
