@@ -1,37 +1,45 @@
-"""The paper's data experiment in simulation: does training on recovery data beat nominal-only data closed loop?
+"""The paper's data experiment in closed loop: does a policy trained on demos + synthetic recovery data fly the
+gate better than one trained on the demos alone?
 
-    .venv/bin/python bench/closed_loop.py [--out outputs/bench_closed_loop] [--episodes 30] [--steps 1500]
-        [--eval-episodes 30] [--resolution 64] [--workers 2] [--smoke] [key=value ...]
+    .venv/bin/python bench/closed_loop.py [--preset full|verify|smoke] [--seed S] [--out DIR] [--json FILE]
+        [--policies airflow,act] [--steps N] [--eval-starts N] [key=value ...]
 
-On ``--scene`` (gate_left) at ``--resolution`` px, two datasets of ``--episodes`` accepted episodes each:
+Arms (one training set and one policy per arm over both gate scenes, as the paper trains one policy on both gate
+positions):
 
-- (a) ``nominal``: unperturbed starts only (``randomize.x0_* = 0``, no recovery waypoints, no disturbances:
-  ``NOMINAL_OVERRIDES``); the gate crossing point, the after-gate point and the goal height are still drawn;
-- (b) ``full``: the defaults (perturbed starts, recovery waypoints with ``randomize.recovery_prob``, plant
-  and disturbance draws).
+- ``demos``: what a pilot flies: ``--demos`` episodes per scene from the nominal start, no recovery waypoints,
+  no disturbances (`NOMINAL_OVERRIDES`; the gate crossing point, after-gate point and goal height are drawn);
+- ``demos+synthetic``: the demos plus ``--synthetic`` episodes per scene of the randomized recovery data (the
+  defaults: perturbed starts, recovery waypoints, plant and disturbance draws), merged by ``airvla-synth merge``;
+- the learning curve: ``demos`` + the first N synthetic episodes per scene for each N of ``--curve``.
 
-The same LeRobot policy (``--policy-type act`` without pretrained weights, ``--policy-args``; by default the
-small ACT the team timed at 0.87 s per step at 64 px, batch 8, 2 cores) is trained on each with
-``lerobot-train`` for ``--steps`` steps, then both are flown by ``airvla-synth evaluate`` on the same
-``--eval-episodes`` held-out starts of the full config (perturbed starts, disturbances on; attempts from
-``evaluate.first_attempt``), with the oracle and hover bounds on those starts for scale. Printed: a table of
-success, gate passage, collisions (rates with Wilson 95 % intervals) and the mean minimum frame clearance
-(t interval) per policy, and the wall time of each part; written: ``<out>/closed_loop.json`` and
-``closed_loop.png``. Extra ``key=value`` arguments go to every ``airvla-synth`` call (both datasets and
-the evaluations). ``--smoke``: 2 episodes, 2 steps, 2 evaluation starts, 2 s episodes, to check the chain.
+Each arm is trained by ``lerobot-train`` with the same policy, steps, batch size and seeds (``--train-seeds``), and
+flown by ``airvla-synth evaluate scenes=gate_left,gate_right`` on the same ``--eval-starts`` held-out disturbed
+starts per scene (attempts from ``evaluate.first_attempt``), at ``--latency`` s inference latency, the dataset's
+codec on the observations, each policy in its execution mode (`EXECUTION`: airflow with RTC). The oracle and
+hover bounds are flown on the same starts.
 
-Not in CI. Sizing on 2 cores (measured by a ``--smoke`` run on a loaded machine): data ~100 accepted gate_left
-episodes per hour per arm with 2 workers (~120 frames each); training ~0.9-1.5 s per step (64 px, batch 8,
-the small ACT) plus ~40 s start-up; evaluation ~0.19 s per frame for a checkpoint (three renders + the
-policy), up to ``--max-episode-s`` x 10 frames per start (~80 for a success), ~25 s start-up per call. The
-defaults (30 episodes, 1500 steps, 30 starts) come to ~1.5-2 h. Measured (quiet, after the faster renderer):
-``--episodes 20 --steps 400 --eval-episodes 10`` took 13.6 min: data 53 + 57 s, training 250 + 211 s,
-evaluation 11 / 23 / 78 / 79 s (oracle, hover, nominal, full).
+Every part is a cached step, so rerunning the same command goes on where it stopped: the data are the product's
+own resumable runs (``airvla-synth train-set``), a merged set is rebuilt only when a source's digest changed, a
+training resumes from its last checkpoint (``lerobot-train --resume``) and restarts when its data or command
+changed, an evaluation is skipped by the product when nothing it depends on changed. Progress is printed while a
+step runs (the training step, the evaluation's episodes).
+
+Printed: per arm and policy the success pooled over scenes (Wilson 95 %), the spread over training seeds, gate
+passage, hover given gate, collisions; the exact McNemar test of ``demos+synthetic`` against ``demos`` on the
+same starts; the outcome taxonomy. Written: ``<out>/closed_loop.json`` (and ``--json``), ``closed_loop.png``,
+``learning_curve.png`` and each evaluation's ``paths.png`` under ``<out>/figures/``.
+
+Presets (`PRESETS`): ``full`` the experiment a reviewer reads (hours on 2 cores); ``verify`` a reduced rerun
+(one training seed ``--seed``, fewer steps and starts, <= 35 min on 2 cores) writing the same JSON keys;
+``smoke`` a seconds-long check of the chain. Options given explicitly override the preset's values.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import hashlib
 import json
 import os
 import platform
@@ -46,20 +54,56 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 import numpy as np  # noqa: E402
 
+from airvla_synth.evaluation.summary import paired_comparison, summarize  # noqa: E402
 from airvla_synth.figures import save_figure, subplots  # noqa: E402
+from airvla_synth.sim.outcome import OUTCOMES  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-NOMINAL_OVERRIDES = ["randomize.x0_position=[0,0,0]", "randomize.x0_velocity=[0,0,0]", "randomize.x0_yaw_deg=0",
-                     "randomize.x0_tilt_deg=0", "randomize.recovery_prob=0", "disturbances.enabled=false"]
-"""Config overrides of arm (a): the nominal start, no recovery waypoint, a nominal plant with no disturbances."""
-SMALL_ACT = ["--policy.dim_model=128", "--policy.dim_feedforward=512", "--policy.n_heads=4",
+SCENES = ("gate_left", "gate_right")
+NOMINAL_OVERRIDES = ("randomize.x0_position=[0,0,0]", "randomize.x0_velocity=[0,0,0]", "randomize.x0_yaw_deg=0",
+                     "randomize.x0_tilt_deg=0", "randomize.recovery_prob=0", "disturbances.enabled=false")
+"""Config overrides of the demos: the nominal start, no recovery waypoint, a nominal plant with no disturbances."""
+DEMO_SEED, SYNTHETIC_SEED = 0, 1
+"""Run seeds of the demos and of the synthetic data (different attempts of the randomizer)."""
+SMALL_ACT = ("--policy.dim_model=128", "--policy.dim_feedforward=512", "--policy.n_heads=4",
              "--policy.n_encoder_layers=2", "--policy.n_decoder_layers=1", "--policy.chunk_size=20",
-             "--policy.n_action_steps=10", "--policy.use_vae=false"]
-"""The ACT the team timed at 0.87 s per step (64 px, batch 8, 2 cores; the default ACT: 1.8 s)."""
-SHARED_STAGES = ("procedural", "splat", "gripper_library")
-"""Stage folders of arm (b) that arm (a) reuses (their inputs do not include what the arms change)."""
-ROWS = ("oracle", "hover", "nominal", "full")
-METRICS = (("success_rate", "success"), ("gate_passed_rate", "gate passed"), ("collision_rate", "collisions"))
+             "--policy.n_action_steps=10", "--policy.use_vae=false", "--policy.pretrained_backbone_weights=null")
+POLICY_ARGS = {"airflow": (), "act": SMALL_ACT}
+"""``lerobot-train --policy.*`` flags per policy type (airflow: the plugin's defaults; act: a small ACT)."""
+EXECUTION = {"airflow": "rtc", "act": "async"}
+"""Execution mode of each policy type in the evaluation (`evaluation.runtime`)."""
+ARM_A, ARM_B = "demos", "demos+synthetic"
+
+
+def slug(arm: str) -> str:
+    """An arm's name as a folder or evaluation name (letters, digits, '_', '-', '.')."""
+    return arm.replace("+", "_")
+
+
+@dataclasses.dataclass(frozen=True)
+class Preset:
+    """The sizes of one experiment (per scene where it says so)."""
+
+    demos: int                      # demo episodes per scene
+    synthetic: int                  # synthetic episodes per scene in arm (b)
+    curve: tuple[int, ...]          # synthetic episodes per scene of the learning curve's extra points
+    policies: tuple[str, ...]
+    train_seeds: tuple[int, ...]
+    steps: int                      # lerobot-train steps per policy
+    batch_size: int
+    eval_starts: int                # held-out starts per scene
+    max_episode_s: float            # evaluation timeout, s
+    save_freq: int                  # checkpoint every this many steps (what a resume goes on from)
+
+
+PRESETS = {
+    "full": Preset(demos=20, synthetic=200, curve=(50,), policies=("airflow", "act"), train_seeds=(1, 2),
+                   steps=6000, batch_size=16, eval_starts=50, max_episode_s=20.0, save_freq=1000),
+    "verify": Preset(demos=20, synthetic=100, curve=(), policies=("airflow",), train_seeds=(1,), steps=2000,
+                     batch_size=16, eval_starts=10, max_episode_s=20.0, save_freq=500),
+    "smoke": Preset(demos=2, synthetic=2, curve=(), policies=("airflow",), train_seeds=(1,), steps=2, batch_size=2,
+                    eval_starts=1, max_episode_s=2.0, save_freq=1),
+}
 
 
 def cli(*args: str) -> list[str]:
@@ -70,159 +114,366 @@ def script(name: str) -> str:
     return str(Path(sys.executable).with_name(name))
 
 
-def timed(label: str, command: list[str], log: Path, env: dict, times: dict) -> None:
-    """Run ``command`` (its output to ``log``), record its wall time under ``label``; exit on failure."""
-    print(f"[{label}] {' '.join(command)}", flush=True)
-    start = time.perf_counter()
-    with open(log, "w") as fh:
-        rc = subprocess.run(command, stdout=fh, stderr=subprocess.STDOUT, env=env, cwd=REPO).returncode
-    times[label] = round(time.perf_counter() - start, 1)
-    print(f"[{label}] {times[label]:.1f} s (log {log})", flush=True)
-    if rc != 0:
-        print(open(log).read()[-4000:], file=sys.stderr)
-        raise SystemExit(f"{label} failed with exit status {rc}")
+class Steps:
+    """Runs the experiment's commands (output to a log per step, progress printed), records wall times."""
+
+    def __init__(self, out: Path, env: dict):
+        self.logs = out / "logs"
+        self.logs.mkdir(parents=True, exist_ok=True)
+        self.env = env
+        self.times: dict[str, float] = {}
+
+    def run(self, label: str, command: list[str], env: dict | None = None, progress=None) -> None:
+        """Run ``command`` to ``logs/<label>.log``; every 30 s print ``progress(log text)`` when given; exit on
+        failure with the log's tail."""
+        log = self.logs / (label.replace(" ", "_").replace("/", "_").replace("+", "_") + ".log")
+        print(f"[{label}] {' '.join(command)}", flush=True)
+        start = time.perf_counter()
+        with open(log, "w") as fh:
+            proc = subprocess.Popen(command, stdout=fh, stderr=subprocess.STDOUT, env=env or self.env, cwd=REPO)
+            while True:
+                try:
+                    rc = proc.wait(timeout=30)
+                    break
+                except subprocess.TimeoutExpired:
+                    if progress is not None:
+                        note = progress(log.read_text(errors="replace"))
+                        if note:
+                            print(f"[{label}] {time.perf_counter() - start:.0f} s: {note}", flush=True)
+        elapsed = round(time.perf_counter() - start, 1)
+        self.times[label] = round(self.times.get(label, 0.0) + elapsed, 1)
+        print(f"[{label}] {elapsed:.1f} s (log {log})", flush=True)
+        if rc != 0:
+            print(log.read_text(errors="replace")[-4000:], file=sys.stderr)
+            raise SystemExit(f"{label} failed with exit status {rc}")
 
 
-def interval(lo, hi) -> str:
-    return "n/a" if lo is None or hi is None else f"[{lo:.2f}, {hi:.2f}]"
+def last_match(marker: str):
+    """A progress reader: the last line of the log containing ``marker`` (tqdm's carriage returns split too)."""
+    def read(text: str) -> str | None:
+        lines = [s.strip() for s in text.replace("\r", "\n").splitlines() if marker in s]
+        return lines[-1][-160:] if lines else None
+    return read
 
 
-def table(results: dict[str, dict]) -> str:
-    head = f"{'policy':<9} {'n':>3}  " + "  ".join(f"{name:<20}" for _, name in METRICS) + "  mean clearance (m)"
+def dataset_digest(root: Path) -> str:
+    """SHA-1 over the relative paths and bytes of every file of a LeRobot dataset folder."""
+    h = hashlib.sha1()
+    for path in sorted(p for p in root.rglob("*") if p.is_file()):
+        h.update(str(path.relative_to(root)).encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def make_data(steps: Steps, out: Path, name: str, episodes: int, seed: int, extra: tuple[str, ...],
+              overrides: list[str], resolution: int, workers: str) -> Path:
+    """``airvla-synth train-set`` of both scenes into ``<out>/data/<name>`` (the product resumes and skips what is
+    done); returns its merged dataset."""
+    work = out / "data" / name
+    steps.run(f"data {name}", cli("train-set", "--scenes", ",".join(SCENES), f"episodes={episodes}",
+                                  f"resolution={resolution}", f"seed={seed}", *extra, *overrides,
+                                  f"work_dir={work}", "--workers", workers),
+              progress=last_match("episodes:"))
+    return work / "dataset"
+
+
+def merged_set(steps: Steps, out: Path, name: str, sources: list[Path]) -> Path:
+    """``airvla-synth merge`` of ``sources`` into ``<out>/sets/<name>``; rebuilt only when a source changed."""
+    target = out / "sets" / slug(name)
+    stamp = target.with_name(slug(name) + ".sources.json")
+    wanted = {str(s): dataset_digest(s) for s in sources}
+    if target.is_dir() and stamp.is_file() and json.loads(stamp.read_text()) == wanted:
+        print(f"[merge {name}] unchanged, skipped", flush=True)
+        return target
+    target.parent.mkdir(parents=True, exist_ok=True)
+    steps.run(f"merge {name}", cli("merge", *map(str, sources), "-o", str(target), "--force"))
+    stamp.write_text(json.dumps(wanted, indent=1) + "\n")
+    return target
+
+
+def checkpoint_step(train_dir: Path) -> int:
+    """The step of ``<train_dir>/checkpoints/last`` (0 when there is none)."""
+    state = train_dir / "checkpoints" / "last" / "training_state" / "training_step.json"
+    return int(json.loads(state.read_text())["step"]) if state.is_file() else 0
+
+
+def train(steps: Steps, out: Path, arm: str, policy: str, seed: int, dataset: Path, preset: Preset,
+          threads: int) -> Path:
+    """``lerobot-train`` of ``policy`` on ``dataset`` into ``<out>/train/<arm>/<policy>_s<seed>``: skipped when done,
+    resumed from the last checkpoint when interrupted, restarted when the dataset or the command changed."""
+    train_dir = out / "train" / slug(arm) / f"{policy}_s{seed}"
+    command = [script("lerobot-train"), "--dataset.repo_id=airvla_synth/synthetic", f"--dataset.root={dataset}",
+               "--dataset.video_backend=pyav", f"--policy.type={policy}", "--policy.device=cpu",
+               "--policy.push_to_hub=false", *POLICY_ARGS[policy], f"--output_dir={train_dir}",
+               f"--steps={preset.steps}", f"--batch_size={preset.batch_size}", "--num_workers=1",
+               f"--save_freq={preset.save_freq}", f"--log_freq={max(1, min(100, preset.steps // 20))}",
+               "--wandb.enable=false", f"--seed={seed}"]
+    stamp = train_dir.with_name(train_dir.name + ".inputs.json")
+    # the step count is not an input: more steps go on from the last checkpoint
+    wanted = {"dataset": dataset_digest(dataset), "command": [c for c in command if not c.startswith("--steps=")]}
+    done = checkpoint_step(train_dir)
+    label = f"train {arm} {policy} s{seed}"
+    if not (stamp.is_file() and json.loads(stamp.read_text()) == wanted) or done > preset.steps:
+        if train_dir.exists():
+            print(f"[{label}] its data or command changed, or it ran past {preset.steps} steps: training again",
+                  flush=True)
+            shutil.rmtree(train_dir)
+        done = 0
+    if done == preset.steps:
+        print(f"[{label}] done ({done} steps), skipped", flush=True)
+        return train_dir
+    if done > 0:
+        config = train_dir / "checkpoints" / "last" / "pretrained_model" / "train_config.json"
+        run = [script("lerobot-train"), f"--config_path={config}", "--resume=true", f"--steps={preset.steps}"]
+        print(f"[{label}] resuming at step {done}", flush=True)
+    else:
+        run = command
+    train_dir.parent.mkdir(parents=True, exist_ok=True)
+    stamp.write_text(json.dumps(wanted, indent=1) + "\n")
+    env = {**steps.env, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
+    steps.run(label, run, env=env, progress=last_match("step:"))
+    return train_dir
+
+
+def evaluate(steps: Steps, out: Path, name: str, policy: str, execution: str | None, args, preset: Preset) -> dict:
+    """``airvla-synth evaluate scenes=gate_left,gate_right`` in the synthetic run's scene folders (the product skips
+    it when nothing it depends on changed); returns its pooled ``eval.json``."""
+    work = out / "data" / "synthetic"
+    command = cli("evaluate", f"scenes={','.join(SCENES)}", f"work_dir={work}", f"policy={policy}", f"name={name}",
+                  f"episodes={preset.eval_starts}", f"resolution={args.resolution}", f"seed={SYNTHETIC_SEED}",
+                  f"sim.max_episode_s={preset.max_episode_s}", "evaluate.video=false",
+                  f"evaluate.latency_s={args.latency}", "evaluate.observation_codec=dataset",
+                  *([f"evaluate.execution={execution}"] if execution else []), *args.overrides)
+    steps.run(f"evaluate {name}", command, progress=last_match("evaluate "))
+    return json.loads((work / "eval" / name / "eval.json").read_text())
+
+
+def starts_of(doc: dict) -> dict:
+    """(scene, attempt) -> success of an evaluation's episodes."""
+    return {(e["scene"], e["attempt"]): bool(e["success"]) for e in doc["episodes"]}
+
+
+def arm_summary(docs: dict[int, dict]) -> dict:
+    """One arm and policy over its training seeds: the pooled numbers (`summarize` over every seed's episodes),
+    per seed success and the spread, per scene success."""
+    records = [{**e, "train_seed": s} for s, d in docs.items() for e in d["episodes"]]
+    pooled = summarize(records)
+    per_seed = {str(s): {"success_rate": d["success_rate"], "successes": d["success_count"],
+                         "n": d["episodes_flown"]} for s, d in docs.items()}
+    rates = [v["success_rate"] for v in per_seed.values()]
+    scenes = {}
+    for scene in SCENES:
+        rows = [r for r in records if r["scene"] == scene]
+        if rows:
+            k = sum(r["success"] for r in rows)
+            scenes[scene] = {"success_rate": k / len(rows), "successes": k, "n": len(rows),
+                             "success_rate_ci95": summarize(rows)["success_rate_ci95"]}
+    return {"success_rate": pooled["success_rate"], "success_rate_ci95": pooled["success_rate_ci95"],
+            "successes": pooled["success_count"], "n": len(records), "seeds": per_seed,
+            "seed_spread": [min(rates), max(rates)], "scenes": scenes,
+            **{k: pooled[k] for k in ("gate_passed_rate", "gate_passed_rate_ci95", "hover_given_gate_rate",
+                                      "hover_given_gate_rate_ci95", "collision_rate", "collision_rate_ci95",
+                                      "outcomes", "reasons", "mean_min_frame_clearance_m")}}
+
+
+def paired(docs_a: dict[int, dict], docs_b: dict[int, dict]) -> dict:
+    """``demos+synthetic`` (B) against ``demos`` (A), per training seed and pooled over the seeds (a pair is one
+    start of one seed): `paired_comparison` (exact McNemar)."""
+    per_seed = {str(s): paired_comparison(starts_of(docs_b[s]), starts_of(docs_a[s])) for s in docs_a if s in docs_b}
+    pooled_b = {(s, *k): v for s in docs_b for k, v in starts_of(docs_b[s]).items()}
+    pooled_a = {(s, *k): v for s in docs_a for k, v in starts_of(docs_a[s]).items()}
+    return {**paired_comparison(pooled_b, pooled_a), "per_seed": per_seed,
+            "reading": "only_a: starts demos+synthetic flew and demos did not; only_b: the reverse"}
+
+
+def fmt_rate(doc: dict, key: str = "success_rate") -> str:
+    v, (lo, hi) = doc[key], doc[key + "_ci95"]
+    return "n/a" if v is None else f"{v:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
+def table(arms: dict, bounds: dict) -> str:
+    head = (f"{'arm':<22} {'policy':<8} {'n':>4}  {'success (95 %)':<20} {'seed spread':<12} {'gate passed':<20} "
+            f"{'hover | gate':<20} {'collisions':<20}")
     lines = [head, "-" * len(head)]
-    for row, doc in results.items():
-        cells = [f"{doc[key]:.2f} {interval(*doc[key + '_ci95'])}" for key, _ in METRICS]
-        mean = doc["mean_min_frame_clearance_m"]
-        clearance = "n/a" if mean is None else f"{mean:.3f} {interval(*doc['mean_min_frame_clearance_ci95'])}"
-        lines.append(f"{row:<9} {doc['episodes_flown']:>3}  " + "  ".join(f"{c:<20}" for c in cells) + "  " + clearance)
+    for name, doc in bounds.items():
+        lines.append(f"{name:<22} {'-':<8} {doc['episodes_flown']:>4}  {fmt_rate(doc):<20} {'-':<12} "
+                     f"{fmt_rate(doc, 'gate_passed_rate'):<20} {fmt_rate(doc, 'hover_given_gate_rate'):<20} "
+                     f"{fmt_rate(doc, 'collision_rate'):<20}")
+    for arm, policies in arms.items():
+        for policy, doc in policies.items():
+            lo, hi = doc["seed_spread"]
+            lines.append(f"{arm:<22} {policy:<8} {doc['n']:>4}  {fmt_rate(doc):<20} {f'{lo:.2f}-{hi:.2f}':<12} "
+                         f"{fmt_rate(doc, 'gate_passed_rate'):<20} {fmt_rate(doc, 'hover_given_gate_rate'):<20} "
+                         f"{fmt_rate(doc, 'collision_rate'):<20}")
     return "\n".join(lines)
 
 
-def plot(results: dict[str, dict], path: Path, title: str) -> None:
-    fig, axes = subplots(1, 4, figsize=(15, 3.8))
-    rows = list(results)
-    x = np.arange(len(rows))
-    colors = {"oracle": "0.55", "hover": "0.75", "nominal": "tab:blue", "full": "tab:orange"}
-    for ax, (key, name) in zip(axes[:3], METRICS, strict=True):
-        values = np.array([results[r][key] for r in rows])
-        lo = np.array([results[r][key + "_ci95"][0] for r in rows])
-        hi = np.array([results[r][key + "_ci95"][1] for r in rows])
-        ax.bar(x, values, color=[colors.get(r, "k") for r in rows], yerr=np.clip([values - lo, hi - values], 0.0, None),
-               capsize=4)  # clipped: a Wilson bound equal to the rate can round past it
-        ax.set_xticks(x, rows)
-        ax.set_ylim(0, 1.05)
-        ax.set_title(f"{name} (95 % Wilson)")
-    ax = axes[3]
-    means = [results[r]["mean_min_frame_clearance_m"] for r in rows]
-    for i, r in enumerate(rows):
-        m = means[i]
-        if m is None:
-            continue
-        lo, hi = results[r]["mean_min_frame_clearance_ci95"]
-        err = None if lo is None else [[m - lo], [hi - m]]
-        ax.bar(i, m, color=colors.get(r, "k"), yerr=err, capsize=4)
-    ax.axhline(0.0, color="k", lw=0.8)
-    ax.set_xticks(x, rows)
-    ax.set_title("mean min frame clearance (m, 95 % t)")
-    fig.suptitle(title)
+def taxonomy_table(arms: dict) -> str:
+    names = [o for o in OUTCOMES]
+    head = f"{'arm':<22} {'policy':<8} " + " ".join(f"{n:>{max(6, len(n))}}" for n in names)
+    lines = [head, "-" * len(head)]
+    for arm, policies in arms.items():
+        for policy, doc in policies.items():
+            lines.append(f"{arm:<22} {policy:<8} " + " ".join(f"{doc['outcomes'].get(n, 0):>{max(6, len(n))}}"
+                                                               for n in names))
+    return "\n".join(lines)
+
+
+def plot(arms: dict, bounds: dict, curve: dict, out: Path, title: str) -> None:
+    """``closed_loop.png`` (success per arm and policy, Wilson bars, per-seed points) and ``learning_curve.png``."""
+    rows = [(name, None, doc["success_rate"], doc["success_rate_ci95"], []) for name, doc in bounds.items()]
+    rows += [(arm, policy, doc["success_rate"], doc["success_rate_ci95"],
+              [v["success_rate"] for v in doc["seeds"].values()])
+             for arm, policies in arms.items() for policy, doc in policies.items()]
+    fig, ax = subplots(1, 1, figsize=(max(6.0, 1.3 * len(rows)), 4.0))
+    for i, (name, policy, value, (lo, hi), seeds) in enumerate(rows):
+        color = "0.7" if policy is None else ("tab:blue" if name == ARM_A else "tab:orange")
+        ax.bar(i, value, color=color, yerr=np.clip([[value - lo], [hi - value]], 0.0, None), capsize=4)
+        ax.plot([i] * len(seeds), seeds, "k.", ms=6)
+    ax.set_xticks(range(len(rows)), [n if p is None else f"{n}\n{p}" for n, p, *_ in rows], fontsize=8)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("success, both gate scenes")
+    ax.set_title(title, fontsize=9)
     fig.tight_layout()
-    save_figure(fig, path, dpi=110)
+    save_figure(fig, out / "closed_loop.png", dpi=110)
+    if len(curve) >= 2:
+        fig, ax = subplots(1, 1, figsize=(5.5, 3.8))
+        xs = sorted(curve)
+        ys = [curve[x]["success_rate"] for x in xs]
+        lo = [curve[x]["success_rate_ci95"][0] for x in xs]
+        hi = [curve[x]["success_rate_ci95"][1] for x in xs]
+        ax.errorbar(xs, ys, yerr=np.clip([np.subtract(ys, lo), np.subtract(hi, ys)], 0.0, None), marker="o",
+                    capsize=4)
+        ax.set_xlabel("synthetic episodes per gate scene (+ the demos)")
+        ax.set_ylabel("success (95 % Wilson)")
+        ax.set_ylim(0, 1.05)
+        ax.set_title("learning curve of demos+synthetic", fontsize=9)
+        fig.tight_layout()
+        save_figure(fig, out / "learning_curve.png", dpi=110)
+
+
+def git_commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True,
+                              check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def parse() -> tuple[argparse.Namespace, Preset]:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="full")
+    parser.add_argument("--out", type=Path, default=None, help="default outputs/bench_closed_loop_<preset>")
+    parser.add_argument("--json", type=Path, default=None, help="also write the results here")
+    parser.add_argument("--seed", type=int, default=None, help="the one training seed (verify / smoke)")
+    parser.add_argument("--policies", default=None, help="comma-separated policy types (airflow, act)")
+    parser.add_argument("--steps", type=int, default=None, help="lerobot-train steps per policy")
+    parser.add_argument("--eval-starts", type=int, default=None, help="held-out starts per scene")
+    parser.add_argument("--synthetic", type=int, default=None, help="synthetic episodes per scene in arm (b)")
+    parser.add_argument("--resolution", type=int, default=64)
+    parser.add_argument("--latency", type=float, default=0.1, help="inference latency in simulated time, s")
+    parser.add_argument("--workers", default="auto", help="data generation workers")
+    parser.add_argument("--train-threads", type=int, default=2, help="OMP threads of lerobot-train")
+    parser.add_argument("--no-curve", action="store_true", help="skip the learning curve's extra points")
+    parser.add_argument("overrides", nargs="*", metavar="key=value",
+                        help="airvla-synth config overrides of the evaluations")
+    args = parser.parse_args()
+    preset = PRESETS[args.preset]
+    changes = {"policies": tuple(args.policies.split(",")) if args.policies else None, "steps": args.steps,
+               "eval_starts": args.eval_starts, "synthetic": args.synthetic,
+               "train_seeds": (args.seed,) if args.seed is not None else None,
+               "curve": () if args.no_curve else None}
+    preset = dataclasses.replace(preset, **{k: v for k, v in changes.items() if v is not None})
+    unknown = [p for p in preset.policies if p not in POLICY_ARGS]
+    if unknown:
+        parser.error(f"--policies: unknown {unknown} (known: {sorted(POLICY_ARGS)})")
+    if args.out is None:
+        args.out = REPO / "outputs" / f"bench_closed_loop_{args.preset}"
+    return args, preset
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=REPO / "outputs" / "bench_closed_loop")
-    parser.add_argument("--scene", default="gate_left")
-    parser.add_argument("--resolution", type=int, default=64)
-    parser.add_argument("--episodes", type=int, default=30, help="accepted episodes per dataset")
-    parser.add_argument("--workers", type=int, default=2, help="data generation worker processes")
-    parser.add_argument("--steps", type=int, default=1500, help="lerobot-train steps per policy")
-    parser.add_argument("--batch-size", type=int, default=8)
-    parser.add_argument("--policy-type", default="act")
-    parser.add_argument("--policy-args", nargs="*", default=None,
-                        help=f"lerobot-train --policy.* flags (default: {' '.join(SMALL_ACT)})")
-    parser.add_argument("--train-threads", type=int, default=2, help="OMP threads of lerobot-train")
-    parser.add_argument("--eval-episodes", type=int, default=30, help="held-out evaluation starts")
-    parser.add_argument("--max-episode-s", type=float, default=20.0, help="evaluation timeout, s (sim.max_episode_s)")
-    parser.add_argument("--video", action="store_true", help="an MP4 per evaluation episode (renders cost time)")
-    parser.add_argument("--seed", type=int, default=1000, help="lerobot-train seed (both policies)")
-    parser.add_argument("--smoke", action="store_true", help="2 episodes, 2 steps, 2 starts, 2 s episodes")
-    parser.add_argument("--keep", action="store_true", help="reuse what an earlier run left in --out")
-    parser.add_argument("overrides", nargs="*", metavar="key=value", help="airvla-synth config overrides")
-    args = parser.parse_args()
-    if args.smoke:
-        args.episodes, args.steps, args.eval_episodes, args.max_episode_s = 2, 2, 2, 2.0
-    policy_args = SMALL_ACT if args.policy_args is None else args.policy_args
-
+    args, preset = parse()
     out = args.out.resolve()
-    if out.exists() and not args.keep:
-        shutil.rmtree(out)
-    (out / "logs").mkdir(parents=True, exist_ok=True)
     env = {**os.environ, "PYTHONPATH": f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}".rstrip(os.pathsep),
            "HF_HUB_OFFLINE": "1"}
-    train_env = {**env, "OMP_NUM_THREADS": str(args.train_threads), "MKL_NUM_THREADS": str(args.train_threads)}
-    base = ["--config", args.scene, f"resolution={args.resolution}", *args.overrides]
-    works = {arm: out / arm for arm in ("full", "nominal")}
-    times: dict[str, float] = {}
+    steps = Steps(out, env)
     load_before = os.getloadavg()
+    start = time.perf_counter()
+    print(f"closed-loop experiment, preset {args.preset}: {preset}", flush=True)
 
-    # 1. data: (b) first (it builds the splat and gripper library), then (a) on the same room and gripper
-    timed("generate full", cli("run", *base, f"episodes={args.episodes}", f"work_dir={works['full']}",
-                               "--workers", str(args.workers)), out / "logs" / "generate_full.log", env, times)
-    works["nominal"].mkdir(parents=True, exist_ok=True)
-    for name in SHARED_STAGES:
-        if (works["full"] / name).is_dir() and not (works["nominal"] / name).exists():
-            shutil.copytree(works["full"] / name, works["nominal"] / name)
-    timed("generate nominal", cli("run", *base, *NOMINAL_OVERRIDES, f"episodes={args.episodes}",
-                                  f"work_dir={works['nominal']}", "--workers", str(args.workers)),
-          out / "logs" / "generate_nominal.log", env, times)
+    # 1. data: the demos, the synthetic data, the learning curve's smaller synthetic sets; merged per arm
+    demos = make_data(steps, out, "demos", preset.demos, DEMO_SEED, NOMINAL_OVERRIDES, [], args.resolution,
+                      args.workers)
+    synthetic = make_data(steps, out, "synthetic", preset.synthetic, SYNTHETIC_SEED, (), [], args.resolution,
+                          args.workers)
+    sets = {ARM_A: demos, ARM_B: merged_set(steps, out, ARM_B, [demos, synthetic])}
+    curve_sets = {}
+    for n in sorted(set(preset.curve) - {0, preset.synthetic}):
+        data = make_data(steps, out, f"synthetic_{n}", n, SYNTHETIC_SEED, (), [], args.resolution, args.workers)
+        curve_sets[n] = merged_set(steps, out, f"{ARM_B}_{n}", [demos, data])
 
-    # 2. the same policy trained on each
-    for arm in ("nominal", "full"):
-        train_dir = out / "train" / arm
-        if train_dir.exists():
-            shutil.rmtree(train_dir)
-        timed(f"train {arm}", [
-            script("lerobot-train"), "--dataset.repo_id=airvla_synth/synthetic",
-            f"--dataset.root={works[arm] / 'dataset'}", "--dataset.video_backend=pyav",
-            f"--policy.type={args.policy_type}", "--policy.device=cpu", "--policy.push_to_hub=false",
-            *(["--policy.pretrained_backbone_weights=null"] if args.policy_type == "act" else []), *policy_args,
-            f"--output_dir={train_dir}", f"--steps={args.steps}", f"--batch_size={args.batch_size}",
-            "--num_workers=0", f"--save_freq={args.steps}", f"--log_freq={max(1, args.steps // 20)}",
-            "--wandb.enable=false", f"--seed={args.seed}",
-        ], out / "logs" / f"train_{arm}.log", train_env, times)
+    # 2. bounds, then every arm x policy x training seed: train, evaluate
+    bounds = {p: evaluate(steps, out, f"bench_{p}", p, None, args, preset) for p in ("oracle", "hover")}
+    evals: dict[str, dict[str, dict[int, dict]]] = {}
+    for policy in preset.policies:
+        for arm, dataset in sets.items():
+            for seed in preset.train_seeds:
+                train_dir = train(steps, out, arm, policy, seed, dataset, preset, args.train_threads)
+                evals.setdefault(arm, {}).setdefault(policy, {})[seed] = evaluate(
+                    steps, out, f"bench_{slug(arm)}_{policy}_s{seed}", str(train_dir), EXECUTION[policy], args, preset)
+    curve_policy, curve_seed = preset.policies[0], preset.train_seeds[0]
+    curve_docs = {0: evals[ARM_A][curve_policy][curve_seed], preset.synthetic: evals[ARM_B][curve_policy][curve_seed]}
+    for n, dataset in curve_sets.items():
+        train_dir = train(steps, out, f"{ARM_B}_{n}", curve_policy, curve_seed, dataset, preset, args.train_threads)
+        curve_docs[n] = evaluate(steps, out, f"bench_{slug(ARM_B)}_{n}_{curve_policy}_s{curve_seed}", str(train_dir),
+                                 EXECUTION[curve_policy], args, preset)
 
-    # 3. every policy on the same held-out perturbed, disturbed starts of the full config
-    evaluate = [*base, f"work_dir={works['full']}", f"episodes={args.eval_episodes}",
-                f"sim.max_episode_s={args.max_episode_s}"]
-    policies = {"oracle": "oracle", "hover": "hover", "nominal": str(out / "train" / "nominal"),
-                "full": str(out / "train" / "full")}
-    results = {}
-    for row in ROWS:
-        video = "true" if args.video and row in ("nominal", "full") else "false"
-        command = cli("evaluate", *evaluate, f"policy={policies[row]}", f"name=bench_{row}", f"evaluate.video={video}",
-                      "--force", "--no-progress")  # options after the key=value overrides
-        timed(f"evaluate {row}", command, out / "logs" / f"evaluate_{row}.log", train_env, times)
-        results[row] = json.loads((works["full"] / "eval" / f"bench_{row}" / "eval.json").read_text())
-
-    text = table(results)
-    print("\n" + text)
-    print("\nwall time (s): " + ", ".join(f"{k} {v:.1f}" for k, v in times.items()))
-    machine = {"platform": platform.platform(), "python": platform.python_version(), "cpus": os.cpu_count(),
-               "load_average_before": load_before, "load_average_after": os.getloadavg()}
-    keys = ("episodes_flown", "success_rate", "success_rate_ci95", "gate_passed_rate", "gate_passed_rate_ci95",
-            "collision_rate", "collision_rate_ci95", "mean_min_frame_clearance_m", "mean_min_frame_clearance_ci95",
-            "reasons", "seconds", "seconds_per_frame")
-    doc = {"scene": args.scene, "resolution": args.resolution, "episodes_per_dataset": args.episodes,
-           "policy_type": args.policy_type, "policy_args": policy_args, "train_steps": args.steps,
-           "batch_size": args.batch_size, "eval_episodes": args.eval_episodes, "max_episode_s": args.max_episode_s,
-           "nominal_overrides": NOMINAL_OVERRIDES, "overrides": args.overrides, "smoke": args.smoke,
-           "results": {row: {k: results[row][k] for k in keys} for row in results}, "table": text,
-           "wall_time_s": times, "machine": machine}
-    (out / "closed_loop.json").write_text(json.dumps(doc, indent=2) + "\n")
-    plot(results, out / "closed_loop.png",
-         f"{args.scene} {args.resolution} px: {args.policy_type} trained {args.steps} steps on {args.episodes} "
-         f"nominal vs full episodes, {args.eval_episodes} held-out disturbed starts")
+    # 3. numbers, tables, figures
+    arms = {arm: {p: arm_summary(d) for p, d in policies.items()} for arm, policies in evals.items()}
+    comparison = {p: paired(evals[ARM_A][p], evals[ARM_B][p]) for p in preset.policies}
+    curve = {n: {"success_rate": d["success_rate"], "success_rate_ci95": d["success_rate_ci95"],
+                 "successes": d["success_count"], "n": d["episodes_flown"]} for n, d in sorted(curve_docs.items())}
+    figures = out / "figures"
+    figures.mkdir(exist_ok=True)
+    for name in [f"bench_{p}" for p in bounds] + [f"bench_{slug(a)}_{p}_s{s}" for a in evals for p in evals[a]
+                                                     for s in evals[a][p]]:
+        for scene in SCENES:
+            source = out / "data" / "synthetic" / scene / "eval" / name / "paths.png"
+            if source.is_file():
+                shutil.copyfile(source, figures / f"paths_{name}_{scene}.png")
+    text = table(arms, bounds)
+    lines = [text, "", "paired, exact McNemar (demos+synthetic vs demos, same starts):"]
+    for p, c in comparison.items():
+        lines.append(f"  {p}: n {c['n']}, only demos+synthetic {c['only_a']}, only demos {c['only_b']}, "
+                     f"p = {c['mcnemar_p']:.4g}")
+    lines += ["", "outcomes:", taxonomy_table(arms)]
+    if len(curve) >= 2:
+        lines += ["", f"learning curve ({curve_policy}, seed {curve_seed}): " + ", ".join(
+            f"{n}: {c['successes']}/{c['n']}" for n, c in curve.items())]
+    report = "\n".join(lines)
+    print("\n" + report)
+    wall = round(time.perf_counter() - start, 1)
+    print(f"\nwall time {wall:.0f} s; steps (s): " + ", ".join(f"{k} {v:.0f}" for k, v in steps.times.items()))
+    doc = {"command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]), "commit": git_commit(),
+           "preset": args.preset, "sizes": dataclasses.asdict(preset), "resolution": args.resolution,
+           "latency_s": args.latency, "execution": {p: EXECUTION[p] for p in preset.policies},
+           "observation_codec": "dataset", "scenes": list(SCENES), "nominal_overrides": list(NOMINAL_OVERRIDES),
+           "overrides": args.overrides, "arms": arms, "paired": comparison,
+           "bounds": {n: {k: d[k] for k in ("success_rate", "success_rate_ci95", "gate_passed_rate",
+                                            "episodes_flown", "outcomes")} for n, d in bounds.items()},
+           "learning_curve": {"policy": curve_policy, "train_seed": curve_seed,
+                              "points": {str(n): c for n, c in curve.items()}},
+           "table": report, "wall_time_s": wall, "step_wall_time_s": steps.times,
+           "machine": {"platform": platform.platform(), "processor": platform.processor(),
+                       "python": platform.python_version(), "cpus": os.cpu_count(),
+                       "load_average_before": load_before, "load_average_after": os.getloadavg()}}
+    for path in [out / "closed_loop.json"] + ([args.json] if args.json else []):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(json.dumps(doc, indent=2) + "\n")
+    plot(arms, bounds, curve, out, f"{args.preset}: {', '.join(preset.policies)} trained {preset.steps} steps; "
+         f"{preset.demos} demos + {preset.synthetic} synthetic per scene; {preset.eval_starts} starts per scene, "
+         f"latency {args.latency} s")
     print(f"-> {out / 'closed_loop.json'}, {out / 'closed_loop.png'}")
 
 
