@@ -407,7 +407,7 @@ def main() -> None:
                       args.workers)
     synthetic = make_data(steps, out, "synthetic", preset.synthetic, SYNTHETIC_SEED, (), [], args.resolution,
                           args.workers)
-    sets = {ARM_A: demos, ARM_B: merged_set(steps, out, ARM_B, [demos, synthetic])}
+    sets = {ARM_B: merged_set(steps, out, ARM_B, [demos, synthetic]), ARM_A: demos}  # (b) first: the claim
     curve_sets = {}
     for n in sorted(set(preset.curve) - {0, preset.synthetic}):
         data = make_data(steps, out, f"synthetic_{n}", n, SYNTHETIC_SEED, (), [], args.resolution, args.workers)
