@@ -372,7 +372,7 @@ def parse() -> tuple[argparse.Namespace, Preset]:
     parser.add_argument("--synthetic", type=int, default=None, help="synthetic episodes per scene in arm (b)")
     parser.add_argument("--resolution", type=int, default=64)
     parser.add_argument("--latency", type=float, default=0.1, help="inference latency in simulated time, s")
-    parser.add_argument("--workers", default="auto", help="data generation workers")
+    parser.add_argument("--workers", default="0", help="data generation workers (0: auto)")
     parser.add_argument("--train-threads", type=int, default=2, help="OMP threads of lerobot-train")
     parser.add_argument("--no-curve", action="store_true", help="skip the learning curve's extra points")
     parser.add_argument("overrides", nargs="*", metavar="key=value",

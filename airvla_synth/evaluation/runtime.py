@@ -118,7 +118,7 @@ class _Pending:
     obs_frame: int
     chunk: Chunk
     delay: int
-    index_before: int = 0
+    index_before: int | None = 0
 
 
 class Executor:
@@ -164,11 +164,12 @@ class Executor:
 
     def _request(self, observation: dict[str, Any], env: AirvlaEnv) -> None:
         extra: dict[str, Any] = {}
-        index_before = 0
+        index_before: int | None = 0
         if self.mode == "rtc":
             # the delay is not known before the call when measured: the last one's (the configured one first)
             guess = self.log.delay_frames[-1] if self.log.delay_frames else self.runtime.delay(0.0)
-            index_before = self.queue.get_action_index()
+            # the first chunk of an episode has no queue to count consumed actions in (the drone held meanwhile)
+            index_before = None if self.queue.queue is None else self.queue.get_action_index()
             extra = {"inference_delay": guess, "prev_chunk_left_over": self.queue.get_left_over()}
         start = time.perf_counter()
         chunk = self.policy.chunk(observation, env, **extra)

@@ -5,6 +5,7 @@ read back), flown in the real ci_tiny env (state-only)."""
 
 from __future__ import annotations
 
+import logging
 import time
 from pathlib import Path
 
@@ -123,8 +124,11 @@ def test_ensemble_averages_every_chunk_that_covers_the_frame(env):
     assert len(policy.calls) == got_frames
 
 
-def test_rtc_passes_the_delay_and_the_unexecuted_leftover_and_replaces_the_queue(env):
-    got, policy, executor = schedule(env, "rtc", 0.2, frames=10)
+def test_rtc_passes_the_delay_and_the_unexecuted_leftover_and_replaces_the_queue(env, caplog):
+    with caplog.at_level(logging.WARNING, logger="lerobot.policies.rtc.action_queue"):
+        got, policy, executor = schedule(env, "rtc", 0.2, frames=10)
+    # every chunk's consumed actions equal its delay, the first one's (nothing queued yet) included
+    assert not [r for r in caplog.records if "Indexes diff" in r.getMessage()]
     # LeRobot's ActionQueue (RTC on): a chunk replaces the queue less its first d = 2 actions
     assert got[:6] == ["hold", "hold", (0, 2), (0, 3), (1, 2), (1, 3)]
     first, second = policy.calls[0][1], policy.calls[1][1]
