@@ -28,8 +28,8 @@ sphere per block of 256 Gaussians. `render_prepared` then runs per camera:
    float32 vector (`_composite_half`: exp(-q/2) per pixel as 2^x by a branch-free polynomial, `_exp2_f32`;
    columns outside the box or stopped take nothing), a branch-free skip of alpha < 1/255, per-pixel
    early stop at T < 1e-4 and a tile stop when all have stopped. A bit mask per tile row of the
-   pixels still running bounds the work once pixels have stopped: a Gaussian over stopped pixels
-   only is skipped whole, and so is a half row with no running pixel of its box.
+   pixels still running bounds the work once pixels have stopped: a half row with no running pixel
+   of its box is skipped (so a Gaussian over stopped pixels only costs its rows' mask tests).
 
 The parallel phases hand out their pieces (blocks, chunks, tiles) through an atomic work queue
 (`_fetch_add`), so the threads stay busy however the work or the machine's load is spread. Scratch
@@ -889,13 +889,10 @@ def _rasterize(offsets, pairs, rec, W, H, ntx, bg, order, out_rgb, out_depth, ou
                 gi1 = min(int(rec[g, 13]), y1 - 1)
                 gj0 = max(int(rec[g, 10]), x0)
                 gj1 = min(int(rec[g, 11]), x1 - 1)
+                # no test of the whole box before the rows: a Gaussian over stopped pixels only is passed
+                # over row by row below (each row's running columns are 0), and the row loop costs what
+                # that test would (dropping the test: 1.01-1.35x on the rasterizer, bench/render.py rows)
                 box_cols = ((1 << (gj1 - gj0 + 1)) - 1) << (gj0 - x0)
-                if ndone > 0:   # a Gaussian over stopped pixels only adds nothing: skip it whole
-                    running = 0
-                    for i in range(gi0, gi1 + 1):
-                        running |= live[i - y0]
-                    if (running & box_cols) == 0:
-                        continue
                 A = _NEG_HALF_LOG2E * np.float64(rec[g, 2])   # the conic scaled: 2^x = exp(-q/2)
                 B = _NEG_HALF_LOG2E * np.float64(rec[g, 3])
                 C = _NEG_HALF_LOG2E * np.float64(rec[g, 4])
