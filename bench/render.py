@@ -189,6 +189,11 @@ def batch_fps(kernel, prep, cams: list[Camera], size: int, rounds: int) -> dict[
     return {threads: len(cams) / t for threads, t in best.items()}
 
 
+def load_average() -> str:
+    """The machine's load average over 1, 5 and 15 minutes (runnable processes), printed with the tables."""
+    return ", ".join(f"{v:.1f}" for v in os.getloadavg())
+
+
 HOST_FREE = 1.8
 """A host check at or above this: both of the machine's vCPUs were there (about 2.0 on two free cores)."""
 
@@ -347,6 +352,40 @@ def phase_ms(kernel, prep, cams: list[Camera], size: int, rounds: int, threads: 
     return out
 
 
+def tile_balance(kernel, prep, cams: list[Camera], size: int, rounds: int) -> tuple[float, float, float]:
+    """How evenly the rasterizer's tiles split between two threads: per camera, each tile rasterized
+    alone on one thread (`kernel._rasterize` with that one tile, from a one-thread render's lists;
+    fastest of ``rounds``), then the two-thread work queue replayed over those times in the kernel's
+    order (costliest first by pair count: a thread takes the next tile when it is free). Returns the
+    heaviest tile's share of a frame's rasterization (the largest over the cameras), and the smallest
+    and mean over the cameras of total / (the queue's finish time): 2.0 when the tiles split evenly."""
+    kernel.set_threads(1)
+    shares, bounds = [], []
+    bg = np.zeros(3)
+    for c in cams:
+        kernel.render_prepared(prep, c.T_CW, c.fx, c.fy, c.cx, c.cy, size, size, bg)
+        ws = prep.workspace
+        offsets, order = ws["offsets"], ws["order"]
+        longest = int((offsets[1:] - offsets[:-1]).max())
+        out = (np.empty((size, size, 3), np.float32), np.empty((size, size), np.float32),
+               np.empty((size, size), np.float32))
+        cost = np.full(len(order), np.inf)
+        for _ in range(rounds):
+            for tile in range(len(order)):
+                one = np.array([tile], np.int64)
+                t0 = time.perf_counter()
+                kernel._rasterize(offsets, ws["pairs"], ws["rec"], size, size, ws["ntx"], bg, one, *out, 1, False,
+                                  longest)
+                cost[tile] = min(cost[tile], time.perf_counter() - t0)
+        free = [0.0, 0.0]
+        for tile in order:
+            free[int(np.argmin(free))] += cost[tile]
+        shares.append(cost.max() / cost.sum())
+        bounds.append(cost.sum() / max(free))
+    kernel.set_threads(0)
+    return max(shares), min(bounds), float(np.mean(bounds))
+
+
 def print_phases(kernel, scenes: Iterable[BenchScene], size: int, threads: list[int], rounds: int) -> None:
     """Per scene (in the splat stage's order) the kernel's ms per frame in each phase, per thread count,
     and the two-thread scaling of each phase."""
@@ -364,6 +403,10 @@ def print_phases(kernel, scenes: Iterable[BenchScene], size: int, threads: list[
         if len(threads) > 1:
             t1, t2 = threads[0], threads[-1]
             print(f"{scene.name:<28} {'scaling':>7} " + " ".join(f"{got[t1][n] / got[t2][n]:>8.2f}x" for n in names))
+        share, worst, mean = tile_balance(kernel, prep, scene.cameras, size, rounds)
+        print(f"{scene.name:<28} tiles: the heaviest <= {100 * share:.1f} % of a frame's rasterization; two threads "
+              f"taking them costliest first would finish {worst:.2f}-{mean:.2f}x as fast as one (2.00 = even)",
+              flush=True)
         kernel.set_threads(0)
     print("sort: on one thread, or few survivors, the whole list's sort; else only the entries' gather (each tile's "
           "list is then sorted by the rasterizer's threads, inside rasterize)")
@@ -372,18 +415,24 @@ def print_phases(kernel, scenes: Iterable[BenchScene], size: int, threads: list[
 def print_single_calls(scene: BenchScene, rounds: int) -> None:
     """ms per frame of `render(g, camera)` called once per camera (what a viewer or an evaluation script
     does; the cpu backend keeps the splat's prepared data between calls) against one
-    `render_batch(g, cameras)`, on the same splat object, all threads; the two take turns ``rounds``
-    times, each keeping its fastest."""
+    `render_batch(g, cameras)`, on the same splat object, all threads: the whole loop and the whole
+    batch take turns ``rounds`` times (a seeded order), each keeping its fastest. Then, per camera, one
+    `render` call against the kernel alone on the kept data (`render_prepared`, what the batch spends
+    per frame less the once-per-call check), taking turns, fastest of ``rounds`` each: the per-call
+    cost, with what the change check (`splat_digest`) takes of it."""
+    from airvla_synth.render import cache as render_cache
+    from airvla_synth.render import cpu as render_cpu
     from airvla_synth.render.api import prepared_cache, render, render_batch
-    from airvla_synth.render.cpu import set_threads
 
-    set_threads(0)
+    render_cpu.set_threads(0)
     g, cams = scene.gaussians, scene.cameras
     render_batch(g, cams, backend="cpu")   # warm-up: compile, prepare, scratch arrays
     prepares = prepared_cache().prepares
     best = {"render() per camera": float("inf"), "render_batch": float("inf")}
+    rng = np.random.default_rng(2)
     for _ in range(rounds):
-        for name in best:
+        for i in rng.permutation(2):
+            name = list(best)[i]
             t0 = time.perf_counter()
             if name == "render_batch":
                 render_batch(g, cams, backend="cpu")
@@ -395,6 +444,25 @@ def print_single_calls(scene: BenchScene, rounds: int) -> None:
     print(f"{scene.name}: a loop of render() calls {1e3 * single:.1f} ms per frame, render_batch {1e3 * batch:.1f} ms "
           f"per frame: {single / batch:.2f}x (target <= 1.3x: {'PASS' if single <= 1.3 * batch else 'FAIL'}); "
           f"prepared again during the loop: {prepared_cache().prepares - prepares} times")
+    with prepared_cache().prepared(g) as prep:
+        pass   # the kept entry's data: used below between render() calls, in this thread alone
+    bg = np.zeros(3)
+    turns = {"render": lambda c: render(g, c, backend="cpu"),
+             "kernel": lambda c: render_cpu.render_prepared(prep, c.T_CW, c.fx, c.fy, c.cx, c.cy, c.width, c.height,
+                                                            bg),
+             "digest": lambda c: render_cache.splat_digest(g)}
+    per = {name: [float("inf")] * len(cams) for name in turns}
+    for _ in range(rounds):
+        for k, c in enumerate(cams):
+            for i in rng.permutation(len(turns)):
+                name = list(turns)[i]
+                t0 = time.perf_counter()
+                turns[name](c)
+                per[name][k] = min(per[name][k], time.perf_counter() - t0)
+    ms = {name: 1e3 * sum(v) / len(v) for name, v in per.items()}
+    print(f"  per camera, taking turns: render() {ms['render']:.1f} ms, the kernel on the kept data "
+          f"{ms['kernel']:.1f} ms ({ms['render'] / ms['kernel']:.2f}x); the change check (splat_digest, every "
+          f"call) {ms['digest']:.2f} ms")
 
 
 def main() -> None:
@@ -420,10 +488,12 @@ def main() -> None:
     frames = args.frames or (4 if args.quick else 8)
     rounds = args.rounds or (2 if args.quick else 3)
     threads = sorted({1, min(2, numba.config.NUMBA_NUM_THREADS)})
+    print(f"load average (1, 5, 15 min) at the start: {load_average()} on {os.cpu_count()} cores")
     if args.phases:
         print(f"host check: a pure compute loop runs {host_scaling():.2f}x as fast on 2 threads as on 1")
         scenes = bench_scenes(args.size, frames, args.splats, args.quick, args.only)
         print_phases(new, scenes, args.size, threads, rounds)
+        print(f"load average at the end: {load_average()}")
         return
     has_gsplat = gsplat_available()
     print(f"numba threads available: {numba.config.NUMBA_NUM_THREADS}; {args.size} px; {frames} cameras per scene, "
@@ -511,7 +581,7 @@ def main() -> None:
         r = min(proc["new", t] / proc["old", t] for t in threads)
         print(f"target no slower on the procedural room: {r:.2f}x {'PASS' if r >= 1.0 else 'FAIL'}")
     for scene in single_call_scenes:
-        print_single_calls(scene, rounds)
+        print_single_calls(scene, max(rounds, 5))
     if not args.no_torch and torch_scene is not None:
         import torch
 
@@ -527,6 +597,7 @@ def main() -> None:
         tf = fps(torch_frame, cams, max(1, frames // 4))
         best = max(proc["new", t] for t in threads)
         print(f"torch backend on {torch_scene.name}: {tf:.2f} fps; new cpu kernel {best:.1f} fps = {best / tf:.0f}x")
+    print(f"load average at the end: {load_average()}")
 
 
 if __name__ == "__main__":
