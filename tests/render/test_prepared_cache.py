@@ -52,17 +52,17 @@ def test_a_changed_array_is_noticed_by_the_next_render(edit):
     before = render(g, CAM, backend="cpu").rgb
     if edit == "means":
         g.means += np.float32(0.15)                    # in place: same array object
-    elif edit == "opacities":
-        g.opacities *= np.float32(0.3)
+    elif edit == "opacities":                          # raised: the kept boxes (from the old opacities) would cut
+        g.opacities[:] = np.minimum(g.opacities * np.float32(3.0), np.float32(0.99))
     elif edit == "sh":
         g.sh[:, 0, 0] += np.float32(1.0)
     elif edit == "scales":
         g.scales[:] = g.scales * np.float32(1.5)
     elif edit == "quats":
         g.quats[:, [1, 2]] = g.quats[:, [2, 1]]
-    elif edit == "one value":                          # a single Gaussian, the nearest to the view's centre
+    elif edit == "one value":                          # a single Gaussian, the nearest to the view's centre, moved
         k = int(np.argmin(np.linalg.norm(g.means[:, :2], axis=1) + g.means[:, 2]))
-        g.opacities[k] = np.float32(0.0)
+        g.means[k, 0] += np.float32(0.2)
     else:
         g.means = g.means + np.float32(0.15)           # a new array
     after = render(g, CAM, backend="cpu").rgb
