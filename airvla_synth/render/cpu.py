@@ -844,7 +844,11 @@ def _composite_half(s, row, c0, cols, qa, qb, qc, o, cr, cg, cb, cz):
         s[_S_G + p] += w * cg
         s[_S_B + p] += w * cb
         s[_S_Z + p] += w * cz
-        s[_S_T + p] = (-tp if first else tp) if stop else nt
+        # a stopped pixel keeps minus the T it stopped at: -|tp| is -tp when this Gaussian stops it and tp
+        # when it had stopped before; one select, so every lane is stored (written as tp for those lanes,
+        # LLVM made it a masked store, which the next Gaussian's load of the same pixels waits on: 1.01-1.12x
+        # on the rasterizer without it, bench/render.py's rows)
+        s[_S_T + p] = -abs(tp) if stop else nt
         nstop += 1 if first else 0
     return nstop
 
