@@ -18,6 +18,12 @@ renders), seen (a) from `room_cameras` inside the room looking across it and (b)
 camera along the gate_left course (start -> gate -> after the gate, `stages.preview.course_poses`), as
 an episode renders it. ``--only TEXT`` times only the rows whose name holds TEXT.
 
+``--phases`` prints, per row, the new kernel's ms per phase at 1 and 2 threads and how evenly its tiles
+split between two threads (`tile_balance`: each tile rasterized alone, the two-thread work queue replayed
+over those times). After the table, the first ~1M row times `render()` called once per camera against one
+`render_batch` (`print_single_calls`), and per camera `render()` against the kernel alone on the kept data,
+with the cost of the change check every call makes (`airvla_synth.render.cache.splat_digest`).
+
 The "ord" columns time the current kernel on the same splat in the order the splat stage writes an
 imported PLY (`airvla_synth.splats.order`, Morton order of the means): what the pipeline renders. The
 "guitar x11 shuffled" row is the ~1M room with its Gaussians in random order, as a splat trained by

@@ -45,15 +45,16 @@ def splat_digest(g: Gaussians) -> tuple:
     (`_digest_words`: any changed value changes it).
 
     Why every byte is read on every call (one streaming read, 56 bytes per Gaussian at degree 0:
-    1.2-3.5 ms at 1M Gaussians on two threads of the development machine, 3-8 % of a frame of the
-    ~1M rooms, `bench/render.py`'s single-call lines) and not something cheaper: each cheaper check
-    misses a change a user can make. A digest of a strided sample misses a value changed between the
-    samples (one Gaussian's opacity set to 0). Making the arrays read-only while kept and trusting
-    them until writing is enabled again misses writes through a view made before (``v = g.means[:, 2]``
-    stays writeable) or through memory shared by another library (``torch.from_numpy`` of a read-only
-    array only warns), and turns a user's ``g.means += t`` into a ValueError. Version counters need
-    every write to go through code that counts, which numpy's in-place operations on the arrays do
-    not. Identity and address alone (the arrays' objects) miss every in-place change."""
+    1.2-3.5 ms at 1M Gaussians on two threads of the development machine, 3-11 % of a frame of the
+    ~1M rooms, `docs/benchmarks.md`) and not something cheaper: each cheaper check misses a change a
+    user can make. A digest of a strided sample misses a value changed between the samples (one
+    Gaussian moved: `test_a_changed_array_is_noticed_by_the_next_render` fails with one word in 16).
+    Making the arrays read-only while kept and trusting them until writing is enabled again misses
+    writes through a view made before (``v = g.means[:, 2]`` stays writeable) or through memory shared
+    by another library (``torch.from_numpy`` of a read-only array only warns), and turns a user's
+    ``g.means += t`` into a ValueError. Version counters need every write to go through code that
+    counts, which numpy's in-place operations on the arrays do not. Identity and address alone (the
+    arrays' objects) miss every in-place change."""
     out = []
     for a in (g.means, g.quats, g.scales, g.opacities, g.sh):
         raw = np.ascontiguousarray(a).reshape(-1).view(np.uint8)
