@@ -99,7 +99,7 @@ class Preset:
 PRESETS = {
     "full": Preset(demos=20, synthetic=200, curve=(50,), policies=("airflow", "act"), train_seeds=(1, 2),
                    steps=6000, batch_size=16, eval_starts=50, max_episode_s=20.0, save_freq=1000),
-    "verify": Preset(demos=20, synthetic=100, curve=(), policies=("airflow",), train_seeds=(1,), steps=2000,
+    "verify": Preset(demos=20, synthetic=100, curve=(), policies=("airflow",), train_seeds=(1,), steps=1500,
                      batch_size=16, eval_starts=10, max_episode_s=20.0, save_freq=500),
     "smoke": Preset(demos=2, synthetic=2, curve=(), policies=("airflow",), train_seeds=(1,), steps=2, batch_size=2,
                     eval_starts=1, max_episode_s=2.0, save_freq=1),
