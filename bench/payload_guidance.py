@@ -19,7 +19,12 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import platform
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -71,7 +76,12 @@ def main() -> None:
     parser.add_argument("overrides", nargs="*", metavar="key=value")
     args = parser.parse_args()
 
-    doc: dict = {"config": args.config, "policy": args.policy, "episodes": args.episodes, "arms": {}}
+    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                            cwd=Path(__file__).resolve().parents[1]).stdout.strip()
+    doc: dict = {"command": " ".join(["bench/payload_guidance.py", *sys.argv[1:]]), "commit": commit,
+                 "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
+                             "load_average_before": os.getloadavg()},
+                 "config": args.config, "policy": args.policy, "episodes": args.episodes, "arms": {}}
     for kg in args.payloads:
         config = load_config(args.config, [f"work_dir={args.run}", f"sim.payload_kg={kg}", "sim.payload_at=0",
                                            "sim.close_gripper_at=0", *args.overrides])
@@ -99,6 +109,7 @@ def main() -> None:
         print(f"| {name} | {arm['success_rate']:.2f} | {arm['gate_passed_rate']:.2f} | "
               f"{fmt(arm['hover_given_gate_rate'], '.2f')} | {fmt(arm['hover_dz_mean_m'])} | "
               f"{fmt(arm['hover_sag_p95_m'])} |")
+    doc["machine"]["load_average_after"] = os.getloadavg()
     if args.json:
         with open(args.json, "w") as f:
             json.dump(doc, f, indent=1)
