@@ -36,6 +36,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "merge": ("merge", "merge a (real) LeRobot dataset and a synthetic one into one training set"),
     "train-set": ("train_set", "run several scenes and merge their datasets into one training set"),
     "evaluate": ("evaluate", "fly a policy (oracle | hover | LeRobot checkpoint) closed loop in the splat"),
+    "dagger": ("dagger", "DAgger in the splat: fly a policy, label its states with the expert, merge, retrain"),
     "scene": ("scene", "author a scene from your room: scene init (write scene.yaml), scene check (against the splat), "
                        "scene edit (move an object in the splat)"),
 }

@@ -22,6 +22,7 @@ from typing import Any
 from airvla_synth.authoring.config import SceneCheckConfig
 from airvla_synth.batch.config import BatchConfig
 from airvla_synth.compositing.config import CompositingConfig
+from airvla_synth.dagger.config import DaggerConfig
 from airvla_synth.dynamics.config import (
     DisturbanceConfig,
     DynamicsConfig,
@@ -118,6 +119,7 @@ class Config:
     batch: BatchConfig
     sim: SimConfig
     evaluate: EvaluateConfig
+    dagger: DaggerConfig
     scene_check: SceneCheckConfig
     sources: tuple[str, ...] = ()
     """Files the config was layered from (for the report)."""

@@ -311,6 +311,13 @@ evaluate:                 # airvla_synth.evaluation.config.EvaluateConfig (airvl
   latency_s: 0.1            # inference latency in simulated time, s (whole frames, rounded up) | measured (each call's wall time)
   observation_codec: dataset  # dataset: frames pass through the export's video encoder and back before the policy | raw
   scenes: null              # gate_left,gate_right: the same policy in each scene (work folders <work_dir>/<scene>), one eval.json with a row per scene and the pooled rates
+dagger:                   # airvla_synth.dagger.config.DaggerConfig (airvla-synth dagger; policy= rounds= episodes= are short for dagger.*)
+  policy: null              # the checkpoint round 1 flies (a LeRobot checkpoint or lerobot-train output folder)
+  dataset: null             # the training set it was trained on (LeRobot root); each round's labelled frames are merged after it
+  rounds: 1                 # a policy is trained after every round but the last (<work>/dagger/round_<k>/train)
+  episodes: 10              # flights per round, flown with evaluate.execution, latency_s, observation_codec, starts
+  first_attempt: 2000000    # round k flies the k-th `episodes` starts from here: away from the data's attempts and evaluate.first_attempt
+  steps: null               # lerobot-train steps of each round's policy; null: the checkpoint's own train_config.json steps
 scene_check:              # airvla_synth.authoring.config.SceneCheckConfig (airvla-synth scene check / scene init; run checks first)
   enabled: true             # run checks the scene spec against the splat before anything else (false: skip)
   views: 6                  # viewpoints in a ring around each object (gate, table, object, bin)

@@ -228,6 +228,36 @@ class FrameResult:
     reason: str
 
 
+class FeasibleCommand:
+    """Step 1 of the executor (module docstring): a frame command made feasible from the measured state, with
+    ``dynamics``' limits (`CommandLimits.from_dynamics`) when ``execution.command_limits`` is on."""
+
+    def __init__(self, dynamics: DynamicsConfig, execution: FrameExecution):
+        self.frame_dt = 1.0 / execution.fps
+        self.limits = CommandLimits.from_dynamics(dynamics) if execution.command_limits else None
+        self.step_ratio = steady_step_ratio(self.frame_dt, execution.coast_s, dynamics.mpc.dt, dynamics.mpc.horizon)
+        """kappa (`steady_step_ratio`) of the MPC's horizon: a command's velocity is step / (kappa frame_dt)."""
+
+    def __call__(self, x: np.ndarray, position: np.ndarray, yaw: float) -> tuple[np.ndarray, float, bool]:
+        """(position [3], yaw, clipped): ``position`` / ``yaw`` from state ``x`` [10] through the limits (when
+        on); ``clipped``: they changed it."""
+        if self.limits is None:
+            return np.asarray(position, dtype=float), float(yaw), False
+        return self.limits.filter(x, position, yaw, self.frame_dt, self.step_ratio)
+
+
+def expert_command(reference: Reference, x: np.ndarray, dynamics: DynamicsConfig,
+                   execution: FrameExecution) -> tuple[np.ndarray, float, bool]:
+    """The first frame command of the data's expert flying ``reference`` from state ``x`` [10] (what `fly_frames`
+    executes over its first frame): the `RampFitExpert` over the MPC's horizon at episode time 0, made feasible
+    (`FeasibleCommand`). Returns (position [3] world m, yaw rad, clipped)."""
+    x = np.asarray(x, dtype=float)
+    expert = RampFitExpert(reference, execution.fps, dynamics.mpc, execution.coast_s,
+                           dynamics.mpc.horizon * dynamics.mpc.dt)
+    position, yaw = expert(x[POSITION], float(geo.yaw_from_quat(x[ATTITUDE])))
+    return FeasibleCommand(dynamics, execution)(x, position, yaw)
+
+
 class FrameExecutor:
     """Executes frame commands (module docstring) with ``mpc`` on ``plant`` at ``dynamics.control_hz``."""
 
@@ -238,18 +268,13 @@ class FrameExecutor:
         self.frame_dt = 1.0 / execution.fps
         self.control_dt = 1.0 / dynamics.control_hz
         self.steps_per_frame = dynamics.control_hz // execution.fps
-        self.limits = CommandLimits.from_dynamics(dynamics) if execution.command_limits else None
-        self.step_ratio = steady_step_ratio(self.frame_dt, execution.coast_s, dynamics.mpc.dt, dynamics.mpc.horizon)
-        """kappa (`steady_step_ratio`) of the MPC's horizon: a command's velocity is step / (kappa frame_dt)."""
+        self.command = FeasibleCommand(dynamics, execution)
         self.mpc = mpc
         self.plant = plant
 
     def feasible(self, x: np.ndarray, position: np.ndarray, yaw: float) -> tuple[np.ndarray, float, bool]:
-        """The command the controller executes from state ``x``: ``position`` / ``yaw`` through the limits (when
-        on); and whether they clipped it."""
-        if self.limits is None:
-            return np.asarray(position, dtype=float), float(yaw), False
-        return self.limits.filter(x, position, yaw, self.frame_dt, self.step_ratio)
+        """The command the controller executes from state ``x`` (`FeasibleCommand`)."""
+        return self.command(x, position, yaw)
 
     def fly_frame(self, x: np.ndarray, position: np.ndarray, yaw: float,
                   stop: Callable[[np.ndarray, np.ndarray], str] | None = None) -> FrameResult:

@@ -73,8 +73,11 @@ class EpisodeResult:
 
 def fly_episode(env: AirvlaEnv, policy: Policy, attempt: int,
                 on_frame: Callable[[np.ndarray], None] | None = None, runtime: Runtime | None = None,
-                codec: FrameCodec | None = None) -> EpisodeResult:
-    """Fly ``policy`` from randomizer attempt ``attempt`` until the env ends the episode (module docstring)."""
+                codec: FrameCodec | None = None,
+                on_state: Callable[[AirvlaEnv], None] | None = None) -> EpisodeResult:
+    """Fly ``policy`` from randomizer attempt ``attempt`` until the env ends the episode (module docstring).
+    ``on_state(env)`` is called before every action is chosen, with the env at the state the vehicle flies that
+    frame from (``airvla-synth dagger`` records the visited states there)."""
     start = time.perf_counter()
     observation, info = env.reset(seed=attempt)
     policy.reset(env)
@@ -84,6 +87,8 @@ def fly_episode(env: AirvlaEnv, policy: Policy, attempt: int,
         on_frame(env.render())
     steps = 0
     while True:
+        if on_state is not None:
+            on_state(env)
         action = coded.act(observation, env) if executor is None else executor.action(observation, env)
         observation, _, terminated, truncated, info = env.step(action)
         steps += 1

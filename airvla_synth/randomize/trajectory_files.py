@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from airvla_synth.artifacts import atomic_write_json
+from airvla_synth.artifacts import atomic_save_npz, atomic_write_json
 from airvla_synth.dynamics.simulate import write_trajectory
 from airvla_synth.randomize.acceptance import AttemptStatus
 from airvla_synth.randomize.attempt import Attempt
@@ -80,6 +80,19 @@ def write_attempt(folder: str | Path, attempt: Attempt, config: AttemptConfig, s
     stem = episode_stem(folder, index)
     write_trajectory(stem, attempt.rollout, record)
     return stem.with_suffix(".json")
+
+
+def write_frame_log(folder: str | Path, index: int, record: dict, t: np.ndarray, x: np.ndarray,
+                    aperture: np.ndarray, command: np.ndarray, setpoint: np.ndarray) -> Path:
+    """Write a frame-rate log as the accepted attempt ``index`` of ``folder`` (what `read_attempt` reads back and
+    the episode's render + export consumes): ``t`` [F] s, ``x`` [F, 10] (p, v, q_WB), gripper ``aperture`` /
+    ``command`` [F], ``setpoint`` [F, 4] (the frame command executed from each frame: x, y, z world m, yaw rad);
+    ``record`` (task, kind, draws, ...) with ``status`` accepted. Returns the json written."""
+    stem = episode_stem(folder, index)
+    atomic_save_npz(stem.with_suffix(".npz"), t=np.asarray(t, float), x=np.asarray(x, float),
+                    gripper_aperture=np.asarray(aperture, float), gripper_command=np.asarray(command, float),
+                    setpoint=np.asarray(setpoint, float))
+    return atomic_write_json(stem.with_suffix(".json"), {**record, "status": AttemptStatus.ACCEPTED})
 
 
 @dataclass

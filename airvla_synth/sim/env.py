@@ -228,6 +228,11 @@ class AirvlaEnv(gym.Env):
         return self._x.copy()
 
     @property
+    def gate_passed(self) -> bool:
+        """Whether the current episode has passed the gate so far (`sim.outcome.FlightMonitor`)."""
+        return bool(self._monitor.gate_passed)
+
+    @property
     def disturbances(self) -> Disturbances:
         """The plant and disturbance draw of the current episode."""
         return self._disturbances

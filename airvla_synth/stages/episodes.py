@@ -315,28 +315,40 @@ def _produce(config, attempt_index: int, context: WorkerContext, paths: BatchPat
         return finish(AttemptStatus.REJECTED, f"{RejectReason.TOO_SHORT} ({len(frames)} frames < export.min_frames "
                       f"{config.export.min_frames})", len(frames), None)
 
-    layout = dataset_schema(config.export, config.image_size)
     shard = paths.shard(attempt_index)
-    videos = EpisodeVideos(shard, config.export, config.resolution, config.fps, context.threads or None) \
-        if context.encode_during_render else None
+    timings.update(write_episode_shard(config, spec, attempt_index, traj, frames, shard, gaussians(), library(),
+                                       context.threads, context.encode_during_render))
+    return finish(AttemptStatus.ACCEPTED, None, len(frames), shard.name)
+
+
+def write_episode_shard(config, spec: SceneSpec, attempt_index: int, traj: FlownTrajectory, frames: ep.FrameStates,
+                        shard: Path, gaussians: Gaussians, library, threads: int = 0,
+                        encode_during_render: bool = True) -> dict[str, float]:
+    """Render ``frames`` of the flown ``traj`` (attempt ``attempt_index``: its look, sensor noise and gate pose)
+    and write them as the one-episode shard dataset ``shard``: the views (`episode.render_views`, the gripper
+    composited), the states and the actions naming ``frames.setpoint`` (`episode.dataset_episode`), in the
+    config's dataset schema. The one render + export path of an episode (the batch's and ``dagger``'s); returns
+    the seconds of render, composite and encode."""
+    layout = dataset_schema(config.export, config.image_size)
+    videos = EpisodeVideos(shard, config.export, config.resolution, config.fps, threads or None) \
+        if encode_during_render else None
     look = draw_look(config.randomize.appearance, config.seed, attempt_index) \
         if config.randomize.appearance.enabled else None
     sensor = None if look is None else (
         lambda cam, img: look.apply(img, noise_rng(config.seed, attempt_index, cam)))
     views = ep.render_views(config.render, config.compositing, spec if look is None else look.rig_spec(spec),
-                            episode_room(spec, gaussians(), (traj.synthesis.get("draws") or {}).get("gate_pose")),
-                            frames, library(), layout.image_sizes,
+                            episode_room(spec, gaussians, (traj.synthesis.get("draws") or {}).get("gate_pose")),
+                            frames, library, layout.image_sizes,
                             on_view=videos.start if videos is not None else None, sensor=sensor)
-    timings.update(views.timings)
-
+    timings = dict(views.timings)
     start = time.perf_counter()
     synthesis = {"attempt_index": attempt_index, "seed": config.seed, **traj.synthesis,
                  **(look.record() if look is not None else {})}
     episode = ep.dataset_episode(frames, views.images, traj.task, synthesis, layout)
     write_shard(shard, [episode], config.export, config.resolution, config.fps,
-                encoder_threads=context.threads or None, started=[videos])
+                encoder_threads=threads or None, started=[videos])
     timings["encode"] = time.perf_counter() - start
-    return finish(AttemptStatus.ACCEPTED, None, len(frames), shard.name)
+    return timings
 
 
 # ----------------------------------------------------------------------------- Ray: no shared folder
