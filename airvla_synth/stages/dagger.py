@@ -164,7 +164,7 @@ def checked_inputs(config, spec: SceneSpec, starts: list[list[int]]) -> tuple[Pa
     if checkpoint is None:
         raise InputError(f"not a LeRobot checkpoint: no config.json in {cfg.policy!r}, its pretrained_model/ or its "
                          "checkpoints/last/pretrained_model/", cfg.policy, FIELD_POLICY)
-    if not (checkpoint / "train_config.json").is_file():
+    if cfg.rounds > 1 and not (checkpoint / "train_config.json").is_file():
         raise InputError("the checkpoint has no train_config.json (lerobot-train saves one): the next round's policy "
                          "is trained with its arguments", checkpoint, FIELD_POLICY)
     if not cfg.dataset:

@@ -1,0 +1,234 @@
+"""``airvla-synth dagger`` on ci_tiny: a tiny ACT checkpoint (random weights, made here) flown for one round of
+two short flights; the round's merged set read back with LeRobot: the training set's episodes, then one episode
+per run of labelled states, each frame's action the expert's command recomputed here from that frame's state
+(the plan re-planned from it, the data's expert, the command limits, the export's action), its images the
+renders at that state, the dropped states counted; a rerun skips every step; bad input exits 2."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from airvla_synth import episode as ep
+from airvla_synth import geometry as geo
+from airvla_synth.compositing.library import load_library
+from airvla_synth.config import load_config
+from airvla_synth.dagger.expert import expert_label, replanned
+from airvla_synth.dynamics.executor import CommandLimits, RampFitExpert, steady_step_ratio
+from airvla_synth.dynamics.reference import plan_reference
+from airvla_synth.dynamics.state import ATTITUDE, POSITION
+from airvla_synth.export.lerobot import open_dataset, read_synthesis_table
+from airvla_synth.export.schema import dataset_schema
+from airvla_synth.randomize.attempt import check_plan, draw_attempt, fly_attempt
+from airvla_synth.randomize.plans import placed_scene
+from airvla_synth.scene.spec import load_scene
+from airvla_synth.splats.ply import load_ply
+
+OVERRIDES = ("rounds=1", "episodes=2", "dagger.first_attempt=2000001", "sim.max_episode_s=2", "evaluate.starts=all",
+             "--no-progress")
+"""Two 2 s flights (20 frames each); attempt 2000002 starts where no plan is feasible (its course re-planned from
+the start touches the wall), so some visited states are dropped."""
+
+
+@pytest.fixture(scope="module")
+def act_checkpoint(ci_tiny_run, tmp_path_factory):
+    """A tiny ACT policy (random weights) for the ci_tiny dataset's features and stats, saved as lerobot-train
+    saves a checkpoint (``pretrained_model/``: config, weights, processors)."""
+    import torch
+    from lerobot.configs.types import FeatureType
+    from lerobot.policies.act.configuration_act import ACTConfig
+    from lerobot.policies.act.modeling_act import ACTPolicy
+    from lerobot.policies.factory import make_pre_post_processors
+    from lerobot.utils.feature_utils import dataset_to_policy_features
+
+    meta = open_dataset(ci_tiny_run / "dataset").meta
+    features = dataset_to_policy_features(meta.features)
+    cfg = ACTConfig(device="cpu", pretrained_backbone_weights=None, dim_model=32, dim_feedforward=64, n_heads=2,
+                    n_encoder_layers=1, n_decoder_layers=1, chunk_size=5, n_action_steps=5, use_vae=False,
+                    input_features={k: f for k, f in features.items() if f.type is not FeatureType.ACTION},
+                    output_features={k: f for k, f in features.items() if f.type is FeatureType.ACTION})
+    torch.manual_seed(0)
+    policy = ACTPolicy(cfg)
+    pre, post = make_pre_post_processors(cfg, dataset_stats=meta.stats)
+    folder = tmp_path_factory.mktemp("dagger_act") / "pretrained_model"
+    for part in (policy, pre, post):
+        part.save_pretrained(folder)
+    return folder
+
+
+@pytest.fixture(scope="module")
+def dagger_run(run_cli, ci_tiny_run, act_checkpoint, tmp_path_factory):
+    """One DAgger round of two flights in a work folder with the ci_tiny run's splat and gripper library."""
+    work = tmp_path_factory.mktemp("dagger_work")
+    for name in ("splat", "gripper_library"):
+        shutil.copytree(ci_tiny_run / name, work / name)
+    args = ("dagger", "--config", "ci_tiny", f"work_dir={work}", f"policy={act_checkpoint}",
+            f"dagger.dataset={ci_tiny_run / 'dataset'}", *OVERRIDES)
+    assert run_cli(*args) == 0
+    config = load_config("ci_tiny", [f"work_dir={work}", *OVERRIDES[:-1]])
+    return work / "dagger" / "round_1", config, args
+
+
+def _visited(round_dir, attempt):
+    with np.load(round_dir / "flights" / f"attempt_{attempt:07d}.npz") as z:
+        return {k: z[k] for k in z.files}
+
+
+def _new_episodes(round_dir):
+    """(episode index in the merged set, flight attempt, first visited frame, frames) of the new episodes."""
+    table = read_synthesis_table(round_dir / "dataset")
+    rows = table[table["kind"] == "dagger"]
+    return [(int(r["episode_index"]), int(r["metrics"]["flight_attempt"]), int(r["metrics"]["first_frame"]),
+             int(r["metrics"]["frames"])) for _, r in rows.iterrows()]
+
+
+def _expert_setpoint(config, spec, plan, x, gate_passed):
+    """The expert's command at state ``x`` recomputed from the pieces: the plan's course from x (the gate entry
+    while still before it, the exit and after-gate point, the goal; the goal alone once the gate is passed), its
+    reference from x, the data's ramp-fit expert over the MPC horizon at time 0, the command limits."""
+    names = list(plan.waypoint_names)
+    if gate_passed:
+        keep = [len(names) - 1]
+    else:
+        entry = names.index("gate_entry")
+        before = (x[:3] - plan.waypoints[entry]) @ plan.crossing_direction < 0
+        keep = [i for i, n in enumerate(names) if n in (("gate_entry",) if before else ()) + ("gate_exit",
+                                                                                                "after_gate", "goal")]
+    yaw = float(geo.yaw_from_quat(x[ATTITUDE]))
+    dyn = config.dynamics
+    reference = plan_reference(np.vstack([x[:3], plan.waypoints[keep]]), np.r_[yaw, plan.yaws[keep]], dyn, x0=x)
+    horizon = dyn.mpc.horizon * dyn.mpc.dt
+    position, yaw_cmd = RampFitExpert(reference, config.fps, dyn.mpc, config.sim.setpoint_coast_s, horizon)(x[:3], yaw)
+    ratio = steady_step_ratio(1.0 / config.fps, config.sim.setpoint_coast_s, dyn.mpc.dt, dyn.mpc.horizon)
+    position, yaw_cmd, _ = CommandLimits.from_dynamics(dyn).filter(x, position, yaw_cmd, 1.0 / config.fps, ratio)
+    return np.array([*position, geo.wrap_angle(yaw_cmd)]), reference
+
+
+def test_the_merged_set_reads_back_with_the_training_set_then_the_labelled_runs(dagger_run, ci_tiny_run):
+    round_dir, config, _ = dagger_run
+    doc = json.loads((round_dir / "dagger.json").read_text())
+    base = open_dataset(ci_tiny_run / "dataset")
+    ds = open_dataset(round_dir / "dataset")
+    new = _new_episodes(round_dir)
+    assert doc["episodes_flown"] == 2 and len(doc["attempts"]) == 2 and min(doc["attempts"]) >= 2_000_000
+    assert doc["previous_episodes"] == base.meta.total_episodes
+    assert ds.meta.total_episodes == base.meta.total_episodes + len(new) == doc["dataset_episodes"]
+    assert len(new) == doc["new_episodes"] >= 1
+    assert [e for e, *_ in new] == list(range(base.meta.total_episodes, ds.meta.total_episodes))
+    # the training set's episodes come first, unchanged
+    hf, hb = ds.hf_dataset.with_format("numpy"), base.hf_dataset.with_format("numpy")
+    n = len(hb)
+    np.testing.assert_array_equal(np.stack(hf["action"][:n]), np.stack(hb["action"]))
+    # every visited state is labelled or dropped; the new frames are the labelled ones
+    flights = [json.loads((round_dir / "flights" / f"attempt_{a:07d}.json").read_text()) for a in doc["attempts"]]
+    assert doc["visited"] == sum(f["steps"] for f in flights) == doc["labelled"] + doc["dropped"]
+    assert doc["labelled"] == sum(frames for *_, frames in new) == len(ds) - n
+    assert sum(doc["dropped_reasons"].values()) == doc["dropped"] >= 1
+    assert doc["success_rate"] == sum(f["success"] for f in flights) / 2
+
+
+def test_each_frames_action_is_the_experts_command_at_its_state(dagger_run):
+    round_dir, config, _ = dagger_run
+    spec = load_scene(config.scene_dir)
+    layout = dataset_schema(config.export, config.image_size)
+    ds = open_dataset(round_dir / "dataset")
+    hf = ds.hf_dataset.with_format("numpy")
+    episodes = np.asarray(hf["episode_index"])
+    checked = 0
+    for episode, attempt, first, frames in _new_episodes(round_dir):
+        visited = _visited(round_dir, attempt)
+        plan = draw_attempt(config.attempt, spec, attempt)[0]
+        rows = np.flatnonzero(episodes == episode)
+        assert len(rows) == frames
+        actions, states = np.stack(hf["action"][rows]), np.stack(hf["observation.state"][rows])
+        for j in range(frames):
+            x = visited["x"][first + j]
+            setpoint, _ = _expert_setpoint(config, spec, plan, x, bool(visited["gate_passed"][first + j]))
+            state, action = layout.state_and_action(x[None, POSITION], x[None, ATTITUDE], visited["aperture"][None, 0],
+                                                    visited["command"][None, 0], setpoint=setpoint[None])
+            np.testing.assert_array_equal(states[j], state[0])
+            np.testing.assert_allclose(actions[j], action[0], rtol=0, atol=1e-6, err_msg=f"{episode}/{j}")
+            checked += 1
+    assert checked >= 3
+
+
+def test_dropped_states_are_those_without_a_feasible_plan(dagger_run):
+    round_dir, config, _ = dagger_run
+    spec = load_scene(config.scene_dir)
+    doc = json.loads((round_dir / "dagger.json").read_text())
+    labelled_at = {(a, first + j) for _, a, first, frames in _new_episodes(round_dir) for j in range(frames)}
+    dropped = 0
+    for attempt in doc["attempts"]:
+        visited = _visited(round_dir, attempt)
+        plan = draw_attempt(config.attempt, spec, attempt)[0]
+        placed = placed_scene(spec, plan.gate_pose)
+        for i, x in enumerate(visited["x"]):
+            if visited["gate_passed"][i]:
+                continue
+            # before the gate: the randomizer's own plan checks judge the course re-planned from the state
+            verdict, _, _ = check_plan(config.attempt, placed, replanned(plan, x, False))
+            assert verdict.accepted == ((attempt, i) in labelled_at), (attempt, i, verdict.reason)
+        dropped += len(visited["x"]) - sum(1 for a, _ in labelled_at if a == attempt)
+    assert dropped == doc["dropped"]
+
+
+def test_each_frames_images_are_the_renders_at_its_state(dagger_run):
+    round_dir, config, _ = dagger_run
+    work = round_dir.parents[1]
+    spec = load_scene(config.scene_dir)
+    splat, library = load_ply(work / "splat" / "splat.ply"), load_library(work / "gripper_library")
+    ds = open_dataset(round_dir / "dataset")
+    longest = max(_new_episodes(round_dir), key=lambda e: e[3])
+    episode, attempt, first, frames = longest
+    assert frames >= 3, longest
+    visited = _visited(round_dir, attempt)
+    start = int(np.flatnonzero(np.asarray(ds.hf_dataset.with_format("numpy")["episode_index"]) == episode)[0])
+    x = visited["x"][first:first + frames]
+    speed = np.linalg.norm(np.diff(x[:, :3], axis=0), axis=1)
+    k = int(np.argmax(speed[:-1] + speed[1:])) + 1  # the frame whose neighbours are farthest from it
+    near = slice(k - 1, k + 2)
+    states = ep.FrameStates(np.arange(3) / config.fps, x[near, :3], x[near, 6:], visited["aperture"][first:][near],
+                            visited["command"][first:][near])
+    cams = ("external", "forward", "downward")
+    views = ep.render_views(config.render, config.compositing, spec, splat, states, library,
+                            {cam: config.image_size for cam in cams})
+    item = ds[start + k]
+    for cam in cams:
+        got = np.transpose(item[f"observation.images.{cam}"].numpy(), (1, 2, 0)) * 255.0
+        mse = [float(np.mean((views.images[cam][j].astype(float) - got) ** 2)) for j in range(3)]
+        assert mse[1] < min(mse[0], mse[2]), (k, cam, mse)
+
+
+def test_a_rerun_skips_every_step(dagger_run, run_cli):
+    round_dir, _, args = dagger_run
+    stamps = {p: p.stat().st_mtime_ns for p in round_dir.glob("*/stage.json")}
+    assert {p.parent.name for p in stamps} == {"flights", "labels", "shards", "dataset"}
+    assert run_cli(*args) == 0
+    assert {p: p.stat().st_mtime_ns for p in round_dir.glob("*/stage.json")} == stamps
+
+
+def test_the_expert_at_a_replan_attempts_start_commands_the_datas_first_frame():
+    config = load_config("ci_tiny", ["randomize.rollout=replan", "randomize.recovery_prob=0"])
+    spec = load_scene(config.scene_dir)
+    attempt = next(a for a in (fly_attempt(config.attempt, spec, k) for k in range(10)) if a.rollout is not None)
+    plan = attempt.plan
+    label = expert_label(config.attempt, placed_scene(spec, plan.gate_pose), plan, plan.x0, False)
+    np.testing.assert_array_equal(label.setpoint, attempt.rollout.setpoint[0])
+
+
+def test_bad_input_exits_2_naming_the_key(run_cli, dagger_run, ci_tiny_run, teleop_dataset, tmp_path, capsys):
+    round_dir, _, args = dagger_run
+    work = round_dir.parents[1]
+    base = ("dagger", "--config", "ci_tiny", f"work_dir={work}", *OVERRIDES)
+    assert run_cli(*base, f"dagger.dataset={ci_tiny_run / 'dataset'}") == 2
+    assert "dagger.policy" in capsys.readouterr().err
+    assert run_cli(*base, f"policy={tmp_path}", f"dagger.dataset={ci_tiny_run / 'dataset'}") == 2
+    assert "not a LeRobot checkpoint" in capsys.readouterr().err
+    policy = next(a for a in args if a.startswith("policy="))
+    other = teleop_dataset(tmp_path / "teleop", "absolute")
+    assert run_cli(*base, policy, f"dagger.dataset={other}") == 2
+    err = capsys.readouterr().err
+    assert "dagger.dataset" in err and "info.json" in err and "schema differs" in err
