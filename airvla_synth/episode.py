@@ -52,6 +52,9 @@ class FrameStates:
     setpoint: np.ndarray | None = None
     """[F, 4] the frame command executed from each frame to the next (x, y, z world m, yaw rad; the last frame's
     its own pose): what the dataset's action names; None: a log without commands (the next frame's state)."""
+    last_commanded: bool = False
+    """``setpoint[-1]`` is a command flown from the last frame (a DAgger label), not its own pose: the dataset's
+    last action names it (`export.schema.actions_from_flown`'s ``hold_last``)."""
 
     def __len__(self) -> int:
         return len(self.t)
@@ -104,12 +107,13 @@ def dataset_episode(frames: FrameStates, images: dict[str, np.ndarray], task: st
     """The dataset episode: state at each frame and the action naming the frame command executed from it
     (``frames.setpoint``), as ``layout`` defines them (`schema.DatasetSchema.state_and_action`; None: the default
     layout, delta)."""
+    hold = not frames.last_commanded
     if layout is None:
         state, action = schema.state_and_action(frames.p, frames.q, frames.aperture, frames.command,
-                                                setpoint=frames.setpoint)
+                                                setpoint=frames.setpoint, hold_last=hold)
     else:
         state, action = layout.state_and_action(frames.p, frames.q, frames.aperture, frames.command,
-                                                setpoint=frames.setpoint)
+                                                setpoint=frames.setpoint, hold_last=hold)
     return EpisodeData(images=images, state=state, action=action, task=task, synthesis=dict(synthesis or {}))
 
 

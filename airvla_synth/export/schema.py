@@ -139,12 +139,14 @@ class DatasetSchema:
         return {k: out[k] for k in self.order} if self.order else out
 
     def state_and_action(self, p: np.ndarray, q: np.ndarray, aperture: np.ndarray,
-                         command: np.ndarray, setpoint: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                         command: np.ndarray, setpoint: np.ndarray | None = None,
+                         hold_last: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """State [F, Ds] and action [F, Da] (the schema's dtypes) of the flown frames: positions ``p``
         [F, 3] (world, m), attitudes ``q`` [F, 4] (unit q_WB, w x y z), gripper aperture [F] in
-        [0, 1] and command [F] in [-1, 1]; ``setpoint`` [F, 4] the executed frame commands (x, y, z, yaw)."""
+        [0, 1] and command [F] in [-1, 1]; ``setpoint`` [F, 4] the executed frame commands (x, y, z, yaw);
+        ``hold_last`` (`actions_from_flown`)."""
         return state_and_action(p, q, aperture, command, self.state, self.action, self.action_meaning,
-                                setpoint=setpoint)
+                                setpoint=setpoint, hold_last=hold_last)
 
     def state_at(self, p: np.ndarray, q: np.ndarray, aperture: np.ndarray) -> np.ndarray:
         """State [F, Ds] (the state's dtype) of frames at ``p`` [F, 3], ``q`` [F, 4] with gripper ``aperture`` [F]
@@ -291,15 +293,17 @@ def setpoints_from_actions(now: dict[str, np.ndarray], action: np.ndarray, layou
 
 def actions_from_flown(flown: dict[str, np.ndarray], aperture: np.ndarray, command: np.ndarray,
                        layout: VectorLayout, meaning: str, state_dtype: str = "float32",
-                       setpoint: np.ndarray | None = None) -> np.ndarray:
+                       setpoint: np.ndarray | None = None, hold_last: bool = True) -> np.ndarray:
     """Action [F, D] of ``layout`` with ``meaning`` ("delta" | "absolute", module docstring).
 
     The setpoint of frame k is the frame command executed from it, ``setpoint[k]`` [4] (x, y, z, yaw: what the
     low-level controller was asked to reach one frame later, `dynamics.executor`), for x, y, z and yaw; roll and
     pitch (which the controller does not track) and, without ``setpoint``, every motion quantity are the
-    flown state of frame k+1 (the last frame's its own). The gripper is the command of frame k (delta) or the
-    aperture of frame k+1 (absolute). Through `actions_for_setpoints`, from the flown quantities rounded to
-    ``state_dtype`` (what the state holds), differences in float64.
+    flown state of frame k+1 (the last frame's its own). ``hold_last``: the last frame's x, y, z and yaw are its
+    own stored pose whatever ``setpoint`` says (a flight's last frame, from which no command was flown); False
+    when ``setpoint[-1]`` is a command given from it (a DAgger label). The gripper is the command of frame k
+    (delta) or the aperture of frame k+1 (absolute). Through `actions_for_setpoints`, from the flown quantities
+    rounded to ``state_dtype`` (what the state holds), differences in float64.
     """
     n = len(flown["x"])
     now = {q: flown[q].astype(state_dtype).astype(np.float64) for q in MOTION if q in flown}
@@ -309,7 +313,8 @@ def actions_from_flown(flown: dict[str, np.ndarray], aperture: np.ndarray, comma
         for j, q in enumerate(("x", "y", "z", "yaw")):
             if q in target:
                 target[q] = geo.wrap_angle(sp[:, j]) if q == "yaw" else sp[:, j].copy()
-                target[q][-1] = now[q][-1]  # no command follows the last frame: it holds its own (stored) pose
+                if hold_last:  # no command follows the last frame: it holds its own (stored) pose
+                    target[q][-1] = now[q][-1]
     if meaning == "delta":
         target["gripper"] = np.asarray(command, dtype=float).reshape(n)
     else:
@@ -325,14 +330,16 @@ DEFAULT_ACTION = VectorLayout(ACTION_NAMES, DEFAULT_QUANTITIES, gripper_range=CO
 
 def state_and_action(p: np.ndarray, q: np.ndarray, aperture: np.ndarray, command: np.ndarray,
                      state: VectorLayout = DEFAULT_STATE, action: VectorLayout = DEFAULT_ACTION,
-                     meaning: str = "delta", setpoint: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                     meaning: str = "delta", setpoint: np.ndarray | None = None,
+                     hold_last: bool = True) -> tuple[np.ndarray, np.ndarray]:
     """State [F, Ds] and action [F, Da] (the layouts' dtypes) of the flown frames: positions ``p``
     [F, 3] (world, m), attitudes ``q`` [F, 4] (unit q_WB, w x y z), gripper aperture [F] in [0, 1]
     and command [F] in [-1, 1]; ``meaning`` "delta" or "absolute"; ``setpoint`` [F, 4]: the frame commands
-    executed from each frame (x, y, z, yaw; `actions_from_flown`)."""
+    executed from each frame (x, y, z, yaw), ``hold_last`` (`actions_from_flown`)."""
     flown = flown_quantities(p, q, state.quantities + action.quantities)
     return (state_from_flown(flown, aperture, state),
-            actions_from_flown(flown, aperture, command, action, meaning, state.dtype, setpoint=setpoint))
+            actions_from_flown(flown, aperture, command, action, meaning, state.dtype, setpoint=setpoint,
+                               hold_last=hold_last))
 
 
 # ----------------------------------------------------------------------------- the schema

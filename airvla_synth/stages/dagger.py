@@ -45,6 +45,7 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
+from airvla_synth import episode as ep
 from airvla_synth import geometry as geo
 from airvla_synth.artifacts import (
     StageInputs,
@@ -56,6 +57,7 @@ from airvla_synth.artifacts import (
     read_stamp,
     run_stage,
 )
+from airvla_synth.dagger.expert import expert_label
 from airvla_synth.errors import InputError
 from airvla_synth.evaluation.codec import FrameCodec
 from airvla_synth.evaluation.lerobot_policy import checkpoint_folder
@@ -64,8 +66,16 @@ from airvla_synth.evaluation.rollout import evaluation_starts, fly_episode
 from airvla_synth.evaluation.summary import summarize
 from airvla_synth.export.dataset_info import DatasetInfo
 from airvla_synth.export.lerobot import is_complete_dataset, read_synthesis_table
+from airvla_synth.export.merge import merge_datasets
 from airvla_synth.export.schema import DatasetSchema, dataset_schema
+from airvla_synth.randomize.attempt import draw_attempt
+from airvla_synth.randomize.plans import placed_scene
+from airvla_synth.randomize.trajectory_files import read_attempt, write_frame_log
 from airvla_synth.scene.spec import SceneSpec, load_scene
+from airvla_synth.sim.env import AirvlaEnv
+from airvla_synth.stages.episodes import write_episode_shard
+from airvla_synth.stages.evaluate import evaluate_inputs, runtime_of
+from airvla_synth.stages.sim_assets import load_run_assets, make_run_assets
 
 DAGGER_DIR = "dagger"
 FLIGHTS_DIR = "flights"
@@ -248,9 +258,6 @@ def flight_config(config, policy: str, attempts: list[int]):
 def flights_step(config, spec: SceneSpec, paths: RoundPaths, policy: str, attempts: list[int], assets,
                  progress: bool) -> StageResult:
     """Step 1 of a round (module docstring) into ``paths.flights``."""
-    from airvla_synth.sim.env import AirvlaEnv
-    from airvla_synth.stages.evaluate import evaluate_inputs, runtime_of
-
     flown = flight_config(config, policy, attempts)
     layout = dataset_schema(config.export, config.image_size)
     loaded = load_policy(flown.evaluate, layout, config.fps, config.mpc, config.sim)
@@ -290,11 +297,6 @@ def label_flight(config, spec: SceneSpec, flights: Path, out: Path, attempt: int
                  policy: str) -> dict:
     """Label flight ``attempt`` (the ``place``-th of round ``round_k``) and write its frame logs into ``out``
     (module docstring); returns its journal entry (written last)."""
-    from airvla_synth.dagger.expert import expert_label
-    from airvla_synth.randomize.attempt import draw_attempt
-    from airvla_synth.randomize.plans import placed_scene
-    from airvla_synth.randomize.trajectory_files import write_frame_log
-
     start = time.perf_counter()
     with np.load(flight_stem(flights, attempt).with_suffix(".npz")) as z:
         visited = {k: z[k] for k in z.files}
@@ -371,10 +373,6 @@ def labels_step(config, spec: SceneSpec, paths: RoundPaths, flights: StageResult
 def shards_step(config, spec: SceneSpec, paths: RoundPaths, labels: StageResult, assets,
                 artifacts: tuple[Path, Path], progress: bool) -> StageResult:
     """Step 3 of a round (module docstring) into ``paths.shards``."""
-    from airvla_synth import episode as ep
-    from airvla_synth.randomize.trajectory_files import read_attempt
-    from airvla_synth.stages.episodes import write_episode_shard
-
     segments = [tuple(s) for s in labels.summary["segments"]]
     values = (read_stamp(labels.path).get("inputs"), config.seed, config.resolution, config.fps, config.render,
               config.compositing, config.export, dataset_schema(config.export, config.image_size).summary(),
@@ -390,8 +388,9 @@ def shards_step(config, spec: SceneSpec, paths: RoundPaths, labels: StageResult,
             record = out / f"{shard_name(index)}.json"
             if not record.is_file():
                 traj = read_attempt(labels.path, index)
-                frames = ep.sample_frames(traj.t, traj.x, traj.gripper_aperture, traj.gripper_command, config.fps,
-                                          setpoint=traj.setpoint)
+                frames = dataclasses.replace(ep.sample_frames(traj.t, traj.x, traj.gripper_aperture,
+                                                              traj.gripper_command, config.fps, setpoint=traj.setpoint),
+                                             last_commanded=True)  # every frame's command is the expert's
                 if len(frames) != len(traj.t):
                     raise RuntimeError(f"frame log {index}: {len(traj.t)} states sampled as {len(frames)} frames")
                 sim = assets(True)
@@ -408,8 +407,6 @@ def shards_step(config, spec: SceneSpec, paths: RoundPaths, labels: StageResult,
 # ----------------------------------------------------------------------------- 4. the merged set
 def merge_step(config, paths: RoundPaths, previous: Path, previous_key: str, shards: StageResult) -> StageResult:
     """Step 4 of a round: ``previous`` (its identity ``previous_key``) + the round's shards -> ``paths.dataset``."""
-    from airvla_synth.export.merge import merge_datasets
-
     sources = [previous, *(shards.path / name for name in shards.summary["shards"])]
     inputs = StageInputs(values=(config.export.repo_id, previous_key, read_stamp(shards.path).get("inputs"),
                                  shards.summary["shards"]), code=("airvla_synth.export.merge",))
@@ -460,8 +457,6 @@ def train_step(config, paths: RoundPaths, checkpoint: Path, merged: StageResult,
 # ----------------------------------------------------------------------------- the rounds
 def dagger_stage(config, progress: bool = True) -> StageResult:
     """Every round (module docstring); returns the last round's merged set with ``dagger.json``'s numbers."""
-    from airvla_synth.stages.sim_assets import load_run_assets, make_run_assets
-
     spec = load_scene(config.scene_dir)
     starts = round_starts(config, spec)
     checkpoint, previous = checked_inputs(config, spec, starts)

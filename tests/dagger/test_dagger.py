@@ -1,4 +1,4 @@
-"""``airvla-synth dagger`` on ci_tiny: a tiny ACT checkpoint (random weights, made here) flown for one round of
+"""``airvla-synth dagger`` on ci_tiny: a tiny airflow checkpoint (random weights, made here) flown for one round of
 two short flights; the round's merged set read back with LeRobot: the training set's episodes, then one episode
 per run of labelled states, each frame's action the expert's command recomputed here from that frame's state
 (the plan re-planned from it, the data's expert, the command limits, the export's action), its images the
@@ -14,6 +14,8 @@ import pytest
 
 from airvla_synth import episode as ep
 from airvla_synth import geometry as geo
+from airvla_synth.cli import expand_aliases
+from airvla_synth.commands.dagger import OVERRIDE_ALIASES
 from airvla_synth.compositing.library import load_library
 from airvla_synth.config import load_config
 from airvla_synth.dagger.expert import expert_label, replanned
@@ -34,41 +36,46 @@ the start touches the wall), so some visited states are dropped."""
 
 
 @pytest.fixture(scope="module")
-def act_checkpoint(ci_tiny_run, tmp_path_factory):
-    """A tiny ACT policy (random weights) for the ci_tiny dataset's features and stats, saved as lerobot-train
-    saves a checkpoint (``pretrained_model/``: config, weights, processors)."""
+def airflow_checkpoint(ci_tiny_run, tmp_path_factory):
+    """A tiny airflow policy (random weights; cameras and state in, action chunks out) for the ci_tiny dataset's
+    features and stats, saved as lerobot-train saves a checkpoint (``pretrained_model/``: config, weights,
+    processors)."""
     import torch
     from lerobot.configs.types import FeatureType
-    from lerobot.policies.act.configuration_act import ACTConfig
-    from lerobot.policies.act.modeling_act import ACTPolicy
     from lerobot.policies.factory import make_pre_post_processors
     from lerobot.utils.feature_utils import dataset_to_policy_features
 
+    from airvla_synth.evaluation.lerobot_policy import register_plugins
+
+    register_plugins()
+    from lerobot_policy_airflow.configuration_airflow import AirflowConfig
+    from lerobot_policy_airflow.modeling_airflow import AirflowPolicy
+
     meta = open_dataset(ci_tiny_run / "dataset").meta
     features = dataset_to_policy_features(meta.features)
-    cfg = ACTConfig(device="cpu", pretrained_backbone_weights=None, dim_model=32, dim_feedforward=64, n_heads=2,
-                    n_encoder_layers=1, n_decoder_layers=1, chunk_size=5, n_action_steps=5, use_vae=False,
-                    input_features={k: f for k, f in features.items() if f.type is not FeatureType.ACTION},
-                    output_features={k: f for k, f in features.items() if f.type is FeatureType.ACTION})
+    cfg = AirflowConfig(device="cpu", dim_model=32, n_heads=2, n_layers=1, dim_feedforward=64, chunk_size=10,
+                        n_action_steps=10, encoder_channels=(8, 16), num_steps=4,
+                        input_features={k: f for k, f in features.items() if f.type is not FeatureType.ACTION},
+                        output_features={k: f for k, f in features.items() if f.type is FeatureType.ACTION})
     torch.manual_seed(0)
-    policy = ACTPolicy(cfg)
+    policy = AirflowPolicy(cfg, dataset_stats=meta.stats)
     pre, post = make_pre_post_processors(cfg, dataset_stats=meta.stats)
-    folder = tmp_path_factory.mktemp("dagger_act") / "pretrained_model"
+    folder = tmp_path_factory.mktemp("dagger_airflow") / "pretrained_model"
     for part in (policy, pre, post):
         part.save_pretrained(folder)
     return folder
 
 
 @pytest.fixture(scope="module")
-def dagger_run(run_cli, ci_tiny_run, act_checkpoint, tmp_path_factory):
+def dagger_run(run_cli, ci_tiny_run, airflow_checkpoint, tmp_path_factory):
     """One DAgger round of two flights in a work folder with the ci_tiny run's splat and gripper library."""
     work = tmp_path_factory.mktemp("dagger_work")
     for name in ("splat", "gripper_library"):
         shutil.copytree(ci_tiny_run / name, work / name)
-    args = ("dagger", "--config", "ci_tiny", f"work_dir={work}", f"policy={act_checkpoint}",
+    args = ("dagger", "--config", "ci_tiny", f"work_dir={work}", f"policy={airflow_checkpoint}",
             f"dagger.dataset={ci_tiny_run / 'dataset'}", *OVERRIDES)
     assert run_cli(*args) == 0
-    config = load_config("ci_tiny", [f"work_dir={work}", *OVERRIDES[:-1]])
+    config = load_config("ci_tiny", expand_aliases([f"work_dir={work}", *OVERRIDES[:-1]], OVERRIDE_ALIASES))
     return work / "dagger" / "round_1", config, args
 
 
@@ -81,8 +88,11 @@ def _new_episodes(round_dir):
     """(episode index in the merged set, flight attempt, first visited frame, frames) of the new episodes."""
     table = read_synthesis_table(round_dir / "dataset")
     rows = table[table["kind"] == "dagger"]
-    return [(int(r["episode_index"]), int(r["metrics"]["flight_attempt"]), int(r["metrics"]["first_frame"]),
-             int(r["metrics"]["frames"])) for _, r in rows.iterrows()]
+    out = []
+    for _, r in rows.iterrows():
+        m = json.loads(r["metrics"]) if isinstance(r["metrics"], str) else r["metrics"]  # the table keeps JSON text
+        out.append((int(r["episode_index"]), int(m["flight_attempt"]), int(m["first_frame"]), int(m["frames"])))
+    return out
 
 
 def _expert_setpoint(config, spec, plan, x, gate_passed):
@@ -148,7 +158,8 @@ def test_each_frames_action_is_the_experts_command_at_its_state(dagger_run):
             x = visited["x"][first + j]
             setpoint, _ = _expert_setpoint(config, spec, plan, x, bool(visited["gate_passed"][first + j]))
             state, action = layout.state_and_action(x[None, POSITION], x[None, ATTITUDE], visited["aperture"][None, 0],
-                                                    visited["command"][None, 0], setpoint=setpoint[None])
+                                                    visited["command"][None, 0], setpoint=setpoint[None],
+                                                    hold_last=False)
             np.testing.assert_array_equal(states[j], state[0])
             np.testing.assert_allclose(actions[j], action[0], rtol=0, atol=1e-6, err_msg=f"{episode}/{j}")
             checked += 1
