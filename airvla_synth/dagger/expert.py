@@ -95,3 +95,32 @@ def expert_label(config: AttemptConfig, spec: SceneSpec, plan: EpisodePlan, x: n
         return ExpertLabel(None, str(verdict.reason))
     position, yaw, clipped = expert_command(reference, x, config.dynamics, config.execution)
     return ExpertLabel(np.array([*position, float(geo.wrap_angle(yaw))]), "", clipped)
+
+
+def label_states(config: AttemptConfig, spec: SceneSpec, plan: EpisodePlan, x: np.ndarray,
+                 gate_passed: np.ndarray) -> tuple[np.ndarray, list[str]]:
+    """`expert_label` at each visited state ``x`` [F, 10] (``gate_passed`` [F]): the commands [F, 4] (x, y, z, yaw;
+    NaN where dropped) and the reasons [F] ("" where labelled)."""
+    setpoints = np.full((len(x), 4), np.nan)
+    reasons: list[str] = []
+    for i, (state, passed) in enumerate(zip(x, gate_passed, strict=True)):
+        label = expert_label(config, spec, plan, state, bool(passed))
+        reasons.append(label.reason)
+        if label.labelled:
+            setpoints[i] = label.setpoint
+    return setpoints, reasons
+
+
+def labelled_runs(labelled: np.ndarray) -> list[tuple[int, int]]:
+    """The runs [i, j) of consecutive True in ``labelled`` [F] (bool), in order: each becomes one episode."""
+    runs, i, n = [], 0, len(labelled)
+    while i < n:
+        if not labelled[i]:
+            i += 1
+            continue
+        j = i
+        while j < n and labelled[j]:
+            j += 1
+        runs.append((i, j))
+        i = j
+    return runs

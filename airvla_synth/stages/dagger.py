@@ -46,7 +46,6 @@ import numpy as np
 from tqdm import tqdm
 
 from airvla_synth import episode as ep
-from airvla_synth import geometry as geo
 from airvla_synth.artifacts import (
     StageInputs,
     StageResult,
@@ -57,7 +56,8 @@ from airvla_synth.artifacts import (
     read_stamp,
     run_stage,
 )
-from airvla_synth.dagger.expert import expert_label
+from airvla_synth.dagger.expert import label_states, labelled_runs
+from airvla_synth.dagger.visits import VisitedStates
 from airvla_synth.errors import InputError
 from airvla_synth.evaluation.codec import FrameCodec
 from airvla_synth.evaluation.lerobot_policy import checkpoint_folder
@@ -88,9 +88,11 @@ TRAIN_LOG = "train.log"
 SEGMENT_STRIDE = 1000
 """A frame log's index: the flight's place in the round x this + the run's place in the flight."""
 FLIGHT_CODE = ("airvla_synth.evaluation.load", "airvla_synth.evaluation.rollout", "airvla_synth.evaluation.runtime",
-               "airvla_synth.evaluation.codec", "airvla_synth.evaluation.summary")
-LABEL_CODE = ("airvla_synth.dagger.expert", "airvla_synth.randomize.trajectory_files")
-SHARD_CODE = ("airvla_synth.stages.episodes",)
+               "airvla_synth.evaluation.codec", "airvla_synth.evaluation.summary", "airvla_synth.dagger.visits")
+LABEL_CODE = ("airvla_synth.dagger.expert", "airvla_synth.randomize.trajectory_files", "airvla_synth.stages.dagger")
+SHARD_CODE = ("airvla_synth.stages.episodes", "airvla_synth.stages.dagger")
+"""The labels and shards also digest this module (it writes their files); the flights do not (their recorder is
+`dagger.visits`), so editing it never flies again."""
 FIELD_POLICY, FIELD_DATASET, FIELD_FIRST = "dagger.policy", "dagger.dataset", "dagger.first_attempt"
 
 
@@ -218,35 +220,6 @@ def round_starts(config, spec: SceneSpec) -> list[list[int]]:
 
 
 # ----------------------------------------------------------------------------- 1. flights
-class VisitedStates:
-    """`fly_episode`'s ``on_state``: the state at every frame the policy flew, and the command it executed."""
-
-    def __init__(self):
-        self.t, self.x, self.aperture, self.command, self.gate_passed, self.policy_setpoint = [], [], [], [], [], []
-
-    def _executed(self, env) -> None:
-        c = env.command
-        self.policy_setpoint.append([*c.position, float(geo.wrap_angle(c.yaw))])
-
-    def __call__(self, env) -> None:
-        if self.t:
-            self._executed(env)
-        frame = env.frame_states()
-        self.t.append(float(frame.t[0]))
-        self.x.append(env.state)
-        self.aperture.append(float(frame.aperture[0]))
-        self.command.append(float(frame.command[0]))
-        self.gate_passed.append(env.gate_passed)
-
-    def arrays(self, env) -> dict[str, np.ndarray]:
-        """The visited states (module docstring), after the episode ended in ``env``."""
-        if len(self.policy_setpoint) < len(self.t):
-            self._executed(env)
-        return {"t": np.asarray(self.t), "x": np.asarray(self.x).reshape(-1, 10), "aperture": np.asarray(self.aperture),
-                "command": np.asarray(self.command), "gate_passed": np.asarray(self.gate_passed, dtype=bool),
-                "policy_setpoint": np.asarray(self.policy_setpoint).reshape(-1, 4)}
-
-
 def flight_config(config, policy: str, attempts: list[int]):
     """``config`` with the ``evaluate`` section flying ``policy`` from ``attempts`` (no video): what the round's
     flights depend on, in the evaluation's terms."""
@@ -303,24 +276,9 @@ def label_flight(config, spec: SceneSpec, flights: Path, out: Path, attempt: int
     plan, _, _ = draw_attempt(config.attempt, spec, attempt)
     placed = placed_scene(spec, plan.gate_pose)
     n = len(visited["t"])
-    setpoints = np.full((n, 4), np.nan)
-    reasons: list[str] = []
-    for i in range(n):
-        label = expert_label(config.attempt, placed, plan, visited["x"][i], bool(visited["gate_passed"][i]))
-        reasons.append(label.reason)
-        if label.labelled:
-            setpoints[i] = label.setpoint
+    setpoints, reasons = label_states(config.attempt, placed, plan, visited["x"], visited["gate_passed"])
     labelled = np.array([r == "" for r in reasons], dtype=bool)
-    runs, i = [], 0
-    while i < n:
-        if not labelled[i]:
-            i += 1
-            continue
-        j = i
-        while j < n and labelled[j]:
-            j += 1
-        runs.append((i, j))
-        i = j
+    runs = labelled_runs(labelled)
     vehicle = config.vehicle
     segments = []
     for r, (i, j) in enumerate(runs):
