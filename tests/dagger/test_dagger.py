@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -243,3 +244,53 @@ def test_bad_input_exits_2_naming_the_key(run_cli, dagger_run, ci_tiny_run, tele
     assert run_cli(*base, policy, f"dagger.dataset={other}") == 2
     err = capsys.readouterr().err
     assert "dagger.dataset" in err and "info.json" in err and "schema differs" in err
+
+
+def test_the_next_rounds_training_takes_the_checkpoints_own_arguments(tmp_path):
+    from airvla_synth.stages.dagger import lerobot_train_command
+
+    folder = tmp_path / "pretrained_model"
+    folder.mkdir()
+    (folder / "train_config.json").write_text(json.dumps({"steps": 1500, "policy": {"type": "airflow"}}))
+    command = lerobot_train_command(folder, tmp_path / "set", tmp_path / "out", None, "dagger_round_1")
+    assert command[0].endswith("lerobot-train") and f"--config_path={folder / 'train_config.json'}" in command
+    assert {f"--dataset.root={tmp_path / 'set'}", f"--output_dir={tmp_path / 'out'}", "--steps=1500",
+            "--save_freq=1500", "--resume=false"} <= set(command)
+    assert not any(a.startswith("--policy.type") for a in command)  # the type and its arguments: the file's
+    assert "--steps=7" in lerobot_train_command(folder, tmp_path / "set", tmp_path / "out", 7, "j")
+
+
+@pytest.mark.slow
+def test_two_rounds_train_the_second_rounds_policy_with_lerobot_train(run_cli, ci_tiny_run, tmp_path):
+    """Round 1 flies a tiny airflow policy lerobot-train made; its merged set trains round 2's policy (2 steps,
+    the checkpoint's own arguments), which round 2 flies; round 2's set is round 1's plus its new episodes."""
+    import os
+    import subprocess
+    import sys
+
+    train = tmp_path / "train"
+    env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": "2"}
+    subprocess.run([
+        str(Path(sys.executable).with_name("lerobot-train")),
+        "--dataset.repo_id=airvla_synth/synthetic", f"--dataset.root={ci_tiny_run / 'dataset'}",
+        "--dataset.video_backend=pyav", "--policy.type=airflow", "--policy.device=cpu", "--policy.push_to_hub=false",
+        "--policy.dim_model=32", "--policy.n_heads=2", "--policy.n_layers=1", "--policy.dim_feedforward=64",
+        "--policy.encoder_channels=[8,16]", "--policy.chunk_size=10", "--policy.n_action_steps=10",
+        "--policy.num_steps=4", f"--output_dir={train}", "--steps=3", "--batch_size=4", "--num_workers=0",
+        "--save_freq=3", "--log_freq=1", "--wandb.enable=false"], check=True, env=env, timeout=600,
+        capture_output=True)
+    work = tmp_path / "work"
+    for name in ("splat", "gripper_library"):
+        shutil.copytree(ci_tiny_run / name, work / name)
+    assert run_cli("dagger", "--config", "ci_tiny", f"work_dir={work}", f"policy={train}",
+                   f"dagger.dataset={ci_tiny_run / 'dataset'}", "rounds=2", "episodes=1", "dagger.steps=2",
+                   "sim.max_episode_s=1", "evaluate.starts=all", "--no-progress") == 0
+    first, second = (json.loads((work / "dagger" / f"round_{k}" / "dagger.json").read_text()) for k in (1, 2))
+    trained = work / "dagger" / "round_1" / "train" / "checkpoints" / "last" / "pretrained_model"
+    config = json.loads((trained / "config.json").read_text())
+    original = json.loads((train / "checkpoints" / "last" / "pretrained_model" / "config.json").read_text())
+    assert config["type"] == "airflow" and config["dim_model"] == original["dim_model"] == 32
+    assert json.loads((trained / "train_config.json").read_text())["steps"] == 2
+    assert first["trained"] == str(work / "dagger" / "round_1" / "train") == second["policy"]
+    assert second["previous_episodes"] == first["dataset_episodes"]
+    assert second["dataset_episodes"] == first["dataset_episodes"] + second["new_episodes"]
