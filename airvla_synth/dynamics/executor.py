@@ -272,6 +272,16 @@ class FrameExecutor:
         self.mpc = mpc
         self.plant = plant
 
+    @property
+    def limits(self) -> CommandLimits | None:
+        """The command limits (None: ``sim.command_limits`` off)."""
+        return self.command.limits
+
+    @property
+    def step_ratio(self) -> float:
+        """kappa (`steady_step_ratio`) of the MPC's horizon: a command's velocity is step / (kappa frame_dt)."""
+        return self.command.step_ratio
+
     def feasible(self, x: np.ndarray, position: np.ndarray, yaw: float) -> tuple[np.ndarray, float, bool]:
         """The command the controller executes from state ``x`` (`FeasibleCommand`)."""
         return self.command(x, position, yaw)
