@@ -6,8 +6,13 @@ batch:
   workers: 1                  # in the driver: for 3 tiny episodes a process pool's start-up costs more than it saves
 walkthrough:                # 64 frames at 128 x 96, the loop 0.91-1.95 m high (default 0.91-1.56 m): the check
   frames: 64                # looks at the table, object and bin from above (25-70 deg), and from 1.56 m the
-  resolution: 128x96        # capture saw the table top 3 px tall at 64 x 48, so its depth came out of the
-  height_range: [0.35, 0.75]  # training's chaos (the same images gave 86 % within for one seed, 49 % for another)
+  resolution: 128x96        # capture saw the table top 3 px tall at 64 x 48
+  height_range: [0.35, 0.75]
+  look_at: objects          # the heading faces the gate, table top, penguin and bin in turn (6 frames each): looking
+                            # at the room centre the loop framed the table in 17 of 64 views, all from one side and
+                            # 2-2.8 m away; COLMAP put 17 points on it and the splat ~50 Gaussians, whose depth then
+                            # came out of the training's chaos (table fitted 0.26 m low on some seeds). Now 38 views
+                            # from 4 sides, ~45 COLMAP points, ~100 Gaussians
 colmap:
   threads: 1                  # deterministic: multi-threaded mapping under load returns another (equally good) model
 train:                      # ~80 CPU s (1 thread) at 96 x 72 = the 128 x 96 capture x 0.75; a short run, so faster
@@ -31,18 +36,16 @@ train:                      # ~80 CPU s (1 thread) at 96 x 72 = the 128 x 96 cap
     reset_every: 0            # too short a run to recover from an opacity reset
     max_gaussians: 6000
 scene_check:                # this splat (6000 Gaussians, 700 iterations at 96 x 72) is geometrically coarse: at the
-  depth_tolerance_m: 0.25   # declared objects its median |depth error| is 5-22 cm (behind the declared surface:
-  min_within_fraction: 0.35 # semi-transparent Gaussians), so the check here only catches gross errors (a gate 0.3 m
-  max_offset_m: 0.15        # off: caught); the default 5 cm tolerance is for a splat trained in full (the procedural
-  max_size_m: 0.15          # rooms: 6-13 mm). Seeds 0-5, host CPU and NUMBA_CPU_NAME=generic (bench/ci_tiny_seeds.py):
-                            # gate 72-85 % within, table 74-90 %, bin 90-100 %, but the gate's left bar 42-72 % and the
-                            # penguin 54-80 % (it fills 83 % of its declared cylinder even in the procedural splat):
-                            # 0.35, not the default 0.6, which 5 of 11 runs miss (0.5: 1 of 11). Seeds 6-9 still fail
-                            # 3 of 8 runs at 0.35 (host: seeds 6 and 8 the table, fitted 0.26 m low; seed 9 the
-                            # penguin; bench/results/ci_tiny_seeds_6-9.json): not yet stable for every seed
-  max_yaw_deg: 10.0
+  depth_tolerance_m: 0.25   # declared objects its median |depth error| is ~1-10 cm (behind the declared surface:
+  max_offset_m: 0.15        # semi-transparent Gaussians), so the check here only catches gross errors (a gate 0.3 m
+  max_size_m: 0.15          # or a table 0.3 m off: caught); the default 5 cm tolerance is for a splat trained in full
+  max_yaw_deg: 10.0         # (the procedural rooms: 6-13 mm). min_within_fraction is the default 0.6: seeds 0-9 (host
+                            # CPU and NUMBA_CPU_NAME=generic): every object 75 % or more within; one gate bar
+                            # below 0.6 once (seed 4, host: 59 %); the floor fit failed 2 of 20 runs
+                            # (bench/results/ci_tiny_seeds.json, docs/benchmarks.md)
   floor_warn_deg: 8.0       # its floor has few opaque centres within 3 cm, so the RANSAC fit's tilt spreads with the
-                            # sampling (0.2-2.7 deg over the 11 runs above; 2 deg would pass or fail by luck); 8
-                            # still catches a wrong up axis (90 deg)
-  min_fit_gain: 0.2         # its fits find spurious 10-15 % gains (the object, the bin); a table 0.3 m off gains 28 %
+                            # sampling (0.2-6.7 deg over the runs above; 2 deg would pass or fail by luck); 8 still
+                            # catches a wrong up axis (90 deg). Its height failed two runs (seeds 1 and 7, generic:
+                            # -0.054, +0.055 m); refits with other RANSAC seeds fail 12 % of the time (benchmarks.md)
+  min_fit_gain: 0.2         # its fits find spurious 10-15 % gains (the object, the bin); a table 0.3 m off gains 30 %
   fit_cap_m: 0.5

@@ -29,6 +29,8 @@ walkthrough:              # airvla_synth.reconstruct.config.WalkthroughConfig (a
   height_range: [0.35, 0.6] # loop heights / room height
   look_offset: 0.6          # sway of the look-at target around the room centre, m
   look_ahead_deg: 45.0      # heading turned from the target towards the direction of travel
+  look_at: room             # room (the swaying target) | objects (gate, table, object, bin in turn)
+  look_dwell_frames: 6      # look_at objects: frames on one object before the next
   clearance_m: 0.35         # path distance from furniture and gate, m
 
 colmap:                   # airvla_synth.reconstruct.config.ColmapConfig

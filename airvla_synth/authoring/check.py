@@ -133,11 +133,14 @@ def bounding_sphere(solids: list[Obstacle]) -> tuple[np.ndarray, float]:
 
 
 # ----------------------------------------------------------------------------- views
-def _clear(spec: SceneSpec, eye: np.ndarray, solids: list[Obstacle], wall_clearance: float) -> bool:
+def _clear(spec: SceneSpec, eye: np.ndarray, solids: list[Obstacle], wall_clearance: float,
+           own: list[Obstacle], own_clearance: float) -> bool:
     margin = np.array([wall_clearance, wall_clearance, FLOOR_CEILING_MARGIN_M])
     lo = np.asarray(spec.room.min, dtype=float) + margin
     hi = np.asarray(spec.room.max, dtype=float) - margin
     if np.any(eye < lo) or np.any(eye > hi):
+        return False
+    if any(float(s.distance(eye[None])[0]) <= own_clearance for s in own):
         return False
     return all(float(s.distance(eye[None])[0]) > SOLID_MARGIN_M for s in solids)
 
@@ -147,7 +150,12 @@ def object_views(spec: SceneSpec, name: str, cfg: SceneCheckConfig) -> list[Came
     image), at ``cfg.elevation_deg`` (or, where no spot is clear, higher: `EXTRA_ELEVATIONS_DEG`); each as
     far as fills the view (x ``view_margin``), pulled in (to half that) when the spot is closer than
     ``wall_clearance_m`` to the room's walls (or `FLOOR_CEILING_MARGIN_M` to its floor and ceiling) or
-    inside a solid, left out when no spot is clear.
+    inside a solid, left out when no spot is clear. A spot is never nearer to the object's own solids than
+    ``search_m`` (or, for an object so small that the full distance is nearer, than the full distance leaves
+    from its bounding sphere): the offset fit moves them by up to ``search_m``, and a camera that the moved
+    object swallows (all its pixels hidden) vetoes the move (`FIT_MIN_PIXELS`). ci_tiny's table, 0.4 m from
+    a wall, had a view pulled in to 0.18 m from its face whose 4096 pixels (the whole image) kept a table
+    declared 0.3 m off from being fitted back, and counted as agreeing.
     The first direction faces the gate's front (looking along its normal), for the other objects it is
     from the room's centre."""
     centre, radius = bounding_sphere(object_solids(spec, name))
@@ -159,10 +167,13 @@ def object_views(spec: SceneSpec, name: str, cfg: SceneCheckConfig) -> list[Came
     az0 = float(np.arctan2(ref[1], ref[0])) if np.hypot(ref[0], ref[1]) > 1e-6 else 0.0
     elevations = [np.deg2rad(min(cfg.elevation_deg + extra, MAX_ELEVATION_DEG)) for extra in EXTRA_ELEVATIONS_DEG]
     everything = scene_obstacles(spec)
+    own = object_solids(spec, name)
+    own_clearance = min(cfg.search_m, distance - radius)
     cameras = []
     for k in range(cfg.views):
         az = az0 + 2.0 * np.pi * k / cfg.views
-        eye = _first_clear_eye(spec, centre, distance, az, elevations, everything, cfg.wall_clearance_m)
+        eye = _first_clear_eye(spec, centre, distance, az, elevations, everything, cfg.wall_clearance_m, own,
+                               own_clearance)
         if eye is not None:
             cameras.append(Camera.from_fov(geo.look_at(eye, centre), cfg.hfov_deg, cfg.image_size.width,
                                            cfg.image_size.height))
@@ -170,12 +181,13 @@ def object_views(spec: SceneSpec, name: str, cfg: SceneCheckConfig) -> list[Came
 
 
 def _first_clear_eye(spec: SceneSpec, centre: np.ndarray, distance: float, az: float, elevations: list[float],
-                     solids: list[Obstacle], wall_clearance: float) -> np.ndarray | None:
+                     solids: list[Obstacle], wall_clearance: float, own: list[Obstacle],
+                     own_clearance: float) -> np.ndarray | None:
     for el in elevations:
         direction = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
         for scale in np.linspace(1.0, 0.5, 6):
             eye = centre + scale * distance * direction
-            if _clear(spec, eye, solids, wall_clearance):
+            if _clear(spec, eye, solids, wall_clearance, own, own_clearance):
                 return eye
     return None
 

@@ -178,7 +178,8 @@ def walkthrough_body_poses(spec: SceneSpec, cfg: WalkthroughConfig) -> np.ndarra
     swinging twice per loop within ``height_range`` of the room height, and yaws to face a
     look-at target that sways by ``look_offset`` around the room centre, turned ``look_ahead_deg``
     towards the direction of travel: inward views of the furniture and gate with real parallax
-    (translation along the loop), body level (roll = pitch = 0).
+    (translation along the loop), body level (roll = pitch = 0). With ``look_at: objects`` the heading
+    instead faces the declared objects in turn (`object_headings`), each from several places on the loop.
     """
     lo, hi = np.asarray(spec.room.min, dtype=float), np.asarray(spec.room.max, dtype=float)
     centre = 0.5 * (lo + hi)
@@ -199,6 +200,8 @@ def walkthrough_body_poses(spec: SceneSpec, cfg: WalkthroughConfig) -> np.ndarra
     else:
         raise InputError(f"no walk-through loop keeps {cfg.clearance_m} m from the furniture and walls",
                          spec.path / "scene.yaml", "room")
+    if cfg.look_at == "objects":
+        return geo.pose_to_transform(p, geo.quat_from_yaw(object_headings(spec, p, cfg.look_dwell_frames)))
     target = np.stack([centre[0] + cfg.look_offset * np.cos(3.0 * s + 1.0),
                        centre[1] + cfg.look_offset * np.sin(2.0 * s),
                        np.full(n, lo[2] + 0.35 * (hi[2] - lo[2]))], axis=1)
@@ -206,6 +209,35 @@ def walkthrough_body_poses(spec: SceneSpec, cfg: WalkthroughConfig) -> np.ndarra
     # the loop runs counter-clockwise (seen from above): travel is to the left of "inward"
     yaw = np.arctan2(d[:, 1], d[:, 0]) - np.deg2rad(cfg.look_ahead_deg)
     return geo.pose_to_transform(p, geo.quat_from_yaw(yaw))
+
+
+HEADING_SMOOTHING_FRAMES = 3
+"""``look_at: objects``: the heading is the circular mean over this many consecutive frames, so that a turn
+from one object to the next spreads over neighbouring frames (at most ~40 deg per frame on ci_tiny's loop,
+where COLMAP's sequential matching still links the frames)."""
+
+
+def look_targets(spec: SceneSpec) -> np.ndarray:
+    """The points a ``look_at: objects`` walk-through faces in turn (world, m): the gate's centre, the
+    table top's centre, the object's middle and the bin's centre."""
+    table_top = np.asarray(spec.table.center, dtype=float) + [0.0, 0.0, 0.5 * spec.table.size[2]]
+    obj = np.asarray(spec.object.base, dtype=float) + [0.0, 0.0, 0.5 * spec.object.height]
+    return np.stack([np.asarray(spec.gate.center, dtype=float), table_top, obj,
+                     np.asarray(spec.bin.center, dtype=float)])
+
+
+def object_headings(spec: SceneSpec, positions: np.ndarray, dwell: int) -> np.ndarray:
+    """Yaw [N] (rad, world) of a body at ``positions`` [N, 3] facing `look_targets` in turn, ``dwell``
+    frames each, smoothed over `HEADING_SMOOTHING_FRAMES` (circularly: the loop closes)."""
+    targets = look_targets(spec)
+    n = len(positions)
+    d = targets[(np.arange(n) // dwell) % len(targets)] - positions
+    heading = np.exp(1j * np.arctan2(d[:, 1], d[:, 0]))
+    w = HEADING_SMOOTHING_FRAMES
+    half = w // 2
+    padded = np.concatenate([heading[n - half:], heading, heading[:w - 1 - half]]) if n > w else heading
+    smooth = np.convolve(padded, np.ones(w) / w, mode="valid") if n > w else heading
+    return np.angle(smooth)
 
 
 def mocap_noise(T_WB: np.ndarray, position_noise_m: float, rotation_noise_deg: float,

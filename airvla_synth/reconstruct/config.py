@@ -36,7 +36,13 @@ class WalkthroughConfig:
     """Amplitude (m) of the look-at target's sway around the room centre (varies the view direction)."""
     look_ahead_deg: float = bounded(ge=0, lt=90)
     """The heading turns this far from "at the target" towards the direction of travel, so that what
-    stands in the middle of the room (the gate) is never passed at arm's length dead ahead."""
+    stands in the middle of the room (the gate) is never passed at arm's length dead ahead (``look_at: room``)."""
+    look_at: Literal["room", "objects"]
+    """What the heading faces: ``room`` (the swaying target around the room centre, turned ``look_ahead_deg``)
+    or ``objects`` (the scene's declared objects in turn, ``look_dwell_frames`` frames each: gate, table
+    top, object, bin, again and again around the loop, so each is seen from several sides of the room)."""
+    look_dwell_frames: int = bounded(ge=1)
+    """``look_at: objects``: frames the heading stays on one object before it turns to the next."""
     clearance_m: float = bounded(ge=0)
     """Minimum distance of the path from the furniture boxes and the gate, m (the loop shrinks until met)."""
 

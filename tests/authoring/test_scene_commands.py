@@ -197,3 +197,46 @@ def test_trained_splat_of_a_capture(ci_tiny_splat, tmp_path, run_cli, capsys):
     capsys.readouterr()
     assert run_cli("scene", "check", "--config", "ci_tiny", f"scene={wrong}", f"work_dir={work}") == 2
     assert "scene.yaml: gate.center:" in capsys.readouterr().err
+
+
+def test_ci_tiny_table_moved_is_caught_on_the_trained_splat(ci_tiny_splat, tmp_path, run_cli, capsys):
+    """On the session's trained ci_tiny splat (coarse: the ci_tiny config's 0.25 m tolerance) the true spec
+    agrees, and ci_tiny's table declared 0.3 m off in -x (towards the room centre) exits 2 naming table.center,
+    with the fit moving it back by ~0.3 m. (It passed while a check view of the table, pulled in by the wall
+    to 0.18 m from its face, filled its image with the table: the fitted move would swallow that camera, so
+    the fit stopped at +0.125 m.)"""
+    splat = ci_tiny_splat / "splat" / "splat.ply"
+    true_scene = Path(load_scene("ci_tiny").path)
+    work = tmp_path / "work"
+    assert run_cli("scene", "check", "--config", "ci_tiny", f"splat={splat}", f"work_dir={work}") == 0
+    report = json.loads((work / "scene_check" / "report.json").read_text())
+    assert report["objects"]["table"]["within_tolerance"] > 0.8
+    wrong = with_change(true_scene, tmp_path / "scenes" / "ci_tiny", "table", "center", [0.8, 0.0, 0.25])
+    capsys.readouterr()
+    assert run_cli("scene", "check", "--config", "ci_tiny", f"scene={wrong}", f"splat={splat}",
+                   f"work_dir={tmp_path / 'wrong'}") == 2
+    assert "scene.yaml: table.center:" in capsys.readouterr().err
+    table = json.loads((tmp_path / "wrong" / "scene_check" / "report.json").read_text())["objects"]["table"]
+    fit = next(f for f in table["fits"] if f["field"] == "table.center")
+    assert 0.2 < fit["delta"][0] < 0.4 and abs(fit["delta"][1]) < 0.1, fit["delta"]
+    assert fit["within"] - table["within_tolerance"] > 0.2
+
+
+@pytest.mark.parametrize("scene", ["ci_tiny", "gate_right"])
+def test_check_views_keep_the_search_range_from_their_object(scene):
+    """Every check view stays at least search_m (0.4 m) from its own object's solids, or, for an object so
+    small that its full view distance is nearer, no nearer than that distance leaves from its bounding sphere
+    (ci_tiny's penguin: 0.20 m, its bin: 0.32 m); each object keeps at least 3 views. Before, ci_tiny's table
+    had a view 0.17 m from it and its bin one 0.07 m away (pulled in by a wall)."""
+    from airvla_synth.authoring.check import CHECKED_OBJECTS, bounding_sphere, object_solids, object_views
+
+    cfg = load_config(scene).scene_check
+    spec = load_scene(scene)
+    for name in CHECKED_OBJECTS:
+        own = object_solids(spec, name)
+        _, radius = bounding_sphere(own)
+        full = cfg.view_margin * radius / np.sin(np.deg2rad(0.5 * cfg.hfov_deg))
+        cams = object_views(spec, name, cfg)
+        assert len(cams) >= 3, (name, len(cams))
+        nearest = min(float(s.distance(c.position[None])[0]) for s in own for c in cams)
+        assert nearest >= min(cfg.search_m, full - radius), (name, nearest)

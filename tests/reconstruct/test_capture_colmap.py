@@ -3,6 +3,7 @@ loud failures of degenerate captures (exit 2, a message naming the cause, no out
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -164,6 +165,46 @@ def test_walkthrough_loop_clears_obstacles_and_has_parallax(ci_spec):
     assert cos.min() > 0.0 and cos.mean() > 0.5
 
 
+def _views_and_sides(spec, T_WB: np.ndarray, name: str) -> tuple[int, int]:
+    """(frames whose forward camera has at least half of object ``name``'s declared corners in frame, how many
+    of the 8 compass octants around the object those frames look from)."""
+    from airvla_synth.authoring.check import _corners, object_solids
+
+    rig = CameraRig.from_spec(spec.cameras)
+    cam = rig.camera("forward", T_WB[0], load_config("ci_tiny").walkthrough.image_size)
+    pts = np.concatenate([_corners(s) for s in object_solids(spec, name)])
+    octants, n = set(), 0
+    for T_WC in T_WB @ rig.T_BC["forward"]:
+        T_CW = np.linalg.inv(T_WC)
+        pc = pts @ T_CW[:3, :3].T + T_CW[:3, 3]
+        if np.any(pc[:, 2] <= 0.05):
+            continue
+        u, v = cam.fx * pc[:, 0] / pc[:, 2] + cam.cx, cam.fy * pc[:, 1] / pc[:, 2] + cam.cy
+        if np.mean((u >= 0) & (u < cam.width) & (v >= 0) & (v < cam.height)) >= 0.5:
+            n += 1
+            d = T_WC[:3, 3] - pts.mean(axis=0)
+            octants.add(int((np.degrees(np.arctan2(d[1], d[0])) + 180.0) // 45.0) % 8)
+    return n, len(octants)
+
+
+def test_walkthrough_looking_at_objects_sees_each_from_several_sides(ci_spec):
+    """ci_tiny's ``look_at: objects`` loop frames the table and the penguin on it in 38 and 42 of its 64 views
+    from 4 compass octants (the gate from 6, the bin in its corner from 2); the same loop looking at the room centre
+    frames the table in 17 views, all from one octant, the under-observed table whose fit came out 0.26 m low.
+    The heading still turns at most 40 deg between frames (COLMAP's sequential matching links them)."""
+    cfg = load_config("ci_tiny").walkthrough
+    assert cfg.look_at == "objects"
+    T_WB = cap.walkthrough_body_poses(ci_spec, cfg)
+    seen = {name: _views_and_sides(ci_spec, T_WB, name) for name in ("gate", "table", "object", "bin")}
+    for name, (views, sides) in seen.items():
+        assert views >= 28, (name, views)
+        assert sides >= (2 if name == "bin" else 4), (name, sides)
+    yaw = np.unwrap(np.arctan2(T_WB[:, 1, 0], T_WB[:, 0, 0]))
+    assert np.degrees(np.abs(np.diff(yaw))).max() < 40.0
+    room = cap.walkthrough_body_poses(ci_spec, dataclasses.replace(cfg, look_at="room"))
+    assert _views_and_sides(ci_spec, room, "table") == (17, 1)
+
+
 def test_mocap_noise_has_configured_std():
     rng = np.random.default_rng(3)
     T = np.tile(np.eye(4), (4000, 1, 1))
@@ -224,13 +265,15 @@ def _errors_vs_truth(work: Path) -> tuple[int, np.ndarray, np.ndarray, dict, dic
 
 
 def test_ci_tiny_colmap_rotations(ci_tiny_colmap):
-    """ci_tiny's COLMAP rotations against the true poses: 0.53 deg mean / 1.31 deg max for seed 0 (0.50 /
-    1.21 for seed 1), the same on every run (one thread) and on the host and the generic CPU target. The
+    """ci_tiny's COLMAP rotations against the true poses: 0.48 deg mean / 1.58 deg max for seed 0 (0.47 / 1.58
+    under the generic CPU target; seeds 6 and 8: 0.46 / 1.41 and 0.43 / 1.50), the same on every run (one
+    thread). The max is at frames 5-6, where the ``look_at: objects`` heading turns ~30 deg per frame from the
+    gate to the table (looking at the room centre the loop turned less: 0.50-0.53 mean, 1.2-1.3 max). The
     0.5 deg max met by gate_left (slow test) is not met at 128 x 96 px: renders of the procedural splat are
     not view-consistent enough (depth-order popping of overlapping opaque surface discs); bench/colmap.py
     prints these errors. This bound keeps them from getting worse."""
     _n, _p, err_r, _tf, _truth = _errors_vs_truth(ci_tiny_colmap)
-    assert err_r.mean() < 0.6 and err_r.max() < 1.5, \
+    assert err_r.mean() < 0.55 and err_r.max() < 1.75, \
         f"rotation error mean {err_r.mean():.3f}, max {err_r.max():.3f} deg"
 
 

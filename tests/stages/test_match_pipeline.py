@@ -6,8 +6,10 @@
   state's setpoint; the two merged by LeRobot's aggregation (``airvla-synth merge`` and the ``run``
   option ``export.merge_with``), the merge loaded by ``LeRobotDataset``, the synthesis table carried
   over renumbered, and a tiny ACT policy trained on it for a few steps on CPU.
-- ``resolution=96x72``: a ci_tiny run whose every frame decodes at 96 x 72, and whose frames,
-  re-rendered at the flown state of their instant, match that instant better than its neighbours.
+- ``resolution=96x72``: a ci_tiny run whose every frame decodes at 96 x 72, and whose frames are the renders
+  at the flown state of their instant: those renders, encoded with the dataset's settings, decode to the
+  dataset's frames, and at each camera's most moving keyframe the frame is nearer its own instant's render
+  than its neighbours'.
 
 Both reuse the session's ci_tiny splat and trajectories (``seed_work_dir``), so only the gripper
 library (at the new size) and the episodes are made.
@@ -190,23 +192,51 @@ def test_non_square_run_decodes_at_96_x_72(non_square):
     assert {"filmstrip", "compositing"} <= set(report["pngs"])
 
 
-def test_non_square_frames_match_the_flown_state_of_their_instant(non_square):
+def _decoded(path) -> np.ndarray:
+    """Every frame of the mp4 at ``path``, float RGB [F, H, W, 3] on the 0..255 scale."""
+    import av
+
+    with av.open(str(path)) as container:
+        return np.stack([f.to_ndarray(format="rgb24") for f in container.decode(video=0)]).astype(float)
+
+
+def test_non_square_frames_match_the_flown_state_of_their_instant(non_square, tmp_path):
+    """Episode 0 re-rendered at the flown state of each frame's instant: per camera, (1) those renders encoded
+    with the dataset's video settings decode to the dataset's frames (every frame), and (2) at the keyframe
+    where the camera sees most motion the dataset's frame is nearer its own render than its neighbours'.
+
+    (2) looks at keyframes only: with ``export.gop`` 2 every other frame is predicted from the keyframe
+    before it, and at crf 30 AV1 copies a barely-moving region from there (measured on this run: the
+    external camera's decoded frame was nearer the previous instant's render on 47 of 79 frames, odd
+    frames mostly, while the renders' own re-encode matched the dataset bit for bit). (1) covers every frame.
+    """
+    from airvla_synth.export import video
+    from airvla_synth.export.lerobot import encoder_config
+
     work, config = non_square
     spec = load_scene(config.scene)
     splat, library = load_ply(work / "splat" / "splat.ply"), load_library(work / "gripper_library")
     attempt = int(read_synthesis_table(work / "dataset")["attempt_index"][0])
     frames = _flown_frames(work, attempt, config.fps)
     ds = open_dataset(work / "dataset", episodes=[0])
-    speed = np.linalg.norm(np.diff(frames.p, axis=0), axis=1)
-    for k in (int(np.argmax(speed[1:-1])) + 1, len(frames) // 4):
-        near = slice(k - 1, k + 2)
-        near_frames = ep.FrameStates(frames.t[near], frames.p[near], frames.q[near], frames.aperture[near],
-                                     frames.command[near])
-        cams = ("external", "forward", "downward")
-        views = ep.render_views(config.render, config.compositing, spec, splat, near_frames, library,
-                                {cam: config.image_size for cam in cams})
-        item = ds[k]
-        for cam in cams:
-            got = np.transpose(item[f"observation.images.{cam}"].numpy(), (1, 2, 0)) * 255.0
-            mse = [float(np.mean((views.images[cam][j].astype(float) - got) ** 2)) for j in range(3)]
-            assert mse[1] < min(mse[0], mse[2]), (k, cam, mse)
+    n = len(frames)
+    assert len(ds) == n
+    cams = ("external", "forward", "downward")
+    views = ep.render_views(config.render, config.compositing, spec, splat, frames, library,
+                            {cam: config.image_size for cam in cams})
+    settings = video.VideoSettings.from_encoder(encoder_config(config.export), config.fps)
+    gop = config.export.gop
+    for cam in cams:
+        renders = views.images[cam].astype(float)
+        got = np.stack([np.transpose(ds[k][f"observation.images.{cam}"].numpy(), (1, 2, 0)) for k in range(n)]) * 255
+        video.encode_frames(views.images[cam], tmp_path / f"{cam}.mp4", settings)
+        again = _decoded(tmp_path / f"{cam}.mp4")
+        own = np.abs(got - again).mean(axis=(1, 2, 3))
+        shifted = np.abs(got[1:] - again[:-1]).mean(axis=(1, 2, 3))
+        # the encoder's threads may round a few pixels differently (seen: 0.002 mean); one frame late is 10x more
+        assert own.max() < 0.1 and shifted.mean() > 10 * max(own.mean(), 0.01), (cam, own.max(), shifted.mean())
+        motion = [min(np.mean((renders[k] - renders[j]) ** 2) for j in (k - 1, k + 1)) for k in range(1, n - 1)]
+        keyframes = [k for k in range(1, n - 1) if k % gop == 0]
+        k = max(keyframes, key=lambda k: motion[k - 1])
+        mse = [float(np.mean((renders[j] - got[k]) ** 2)) for j in (k - 1, k, k + 1)]
+        assert motion[k - 1] > 1.0 and mse[1] < min(mse[0], mse[2]), (k, cam, motion[k - 1], mse)
