@@ -24,8 +24,10 @@ object also fails when that best fit is further from the spec than ``max_offset_
 disagreeing one (`FIT_MIN_DISAGREEMENT_DROP`), so that a table declared 0.15 m off, whose top still
 mostly overlaps, is caught.
 
-The floor: `airvla_synth.authoring.floor.fit_floor` on the splat's opaque centres; it must be level
-within ``floor_warn_deg`` and at ``room.min[2]`` within ``floor_height_tolerance_m``.
+The floor: `airvla_synth.authoring.floor.fit_floor` on the splat's opaque centres over the open floor (inside
+the walls by ``wall_clearance_m``, where the check's cameras are), refitted to the centre of the floor layer
+(`FLOOR_LAYER_M`); it must be level within ``floor_warn_deg`` and at ``room.min[2]`` within
+``floor_height_tolerance_m``.
 """
 
 from __future__ import annotations
@@ -64,6 +66,10 @@ SOLID_MARGIN_M = 0.05
 """... and this far from every declared solid."""
 FLOOR_OPACITY = 0.5
 """Splat centres with at least this opacity are the points the floor is fitted to."""
+FLOOR_LAYER_M = 0.15
+"""The floor fit's biweight scale (`fit_floor`'s ``layer_m``), m: the height is the centre of the splat's floor
+layer, not the densest 3 cm slab in it, which moved by up to 0.11 m with the RANSAC seed on ci_tiny's splats
+(their floor Gaussians spread over ~30 cm); with it 100 seeds gave one height to the millimetre."""
 FIT_STRIDE = 2
 """The offset fit compares every second pixel of every second row (4x fewer rays; a 128 px view still
 puts two or three samples across a gate bar)."""
@@ -491,12 +497,20 @@ def judge_object(spec: SceneSpec, name: str, views: list[ViewData], cfg: SceneCh
 
 
 def judge_floor(spec: SceneSpec, gaussians: Gaussians, cfg: SceneCheckConfig, seed: int = 0) -> FloorResult:
-    """The splat's floor (opaque centres) against ``room.min[2]``; level within ``floor_warn_deg``."""
-    opaque = gaussians.opacities >= FLOOR_OPACITY
+    """The splat's floor (opaque centres over the open floor: inside the walls by ``wall_clearance_m``, weighted
+    by opacity, the layer's centre: `FLOOR_LAYER_M`) against ``room.min[2]``; level within ``floor_warn_deg``.
+    Walls and what stands against them stay out of the fit (their lowest centres are a step up from the floor)."""
+    lo, hi = np.asarray(spec.room.min, dtype=float), np.asarray(spec.room.max, dtype=float)
+    margin = np.minimum(cfg.wall_clearance_m, 0.25 * (hi[:2] - lo[:2]))
+    xy = gaussians.means[:, :2]
+    keep = ((gaussians.opacities >= FLOOR_OPACITY) & np.all(xy >= lo[:2] + margin, axis=1)
+            & np.all(xy <= hi[:2] - margin, axis=1))
     try:
-        fit = fit_floor(gaussians.means[opaque], inlier_m=cfg.floor_inlier_m, seed=seed)
+        fit = fit_floor(gaussians.means[keep], weights=gaussians.opacities[keep], inlier_m=cfg.floor_inlier_m,
+                        seed=seed, layer_m=FLOOR_LAYER_M)
     except ValueError as exc:
-        return FloorResult(None, False, "splat", f"no floor found in the splat: {exc}")
+        return FloorResult(None, False, "splat", f"no floor found in the splat (opaque centres inside the walls by "
+                           f"{margin.min():.2f} m): {exc}")
     floor_z = float(spec.room.min[2])
     if fit.tilt_deg > cfg.floor_warn_deg:
         return FloorResult(fit, False, "splat", f"the splat's floor is not level: {fit.describe()}; the splat is not "

@@ -12,7 +12,12 @@ capture rig is mostly carried upright, its body z axis up), so a y-up capture sh
 90 deg from +z instead of a wall passing for a level floor. Without a capture the direction is +z and
 only a tilt short of a swapped axis is visible. RANSAC over plane candidates whose normal is within
 `MAX_PRIOR_ANGLE_DEG` of ``up`` among the lowest `LOWEST_FRACTION` of the points, then a least-squares
-refit on the inliers among all points.
+refit on the inliers among all points. With ``layer_m``, a last refit weighs every point by Tukey's biweight
+of its distance to the plane (scale ``layer_m``), iterated: the centre of a floor *layer* thicker than the
+inlier distance, the same plane whichever slab of the layer RANSAC picked. A short splat training spreads its
+floor Gaussians over ~30 cm in height (ci_tiny); there RANSAC's 3 cm slab with the most points moves with
+its random seed (one splat: heights -0.06 to +0.05 m, tilts up to 20 deg over 100 seeds), the layer's centre
+does not.
 """
 
 from __future__ import annotations
@@ -26,6 +31,8 @@ LOWEST_FRACTION = 0.35
 MAX_PRIOR_ANGLE_DEG = 45.0
 """A floor candidate's normal is within this of the ``up`` direction."""
 RANSAC_ITERATIONS = 400
+LAYER_ITERATIONS = 50
+"""``layer_m`` refit: reweighting rounds at most (it stops once the plane moves less than 1e-9)."""
 MAX_POINTS = 200_000
 """Points used at most (a seeded random subset beyond)."""
 
@@ -85,12 +92,36 @@ def _least_squares_plane(p: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, floa
     return n, float(n @ c)
 
 
+def _layer_refit(p: np.ndarray, w: np.ndarray, n: np.ndarray, off: float, u: np.ndarray,
+                 layer_m: float) -> tuple[np.ndarray, float]:
+    """Iteratively reweighted least squares from the plane (n, off): weights ``w`` x Tukey's biweight
+    (1 - (d / layer_m)^2)^2 of each point's distance d to the current plane (0 beyond ``layer_m``)."""
+    for _ in range(LAYER_ITERATIONS):
+        d = p @ n - off
+        ww = w * np.clip(1.0 - (d / layer_m) ** 2, 0.0, None) ** 2
+        keep = ww > 0
+        if keep.sum() < 3:
+            break
+        n_new, off_new = _least_squares_plane(p[keep], ww[keep])
+        if n_new @ u < 0:
+            n_new, off_new = -n_new, -off_new
+        moved = np.abs(n_new - n).max() + abs(off_new - off)
+        n, off = n_new, off_new
+        if moved < 1e-9:
+            break
+    return n, off
+
+
 def fit_floor(points: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0), weights: np.ndarray | None = None,
-              inlier_m: float = 0.03, seed: int = 0) -> FloorFit:
+              inlier_m: float = 0.03, seed: int = 0, layer_m: float | None = None) -> FloorFit:
     """The floor plane of ``points`` [N, 3] (world metres), searched below the others along ``up``.
 
-    ``weights`` [N] (e.g. splat opacities) weight the refit; ``inlier_m`` is the RANSAC inlier distance.
-    Raises ValueError when there are too few points or no plane is found."""
+    ``weights`` [N] (e.g. splat opacities) weight the refit; ``inlier_m`` is the RANSAC inlier distance;
+    ``layer_m`` (m, or None: no such refit) the scale of the last, biweight refit (the module doc): the
+    centre of a floor layer up to about twice that thick. Raises ValueError when there are too few points
+    or no plane is found."""
+    if layer_m is not None and not layer_m > 0:
+        raise ValueError(f"layer_m must be > 0, got {layer_m}")
     p = np.asarray(points, dtype=float).reshape(-1, 3)
     w = np.ones(len(p)) if weights is None else np.asarray(weights, dtype=float).reshape(-1)
     keep = np.all(np.isfinite(p), axis=1) & np.isfinite(w) & (w > 0)
@@ -128,6 +159,8 @@ def fit_floor(points: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0), weights: np.
         n, off = _least_squares_plane(p[inl], w[inl])
         if n @ u < 0:
             n, off = -n, -off
+    if layer_m is not None:
+        n, off = _layer_refit(p, w, n, off, u, layer_m)
     inl = np.abs(p @ n - off) < inlier_m
     rms = float(np.sqrt(np.mean((p[inl] @ n - off) ** 2)))
     tilt = float(np.degrees(np.arccos(np.clip(n[2], -1.0, 1.0))))

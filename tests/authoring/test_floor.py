@@ -1,12 +1,17 @@
 """The floor fit of `scene init` / `scene check` on synthetic rooms (points drawn here, with noise):
-level and tilted floors, and a room whose frame is y up, found through the capture's "up"."""
+level and tilted floors, a room whose frame is y up, found through the capture's "up", and the thick floor
+layer of a short splat training (the scene check's layer refit, walls left out)."""
 
 from __future__ import annotations
 
 import numpy as np
 
 from airvla_synth import geometry as geo
+from airvla_synth.authoring.check import FLOOR_LAYER_M, judge_floor
 from airvla_synth.authoring.floor import fit_floor, up_from_body_poses
+from airvla_synth.config import load_config
+from airvla_synth.scene.spec import load_scene
+from airvla_synth.splats.gaussians import Gaussians
 
 
 def room_points(rng: np.random.Generator, n: int = 4000, floor_z: float = 0.1) -> np.ndarray:
@@ -51,3 +56,53 @@ def test_y_up_frame_shows_through_the_capture_up_and_hides_without_it():
     assert fit.tilt_deg > 89.0 and fit.likely_axis_swap() == "+y up"
     # searching along +z instead finds a wall that looks like a level floor: why the capture's up is used
     assert fit_floor(p).tilt_deg < 1.0
+
+
+
+def thick_floor_room(rng: np.random.Generator, floor_z: float = 0.0,
+                     tilt_deg: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """(floor, walls) centres of a room as a short splat training leaves it (ci_tiny's 3.6 x 2.8 x 2.6 m): 500
+    floor centres in a ~30 cm layer (heights normal about ``floor_z``, 8 cm deviation, as measured on ci_tiny's
+    splats; the layer tilted by ``tilt_deg`` about y) and 2000 wall centres, from the floor up."""
+    xy = rng.uniform([-1.8, -1.4], [1.8, 1.4], (500, 2))
+    z = floor_z + np.tan(np.deg2rad(tilt_deg)) * xy[:, 0] + rng.normal(0.0, 0.08, 500)
+    walls = []
+    for x in (-1.8, 1.8):
+        walls.append(np.c_[np.full(500, x), rng.uniform(-1.4, 1.4, 500), rng.uniform(floor_z, 2.6, 500)])
+    for y in (-1.4, 1.4):
+        walls.append(np.c_[rng.uniform(-1.8, 1.8, 500), np.full(500, y), rng.uniform(floor_z, 2.6, 500)])
+    return np.c_[xy, z], np.concatenate(walls)
+
+
+def test_layer_refit_finds_a_thick_floor_whatever_the_ransac_seed():
+    """RANSAC's densest 3 cm slab of a 30 cm floor layer, drawn from the layer's lowest points, lies low in it
+    and moves with the seed; the biweight refit (``layer_m``) returns the layer's centre, the same for every
+    seed, level, and follows a tilted layer."""
+    floor, _ = thick_floor_room(np.random.default_rng(3), floor_z=0.2)
+    slab = np.array([fit_floor(floor, seed=s).height_m for s in range(20)])
+    layer = [fit_floor(floor, seed=s, layer_m=0.15) for s in range(20)]
+    heights = np.array([f.height_m for f in layer])
+    assert slab.max() < 0.2 - 0.05 and np.ptp(slab) > 0.005, slab  # why the refit exists
+    assert np.ptp(heights) < 1e-3 and abs(heights[0] - 0.2) < 0.015, heights
+    assert max(f.tilt_deg for f in layer) < 1.5
+    tilted, _ = thick_floor_room(np.random.default_rng(4), tilt_deg=5.0)
+    fit = fit_floor(tilted, seed=0, layer_m=0.15)
+    assert abs(fit.tilt_deg - 5.0) < 1.5, fit.describe()
+
+
+def test_scene_check_floor_leaves_the_walls_out():
+    """`judge_floor` fits the open floor (inside the walls by ``wall_clearance_m``): every seed finds the one
+    height, at the layer's centre; with the walls' lowest centres in the fit it is pulled up by 2 cm."""
+    floor, walls = thick_floor_room(np.random.default_rng(5))
+    p = np.concatenate([floor, walls])
+    n = len(p)
+    g = Gaussians.from_colors(p, np.tile([1.0, 0, 0, 0], (n, 1)), np.full((n, 3), 0.02), np.full(n, 0.9),
+                              np.full((n, 3), 0.5))
+    spec = load_scene("ci_tiny")
+    cfg = load_config("ci_tiny").scene_check
+    results = [judge_floor(spec, g, cfg, seed) for seed in range(10)]
+    heights = np.array([r.fit.height_m for r in results])
+    assert all(r.passed for r in results), [r.message for r in results]
+    assert np.ptp(heights) < 1e-3 and abs(heights[0]) < 0.015, heights
+    with_walls = fit_floor(p, weights=g.opacities, seed=0, layer_m=FLOOR_LAYER_M)
+    assert with_walls.height_m > heights[0] + 0.015, with_walls.describe()
