@@ -15,10 +15,12 @@ walkthrough:                # 64 frames at 128 x 96, the loop 0.91-1.95 m high (
                             # from 4 sides, ~45 COLMAP points, ~100 Gaussians
 colmap:
   threads: 1                  # deterministic: multi-threaded mapping under load returns another (equally good) model
-train:                      # ~80 CPU s (1 thread) at 96 x 72 = the 128 x 96 capture x 0.75; a short run, so faster
-  iterations: 700             # learning rates and densification than 3DGS' 30k schedule. 96 x 72, not 64 x 48: there
+train:                      # ~115 CPU s (1 thread) at 96 x 72 = the 128 x 96 capture x 0.75; a short run, so faster
+  iterations: 1000            # learning rates and densification than 3DGS' 30k schedule. 96 x 72, not 64 x 48: there
   resolution_scale: 0.75      # a 7 cm gate bar is ~2 px wide and comes out semi-transparent, so the expected depth
-                              # mixes it with the wall behind (one seed: the gate 59 % within, a bar 25 %; 84 % at 96 x 72)
+                              # mixes it with the wall behind (one seed: the gate 59 % within, a bar 25 %; 84 % at 96 x 72).
+                              # 1000, not 700: after 700 the gate's right bar, seen from 0.43 m by the check, still lay
+                              # up to 0.56 m too deep in places (seed 4, host CPU: 59 % within; 87 % after 1000)
   threads: 1                # deterministic (torch's multi-threaded CPU scatter-add changes the summation order); as fast as 2 here
   sh_degree: 0                # the procedural room is view-independent
   background: fixed
