@@ -9,9 +9,12 @@ baseline x86-64 that rounds like any other CPU would). Prints a table (one row p
 fraction per object) and writes ``bench/results/ci_tiny_seeds.json`` (command, commit, machine, load
 average before and after, per run the stage seconds and the process's CPU seconds).
 
-Each run takes minutes: ``--jobs`` runs that many at once (default 1; use 1 for timings).
+Each run takes minutes: ``--jobs`` runs that many at once (default 1; use 1 for timings). On a loaded machine
+the seeds can be measured over several invocations: ``--append`` keeps the runs already in the JSON (each
+invocation's command, commit and load average are listed under ``invocations``).
 
     .venv/bin/python bench/ci_tiny_seeds.py [--seeds 0-9] [--targets host,generic] [--episodes 2] [--jobs 2]
+        [--work DIR] [--append]
 """
 
 from __future__ import annotations
@@ -76,6 +79,13 @@ def run_one(seed: int, target: str, episodes: int, root: Path, overrides: list[s
     row = {"seed": seed, "target": target, "exit_status": os.waitstatus_to_exitcode(status),
            "wall_s": time.perf_counter() - start, "cpu_s": usage.ru_utime + usage.ru_stime,
            "command": " ".join(command[1:]), "log": str(log), "objects": {}, "floor": None}
+    read_work(row, work)
+    return row
+
+
+def read_work(row: dict, work: Path) -> None:
+    """Fill ``row`` from the run's work folder: the scene check's numbers (objects, gate parts, the floor fit's
+    height and tilt), the stage seconds, the training report."""
     report = work / "scene_check" / "report.json"
     if report.is_file():
         doc = json.loads(report.read_text())
@@ -86,7 +96,8 @@ def run_one(seed: int, target: str, episodes: int, root: Path, overrides: list[s
                                            for p in o["parts"]} if name == "gate" else None}
                           for name, o in doc["objects"].items()}
         fit = doc["floor"]["fit"]
-        row["floor"] = {"passed": doc["floor"]["passed"], "tilt_deg": fit and fit["tilt_deg"]}
+        row["floor"] = {"passed": doc["floor"]["passed"], "tilt_deg": fit and fit["tilt_deg"],
+                        "height_m": fit and fit["height_m"]}
         row["failures"] = doc["failures"]
     run_report = work / "report.json"
     if run_report.is_file():
@@ -95,7 +106,6 @@ def run_one(seed: int, target: str, episodes: int, root: Path, overrides: list[s
     if train_report.is_file():
         tr = json.loads(train_report.read_text())
         row["train"] = {k: tr.get(k) for k in ("holdout_psnr", "train_psnr", "gaussians", "seconds", "resolution")}
-    return row
 
 
 def worst_gate_part(row: dict, min_pixels: int = 50) -> tuple[str, float] | None:
@@ -106,9 +116,17 @@ def worst_gate_part(row: dict, min_pixels: int = 50) -> tuple[str, float] | None
     return min(judged, key=lambda x: x[1]) if judged else None
 
 
+def floor_cell(row: dict) -> str:
+    """"+0.012m/0.3d" (the floor fit's height and tilt; "!" when the floor check failed), or "n/a"."""
+    f = row.get("floor") or {}
+    if f.get("height_m") is None:
+        return "n/a"
+    return f"{f['height_m']:+.3f}m/{f['tilt_deg']:.1f}d{'' if f['passed'] else '!'}"
+
+
 def table(rows: list[dict]) -> str:
     head = (f"{'seed':>4} {'cpu':<8} {'exit':>4} " + " ".join(f"{o:>13}" for o in OBJECTS)
-            + f" {'worst gate part':>18} {'wall s':>7}")
+            + f" {'worst gate part':>18} {'floor z/tilt':>15} {'wall s':>7}")
     lines = [head, "-" * len(head)]
     for r in rows:
         cells = []
@@ -120,7 +138,7 @@ def table(rows: list[dict]) -> str:
         part = worst_gate_part(r)
         part_cell = f"{part[0]} {100 * part[1]:.0f}%" if part else "n/a"
         lines.append(f"{r['seed']:>4} {r['target']:<8} {r['exit_status']:>4} " + " ".join(cells)
-                     + f" {part_cell:>18} {r['wall_s']:7.0f}")
+                     + f" {part_cell:>18} {floor_cell(r):>15} {r['wall_s']:7.0f}")
     worst = []
     for o in OBJECTS:
         vals = [r["objects"][o]["within"] for r in rows if o in r["objects"]]
@@ -141,6 +159,9 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=1, help="runs at once (1 for timings)")
     ap.add_argument("--work", type=Path, default=None, help="keep the work folders here (default: a temp dir)")
     ap.add_argument("--json", type=Path, default=RESULTS)
+    ap.add_argument("--append", action="store_true",
+                    help="keep the runs already in --json (other seeds or targets; a run of the same seed and target "
+                         "is replaced) and add these: one table measured over several invocations")
     ap.add_argument("overrides", nargs="*", help="extra key=value overrides for every run")
     args = ap.parse_args()
     targets = args.targets.split(",")
@@ -154,10 +175,32 @@ def main() -> None:
     start = time.perf_counter()
     commit = git_commit()
     args.json.parent.mkdir(parents=True, exist_ok=True)
+    command = " ".join([Path(sys.executable).name, *sys.argv])
+    kept, earlier = [], []
+    if args.append and args.json.is_file():
+        old = json.loads(args.json.read_text())
+        earlier = old.get("invocations") or [{k: old.get(k) for k in ("command", "commit", "machine", "jobs",
+                                                                         "total_wall_s")}]
+        for row in old["runs"]:
+            if (row["seed"], row["target"]) in cases:
+                continue
+            work = Path(row["log"]).with_suffix("")
+            if work.is_dir():  # re-read: columns added since are filled in
+                read_work(row, work)
+            kept.append(row)
+
+    def ordered(rows: list[dict]) -> list[dict]:
+        return sorted(kept + rows, key=lambda r: (r["seed"], list(TARGETS).index(r["target"])))
 
     def write(rows: list[dict], complete: bool) -> str:
+        rows = ordered(rows)
         text = table(rows) if rows else ""
-        doc = {"command": " ".join([Path(sys.executable).name, *sys.argv]), "commit": commit,
+        this = {"command": command, "commit": commit,
+                "machine": {"platform": platform.platform(), "cpu": cpu_name(), "cpus": os.cpu_count(),
+                            "python": platform.python_version(), "load_average_before": load_before,
+                            "load_average_now": os.getloadavg()},
+                "jobs": args.jobs, "total_wall_s": time.perf_counter() - start}
+        doc = {"command": command, "commit": commit, "invocations": [*earlier, this],
                "machine": {"platform": platform.platform(), "cpu": cpu_name(), "cpus": os.cpu_count(),
                            "python": platform.python_version(), "load_average_before": load_before,
                            "load_average_now": os.getloadavg()},
