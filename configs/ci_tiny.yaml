@@ -37,17 +37,13 @@ train:                      # ~115 CPU s (1 thread) at 96 x 72 = the 128 x 96 ca
     grad_threshold: 1.0e-4
     reset_every: 0            # too short a run to recover from an opacity reset
     max_gaussians: 6000
-scene_check:                # this splat (6000 Gaussians, 700 iterations at 96 x 72) is geometrically coarse: at the
+scene_check:                # this splat (6000 Gaussians, 1000 iterations at 96 x 72) is geometrically coarse: at the
   depth_tolerance_m: 0.25   # declared objects its median |depth error| is ~1-10 cm (behind the declared surface:
   max_offset_m: 0.15        # semi-transparent Gaussians), so the check here only catches gross errors (a gate 0.3 m
   max_size_m: 0.15          # or a table 0.3 m off: caught); the default 5 cm tolerance is for a splat trained in full
-  max_yaw_deg: 10.0         # (the procedural rooms: 6-13 mm). min_within_fraction is the default 0.6: seeds 0-9 (host
-                            # CPU and NUMBA_CPU_NAME=generic): every object 75 % or more within; one gate bar
-                            # below 0.6 once (seed 4, host: 59 %); the floor fit failed 2 of 20 runs
-                            # (bench/results/ci_tiny_seeds.json, docs/benchmarks.md)
-  floor_warn_deg: 8.0       # its floor has few opaque centres within 3 cm, so the RANSAC fit's tilt spreads with the
-                            # sampling (0.2-6.7 deg over the runs above; 2 deg would pass or fail by luck); 8 still
-                            # catches a wrong up axis (90 deg). Its height failed two runs (seeds 1 and 7, generic:
-                            # -0.054, +0.055 m); refits with other RANSAC seeds fail 12 % of the time (benchmarks.md)
+  max_yaw_deg: 10.0         # (the procedural rooms: 6-13 mm). min_within_fraction and the floor's 5 cm and 2 deg are
+                            # the defaults (bench/results/ci_tiny_seeds.json, docs/benchmarks.md: seeds x CPUs). Its
+                            # floor Gaussians are a ~30 cm layer: the check fits the layer's centre over the open floor
+                            # (airvla_synth/authoring/check.py: FLOOR_LAYER_M), level to < 1 deg
   min_fit_gain: 0.2         # its fits find spurious 10-15 % gains (the object, the bin); a table 0.3 m off gains 30 %
   fit_cap_m: 0.5
