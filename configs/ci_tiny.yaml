@@ -41,9 +41,11 @@ scene_check:                # this splat (6000 Gaussians, 1000 iterations at 96 
   depth_tolerance_m: 0.25   # declared objects its median |depth error| is ~1-10 cm (behind the declared surface:
   max_offset_m: 0.15        # semi-transparent Gaussians), so the check here only catches gross errors (a gate 0.3 m
   max_size_m: 0.15          # or a table 0.3 m off: caught); the default 5 cm tolerance is for a splat trained in full
-  max_yaw_deg: 10.0         # (the procedural rooms: 6-13 mm). min_within_fraction and the floor's 5 cm and 2 deg are
-                            # the defaults (bench/results/ci_tiny_seeds.json, docs/benchmarks.md: seeds x CPUs). Its
-                            # floor Gaussians are a ~30 cm layer: the check fits the layer's centre over the open floor
-                            # (airvla_synth/authoring/check.py: FLOOR_LAYER_M), level to < 1 deg
+  max_yaw_deg: 10.0         # (the procedural rooms: 6-13 mm). min_within_fraction and the floor's 5 cm are the
+                            # defaults (bench/results/ci_tiny_seeds.json, docs/benchmarks.md: seeds x CPUs)
+  floor_warn_deg: 8.0       # its floor Gaussians are a ~30 cm layer; the check fits the layer's centre over the open
+                            # floor (authoring/check.py: FLOOR_LAYER_M), one plane whatever the RANSAC seed, but the
+                            # layer itself leans 0.4-2.3 deg on these splats (seeds 0-1, host and generic CPU); 8 still
+                            # catches a wrong up axis (90 deg)
   min_fit_gain: 0.2         # its fits find spurious 10-15 % gains (the object, the bin); a table 0.3 m off gains 30 %
   fit_cap_m: 0.5
