@@ -238,9 +238,9 @@ def test_train_stage_missing_colmap_is_exit_2(run_cli, tmp_path, capsys):
 
 CI_TINY_MIN_HOLDOUT_PSNR_DB = 20.0
 """Floor of the ci_tiny splat's held-out PSNR. Its training is chaotic (another CPU's 1-LSB rounding trains
-another splat), so it is checked for quality, not compared with a recording: 24.6-25.5 dB on an AMD EPYC host
-(seeds 0-2, 6, 8) and 24.7-25.1 dB under ``NUMBA_CPU_NAME=generic ATEN_CPU_CAPABILITY=default`` (seeds 0-2;
-the ``look_at: objects`` capture, 700 iterations at 96 x 72); the floor leaves 4 dB to another CPU's splat."""
+another splat), so it is checked for quality, not compared with a recording: 25.7-26.0 dB on an AMD EPYC host
+and 25.8-26.1 dB under ``NUMBA_CPU_NAME=generic ATEN_CPU_CAPABILITY=default`` (seeds 0-1; the ``look_at:
+objects`` capture, 1000 iterations at 96 x 72); the floor leaves 5 dB to another CPU's splat."""
 
 
 def test_ci_tiny_trained_splat(ci_tiny_splat, run_cli, capsys):
