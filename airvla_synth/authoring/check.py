@@ -24,8 +24,10 @@ object also fails when that best fit is further from the spec than ``max_offset_
 disagreeing one (`FIT_MIN_DISAGREEMENT_DROP`), so that a table declared 0.15 m off, whose top still
 mostly overlaps, is caught.
 
-The floor: `airvla_synth.authoring.floor.fit_floor` on the splat's opaque centres; it must be level
-within ``floor_warn_deg`` and at ``room.min[2]`` within ``floor_height_tolerance_m``.
+The floor: `airvla_synth.authoring.floor.fit_floor` on the splat's opaque centres over the open floor (inside
+the walls by ``wall_clearance_m``, where the check's cameras are), refitted to the centre of the floor layer
+(`FLOOR_LAYER_M`); it must be level within ``floor_warn_deg`` and at ``room.min[2]`` within
+``floor_height_tolerance_m``.
 """
 
 from __future__ import annotations
@@ -64,6 +66,10 @@ SOLID_MARGIN_M = 0.05
 """... and this far from every declared solid."""
 FLOOR_OPACITY = 0.5
 """Splat centres with at least this opacity are the points the floor is fitted to."""
+FLOOR_LAYER_M = 0.15
+"""The floor fit's biweight scale (`fit_floor`'s ``layer_m``), m: the height is the centre of the splat's floor
+layer, not the densest 3 cm slab in it, which moved by up to 0.11 m with the RANSAC seed on ci_tiny's splats
+(their floor Gaussians spread over ~30 cm); with it 100 seeds gave one height to the millimetre."""
 FIT_STRIDE = 2
 """The offset fit compares every second pixel of every second row (4x fewer rays; a 128 px view still
 puts two or three samples across a gate bar)."""
@@ -133,11 +139,14 @@ def bounding_sphere(solids: list[Obstacle]) -> tuple[np.ndarray, float]:
 
 
 # ----------------------------------------------------------------------------- views
-def _clear(spec: SceneSpec, eye: np.ndarray, solids: list[Obstacle], wall_clearance: float) -> bool:
+def _clear(spec: SceneSpec, eye: np.ndarray, solids: list[Obstacle], wall_clearance: float,
+           own: list[Obstacle], own_clearance: float) -> bool:
     margin = np.array([wall_clearance, wall_clearance, FLOOR_CEILING_MARGIN_M])
     lo = np.asarray(spec.room.min, dtype=float) + margin
     hi = np.asarray(spec.room.max, dtype=float) - margin
     if np.any(eye < lo) or np.any(eye > hi):
+        return False
+    if any(float(s.distance(eye[None])[0]) <= own_clearance for s in own):
         return False
     return all(float(s.distance(eye[None])[0]) > SOLID_MARGIN_M for s in solids)
 
@@ -147,7 +156,12 @@ def object_views(spec: SceneSpec, name: str, cfg: SceneCheckConfig) -> list[Came
     image), at ``cfg.elevation_deg`` (or, where no spot is clear, higher: `EXTRA_ELEVATIONS_DEG`); each as
     far as fills the view (x ``view_margin``), pulled in (to half that) when the spot is closer than
     ``wall_clearance_m`` to the room's walls (or `FLOOR_CEILING_MARGIN_M` to its floor and ceiling) or
-    inside a solid, left out when no spot is clear.
+    inside a solid, left out when no spot is clear. A spot is never nearer to the object's own solids than
+    ``search_m`` (or, for an object so small that the full distance is nearer, than the full distance leaves
+    from its bounding sphere): the offset fit moves them by up to ``search_m``, and a camera that the moved
+    object swallows (all its pixels hidden) vetoes the move (`FIT_MIN_PIXELS`). ci_tiny's table, 0.4 m from
+    a wall, had a view pulled in to 0.18 m from its face whose 4096 pixels (the whole image) kept a table
+    declared 0.3 m off from being fitted back, and counted as agreeing.
     The first direction faces the gate's front (looking along its normal), for the other objects it is
     from the room's centre."""
     centre, radius = bounding_sphere(object_solids(spec, name))
@@ -159,10 +173,13 @@ def object_views(spec: SceneSpec, name: str, cfg: SceneCheckConfig) -> list[Came
     az0 = float(np.arctan2(ref[1], ref[0])) if np.hypot(ref[0], ref[1]) > 1e-6 else 0.0
     elevations = [np.deg2rad(min(cfg.elevation_deg + extra, MAX_ELEVATION_DEG)) for extra in EXTRA_ELEVATIONS_DEG]
     everything = scene_obstacles(spec)
+    own = object_solids(spec, name)
+    own_clearance = min(cfg.search_m, distance - radius)
     cameras = []
     for k in range(cfg.views):
         az = az0 + 2.0 * np.pi * k / cfg.views
-        eye = _first_clear_eye(spec, centre, distance, az, elevations, everything, cfg.wall_clearance_m)
+        eye = _first_clear_eye(spec, centre, distance, az, elevations, everything, cfg.wall_clearance_m, own,
+                               own_clearance)
         if eye is not None:
             cameras.append(Camera.from_fov(geo.look_at(eye, centre), cfg.hfov_deg, cfg.image_size.width,
                                            cfg.image_size.height))
@@ -170,12 +187,13 @@ def object_views(spec: SceneSpec, name: str, cfg: SceneCheckConfig) -> list[Came
 
 
 def _first_clear_eye(spec: SceneSpec, centre: np.ndarray, distance: float, az: float, elevations: list[float],
-                     solids: list[Obstacle], wall_clearance: float) -> np.ndarray | None:
+                     solids: list[Obstacle], wall_clearance: float, own: list[Obstacle],
+                     own_clearance: float) -> np.ndarray | None:
     for el in elevations:
         direction = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
         for scale in np.linspace(1.0, 0.5, 6):
             eye = centre + scale * distance * direction
-            if _clear(spec, eye, solids, wall_clearance):
+            if _clear(spec, eye, solids, wall_clearance, own, own_clearance):
                 return eye
     return None
 
@@ -479,12 +497,20 @@ def judge_object(spec: SceneSpec, name: str, views: list[ViewData], cfg: SceneCh
 
 
 def judge_floor(spec: SceneSpec, gaussians: Gaussians, cfg: SceneCheckConfig, seed: int = 0) -> FloorResult:
-    """The splat's floor (opaque centres) against ``room.min[2]``; level within ``floor_warn_deg``."""
-    opaque = gaussians.opacities >= FLOOR_OPACITY
+    """The splat's floor (opaque centres over the open floor: inside the walls by ``wall_clearance_m``, weighted
+    by opacity, the layer's centre: `FLOOR_LAYER_M`) against ``room.min[2]``; level within ``floor_warn_deg``.
+    Walls and what stands against them stay out of the fit (their lowest centres are a step up from the floor)."""
+    lo, hi = np.asarray(spec.room.min, dtype=float), np.asarray(spec.room.max, dtype=float)
+    margin = np.minimum(cfg.wall_clearance_m, 0.25 * (hi[:2] - lo[:2]))
+    xy = gaussians.means[:, :2]
+    keep = ((gaussians.opacities >= FLOOR_OPACITY) & np.all(xy >= lo[:2] + margin, axis=1)
+            & np.all(xy <= hi[:2] - margin, axis=1))
     try:
-        fit = fit_floor(gaussians.means[opaque], inlier_m=cfg.floor_inlier_m, seed=seed)
+        fit = fit_floor(gaussians.means[keep], weights=gaussians.opacities[keep], inlier_m=cfg.floor_inlier_m,
+                        seed=seed, layer_m=FLOOR_LAYER_M)
     except ValueError as exc:
-        return FloorResult(None, False, "splat", f"no floor found in the splat: {exc}")
+        return FloorResult(None, False, "splat", f"no floor found in the splat (opaque centres inside the walls by "
+                           f"{margin.min():.2f} m): {exc}")
     floor_z = float(spec.room.min[2])
     if fit.tilt_deg > cfg.floor_warn_deg:
         return FloorResult(fit, False, "splat", f"the splat's floor is not level: {fit.describe()}; the splat is not "

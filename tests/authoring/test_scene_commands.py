@@ -197,3 +197,68 @@ def test_trained_splat_of_a_capture(ci_tiny_splat, tmp_path, run_cli, capsys):
     capsys.readouterr()
     assert run_cli("scene", "check", "--config", "ci_tiny", f"scene={wrong}", f"work_dir={work}") == 2
     assert "scene.yaml: gate.center:" in capsys.readouterr().err
+
+
+def test_ci_tiny_table_moved_is_caught_on_the_trained_splat(ci_tiny_splat, tmp_path, run_cli, capsys):
+    """On the session's trained ci_tiny splat (coarse: the ci_tiny config's 0.25 m tolerance) the true spec
+    agrees, and ci_tiny's table declared 0.3 m off in -x (towards the room centre) exits 2 naming table.center,
+    with the fit moving it back by 0.3-0.4 m. (It passed while a check view of the table, pulled in by the wall
+    to 0.18 m from its face, filled its image with the table: the fitted move would swallow that camera, so
+    the fit stopped at +0.125 m.) The fit may run to its bound (``search_m``, 0.4 m): on the seed-0 splat
+    (host CPU) beyond +0.3 m the moved table hides, from views placed around the declared one, the pixels
+    nearest the wall, whose errors were the largest (6501 -> 5588 pixels), so its mean capped error keeps
+    falling (0.074 -> 0.064 m; the fraction within 0.95 -> 0.97)."""
+    splat = ci_tiny_splat / "splat" / "splat.ply"
+    true_scene = Path(load_scene("ci_tiny").path)
+    work = tmp_path / "work"
+    assert run_cli("scene", "check", "--config", "ci_tiny", f"splat={splat}", f"work_dir={work}") == 0
+    report = json.loads((work / "scene_check" / "report.json").read_text())
+    assert report["objects"]["table"]["within_tolerance"] > 0.8
+    wrong = with_change(true_scene, tmp_path / "scenes" / "ci_tiny", "table", "center", [0.8, 0.0, 0.25])
+    capsys.readouterr()
+    assert run_cli("scene", "check", "--config", "ci_tiny", f"scene={wrong}", f"splat={splat}",
+                   f"work_dir={tmp_path / 'wrong'}") == 2
+    assert "scene.yaml: table.center:" in capsys.readouterr().err
+    table = json.loads((tmp_path / "wrong" / "scene_check" / "report.json").read_text())["objects"]["table"]
+    fit = next(f for f in table["fits"] if f["field"] == "table.center")
+    search_m = load_config("ci_tiny").scene_check.search_m
+    assert 0.25 < fit["delta"][0] <= search_m and abs(fit["delta"][1]) < 0.1, fit["delta"]
+    assert fit["within"] - table["within_tolerance"] > 0.2
+
+
+def test_ci_tiny_trained_splat_floor_is_one_height_for_every_ransac_seed(ci_tiny_splat):
+    """The session's trained ci_tiny splat (its floor Gaussians a ~30 cm layer): `judge_floor` passes for RANSAC
+    seeds 0-9 with one height and tilt, within 4 deg of level (0.4-2.3 measured) and 3.5 cm of room.min[2] (5 cm
+    allowed). Before the layer refit over the open floor the same splats gave heights -0.06 to +0.05 m and tilts
+    up to 20 deg by seed."""
+    from airvla_synth.authoring.check import judge_floor
+    from airvla_synth.splats.ply import load_ply
+
+    g = load_ply(ci_tiny_splat / "splat" / "splat.ply")
+    spec, cfg = load_scene("ci_tiny"), load_config("ci_tiny").scene_check
+    results = [judge_floor(spec, g, cfg, seed) for seed in range(10)]
+    assert all(r.passed for r in results), [r.message for r in results]
+    heights = np.array([r.fit.height_m for r in results])
+    tilts = np.array([r.fit.tilt_deg for r in results])
+    assert np.ptp(heights) < 1e-3 and np.ptp(tilts) < 0.1, (heights, tilts)
+    assert abs(heights[0] - spec.room.min[2]) < 0.035 and tilts[0] < 4.0, results[0].message
+
+
+@pytest.mark.parametrize("scene", ["ci_tiny", "gate_right"])
+def test_check_views_keep_the_search_range_from_their_object(scene):
+    """Every check view stays at least search_m (0.4 m) from its own object's solids, or, for an object so
+    small that its full view distance is nearer, no nearer than that distance leaves from its bounding sphere
+    (ci_tiny's penguin: 0.20 m, its bin: 0.32 m); each object keeps at least 3 views. Before, ci_tiny's table
+    had a view 0.17 m from it and its bin one 0.07 m away (pulled in by a wall)."""
+    from airvla_synth.authoring.check import CHECKED_OBJECTS, bounding_sphere, object_solids, object_views
+
+    cfg = load_config(scene).scene_check
+    spec = load_scene(scene)
+    for name in CHECKED_OBJECTS:
+        own = object_solids(spec, name)
+        _, radius = bounding_sphere(own)
+        full = cfg.view_margin * radius / np.sin(np.deg2rad(0.5 * cfg.hfov_deg))
+        cams = object_views(spec, name, cfg)
+        assert len(cams) >= 3, (name, len(cams))
+        nearest = min(float(s.distance(c.position[None])[0]) for s in own for c in cams)
+        assert nearest >= min(cfg.search_m, full - radius), (name, nearest)
