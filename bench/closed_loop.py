@@ -2,7 +2,8 @@
 gate better than one trained on the demos alone?
 
     .venv/bin/python bench/closed_loop.py [--preset full|verify|smoke] [--seed S] [--out DIR] [--json FILE]
-        [--policies airflow,act] [--steps N] [--eval-starts N] [key=value ...]
+        [--policies airflow,act] [--steps N] [--eval-starts N] [--dagger-rounds N] [--dagger-episodes N]
+        [key=value ...]
 
 Arms (one training set and one policy per arm over both gate scenes, as the paper trains one policy on both gate
 positions):
@@ -11,6 +12,12 @@ positions):
   no disturbances (`NOMINAL_OVERRIDES`; the gate crossing point, after-gate point and goal height are drawn);
 - ``demos+synthetic``: the demos plus ``--synthetic`` episodes per scene of the randomized recovery data (the
   defaults: perturbed starts, recovery waypoints, plant and disturbance draws), merged by ``airvla-synth merge``;
+- ``demos+synthetic+dagger``: arm (b)'s set plus on-policy corrections, ``--dagger-rounds`` rounds of DAgger in
+  the splat: round k flies policy k (round 1: arm (b)'s policy) from ``--dagger-episodes`` starts per scene with
+  ``airvla-synth dagger rounds=1`` (the flight runtime of the evaluation; each visited state labelled by the
+  expert), scene after scene, each scene's labelled episodes merged after the set before; policy k+1 is trained
+  on round k's set with the arms' budget and seed; the arm is the last round's policy. The round's success
+  (its flights, ``dagger.json``) is the DAgger curve;
 - the learning curve: ``demos`` + the first N synthetic episodes per scene for each N of ``--curve``.
 
 Each arm is trained by ``lerobot-train`` with the same policy, steps, batch size and seeds (``--train-seeds``), and
@@ -28,7 +35,10 @@ step runs (the training step, the evaluation's episodes).
 Printed: per arm and policy the success pooled over scenes (Wilson 95 %), the spread over training seeds, gate
 passage, hover given gate, collisions; the exact McNemar test of ``demos+synthetic`` against ``demos`` on the
 same starts; the outcome taxonomy. Written: ``<out>/closed_loop.json`` (and ``--json``), ``closed_loop.png``,
-``learning_curve.png`` and each evaluation's ``paths.png`` under ``<out>/figures/``.
+``learning_curve.png`` and each evaluation's ``paths.png`` under ``<out>/figures/``. In the JSON,
+``arms.<arm>`` (``success_rate``, ``successes``, ``n`` pooled over scenes and training seeds, ``scenes`` per
+scene, ``seeds`` per training seed) and ``paired`` (``mcnemar_p``, ...) are the first policy's numbers (the
+headline); ``arms.<arm>.policies.<policy>`` and ``paired.policies.<policy>`` hold every policy's.
 
 Presets (`PRESETS`): ``full`` the experiment a reviewer reads (hours on 2 cores); ``verify`` a reduced rerun
 (one training seed ``--seed``, fewer steps and starts, <= 35 min on 2 cores) writing the same JSON keys;
@@ -65,6 +75,9 @@ NOMINAL_OVERRIDES = ("randomize.x0_position=[0,0,0]", "randomize.x0_velocity=[0,
 """Config overrides of the demos: the nominal start, no recovery waypoint, a nominal plant with no disturbances."""
 DEMO_SEED, SYNTHETIC_SEED = 0, 1
 """Run seeds of the demos and of the synthetic data (different attempts of the randomizer)."""
+DAGGER_FIRST_ATTEMPT = 2_000_000
+"""The first randomizer attempt DAgger flies (the default ``dagger.first_attempt``: away from the data's attempts and
+the evaluation's held-out starts)."""
 SMALL_ACT = ("--policy.dim_model=128", "--policy.dim_feedforward=512", "--policy.n_heads=4",
              "--policy.n_encoder_layers=2", "--policy.n_decoder_layers=1", "--policy.chunk_size=20",
              "--policy.n_action_steps=10", "--policy.use_vae=false", "--policy.pretrained_backbone_weights=null")
@@ -72,7 +85,7 @@ POLICY_ARGS = {"airflow": (), "act": SMALL_ACT}
 """``lerobot-train --policy.*`` flags per policy type (airflow: the plugin's defaults; act: a small ACT)."""
 EXECUTION = {"airflow": "rtc", "act": "async"}
 """Execution mode of each policy type in the evaluation (`evaluation.runtime`)."""
-ARM_A, ARM_B = "demos", "demos+synthetic"
+ARM_A, ARM_B, ARM_C = "demos", "demos+synthetic", "demos+synthetic+dagger"
 
 
 def slug(arm: str) -> str:
@@ -94,15 +107,18 @@ class Preset:
     eval_starts: int                # held-out starts per scene
     max_episode_s: float            # evaluation timeout, s
     save_freq: int                  # checkpoint every this many steps (what a resume goes on from)
+    dagger_rounds: int = 0          # DAgger rounds of arm (c) (0: no arm (c))
+    dagger_episodes: int = 10       # flights per scene per DAgger round
 
 
 PRESETS = {
     "full": Preset(demos=20, synthetic=200, curve=(50,), policies=("airflow", "act"), train_seeds=(1, 2),
-                   steps=6000, batch_size=16, eval_starts=50, max_episode_s=20.0, save_freq=1000),
+                   steps=6000, batch_size=16, eval_starts=50, max_episode_s=20.0, save_freq=1000, dagger_rounds=2,
+                   dagger_episodes=10),
     "verify": Preset(demos=20, synthetic=100, curve=(), policies=("airflow",), train_seeds=(1,), steps=1500,
                      batch_size=16, eval_starts=10, max_episode_s=20.0, save_freq=500),
     "smoke": Preset(demos=2, synthetic=2, curve=(), policies=("airflow",), train_seeds=(1,), steps=2, batch_size=2,
-                    eval_starts=1, max_episode_s=2.0, save_freq=1),
+                    eval_starts=1, max_episode_s=2.0, save_freq=1, dagger_rounds=1, dagger_episodes=1),
 }
 
 
@@ -233,6 +249,52 @@ def train(steps: Steps, out: Path, arm: str, policy: str, seed: int, dataset: Pa
     env = {**steps.env, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
     steps.run(label, run, env=env, progress=last_match("step:"))
     return train_dir
+
+
+def dagger_arm(steps: Steps, out: Path, policy: str, seed: int, first_policy: Path, first_set: Path, preset: Preset,
+               args) -> tuple[Path, list[dict]]:
+    """Arm (c) for one policy type and training seed (module docstring): returns the last round's trained policy
+    folder and each round's ``dagger.json`` per scene. A round's scene folder gets the synthetic run's splat and
+    gripper library (the room the data were rendered in), so the dagger stage makes neither again."""
+    current_policy, current_set = first_policy, first_set
+    rounds = []
+    for k in range(1, preset.dagger_rounds + 1):
+        per_scene = {}
+        for i, scene in enumerate(SCENES):
+            work = out / "dagger" / f"{policy}_s{seed}" / f"round_{k}" / scene
+            # a block of starts per round and scene: the dagger stage refuses starts whose attempt index the set
+            # already holds under the run seed, and the synthesis table does not name the scene
+            first = DAGGER_FIRST_ATTEMPT + ((k - 1) * len(SCENES) + i) * preset.dagger_episodes
+            source = out / "data" / "synthetic" / scene
+            for part in ("splat/splat.ply", "gripper_library/library.npz"):
+                if not (work / part).is_file():
+                    (work / part).parent.mkdir(parents=True, exist_ok=True)
+                    shutil.copyfile(source / part, work / part)
+            steps.run(f"dagger {policy} s{seed} round {k} {scene}", cli(
+                "dagger", "--config", scene, f"policy={current_policy}", f"dagger.dataset={current_set}", "rounds=1",
+                f"dagger.first_attempt={first}",
+                f"episodes={preset.dagger_episodes}", f"resolution={args.resolution}", f"seed={SYNTHETIC_SEED}",
+                f"work_dir={work}", f"sim.max_episode_s={preset.max_episode_s}", f"evaluate.latency_s={args.latency}",
+                "evaluate.observation_codec=dataset", f"evaluate.execution={EXECUTION[policy]}", *args.overrides),
+                progress=last_match("dagger"))
+            round_dir = work / "dagger" / "round_1"
+            per_scene[scene] = json.loads((round_dir / "dagger.json").read_text())
+            current_set = round_dir / "dataset"
+        rounds.append(per_scene)
+        current_policy = train(steps, out, f"{ARM_C}_round{k}", policy, seed, current_set, preset, args.train_threads)
+    return current_policy, rounds
+
+
+def dagger_curve(rounds: dict[int, list[dict]]) -> list[dict]:
+    """Per round: the round's flights pooled over scenes and training seeds (successes, n, rate) and the states
+    visited, labelled and dropped."""
+    curve = []
+    for k in range(len(next(iter(rounds.values())))):
+        docs = [d for per_seed in rounds.values() for d in per_seed[k].values()]
+        n, wins = sum(d["episodes_flown"] for d in docs), sum(d["success_count"] for d in docs)
+        curve.append({"round": k + 1, "successes": wins, "n": n, "success_rate": wins / n if n else None,
+                      **{key: sum(d[key] for d in docs) for key in ("visited", "labelled", "dropped")}})
+    return curve
 
 
 def evaluate(steps: Steps, out: Path, name: str, policy: str, execution: str | None, args, preset: Preset) -> dict:
@@ -370,6 +432,8 @@ def parse() -> tuple[argparse.Namespace, Preset]:
     parser.add_argument("--steps", type=int, default=None, help="lerobot-train steps per policy")
     parser.add_argument("--eval-starts", type=int, default=None, help="held-out starts per scene")
     parser.add_argument("--synthetic", type=int, default=None, help="synthetic episodes per scene in arm (b)")
+    parser.add_argument("--dagger-rounds", type=int, default=None, help="DAgger rounds of arm (c) (0: no arm (c))")
+    parser.add_argument("--dagger-episodes", type=int, default=None, help="flights per scene per DAgger round")
     parser.add_argument("--resolution", type=int, default=64)
     parser.add_argument("--latency", type=float, default=0.1, help="inference latency in simulated time, s")
     parser.add_argument("--workers", default="0", help="data generation workers (0: auto)")
@@ -380,7 +444,8 @@ def parse() -> tuple[argparse.Namespace, Preset]:
     args = parser.parse_args()
     preset = PRESETS[args.preset]
     changes = {"policies": tuple(args.policies.split(",")) if args.policies else None, "steps": args.steps,
-               "eval_starts": args.eval_starts, "synthetic": args.synthetic,
+               "eval_starts": args.eval_starts, "synthetic": args.synthetic, "dagger_rounds": args.dagger_rounds,
+               "dagger_episodes": args.dagger_episodes,
                "train_seeds": (args.seed,) if args.seed is not None else None,
                "curve": () if args.no_curve else None}
     preset = dataclasses.replace(preset, **{k: v for k, v in changes.items() if v is not None})
@@ -416,12 +481,19 @@ def main() -> None:
     # 2. bounds, then every arm x policy x training seed: train, evaluate
     bounds = {p: evaluate(steps, out, f"bench_{p}", p, None, args, preset) for p in ("oracle", "hover")}
     evals: dict[str, dict[str, dict[int, dict]]] = {}
+    dagger_rounds: dict[str, dict[int, list[dict]]] = {}
     for policy in preset.policies:
         for arm, dataset in sets.items():
             for seed in preset.train_seeds:
                 train_dir = train(steps, out, arm, policy, seed, dataset, preset, args.train_threads)
                 evals.setdefault(arm, {}).setdefault(policy, {})[seed] = evaluate(
                     steps, out, f"bench_{slug(arm)}_{policy}_s{seed}", str(train_dir), EXECUTION[policy], args, preset)
+                if arm == ARM_B and preset.dagger_rounds > 0:
+                    last, rounds = dagger_arm(steps, out, policy, seed, train_dir, dataset, preset, args)
+                    dagger_rounds.setdefault(policy, {})[seed] = rounds
+                    evals.setdefault(ARM_C, {}).setdefault(policy, {})[seed] = evaluate(
+                        steps, out, f"bench_{slug(ARM_C)}_{policy}_s{seed}", str(last), EXECUTION[policy], args,
+                        preset)
     curve_policy, curve_seed = preset.policies[0], preset.train_seeds[0]
     curve_docs = {0: evals[ARM_A][curve_policy][curve_seed], preset.synthetic: evals[ARM_B][curve_policy][curve_seed]}
     for n, dataset in curve_sets.items():
@@ -432,6 +504,9 @@ def main() -> None:
     # 3. numbers, tables, figures
     arms = {arm: {p: arm_summary(d) for p, d in policies.items()} for arm, policies in evals.items()}
     comparison = {p: paired(evals[ARM_A][p], evals[ARM_B][p]) for p in preset.policies}
+    comparison_c = {p: paired(evals[ARM_B][p], evals[ARM_C][p]) for p in preset.policies if p in evals.get(ARM_C, {})}
+    curves_dagger = {p: dagger_curve(r) for p, r in dagger_rounds.items()}
+    headline = preset.policies[0]
     curve = {n: {"success_rate": d["success_rate"], "success_rate_ci95": d["success_rate_ci95"],
                  "successes": d["success_count"], "n": d["episodes_flown"]} for n, d in sorted(curve_docs.items())}
     figures = out / "figures"
@@ -447,6 +522,13 @@ def main() -> None:
     for p, c in comparison.items():
         lines.append(f"  {p}: n {c['n']}, only demos+synthetic {c['only_a']}, only demos {c['only_b']}, "
                      f"p = {c['mcnemar_p']:.4g}")
+    for p, c in comparison_c.items():
+        lines.append(f"  {p}, demos+synthetic+dagger vs demos+synthetic: n {c['n']}, only the dagger arm "
+                     f"{c['only_a']}, only demos+synthetic {c['only_b']}, p = {c['mcnemar_p']:.4g}")
+    for p, curve_d in curves_dagger.items():
+        lines.append(f"  {p}, DAgger rounds (the round's flights, both scenes): " + ", ".join(
+            f"round {r['round']} {r['successes']}/{r['n']} ({r['labelled']} of {r['visited']} states labelled)"
+            for r in curve_d))
     lines += ["", "outcomes:", taxonomy_table(arms)]
     if len(curve) >= 2:
         lines += ["", f"learning curve ({curve_policy}, seed {curve_seed}): " + ", ".join(
@@ -459,7 +541,14 @@ def main() -> None:
            "preset": args.preset, "sizes": dataclasses.asdict(preset), "resolution": args.resolution,
            "latency_s": args.latency, "execution": {p: EXECUTION[p] for p in preset.policies},
            "observation_codec": "dataset", "scenes": list(SCENES), "nominal_overrides": list(NOMINAL_OVERRIDES),
-           "overrides": args.overrides, "arms": arms, "paired": comparison,
+           "overrides": args.overrides, "headline_policy": headline,
+           # arms.<arm> and paired: the headline (first) policy's numbers, every policy's under .policies
+           "arms": {arm: {**policies[headline], "policy": headline, "policies": policies}
+                    for arm, policies in arms.items()},
+           "paired": {**comparison[headline], "policy": headline, "policies": comparison},
+           "paired_dagger": {"reading": "only_a: starts demos+synthetic+dagger flew and demos+synthetic did not",
+                             "policies": comparison_c},
+           "dagger_rounds": {"curve": curves_dagger, "per_seed": dagger_rounds},
            "bounds": {n: {k: d[k] for k in ("success_rate", "success_rate_ci95", "gate_passed_rate",
                                             "episodes_flown", "outcomes")} for n, d in bounds.items()},
            "learning_curve": {"policy": curve_policy, "train_seed": curve_seed,
