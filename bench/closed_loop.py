@@ -56,6 +56,7 @@ import platform
 import shutil
 import subprocess
 import sys
+import textwrap
 import time
 from pathlib import Path
 
@@ -389,13 +390,14 @@ def plot(arms: dict, bounds: dict, curve: dict, out: Path, title: str) -> None:
              for arm, policies in arms.items() for policy, doc in policies.items()]
     fig, ax = subplots(1, 1, figsize=(max(6.0, 1.3 * len(rows)), 4.0))
     for i, (name, policy, value, (lo, hi), seeds) in enumerate(rows):
-        color = "0.7" if policy is None else ("tab:blue" if name == ARM_A else "tab:orange")
+        color = "0.7" if policy is None else {ARM_A: "tab:blue", ARM_B: "tab:orange"}.get(name, "tab:green")
         ax.bar(i, value, color=color, yerr=np.clip([[value - lo], [hi - value]], 0.0, None), capsize=4)
         ax.plot([i] * len(seeds), seeds, "k.", ms=6)
-    ax.set_xticks(range(len(rows)), [n if p is None else f"{n}\n{p}" for n, p, *_ in rows], fontsize=8)
+    ax.set_xticks(range(len(rows)), [n.replace("+", "+\n") + ("" if p is None else f"\n({p})") for n, p, *_ in rows],
+                  fontsize=8)
     ax.set_ylim(0, 1.05)
     ax.set_ylabel("success, both gate scenes")
-    ax.set_title(title, fontsize=9)
+    ax.set_title(textwrap.fill(title, 90), fontsize=8)
     fig.tight_layout()
     save_figure(fig, out / "closed_loop.png", dpi=110)
     if len(curve) >= 2:
