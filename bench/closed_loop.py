@@ -65,9 +65,13 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 
 import numpy as np  # noqa: E402
 
+from airvla_synth.compositing.library import LIBRARY_FILE  # noqa: E402
 from airvla_synth.evaluation.summary import paired_comparison, summarize  # noqa: E402
 from airvla_synth.figures import save_figure, subplots  # noqa: E402
 from airvla_synth.sim.outcome import OUTCOMES  # noqa: E402
+from airvla_synth.stages.gripper_library import STAGE_DIR as LIBRARY_DIR  # noqa: E402
+from airvla_synth.stages.procedural import SPLAT_NAME  # noqa: E402
+from airvla_synth.stages.splat import SPLAT_DIR  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 SCENES = ("gate_left", "gate_right")
@@ -76,6 +80,8 @@ NOMINAL_OVERRIDES = ("randomize.x0_position=[0,0,0]", "randomize.x0_velocity=[0,
 """Config overrides of the demos: the nominal start, no recovery waypoint, a nominal plant with no disturbances."""
 DEMO_SEED, SYNTHETIC_SEED = 0, 1
 """Run seeds of the demos and of the synthetic data (different attempts of the randomizer)."""
+RUN_ASSETS = (Path(SPLAT_DIR) / SPLAT_NAME, Path(LIBRARY_DIR) / LIBRARY_FILE)
+"""A run folder's splat and gripper library, relative to it (what a DAgger round's folder gets copied)."""
 DAGGER_FIRST_ATTEMPT = 2_000_000
 """The first randomizer attempt DAgger flies (the default ``dagger.first_attempt``: away from the data's attempts and
 the evaluation's held-out starts)."""
@@ -267,7 +273,7 @@ def dagger_arm(steps: Steps, out: Path, policy: str, seed: int, first_policy: Pa
             # already holds under the run seed, and the synthesis table does not name the scene
             first = DAGGER_FIRST_ATTEMPT + ((k - 1) * len(SCENES) + i) * preset.dagger_episodes
             source = out / "data" / "synthetic" / scene
-            for part in ("splat/splat.ply", "gripper_library/library.npz"):
+            for part in RUN_ASSETS:
                 if not (work / part).is_file():
                     (work / part).parent.mkdir(parents=True, exist_ok=True)
                     shutil.copyfile(source / part, work / part)
