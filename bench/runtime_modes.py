@@ -102,10 +102,13 @@ def main() -> None:
         results = list(pool.map(run, rows))
     table, out = tabulate(results)
     print(table)
-    doc = {"policy": args.policy, "config": args.config, "overrides": args.overrides, "starts": args.starts,
+    commit = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True, text=True).stdout.strip()
+    doc = {"command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]), "commit": commit or "unknown",
+           "policy": args.policy, "config": args.config, "overrides": args.overrides, "starts": args.starts,
            "max_episode_s": args.max_episode_s, "rows": out, "table": table,
            "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "load_average_before": load_before,
-                       "load_average_after": os.getloadavg(), "note": "2 cores shared by several users"}}
+                       "load_average_after": os.getloadavg(),
+                       "note": "wall seconds are each evaluation's own under this load: compare rows of one run"}}
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(doc, indent=2) + "\n")
     print(f"-> {args.json}")
