@@ -282,7 +282,7 @@ def dagger_arm(steps: Steps, out: Path, policy: str, seed: int, first_policy: Pa
                 f"dagger.first_attempt={first}",
                 f"episodes={preset.dagger_episodes}", f"resolution={args.resolution}", f"seed={SYNTHETIC_SEED}",
                 f"work_dir={work}", f"sim.max_episode_s={preset.max_episode_s}", f"evaluate.latency_s={args.latency}",
-                "evaluate.observation_codec=dataset", f"evaluate.execution={EXECUTION[policy]}", *args.overrides),
+                "evaluate.observation_codec=dataset", f"evaluate.execution={args.execution[policy]}", *args.overrides),
                 progress=last_match("dagger"))
             round_dir = work / "dagger" / "round_1"
             per_scene[scene] = json.loads((round_dir / "dagger.json").read_text())
@@ -446,10 +446,15 @@ def parse() -> tuple[argparse.Namespace, Preset]:
     parser.add_argument("--latency", type=float, default=0.1, help="inference latency in simulated time, s")
     parser.add_argument("--workers", default="0", help="data generation workers (0: auto)")
     parser.add_argument("--train-threads", type=int, default=2, help="OMP threads of lerobot-train")
+    parser.add_argument("--execution", default=None, choices=("ideal", "sync", "async", "ensemble", "rtc"),
+                        help="execution mode of every policy's evaluations (default: EXECUTION per policy type); "
+                             "a non-default mode is part of the evaluations' names, so each mode is kept")
     parser.add_argument("--no-curve", action="store_true", help="skip the learning curve's extra points")
     parser.add_argument("overrides", nargs="*", metavar="key=value",
                         help="airvla-synth config overrides of the evaluations")
     args = parser.parse_args()
+    args.tag = "" if args.execution is None else f"_{args.execution}"
+    args.execution = {p: args.execution or EXECUTION[p] for p in POLICY_ARGS}
     preset = PRESETS[args.preset]
     changes = {"policies": tuple(args.policies.split(",")) if args.policies else None, "steps": args.steps,
                "eval_starts": args.eval_starts, "synthetic": args.synthetic, "dagger_rounds": args.dagger_rounds,
@@ -495,19 +500,20 @@ def main() -> None:
             for seed in preset.train_seeds:
                 train_dir = train(steps, out, arm, policy, seed, dataset, preset, args.train_threads)
                 evals.setdefault(arm, {}).setdefault(policy, {})[seed] = evaluate(
-                    steps, out, f"bench_{slug(arm)}_{policy}_s{seed}", str(train_dir), EXECUTION[policy], args, preset)
+                    steps, out, f"bench_{slug(arm)}_{policy}_s{seed}{args.tag}", str(train_dir),
+                    args.execution[policy], args, preset)
                 if arm == ARM_B and preset.dagger_rounds > 0:
                     last, rounds = dagger_arm(steps, out, policy, seed, train_dir, dataset, preset, args)
                     dagger_rounds.setdefault(policy, {})[seed] = rounds
                     evals.setdefault(ARM_C, {}).setdefault(policy, {})[seed] = evaluate(
-                        steps, out, f"bench_{slug(ARM_C)}_{policy}_s{seed}", str(last), EXECUTION[policy], args,
-                        preset)
+                        steps, out, f"bench_{slug(ARM_C)}_{policy}_s{seed}{args.tag}", str(last),
+                        args.execution[policy], args, preset)
     curve_policy, curve_seed = preset.policies[0], preset.train_seeds[0]
     curve_docs = {0: evals[ARM_A][curve_policy][curve_seed], preset.synthetic: evals[ARM_B][curve_policy][curve_seed]}
     for n, dataset in curve_sets.items():
         train_dir = train(steps, out, f"{ARM_B}_{n}", curve_policy, curve_seed, dataset, preset, args.train_threads)
-        curve_docs[n] = evaluate(steps, out, f"bench_{slug(ARM_B)}_{n}_{curve_policy}_s{curve_seed}", str(train_dir),
-                                 EXECUTION[curve_policy], args, preset)
+        curve_docs[n] = evaluate(steps, out, f"bench_{slug(ARM_B)}_{n}_{curve_policy}_s{curve_seed}{args.tag}",
+                                 str(train_dir), args.execution[curve_policy], args, preset)
 
     # 3. numbers, tables, figures
     arms = {arm: {p: arm_summary(d) for p, d in policies.items()} for arm, policies in evals.items()}
@@ -519,7 +525,7 @@ def main() -> None:
                  "successes": d["success_count"], "n": d["episodes_flown"]} for n, d in sorted(curve_docs.items())}
     figures = out / "figures"
     figures.mkdir(exist_ok=True)
-    for name in [f"bench_{p}" for p in bounds] + [f"bench_{slug(a)}_{p}_s{s}" for a in evals for p in evals[a]
+    for name in [f"bench_{p}" for p in bounds] + [f"bench_{slug(a)}_{p}_s{s}{args.tag}" for a in evals for p in evals[a]
                                                      for s in evals[a][p]]:
         for scene in SCENES:
             source = out / "data" / "synthetic" / scene / "eval" / name / "paths.png"
@@ -547,7 +553,7 @@ def main() -> None:
     print(f"\nwall time {wall:.0f} s; steps (s): " + ", ".join(f"{k} {v:.0f}" for k, v in steps.times.items()))
     doc = {"command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]), "commit": git_commit(),
            "preset": args.preset, "sizes": dataclasses.asdict(preset), "resolution": args.resolution,
-           "latency_s": args.latency, "execution": {p: EXECUTION[p] for p in preset.policies},
+           "latency_s": args.latency, "execution": {p: args.execution[p] for p in preset.policies},
            "observation_codec": "dataset", "scenes": list(SCENES), "nominal_overrides": list(NOMINAL_OVERRIDES),
            "overrides": args.overrides, "headline_policy": headline,
            # arms.<arm> and paired: the headline (first) policy's numbers, every policy's under .policies
@@ -570,7 +576,7 @@ def main() -> None:
         path.write_text(json.dumps(doc, indent=2) + "\n")
     plot(arms, bounds, curve, out, f"{args.preset}: {', '.join(preset.policies)} trained {preset.steps} steps; "
          f"{preset.demos} demos + {preset.synthetic} synthetic per scene; {preset.eval_starts} starts per scene, "
-         f"latency {args.latency} s")
+         f"latency {args.latency} s, {', '.join(sorted(set(args.execution[p] for p in preset.policies)))}")
     print(f"-> {out / 'closed_loop.json'}, {out / 'closed_loop.png'}")
 
 
