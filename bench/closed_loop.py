@@ -3,7 +3,7 @@ gate better than one trained on the demos alone?
 
     .venv/bin/python bench/closed_loop.py [--preset full|verify|smoke] [--seed S] [--out DIR] [--json FILE]
         [--policies airflow,act] [--steps N] [--eval-starts N] [--dagger-rounds N] [--dagger-episodes N]
-        [key=value ...]
+        [--execution ideal|sync|async|ensemble|rtc] [key=value ...]
 
 Arms (one training set and one policy per arm over both gate scenes, as the paper trains one policy on both gate
 positions):
@@ -23,7 +23,8 @@ positions):
 Each arm is trained by ``lerobot-train`` with the same policy, steps, batch size and seeds (``--train-seeds``), and
 flown by ``airvla-synth evaluate scenes=gate_left,gate_right`` on the same ``--eval-starts`` held-out disturbed
 starts per scene (attempts from ``evaluate.first_attempt``), at ``--latency`` s inference latency, the dataset's
-codec on the observations, each policy in its execution mode (`EXECUTION`: airflow with RTC). The oracle and
+codec on the observations, each policy in its execution mode (`EXECUTION`: airflow with RTC; ``--execution``
+sets one mode for every policy, e.g. ``ensemble``, which flew this policy best: docs/results.md). The oracle and
 hover bounds are flown on the same starts.
 
 Every part is a cached step, so rerunning the same command goes on where it stopped: the data are the product's
