@@ -2,7 +2,9 @@
 
 `plot_paths` draws the scene (`randomize.plots.draw_scene`, top and side views) with every episode's flown
 path: successes green, collisions red (a cross where they ended), other failures (timeout, divergence,
-gate missed) orange, each starting at a dot. `VideoWriter` encodes RGB frames (uint8 [H, W, 3]) to an H.264
+gate missed) orange, each starting at a dot. An episode flown with a gate placement of its own
+(``randomize.gate_pose``: the record's ``gate_pose``) gets that gate drawn as an outline in its outcome's
+colour, and the scene's gate is then drawn faint. `VideoWriter` encodes RGB frames (uint8 [H, W, 3]) to an H.264
 MP4 with PyAV.
 """
 
@@ -13,7 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from airvla_synth.figures import save_figure, subplots
-from airvla_synth.scene.drawing import draw_scene
+from airvla_synth.randomize.plans import placed_scene
+from airvla_synth.scene.drawing import draw_gate, draw_scene
 from airvla_synth.scene.spec import SceneSpec
 
 OUTCOME_COLORS = {"success": "tab:green", "collision": "tab:red", "failure": "tab:orange"}
@@ -28,7 +31,8 @@ def outcome(record: dict) -> str:
 
 def plot_paths(spec: SceneSpec, records: list[dict], paths: list[np.ndarray], path: str | Path,
                title: str = "") -> Path:
-    """Top (x-y) and side (x-z) views of ``spec`` with the flown ``paths`` ([n, 3] world m, one per record)."""
+    """Top (x-y) and side (x-z) views of ``spec`` with the flown ``paths`` ([n, 3] world m, one per record) and
+    each record's own gate where it has a ``gate_pose``."""
     from matplotlib.lines import Line2D  # lazy: matplotlib is slow to import and only pictures need it
 
     lo, hi = np.asarray(spec.room.min), np.asarray(spec.room.max)
@@ -37,11 +41,15 @@ def plot_paths(spec: SceneSpec, records: list[dict], paths: list[np.ndarray], pa
     fig, axes = subplots(2, 1, figsize=(8, 8 * (ratio_top + ratio_side) + 1.2),
                          gridspec_kw={"height_ratios": [ratio_top, ratio_side]})
     order = sorted(range(len(records)), key=lambda i: outcome(records[i]) == "success")  # failures on top
+    gates = [None if r.get("gate_pose") is None else placed_scene(spec, r["gate_pose"]).gate for r in records]
+    placed = any(g is not None for g in gates)
     for ax, view, name in ((axes[0], (0, 1), "top view"), (axes[1], (0, 2), "side view")):
-        draw_scene(ax, spec, view)
+        draw_scene(ax, spec, view, gate_alpha=0.2 if placed else None)
         for i in reversed(order):
             p, kind = np.asarray(paths[i]), outcome(records[i])
             color = OUTCOME_COLORS[kind]
+            if gates[i] is not None:
+                draw_gate(ax, spec, gates[i], view, color)
             ax.plot(p[:, view[0]], p[:, view[1]], color=color, lw=1.0, alpha=0.85)
             ax.plot(p[0, view[0]], p[0, view[1]], "o", color=color, ms=3)
             if kind != "success":

@@ -52,6 +52,8 @@ class EpisodeResult:
     """The chunk executor's log (None: the policy acted every frame itself)."""
     codec_s: float = 0.0
     """Wall seconds spent round-tripping observations through the dataset codec."""
+    gate_pose: dict | None = None
+    """The episode's gate placement (`randomize.plans.gate_pose_draw` record; None: the scene's gate)."""
 
     @property
     def success(self) -> bool:
@@ -68,6 +70,8 @@ class EpisodeResult:
             out["inference"] = self.inference.summary()
         if self.codec_s:
             out["codec_s"] = round(self.codec_s, 3)
+        if self.gate_pose is not None:
+            out["gate_pose"] = self.gate_pose
         return out
 
 
@@ -99,7 +103,7 @@ def fly_episode(env: AirvlaEnv, policy: Policy, attempt: int,
     plan = env.plan
     return EpisodeResult(attempt, dict(info), steps, env.path.copy(), plan.kind, plan.side,
                          time.perf_counter() - start, None if executor is None else executor.log,
-                         getattr(coded, "seconds", 0.0))
+                         getattr(coded, "seconds", 0.0), plan.gate_pose)
 
 
 class CodedObservations:

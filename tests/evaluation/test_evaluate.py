@@ -105,6 +105,38 @@ def test_hover_holds_the_start(tmp_path):
     assert np.linalg.norm(result.path - start, axis=1).max() < 0.4  # the start's velocity is braked, then held
 
 
+def test_a_placed_gate_is_recorded_and_drawn_in_paths_png_where_the_episode_had_it(tmp_path):
+    # randomize.gate_pose (a held-out region): each record carries its placement, and paths.png outlines that gate
+    # in the outcome's colour (the scene's gate faint) rather than only the scene's gate
+    from PIL import Image
+
+    from airvla_synth.evaluation.plots import OUTCOME_COLORS, plot_paths
+    from airvla_synth.randomize.plans import placed_scene
+
+    config = load_config("ci_tiny", [f"work_dir={tmp_path}", "sim.max_episode_s=0.5",
+                                     "randomize.gate_pose.region=left"])
+    env = state_env(config)
+    result = fly_episode(env, HoverPolicy(), 1_000_003)
+    record = result.record()
+    assert record["gate_pose"]["region"] == "left"
+    assert placed_scene(env.scene, record["gate_pose"]).gate == env.placed_scene.gate != env.scene.gate
+    plain = {k: v for k, v in record.items() if k != "gate_pose"}
+    for r in (record, plain):
+        r["success"] = True  # drawn green: the colour counted below
+
+    def green_pixels(png) -> int:
+        from matplotlib.colors import to_rgb
+
+        rgb = np.asarray(Image.open(png).convert("RGB"), dtype=float)
+        target = 255 * np.array(to_rgb(OUTCOME_COLORS["success"]))
+        return int((np.abs(rgb - target).max(axis=2) < 40).sum())
+
+    path = np.asarray(result.path)
+    with_gate = green_pixels(plot_paths(env.scene, [record], [path], tmp_path / "placed.png"))
+    without = green_pixels(plot_paths(env.scene, [plain], [path], tmp_path / "plain.png"))
+    assert with_gate > without + 200, (with_gate, without)  # the moved gate's outline, in green
+
+
 def test_flying_into_the_gate_frame_counts_as_a_collision(tmp_path):
     config = load_config("ci_tiny", [f"work_dir={tmp_path}"])
     env = state_env(config)
