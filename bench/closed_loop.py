@@ -172,6 +172,12 @@ class Steps:
             raise SystemExit(f"{label} failed with exit status {rc}")
 
 
+def step_env() -> dict:
+    """The environment of the experiment's commands: this checkout first on the path, the hub offline."""
+    return {**os.environ, "PYTHONPATH": f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}".rstrip(os.pathsep),
+            "HF_HUB_OFFLINE": "1"}
+
+
 def last_match(marker: str):
     """A progress reader: the last line of the log containing ``marker`` (tqdm's carriage returns split too)."""
     def read(text: str) -> str | None:
@@ -474,9 +480,7 @@ def parse() -> tuple[argparse.Namespace, Preset]:
 def main() -> None:
     args, preset = parse()
     out = args.out.resolve()
-    env = {**os.environ, "PYTHONPATH": f"{REPO}{os.pathsep}{os.environ.get('PYTHONPATH', '')}".rstrip(os.pathsep),
-           "HF_HUB_OFFLINE": "1"}
-    steps = Steps(out, env)
+    steps = Steps(out, step_env())
     load_before = os.getloadavg()
     start = time.perf_counter()
     print(f"closed-loop experiment, preset {args.preset}: {preset}", flush=True)
