@@ -42,9 +42,9 @@ test-all: $(STAMP)
 # bench/gpu_check.py exits 2 without CUDA: reported as skipped (with its reason, printed by it).
 # Not here: the helper modules (render_baseline_kernel.py, timing.py) and the hours-long closed-loop
 # experiment (`make bench-closed-loop`), bench/payload_guidance.py (it flies a trained checkpoint: --policy) and
-# bench/runtime_modes.py (evaluations of a policy, --policy).
+# bench/runtime_modes.py (evaluations of a policy, --policy), bench/generalization.py (two trainings, half an hour).
 BENCH_NOT_RUN := bench/render_baseline_kernel.py bench/timing.py bench/closed_loop.py bench/payload_guidance.py \
-	bench/runtime_modes.py
+	bench/runtime_modes.py bench/generalization.py
 bench: $(STAMP)
 	@failed=; for b in $(filter-out $(BENCH_NOT_RUN),$(sort $(wildcard bench/*.py))); do echo "== $$b"; \
 	  $(PY) $$b; rc=$$?; \

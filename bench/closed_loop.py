@@ -23,9 +23,9 @@ positions):
 Each arm is trained by ``lerobot-train`` with the same policy, steps, batch size and seeds (``--train-seeds``), and
 flown by ``airvla-synth evaluate scenes=gate_left,gate_right`` on the same ``--eval-starts`` held-out disturbed
 starts per scene (attempts from ``evaluate.first_attempt``), at ``--latency`` s inference latency, the dataset's
-codec on the observations, each policy in its execution mode (`EXECUTION`: airflow with RTC; ``--execution``
-sets one mode for every policy, e.g. ``ensemble``, which flew this policy best: docs/results.md). The oracle and
-hover bounds are flown on the same starts.
+codec on the observations, each policy in its execution mode (`EXECUTION`: airflow with RTC, the small ACT
+ensembled; ``--execution`` sets one mode for every policy, e.g. ``ensemble``, which flew airflow best:
+docs/results.md). The oracle and hover bounds are flown on the same starts.
 
 Every part is a cached step, so rerunning the same command goes on where it stopped: the data are the product's
 own resumable runs (``airvla-synth train-set``), a merged set is rebuilt only when a source's digest changed, a
@@ -88,11 +88,13 @@ DAGGER_FIRST_ATTEMPT = 2_000_000
 the evaluation's held-out starts)."""
 SMALL_ACT = ("--policy.dim_model=128", "--policy.dim_feedforward=512", "--policy.n_heads=4",
              "--policy.n_encoder_layers=2", "--policy.n_decoder_layers=1", "--policy.chunk_size=20",
-             "--policy.n_action_steps=10", "--policy.use_vae=false", "--policy.pretrained_backbone_weights=null")
+             "--policy.n_action_steps=10", "--policy.use_vae=false", "--policy.pretrained_backbone_weights=null",
+             "--policy.optimizer_lr=1e-4", "--policy.optimizer_lr_backbone=1e-4")
 POLICY_ARGS = {"airflow": (), "act": SMALL_ACT}
 """``lerobot-train --policy.*`` flags per policy type (airflow: the plugin's defaults; act: a small ACT)."""
-EXECUTION = {"airflow": "rtc", "act": "async"}
-"""Execution mode of each policy type in the evaluation (`evaluation.runtime`)."""
+EXECUTION = {"airflow": "rtc", "act": "ensemble"}
+"""Execution mode of each policy type in the evaluation (`evaluation.runtime`): airflow with RTC (the issue's), the
+small ACT with its best mode in `bench/runtime_modes.py` (ensemble: airvla_synth/evaluation/README.md)."""
 ARM_A, ARM_B, ARM_C = "demos", "demos+synthetic", "demos+synthetic+dagger"
 
 
