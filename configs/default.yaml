@@ -309,7 +309,7 @@ evaluate:                 # airvla_synth.evaluation.config.EvaluateConfig (airvl
     intent: null            # chunk (gripper commands and aperture, the paper's) | aperture (a scripted grasp)
     scale: null             # s0 of the guidance schedule s(t)
     schedule: null          # constant (s0) | linear (s0 (1 - t))
-  execution: async          # how a checkpoint's action chunks run in simulated time: ideal (time stops) | sync | async | ensemble | rtc
+  execution: ensemble       # how a checkpoint's action chunks run in simulated time: ideal (time stops) | sync | async | ensemble | rtc
   latency_s: 0.1            # inference latency in simulated time, s (whole frames, rounded up) | measured (each call's wall time)
   observation_codec: dataset  # dataset: frames pass through the export's video encoder and back before the policy | raw
   scenes: null              # gate_left,gate_right: the same policy in each scene (work folders <work_dir>/<scene>), one eval.json with a row per scene and the pooled rates

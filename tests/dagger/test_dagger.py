@@ -31,9 +31,11 @@ from airvla_synth.scene.spec import load_scene
 from airvla_synth.splats.ply import load_ply
 
 OVERRIDES = ("rounds=1", "episodes=2", "dagger.first_attempt=2000001", "sim.max_episode_s=2", "evaluate.starts=all",
-             "--no-progress")
+             "evaluate.execution=async", "--no-progress")
 """Two 2 s flights (20 frames each); attempt 2000002 starts where no plan is feasible (its course re-planned from
-the start touches the wall), so some visited states are dropped."""
+the start touches the wall), so some visited states are dropped. One chunk at a time (``async``): the random-weight
+policy's chunks, ensembled (the default), nearly cancel, and the drone would barely move between the frames whose
+renders a test tells apart."""
 
 
 @pytest.fixture(scope="module")
