@@ -37,7 +37,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from closed_loop import REPO, Preset, Steps, cli, git_commit, last_match, step_env, train  # noqa: E402
 
-from airvla_synth.evaluation.summary import paired_comparison, wilson_interval  # noqa: E402
+from airvla_synth.evaluation.summary import paired_comparison, rate  # noqa: E402
 
 ARMS = ("fixed", "randomized")
 HELD_OUT_LOOK = ("randomize.appearance.enabled=true", "randomize.appearance.exposure_ev=[-1.0,-1.0]",
@@ -90,21 +90,11 @@ def held_out_overrides(args) -> tuple[str, ...]:
     return HELD_OUT_LOOK
 
 
-def rate(k: int, n: int) -> dict:
-    lo, hi = wilson_interval(k, n)
-    return {"count": k, "n": n, "rate": k / n if n else None, "ci95": [lo, hi]}
-
-
 def condition_summary(doc: dict) -> dict:
     """Success, gate passage, bypassed and collision counts (Wilson 95 %) of one ``eval.json``."""
-    episodes = doc["episodes"]
-    n = len(episodes)
-    outcomes = doc["outcomes"]
-    return {"success": rate(sum(bool(e["success"]) for e in episodes), n),
-            "gate_passed": rate(sum(bool(e["gate_passed"]) for e in episodes), n),
-            "bypassed": rate(outcomes.get("bypassed", 0), n),
-            "collision": rate(sum(bool(e["collision"]) for e in episodes), n),
-            "outcomes": outcomes}
+    episodes = [{**e, "bypassed": e["outcome"] == "bypassed"} for e in doc["episodes"]]
+    return {**{field: rate(episodes, field) for field in ("success", "gate_passed", "bypassed", "collision")},
+            "outcomes": doc["outcomes"]}
 
 
 def main() -> None:
