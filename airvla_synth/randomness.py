@@ -23,6 +23,8 @@ APPEARANCE = 4
 """Episode attempt k's camera look (`airvla_synth.appearance.look`): apart from its flight's draws."""
 GATE_POSE = 5
 """Episode attempt k's gate placement (`airvla_synth.randomize.plans.gate_pose_draw`): apart from its plan."""
+GRIPPER_STATE = 6
+"""Whether episode attempt k is flown with the gripper closed (`airvla_synth.randomize.plans.gripper_closed_draw`)."""
 
 
 def stream_rng(seed: int, stream: int, index: int = 0) -> np.random.Generator:

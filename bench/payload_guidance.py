@@ -5,11 +5,12 @@ the run's scene with ``sim.payload_kg`` = each of ``--payloads`` added at take-o
 gripper closed by script from the start (``sim.close_gripper_at=0``: a navigation policy does not command it),
 the disturbance observer off (the env turns it off with a payload), and the guidance off or on
 (``evaluate.guidance``: ``enabled``, ``intent=aperture`` since the grasp is scripted, ``--scale``). The flights
-go through `evaluation.rollout.fly_episode` (the evaluator's default execution: the policy's chunk queue, no
-latency), the sampler's noise seeded by the attempt, so the arms differ only by the guidance. Per arm: success,
-gate passed, hover given gate, and the altitude error during the final hover: z minus the episode's drawn goal
-height over the last ``randomize.hover_window_s`` of every flight that passed the
-gate (negative = sag), its mean and the 95th percentile of the sag.
+go through `evaluation.rollout.fly_episode` with the evaluator's runtime and observation codec
+(``evaluate.execution``, ``latency_s``, ``execution_horizon``, ``observation_codec``, as `airvla-synth evaluate` flies
+them: e.g. ``evaluate.execution=rtc evaluate.latency_s=0.1``), the sampler's noise seeded by the attempt, so the arms
+differ only by the guidance. Per arm: success, gate passed, hover given gate, and the altitude error during the
+final hover: z minus the episode's drawn goal height over the last ``randomize.hover_window_s`` of every flight that
+passed the gate (negative = sag), its mean and the 95th percentile of the sag.
 
     .venv/bin/python bench/payload_guidance.py --config gate_left --run <work dir> --policy <checkpoint> \\
         [--episodes 20] [--payloads 0.1 0.2] [--scale 1.0] [--json out.json] [key=value ...]
@@ -30,19 +31,25 @@ import numpy as np
 import torch
 
 from airvla_synth.config import load_config
+from airvla_synth.evaluation.codec import FrameCodec
 from airvla_synth.evaluation.lerobot_policy import LeRobotPolicy, checkpoint_folder
 from airvla_synth.evaluation.rollout import evaluation_starts, fly_episode
+from airvla_synth.evaluation.summary import mcnemar_exact_p
 from airvla_synth.sim.env import AirvlaEnv
+from airvla_synth.stages.evaluate import execution_summary, runtime_of
 from airvla_synth.stages.sim_assets import load_run_assets
 
 
 def fly_arm(config, policy: LeRobotPolicy, attempts: list[int]) -> dict:
     env = AirvlaEnv(config, load_run_assets(config), observe_images=policy.needs_images)
+    runtime = runtime_of(config, policy)
+    codec = (FrameCodec.from_export(config.export, config.fps)
+             if config.evaluate.observation_codec == "dataset" and policy.needs_images else None)
     window = int(round(config.randomize.hover_window_s * config.control_hz))
     errors, rows = [], []
     for attempt in attempts:
         torch.manual_seed(attempt)  # the same sampler noise in every arm: paired starts
-        result = fly_episode(env, policy, attempt)
+        result = fly_episode(env, policy, attempt, runtime=runtime, codec=codec)
         info = result.info
         row = {"attempt": attempt, "success": bool(info["is_success"]), "gate_passed": bool(info["gate_passed"]),
                "reason": info["reason"]}
@@ -61,7 +68,31 @@ def fly_arm(config, policy: LeRobotPolicy, attempts: list[int]) -> dict:
     return {"episodes": n, "reasons": reasons, "success_rate": succ / n, "gate_passed_rate": gate / n,
             "hover_given_gate_rate": succ / gate if gate else None,
             "hover_dz_mean_m": float(dz.mean()) if dz.size else None,
-            "hover_sag_p95_m": float(np.percentile(-dz, 95)) if dz.size else None, "per_episode": rows}
+            "hover_sag_p95_m": float(np.percentile(-dz, 95)) if dz.size else None,
+            **execution_summary(config, runtime, codec), "per_episode": rows}
+
+
+def paired_against_unloaded(arms: dict[str, dict]) -> None:
+    """Add to every arm, on the starts where it and the unloaded unguided arm (``0 kg, guidance off``, when flown)
+    both passed the gate, the mean of its per-start final-hover altitude minus that arm's (``paired_vs_unloaded``:
+    the sag the payload causes, with the goal height's draw taken out); and to each guided arm the exact McNemar p
+    of its successes against the unguided arm of the same payload."""
+    def by_start(arm):
+        return {r["attempt"]: r for r in arm["per_episode"]}
+
+    reference = arms.get("0 kg, guidance off")
+    for name, arm in arms.items():
+        if reference is not None and arm is not reference:
+            ref, mine = by_start(reference), by_start(arm)
+            d = [mine[k]["hover_dz_mean"] - ref[k]["hover_dz_mean"] for k in mine
+                 if "hover_dz_mean" in mine[k] and "hover_dz_mean" in ref.get(k, {})]
+            arm["paired_vs_unloaded"] = {"n": len(d), "dz_mean_m": float(np.mean(d)) if d else None}
+        unguided = arms.get(name.replace("guidance on", "guidance off"))
+        if name.endswith("guidance on") and unguided is not None:
+            on, off = by_start(arm), by_start(unguided)
+            only_on = sum(on[k]["success"] and not off[k]["success"] for k in on if k in off)
+            only_off = sum(off[k]["success"] and not on[k]["success"] for k in on if k in off)
+            arm["success_vs_unguided_mcnemar_p"] = mcnemar_exact_p(only_on, only_off)
 
 
 def main() -> None:
@@ -101,14 +132,21 @@ def main() -> None:
             print(f"{name}: success {arm['success_rate']:.2f}, gate {arm['gate_passed_rate']:.2f}, hover|gate "
                   f"{arm['hover_given_gate_rate']}, hover dz mean {arm['hover_dz_mean_m']}, sag p95 "
                   f"{arm['hover_sag_p95_m']}, ends {arm['reasons']} ({arm['seconds']} s)", flush=True)
-    print("| payload, guidance | success | gate passed | hover given gate | final-hover dz mean, m | sag p95, m |")
-    print("| --- | --- | --- | --- | --- | --- |")
+    paired_against_unloaded(doc["arms"])
+    first = next(iter(doc["arms"].values()))
+    print(f"execution {first['execution']}, latency {first['latency_s']} s, observation codec "
+          f"{first['observation_codec']}")
+    print("| payload, guidance | success | gate passed | hover given gate | final-hover dz mean, m | sag p95, m | "
+          "paired dz vs 0 kg off, m (n) | success vs guidance off: McNemar p |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
     for name, arm in doc["arms"].items():
         def fmt(v, spec=".3f"):
             return "n/a" if v is None else format(v, spec)
+        paired = arm.get("paired_vs_unloaded") or {}
         print(f"| {name} | {arm['success_rate']:.2f} | {arm['gate_passed_rate']:.2f} | "
               f"{fmt(arm['hover_given_gate_rate'], '.2f')} | {fmt(arm['hover_dz_mean_m'])} | "
-              f"{fmt(arm['hover_sag_p95_m'])} |")
+              f"{fmt(arm['hover_sag_p95_m'])} | {fmt(paired.get('dz_mean_m'))} ({paired.get('n', 0)}) | "
+              f"{fmt(arm.get('success_vs_unguided_mcnemar_p'), '.2f')} |")
     doc["machine"]["load_average_after"] = os.getloadavg()
     if args.json:
         with open(args.json, "w") as f:

@@ -174,6 +174,7 @@ disturbances:             # airvla_synth.dynamics.config.DisturbanceConfig: draw
 randomize:                # airvla_synth.randomize.config.RandomizeConfig (airvla-synth trajectories)
   rollout: track            # track: the MPC tracks the nominal reference from the perturbed x0 (FiGS); replan: plan from x0
   recovery_prob: 0.5        # P(recovery waypoint near a gate side s ~ U{top, bottom, left, right})
+  gripper_closed_prob: 0.0  # P(an episode is flown carrying: gripper closed from the start, aperture 0, command +1; the plant's mass is its usual draw)
   goal_height: [1.0, 1.5]   # h ~ U(lo, hi): hover at p_obj + (0, 0, h), p_obj = object.goal_reference (base by default), m (the paper's range)
   after_gate_radius: 0.125  # after-gate point + delta, delta uniform in the ball of this radius, m (the paper's 0.125 m)
   x0_position: [0.3, 0.3, 0.2]  # x0 half-widths around course.start_position, m
@@ -310,6 +311,7 @@ evaluate:                 # airvla_synth.evaluation.config.EvaluateConfig (airvl
     scale: null             # s0 of the guidance schedule s(t)
     schedule: null          # constant (s0) | linear (s0 (1 - t))
   execution: ensemble       # how a checkpoint's action chunks run in simulated time: ideal (time stops) | sync | async | ensemble | rtc
+  execution_horizon: null   # actions of a chunk run before the next is due (sync | async | rtc: RTC's execution horizon); null: the policy's own n_action_steps / rtc_config
   latency_s: 0.1            # inference latency in simulated time, s (whole frames, rounded up) | measured (each call's wall time)
   observation_codec: dataset  # dataset: frames pass through the export's video encoder and back before the policy | raw
   scenes: null              # gate_left,gate_right: the same policy in each scene (work folders <work_dir>/<scene>), one eval.json with a row per scene and the pooled rates

@@ -80,6 +80,11 @@ class EvaluateConfig:
     ensembling of every chunk that covers a frame), ``rtc`` (LeRobot's ``ActionQueue`` and the policy's
     ``RTCProcessor``: real-time chunking, for policies whose ``supports_rtc()`` is true). The scripted policies
     act every frame with no latency."""
+    execution_horizon: int | None = bounded(ge=1)
+    """Actions of each chunk executed before the next one is due in ``sync``, ``async`` and ``rtc`` (RTC's
+    execution horizon, its soft mask included); null: the policy's own (``n_action_steps``; the checkpoint's
+    ``rtc_config.execution_horizon`` for ``rtc``, else ``n_action_steps``). ``ensemble`` requests a chunk whenever
+    none is being computed and ``ideal`` runs ``select_action``: neither reads it."""
     latency_s: float | Literal["measured"]
     """Inference latency in simulated time, s (rounded up to whole frames), or ``measured``: each policy call's
     own wall time. The drone keeps executing what it has meanwhile. ``ideal`` ignores it."""

@@ -143,18 +143,25 @@ class LeRobotPolicy:
         rtc = getattr(self.config, "rtc_config", None)
         return bool(rtc is not None and getattr(rtc, "enabled", False))
 
-    def enable_rtc(self) -> None:
-        """Give the policy an enabled RTC config (LeRobot's `RTCConfig`, execution horizon
-        `rtc_execution_horizon`) and let it make its `RTCProcessor` (``init_rtc_processor``), for the rtc mode."""
-        if self._rtc_ready:
+    def enable_rtc(self, execution_horizon: int | None = None) -> None:
+        """Give the policy an enabled RTC config (LeRobot's `RTCConfig`; the checkpoint's own when it enables RTC)
+        with ``execution_horizon`` (None: `rtc_execution_horizon`) and let it make its `RTCProcessor`
+        (``init_rtc_processor``), for the rtc mode; `rtc_execution_horizon` becomes the horizon used."""
+        horizon = int(execution_horizon or self.rtc_execution_horizon)
+        if self._rtc_ready and horizon == self.rtc_execution_horizon:
             return
         from lerobot.policies.rtc.configuration_rtc import RTCConfig  # lazy: LeRobot is heavy and optional
 
+        rtc = self.config.rtc_config
         if not self.rtc_enabled:
-            self.config.rtc_config = RTCConfig(enabled=True, execution_horizon=self.rtc_execution_horizon)
-            self.policy.config.rtc_config = self.config.rtc_config
+            rtc = RTCConfig(enabled=True, execution_horizon=horizon)
+        elif rtc.execution_horizon != horizon:
+            rtc = dataclasses.replace(rtc, execution_horizon=horizon)
+        if rtc is not self.config.rtc_config:  # the checkpoint's own enabled config made its processor at load
+            self.config.rtc_config = self.policy.config.rtc_config = rtc
             if hasattr(self.policy, "init_rtc_processor"):
                 self.policy.init_rtc_processor()
+        self.rtc_execution_horizon = horizon
         self._rtc_ready = True
 
     def reset(self, env: AirvlaEnv) -> None:

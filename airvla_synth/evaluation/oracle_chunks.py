@@ -20,7 +20,6 @@ import numpy as np
 from airvla_synth.dynamics.config import MPCConfig
 from airvla_synth.dynamics.executor import RampFitExpert
 from airvla_synth.evaluation.runtime import Chunk
-from airvla_synth.randomize.trajectory_files import GRIPPER_COMMAND_OPEN
 from airvla_synth.sim.config import SimConfig
 from airvla_synth.sim.env import AirvlaEnv
 from airvla_synth.sim.setpoint import Setpoint, action_for_setpoint
@@ -53,10 +52,11 @@ class OracleChunks:
     def reset(self, env: AirvlaEnv) -> None:
         self._expert = RampFitExpert(env.planned_reference(), self.fps, self.mpc, self.coast_s, self.horizon_s)
 
-    def _fit(self, tau: float, position: np.ndarray, yaw: float) -> Setpoint:
-        """The setpoint whose ramp from (``position``, ``yaw``) best fits the reference from time ``tau``."""
+    def _fit(self, tau: float, position: np.ndarray, yaw: float, gripper_command: float) -> Setpoint:
+        """The setpoint whose ramp from (``position``, ``yaw``) best fits the reference from time ``tau``; the gripper
+        command kept."""
         target, target_yaw = self._expert.fit(tau, position, yaw)
-        return Setpoint(target, target_yaw, GRIPPER_COMMAND_OPEN)
+        return Setpoint(target, target_yaw, gripper_command)
 
     def chunk(self, observation: dict[str, Any], env: AirvlaEnv, **rtc: Any) -> Chunk:
         pose = env.pose()
@@ -66,7 +66,7 @@ class OracleChunks:
         actions = []
         position, yaw = now.position.copy(), now.yaw
         for k in range(self.chunk_size):
-            setpoint = self._fit(tau + k * self.frame_dt, position, yaw)
+            setpoint = self._fit(tau + k * self.frame_dt, position, yaw, now.gripper_command)
             at = {**pose, "x": np.array([position[0]]), "y": np.array([position[1]]), "z": np.array([position[2]]),
                   "yaw": np.array([yaw])}
             actions.append(action_for_setpoint(env.schema, at, setpoint))

@@ -37,7 +37,7 @@ from airvla_synth.dynamics.executor import RampFitExpert
 from airvla_synth.errors import InputError
 from airvla_synth.export.lerobot import read_synthesis_table
 from airvla_synth.export.schema import DatasetSchema
-from airvla_synth.randomize.trajectory_files import GRIPPER_COMMAND_OPEN, read_attempt
+from airvla_synth.randomize.trajectory_files import read_attempt
 from airvla_synth.sim.config import SimConfig
 from airvla_synth.sim.env import AirvlaEnv
 from airvla_synth.sim.setpoint import Setpoint
@@ -80,7 +80,7 @@ class OraclePolicy:
     def act(self, observation: dict[str, Any], env: AirvlaEnv) -> np.ndarray:
         now = env.current_setpoint()  # the pose as the dataset state holds it
         position, yaw = self._expert(now.position, now.yaw)
-        return env.action_for(Setpoint(position, yaw, GRIPPER_COMMAND_OPEN))
+        return env.action_for(Setpoint(position, yaw, now.gripper_command))  # the gripper stays as it is
 
 
 class HoverPolicy:
@@ -98,7 +98,7 @@ class HoverPolicy:
     def act(self, observation: dict[str, Any], env: AirvlaEnv) -> np.ndarray:
         if self._start is None:
             now = env.current_setpoint()
-            self._start = Setpoint(now.position.copy(), now.yaw, GRIPPER_COMMAND_OPEN)
+            self._start = Setpoint(now.position.copy(), now.yaw, now.gripper_command)
         return env.action_for(self._start)
 
 

@@ -97,15 +97,20 @@ class InferenceLog:
 
 @dataclass(frozen=True)
 class Runtime:
-    """What `Executor` runs: ``execution`` (`EXECUTIONS`), ``latency_s`` (s, or ``"measured"``), ``fps``."""
+    """What `Executor` runs: ``execution`` (`EXECUTIONS`), ``latency_s`` (s, or ``"measured"``), ``fps``;
+    ``horizon``: actions of a chunk executed before the next one is due in ``sync``, ``async`` and ``rtc`` (RTC's
+    execution horizon), None: the policy's own (``n_action_steps``; ``rtc_execution_horizon`` for ``rtc``)."""
 
     execution: str
     latency_s: float | str
     fps: int
+    horizon: int | None = None
 
     def __post_init__(self):
         if self.execution not in EXECUTIONS:
             raise ValueError(f"unknown execution {self.execution!r} ({', '.join(EXECUTIONS)})")
+        if self.horizon is not None and self.horizon < 1:
+            raise ValueError(f"an execution horizon is at least 1 action, got {self.horizon}")
 
     def delay(self, wall_s: float) -> int:
         """The delay in frames of a call that took ``wall_s`` wall seconds."""
@@ -129,7 +134,8 @@ class Executor:
         self.runtime = runtime
         self.mode = "sync" if runtime.execution == "ideal" else runtime.execution
         self.policy = policy
-        self.horizon = max(1, int(policy.rtc_execution_horizon if self.mode == "rtc" else policy.n_action_steps))
+        own = policy.rtc_execution_horizon if self.mode == "rtc" else policy.n_action_steps
+        self.horizon = max(1, int(own if runtime.horizon is None else runtime.horizon))
         self.ensemble_coeff = float(ensemble_coeff)
         self.log = InferenceLog()
         self.frame = 0
@@ -243,12 +249,12 @@ class Executor:
 def executor_for(runtime: Runtime | None, policy: Any) -> Executor | None:
     """The `Executor` that flies ``policy`` under ``runtime``, or None where the policy acts every frame itself
     (no runtime; a scripted policy, which is not ``chunked``; ``ideal`` with a policy whose ``select_action``
-    runs). ``rtc`` gives the policy its RTC processor (`LeRobotPolicy.enable_rtc`)."""
+    runs). ``rtc`` gives the policy its RTC processor (`LeRobotPolicy.enable_rtc`, with the runtime's horizon)."""
     if runtime is None or not getattr(policy, "chunked", False):
         return None
     if runtime.execution == "ideal" and not getattr(policy, "rtc_enabled", False):
         return None
     if runtime.execution == "rtc":
-        policy.enable_rtc()
+        policy.enable_rtc(runtime.horizon)
     coeff = getattr(policy, "ensemble_coeff", None)
     return Executor(runtime, policy, ACT_ENSEMBLE_COEFF if coeff is None else float(coeff))

@@ -29,7 +29,14 @@ from airvla_synth.dynamics.state import POSITION
 from airvla_synth.errors import InputError
 from airvla_synth.randomize.acceptance import Acceptance, RejectReason, check_goal, check_path, check_rollout
 from airvla_synth.randomize.config import AttemptConfig
-from airvla_synth.randomize.plans import EpisodePlan, check_course, draw_plan, gate_pose_draw, placed_scene
+from airvla_synth.randomize.plans import (
+    EpisodePlan,
+    check_course,
+    draw_plan,
+    gate_pose_draw,
+    gripper_closed_draw,
+    placed_scene,
+)
 from airvla_synth.randomize.recovery import recovery_metrics
 from airvla_synth.randomize.seeds import SeedFlight, load_seed_flights, seed_for_attempt
 from airvla_synth.randomness import episode_rng
@@ -74,8 +81,8 @@ def draw_attempt(config: AttemptConfig, spec: SceneSpec, attempt_index: int,
                  ) -> tuple[EpisodePlan, Disturbances, np.random.Generator]:
     """The draws of attempt ``attempt_index``, in their fixed order from `episode_rng(seed, attempt_index)`:
     the plan (around its seed flight when the run has seed flights; in the episode's placed scene,
-    `placed_scene`, with ``randomize.gate_pose``, whose draw has a stream of its own), then the plant and
-    disturbance draw;
+    `placed_scene`, with ``randomize.gate_pose``, whose draw has a stream of its own; whether the gripper is
+    closed, `gripper_closed_draw`, likewise), then the plant and disturbance draw;
     and the generator, which goes on to drive the rollout's gusts and noise. Raises InputError when the
     scene or a seed flight makes every attempt impossible. ``flights``: the run's seed flights as
     `load_seed_flights` returns them, loaded elsewhere (None: loaded here, from their files)."""
@@ -93,6 +100,8 @@ def draw_attempt(config: AttemptConfig, spec: SceneSpec, attempt_index: int,
                      config.dynamics.vehicle.radius, rng=rng, seed_flight=flight)
     if pose is not None:
         plan = dataclasses.replace(plan, gate_pose=pose)
+    if gripper_closed_draw(config.randomize, config.seed, attempt_index):
+        plan = dataclasses.replace(plan, gripper_closed=True)
     return plan, Disturbances.draw(rng, config.disturbances), rng
 
 

@@ -72,6 +72,10 @@ class RandomizeConfig:
     (FiGS; the first seconds are a feedback recovery); ``replan``: planned from the perturbed x0."""
     recovery_prob: float = bounded(ge=0, le=1)
     """Probability that an episode gets a recovery waypoint near one side of the gate."""
+    gripper_closed_prob: float = bounded(ge=0, le=1)
+    """Probability that an episode is flown carrying a grasped object: the gripper closed from the start
+    (aperture 0 in the state and the downward view, command +1 in the action), drawn from its own stream
+    (`plans.gripper_closed_draw`). The object's mass is not added: the plant is the episode's usual draw."""
     goal_height: list[float] = bounded(length=2, ge=0)
     """Range [lo, hi] of h: the goal hover point is the object's reference point + (0, 0, h)."""
     after_gate_radius: float = bounded(ge=0)

@@ -36,7 +36,7 @@ from airvla_synth import geometry as geo
 from airvla_synth.errors import InputError
 from airvla_synth.randomize.config import GatePoseConfig, RandomizeConfig
 from airvla_synth.randomize.seeds import SeedFlight
-from airvla_synth.randomness import GATE_POSE, episode_rng, stream_rng
+from airvla_synth.randomness import GATE_POSE, GRIPPER_STATE, episode_rng, stream_rng
 from airvla_synth.scene.obstacles import clearances
 from airvla_synth.scene.placement import ObjectMove, moved_spec
 from airvla_synth.scene.spec import GATE_SIDES, Gate, SceneSpec
@@ -151,6 +151,15 @@ def gate_pose_draw(spec: SceneSpec, cfg: GatePoseConfig, seed: int, attempt_inde
             "center": list(placed.gate.center), "gate_yaw_deg": placed.gate.yaw_deg}
 
 
+def gripper_closed_draw(cfg: RandomizeConfig, seed: int, attempt_index: int) -> bool:
+    """Whether attempt ``attempt_index`` is flown with the gripper closed (P = ``randomize.gripper_closed_prob``),
+    from its own stream `stream_rng(seed, GRIPPER_STATE, attempt_index)` (the plan's draws stay those of a run
+    without it); False without a draw at probability 0."""
+    if cfg.gripper_closed_prob <= 0:
+        return False
+    return bool(stream_rng(seed, GRIPPER_STATE, attempt_index).uniform() < cfg.gripper_closed_prob)
+
+
 def gate_move(record: dict) -> ObjectMove:
     """The `ObjectMove` of a `gate_pose_draw` record (as stored in an episode's draws)."""
     return ObjectMove(tuple(float(v) for v in record["translation"]), float(record["yaw_deg"]))
@@ -210,6 +219,8 @@ class EpisodePlan:
     (the scene's course)."""
     gate_pose: dict | None = None
     """The episode's gate placement (`gate_pose_record`), or None: the scene's gate."""
+    gripper_closed: bool = False
+    """The episode is flown carrying (`gripper_closed_draw`): the gripper closed from the start."""
 
     @property
     def kind(self) -> str:
@@ -251,6 +262,7 @@ class EpisodePlan:
             "planned_waypoint_times": None if self.waypoint_times is None else self.waypoint_times.tolist(),
             "seed_flight": self.seed_flight,
             "gate_pose": self.gate_pose,
+            "gripper_closed": self.gripper_closed,
         }
 
 

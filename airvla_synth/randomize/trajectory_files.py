@@ -32,6 +32,10 @@ GRIPPER_OPEN = 1.0
 """Gripper aperture of navigation episodes (1 = open)."""
 GRIPPER_COMMAND_OPEN = -1.0
 """Gripper command of navigation episodes in [-1, 1] (+1 = close)."""
+GRIPPER_CLOSED = 0.0
+"""Gripper aperture of an episode flown carrying (``randomize.gripper_closed_prob``)."""
+GRIPPER_COMMAND_CLOSE = 1.0
+"""Gripper command that closes it (a carrying episode's; a scripted close, ``sim.close_gripper_at``)."""
 
 
 def episode_stem(folder: str | Path, attempt_index: int) -> Path:
@@ -75,8 +79,9 @@ def write_attempt(folder: str | Path, attempt: Attempt, config: AttemptConfig, s
     if not attempt.accepted:
         return atomic_write_json(rejected_path(folder, index), record) if rejected else None
     n = len(attempt.rollout.t)
-    record["arrays"] = {"gripper_aperture": np.full(n, GRIPPER_OPEN),
-                        "gripper_command": np.full(n, GRIPPER_COMMAND_OPEN)}
+    closed = attempt.plan.gripper_closed  # carrying: closed from the start (the gripper does not move in flight)
+    record["arrays"] = {"gripper_aperture": np.full(n, GRIPPER_CLOSED if closed else GRIPPER_OPEN),
+                        "gripper_command": np.full(n, GRIPPER_COMMAND_CLOSE if closed else GRIPPER_COMMAND_OPEN)}
     stem = episode_stem(folder, index)
     write_trajectory(stem, attempt.rollout, record)
     return stem.with_suffix(".json")

@@ -7,7 +7,7 @@ draws the plant and its disturbances (`Disturbances.draw` with the ``disturbance
 k_th scales, wind, gusts, actuation noise, delay) and the per-step gusts and noise. ``reset()``
 without a seed takes the next attempt (k + 1; 0 first), so a sequence of resets is deterministic
 too. ``options``: ``{"attempt": k}`` (same as seed k), ``{"x0": [10]}`` to start from another state,
-``{"aperture": a}``.
+``{"aperture": a}`` (default: open, closed for an episode flown carrying, ``randomize.gripper_closed_prob``).
 
 The env speaks the dataset schema the export writes (`AirvlaEnv.schema` =
 `export.schema.dataset_schema(config.export, config.image_size)`: the default layout, or with
@@ -67,14 +67,17 @@ from airvla_synth.export import schema
 from airvla_synth.export.names import ANGLES
 from airvla_synth.randomize.attempt import draw_attempt, reference_for
 from airvla_synth.randomize.plans import EpisodePlan, check_course, gate_move, placed_scene
-from airvla_synth.randomize.trajectory_files import GRIPPER_COMMAND_OPEN, GRIPPER_OPEN
+from airvla_synth.randomize.trajectory_files import (
+    GRIPPER_CLOSED,
+    GRIPPER_COMMAND_CLOSE,
+    GRIPPER_COMMAND_OPEN,
+    GRIPPER_OPEN,
+)
 from airvla_synth.sim.assets import SimAssets
 from airvla_synth.sim.outcome import FlightMonitor, episode_outcome, goal_region
 from airvla_synth.sim.setpoint import Setpoint, action_for_setpoint, setpoint_from_action
 from airvla_synth.splats.edit import ObjectMover
 
-GRIPPER_COMMAND_CLOSE = 1.0
-"""The gripper command of a scripted close (``sim.close_gripper_at``)."""
 PIXELS = "pixels"
 STATE = "agent_pos"
 ROOM_MARGIN_M = 1.0
@@ -264,8 +267,9 @@ class AirvlaEnv(gym.Env):
         self._x0 = x0.copy()
         self._x = x0
         self._reference = None
-        self._aperture = float(options.get("aperture", GRIPPER_OPEN))
-        self._command = GRIPPER_COMMAND_OPEN
+        closed = self._plan.gripper_closed  # a carrying episode (randomize.gripper_closed_prob) starts closed
+        self._aperture = float(options.get("aperture", GRIPPER_CLOSED if closed else GRIPPER_OPEN))
+        self._command = GRIPPER_COMMAND_CLOSE if closed else GRIPPER_COMMAND_OPEN
         self._mpc.reset()
         dynamics = self.dynamics
         if self.sim_config.payload_kg > 0:  # the paper's MPC has no disturbance observer: the payload sags

@@ -133,7 +133,7 @@ def runtime_of(config, policy) -> Runtime | None:
     if cfg.execution == "rtc" and not policy.supports_rtc:
         raise InputError(f"execution rtc needs a policy whose supports_rtc() is true; {policy.name} has none "
                          "(execution: ideal | sync | async | ensemble)", None, "evaluate.execution")
-    return Runtime(cfg.execution, cfg.latency_s, config.fps)
+    return Runtime(cfg.execution, cfg.latency_s, config.fps, cfg.execution_horizon)
 
 
 def execution_summary(config, runtime: Runtime | None, codec: FrameCodec | None) -> dict:
@@ -142,7 +142,7 @@ def execution_summary(config, runtime: Runtime | None, codec: FrameCodec | None)
     if runtime is None:
         return {"execution": "every_frame", "latency_s": 0.0, "latency_frames": 0, "observation_codec": "raw"}
     frames = None if cfg.latency_s == "measured" else latency_frames(float(cfg.latency_s), config.fps)
-    return {"execution": runtime.execution, "latency_s": cfg.latency_s,
+    return {"execution": runtime.execution, "latency_s": cfg.latency_s, "execution_horizon": runtime.horizon,
             "latency_frames": 0 if runtime.execution == "ideal" else frames,
             "observation_codec": "dataset" if codec is not None else "raw"}
 

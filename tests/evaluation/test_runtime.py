@@ -36,7 +36,7 @@ class NumberedChunks:
         self.calls: list[tuple[int, dict]] = []
         self.executor: Executor | None = None
 
-    def enable_rtc(self):
+    def enable_rtc(self, execution_horizon=None):
         self.rtc_enabled = True
 
     def chunk(self, observation, env, **rtc) -> Chunk:
@@ -59,11 +59,11 @@ def env(tmp_path_factory):
     return env
 
 
-def schedule(env, execution, latency_s, frames=12, **policy_args):
+def schedule(env, execution, latency_s, frames=12, horizon=None, **policy_args):
     """Per frame: (call, index) of the chunk action executed, or "hold"; and the policy. The env is not stepped
     (the pose, which a delta is read from, stays put)."""
     policy = NumberedChunks(**policy_args)
-    executor = executor_for(Runtime(execution, latency_s, env.config.fps), policy)
+    executor = executor_for(Runtime(execution, latency_s, env.config.fps, horizon), policy)
     policy.executor = executor
     out = []
     obs = {"agent_pos": np.zeros(7, np.float32)}
@@ -84,6 +84,17 @@ def test_sync_holds_while_the_next_chunk_is_computed(env):
     # d = 2: hold 2 frames, run actions 0..3 of the chunk, hold 2, run the next chunk's 0..3
     assert got == ["hold", "hold", (0, 0), (0, 1), (0, 2), (0, 3), "hold", "hold", (1, 0), (1, 1), (1, 2), (1, 3)]
     assert [f for f, _ in policy.calls] == [0, 6]
+
+
+def test_an_execution_horizon_overrides_the_policys_n_action_steps(env):
+    got, policy, executor = schedule(env, "sync", 0.1, frames=9, horizon=2)
+    # d = 1: hold 1, run actions 0..1 (not the policy's 4), hold 1, ...
+    assert got == ["hold", (0, 0), (0, 1), "hold", (1, 0), (1, 1), "hold", (2, 0), (2, 1)]
+    assert executor.horizon == 2
+    got, policy, executor = schedule(env, "async", 0.0, frames=6, horizon=3)
+    assert got == [(0, 0), (0, 1), (0, 2), (1, 0), (1, 1), (1, 2)]
+    with pytest.raises(ValueError, match="execution horizon"):
+        Runtime("sync", 0.1, 10, 0)
 
 
 def test_async_requests_the_next_chunk_latency_before_the_current_runs_out(env):

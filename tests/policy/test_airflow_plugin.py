@@ -129,9 +129,27 @@ def test_airvla_synth_evaluate_flies_the_checkpoint_with_a_payload_and_guidance(
     subprocess.run([sys.executable, "-m", "airvla_synth.cli", "evaluate", "--config", "ci_tiny", f"work_dir={work}",
                     f"policy={trained}", "episodes=1", "name=airflow", "sim.max_episode_s=1", "evaluate.video=false",
                     "sim.payload_kg=0.1", "sim.close_gripper_at=0", "evaluate.guidance.enabled=true",
-                    "evaluate.guidance.intent=aperture", "--no-progress"], check=True, env=env, timeout=600)
+                    "evaluate.guidance.intent=aperture", "evaluate.execution=rtc", "evaluate.latency_s=0.1",
+                    "evaluate.execution_horizon=5", "--no-progress"], check=True, env=env, timeout=600)
     doc = json.loads((work / "eval" / "airflow" / "eval.json").read_text())
     assert doc["policy_kind"] == "checkpoint" and doc["episodes_flown"] == 1 and len(doc["episodes"]) == 1
+    assert (doc["execution"], doc["latency_frames"], doc["execution_horizon"]) == ("rtc", 1, 5)
+
+
+def test_an_execution_horizon_remakes_the_checkpoints_rtc_processor(trained, ci_tiny_run):
+    from airvla_synth.config import load_config
+    from airvla_synth.evaluation.load import load_policy
+    from airvla_synth.evaluation.runtime import Runtime, executor_for
+    from airvla_synth.export import schema
+
+    config = load_config("ci_tiny", [f"work_dir={ci_tiny_run}", f"evaluate.policy={trained}"])
+    loaded = load_policy(config.evaluate, schema.dataset_schema(config.export, config.image_size), config.fps,
+                         config.mpc, config.sim)
+    own = loaded.rtc_execution_horizon
+    executor = executor_for(Runtime("rtc", 0.1, config.fps, 3), loaded)
+    assert own != 3 and executor.horizon == 3 and loaded.rtc_execution_horizon == 3
+    assert loaded.policy.rtc_processor.rtc_config.execution_horizon == 3
+    assert executor.queue.cfg.execution_horizon == 3
 
 
 @pytest.mark.slow
