@@ -4,16 +4,21 @@ Each arm flies the same ``--episodes`` held-out starts (`evaluation_starts` from
 the run's scene with ``sim.payload_kg`` = each of ``--payloads`` added at take-off (``sim.payload_at=0``), the
 gripper closed by script from the start (``sim.close_gripper_at=0``: a navigation policy does not command it),
 the disturbance observer off (the env turns it off with a payload), and the guidance off or on
-(``evaluate.guidance``: ``enabled``, ``intent=aperture`` since the grasp is scripted, ``--scale``). The flights
-go through `evaluation.rollout.fly_episode` with the evaluator's runtime and observation codec
-(``evaluate.execution``, ``latency_s``, ``execution_horizon``, ``observation_codec``, as `airvla-synth evaluate` flies
-them: e.g. ``evaluate.execution=rtc evaluate.latency_s=0.1``), the sampler's noise seeded by the attempt, so the arms
-differ only by the guidance. Per arm: success, gate passed, hover given gate, and the altitude error during the
-final hover: z minus the episode's drawn goal height over the last ``randomize.hover_window_s`` of every flight that
-passed the gate (negative = sag), its mean and the 95th percentile of the sag.
+(``evaluate.guidance``: ``enabled``, ``intent=aperture`` since the grasp is scripted, one guided arm per
+``--scales``). The flights go through `evaluation.rollout.fly_episode` with the evaluator's runtime and
+observation codec (``evaluate.execution``, ``latency_s``, ``execution_horizon``, ``observation_codec``, as
+`airvla-synth evaluate` flies them: e.g. ``evaluate.execution=rtc evaluate.latency_s=0.1``), the sampler's noise
+seeded by the attempt, so the arms differ only by the guidance.
+
+Per arm: success, gate passed, hover given gate, and the altitude error during the final hover: z minus the
+episode's drawn goal height over the last ``randomize.hover_window_s`` of every flight that passed the gate
+(negative = sag), its mean and the 95th percentile of the sag; and, with ``0`` among ``--payloads``, the
+altitude after the gate paired with the unloaded unguided flight from the same start (`paired_against_unloaded`):
+the sag the payload causes, with what differs between starts taken out. A flight may pass the gate and then
+crash; the final window then holds its fall, which the paired measure leaves out.
 
     .venv/bin/python bench/payload_guidance.py --config gate_left --run <work dir> --policy <checkpoint> \\
-        [--episodes 20] [--payloads 0.1 0.2] [--scale 1.0] [--json out.json] [key=value ...]
+        [--episodes 20] [--payloads 0 0.1 0.2] [--scales 100 300] [--json out.json] [key=value ...]
 """
 
 from __future__ import annotations
@@ -39,6 +44,10 @@ from airvla_synth.sim.env import AirvlaEnv
 from airvla_synth.stages.evaluate import execution_summary, runtime_of
 from airvla_synth.stages.sim_assets import load_run_assets
 
+CRASH_MARGIN_S = 0.5
+"""A flight that ends in a collision: its last this many seconds are left out of the post-gate altitude (the fall
+into the obstacle is not hover sag), s."""
+
 
 def fly_arm(config, policy: LeRobotPolicy, attempts: list[int]) -> dict:
     env = AirvlaEnv(config, load_run_assets(config), observe_images=policy.needs_images)
@@ -46,6 +55,8 @@ def fly_arm(config, policy: LeRobotPolicy, attempts: list[int]) -> dict:
     codec = (FrameCodec.from_export(config.export, config.fps)
              if config.evaluate.observation_codec == "dataset" and policy.needs_images else None)
     window = int(round(config.randomize.hover_window_s * config.control_hz))
+    per_frame = config.control_hz // config.fps
+    crash_margin = int(round(CRASH_MARGIN_S * config.control_hz))
     errors, rows = [], []
     for attempt in attempts:
         torch.manual_seed(attempt)  # the same sampler noise in every arm: paired starts
@@ -57,6 +68,10 @@ def fly_arm(config, policy: LeRobotPolicy, attempts: list[int]) -> dict:
             dz = result.path[-window:, 2] - float(env.plan.goal[2])
             errors.append(dz)
             row["hover_dz_mean"] = round(float(dz.mean()), 4)
+            # the altitude after the gate, once per frame, less the last CRASH_MARGIN_S before a collision
+            first = int(round(info["gate_passed_time"] * config.control_hz))
+            last = len(result.path) - (crash_margin if info["collision"] else 0)
+            row["post_gate_z"] = [round(float(z), 4) for z in result.path[first:max(first, last):per_frame, 2]]
         rows.append(row)
     n = len(rows)
     gate = sum(r["gate_passed"] for r in rows)
@@ -72,23 +87,40 @@ def fly_arm(config, policy: LeRobotPolicy, attempts: list[int]) -> dict:
             **execution_summary(config, runtime, codec), "per_episode": rows}
 
 
+def arm_name(kg: float, scale: float | None | str) -> str:
+    """``<kg> kg, guidance off`` (``scale`` None), ``... on`` (the checkpoint's scale: ``"own"``) or ``... on,
+    scale <s>``."""
+    if scale is None:
+        return f"{kg:g} kg, guidance off"
+    return f"{kg:g} kg, guidance on" + ("" if scale == "own" else f", scale {scale:g}")
+
+
 def paired_against_unloaded(arms: dict[str, dict]) -> None:
     """Add to every arm, on the starts where it and the unloaded unguided arm (``0 kg, guidance off``, when flown)
-    both passed the gate, the mean of its per-start final-hover altitude minus that arm's (``paired_vs_unloaded``:
-    the sag the payload causes, with the goal height's draw taken out); and to each guided arm the exact McNemar p
-    of its successes against the unguided arm of the same payload."""
+    both passed the gate, its altitude after the gate minus that arm's at the same time after the passage, frame by
+    frame over the shorter of the two post-gate flights (``paired_vs_unloaded``: ``dz_mean_m``, the mean over
+    starts of each start's mean difference, and ``sag_p95_m``, the 95th percentile of the pooled drop: the sag the
+    payload causes, the start, its goal height draw and the policy's own altitude choice taken out); and to each
+    guided arm the exact McNemar p of its successes against the unguided arm of the same payload."""
     def by_start(arm):
         return {r["attempt"]: r for r in arm["per_episode"]}
 
-    reference = arms.get("0 kg, guidance off")
-    for name, arm in arms.items():
+    reference = arms.get(arm_name(0.0, None))
+    for arm in arms.values():
         if reference is not None and arm is not reference:
             ref, mine = by_start(reference), by_start(arm)
-            d = [mine[k]["hover_dz_mean"] - ref[k]["hover_dz_mean"] for k in mine
-                 if "hover_dz_mean" in mine[k] and "hover_dz_mean" in ref.get(k, {})]
-            arm["paired_vs_unloaded"] = {"n": len(d), "dz_mean_m": float(np.mean(d)) if d else None}
-        unguided = arms.get(name.replace("guidance on", "guidance off"))
-        if name.endswith("guidance on") and unguided is not None:
+            diffs = []
+            for k, row in mine.items():
+                a, b = row.get("post_gate_z"), ref.get(k, {}).get("post_gate_z")
+                n = min(len(a or ()), len(b or ()))
+                if n:
+                    diffs.append(np.asarray(a[:n]) - np.asarray(b[:n]))
+            pooled = np.concatenate(diffs) if diffs else np.zeros(0)
+            arm["paired_vs_unloaded"] = {"n": len(diffs),
+                                         "dz_mean_m": float(np.mean([d.mean() for d in diffs])) if diffs else None,
+                                         "sag_p95_m": float(np.percentile(-pooled, 95)) if pooled.size else None}
+        unguided = arms.get(arm_name(arm["payload_kg"], None))
+        if arm["guidance"] and unguided is not None:
             on, off = by_start(arm), by_start(unguided)
             only_on = sum(on[k]["success"] and not off[k]["success"] for k in on if k in off)
             only_off = sum(off[k]["success"] and not on[k]["success"] for k in on if k in off)
@@ -102,7 +134,8 @@ def main() -> None:
     parser.add_argument("--policy", required=True, help="an airflow checkpoint (a lerobot-train output folder)")
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--payloads", type=float, nargs="+", default=[0.1, 0.2])
-    parser.add_argument("--scale", type=float, default=None, help="evaluate.guidance.scale (default: the checkpoint's)")
+    parser.add_argument("--scales", type=float, nargs="+", default=None,
+                        help="evaluate.guidance.scale of the guided arms, one arm each (default: the checkpoint's)")
     parser.add_argument("--json", default=None)
     parser.add_argument("overrides", nargs="*", metavar="key=value")
     args = parser.parse_args()
@@ -118,16 +151,17 @@ def main() -> None:
                                            "sim.close_gripper_at=0", *args.overrides])
         starts = evaluation_starts(config.attempt, load_run_assets(config, images=False).spec, args.episodes,
                                    config.evaluate.first_attempt, config.evaluate.starts == "flyable").attempts
-        for guided in (False, True):
-            guidance = {"enabled": guided, "intent": "aperture"}
-            if args.scale is not None:
-                guidance["scale"] = args.scale
+        for scale in (None, *(args.scales or ["own"])):
+            guidance = {"enabled": scale is not None, "intent": "aperture"}
+            if isinstance(scale, float):
+                guidance["scale"] = scale
             policy = LeRobotPolicy(checkpoint_folder(args.policy), AirvlaEnv(config, load_run_assets(
                 config, images=False), observe_images=False).schema, guidance=guidance)
             start = time.perf_counter()
             arm = fly_arm(config, policy, starts)
-            arm["seconds"] = round(time.perf_counter() - start, 1)
-            name = f"{kg:g} kg, guidance {'on' if guided else 'off'}"
+            arm.update(seconds=round(time.perf_counter() - start, 1), payload_kg=kg, guidance=scale is not None,
+                       scale=policy.config.guidance.scale if scale is not None else None)
+            name = arm_name(kg, scale)
             doc["arms"][name] = arm
             print(f"{name}: success {arm['success_rate']:.2f}, gate {arm['gate_passed_rate']:.2f}, hover|gate "
                   f"{arm['hover_given_gate_rate']}, hover dz mean {arm['hover_dz_mean_m']}, sag p95 "
@@ -137,8 +171,8 @@ def main() -> None:
     print(f"execution {first['execution']}, latency {first['latency_s']} s, observation codec "
           f"{first['observation_codec']}")
     print("| payload, guidance | success | gate passed | hover given gate | final-hover dz mean, m | sag p95, m | "
-          "paired dz vs 0 kg off, m (n) | success vs guidance off: McNemar p |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+          "after the gate vs 0 kg off: dz mean, m (starts) | sag p95, m | success vs guidance off: McNemar p |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for name, arm in doc["arms"].items():
         def fmt(v, spec=".3f"):
             return "n/a" if v is None else format(v, spec)
@@ -146,6 +180,7 @@ def main() -> None:
         print(f"| {name} | {arm['success_rate']:.2f} | {arm['gate_passed_rate']:.2f} | "
               f"{fmt(arm['hover_given_gate_rate'], '.2f')} | {fmt(arm['hover_dz_mean_m'])} | "
               f"{fmt(arm['hover_sag_p95_m'])} | {fmt(paired.get('dz_mean_m'))} ({paired.get('n', 0)}) | "
+              f"{fmt(paired.get('sag_p95_m'))} | "
               f"{fmt(arm.get('success_vs_unguided_mcnemar_p'), '.2f')} |")
     doc["machine"]["load_average_after"] = os.getloadavg()
     if args.json:

@@ -40,7 +40,8 @@ contact with the room or its solids, divergence (non-finite state, tilt beyond
 ``simulation.divergence_tilt_deg``, or farther than ``simulation.divergence_m`` from the commanded
 setpoint at the end of a frame), an MPC failure or a non-finite action; it is truncated after
 ``sim.max_episode_s``. Reward: 1 on the success step, else 0. ``info``: is_success, outcome
-(`sim.outcome.episode_outcome`, None until the end), gate_passed, reached_goal, hover_after_gate, collision,
+(`sim.outcome.episode_outcome`, None until the end), gate_passed, gate_passed_time (s from the start, None
+before), reached_goal, hover_after_gate, collision,
 collided_with, reason, min_frame_clearance, min_clearance, path_length, time, goal_distance, attempt,
 action_clipped, command_clipped (the limits changed this step's command), command_clips (so far).
 """
@@ -421,6 +422,7 @@ class AirvlaEnv(gym.Env):
         return {
             "is_success": self._reason == "success",
             "gate_passed": bool(m.gate_passed),
+            "gate_passed_time": m.gate_passed_time,
             "reached_goal": bool(m.reached_goal),
             "hover_after_gate": bool(m.hover_after_gate),
             "outcome": episode_outcome(self._reason, m),

@@ -176,6 +176,12 @@ def test_tracking_the_plan_succeeds_and_hovering_does_not(ci_tiny_config, export
     assert info["min_frame_clearance"] > 0.0 and info["path_length"] > 2.0
     assert info["goal_distance"] <= ci_tiny_config.randomize.hover_position_tol
     assert info["time"] == pytest.approx(steps / ci_tiny_config.fps, abs=1.0 / ci_tiny_config.fps)
+    # the passage time: where the path crosses the gate plane (the signed distance along the normal changes sign)
+    gate = env.placed_scene.gate
+    along = (env.path - np.asarray(gate.center)) @ np.asarray(gate.normal)
+    crossing = int(np.argmax(along > 0))
+    assert 0 < info["gate_passed_time"] < info["time"]
+    assert info["gate_passed_time"] == pytest.approx(crossing * env.control_dt, abs=1.5 * env.control_dt)
 
     short = load_config("ci_tiny", [f"work_dir={ci_tiny_config.work_path}", "sim.max_episode_s=3"])
     hover = AirvlaEnv(short, load_run_assets(short, images=False), observe_images=False)
@@ -183,6 +189,7 @@ def test_tracking_the_plan_succeeds_and_hovering_does_not(ci_tiny_config, export
     steps, reward, terminated, truncated, info = fly_policy(hover, lambda env, obs, k: still, seed=exported["attempt"])
     assert truncated and not terminated and steps == 30 and info["reason"] == "timeout"
     assert not info["is_success"] and not info["gate_passed"] and not info["collision"]
+    assert info["gate_passed_time"] is None
     assert np.linalg.norm(hover.state[3:6]) < 0.05  # it stopped where it was
 
 
