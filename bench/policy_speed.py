@@ -21,11 +21,36 @@ import time
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
 import torch  # noqa: E402
 
-SMALL_ACT_KW = dict(dim_model=128, dim_feedforward=512, n_heads=4, n_encoder_layers=2, n_decoder_layers=1,
-                    chunk_size=20, n_action_steps=10, use_vae=False, pretrained_backbone_weights=None)
-"""bench/closed_loop.py's SMALL_ACT as ACTConfig keywords (its --policy.* flags, the backbone without weights)."""
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from closed_loop import SMALL_ACT  # noqa: E402
+
+
+def config_keywords(flags: tuple[str, ...]) -> dict:
+    """``--policy.<field>=<value>`` flags (what ``lerobot-train`` is given) as config keywords: ints, floats,
+    ``true`` / ``false``, ``null`` as None, else the string."""
+    def value(text: str):
+        if text in ("true", "false"):
+            return text == "true"
+        if text == "null":
+            return None
+        for kind in (int, float):
+            try:
+                return kind(text)
+            except ValueError:
+                pass
+        return text
+
+    return {flag.split("=", 1)[0].removeprefix("--policy."): value(flag.split("=", 1)[1]) for flag in flags}
+
+
+SMALL_ACT_KW = config_keywords(SMALL_ACT)
+"""bench/closed_loop.py's SMALL_ACT as ACTConfig keywords (the backbone without weights)."""
 
 
 def features(resolution: int):
