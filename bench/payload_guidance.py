@@ -36,12 +36,11 @@ import numpy as np
 import torch
 
 from airvla_synth.config import load_config
-from airvla_synth.evaluation.codec import FrameCodec
 from airvla_synth.evaluation.lerobot_policy import LeRobotPolicy, checkpoint_folder
 from airvla_synth.evaluation.rollout import evaluation_starts, fly_episode
 from airvla_synth.evaluation.summary import mcnemar_exact_p
 from airvla_synth.sim.env import AirvlaEnv
-from airvla_synth.stages.evaluate import execution_summary, runtime_of
+from airvla_synth.stages.evaluate import execution_summary, observation_codec_of, runtime_of
 from airvla_synth.stages.sim_assets import load_run_assets
 
 CRASH_MARGIN_S = 0.5
@@ -52,8 +51,7 @@ into the obstacle is not hover sag), s."""
 def fly_arm(config, policy: LeRobotPolicy, attempts: list[int]) -> dict:
     env = AirvlaEnv(config, load_run_assets(config), observe_images=policy.needs_images)
     runtime = runtime_of(config, policy)
-    codec = (FrameCodec.from_export(config.export, config.fps)
-             if config.evaluate.observation_codec == "dataset" and policy.needs_images else None)
+    codec = observation_codec_of(config, policy)
     window = int(round(config.randomize.hover_window_s * config.control_hz))
     per_frame = config.control_hz // config.fps
     crash_margin = int(round(CRASH_MARGIN_S * config.control_hz))

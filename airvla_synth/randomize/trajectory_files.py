@@ -38,6 +38,12 @@ GRIPPER_COMMAND_CLOSE = 1.0
 """Gripper command that closes it (a carrying episode's; a scripted close, ``sim.close_gripper_at``)."""
 
 
+def plan_gripper(closed: bool) -> tuple[float, float]:
+    """(aperture, command) of a navigation episode's gripper, which does not move in flight: closed when it is
+    flown carrying (`EpisodePlan.gripper_closed`), else open."""
+    return (GRIPPER_CLOSED, GRIPPER_COMMAND_CLOSE) if closed else (GRIPPER_OPEN, GRIPPER_COMMAND_OPEN)
+
+
 def episode_stem(folder: str | Path, attempt_index: int) -> Path:
     """``<folder>/episode_NNNNNN`` of an accepted attempt (the npz and json share it)."""
     return Path(folder) / f"episode_{attempt_index:06d}"
@@ -79,9 +85,8 @@ def write_attempt(folder: str | Path, attempt: Attempt, config: AttemptConfig, s
     if not attempt.accepted:
         return atomic_write_json(rejected_path(folder, index), record) if rejected else None
     n = len(attempt.rollout.t)
-    closed = attempt.plan.gripper_closed  # carrying: closed from the start (the gripper does not move in flight)
-    record["arrays"] = {"gripper_aperture": np.full(n, GRIPPER_CLOSED if closed else GRIPPER_OPEN),
-                        "gripper_command": np.full(n, GRIPPER_COMMAND_CLOSE if closed else GRIPPER_COMMAND_OPEN)}
+    aperture, command = plan_gripper(attempt.plan.gripper_closed)
+    record["arrays"] = {"gripper_aperture": np.full(n, aperture), "gripper_command": np.full(n, command)}
     stem = episode_stem(folder, index)
     write_trajectory(stem, attempt.rollout, record)
     return stem.with_suffix(".json")

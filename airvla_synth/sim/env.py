@@ -68,12 +68,7 @@ from airvla_synth.export import schema
 from airvla_synth.export.names import ANGLES
 from airvla_synth.randomize.attempt import draw_attempt, reference_for
 from airvla_synth.randomize.plans import EpisodePlan, check_course, gate_move, placed_scene
-from airvla_synth.randomize.trajectory_files import (
-    GRIPPER_CLOSED,
-    GRIPPER_COMMAND_CLOSE,
-    GRIPPER_COMMAND_OPEN,
-    GRIPPER_OPEN,
-)
+from airvla_synth.randomize.trajectory_files import GRIPPER_COMMAND_CLOSE, plan_gripper
 from airvla_synth.sim.assets import SimAssets
 from airvla_synth.sim.outcome import FlightMonitor, episode_outcome, goal_region
 from airvla_synth.sim.setpoint import Setpoint, action_for_setpoint, setpoint_from_action
@@ -268,9 +263,8 @@ class AirvlaEnv(gym.Env):
         self._x0 = x0.copy()
         self._x = x0
         self._reference = None
-        closed = self._plan.gripper_closed  # a carrying episode (randomize.gripper_closed_prob) starts closed
-        self._aperture = float(options.get("aperture", GRIPPER_CLOSED if closed else GRIPPER_OPEN))
-        self._command = GRIPPER_COMMAND_CLOSE if closed else GRIPPER_COMMAND_OPEN
+        aperture, self._command = plan_gripper(self._plan.gripper_closed)  # a carrying episode starts closed
+        self._aperture = float(options.get("aperture", aperture))
         self._mpc.reset()
         dynamics = self.dynamics
         if self.sim_config.payload_kg > 0:  # the paper's MPC has no disturbance observer: the payload sags

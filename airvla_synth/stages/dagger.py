@@ -59,7 +59,6 @@ from airvla_synth.artifacts import (
 from airvla_synth.dagger.expert import label_states, labelled_runs
 from airvla_synth.dagger.visits import VisitedStates
 from airvla_synth.errors import InputError
-from airvla_synth.evaluation.codec import FrameCodec
 from airvla_synth.evaluation.lerobot_policy import checkpoint_folder
 from airvla_synth.evaluation.load import load_policy
 from airvla_synth.evaluation.rollout import evaluation_starts, fly_episode
@@ -74,7 +73,7 @@ from airvla_synth.randomize.trajectory_files import read_attempt, write_frame_lo
 from airvla_synth.scene.spec import SceneSpec, load_scene
 from airvla_synth.sim.env import AirvlaEnv
 from airvla_synth.stages.episodes import write_episode_shard
-from airvla_synth.stages.evaluate import evaluate_inputs, runtime_of
+from airvla_synth.stages.evaluate import evaluate_inputs, observation_codec_of, runtime_of
 from airvla_synth.stages.sim_assets import load_run_assets, make_run_assets
 
 DAGGER_DIR = "dagger"
@@ -241,8 +240,7 @@ def flights_step(config, spec: SceneSpec, paths: RoundPaths, policy: str, attemp
     def build(out: Path) -> dict:
         clean_partials(out)
         runtime = runtime_of(flown, loaded)
-        codec = (FrameCodec.from_export(config.export, config.fps)
-                 if config.evaluate.observation_codec == "dataset" and loaded.needs_images else None)
+        codec = observation_codec_of(config, loaded)
         env = None
         records = []
         for attempt in tqdm(attempts, desc=f"dagger {paths.root.name}: flights", unit="episode", disable=not progress):

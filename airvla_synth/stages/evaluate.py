@@ -136,6 +136,14 @@ def runtime_of(config, policy) -> Runtime | None:
     return Runtime(cfg.execution, cfg.latency_s, config.fps, cfg.execution_horizon)
 
 
+def observation_codec_of(config, policy) -> FrameCodec | None:
+    """The codec a policy's camera images pass through before it sees them (``evaluate.observation_codec:
+    dataset``: the export's video settings), None for ``raw`` or a policy without images."""
+    if config.evaluate.observation_codec == "dataset" and policy.needs_images:
+        return FrameCodec.from_export(config.export, config.fps)
+    return None
+
+
 def execution_summary(config, runtime: Runtime | None, codec: FrameCodec | None) -> dict:
     """What ``eval.json`` says about the runtime: the mode actually run, its latency, the observation codec."""
     cfg = config.evaluate
@@ -195,8 +203,7 @@ def evaluate_one(config, force: bool = False, progress: bool = True) -> StageRes
     name = evaluation_name(config)
     kind = policy_kind(cfg.policy)
     runtime = runtime_of(config, policy)
-    codec = (FrameCodec.from_export(config.export, config.fps)
-             if cfg.observation_codec == "dataset" and policy.needs_images else None)
+    codec = observation_codec_of(config, policy)
     images = bool(policy.needs_images or cfg.video)
     assets = load_run_assets(config, images=images, progress=progress)  # makes the splat and library if need be
 
