@@ -39,6 +39,7 @@ from airvla_synth.config import load_config
 from airvla_synth.evaluation.lerobot_policy import LeRobotPolicy, checkpoint_folder
 from airvla_synth.evaluation.rollout import evaluation_starts, fly_episode
 from airvla_synth.evaluation.summary import mcnemar_exact_p
+from airvla_synth.export.schema import dataset_schema
 from airvla_synth.sim.env import AirvlaEnv
 from airvla_synth.stages.evaluate import execution_summary, observation_codec_of, runtime_of
 from airvla_synth.stages.sim_assets import load_run_assets
@@ -48,8 +49,8 @@ CRASH_MARGIN_S = 0.5
 into the obstacle is not hover sag), s."""
 
 
-def fly_arm(config, policy: LeRobotPolicy, attempts: list[int]) -> dict:
-    env = AirvlaEnv(config, load_run_assets(config), observe_images=policy.needs_images)
+def fly_arm(config, assets, policy: LeRobotPolicy, attempts: list[int]) -> dict:
+    env = AirvlaEnv(config, assets, observe_images=policy.needs_images)
     runtime = runtime_of(config, policy)
     codec = observation_codec_of(config, policy)
     window = int(round(config.randomize.hover_window_s * config.control_hz))
@@ -147,16 +148,17 @@ def main() -> None:
     for kg in args.payloads:
         config = load_config(args.config, [f"work_dir={args.run}", f"sim.payload_kg={kg}", "sim.payload_at=0",
                                            "sim.close_gripper_at=0", *args.overrides])
-        starts = evaluation_starts(config.attempt, load_run_assets(config, images=False).spec, args.episodes,
-                                   config.evaluate.first_attempt, config.evaluate.starts == "flyable").attempts
+        assets = load_run_assets(config)  # the splat and library once per payload, shared by its arms
+        starts = evaluation_starts(config.attempt, assets.spec, args.episodes, config.evaluate.first_attempt,
+                                   config.evaluate.starts == "flyable").attempts
+        layout = dataset_schema(config.export, config.image_size)
         for scale in (None, *(args.scales or ["own"])):
             guidance = {"enabled": scale is not None, "intent": "aperture"}
             if isinstance(scale, float):
                 guidance["scale"] = scale
-            policy = LeRobotPolicy(checkpoint_folder(args.policy), AirvlaEnv(config, load_run_assets(
-                config, images=False), observe_images=False).schema, guidance=guidance)
+            policy = LeRobotPolicy(checkpoint_folder(args.policy), layout, guidance=guidance)
             start = time.perf_counter()
-            arm = fly_arm(config, policy, starts)
+            arm = fly_arm(config, assets, policy, starts)
             arm.update(seconds=round(time.perf_counter() - start, 1), payload_kg=kg, guidance=scale is not None,
                        scale=policy.config.guidance.scale if scale is not None else None)
             name = arm_name(kg, scale)
