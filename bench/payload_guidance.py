@@ -24,6 +24,7 @@ crash; the final window then holds its fall, which the paired measure leaves out
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -37,6 +38,7 @@ import torch
 
 from airvla_synth.config import load_config
 from airvla_synth.evaluation.lerobot_policy import LeRobotPolicy, checkpoint_folder
+from airvla_synth.evaluation.load import SCRIPTED, load_policy, policy_kind
 from airvla_synth.evaluation.rollout import evaluation_starts, fly_episode
 from airvla_synth.evaluation.summary import mcnemar_exact_p
 from airvla_synth.export.schema import dataset_schema
@@ -49,7 +51,7 @@ CRASH_MARGIN_S = 0.5
 into the obstacle is not hover sag), s."""
 
 
-def fly_arm(config, assets, policy: LeRobotPolicy, attempts: list[int]) -> dict:
+def fly_arm(config, assets, policy, attempts: list[int]) -> dict:
     env = AirvlaEnv(config, assets, observe_images=policy.needs_images)
     runtime = runtime_of(config, policy)
     codec = observation_codec_of(config, policy)
@@ -130,7 +132,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--config", default="gate_left")
     parser.add_argument("--run", required=True, help="the run's work folder (its splat and gripper library)")
-    parser.add_argument("--policy", required=True, help="an airflow checkpoint (a lerobot-train output folder)")
+    parser.add_argument("--policy", required=True,
+                        help="an airflow checkpoint (a lerobot-train output folder), or oracle / oracle_chunks / hover "
+                             "(the scripted policies of `airvla-synth evaluate`: one unguided arm per payload, the "
+                             "reference of what the executor allows under that load)")
     parser.add_argument("--episodes", type=int, default=20)
     parser.add_argument("--payloads", type=float, nargs="+", default=[0.1, 0.2])
     parser.add_argument("--scales", type=float, nargs="+", default=None,
@@ -152,11 +157,16 @@ def main() -> None:
         starts = evaluation_starts(config.attempt, assets.spec, args.episodes, config.evaluate.first_attempt,
                                    config.evaluate.starts == "flyable").attempts
         layout = dataset_schema(config.export, config.image_size)
-        for scale in (None, *(args.scales or ["own"])):
-            guidance = {"enabled": scale is not None, "intent": "aperture"}
-            if isinstance(scale, float):
-                guidance["scale"] = scale
-            policy = LeRobotPolicy(checkpoint_folder(args.policy), layout, guidance=guidance)
+        scripted = policy_kind(args.policy) in SCRIPTED and args.policy != "replay"
+        for scale in (None,) if scripted else (None, *(args.scales or ["own"])):
+            if scripted:
+                policy = load_policy(dataclasses.replace(config.evaluate, policy=args.policy), layout, config.fps,
+                                     config.mpc, config.sim)
+            else:
+                guidance = {"enabled": scale is not None, "intent": "aperture"}
+                if isinstance(scale, float):
+                    guidance["scale"] = scale
+                policy = LeRobotPolicy(checkpoint_folder(args.policy), layout, guidance=guidance)
             start = time.perf_counter()
             arm = fly_arm(config, assets, policy, starts)
             arm.update(seconds=round(time.perf_counter() - start, 1), payload_kg=kg, guidance=scale is not None,
