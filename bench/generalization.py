@@ -16,11 +16,12 @@ Each arm's policy is trained by ``lerobot-train`` (`closed_loop.train`: resumed 
 ``airvla-synth evaluate`` on the same ``--starts`` held-out disturbed starts under two conditions: ``in
 distribution`` (the scene as captured, the renderer's look) and ``held out`` (``placement``: the gate drawn from
 ``randomize.gate_pose.region=<--held-out>``, a region outside the training half-widths; ``appearance``: one look
-no episode was rendered with, `HELD_OUT_LOOK`). Execution ``--execution`` at ``--latency`` s, the dataset's codec
-on the observations. Printed and written (``--json``): per arm and condition the success, gate passage, bypassed
-and collision counts with Wilson 95 % intervals, and per condition the exact McNemar test of ``randomized``
-against ``fixed`` on the shared starts. Every step is cached (the product resumes a run and skips an unchanged
-evaluation; a training resumes from its last checkpoint), so rerunning the same command goes on where it stopped.
+no episode was rendered with, ``--look``, default `HELD_OUT_LOOK`). Execution ``--execution`` at ``--latency`` s,
+the dataset's codec on the observations. Printed and written (``--json``): per arm and condition the success, gate
+passage, bypassed and collision counts with Wilson 95 % intervals, and per condition the exact McNemar test of
+``randomized`` against ``fixed`` on the shared starts. Every step is cached (the product resumes a run and skips an
+unchanged evaluation; a training resumes from its last checkpoint), so rerunning the same command goes on where it
+stopped.
 """
 
 from __future__ import annotations
@@ -35,16 +36,45 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from closed_loop import REPO, Preset, Steps, cli, git_commit, last_match, step_env, train  # noqa: E402
+from closed_loop import (  # noqa: E402
+    REPO,
+    Preset,
+    Steps,
+    checkpoint_step,
+    cli,
+    git_commit,
+    last_match,
+    slug,
+    step_env,
+    train,
+)
 
 from airvla_synth.evaluation.summary import paired_comparison, rate  # noqa: E402
 
 ARMS = ("fixed", "randomized")
-HELD_OUT_LOOK = ("randomize.appearance.enabled=true", "randomize.appearance.exposure_ev=[-1.0,-1.0]",
-                 "randomize.appearance.white_balance=[0.3,0.3]", "randomize.appearance.gamma=[0.0,0.0]",
-                 "randomize.appearance.noise_std=[0.03,0.03]", "randomize.appearance.blur_px=[0.0,0.0]")
-"""The held-out look: -1 EV, a warm white balance (red x 2^0.3, blue x 2^-0.3) and sensor noise 0.03, outside the
-training ranges (exposure +-0.5 EV, white balance +-0.15, noise <= 0.02); mount and FOV jitter as drawn."""
+HELD_OUT_LOOK = (-1.0, 0.3, 0.03, 0.0)
+"""The default held-out look (``--look``): -1 EV, a warm white balance (red x 2^0.3, blue x 2^-0.3) and sensor noise
+0.03, no blur, outside the training ranges (exposure +-0.5 EV, white balance +-0.15, noise <= 0.02); mount and FOV
+jitter as drawn."""
+
+
+def look_overrides(look: tuple[float, float, float, float]) -> tuple[str, ...]:
+    """The ``randomize.appearance`` overrides that render every episode with one look: (exposure EV, white balance,
+    noise std, blur px), gamma 0."""
+    ev, wb, noise, blur = look
+    return ("randomize.appearance.enabled=true", f"randomize.appearance.exposure_ev=[{ev:g},{ev:g}]",
+            f"randomize.appearance.white_balance=[{wb:g},{wb:g}]", "randomize.appearance.gamma=[0.0,0.0]",
+            f"randomize.appearance.noise_std=[{noise:g},{noise:g}]",
+            f"randomize.appearance.blur_px=[{blur:g},{blur:g}]")
+
+
+def held_out_condition(args) -> str:
+    """The held-out condition's name: ``held_out``, or for ``appearance`` with another ``--look`` than the default
+    ``held_out_ev<ev>_wb<wb>_n<noise>_b<blur>`` (its own evaluation folder, beside the default one's)."""
+    if args.factor == "appearance" and args.look != HELD_OUT_LOOK:
+        ev, wb, noise, blur = args.look
+        return f"held_out_ev{ev:g}_wb{wb:g}_n{noise:g}_b{blur:g}"
+    return "held_out"
 
 
 def parse() -> argparse.Namespace:
@@ -68,12 +98,24 @@ def parse() -> argparse.Namespace:
                         help="placement: training half-widths along the gate's (normal, lateral, up), m")
     parser.add_argument("--train-yaw", type=float, default=15.0, help="placement: training yaw half-width, deg")
     parser.add_argument("--held-out", default="left", help="placement: the held-out region (randomize.gate_pose)")
+    parser.add_argument("--look", type=lambda text: tuple(float(v) for v in text.split(",")), default=HELD_OUT_LOOK,
+                        help="appearance: the held-out look EV,WB,NOISE,BLUR (default -1,0.3,0.03,0)")
     parser.add_argument("--train-threads", type=int, default=2)
     parser.add_argument("--workers", default="0", help="data generation workers (0: auto)")
+    parser.add_argument("--evaluate-only", action="store_true",
+                        help="fly the arms' existing datasets' trained policies under the conditions, without "
+                             "re-running the data or the training (a changed product would redo the data, and "
+                             "with it the training); exit 2 when an arm's dataset or finished training is missing")
     args = parser.parse_args()
     if args.out is None:
         args.out = REPO / "outputs" / f"bench_generalization_{args.factor}"
     return args
+
+
+def missing(what: str) -> None:
+    """Exit with status 2 naming what ``--evaluate-only`` needs and did not find."""
+    print(f"generalization.py --evaluate-only: {what}", file=sys.stderr)
+    sys.exit(2)
 
 
 def factor_overrides(args) -> tuple[str, ...]:
@@ -87,7 +129,7 @@ def factor_overrides(args) -> tuple[str, ...]:
 def held_out_overrides(args) -> tuple[str, ...]:
     if args.factor == "placement":
         return (f"randomize.gate_pose.region={args.held_out}",)
-    return HELD_OUT_LOOK
+    return look_overrides(args.look)
 
 
 def condition_summary(doc: dict) -> dict:
@@ -109,17 +151,28 @@ def main() -> None:
     data = {}
     for arm in ARMS:
         work = out / "data" / arm
+        if args.evaluate_only:
+            if not (work / "dataset" / "meta" / "info.json").is_file():
+                missing(f"no dataset of the {arm} arm at {work / 'dataset'}")
+            data[arm] = work
+            continue
         extra = factor_overrides(args) if arm == "randomized" else ()
         steps.run(f"data {arm}", cli("run", "--config", args.scene, f"episodes={args.episodes}",
                                      f"resolution={args.resolution}", f"seed={args.data_seed}", f"work_dir={work}",
                                      "--workers", args.workers, *extra),
                   progress=last_match("episodes:"))
         data[arm] = work
-    conditions = {"in_distribution": (), "held_out": held_out_overrides(args)}
+    conditions = {"in_distribution": (), held_out_condition(args): held_out_overrides(args)}
     evals: dict[str, dict[str, dict]] = {}
     work = data["fixed"]  # every evaluation flies in the captured room (a placement edits it per episode)
     for arm in ARMS:
-        train_dir = train(steps, out, arm, args.policy, args.seed, data[arm] / "dataset", preset, args.train_threads)
+        if args.evaluate_only:
+            train_dir = out / "train" / slug(arm) / f"{args.policy}_s{args.seed}"
+            if checkpoint_step(train_dir) != args.steps:
+                missing(f"{train_dir} has no finished {args.steps}-step training")
+        else:
+            train_dir = train(steps, out, arm, args.policy, args.seed, data[arm] / "dataset", preset,
+                              args.train_threads)
         for condition, overrides in conditions.items():
             name = f"gen_{args.factor}_{arm}_{condition}_{args.policy}_s{args.seed}_{args.execution}"
             steps.run(f"evaluate {name}", cli(
