@@ -30,7 +30,7 @@ from airvla_synth.authoring.declared import first_hits, pixel_rays
 from airvla_synth.config import load_config
 from airvla_synth.render.api import render_batch
 from airvla_synth.scene.cameras import Camera
-from airvla_synth.scene.spec import load_scene
+from airvla_synth.scene.spec import GATE_BARS, load_scene
 from airvla_synth.splats.edit import ObjectMove, move_object
 from airvla_synth.splats.procedural import build_room_splat
 
@@ -59,7 +59,7 @@ def post_pixels(spec, camera: Camera) -> np.ndarray:
     solids = object_solids(spec, "gate")
     o, d = pixel_rays(camera)
     hits = first_hits(solids, o, d)
-    return (hits.solid >= 4).reshape(camera.height, camera.width)  # frame_boxes order: 4 bars, then posts
+    return (hits.solid >= GATE_BARS).reshape(camera.height, camera.width)  # frame_boxes: the bars, then posts
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -64,6 +64,10 @@ class Box:
         return np.asarray(self.center) + 0.5 * np.asarray(self.size)
 
 
+GATE_BARS = 4
+"""`Gate.frame_boxes` lists the frame's bars first, then the posts (whose length follows the gate's height)."""
+
+
 @dataclass(frozen=True)
 class Gate:
     """A rectangular gate frame standing vertically.
@@ -135,8 +139,9 @@ class Gate:
 
     def frame_boxes(self, floor_z: float) -> list[tuple[np.ndarray, np.ndarray]]:
         """The gate as boxes (world centre, full size along (normal, lateral, up)): the top, bottom,
-        left and right bars of width ``frame_width`` and depth ``frame_depth`` around the opening, and
-        two posts under the side bars down to the floor at ``floor_z`` (when it is below the frame)."""
+        left and right bars of width ``frame_width`` and depth ``frame_depth`` around the opening (the first
+        `GATE_BARS`), and two posts under the side bars down to the floor at ``floor_z`` (when it is below the
+        frame)."""
         c = np.asarray(self.center, dtype=float)
         w, h = self.opening
         fw, fd = self.frame_width, self.frame_depth

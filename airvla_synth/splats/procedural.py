@@ -22,7 +22,7 @@ from collections.abc import Callable, Sequence
 import numpy as np
 
 from airvla_synth import geometry as geo
-from airvla_synth.scene.spec import SceneSpec
+from airvla_synth.scene.spec import GATE_BARS, SceneSpec
 from airvla_synth.splats.gaussians import Gaussians
 from airvla_synth.splats.order import in_spatial_order
 
@@ -685,10 +685,14 @@ def build_room_parts(spec: SceneSpec, layout: SceneSpec | None = None) -> dict[s
             R = spec.gate.axes
             sp = spacing(SURFACE_WEIGHT["gate"])
             bars = []
-            for c, s in spec.gate.frame_boxes(spec.room.min[2]):
+            for k, (c, s) in enumerate(spec.gate.frame_boxes(spec.room.min[2])):
+                # a post's length follows the gate's height, so each post draws from a stream of its own: one
+                # post's Gaussian count does not change the other's tape bands (the bars keep the part's stream)
+                box_rng = rng if k < GATE_BARS else np.random.default_rng([seed, index, k])
                 long_axis = layout.gate.lateral if s[1] > s[2] else np.array([0.0, 0.0, 1.0])
-                tex = _gate_texture_in_layout(banded_texture(rng, spec.gate.color, long_axis), spec.gate, layout.gate)
-                bars.append(box_gaussians(c, R, s, sp, tex, rng, **_ROOM_GRID))
+                tex = _gate_texture_in_layout(banded_texture(box_rng, spec.gate.color, long_axis), spec.gate,
+                                              layout.gate)
+                bars.append(box_gaussians(c, R, s, sp, tex, box_rng, **_ROOM_GRID))
             out[name] = Gaussians.concatenate(bars)
         elif name == "object":
             out[name] = _penguin(spec, spacing(SURFACE_WEIGHT["object"]), rng)

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
 from airvla_synth import geometry as geo
+from airvla_synth.authoring.check import object_views
 from airvla_synth.cli import main as cli_main
+from airvla_synth.config import load_config
 from airvla_synth.render.api import render_batch
 from airvla_synth.scene.cameras import Camera
 from airvla_synth.scene.spec import load_scene
@@ -71,6 +75,14 @@ def test_moving_the_gate_equals_building_the_room_with_it_there(gate_left_edit):
     values = [psnr(e.rgb, b.rgb) for e, b in zip(edited, built, strict=True)]
     assert min(values) >= 30.0, values
     assert max(psnr(o.rgb, b.rgb) for o, b in zip(unedited, built, strict=True)) < 25.0
+    # and as the scene check frames the gate (hfov 60, frame and posts filling the view): measured 33.6-41.9 dB;
+    # 29.4 dB when the two posts drew from one random stream (the longer built post re-drew the other's bands)
+    check = dataclasses.replace(load_config("gate_left").scene_check, views=8, resolution=64)
+    cams = object_views(edit.spec, "gate", check)
+    edited = render_batch(edit.gaussians, cams, backend="cpu")
+    built = render_batch(reference, cams, backend="cpu")
+    values = [psnr(e.rgb, b.rgb) for e, b in zip(edited, built, strict=True)]
+    assert min(values) >= 30.0, values
 
 
 def test_sh_turn_with_the_object():
