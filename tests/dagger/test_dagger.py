@@ -189,7 +189,16 @@ def test_dropped_states_are_those_without_a_feasible_plan(dagger_run):
     assert dropped == doc["dropped"]
 
 
+MOVED_LSB = 16.0
+"""A pixel counts as moved between the three instants when their renders differ by more than this, grey levels."""
+
+
 def test_each_frames_images_are_the_renders_at_its_state(dagger_run):
+    """The longest new episode re-rendered at its visited states: per camera, at the keyframe where that camera's
+    renders move most, the dataset's frame is nearer its own instant's render than its neighbours' (keyframes
+    only: with ``export.gop`` 2 a predicted frame copies a barely moving region from the keyframe before it, as
+    `tests/stages/test_match_pipeline.py` measured), over the pixels where the three instants' renders differ (the
+    external view is a still room but for the small drone: over the whole image the codec's error hides it)."""
     round_dir, config, _ = dagger_run
     work = round_dir.parents[1]
     spec = load_scene(config.scene_dir)
@@ -201,19 +210,24 @@ def test_each_frames_images_are_the_renders_at_its_state(dagger_run):
     visited = _visited(round_dir, attempt)
     start = int(np.flatnonzero(np.asarray(ds.hf_dataset.with_format("numpy")["episode_index"]) == episode)[0])
     x = visited["x"][first:first + frames]
-    speed = np.linalg.norm(np.diff(x[:, :3], axis=0), axis=1)
-    k = int(np.argmax(speed[:-1] + speed[1:])) + 1  # the frame whose neighbours are farthest from it
-    near = slice(k - 1, k + 2)
-    states = ep.FrameStates(np.arange(3) / config.fps, x[near, :3], x[near, 6:], visited["aperture"][first:][near],
-                            visited["command"][first:][near])
+    states = ep.FrameStates(np.arange(frames) / config.fps, x[:, :3], x[:, 6:],
+                            visited["aperture"][first:first + frames], visited["command"][first:first + frames])
     cams = ("external", "forward", "downward")
     views = ep.render_views(config.render, config.compositing, spec, splat, states, library,
                             {cam: config.image_size for cam in cams})
-    item = ds[start + k]
+    gop = config.export.gop
     for cam in cams:
-        got = np.transpose(item[f"observation.images.{cam}"].numpy(), (1, 2, 0)) * 255.0
-        mse = [float(np.mean((views.images[cam][j].astype(float) - got) ** 2)) for j in range(3)]
-        assert mse[1] < min(mse[0], mse[2]), (k, cam, mse)
+        renders = views.images[cam].astype(float)
+        motion = {k: min(np.mean((renders[k] - renders[j]) ** 2) for j in (k - 1, k + 1))
+                  for k in range(1, frames - 1) if k % gop == 0}
+        assert motion, (frames, gop)
+        k = max(motion, key=motion.get)
+        # where the three instants' renders differ (the whole view of a body camera; the drone in the external one)
+        moved = np.abs(renders[k + 1] - renders[k - 1]).max(axis=-1) + np.abs(renders[k] - renders[k - 1]).max(axis=-1)
+        where = moved > MOVED_LSB
+        got = np.transpose(ds[start + k][f"observation.images.{cam}"].numpy(), (1, 2, 0)) * 255.0
+        mse = [float(np.mean((renders[j] - got)[where] ** 2)) for j in (k - 1, k, k + 1)]
+        assert where.sum() >= 4 and mse[1] < min(mse[0], mse[2]), (k, cam, int(where.sum()), mse)
 
 
 def test_a_rerun_skips_every_step(dagger_run, run_cli):
