@@ -12,6 +12,10 @@ Two arms, the same policy type, training budget, training seed and data seed, ga
   half-widths along the gate's normal / lateral / up, ``--train-yaw``), ``appearance`` =
   ``randomize.appearance.enabled=true`` (the default look ranges).
 
+``--both`` adds config overrides to both arms' data and to every evaluation, e.g. ``--both
+randomize.gate_pose.enabled=true`` measures appearance randomization on policies that must find a moving gate in
+their images (a fixed-gate policy can fly the course from its state alone).
+
 Each arm's policy is trained by ``lerobot-train`` (`closed_loop.train`: resumed when interrupted) and flown by
 ``airvla-synth evaluate`` on the same ``--starts`` held-out disturbed starts under two conditions: ``in
 distribution`` (the scene as captured, the renderer's look) and ``held out`` (``placement``: the gate drawn from
@@ -102,6 +106,10 @@ def parse() -> argparse.Namespace:
                         help="appearance: the held-out look EV,WB,NOISE,BLUR (default -1,0.3,0.03,0)")
     parser.add_argument("--train-threads", type=int, default=2)
     parser.add_argument("--workers", default="0", help="data generation workers (0: auto)")
+    parser.add_argument("--both", nargs="+", default=[], metavar="KEY=VALUE",
+                        help="config overrides of both arms' data and of every evaluation (e.g. "
+                             "randomize.gate_pose.enabled=true: the factor measured on a policy that must find the "
+                             "gate in its images)")
     parser.add_argument("--evaluate-only", action="store_true",
                         help="fly the arms' existing datasets' trained policies under the conditions, without "
                              "re-running the data or the training (a changed product would redo the data, and "
@@ -156,7 +164,7 @@ def main() -> None:
                 missing(f"no dataset of the {arm} arm at {work / 'dataset'}")
             data[arm] = work
             continue
-        extra = factor_overrides(args) if arm == "randomized" else ()
+        extra = (*args.both, *(factor_overrides(args) if arm == "randomized" else ()))
         steps.run(f"data {arm}", cli("run", "--config", args.scene, f"episodes={args.episodes}",
                                      f"resolution={args.resolution}", f"seed={args.data_seed}", f"work_dir={work}",
                                      "--workers", args.workers, *extra),
@@ -179,7 +187,7 @@ def main() -> None:
                 "evaluate", "--config", args.scene, f"work_dir={work}", f"policy={train_dir}", f"name={name}",
                 f"episodes={args.starts}", f"resolution={args.resolution}", f"seed={args.data_seed}",
                 f"sim.max_episode_s={args.max_episode_s}", "evaluate.video=false", f"evaluate.latency_s={args.latency}",
-                "evaluate.observation_codec=dataset", f"evaluate.execution={args.execution}", *overrides),
+                "evaluate.observation_codec=dataset", f"evaluate.execution={args.execution}", *args.both, *overrides),
                 progress=last_match("evaluate "))
             evals.setdefault(arm, {})[condition] = json.loads((work / "eval" / name / "eval.json").read_text())
 
@@ -208,7 +216,8 @@ def main() -> None:
            "batch_size": args.batch_size, "train_seed": args.seed, "data_seed": args.data_seed,
            "episodes_per_arm": args.episodes, "starts": args.starts, "resolution": args.resolution,
            "execution": args.execution, "latency_s": args.latency, "observation_codec": "dataset",
-           "randomized_overrides": list(factor_overrides(args)), "held_out_overrides": list(held_out_overrides(args)),
+           "both_overrides": list(args.both), "randomized_overrides": list(factor_overrides(args)),
+           "held_out_overrides": list(held_out_overrides(args)),
            "arms": summary, "paired": paired, "table": report,
            "wall_time_s": round(time.perf_counter() - start, 1), "step_wall_time_s": steps.times,
            "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "load_average_before": load_before,
