@@ -157,7 +157,7 @@ def main() -> None:
         starts = evaluation_starts(config.attempt, assets.spec, args.episodes, config.evaluate.first_attempt,
                                    config.evaluate.starts == "flyable").attempts
         layout = dataset_schema(config.export, config.image_size)
-        scripted = policy_kind(args.policy) in SCRIPTED and args.policy != "replay"
+        scripted = policy_kind(args.policy) in SCRIPTED  # replay: refused by load_policy
         for scale in (None,) if scripted else (None, *(args.scales or ["own"])):
             if scripted:
                 policy = load_policy(dataclasses.replace(config.evaluate, policy=args.policy), layout, config.fps,
